@@ -1,0 +1,28 @@
+"""gantree: model-based RL on Atari with an action-conditional multi-scale GAN and tree search.
+
+The public API is imported lazily, so ``import gantree`` stays cheap (no torch, no emulator).
+"""
+
+__version__ = "0.1.0"
+
+_API = {
+    "make_env": ("gantree.envs", "make_env"),
+    "PROTOCOLS": ("gantree.envs", "PROTOCOLS"),
+    "all_games": ("gantree.envs", "all_games"),
+    "open_dataset": ("gantree.data.episodes", "open_dataset"),
+    "collect": ("gantree.data.collect", "collect"),
+    "GantreeError": ("gantree.errors", "GantreeError"),
+    "UsageError": ("gantree.errors", "UsageError"),
+    "DatasetError": ("gantree.errors", "DatasetError"),
+}
+
+__all__ = ["__version__", *_API]
+
+
+def __getattr__(name):
+    if name in _API:
+        import importlib
+
+        module, attribute = _API[name]
+        return getattr(importlib.import_module(module), attribute)
+    raise AttributeError(f"module 'gantree' has no attribute {name!r}")

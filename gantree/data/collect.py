@@ -1,0 +1,306 @@
+"""Rollout collection into a dataset folder, episodes in parallel worker processes.
+
+Determinism: episode ``k`` of a collection with seed ``s`` is played by an env reset with a seed
+derived from ``(s, k)`` and a policy whose RNG is derived from ``(s, k)`` too, so its content does
+not depend on how many worker processes ran or in what order they finished. Episodes are written
+in index order; the episode that crosses the requested number of agent steps is cut there
+(``truncated=True``), and episodes played past it are dropped. Hence the same seed and options
+give byte-identical datasets for any ``--envs``, and a killed collection resumed with
+``--resume`` gives the same dataset as an uninterrupted one.
+
+Why processes and not envpool: our own ALE loop runs ~3,300 agent steps/s per core here, as
+fast as envpool's per core, and keeping one code path (:mod:`gantree.envs`) for collection,
+agents and the oracle means a dataset's frames are exactly what an agent sees later.
+``benchmarks/collect.py`` measures the result.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as futures
+import multiprocessing
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from .. import __version__
+from ..envs import AtariEnv, EnvSettings
+from ..errors import UsageError
+from .episodes import (
+    EPISODES_DIR,
+    FORMAT_VERSION,
+    atomic_write_bytes,
+    encode_episode,
+    episode_path,
+    list_episode_files,
+    read_episode_summary,
+    read_meta,
+    write_meta,
+)
+
+
+class Policy(Protocol):
+    """What collection needs from a policy. Must be picklable (it runs in worker processes)."""
+
+    def describe(self) -> dict[str, Any]:
+        """A JSON-able description stored in the dataset meta (name and parameters)."""
+        ...
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """Start an episode; ``rng`` is this episode's own generator."""
+        ...
+
+    def act(self, observation: np.ndarray, rng: np.random.Generator) -> int:
+        """The action to take on seeing ``observation`` (the env's newest frame)."""
+        ...
+
+
+@dataclass
+class RandomPolicy:
+    """Uniformly random actions, the paper's data (Algorithm 1, line 1)."""
+
+    num_actions: int
+
+    def describe(self) -> dict[str, Any]:
+        return {"name": "random"}
+
+    def reset(self, rng: np.random.Generator) -> None:
+        pass
+
+    def act(self, observation: np.ndarray, rng: np.random.Generator) -> int:
+        return int(rng.integers(self.num_actions))
+
+
+POLICIES: dict[str, Callable[[EnvSettings], Policy]] = {
+    "random": lambda settings: RandomPolicy(settings.num_actions),
+}
+
+
+def episode_seed(seed: int, index: int) -> tuple[int, np.random.Generator]:
+    """The env seed and the policy RNG of episode ``index`` of a collection seeded ``seed``."""
+    sequence = np.random.SeedSequence([seed, index])
+    env_seq, policy_seq = sequence.spawn(2)
+    return int(env_seq.generate_state(1)[0]), np.random.default_rng(policy_seq)
+
+
+def play_episode(env, policy: Policy, seed: int, index: int) -> dict[str, Any]:
+    """Play episode ``index`` to its end (game over or the protocol's time limit)."""
+    env_seed, rng = episode_seed(seed, index)
+    observation, _ = env.reset(seed=env_seed)
+    policy.reset(rng)
+    frames, actions, rewards = [observation], [], []
+    terminated = truncated = False
+    while not (terminated or truncated):
+        action = policy.act(observation, rng)
+        observation, reward, terminated, truncated, _ = env.step(action)
+        frames.append(observation)
+        actions.append(action)
+        rewards.append(reward)
+    return {
+        "frames": np.stack(frames),
+        "actions": np.asarray(actions, np.int64),
+        "rewards": np.asarray(rewards, np.float32),
+        "terminated": terminated,
+        "truncated": truncated,
+    }
+
+
+# Worker processes hold one env and one policy each, built once by the initializer.
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(settings: EnvSettings, policy: Policy) -> None:
+    _WORKER["env"] = AtariEnv(settings)
+    _WORKER["policy"] = policy
+
+
+def _worker_episode(seed: int, index: int) -> tuple[int, bytes, int]:
+    episode = play_episode(_WORKER["env"], _WORKER["policy"], seed, index)
+    return index, encode_episode(**episode), len(episode["actions"])
+
+
+def _cut(data: bytes, steps: int) -> bytes:
+    """Cut an encoded episode to its first ``steps`` agent steps (marked truncated)."""
+    import io
+
+    with np.load(io.BytesIO(data)) as arrays:
+        return encode_episode(
+            arrays["frames"][: steps + 1], arrays["actions"][:steps], arrays["rewards"][:steps],
+            terminated=False, truncated=True,
+        )
+
+
+# Meta fields that define a dataset: resuming with any of them different is refused.
+IDENTITY_FIELDS = (
+    "game", "protocol", "frameskip", "repeat_action_probability", "max_episode_steps",
+    "frame_shape", "grayscale", "full_action_space", "noop_max", "action_meanings", "policy", "seed",
+)
+
+
+def dataset_meta(settings: EnvSettings, policy: Policy, seed: int, target_steps: int) -> dict[str, Any]:
+    meta = settings.to_dict()
+    meta.update(
+        frame_shape=list(settings.frame_shape),
+        channels=1 if settings.grayscale else 3,
+        policy=policy.describe(),
+        seed=seed,
+        target_steps=target_steps,
+        format_version=FORMAT_VERSION,
+        gantree_version=__version__,
+    )
+    return meta
+
+
+@dataclass
+class CollectResult:
+    """What :func:`collect` did."""
+
+    out: Path
+    episodes_written: int
+    steps_written: int
+    total_episodes: int
+    total_steps: int
+    seconds: float
+    already_complete: bool = False
+    messages: list[str] = field(default_factory=list)
+
+    @property
+    def steps_per_second(self) -> float:
+        return self.steps_written / self.seconds if self.seconds > 0 else float("nan")
+
+
+def _check_existing(out: Path, meta: dict[str, Any], resume: bool) -> tuple[int, int]:
+    """Validate an existing ``out`` for resuming; returns (episodes, steps) already there."""
+    if not out.exists() or (out.is_dir() and not any(out.iterdir())):
+        if resume:
+            raise UsageError(f"--resume given but {out} holds no dataset to resume")
+        return 0, 0
+    if not out.is_dir():
+        raise UsageError(f"{out} exists and is not a folder")
+    if not (out / "meta.json").exists():
+        raise UsageError(f"{out} exists and is not a gantree dataset; refusing to write into it")
+    if not resume:
+        raise UsageError(f"{out} already holds a dataset; pass --resume to add to it, or choose another --out")
+    old = read_meta(out)
+    differ = [k for k in IDENTITY_FIELDS if old.get(k) != meta.get(k)]
+    if differ:
+        detail = ", ".join(f"{k}: {old.get(k)!r} vs {meta.get(k)!r}" for k in differ)
+        raise UsageError(f"cannot resume {out}: its dataset differs ({detail})")
+    files = list_episode_files(out)
+    expected = [episode_path(out, i).name for i in range(len(files))]
+    if [p.name for p in files] != expected:
+        raise UsageError(f"cannot resume {out}: episode files are not numbered 0..{len(files) - 1}")
+    steps = sum(read_episode_summary(p)["steps"] for p in files)
+    return len(files), steps
+
+
+def collect(
+    settings: EnvSettings,
+    out: str | Path,
+    steps: int,
+    policy: Policy | None = None,
+    seed: int = 0,
+    envs: int = 1,
+    resume: bool = False,
+    progress: bool = True,
+) -> CollectResult:
+    """Collect episodes until the dataset at ``out`` holds ``steps`` agent steps.
+
+    Refuses (``UsageError``) to touch an existing dataset unless ``resume`` is set and its meta
+    matches. See the module docstring for the determinism guarantees.
+    """
+    if steps < 1:
+        raise UsageError(f"--steps must be positive, got {steps}")
+    if steps > 100_000_000:
+        raise UsageError(f"--steps {steps} is absurd (more than 100M agent steps)")
+    if not 1 <= envs <= 256:
+        raise UsageError(f"--envs must be in 1..256, got {envs}")
+    policy = policy if policy is not None else RandomPolicy(settings.num_actions)
+    out = Path(out)
+    meta = dataset_meta(settings, policy, seed, steps)
+    episodes_done, steps_done = _check_existing(out, meta, resume)
+    started = time.perf_counter()
+    result = CollectResult(out, 0, 0, episodes_done, steps_done, 0.0)
+    if steps_done >= steps:
+        result.already_complete = True
+        result.messages.append(f"{out} already holds {steps_done} >= {steps} agent steps; nothing to do")
+        return result
+
+    (out / EPISODES_DIR).mkdir(parents=True, exist_ok=True)
+    for stale in (out / EPISODES_DIR).glob(".*.tmp-*"):  # left by a killed writer: never whole
+        stale.unlink()
+    meta["target_steps"] = steps
+    write_meta(out, meta)
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=steps, initial=steps_done, unit="step", desc=f"collect {settings.game}",
+                   dynamic_ncols=True, smoothing=0.1)
+
+    def commit(index: int, data: bytes, length: int) -> bool:
+        """Write episode ``index``; returns True when the target is reached."""
+        nonlocal steps_done
+        remaining = steps - steps_done
+        if length > remaining:
+            data, length = _cut(data, remaining), remaining
+        atomic_write_bytes(episode_path(out, index), data)
+        steps_done += length
+        result.episodes_written += 1
+        result.steps_written += length
+        if bar is not None:
+            bar.update(length)
+            bar.set_postfix(episodes=index + 1, refresh=False)
+        return steps_done >= steps
+
+    try:
+        if envs == 1:
+            env = AtariEnv(settings)
+            index = episodes_done
+            while True:
+                episode = play_episode(env, policy, seed, index)
+                if commit(index, encode_episode(**episode), len(episode["actions"])):
+                    break
+                index += 1
+        else:
+            _collect_parallel(settings, policy, seed, envs, episodes_done, commit)
+    finally:
+        if bar is not None:
+            bar.close()
+    result.total_episodes = episodes_done + result.episodes_written
+    result.total_steps = steps_done
+    result.seconds = time.perf_counter() - started
+    return result
+
+
+def _collect_parallel(settings, policy, seed, envs, first_index, commit) -> None:
+    context = multiprocessing.get_context("spawn")  # safe whatever the parent has imported
+    with futures.ProcessPoolExecutor(envs, mp_context=context, initializer=_init_worker,
+                                     initargs=(settings, policy)) as pool:
+        pending: dict[int, futures.Future] = {}
+        next_index = first_index
+        write_index = first_index
+        try:
+            while True:
+                # Keep every worker busy, plus one episode queued, so none waits on the writer.
+                while len(pending) < envs + 1:
+                    pending[next_index] = pool.submit(_worker_episode, seed, next_index)
+                    next_index += 1
+                index, data, length = pending.pop(write_index).result()
+                if commit(index, data, length):
+                    break
+                write_index += 1
+        finally:
+            for future in pending.values():
+                future.cancel()
+
+
+def default_envs() -> int:
+    """Worker processes to use by default: one per core."""
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+

@@ -1,0 +1,330 @@
+"""The on-disk dataset: ``meta.json`` plus one compressed ``.npz`` per episode, plain numpy.
+
+    DATASET/meta.json             game, protocol, frameskip, sticky prob, frame size, channels,
+                                  action meanings, policy, seed, gantree version
+    DATASET/episodes/NNNNNN.npz   frames uint8 [T+1,H,W] or [T+1,C,H,W] (frames[0] after reset),
+                                  actions int64 [T], rewards float32 [T] (raw), terminated, truncated
+
+``actions[t]`` is taken on seeing ``frames[t]`` and produces ``frames[t+1]`` and ``rewards[t]``.
+Every file is written under a temporary name and renamed, so a killed writer never leaves a
+half-written file behind.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import warnings
+import zipfile
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import DatasetError
+
+META_FILE = "meta.json"
+EPISODES_DIR = "episodes"
+FORMAT_VERSION = 1
+EPISODE_KEYS = ("frames", "actions", "rewards", "terminated", "truncated")
+
+
+def episode_path(root: Path, index: int) -> Path:
+    return Path(root) / EPISODES_DIR / f"{index:06d}.npz"
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` via a temporary file in the same folder and an atomic rename."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as handle:
+        handle.write(data)
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(tmp, path)
+
+
+def encode_episode(
+    frames: np.ndarray,
+    actions: np.ndarray,
+    rewards: np.ndarray,
+    terminated: bool,
+    truncated: bool,
+) -> bytes:
+    """One episode as the bytes of a compressed ``.npz`` (validated first)."""
+    frames = np.asarray(frames)
+    actions = np.asarray(actions)
+    rewards = np.asarray(rewards)
+    if frames.dtype != np.uint8 or frames.ndim not in (3, 4):
+        raise ValueError(f"frames must be uint8 [T+1,H,W] or [T+1,C,H,W], got {frames.dtype} {frames.shape}")
+    steps = len(actions)
+    if actions.shape != (steps,) or rewards.shape != (steps,) or len(frames) != steps + 1:
+        raise ValueError(
+            f"inconsistent episode: frames {frames.shape}, actions {actions.shape}, rewards {rewards.shape}"
+        )
+    buffer = io.BytesIO()
+    np.savez_compressed(
+        buffer,
+        frames=frames,
+        actions=actions.astype(np.int64),
+        rewards=rewards.astype(np.float32),
+        terminated=np.bool_(terminated),
+        truncated=np.bool_(truncated),
+    )
+    return buffer.getvalue()
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One episode's arrays (see the module docstring for their meaning)."""
+
+    frames: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    terminated: bool
+    truncated: bool
+
+    @property
+    def steps(self) -> int:
+        """Number of agent steps T (there are T+1 frames)."""
+        return len(self.actions)
+
+    @property
+    def episode_return(self) -> float:
+        return float(self.rewards.sum(dtype=np.float64))
+
+
+def read_episode(path: Path, frame_shape: tuple[int, ...] | None = None) -> Episode:
+    """Load and validate one episode file; raises ``DatasetError`` naming the file."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            missing = [k for k in EPISODE_KEYS if k not in data.files]
+            if missing:
+                raise DatasetError(f"{path}: corrupt episode file, missing arrays {missing}")
+            episode = Episode(
+                frames=data["frames"],
+                actions=data["actions"],
+                rewards=data["rewards"],
+                terminated=bool(data["terminated"]),
+                truncated=bool(data["truncated"]),
+            )
+    except DatasetError:
+        raise
+    except FileNotFoundError as error:
+        raise DatasetError(f"{path}: episode file is missing") from error
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError, zlib.error) as error:
+        raise DatasetError(f"{path}: truncated or corrupt episode file ({error})") from error
+    steps = len(episode.actions)
+    if (
+        episode.frames.dtype != np.uint8
+        or len(episode.frames) != steps + 1
+        or episode.actions.shape != (steps,)
+        or episode.rewards.shape != (steps,)
+    ):
+        raise DatasetError(
+            f"{path}: inconsistent episode arrays (frames {episode.frames.dtype} {episode.frames.shape}, "
+            f"actions {episode.actions.shape}, rewards {episode.rewards.shape})"
+        )
+    if frame_shape is not None and tuple(episode.frames.shape[1:]) != tuple(frame_shape):
+        raise DatasetError(
+            f"{path}: frames are {episode.frames.shape[1:]}, the dataset's meta says {tuple(frame_shape)}"
+        )
+    return episode
+
+
+def read_episode_summary(path: Path) -> dict[str, Any]:
+    """Steps, return, actions and flags of one episode without decompressing its frames."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            actions = data["actions"]
+            rewards = data["rewards"]
+            summary = {
+                "steps": int(len(actions)),
+                "return": float(rewards.sum(dtype=np.float64)),
+                "actions": actions,
+                "terminated": bool(data["terminated"]),
+                "truncated": bool(data["truncated"]),
+            }
+            if "frames" not in data.files:  # checked without decompressing the frames
+                raise KeyError("frames")
+    except FileNotFoundError as error:
+        raise DatasetError(f"{path}: episode file is missing") from error
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError, zlib.error) as error:
+        raise DatasetError(f"{path}: truncated or corrupt episode file ({error})") from error
+    if actions.ndim != 1 or rewards.shape != actions.shape:
+        raise DatasetError(f"{path}: inconsistent episode arrays (actions {actions.shape}, rewards {rewards.shape})")
+    return summary
+
+
+def read_meta(root: Path) -> dict[str, Any]:
+    path = Path(root) / META_FILE
+    if not path.exists():
+        raise DatasetError(f"{root}: not a gantree dataset (no {META_FILE})")
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as error:
+        raise DatasetError(f"{path}: unreadable dataset meta ({error})") from error
+    for key in ("game", "protocol", "frame_shape", "action_meanings"):
+        if key not in meta:
+            raise DatasetError(f"{path}: dataset meta lacks {key!r}")
+    return meta
+
+
+def write_meta(root: Path, meta: dict[str, Any]) -> None:
+    atomic_write_bytes(Path(root) / META_FILE, (json.dumps(meta, indent=2, sort_keys=True) + "\n").encode())
+
+
+def list_episode_files(root: Path) -> list[Path]:
+    """Episode files in index order; temporary files of a killed writer are ignored."""
+    folder = Path(root) / EPISODES_DIR
+    if not folder.is_dir():
+        return []
+    return sorted(p for p in folder.glob("[0-9]*.npz") if p.stem.isdigit())
+
+
+def split_of_episodes(count: int) -> list[str]:
+    """The deterministic train/val/test split by episode index.
+
+    Episode ``i`` is ``test`` if ``i % 10 == 9``, ``val`` if ``i % 10 == 8``, else ``train``: the
+    split of an episode never changes when a collection is resumed. Datasets of 3..9 episodes,
+    where that rule leaves val or test empty, use their last episode as test and the one before
+    as val (so these small datasets change split when they grow past 10 episodes).
+    """
+    splits = ["test" if i % 10 == 9 else "val" if i % 10 == 8 else "train" for i in range(count)]
+    if 3 <= count < 10:
+        splits[-1], splits[-2] = "test", "val"
+    return splits
+
+
+class Dataset:
+    """A dataset folder opened for reading (see :func:`open_dataset`)."""
+
+    def __init__(self, root: Path, skip_corrupt: bool = False):
+        self.root = Path(root)
+        self.meta = read_meta(self.root)
+        self.frame_shape = tuple(self.meta["frame_shape"])
+        self.skip_corrupt = skip_corrupt
+        files = list_episode_files(self.root)
+        self.files: list[Path] = []
+        self.summaries: list[dict[str, Any]] = []
+        for path in files:
+            try:
+                summary = read_episode_summary(path)
+            except DatasetError as error:
+                if not skip_corrupt:
+                    raise DatasetError(f"{error} (open with skip_corrupt=True / --skip-corrupt to skip it)") from None
+                warnings.warn(f"skipping {error}", stacklevel=2)
+                continue
+            self.files.append(path)
+            self.summaries.append(summary)
+        self.splits = split_of_episodes(len(self.files))
+        self._cache: dict[int, Episode] = {}
+
+    # --- what is in it ----------------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self.files)
+
+    @property
+    def steps(self) -> int:
+        """Agent steps in all episodes."""
+        return sum(s["steps"] for s in self.summaries)
+
+    @property
+    def game(self) -> str:
+        return self.meta["game"]
+
+    @property
+    def num_actions(self) -> int:
+        return len(self.meta["action_meanings"])
+
+    @property
+    def episode_lengths(self) -> list[int]:
+        return [s["steps"] for s in self.summaries]
+
+    def episode_indices(self, split: str | None = None) -> list[int]:
+        """Indices (positions in this dataset) of the episodes of ``split`` (all when ``None``)."""
+        if split is None:
+            return list(range(len(self)))
+        if split not in ("train", "val", "test"):
+            raise ValueError(f"unknown split {split!r}; use train, val or test")
+        return [i for i, s in enumerate(self.splits) if s == split]
+
+    def episode(self, index: int, cache: bool = False) -> Episode:
+        """Load episode ``index`` (position in this dataset), validated against the meta."""
+        if index in self._cache:
+            return self._cache[index]
+        episode = read_episode(self.files[index], self.frame_shape)
+        if episode.steps != self.summaries[index]["steps"]:
+            raise DatasetError(f"{self.files[index]}: changed on disk while open")
+        if cache:
+            self._cache[index] = episode
+        return episode
+
+    def load_episodes(self, indices) -> list[tuple[int, Episode]]:
+        """Load several episodes; with ``skip_corrupt`` a file that fails to load is skipped with a warning."""
+        loaded = []
+        for index in indices:
+            try:
+                loaded.append((index, self.episode(index)))
+            except DatasetError as error:
+                if not self.skip_corrupt:
+                    raise
+                warnings.warn(f"skipping {error}", stacklevel=2)
+        return loaded
+
+    def __iter__(self):
+        for _, episode in self.load_episodes(range(len(self))):
+            yield episode
+
+    def summary(self) -> dict[str, Any]:
+        """Counts for ``gantree info``: episodes, steps, bytes, action histogram, mean return."""
+        histogram = np.zeros(self.num_actions, np.int64)
+        for s in self.summaries:
+            histogram += np.bincount(s["actions"], minlength=self.num_actions)[: self.num_actions]
+        returns = [s["return"] for s in self.summaries]
+        split_steps = {name: sum(self.summaries[i]["steps"] for i in self.episode_indices(name))
+                       for name in ("train", "val", "test")}
+        return {
+            "path": str(self.root),
+            "game": self.game,
+            "protocol": self.meta["protocol"],
+            "frame_shape": list(self.frame_shape),
+            "episodes": len(self),
+            "steps": self.steps,
+            "frames": self.steps + len(self),
+            "bytes": sum(p.stat().st_size for p in self.files),
+            "mean_return": float(np.mean(returns)) if returns else float("nan"),
+            "terminated_episodes": sum(s["terminated"] for s in self.summaries),
+            "truncated_episodes": sum(s["truncated"] for s in self.summaries),
+            "action_histogram": {m: int(c) for m, c in zip(self.meta["action_meanings"], histogram)},
+            "split_episodes": {n: len(self.episode_indices(n)) for n in ("train", "val", "test")},
+            "split_steps": split_steps,
+            "policy": self.meta.get("policy"),
+            "seed": self.meta.get("seed"),
+        }
+
+    def windows(self, split: str | None = "train", **options):
+        """Training windows over the episodes of ``split``; see :class:`gantree.data.Windows`."""
+        from .windows import Windows
+
+        return Windows(self, split=split, **options)
+
+    def __repr__(self) -> str:
+        return f"Dataset({str(self.root)!r}, game={self.game}, episodes={len(self)}, steps={self.steps})"
+
+
+def open_dataset(path: str | Path, skip_corrupt: bool = False) -> Dataset:
+    """Open a dataset folder written by ``gantree collect``.
+
+    Raises ``DatasetError`` naming the file for a missing meta or a truncated/corrupt episode,
+    unless ``skip_corrupt`` is set, in which case bad episodes are skipped with a warning.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise DatasetError(f"{path}: no such dataset folder")
+    return Dataset(path, skip_corrupt=skip_corrupt)

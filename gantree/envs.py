@@ -1,0 +1,399 @@
+"""Atari environments: the game registry, the two named protocols, preprocessing, clone/restore.
+
+``make_env(game, protocol="paper")`` returns a Gymnasium env built directly on ale-py's emulator.
+One ``step`` is one *agent step* = ``frameskip`` emulator *frames* with the action repeated; the
+observation is the pixel-wise max over the last two raw frames of the step (removes Atari
+flicker), resized to ``frame_size`` with area interpolation, gray (``[H, W]``) or RGB
+(``[3, H, W]``, channels first). Observations are single frames: stacking is the consumer's job.
+
+``env.clone_state()`` / ``env.restore_state(state)`` snapshot the whole env (emulator, its RNG
+for sticky actions, the step counter and the last observation), so restoring and replaying the
+same actions gives byte-identical observations. The emulator oracle of the planner builds on it.
+"""
+
+from __future__ import annotations
+
+import difflib
+import re
+from dataclasses import asdict, dataclass
+from functools import cache, lru_cache
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from .errors import UsageError
+
+NATIVE_HEIGHT, NATIVE_WIDTH = 210, 160
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """An evaluation protocol: how the emulator is driven. Recorded with every dataset and run."""
+
+    name: str
+    """Protocol name, ``paper`` or ``machado``."""
+    frameskip: int
+    """Emulator frames per agent step (the action is repeated that many times)."""
+    repeat_action_probability: float
+    """Sticky actions: probability that the emulator repeats the previous action each frame."""
+    max_episode_steps: int
+    """Episode time limit in agent steps (truncation, not termination)."""
+    description: str
+
+
+PROTOCOLS: dict[str, Protocol] = {
+    "paper": Protocol(
+        name="paper",
+        frameskip=4,
+        repeat_action_probability=0.0,
+        max_episode_steps=27_000,
+        description="frameskip 4, no sticky actions (like gym's old *Deterministic-v3 ids, "
+        "the seed paper's setting); full games, 27k agent steps (108k frames) at most",
+    ),
+    "machado": Protocol(
+        name="machado",
+        frameskip=4,
+        repeat_action_probability=0.25,
+        max_episode_steps=27_000,
+        description="frameskip 4, sticky actions 0.25, full games with no end-of-life "
+        "termination, 27k agent steps (108k frames) at most (Machado et al. 2018)",
+    ),
+}
+
+
+# ---------------------------------------------------------------------------------------------
+# Game registry
+# ---------------------------------------------------------------------------------------------
+
+
+def _import_ale():
+    try:
+        import ale_py
+    except ImportError as error:  # pragma: no cover - ale-py is a hard dependency
+        raise UsageError("ale-py is not installed: pip install 'ale-py>=0.9'") from error
+    return ale_py
+
+
+@lru_cache(maxsize=1)
+def all_games() -> tuple[str, ...]:
+    """Every game that ale-py ships a ROM for, as short snake_case names (``pong``, ``ms_pacman``)."""
+    from ale_py import roms
+
+    return tuple(sorted(roms.get_all_rom_ids()))
+
+
+def _normalise_name(name: str) -> str:
+    text = name.strip()
+    text = re.sub(r"^ALE/", "", text)
+    text = re.sub(r"-v\d+$", "", text)
+    text = re.sub(r"(NoFrameskip|Deterministic)$", "", text)
+    # CamelCase -> snake_case ("MsPacman" -> "ms_pacman", "BeamRider" -> "beam_rider").
+    text = re.sub(r"(?<=[a-z0-9])(?=[A-Z])", "_", text)
+    return re.sub(r"[\s\-]+", "_", text).lower()
+
+
+_ALIASES = {"mspacman": "ms_pacman", "beamrider": "beam_rider", "spaceinvaders": "space_invaders"}
+
+
+def resolve_game(name: str) -> str:
+    """Map ``pong``, ``Pong``, ``ALE/Pong-v5``, ``PongNoFrameskip-v4``, ``MsPacman`` ... to the ROM id.
+
+    Raises ``UsageError`` naming the game and the closest known names.
+    """
+    games = all_games()
+    key = _normalise_name(name)
+    key = _ALIASES.get(key.replace("_", ""), key)
+    if key in games:
+        return key
+    squashed = {g.replace("_", ""): g for g in games}
+    if key.replace("_", "") in squashed:
+        return squashed[key.replace("_", "")]
+    close = difflib.get_close_matches(key, games, n=3, cutoff=0.6)
+    hint = f"; closest: {', '.join(close)}" if close else "; `gantree games` lists them"
+    raise UsageError(f"unknown game {name!r}{hint}")
+
+
+def resolve_protocol(protocol: str | Protocol) -> Protocol:
+    if isinstance(protocol, Protocol):
+        return protocol
+    if protocol not in PROTOCOLS:
+        raise UsageError(f"unknown protocol {protocol!r}; choose one of {', '.join(PROTOCOLS)}")
+    return PROTOCOLS[protocol]
+
+
+def resolve_frame_size(frame_size: int | tuple[int, int] | str | None) -> tuple[int, int]:
+    """``84`` -> (84, 84); ``(105, 80)`` -> itself; ``None`` or ``"full"`` -> native (210, 160)."""
+    if frame_size is None or frame_size == "full":
+        return NATIVE_HEIGHT, NATIVE_WIDTH
+    if isinstance(frame_size, str):
+        try:
+            frame_size = int(frame_size)
+        except ValueError as error:
+            raise UsageError(f"frame size {frame_size!r} is not an integer or 'full'") from error
+    if isinstance(frame_size, int):
+        frame_size = (frame_size, frame_size)
+    height, width = (int(v) for v in frame_size)
+    if not (8 <= height <= NATIVE_HEIGHT and 8 <= width <= NATIVE_WIDTH):
+        raise UsageError(
+            f"frame size {height}x{width} is out of range: 8..{NATIVE_HEIGHT} by 8..{NATIVE_WIDTH}"
+        )
+    return height, width
+
+
+def _make_ale(game: str, repeat_action_probability: float):
+    ale_py = _import_ale()
+    from ale_py import roms
+
+    ale_py.ALEInterface.setLoggerMode(ale_py.LoggerMode.Error)  # before construction: no banner
+    ale = ale_py.ALEInterface()
+    ale.setInt("frame_skip", 1)  # frameskip is done here so that we can max-pool the last two
+    ale.setFloat("repeat_action_probability", float(repeat_action_probability))
+    ale.setInt("max_num_frames_per_episode", 0)  # the time limit is ours, in agent steps
+    return ale, roms.get_rom_path(game)
+
+
+@cache
+def action_meanings(game: str, full_action_space: bool = False) -> tuple[str, ...]:
+    """Names of the actions of ``game`` in action-index order (``NOOP``, ``FIRE``, ``RIGHT``...)."""
+    game = resolve_game(game)
+    ale, rom = _make_ale(game, 0.0)
+    ale.loadROM(rom)
+    actions = ale.getLegalActionSet() if full_action_space else ale.getMinimalActionSet()
+    return tuple(a.name for a in actions)
+
+
+# ---------------------------------------------------------------------------------------------
+# The environment
+# ---------------------------------------------------------------------------------------------
+
+
+def _resize(frame: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    if frame.shape[:2] == size:
+        return frame
+    import cv2
+
+    return cv2.resize(frame, (size[1], size[0]), interpolation=cv2.INTER_AREA)
+
+
+@dataclass(frozen=True)
+class EnvSettings:
+    """Everything that determines what an env produces; stored in dataset meta and run configs."""
+
+    game: str
+    protocol: str
+    frameskip: int
+    repeat_action_probability: float
+    max_episode_steps: int
+    frame_height: int
+    frame_width: int
+    grayscale: bool
+    full_action_space: bool
+    noop_max: int
+    action_meanings: tuple[str, ...]
+
+    @property
+    def frame_shape(self) -> tuple[int, ...]:
+        """Shape of one observation: ``(H, W)`` gray or ``(3, H, W)`` RGB."""
+        hw = (self.frame_height, self.frame_width)
+        return hw if self.grayscale else (3, *hw)
+
+    @property
+    def num_actions(self) -> int:
+        return len(self.action_meanings)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["action_meanings"] = list(self.action_meanings)
+        return out
+
+
+class AtariEnv(gym.Env):
+    """A preprocessed Atari game as a Gymnasium env (see the module docstring).
+
+    Built by :func:`make_env`; ``settings`` (an :class:`EnvSettings`) says exactly how.
+    """
+
+    metadata = {"render_modes": ["rgb_array"]}
+    render_mode = "rgb_array"
+
+    def __init__(self, settings: EnvSettings):
+        self.settings = spec = settings
+        self._ale, self._rom = _make_ale(spec.game, spec.repeat_action_probability)
+        self._ale.loadROM(self._rom)
+        actions = self._ale.getLegalActionSet() if spec.full_action_space else self._ale.getMinimalActionSet()
+        self._actions = list(actions)
+        self.action_space = gym.spaces.Discrete(len(self._actions))
+        self.observation_space = gym.spaces.Box(0, 255, spec.frame_shape, np.uint8)
+        self._size = (spec.frame_height, spec.frame_width)
+        h, w = self._ale.getScreenDims()
+        channels = () if spec.grayscale else (3,)
+        # Two raw-frame buffers, filled in place by the emulator, for the max over the last two.
+        self._raw = [np.zeros((h, w, *channels), np.uint8) for _ in range(2)]
+        self._rng = np.random.default_rng()
+        self._steps = 0
+        self._observation: np.ndarray | None = None
+
+    def __str__(self) -> str:
+        s = self.settings
+        return f"<gantree AtariEnv {s.game} protocol={s.protocol} frames={s.frame_shape}>"
+
+    # -----------------------------------------------------------------------------------------
+    def _grab(self, buffer: np.ndarray) -> None:
+        if self.settings.grayscale:
+            self._ale.getScreenGrayscale(buffer)
+        else:
+            self._ale.getScreenRGB(buffer)
+
+    def _make_observation(self) -> np.ndarray:
+        frame = np.maximum(self._raw[0], self._raw[1])
+        frame = _resize(frame, self._size)
+        if not self.settings.grayscale:
+            frame = np.ascontiguousarray(frame.transpose(2, 0, 1))
+        return frame
+
+    def _info(self) -> dict[str, Any]:
+        return {
+            "lives": self._ale.lives(),
+            "episode_frame_number": self._ale.getEpisodeFrameNumber(),
+            "frame_number": self._ale.getFrameNumber(),
+            "agent_steps": self._steps,
+        }
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start a new game. ``seed`` reseeds the emulator (sticky actions) and the no-op starts."""
+        if seed is not None:
+            seq = np.random.SeedSequence(seed)
+            self._rng = np.random.default_rng(seq.spawn(1)[0])
+            self._ale.setInt("random_seed", int(seq.generate_state(1)[0] % (2**31 - 1)))
+            self._ale.loadROM(self._rom)  # ALE applies a new seed only on ROM load
+        self._ale.reset_game()
+        noops = int(self._rng.integers(0, self.settings.noop_max + 1)) if self.settings.noop_max else 0
+        for _ in range(noops):
+            self._ale.act(self._actions[0])
+            if self._ale.game_over():
+                self._ale.reset_game()
+        self._grab(self._raw[0])
+        self._raw[1][...] = self._raw[0]
+        self._steps = 0
+        self._observation = self._make_observation()
+        return self._observation, self._info()
+
+    def step(self, action: int):
+        """One agent step: ``frameskip`` frames. Returns (obs, raw reward, terminated, truncated, info)."""
+        if self._observation is None:
+            raise RuntimeError("call reset() before step()")
+        if not 0 <= int(action) < len(self._actions):
+            raise UsageError(f"action {action} is out of range 0..{len(self._actions) - 1}")
+        ale_action = self._actions[int(action)]
+        reward = 0.0
+        skip = self.settings.frameskip
+        for frame in range(skip):
+            reward += self._ale.act(ale_action)
+            if frame >= skip - 2:
+                self._grab(self._raw[frame - (skip - 2)])
+            if self._ale.game_over():
+                if frame < skip - 1:  # ended early: the last screen is both buffers
+                    self._grab(self._raw[0])
+                    self._raw[1][...] = self._raw[0]
+                break
+        self._steps += 1
+        terminated = bool(self._ale.game_over())
+        truncated = not terminated and self._steps >= self.settings.max_episode_steps
+        self._observation = self._make_observation()
+        return self._observation, float(reward), terminated, truncated, self._info()
+
+    def render(self) -> np.ndarray:
+        """The current full-size RGB screen, [210, 160, 3]."""
+        return self._ale.getScreenRGB()
+
+    def close(self) -> None:
+        pass
+
+    # Emulator snapshots ----------------------------------------------------------------------
+    def clone_state(self) -> tuple:
+        """A snapshot of the whole env; ``restore_state`` brings it back exactly."""
+        if self._observation is None:
+            raise RuntimeError("call reset() before clone_state()")
+        return (
+            self._ale.cloneState(include_rng=True),
+            self._steps,
+            self._observation.copy(),
+            [r.copy() for r in self._raw],
+            self._rng.bit_generator.state,
+        )
+
+    def restore_state(self, state: tuple) -> None:
+        ale_state, steps, observation, raw, rng_state = state
+        self._ale.restoreState(ale_state)
+        self._steps = steps
+        self._observation = observation.copy()
+        for buffer, saved in zip(self._raw, raw):
+            buffer[...] = saved
+        self._rng.bit_generator.state = rng_state
+
+    @property
+    def observation(self) -> np.ndarray | None:
+        """The last observation returned by reset/step."""
+        return self._observation
+
+    @property
+    def lives(self) -> int:
+        return self._ale.lives()
+
+
+def env_settings(
+    game: str,
+    protocol: str | Protocol = "paper",
+    frame_size: int | tuple[int, int] | str | None = 84,
+    grayscale: bool = True,
+    full_action_space: bool = False,
+    noop_max: int = 0,
+) -> EnvSettings:
+    """Resolve and validate env options into an :class:`EnvSettings` (raises ``UsageError``)."""
+    game = resolve_game(game)
+    proto = resolve_protocol(protocol)
+    height, width = resolve_frame_size(frame_size)
+    if not 0 <= noop_max <= 1000:
+        raise UsageError(f"noop_max must be in 0..1000, got {noop_max}")
+    return EnvSettings(
+        game=game,
+        protocol=proto.name,
+        frameskip=proto.frameskip,
+        repeat_action_probability=proto.repeat_action_probability,
+        max_episode_steps=proto.max_episode_steps,
+        frame_height=height,
+        frame_width=width,
+        grayscale=bool(grayscale),
+        full_action_space=bool(full_action_space),
+        noop_max=int(noop_max),
+        action_meanings=action_meanings(game, full_action_space),
+    )
+
+
+def make_env(
+    game: str,
+    protocol: str | Protocol = "paper",
+    seed: int | None = None,
+    frame_size: int | tuple[int, int] | str | None = 84,
+    grayscale: bool = True,
+    full_action_space: bool = False,
+    noop_max: int = 0,
+) -> AtariEnv:
+    """A preprocessed Atari env (Gymnasium API). See the module docstring.
+
+    Args:
+        game: short name (``pong``, ``ms_pacman``) or any ALE id (``ALE/Pong-v5``, ``MsPacman``).
+        protocol: ``paper`` (frameskip 4, no sticky actions) or ``machado`` (sticky actions 0.25).
+        seed: if given, the env is reset once with it so the first ``reset()`` is reproducible.
+        frame_size: 84 (default), an (H, W) pair, or ``None``/``"full"`` for native 210x160.
+        grayscale: gray ``[H, W]`` observations, else RGB ``[3, H, W]``.
+        full_action_space: all 18 actions instead of the game's minimal set.
+        noop_max: up to this many random no-op frames at each reset (0 = none; 30 is usual
+            for evaluation under the paper protocol, whose emulator is otherwise deterministic).
+    """
+    spec = env_settings(game, protocol, frame_size, grayscale, full_action_space, noop_max)
+    env = AtariEnv(spec)
+    if seed is not None:
+        env.reset(seed=seed)
+    return env

@@ -1,0 +1,17 @@
+"""Errors that name the problem in one line.
+
+The CLI turns ``UsageError`` into exit code 2 and any other ``GantreeError`` into exit code 1,
+printing only the message (no traceback).
+"""
+
+
+class GantreeError(Exception):
+    """A problem the user can fix; the message says what it is."""
+
+
+class UsageError(GantreeError, ValueError):
+    """Bad options or arguments: unknown game, impossible numbers, conflicting flags (exit 2)."""
+
+
+class DatasetError(GantreeError):
+    """A dataset on disk is missing, truncated, corrupt or does not match what was asked for."""

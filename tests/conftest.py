@@ -1,0 +1,32 @@
+import numpy as np
+import pytest
+
+from gantree.data.collect import RandomPolicy, collect
+from gantree.envs import env_settings
+
+
+def make_dataset(path, game="breakout", steps=1200, seed=0, envs=1, **options):
+    settings = env_settings(game, **options)
+    collect(settings, path, steps, RandomPolicy(settings.num_actions), seed=seed, envs=envs, progress=False)
+    return path
+
+
+@pytest.fixture(scope="session")
+def pong_dataset(tmp_path_factory):
+    """About 3 random Pong episodes, 84x84 gray, paper protocol."""
+    return make_dataset(tmp_path_factory.mktemp("pong") / "data", game="pong", steps=2500)
+
+
+@pytest.fixture(scope="session")
+def breakout_dataset(tmp_path_factory):
+    """A dozen short random Breakout episodes (so every split has episodes)."""
+    return make_dataset(tmp_path_factory.mktemp("breakout") / "data", game="breakout", steps=2500)
+
+
+def episode_bytes(path):
+    return {p.name: p.read_bytes() for p in sorted((path / "episodes").glob("*.npz"))}
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(0)

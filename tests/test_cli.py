@@ -1,0 +1,86 @@
+"""The `gantree` command: real subprocesses, exit codes and one-line errors."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from .conftest import episode_bytes, make_dataset
+
+
+def gantree(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "gantree.cli", *map(str, args)], capture_output=True,
+                          text=True, cwd=cwd)
+
+
+def one_line_error(result, code, *needles):
+    assert result.returncode == code, (result.returncode, result.stdout, result.stderr)
+    lines = [line for line in result.stderr.strip().splitlines() if line.strip()]
+    error_lines = [line for line in lines if "error" in line.lower()]
+    assert error_lines, result.stderr
+    assert "Traceback" not in result.stderr
+    for needle in needles:
+        assert needle in result.stderr, result.stderr
+
+
+@pytest.mark.parametrize(
+    "args,needles",
+    [
+        (["--game", "pongg"], ["unknown game 'pongg'", "closest: pong"]),
+        (["--game", "breakot"], ["breakout"]),
+        (["--steps", "0"], ["--steps must be positive"]),
+        (["--steps", "-5"], ["--steps must be positive"]),
+        (["--steps", "1000000000"], ["absurd"]),
+        (["--envs", "1000"], ["--envs must be in 1..256"]),
+        (["--frame-size", "4"], ["out of range"]),
+        (["--frame-size", "abc"], ["--frame-size 'abc'"]),
+        (["--protocol", "v5"], []),
+        (["--noop-max", "-1"], ["noop_max"]),
+        (["--resume"], ["--resume given but"]),
+    ],
+)
+def test_collect_bad_input_exit_2(tmp_path, args, needles):
+    result = gantree("collect", "--out", tmp_path / "d", "--steps", "100", *args)
+    one_line_error(result, 2, *needles)
+    assert not (tmp_path / "d" / "episodes").exists() or not any((tmp_path / "d" / "episodes").iterdir())
+
+
+def test_collect_refuses_existing_without_resume(tmp_path):
+    path = make_dataset(tmp_path / "d", steps=300)
+    before = episode_bytes(path)
+    result = gantree("collect", "--game", "breakout", "--steps", "600", "--out", path)
+    one_line_error(result, 2, "--resume")
+    result = gantree("collect", "--game", "pong", "--steps", "600", "--out", path, "--resume")
+    one_line_error(result, 2, "game: 'breakout' vs 'pong'")
+    assert episode_bytes(path) == before
+
+
+def test_collect_and_info(tmp_path):
+    path = tmp_path / "d"
+    result = gantree("collect", "--game", "ALE/Breakout-v5", "--steps", "400", "--out", path, "--envs", "2")
+    assert result.returncode == 0, result.stderr
+    assert "400 agent steps" in result.stdout and "breakout" in result.stdout
+    info = gantree("info", path, "--json")
+    assert info.returncode == 0, info.stderr
+    summary = json.loads(info.stdout)
+    assert summary["steps"] == 400 and summary["game"] == "breakout"
+    text = gantree("info", path)
+    assert "mean raw return" in text.stdout and "NOOP" in text.stdout
+
+
+def test_info_bad_input(tmp_path):
+    one_line_error(gantree("info", tmp_path / "missing"), 1, "no such dataset")
+    path = make_dataset(tmp_path / "d", steps=400)
+    first = sorted((path / "episodes").glob("*.npz"))[0]
+    first.write_bytes(first.read_bytes()[:50])
+    one_line_error(gantree("info", path), 1, first.name, "--skip-corrupt")
+    result = gantree("info", path, "--skip-corrupt")
+    assert result.returncode == 0 and first.name in result.stderr
+
+
+def test_games_lists_action_meanings():
+    result = gantree("games", "--game", "MsPacman")
+    assert result.returncode == 0
+    assert result.stdout.startswith("ms_pacman") and "UPRIGHT" in result.stdout
+    one_line_error(gantree("games", "--game", "nope_game"), 2, "unknown game")

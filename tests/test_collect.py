@@ -1,0 +1,114 @@
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from gantree.data.episodes import list_episode_files
+from gantree.errors import UsageError
+
+from .conftest import episode_bytes, make_dataset
+
+
+def test_files_load_with_plain_numpy(pong_dataset):
+    meta = json.loads((pong_dataset / "meta.json").read_text())
+    assert meta["game"] == "pong" and meta["protocol"] == "paper" and meta["frameskip"] == 4
+    assert meta["repeat_action_probability"] == 0.0 and meta["frame_shape"] == [84, 84]
+    assert meta["action_meanings"][:2] == ["NOOP", "FIRE"] and meta["seed"] == 0
+    total = 0
+    for path in sorted((pong_dataset / "episodes").glob("*.npz")):
+        with np.load(path) as data:
+            frames, actions, rewards = data["frames"], data["actions"], data["rewards"]
+            assert frames.dtype == np.uint8 and frames.shape[1:] == (84, 84)
+            assert actions.dtype == np.int64 and rewards.dtype == np.float32
+            assert len(frames) == len(actions) + 1 == len(rewards) + 1
+            assert data["terminated"].dtype == bool and data["truncated"].dtype == bool
+            assert set(np.unique(rewards)) <= {-1.0, 0.0, 1.0}  # raw Pong rewards
+            total += len(actions)
+    assert total == 2500
+
+
+def test_frames_match_the_emulator(pong_dataset):
+    """Episode 0 replayed in a fresh env from its seed gives the stored frames and rewards."""
+    from gantree.data.collect import episode_seed
+    from gantree.envs import make_env
+
+    with np.load(pong_dataset / "episodes" / "000000.npz") as data:
+        frames, actions, rewards = data["frames"], data["actions"], data["rewards"]
+    env = make_env("pong")
+    observation, _ = env.reset(seed=episode_seed(0, 0)[0])
+    np.testing.assert_array_equal(observation, frames[0])
+    for t in range(300):
+        observation, reward, *_ = env.step(int(actions[t]))
+        np.testing.assert_array_equal(observation, frames[t + 1])
+        assert reward == rewards[t]
+
+
+def test_same_seed_identical_for_any_worker_count(tmp_path):
+    a = episode_bytes(make_dataset(tmp_path / "a", steps=900, seed=7, envs=1))
+    b = episode_bytes(make_dataset(tmp_path / "b", steps=900, seed=7, envs=2))
+    c = episode_bytes(make_dataset(tmp_path / "c", steps=900, seed=8, envs=1))
+    assert a == b
+    assert a != c
+    assert (tmp_path / "a" / "meta.json").read_text() == (tmp_path / "b" / "meta.json").read_text()
+
+
+def test_refuses_existing_dataset_without_resume(tmp_path):
+    path = make_dataset(tmp_path / "d", steps=300)
+    before = episode_bytes(path), (path / "meta.json").read_bytes()
+    with pytest.raises(UsageError, match="already holds a dataset"):
+        make_dataset(path, steps=600)
+    with pytest.raises(UsageError, match="differs"):
+        from gantree.data.collect import RandomPolicy, collect
+        from gantree.envs import env_settings
+
+        settings = env_settings("breakout", protocol="machado")
+        collect(settings, path, 600, RandomPolicy(settings.num_actions), resume=True, progress=False)
+    assert (episode_bytes(path), (path / "meta.json").read_bytes()) == before
+    other = tmp_path / "not-a-dataset"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    with pytest.raises(UsageError, match="not a gantree dataset"):
+        make_dataset(other, steps=300)
+    assert (other / "notes.txt").read_text() == "mine"
+
+
+def test_resume_adds_to_the_target(tmp_path):
+    from gantree.data.collect import RandomPolicy, collect
+    from gantree.envs import env_settings
+
+    settings = env_settings("breakout")
+    policy = RandomPolicy(settings.num_actions)
+    first = collect(settings, tmp_path / "d", 500, policy, progress=False)
+    again = collect(settings, tmp_path / "d", 500, policy, resume=True, progress=False)
+    assert again.already_complete and again.steps_written == 0
+    more = collect(settings, tmp_path / "d", 1500, policy, resume=True, progress=False)
+    assert more.total_steps == 1500 and more.total_episodes > first.total_episodes
+
+
+def test_killed_collection_leaves_whole_episodes_and_resumes(tmp_path):
+    """SIGKILL mid-run: only whole episode files remain; --resume gives the uninterrupted dataset."""
+    out = tmp_path / "killed"
+    command = [sys.executable, "-m", "gantree.cli", "collect", "--game", "breakout", "--steps", "6000",
+               "--out", str(out), "--envs", "1", "--no-progress"]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while time.time() < deadline and len(list_episode_files(out)) < 3:
+        time.sleep(0.02)
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    files = list_episode_files(out)
+    assert 3 <= len(files)
+    for path in files:  # every file present is whole
+        with np.load(path) as data:
+            assert len(data["frames"]) == len(data["actions"]) + 1
+    partial = len(files)
+    subprocess.run(command + ["--resume"], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    whole = make_dataset(tmp_path / "whole", steps=6000)
+    assert episode_bytes(out) == episode_bytes(whole)
+    assert len(list_episode_files(out)) > partial
+    assert not [p for p in (out / "episodes").iterdir() if p.name.startswith(".")]

@@ -1,0 +1,125 @@
+import numpy as np
+import pytest
+
+import gantree
+from gantree.envs import PROTOCOLS, action_meanings, make_env, resolve_game
+from gantree.errors import UsageError
+
+
+@pytest.mark.parametrize(
+    "protocol,frame_size,grayscale,shape",
+    [
+        ("paper", 84, True, (84, 84)),
+        ("machado", 84, True, (84, 84)),
+        ("paper", (105, 80), True, (105, 80)),
+        ("paper", 64, False, (3, 64, 64)),
+        ("machado", "full", False, (3, 210, 160)),
+        ("paper", None, True, (210, 160)),
+    ],
+)
+def test_observation_shapes_and_values(protocol, frame_size, grayscale, shape):
+    env = make_env("pong", protocol=protocol, frame_size=frame_size, grayscale=grayscale)
+    observation, info = env.reset(seed=1)
+    assert observation.shape == shape and observation.dtype == np.uint8
+    assert env.observation_space.contains(observation)
+    frames = [observation]
+    for step in range(60):
+        observation, reward, terminated, truncated, info = env.step(step % env.action_space.n)
+        assert observation.shape == shape and observation.dtype == np.uint8
+        assert isinstance(reward, float) and not terminated and not truncated
+        frames.append(observation)
+    frames = np.stack(frames)
+    # Real Pong frames: a coloured field (not black), and the picture changes over time.
+    assert frames.mean() > 40
+    assert (np.abs(np.diff(frames.astype(int), axis=0)).sum(axis=tuple(range(1, frames.ndim))) > 0).mean() > 0.5
+    assert info["episode_frame_number"] == 60 * PROTOCOLS[protocol].frameskip
+
+
+def test_observation_is_max_of_last_two_raw_frames():
+    env = make_env("pong", frame_size="full")
+    env.reset(seed=0)
+    for _ in range(30):
+        observation, *_ = env.step(2)
+    # Re-run the last agent step by hand at frameskip 1 from a snapshot and max-pool its frames.
+    state = env.clone_state()
+    observation, *_ = env.step(3)
+    env.restore_state(state)
+    ale = env._ale
+    raw = []
+    for _ in range(4):
+        ale.act(env._actions[3])
+        raw.append(ale.getScreenGrayscale())
+    np.testing.assert_array_equal(observation, np.maximum(raw[-1], raw[-2]))
+
+
+def test_game_names_resolve():
+    for name in ["pong", "Pong", "ALE/Pong-v5", "PongNoFrameskip-v4", "PongDeterministic-v4"]:
+        assert resolve_game(name) == "pong"
+    assert resolve_game("MsPacman") == "ms_pacman"
+    assert resolve_game("ALE/BeamRider-v5") == "beam_rider"
+    assert resolve_game("ms_pacman") == "ms_pacman"
+    assert len(gantree.all_games()) > 50
+    assert action_meanings("pong") == ("NOOP", "FIRE", "RIGHT", "LEFT", "RIGHTFIRE", "LEFTFIRE")
+    assert len(action_meanings("pong", full_action_space=True)) == 18
+
+
+def test_unknown_game_names_closest():
+    with pytest.raises(UsageError, match=r"unknown game 'pongg'; closest: pong"):
+        make_env("pongg")
+
+
+@pytest.mark.parametrize("bad", [dict(protocol="v5"), dict(frame_size=4), dict(frame_size=(300, 80)),
+                                 dict(frame_size="big"), dict(noop_max=-1)])
+def test_bad_env_options(bad):
+    with pytest.raises(UsageError):
+        make_env("pong", **bad)
+
+
+@pytest.mark.parametrize("protocol", ["paper", "machado"])
+def test_clone_restore_replays_byte_identical(protocol):
+    env = make_env("breakout", protocol=protocol, noop_max=30)
+    env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for action in rng.integers(0, env.action_space.n, 40):
+        env.step(int(action))
+    state = env.clone_state()
+    actions = rng.integers(0, env.action_space.n, 200)
+
+    def replay():
+        out = []
+        for action in actions:
+            observation, reward, terminated, truncated, info = env.step(int(action))
+            out.append((observation.copy(), reward, terminated, info["lives"]))
+            if terminated:
+                break
+        return out
+
+    first = replay()
+    env.restore_state(state)
+    second = replay()
+    assert len(first) == len(second)
+    for a, b in zip(first, second):
+        np.testing.assert_array_equal(a[0], b[0])
+        assert a[1:] == b[1:]
+
+
+def test_seeded_resets_are_reproducible_and_sticky_actions_differ():
+    def run(seed, protocol):
+        env = make_env("breakout", protocol=protocol)
+        env.reset(seed=seed)
+        return np.stack([env.step(i % 4)[0] for i in range(150)])
+
+    np.testing.assert_array_equal(run(5, "machado"), run(5, "machado"))
+    assert not np.array_equal(run(5, "machado"), run(6, "machado"))  # sticky actions follow the seed
+    np.testing.assert_array_equal(run(5, "paper"), run(6, "paper"))  # the paper protocol is deterministic
+
+
+def test_time_limit_truncates():
+    from dataclasses import replace
+
+    from gantree.envs import AtariEnv, env_settings
+
+    env = AtariEnv(replace(env_settings("pong"), max_episode_steps=10))
+    env.reset(seed=0)
+    flags = [env.step(0)[2:4] for _ in range(10)]
+    assert flags[-1] == (False, True) and all(f == (False, False) for f in flags[:-1])
