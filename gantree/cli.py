@@ -15,6 +15,7 @@ from typing import Annotated, Literal
 import tyro
 
 from .errors import GantreeError, UsageError
+from .training.dynamics import TrainModelConfig as _TrainModelConfig
 
 
 @dataclass
@@ -146,6 +147,21 @@ class Demo:
         return 0
 
 
+@dataclass
+class TrainModel:
+    """Train a dynamics model (the action-conditional GAN or a baseline) on a dataset."""
+
+    config: tyro.conf.OmitArgPrefixes[_TrainModelConfig]
+
+    def run(self) -> int:
+        from .training.dynamics import train_model
+
+        summary = train_model(self.config)
+        if summary:
+            print(json.dumps(summary, indent=2))
+        return 0
+
+
 def parse_frame_size(text: str) -> int | tuple[int, int] | str:
     text = text.strip().lower()
     if text == "full":
@@ -177,12 +193,12 @@ def print_summary(summary: dict) -> None:
     )
 
 
-COMMANDS = {"games": Games, "collect": Collect, "info": Info, "demo": Demo}
 
 Command = tyro.conf.OmitSubcommandPrefixes[
     Annotated[Games, tyro.conf.subcommand("games")]
     | Annotated[Collect, tyro.conf.subcommand("collect")]
     | Annotated[Info, tyro.conf.subcommand("info")]
+    | Annotated[TrainModel, tyro.conf.subcommand("train-model")]
     | Annotated[Demo, tyro.conf.subcommand("demo")]
 ]
 

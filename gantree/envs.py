@@ -141,14 +141,16 @@ def resolve_frame_size(frame_size: int | tuple[int, int] | str | None) -> tuple[
     return height, width
 
 
-def _make_ale(game: str, repeat_action_probability: float):
+def _make_ale(game: str):
     ale_py = _import_ale()
     from ale_py import roms
 
     ale_py.ALEInterface.setLoggerMode(ale_py.LoggerMode.Error)  # before construction: no banner
     ale = ale_py.ALEInterface()
     ale.setInt("frame_skip", 1)  # frameskip is done here so that we can max-pool the last two
-    ale.setFloat("repeat_action_probability", float(repeat_action_probability))
+    # Sticky actions are applied by AtariEnv itself, with its own RNG and last action, because
+    # ALE's snapshots do not hold the last action it would repeat (restore would not replay).
+    ale.setFloat("repeat_action_probability", 0.0)
     ale.setInt("max_num_frames_per_episode", 0)  # the time limit is ours, in agent steps
     return ale, roms.get_rom_path(game)
 
@@ -157,7 +159,7 @@ def _make_ale(game: str, repeat_action_probability: float):
 def action_meanings(game: str, full_action_space: bool = False) -> tuple[str, ...]:
     """Names of the actions of ``game`` in action-index order (``NOOP``, ``FIRE``, ``RIGHT``...)."""
     game = resolve_game(game)
-    ale, rom = _make_ale(game, 0.0)
+    ale, rom = _make_ale(game)
     ale.loadROM(rom)
     actions = ale.getLegalActionSet() if full_action_space else ale.getMinimalActionSet()
     return tuple(a.name for a in actions)
@@ -219,7 +221,7 @@ class AtariEnv(gym.Env):
 
     def __init__(self, settings: EnvSettings):
         self.settings = spec = settings
-        self._ale, self._rom = _make_ale(spec.game, spec.repeat_action_probability)
+        self._ale, self._rom = _make_ale(spec.game)
         self._ale.loadROM(self._rom)
         actions = self._ale.getLegalActionSet() if spec.full_action_space else self._ale.getMinimalActionSet()
         self._actions = list(actions)
@@ -231,6 +233,7 @@ class AtariEnv(gym.Env):
         # Two raw-frame buffers, filled in place by the emulator, for the max over the last two.
         self._raw = [np.zeros((h, w, *channels), np.uint8) for _ in range(2)]
         self._rng = np.random.default_rng()
+        self._last_action = self._actions[0]  # what a sticky frame repeats (NOOP after reset)
         self._steps = 0
         self._observation: np.ndarray | None = None
 
@@ -275,6 +278,7 @@ class AtariEnv(gym.Env):
                 self._ale.reset_game()
         self._grab(self._raw[0])
         self._raw[1][...] = self._raw[0]
+        self._last_action = self._actions[0]
         self._steps = 0
         self._observation = self._make_observation()
         return self._observation, self._info()
@@ -288,8 +292,15 @@ class AtariEnv(gym.Env):
         ale_action = self._actions[int(action)]
         reward = 0.0
         skip = self.settings.frameskip
+        sticky = self.settings.repeat_action_probability
         for frame in range(skip):
-            reward += self._ale.act(ale_action)
+            # Machado et al.'s sticky actions, per frame: with probability p repeat the previous action.
+            if sticky > 0 and self._rng.random() < sticky:
+                applied = self._last_action
+            else:
+                applied = ale_action
+            self._last_action = applied
+            reward += self._ale.act(applied)
             if frame >= skip - 2:
                 self._grab(self._raw[frame - (skip - 2)])
             if self._ale.game_over():
@@ -312,7 +323,8 @@ class AtariEnv(gym.Env):
 
     # Emulator snapshots ----------------------------------------------------------------------
     def clone_state(self) -> tuple:
-        """A snapshot of the whole env; ``restore_state`` brings it back exactly."""
+        """A snapshot of the whole env (emulator, RNG of sticky actions and no-ops, the last applied
+        action, step counter, observation); ``restore_state`` brings it back exactly."""
         if self._observation is None:
             raise RuntimeError("call reset() before clone_state()")
         return (
@@ -321,16 +333,18 @@ class AtariEnv(gym.Env):
             self._observation.copy(),
             [r.copy() for r in self._raw],
             self._rng.bit_generator.state,
+            self._last_action,
         )
 
     def restore_state(self, state: tuple) -> None:
-        ale_state, steps, observation, raw, rng_state = state
+        ale_state, steps, observation, raw, rng_state, last_action = state
         self._ale.restoreState(ale_state)
         self._steps = steps
         self._observation = observation.copy()
         for buffer, saved in zip(self._raw, raw):
             buffer[...] = saved
         self._rng.bit_generator.state = rng_state
+        self._last_action = last_action
 
     @property
     def observation(self) -> np.ndarray | None:

@@ -95,12 +95,16 @@ def test_clone_restore_replays_byte_identical(protocol):
         return out
 
     first = replay()
-    env.restore_state(state)
-    second = replay()
-    assert len(first) == len(second)
-    for a, b in zip(first, second):
-        np.testing.assert_array_equal(a[0], b[0])
-        assert a[1:] == b[1:]
+    for detour in range(3):  # the env's last applied action differs after each detour
+        env.restore_state(state)
+        for _ in range(5):
+            env.step(detour % env.action_space.n)
+        env.restore_state(state)
+        second = replay()
+        assert len(first) == len(second)
+        for a, b in zip(first, second):
+            np.testing.assert_array_equal(a[0], b[0])
+            assert a[1:] == b[1:]
 
 
 def test_seeded_resets_are_reproducible_and_sticky_actions_differ():

@@ -1,0 +1,73 @@
+"""Learned dynamics models behind the ``Dynamics`` protocol, loaded from checkpoints."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from ..training.checkpoint import CheckpointError, load_checkpoint
+from .dynamics import Step, as_uint8_tensor, to_uint8, to_unit
+from .multiscale import GeneratorConfig, MultiScaleGenerator
+
+
+class GeneratorDynamics:
+    """A trained multi-scale generator (GAN, Mathieu net or L2) as a ``Dynamics``.
+
+    ``step(frames uint8 [B, i, H, W] or [B, i, C, H, W], actions int64 [B, j]) -> Step``.
+    """
+
+    def __init__(self, generator: MultiScaleGenerator, name: str, game: str | None = None,
+                 bf16: bool = True, device: str | torch.device = "cpu"):
+        self.generator = generator.eval().to(device)
+        self.cfg: GeneratorConfig = generator.cfg
+        self.history = self.cfg.history
+        self.action_history = self.cfg.action_history
+        self.num_actions = self.cfg.num_actions
+        self.name = name
+        self.game = game
+        self.bf16 = bf16
+        self.device = torch.device(device)
+
+    @property
+    def frame_shape(self) -> tuple[int, ...]:
+        hw = (self.cfg.frame_height, self.cfg.frame_width)
+        return hw if self.cfg.channels == 1 else (self.cfg.channels, *hw)
+
+    @torch.no_grad()
+    def predict_scales(self, frames: torch.Tensor, actions: torch.Tensor) -> list[torch.Tensor]:
+        """The prediction at every scale (floats in [-1, 1], [B, C, h_k, w_k]), for Figure 3."""
+        frames = as_uint8_tensor(frames)
+        expected = (self.history, *self.frame_shape)
+        if frames.ndim != len(expected) + 1 or tuple(frames.shape[1:]) != expected:
+            raise ValueError(f"frames must be uint8 [B, {', '.join(map(str, expected))}], got {tuple(frames.shape)}")
+        actions = torch.as_tensor(actions, dtype=torch.int64)
+        if self.action_history and (actions.ndim != 2 or actions.shape[1] < self.action_history
+                                    or actions.shape[0] != frames.shape[0]):
+            raise ValueError(f"actions must be int64 [B, >={self.action_history}], got {tuple(actions.shape)}")
+        if self.action_history and (actions.min() < 0 or actions.max() >= self.num_actions):
+            raise ValueError(f"actions must be in 0..{self.num_actions - 1}")
+        x = to_unit(frames.to(self.device).reshape(frames.shape[0], -1, *frames.shape[-2:]))
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+            return [p.float() for p in self.generator(x, actions.to(self.device))]
+
+    def step(self, frames: torch.Tensor, actions: torch.Tensor) -> Step:
+        frames = as_uint8_tensor(frames)
+        prediction = self.predict_scales(frames, actions)[-1]
+        return Step(next_frame=to_uint8(prediction.cpu()).reshape(frames.shape[0], *frames.shape[2:]))
+
+
+def load_dynamics(path: str | Path, bf16: bool = True, device: str = "cpu") -> GeneratorDynamics:
+    """Any learned dynamics from a checkpoint (a run's ``model.pt`` or ``checkpoints/ckpt-*.pt``)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "model.pt"
+    state = load_checkpoint(path, kind="dynamics")
+    try:
+        cfg = GeneratorConfig(**state["model"]["generator"])
+        generator = MultiScaleGenerator(cfg)
+        generator.load_state_dict(state["generator"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as error:
+        raise CheckpointError(f"{path}: mismatched or incomplete dynamics checkpoint ({str(error).splitlines()[0][:200]})") from None
+    return GeneratorDynamics(generator, name=state["model"]["kind"], game=state.get("dataset", {}).get("game"),
+                             bf16=bf16, device=device)

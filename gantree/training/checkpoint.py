@@ -1,0 +1,79 @@
+"""Checkpoints: written atomically, loaded with ``weights_only=True`` (a checkpoint cannot run code).
+
+A checkpoint is a plain dict of tensors, numbers, strings, lists and dicts. Numpy RNG states are
+stored as JSON strings so the safe unpickler accepts them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..errors import GantreeError
+
+CHECKPOINT_FORMAT = 1
+
+
+class CheckpointError(GantreeError):
+    """A checkpoint is missing, truncated, corrupt, or of another kind than expected."""
+
+
+def save_checkpoint(state: dict[str, Any], path: Path, keep: int | None = None) -> Path:
+    """Write ``state`` to ``path`` atomically; with ``keep``, delete all but the newest ``keep``
+    files matching ``ckpt-*.pt`` beside it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    torch.save({"format": CHECKPOINT_FORMAT, **state}, tmp)
+    with open(tmp, "rb") as handle:
+        os.fsync(handle.fileno())
+    os.replace(tmp, path)
+    if keep:
+        old = sorted(path.parent.glob("ckpt-*.pt"))[:-keep]
+        for stale in old:
+            stale.unlink()
+    return path
+
+
+def load_checkpoint(path: str | Path, kind: str | None = None) -> dict[str, Any]:
+    """Load a checkpoint safely; ``kind`` (e.g. "dynamics") is checked against the stored one."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises many types for truncated or foreign files
+        raise CheckpointError(f"{path}: truncated, corrupt or not a gantree checkpoint ({type(error).__name__}: "
+                              f"{str(error).splitlines()[0][:200]})") from None
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path}: not a gantree checkpoint (format {state.get('format') if isinstance(state, dict) else '?'})")
+    if kind is not None and state.get("kind") != kind:
+        raise CheckpointError(f"{path}: is a {state.get('kind')!r} checkpoint, expected {kind!r}")
+    return state
+
+
+def latest_checkpoint(folder: Path) -> Path | None:
+    files = sorted(Path(folder).glob("ckpt-*.pt"))
+    return files[-1] if files else None
+
+
+def rng_state(generator: np.random.Generator) -> dict[str, Any]:
+    """Every RNG a training loop draws from, in a form the safe loader accepts."""
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy_generator": json.dumps(generator.bit_generator.state),
+        "python": json.dumps(random.getstate()),
+    }
+
+
+def set_rng_state(state: dict[str, Any], generator: np.random.Generator) -> None:
+    torch.set_rng_state(state["torch"])
+    generator.bit_generator.state = json.loads(state["numpy_generator"])
+    version, internal, gauss = json.loads(state["python"])
+    random.setstate((version, tuple(internal), gauss))

@@ -1,0 +1,549 @@
+"""Training the dynamics models: the action-conditional GAN, the Mathieu net, and L2-only.
+
+Reads top to bottom: config and presets, the losses (eq. 2 and 3 of the paper, L2, the gradient
+difference loss of Mathieu et al.), then the loop: sample windows, one D step, one G step,
+validation metrics every ``eval_every`` iterations, atomic checkpoints, exact ``--resume``.
+
+Units: an *iteration* is one D step plus one G step on one batch of windows.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .. import __version__
+from ..data.episodes import open_dataset
+from ..errors import GantreeError, UsageError
+from ..models.dynamics import to_unit
+from ..models.multiscale import (
+    DiscriminatorConfig,
+    GeneratorConfig,
+    MultiScaleDiscriminator,
+    MultiScaleGenerator,
+    targets_at_scales,
+)
+from .checkpoint import latest_checkpoint, load_checkpoint, rng_state, save_checkpoint, set_rng_state
+
+MODEL_KINDS = ("gan", "mathieu", "l2")
+
+
+@dataclass
+class TrainModelConfig:
+    """``gantree train-model``: train a dynamics model on a dataset."""
+
+    data: Path
+    """Dataset folder (from ``gantree collect``)."""
+    out: Path
+    """Run folder: config.json, metrics.jsonl, TensorBoard events, checkpoints/, model.pt."""
+    model: Literal["gan", "mathieu", "l2"] = "gan"
+    """gan: action-conditional GAN; mathieu: the same GAN without action planes; l2: G with L2 (+GDL) only."""
+    preset: Literal["cpu", "paper", "tiny"] = "cpu"
+    """cpu: a small net for a 2-core CPU (bf16); paper: the Mathieu-size net for a GPU; tiny: for tests."""
+    iterations: int | None = None
+    """Iterations (one D step + one G step each); default: the preset's."""
+    batch_size: int | None = None
+    """Windows per iteration; default: the preset's."""
+    history: int = 4
+    """i: input frames."""
+    action_history: int = 2
+    """j: input actions (the paper found j >= 2 necessary); ignored by --model mathieu."""
+    horizon: int = 1
+    """Multi-step training: feed the model its own predictions for this many steps (Oh et al.)."""
+    crop: int | None = None
+    """Train on random square crops of this size (the net is fully convolutional); default: the preset's."""
+    movement: bool = True
+    """Sample windows "with movement" (Mathieu et al.)."""
+    movement_threshold: float | None = None
+    """Summed squared frame differences (on [-1, 1] frames) a clip needs to count as moving; default: the preset's."""
+    lr_generator: float | None = None
+    lr_discriminator: float | None = None
+    adversarial_weight: float = 0.05
+    """alpha of the generator loss alpha * L_adv + beta * L2 (+ gdl_weight * GDL)."""
+    l2_weight: float = 1.0
+    """beta."""
+    gdl_weight: float = 1.0
+    """Weight of the gradient difference loss (Mathieu et al.); 0 disables it."""
+    gdl_start: int | None = None
+    """Iteration from which the GDL is on; default: the preset's. GDL acts like an L1 penalty on the
+    gradients of the predicted change, and at the copy-last start of a ``predict_change`` net it
+    holds the change at exactly zero (measured: with weight 0.1 a small net's L2 did not move in
+    200 iterations; with 0 it fell 16%), so the cpu preset switches it on once L2 has taught the
+    net where things move."""
+    bf16: bool | None = None
+    """bf16 autocast (AMX on CPU, tensor cores on GPU); default: the preset's."""
+    device: str = "auto"
+    """cpu, cuda, or auto."""
+    seed: int = 0
+    """Seeds weights, window sampling and everything else."""
+    eval_every: int = 500
+    """Iterations between validation metrics."""
+    eval_windows: int = 512
+    """Validation windows (fixed) per evaluation."""
+    checkpoint_minutes: float = 5.0
+    """Minutes between checkpoints (also written at each evaluation and at the end)."""
+    keep_checkpoints: int = 3
+    resume: bool = False
+    """Continue the run in --out from its latest checkpoint."""
+    progress: bool = True
+
+
+@dataclass
+class Preset:
+    generator: GeneratorConfig
+    discriminator: DiscriminatorConfig
+    iterations: int
+    batch_size: int
+    crop: int | None
+    movement_threshold: float
+    lr_generator: float
+    lr_discriminator: float
+    bf16: bool
+    gdl_start: int = 0
+
+
+PRESETS: dict[str, Preset] = {
+    # Measured on the 2-core AMX machine: ~0.35 s per iteration at batch 32, 84x84, bf16.
+    "cpu": Preset(
+        generator=GeneratorConfig(
+            scales=(4, 2, 1),
+            feature_maps=((64, 128, 64), (64, 128, 64), (32, 64, 32)),
+            kernel_sizes=((3, 3, 3, 3), (5, 3, 3, 5), (5, 3, 3, 5)),
+            predict_change=True,
+        ),
+        discriminator=DiscriminatorConfig(),
+        iterations=10_000,
+        batch_size=32,
+        crop=None,
+        movement_threshold=10.0,  # random Pong full frames: 5% of windows below 7, median 26
+        lr_generator=3e-4,
+        lr_discriminator=1e-4,
+        bf16=True,
+        gdl_start=3_000,
+    ),
+    # A few thousand parameters: for tests and for seeing the pipeline run in seconds.
+    "tiny": Preset(
+        generator=GeneratorConfig(
+            scales=(2, 1),
+            feature_maps=((16, 16), (16, 16)),
+            kernel_sizes=((3, 3, 3), (3, 3, 3)),
+            predict_change=True,
+        ),
+        discriminator=DiscriminatorConfig(feature_maps=((8,), (8,)), kernel_sizes=((3,), (3,)),
+                                          fully_connected=((16,), (16,)), pooled_size=2),
+        iterations=200,
+        batch_size=8,
+        crop=None,
+        movement_threshold=10.0,
+        lr_generator=1e-3,
+        lr_discriminator=1e-3,
+        bf16=False,
+        gdl_start=100,
+    ),
+    # Mathieu et al.'s sizes (REFERENCES.md): 32x32 crops for training, full frames for testing.
+    "paper": Preset(
+        generator=GeneratorConfig(
+            scales=(8, 4, 2, 1),
+            feature_maps=((128, 256, 128), (128, 256, 128), (128, 256, 512, 256, 128), (128, 256, 512, 256, 128)),
+            kernel_sizes=((3, 3, 3, 3), (5, 3, 3, 5), (5, 3, 3, 3, 3, 5), (7, 5, 5, 5, 5, 7)),
+            predict_change=False,
+        ),
+        discriminator=DiscriminatorConfig(
+            feature_maps=((64,), (128, 256, 256), (128, 256, 512, 128), (128, 256, 512, 128)),
+            kernel_sizes=((3,), (3, 3, 3), (5, 5, 5, 5), (7, 7, 5, 5)),
+            fully_connected=((512, 256), (1024, 512), (1024, 512), (1024, 512)),
+        ),
+        iterations=300_000,
+        batch_size=8,
+        crop=32,
+        movement_threshold=100.0,
+        lr_generator=4e-5,
+        lr_discriminator=2e-5,
+        bf16=True,
+    ),
+}
+
+
+def resolve_config(cfg: TrainModelConfig) -> TrainModelConfig:
+    """Fill the preset's defaults in and check the options; raises ``UsageError``."""
+    preset = PRESETS[cfg.preset]
+    cfg = replace(
+        cfg,
+        iterations=cfg.iterations if cfg.iterations is not None else preset.iterations,
+        batch_size=cfg.batch_size if cfg.batch_size is not None else preset.batch_size,
+        crop=cfg.crop if cfg.crop is not None else preset.crop,
+        movement_threshold=cfg.movement_threshold if cfg.movement_threshold is not None else preset.movement_threshold,
+        lr_generator=cfg.lr_generator if cfg.lr_generator is not None else preset.lr_generator,
+        lr_discriminator=cfg.lr_discriminator if cfg.lr_discriminator is not None else preset.lr_discriminator,
+        bf16=cfg.bf16 if cfg.bf16 is not None else preset.bf16,
+        gdl_start=cfg.gdl_start if cfg.gdl_start is not None else preset.gdl_start,
+        action_history=0 if cfg.model == "mathieu" else cfg.action_history,
+    )
+    checks = [
+        (cfg.iterations >= 1, f"--iterations must be positive, got {cfg.iterations}"),
+        (1 <= cfg.batch_size <= 4096, f"--batch-size must be in 1..4096, got {cfg.batch_size}"),
+        (1 <= cfg.history <= 32, f"--history must be in 1..32, got {cfg.history}"),
+        (0 <= cfg.action_history <= 32, f"--action-history must be in 0..32, got {cfg.action_history}"),
+        (cfg.model == "mathieu" or cfg.action_history >= 1, "--action-history 0 is the mathieu model: use --model mathieu"),
+        (1 <= cfg.horizon <= 50, f"--horizon must be in 1..50, got {cfg.horizon}"),
+        (cfg.lr_generator > 0 and cfg.lr_discriminator > 0, "learning rates must be positive"),
+        (min(cfg.adversarial_weight, cfg.l2_weight, cfg.gdl_weight) >= 0, "loss weights must be >= 0"),
+        (cfg.gdl_start >= 0, f"--gdl-start must be >= 0, got {cfg.gdl_start}"),
+        (cfg.eval_every >= 1 and cfg.eval_windows >= 1, "--eval-every and --eval-windows must be positive"),
+        (cfg.checkpoint_minutes > 0 and cfg.keep_checkpoints >= 1, "checkpoint options must be positive"),
+        (cfg.device in ("auto", "cpu", "cuda"), f"--device must be auto, cpu or cuda, got {cfg.device}"),
+    ]
+    for ok, message in checks:
+        if not ok:
+            raise UsageError(message)
+    if cfg.device == "cuda" and not torch.cuda.is_available():
+        raise UsageError("--device cuda but no CUDA device is available")
+    return cfg
+
+
+def model_configs(cfg: TrainModelConfig, meta: dict[str, Any]) -> tuple[GeneratorConfig, DiscriminatorConfig | None]:
+    preset = PRESETS[cfg.preset]
+    frame_shape = meta["frame_shape"]
+    channels = 1 if len(frame_shape) == 2 else frame_shape[0]
+    try:
+        generator = replace(
+            preset.generator,
+            frame_height=frame_shape[-2], frame_width=frame_shape[-1], channels=channels,
+            history=cfg.history, action_history=cfg.action_history, num_actions=len(meta["action_meanings"]),
+        )
+    except ValueError as error:
+        raise UsageError(f"preset {cfg.preset} does not fit frames {frame_shape}: {error}") from None
+    if cfg.crop is not None and cfg.crop > min(frame_shape[-2:]):
+        raise UsageError(f"--crop {cfg.crop} is larger than the frames {frame_shape}")
+    discriminator = None if cfg.model == "l2" else copy.deepcopy(preset.discriminator)
+    return generator, discriminator
+
+
+# --------------------------------------------------------------------------------------------
+# Losses
+# --------------------------------------------------------------------------------------------
+
+
+def per_sample_sum(values: torch.Tensor) -> torch.Tensor:
+    """Sum over a sample's pixels, mean over the batch: Mathieu et al. sum their image losses, which
+    keeps L2 and GDL large against the adversarial term (a per-pixel mean would let alpha = 0.05
+    dominate them on Atari, where under 1% of pixels change)."""
+    return values.flatten(1).sum(1).mean()
+
+
+def gradient_difference_loss(prediction: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Mathieu et al.'s GDL with alpha = 1: sum | |dY| - |dŶ| | over rows and columns."""
+    def grads(y):
+        return (y[..., 1:, :] - y[..., :-1, :]).abs(), (y[..., :, 1:] - y[..., :, :-1]).abs()
+
+    (py, px), (ty, tx) = grads(prediction), grads(target)
+    return per_sample_sum((py - ty).abs()) + per_sample_sum((px - tx).abs())
+
+
+def bce(logits: list[torch.Tensor], label: float) -> torch.Tensor:
+    """sum_k L_bce(D_k(...), label), the terms of eq. (2) and (3) (mean over the batch)."""
+    return sum(F.binary_cross_entropy_with_logits(l.float(), torch.full_like(l.float(), label)) for l in logits)
+
+
+def reconstruction_losses(predictions: list[torch.Tensor], targets: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """L2 (sum of squared errors per sample) and GDL, summed over scales, on [-1, 1] frames."""
+    l2 = sum(per_sample_sum((p.float() - t) ** 2) for p, t in zip(predictions, targets))
+    gdl = sum(gradient_difference_loss(p.float(), t) for p, t in zip(predictions, targets))
+    return l2, gdl
+
+
+# --------------------------------------------------------------------------------------------
+# The loop
+# --------------------------------------------------------------------------------------------
+
+
+def prepare(batch: dict[str, torch.Tensor], channels: int, device) -> tuple[torch.Tensor, torch.Tensor]:
+    """Window frames uint8 [B, i, (C), H, W] -> float [B, i*C, H, W] in [-1, 1]; actions to device."""
+    frames = batch["frames"].to(device)
+    frames = to_unit(frames.reshape(frames.shape[0], -1, *frames.shape[-2:]))
+    return frames, batch["actions"].to(device)
+
+
+def unit_frame(frame: torch.Tensor, device) -> torch.Tensor:
+    """uint8 [B, (C), H, W] -> float [B, C, H, W] in [-1, 1]."""
+    frame = frame.to(device)
+    return to_unit(frame.reshape(frame.shape[0], -1, *frame.shape[-2:]))
+
+
+class Trainer:
+    """Holds the nets, optimisers, RNG and counters of one run; ``run()`` trains to the end."""
+
+    def __init__(self, cfg: TrainModelConfig):
+        self.cfg = cfg = resolve_config(cfg)
+        self.device = torch.device("cuda" if cfg.device == "auto" and torch.cuda.is_available() else
+                                   (cfg.device if cfg.device != "auto" else "cpu"))
+        self.dataset = open_dataset(cfg.data)
+        self.generator_cfg, self.discriminator_cfg = model_configs(cfg, self.dataset.meta)
+        torch.manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.generator = MultiScaleGenerator(self.generator_cfg).to(self.device)
+        self.discriminator = (MultiScaleDiscriminator(self.discriminator_cfg, self.generator_cfg).to(self.device)
+                              if self.discriminator_cfg else None)
+        self.g_optimizer = torch.optim.Adam(self.generator.parameters(), cfg.lr_generator, betas=(0.9, 0.999))
+        self.d_optimizer = (torch.optim.Adam(self.discriminator.parameters(), cfg.lr_discriminator, betas=(0.5, 0.999))
+                            if self.discriminator else None)
+        self.iteration = 0
+        self.rollbacks = 0
+        self.train_windows = self.dataset.windows("train", history=cfg.history,
+                                                  action_history=cfg.action_history, horizon=cfg.horizon)
+        if len(self.train_windows) == 0:
+            raise UsageError(f"{cfg.data}: no training windows (too few or too short episodes)")
+        self.val_windows = self.dataset.windows("val", history=cfg.history, action_history=cfg.action_history)
+        picker = np.random.default_rng(12345)  # fixed validation windows, the same in every run
+        count = min(cfg.eval_windows, len(self.val_windows))
+        self.val_indices = np.sort(picker.choice(len(self.val_windows), count, replace=False)) if count else None
+
+    # --- state -----------------------------------------------------------------------------
+    def state(self) -> dict[str, Any]:
+        return {
+            "kind": "dynamics",
+            "model": {"kind": self.cfg.model, "generator": self.generator_cfg.to_dict(),
+                      "discriminator": self.discriminator_cfg.to_dict() if self.discriminator_cfg else None},
+            "dataset": {k: self.dataset.meta.get(k) for k in ("game", "protocol", "frame_shape", "action_meanings")},
+            "train_config": json.dumps(asdict(self.cfg), default=str),
+            "generator": self.generator.state_dict(),
+            "discriminator": self.discriminator.state_dict() if self.discriminator else None,
+            "g_optimizer": self.g_optimizer.state_dict(),
+            "d_optimizer": self.d_optimizer.state_dict() if self.d_optimizer else None,
+            "iteration": self.iteration,
+            "rollbacks": self.rollbacks,
+            "rng": rng_state(self.rng),
+            "gantree_version": __version__,
+        }
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        self.generator.load_state_dict(state["generator"])
+        self.g_optimizer.load_state_dict(state["g_optimizer"])
+        if self.discriminator:
+            self.discriminator.load_state_dict(state["discriminator"])
+            self.d_optimizer.load_state_dict(state["d_optimizer"])
+        self.iteration = state["iteration"]
+        self.rollbacks = state["rollbacks"]
+        set_rng_state(state["rng"], self.rng)
+
+    # --- one iteration -----------------------------------------------------------------------
+    def autocast(self):
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=bool(self.cfg.bf16))
+
+    def train_step(self) -> dict[str, float]:
+        cfg, channels = self.cfg, self.generator_cfg.channels
+        batch = self.train_windows.sample(cfg.batch_size, self.rng, crop=cfg.crop, movement=cfg.movement,
+                                          movement_threshold=cfg.movement_threshold)
+        frames, actions = prepare(batch, channels, self.device)
+        sizes = self.generator.sizes_for(*frames.shape[-2:])
+        target = targets_at_scales(unit_frame(batch["next_frame"], self.device), sizes)
+        logs: dict[str, float] = {}
+        with self.autocast():
+            predictions = self.generator(frames, actions)
+        if self.discriminator is not None:  # eq. (2): one D step on real vs generated frames
+            with self.autocast():
+                real = self.discriminator(frames, actions, target)
+                fake = self.discriminator(frames, actions, [p.detach() for p in predictions])
+            d_loss = bce(real, 1.0) + bce(fake, 0.0)
+            self.d_optimizer.zero_grad(set_to_none=True)
+            d_loss.backward()
+            self.d_optimizer.step()
+            logs["loss/discriminator"] = d_loss.item()
+        gdl_weight = cfg.gdl_weight if self.iteration >= cfg.gdl_start else 0.0
+        l2, gdl = reconstruction_losses(predictions, target)
+        g_loss = cfg.l2_weight * l2 + gdl_weight * gdl
+        if self.discriminator is not None and cfg.adversarial_weight > 0:  # eq. (3)
+            with self.autocast():
+                adversarial = bce(self.discriminator(frames, actions, predictions), 1.0)
+            g_loss = g_loss + cfg.adversarial_weight * adversarial
+            logs["loss/adversarial"] = adversarial.item()
+        # Multi-step: the model's own full-scale prediction becomes the newest input frame.
+        for step in range(1, cfg.horizon):
+            frames = torch.cat([frames[:, channels:], predictions[-1].float().clamp(-1, 1)], dim=1)
+            actions = torch.cat([actions[:, 1:], batch["future_actions"][:, step - 1 : step].to(self.device)], dim=1)
+            target = targets_at_scales(unit_frame(batch["next_frames"][:, step], self.device), sizes)
+            with self.autocast():
+                predictions = self.generator(frames, actions)
+            step_l2, step_gdl = reconstruction_losses(predictions, target)
+            g_loss = g_loss + (cfg.l2_weight * step_l2 + gdl_weight * step_gdl)
+        self.g_optimizer.zero_grad(set_to_none=True)
+        g_loss.backward()
+        self.g_optimizer.step()
+        logs.update({"loss/generator": g_loss.item(), "loss/l2": l2.item(), "loss/gdl": gdl.item()})
+        return logs
+
+    # --- validation --------------------------------------------------------------------------
+    @torch.no_grad()
+    def evaluate(self) -> dict[str, float]:
+        """1-step metrics of the model and of copy-last on the fixed validation windows."""
+        from ..metrics import frame_metrics, summarise
+
+        if self.val_indices is None:
+            return {}
+        self.generator.eval()
+        predicted, truth, last = [], [], []
+        for start in range(0, len(self.val_indices), 128):
+            batch = self.val_windows.batch(self.val_indices[start : start + 128])
+            frames, actions = prepare(batch, self.generator_cfg.channels, self.device)
+            with self.autocast():
+                prediction = self.generator(frames, actions)[-1]
+            predicted.append(to_uint8_like(prediction, batch["next_frame"]))
+            truth.append(batch["next_frame"])
+            last.append(batch["frames"][:, -1])
+        self.generator.train()
+        predicted, truth, last = torch.cat(predicted), torch.cat(truth), torch.cat(last)
+        rgb = self.generator_cfg.channels > 1
+        model = summarise(frame_metrics(predicted, truth, last, channels=rgb))
+        copy_last = summarise(frame_metrics(last, truth, last, channels=rgb))
+        out = {}
+        for name in ("psnr", "psnr_changed", "sharp_diff", "ssim"):
+            out[f"val/{name}"] = model[name]
+            out[f"val/{name}_copy_last"] = copy_last[name]
+        return out
+
+
+def to_uint8_like(prediction: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """Float [B, C, H, W] in [-1, 1] -> uint8 with the shape of ``like`` ([B, H, W] or [B, C, H, W])."""
+    from ..models.dynamics import to_uint8
+
+    return to_uint8(prediction.cpu()).reshape(like.shape)
+
+
+def prepare_run_folder(cfg: TrainModelConfig) -> Path | None:
+    """Refuse to touch an existing run unless resuming; returns the checkpoint to resume from."""
+    out = Path(cfg.out)
+    exists = out.exists() and any(out.iterdir())
+    if cfg.resume:
+        if not (out / "config.json").exists():
+            raise UsageError(f"--resume given but {out} holds no run to resume")
+        checkpoint = latest_checkpoint(out / "checkpoints")
+        if checkpoint is None:
+            raise UsageError(f"--resume: {out} has no checkpoint yet; start it again without --resume in a new folder")
+        return checkpoint
+    if exists:
+        raise UsageError(f"{out} already holds a run; pass --resume to continue it, or choose another --out")
+    return None
+
+
+def train_model(cfg: TrainModelConfig) -> dict[str, Any]:
+    """Train to ``cfg.iterations``; returns the final summary (also written to summary.json)."""
+    checkpoint_path = prepare_run_folder(cfg)
+    trainer = Trainer(cfg)
+    cfg = trainer.cfg
+    out = Path(cfg.out)
+    if checkpoint_path is not None:
+        state = load_checkpoint(checkpoint_path, kind="dynamics")
+        saved = json.loads(state["train_config"])
+        differ = [k for k in ("data", "model", "preset", "history", "action_history", "horizon", "seed", "batch_size")
+                  if str(saved.get(k)) != str(getattr(cfg, k))]
+        if differ:
+            raise UsageError(f"cannot resume {out}: options differ from the run's ({', '.join(differ)})")
+        trainer.load_state(state)
+        if trainer.iteration >= cfg.iterations:
+            print(f"{out}: run already finished at iteration {trainer.iteration}; nothing to do "
+                  f"(pass a larger --iterations to train on)")
+            return json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
+        print(f"resuming {out} from iteration {trainer.iteration} ({checkpoint_path.name})")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(asdict(cfg), indent=2, default=str) + "\n")
+    writer = _tensorboard(out)
+    metrics_file = open(out / "metrics.jsonl", "a")
+    good_state = copy.deepcopy(trainer.state())
+    last_checkpoint = time.monotonic()
+    recent_l2: list[float] = []
+    bar = None
+    if cfg.progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=cfg.iterations, initial=trainer.iteration, unit="it", desc=f"train {cfg.model}",
+                   dynamic_ncols=True)
+    started = time.perf_counter()
+
+    def checkpoint():
+        nonlocal good_state, last_checkpoint
+        state = trainer.state()
+        save_checkpoint(state, out / "checkpoints" / f"ckpt-{trainer.iteration:08d}.pt", keep=cfg.keep_checkpoints)
+        good_state = copy.deepcopy(state)
+        last_checkpoint = time.monotonic()
+
+    try:
+        while trainer.iteration < cfg.iterations:
+            logs = trainer.train_step()
+            l2 = logs["loss/l2"]
+            exploding = len(recent_l2) >= 50 and l2 > 50 * float(np.median(recent_l2))
+            if not all(math.isfinite(v) for v in logs.values()) or exploding:
+                trainer.rollbacks += 1
+                reason = "non-finite loss" if not exploding else f"L2 loss {l2:.3g} exploded"
+                if trainer.rollbacks > 3:
+                    raise GantreeError(f"training diverged ({reason}) at iteration {trainer.iteration + 1} after 3 "
+                                       f"rollbacks; try lower learning rates or --no-bf16")
+                print(f"{reason} at iteration {trainer.iteration + 1}: rolling back to iteration "
+                      f"{good_state['iteration']} and halving the learning rates")
+                rollbacks = trainer.rollbacks
+                trainer.load_state(good_state)
+                trainer.rollbacks = rollbacks
+                for optimizer in (trainer.g_optimizer, trainer.d_optimizer):
+                    for group in (optimizer.param_groups if optimizer else []):
+                        group["lr"] *= 0.5
+                recent_l2.clear()
+                continue
+            recent_l2 = (recent_l2 + [l2])[-200:]
+            trainer.iteration += 1
+            if bar is not None:
+                bar.update(1)
+            record = {"iteration": trainer.iteration, **logs}
+            if trainer.iteration % cfg.eval_every == 0 or trainer.iteration == cfg.iterations:
+                record.update(trainer.evaluate())
+                record["seconds"] = time.perf_counter() - started
+                if bar is not None and "val/psnr" in record:
+                    bar.set_postfix(psnr=f"{record['val/psnr']:.2f}", changed=f"{record['val/psnr_changed']:.2f}",
+                                    refresh=False)
+                checkpoint()
+            if trainer.iteration % 50 == 0 or "val/psnr" in record:
+                metrics_file.write(json.dumps(record) + "\n")
+                metrics_file.flush()
+                if writer is not None:
+                    for key, value in record.items():
+                        if key != "iteration":
+                            writer.add_scalar(key, value, trainer.iteration)
+            if time.monotonic() - last_checkpoint > cfg.checkpoint_minutes * 60:
+                checkpoint()
+    finally:
+        if bar is not None:
+            bar.close()
+        metrics_file.close()
+        if writer is not None:
+            writer.close()
+    checkpoint()
+    export_generator(trainer, out / "model.pt")
+    final = trainer.evaluate()
+    summary = {"iterations": trainer.iteration, "seconds_this_session": time.perf_counter() - started, **final,
+               "model": cfg.model, "game": trainer.dataset.game, "rollbacks": trainer.rollbacks}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def export_generator(trainer: Trainer, path: Path) -> Path:
+    """A small inference checkpoint: the generator's weights and config, loadable by ``load_dynamics``."""
+    state = {key: value for key, value in trainer.state().items()
+             if key in ("kind", "model", "dataset", "train_config", "generator", "iteration", "gantree_version")}
+    state["model"] = {**state["model"], "discriminator": None}
+    return save_checkpoint(state, path)
+
+
+def _tensorboard(out: Path):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(str(out / "tensorboard"))
+

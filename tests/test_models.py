@@ -1,0 +1,192 @@
+"""The multi-scale generator and discriminator (eq. 1, 2), their training loop and checkpoints."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from gantree.errors import UsageError
+from gantree.models.learned import load_dynamics
+from gantree.models.multiscale import (
+    DiscriminatorConfig,
+    GeneratorConfig,
+    MultiScaleDiscriminator,
+    MultiScaleGenerator,
+    targets_at_scales,
+)
+from gantree.training.checkpoint import CheckpointError
+from gantree.training.dynamics import Trainer, TrainModelConfig, train_model
+
+
+def small_generator(**overrides):
+    cfg = GeneratorConfig(scales=(4, 2, 1), feature_maps=((8,), (8,), (8,)), kernel_sizes=((3, 3),) * 3, **overrides)
+    return MultiScaleGenerator(cfg)
+
+
+@pytest.mark.parametrize("height,width,channels,scales", [(84, 84, 1, (4, 2, 1)), (32, 32, 3, (8, 4, 2, 1)),
+                                                          (210, 160, 3, (8, 4, 2, 1))])
+def test_eq1_shapes_at_every_scale(height, width, channels, scales):
+    n = len(scales)
+    cfg = GeneratorConfig(frame_height=height, frame_width=width, channels=channels, scales=scales,
+                          feature_maps=((4,),) * n, kernel_sizes=((3, 3),) * n)
+    generator = MultiScaleGenerator(cfg)
+    frames = torch.rand(2, 4 * channels, height, width) * 2 - 1
+    predictions = generator(frames, torch.tensor([[0, 1], [2, 3]]))
+    assert [tuple(p.shape) for p in predictions] == [(2, channels, round(height / f), round(width / f)) for f in scales]
+    discriminator = MultiScaleDiscriminator(DiscriminatorConfig(feature_maps=((4,),) * n, kernel_sizes=((3,),) * n,
+                                                                fully_connected=((8,),) * n), cfg)
+    logits = discriminator(frames, torch.tensor([[0, 1], [2, 3]]), predictions)
+    assert [tuple(l.shape) for l in logits] == [(2,)] * n
+
+
+def test_untrained_change_generator_is_copy_last():
+    generator = small_generator()
+    frames = torch.rand(3, 4, 84, 84) * 2 - 1
+    prediction = generator(frames, torch.zeros(3, 2, dtype=torch.int64))[-1]
+    torch.testing.assert_close(prediction, frames[:, -1:])
+
+
+def test_gradients_reach_every_scale_and_the_action_planes():
+    generator = small_generator(predict_change=False)  # tanh variant: no zero-initialised last layers
+    frames = torch.rand(4, 4, 84, 84) * 2 - 1
+    actions = torch.tensor([[0, 1], [2, 3], [4, 5], [1, 1]])
+    target = torch.rand(4, 1, 84, 84) * 2 - 1
+    predictions = generator(frames, actions)
+    sum(((p - t) ** 2).mean() for p, t in zip(predictions, targets_at_scales(target, generator.sizes))).backward()
+    for k, net in enumerate(generator.nets):
+        first = net[0].weight.grad
+        guess = 1 if k > 0 else 0
+        action_channels = first[:, 4 + guess :]
+        assert action_channels.shape[1] == 12  # j * A = 2 * 6 one-hot planes
+        assert first[:, :4].abs().sum() > 0, f"scale {k}: no gradient to the frames"
+        assert action_channels.abs().sum() > 0, f"scale {k}: no gradient to the action planes"
+    # Only the actions' planes differ between these two inputs: the output must differ too.
+    with torch.no_grad():
+        a = generator(frames[:1], actions[:1])[-1]
+        b = generator(frames[:1], actions[2:3])[-1]
+    assert (a - b).abs().max() > 0
+
+
+def test_bad_generator_configs():
+    with pytest.raises(ValueError, match="decrease to 1"):
+        GeneratorConfig(scales=(1, 2))
+    with pytest.raises(ValueError, match="too small"):
+        GeneratorConfig(frame_height=16, frame_width=16, scales=(8, 1), feature_maps=((4,),) * 2,
+                        kernel_sizes=((3, 3),) * 2)
+    with pytest.raises(ValueError, match="odd"):
+        GeneratorConfig(feature_maps=((4,),) * 3, kernel_sizes=((3, 4),) * 3)
+
+
+def tiny_config(data, out, **overrides):
+    return TrainModelConfig(data=Path(data), out=Path(out), preset="tiny", eval_every=10, eval_windows=64,
+                            progress=False, **overrides)
+
+
+def test_tiny_gan_overfits_a_tiny_dataset(breakout_dataset, tmp_path):
+    """A tiny GAN on 8 fixed Breakout windows: the L2 loss falls and it beats copy-last there."""
+    from gantree.metrics import frame_metrics, summarise
+    from gantree.training.dynamics import prepare, to_uint8_like
+
+    trainer = Trainer(tiny_config(breakout_dataset, tmp_path / "run", gdl_weight=0.0))
+    fixed = trainer.train_windows.sample(8, np.random.default_rng(0), movement=True, movement_threshold=10.0)
+    trainer.train_windows.sample = lambda *args, **kwargs: fixed
+    first = trainer.train_step()
+    for _ in range(300):
+        logs = trainer.train_step()
+    assert logs["loss/l2"] < 0.8 * first["loss/l2"]
+    assert "loss/discriminator" in logs and "loss/adversarial" in logs
+    frames, actions = prepare(fixed, 1, "cpu")
+    with torch.no_grad():
+        predicted = to_uint8_like(trainer.generator(frames, actions)[-1], fixed["next_frame"])
+    last = fixed["frames"][:, -1]
+    model = summarise(frame_metrics(predicted, fixed["next_frame"], last))
+    copy_last = summarise(frame_metrics(last, fixed["next_frame"], last))
+    assert model["psnr"] > copy_last["psnr"] + 0.5
+    assert model["psnr_changed"] > copy_last["psnr_changed"] + 0.3
+
+
+def test_train_export_and_load(breakout_dataset, tmp_path):
+    summary = train_model(tiny_config(breakout_dataset, tmp_path / "run", iterations=20))
+    assert summary["iterations"] == 20 and "val/psnr" in summary and "val/psnr_changed_copy_last" in summary
+    import json
+
+    records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in records if "val/psnr" in r] == [10, 20]
+    dynamics = load_dynamics(tmp_path / "run" / "model.pt")
+    assert dynamics.name == "gan" and dynamics.history == 4 and dynamics.action_history == 2
+    frames = torch.zeros(5, 4, 84, 84, dtype=torch.uint8)
+    step = dynamics.step(frames, torch.zeros(5, 2, dtype=torch.int64))
+    assert step.next_frame.shape == (5, 84, 84) and step.next_frame.dtype == torch.uint8
+    with pytest.raises(ValueError, match="frames must be uint8"):
+        dynamics.step(frames[:, :3], torch.zeros(5, 2, dtype=torch.int64))
+    with pytest.raises(ValueError, match="actions must be in"):
+        dynamics.step(frames, torch.full((5, 2), 9))
+
+
+def test_exact_resume(breakout_dataset, tmp_path):
+    train_model(tiny_config(breakout_dataset, tmp_path / "straight", iterations=20))
+    train_model(tiny_config(breakout_dataset, tmp_path / "split", iterations=10))
+    train_model(tiny_config(breakout_dataset, tmp_path / "split", iterations=20, resume=True))
+    a = torch.load(tmp_path / "straight" / "model.pt", weights_only=True)["generator"]
+    b = torch.load(tmp_path / "split" / "model.pt", weights_only=True)["generator"]
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
+    with pytest.raises(UsageError, match="already holds a run"):
+        train_model(tiny_config(breakout_dataset, tmp_path / "split", iterations=30))
+    with pytest.raises(UsageError, match="options differ"):
+        train_model(tiny_config(breakout_dataset, tmp_path / "split", iterations=30, resume=True, seed=1))
+
+
+def test_two_seeded_runs_are_identical(breakout_dataset, tmp_path):
+    for name in ("a", "b"):
+        train_model(tiny_config(breakout_dataset, tmp_path / name, iterations=5, model="l2"))
+    a = torch.load(tmp_path / "a" / "model.pt", weights_only=True)["generator"]
+    b = torch.load(tmp_path / "b" / "model.pt", weights_only=True)["generator"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_corrupt_and_mismatched_checkpoints(breakout_dataset, tmp_path):
+    train_model(tiny_config(breakout_dataset, tmp_path / "run", iterations=2))
+    model = tmp_path / "run" / "model.pt"
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(model.read_bytes()[:300])
+    with pytest.raises(CheckpointError, match="truncated, corrupt"):
+        load_dynamics(truncated)
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        load_dynamics(tmp_path / "missing.pt")
+    state = torch.load(model, weights_only=True)
+    state["generator"] = {k: v[..., :1] for k, v in state["generator"].items()}
+    torch.save(state, tmp_path / "mismatched.pt")
+    with pytest.raises(CheckpointError, match="mismatched"):
+        load_dynamics(tmp_path / "mismatched.pt")
+    state["kind"] = "agent"
+    torch.save(state, tmp_path / "agent.pt")
+    with pytest.raises(CheckpointError, match="expected 'dynamics'"):
+        load_dynamics(tmp_path / "agent.pt")
+
+
+def test_divergence_rolls_back_then_stops(breakout_dataset, tmp_path, monkeypatch):
+    from gantree.errors import GantreeError
+
+    calls = {"n": 0}
+    original = Trainer.train_step
+
+    def poisoned(self):
+        logs = original(self)
+        calls["n"] += 1
+        if calls["n"] > 3:
+            logs["loss/generator"] = float("nan")
+        return logs
+
+    monkeypatch.setattr(Trainer, "train_step", poisoned)
+    with pytest.raises(GantreeError, match="diverged"):
+        train_model(tiny_config(breakout_dataset, tmp_path / "run", iterations=50))
+
+
+def test_bad_training_options(breakout_dataset, tmp_path):
+    for bad, message in [(dict(iterations=0), "--iterations"), (dict(action_history=0), "mathieu"),
+                         (dict(crop=500), "larger than the frames"), (dict(horizon=0), "--horizon")]:
+        with pytest.raises(UsageError, match=message):
+            train_model(tiny_config(breakout_dataset, tmp_path / "bad", **bad))
+    assert not (tmp_path / "bad").exists()
