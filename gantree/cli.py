@@ -15,6 +15,7 @@ from typing import Annotated, Literal
 import tyro
 
 from .errors import GantreeError, UsageError
+from .evaluation import EvalModelConfig as _EvalModelConfig
 from .training.dynamics import TrainModelConfig as _TrainModelConfig
 
 
@@ -162,6 +163,21 @@ class TrainModel:
         return 0
 
 
+@dataclass
+class EvalModel:
+    """Open-loop prediction metrics (PSNR, Sharp.Diff., SSIM; full frame and changed pixels) per horizon."""
+
+    config: tyro.conf.OmitArgPrefixes[_EvalModelConfig]
+
+    def run(self) -> int:
+        from .evaluation import markdown_table, run_eval_model
+
+        report = run_eval_model(self.config)
+        print(markdown_table(report))
+        print(f"wrote {self.config.out / 'metrics.json'} and {self.config.out / 'metrics.md'}")
+        return 0
+
+
 def parse_frame_size(text: str) -> int | tuple[int, int] | str:
     text = text.strip().lower()
     if text == "full":
@@ -199,6 +215,7 @@ Command = tyro.conf.OmitSubcommandPrefixes[
     | Annotated[Collect, tyro.conf.subcommand("collect")]
     | Annotated[Info, tyro.conf.subcommand("info")]
     | Annotated[TrainModel, tyro.conf.subcommand("train-model")]
+    | Annotated[EvalModel, tyro.conf.subcommand("eval-model")]
     | Annotated[Demo, tyro.conf.subcommand("demo")]
 ]
 

@@ -1,0 +1,213 @@
+"""Evaluating dynamics models: open-loop rollouts with the true actions, metrics per horizon.
+
+Every model is scored on the same held-out windows, and copy-last-frame always beside it. The
+metrics at horizon h compare the prediction of x_{t+h} with the truth; "changed pixels" are those
+where x_{t+h} differs from x_t, the last frame the model saw (the mask comes from the truth
+alone). See :mod:`gantree.metrics` for the definitions and the two PSNR conventions.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .data.episodes import open_dataset
+from .errors import UsageError
+from .models.dynamics import CopyLastDynamics
+
+
+def open_loop_rollout(dynamics, frames: torch.Tensor, actions: torch.Tensor, horizon: int) -> torch.Tensor:
+    """Feed ``dynamics`` its own predictions for ``horizon`` steps with the given true actions.
+
+    Args:
+        frames: uint8 [B, i, (C,) H, W], the true history x_{t-i+1..t} (at least the model's i).
+        actions: int64 [B, j + horizon - 1], the true actions a_{t-j+1..t+horizon-1}, where j is the
+            model's action history (or more: the extra oldest ones are ignored).
+        horizon: steps to predict.
+
+    Returns:
+        uint8 [B, horizon, (C,) H, W]: the predictions of x_{t+1..t+horizon}.
+    """
+    i, j = dynamics.history, dynamics.action_history
+    if frames.shape[1] < i:
+        raise ValueError(f"the model needs {i} history frames, got {frames.shape[1]}")
+    extra = actions.shape[1] - (horizon - 1)
+    if extra < j:
+        raise ValueError(f"the model needs {j} past actions plus {horizon - 1} future ones, got {actions.shape[1]}")
+    actions = actions[:, extra - j :]
+    history = frames[:, frames.shape[1] - i :]
+    predictions = []
+    for step in range(horizon):
+        predicted = dynamics.step(history, actions[:, step : step + j]).next_frame
+        predictions.append(predicted)
+        history = torch.cat([history[:, 1:], predicted[:, None]], dim=1)
+    return torch.stack(predictions, dim=1)
+
+
+@dataclass
+class EvalModelConfig:
+    """``gantree eval-model``: open-loop prediction metrics of dynamics models against copy-last."""
+
+    checkpoint: list[Path]
+    """One or more dynamics checkpoints (a run's model.pt); all are scored on the same windows."""
+    data: Path
+    """Dataset folder."""
+    out: Path
+    """Folder for metrics.json and metrics.md (refuses to overwrite them unless --overwrite)."""
+    split: str = "test"
+    """Dataset split: train, val or test."""
+    horizon: int = 10
+    """Open-loop steps: metrics are reported at horizons 1..horizon."""
+    windows: int = 1000
+    """Windows to evaluate (a fixed random subset of the split, by --seed); 0 = all."""
+    batch_size: int = 100
+    seed: int = 0
+    bf16: bool = True
+    """bf16 autocast for the models (as they were trained)."""
+    overwrite: bool = False
+    progress: bool = True
+
+
+@dataclass
+class PredictionReport:
+    """Metrics per model and horizon: ``metrics[model][h][metric]`` (h from 1)."""
+
+    models: list[str]
+    metrics: dict[str, dict[int, dict[str, float]]]
+    windows: int
+    split: str
+    game: str
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+METRICS_TABLE = ("psnr", "psnr_changed", "sharp_diff", "ssim", "psnr_paper", "sharp_diff_paper")
+
+
+def evaluate_models(models: dict[str, Any], data: Path, split: str = "test", horizon: int = 10, windows: int = 1000,
+                    batch_size: int = 100, seed: int = 0, progress: bool = False) -> PredictionReport:
+    """Score ``models`` (name -> Dynamics) and copy-last on the same windows of ``split``."""
+    from .metrics import frame_metrics, psnr, sharpness_difference, summarise
+
+    dataset = open_dataset(data)
+    if horizon < 1 or horizon > 100:
+        raise UsageError(f"--horizon must be in 1..100, got {horizon}")
+    models = {**models, "copy_last": CopyLastDynamics()}
+    history = max(m.history for m in models.values())
+    action_history = max(max(m.action_history for m in models.values()), 1)
+    for name, model in models.items():
+        shape = getattr(model, "frame_shape", None)
+        if shape is not None and tuple(shape) != tuple(dataset.frame_shape):
+            raise UsageError(f"model {name} predicts frames {tuple(shape)}, the dataset has {tuple(dataset.frame_shape)}")
+        if getattr(model, "num_actions", dataset.num_actions) != dataset.num_actions:
+            raise UsageError(f"model {name} has {model.num_actions} actions, the dataset {dataset.num_actions}")
+    view = dataset.windows(split, history=history, action_history=action_history, horizon=horizon)
+    if len(view) == 0:
+        raise UsageError(f"{data}: no {split} windows of horizon {horizon}")
+    rng = np.random.default_rng(seed)
+    indices = np.arange(len(view)) if not windows or windows >= len(view) else np.sort(
+        rng.choice(len(view), windows, replace=False))
+    rgb = len(dataset.frame_shape) == 3
+    collected: dict[str, list[dict[int, dict[str, np.ndarray]]]] = {name: [] for name in models}
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(indices), unit="window", desc=f"eval {split}", dynamic_ncols=True)
+    for start in range(0, len(indices), batch_size):
+        batch = view.batch(indices[start : start + batch_size])
+        future = batch["future_actions"] if horizon > 1 else batch["actions"][:, :0]
+        actions = torch.cat([batch["actions"], future], dim=1)
+        truth = batch["next_frames"] if horizon > 1 else batch["next_frame"][:, None]
+        last = batch["frames"][:, -1]
+        for name, model in models.items():
+            predicted = open_loop_rollout(model, batch["frames"], actions, horizon)
+            per_horizon = {}
+            for h in range(horizon):
+                values = frame_metrics(predicted[:, h], truth[:, h], last, channels=rgb)
+                values["psnr_paper"] = psnr(predicted[:, h], truth[:, h], convention="paper", channels=rgb)
+                values["sharp_diff_paper"] = sharpness_difference(predicted[:, h], truth[:, h], convention="paper",
+                                                                  channels=rgb)
+                per_horizon[h + 1] = values
+            collected[name].append(per_horizon)
+        if bar is not None:
+            bar.update(len(last))
+    if bar is not None:
+        bar.close()
+    metrics: dict[str, dict[int, dict[str, float]]] = {}
+    for name, parts in collected.items():
+        metrics[name] = {}
+        for h in range(1, horizon + 1):
+            joined = {key: np.concatenate([part[h][key] for part in parts]) for key in parts[0][h]}
+            metrics[name][h] = summarise(joined)
+    return PredictionReport(models=list(models), metrics=metrics, windows=len(indices), split=split,
+                            game=dataset.game)
+
+
+def markdown_table(report: PredictionReport, horizons: list[int] | None = None) -> str:
+    """The Table-1 style table: one row per model and horizon, uint8 convention plus the paper's PSNR."""
+    horizons = horizons or [h for h in (1, 3, 5, 10) if h in next(iter(report.metrics.values()))]
+    lines = [
+        f"{report.game}, {report.split} split, {report.windows} windows, open loop with the true actions. "
+        "PSNR and Sharp.Diff. in dB on uint8 frames (peak 255); *paper*: on [-1, 1] frames with peak 1, "
+        "the convention the paper's Table 1 most likely used; *changed*: PSNR on the pixels where the true "
+        "frame differs from the last input frame.",
+        "",
+        "| model | horizon | PSNR | PSNR changed | Sharp.Diff. | SSIM | PSNR (paper) | Sharp.Diff. (paper) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name in report.models:
+        for h in horizons:
+            m = report.metrics[name][h]
+            lines.append(f"| {name} | {h} | {m['psnr']:.2f} | {m['psnr_changed']:.2f} | {m['sharp_diff']:.2f} | "
+                         f"{m['ssim']:.4f} | {m['psnr_paper']:.2f} | {m['sharp_diff_paper']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def git_revision() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                             cwd=Path(__file__).parent, timeout=5)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                               text=True, cwd=Path(__file__).parent, timeout=5).stdout.strip()
+        return out.stdout.strip() + ("-dirty" if dirty else "") if out.returncode == 0 else "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def run_eval_model(cfg: EvalModelConfig) -> PredictionReport:
+    from .models.learned import load_dynamics
+
+    out = Path(cfg.out)
+    if not cfg.overwrite and ((out / "metrics.json").exists() or (out / "metrics.md").exists()):
+        raise UsageError(f"{out} already holds metrics.json/metrics.md; pass --overwrite or choose another --out")
+    if cfg.batch_size < 1 or cfg.windows < 0:
+        raise UsageError("--batch-size must be positive and --windows >= 0")
+    models = {}
+    for path in cfg.checkpoint:
+        model = load_dynamics(path, bf16=cfg.bf16)
+        name = model.name
+        while name in models:
+            name += "'"
+        models[name] = model
+    started = time.perf_counter()
+    report = evaluate_models(models, cfg.data, cfg.split, cfg.horizon, cfg.windows, cfg.batch_size, cfg.seed,
+                             cfg.progress)
+    report.info = {
+        "command": "gantree " + " ".join(sys.argv[1:]) if sys.argv and "gantree" in sys.argv[0] else None,
+        "config": json.loads(json.dumps(asdict(cfg), default=str)),
+        "checkpoints": {name: str(path) for name, path in zip(models, cfg.checkpoint)},
+        "git_revision": git_revision(),
+        "seconds": time.perf_counter() - started,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(json.dumps(asdict(report), indent=2) + "\n")
+    (out / "metrics.md").write_text(markdown_table(report))
+    return report

@@ -1,0 +1,77 @@
+"""Open-loop evaluation of dynamics models against copy-last."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from gantree import open_dataset
+from gantree.evaluation import evaluate_models, markdown_table, open_loop_rollout
+from gantree.models.dynamics import CopyLastDynamics, Step
+from gantree.training.dynamics import TrainModelConfig, train_model
+
+
+class ShiftDynamics:
+    """A hand-made model: the next frame is the last frame plus the last action (mod 256)."""
+
+    history = 2
+    action_history = 1
+    num_actions = 4
+
+    def step(self, frames, actions):
+        return Step(next_frame=(frames[:, -1].to(torch.int64) + actions[:, -1, None, None]).remainder(256).to(torch.uint8))
+
+
+def test_open_loop_rollout_feeds_back_predictions():
+    frames = torch.zeros(2, 4, 8, 8, dtype=torch.uint8)
+    actions = torch.tensor([[9, 9, 1, 2, 3], [9, 9, 0, 0, 1]])  # 2 extra old actions, then a_t, a_{t+1}, a_{t+2}
+    predicted = open_loop_rollout(ShiftDynamics(), frames, actions, horizon=3)
+    assert predicted.shape == (2, 3, 8, 8)
+    assert predicted[0, :, 0, 0].tolist() == [1, 3, 6] and predicted[1, :, 0, 0].tolist() == [0, 0, 1]
+    copied = open_loop_rollout(CopyLastDynamics(), frames + 7, actions, horizon=3)
+    assert (copied == 7).all()
+    with pytest.raises(ValueError, match="past actions"):
+        open_loop_rollout(ShiftDynamics(), frames, actions[:, :2], horizon=3)
+
+
+def test_copy_last_scores_and_real_model(breakout_dataset, tmp_path):
+    train_model(TrainModelConfig(data=Path(breakout_dataset), out=tmp_path / "run", preset="tiny", iterations=3,
+                                 eval_every=3, eval_windows=16, progress=False))
+    from gantree.models.learned import load_dynamics
+
+    report = evaluate_models({"gan": load_dynamics(tmp_path / "run" / "model.pt")}, breakout_dataset, "test",
+                             horizon=3, windows=40, batch_size=16)
+    assert report.models == ["gan", "copy_last"] and report.windows == 40
+    copy1 = report.metrics["copy_last"][1]
+    # Copy-last against the truth, by hand on the same windows.
+    dataset = open_dataset(breakout_dataset)
+    view = dataset.windows("test", history=4, action_history=2, horizon=3)
+    indices = np.sort(np.random.default_rng(0).choice(len(view), 40, replace=False))
+    batch = view.batch(indices)
+    error = (batch["frames"][:, -1].double() - batch["next_frames"][:, 0].double()) ** 2
+    by_hand = np.mean([10 * np.log10(255**2 / e.mean().item()) if e.mean() > 0 else 100.0 for e in error])
+    assert copy1["psnr"] == pytest.approx(by_hand, rel=1e-9)
+    assert copy1["psnr_paper_inf"] == copy1["psnr_inf"]  # identical frames count as the cap in both
+    assert copy1["psnr_paper"] < copy1["psnr"]
+    assert report.metrics["copy_last"][3]["psnr"] < copy1["psnr"]  # further ahead, more has changed
+    table = markdown_table(report)
+    assert "| copy_last | 1 |" in table and "| gan | 3 |" in table
+
+
+def test_eval_model_cli(breakout_dataset, tmp_path):
+    train_model(TrainModelConfig(data=Path(breakout_dataset), out=tmp_path / "run", preset="tiny", iterations=2,
+                                 eval_every=2, eval_windows=16, progress=False))
+    command = [sys.executable, "-m", "gantree.cli", "eval-model", "--checkpoint", str(tmp_path / "run" / "model.pt"),
+               "--data", str(breakout_dataset), "--horizon", "2", "--windows", "20", "--out", str(tmp_path / "eval"),
+               "--no-progress"]
+    result = subprocess.run(command, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    saved = json.loads((tmp_path / "eval" / "metrics.json").read_text())
+    assert saved["windows"] == 20 and set(saved["metrics"]) == {"gan", "copy_last"}
+    assert saved["info"]["git_revision"]
+    again = subprocess.run(command, capture_output=True, text=True)
+    assert again.returncode == 2 and "--overwrite" in again.stderr
