@@ -190,3 +190,14 @@ def test_bad_training_options(breakout_dataset, tmp_path):
         with pytest.raises(UsageError, match=message):
             train_model(tiny_config(breakout_dataset, tmp_path / "bad", **bad))
     assert not (tmp_path / "bad").exists()
+
+
+def test_oh_model_trains_and_loads(breakout_dataset, tmp_path):
+    summary = train_model(tiny_config(breakout_dataset, tmp_path / "oh", iterations=10, model="oh"))
+    assert summary["model"] == "oh" and "val/psnr" in summary
+    dynamics = load_dynamics(tmp_path / "oh" / "model.pt")
+    assert dynamics.name == "oh" and dynamics.history == 4
+    step = dynamics.step(torch.zeros(3, 4, 84, 84, dtype=torch.uint8), torch.zeros(3, 2, dtype=torch.int64))
+    assert step.next_frame.shape == (3, 84, 84)
+    with pytest.raises(UsageError, match="--crop does not work"):
+        train_model(tiny_config(breakout_dataset, tmp_path / "oh2", model="oh", crop=32))

@@ -12,15 +12,15 @@ from .multiscale import GeneratorConfig, MultiScaleGenerator
 
 
 class GeneratorDynamics:
-    """A trained multi-scale generator (GAN, Mathieu net or L2) as a ``Dynamics``.
+    """A trained generator (the GAN, Mathieu net or L2 multi-scale G, or the Oh et al. model) as a ``Dynamics``.
 
     ``step(frames uint8 [B, i, H, W] or [B, i, C, H, W], actions int64 [B, j]) -> Step``.
     """
 
-    def __init__(self, generator: MultiScaleGenerator, name: str, game: str | None = None,
+    def __init__(self, generator: torch.nn.Module, name: str, game: str | None = None,
                  bf16: bool = True, device: str | torch.device = "cpu"):
         self.generator = generator.eval().to(device)
-        self.cfg: GeneratorConfig = generator.cfg
+        self.cfg = generator.cfg
         self.history = self.cfg.history
         self.action_history = self.cfg.action_history
         self.num_actions = self.cfg.num_actions
@@ -64,8 +64,13 @@ def load_dynamics(path: str | Path, bf16: bool = True, device: str = "cpu") -> G
         path = path / "model.pt"
     state = load_checkpoint(path, kind="dynamics")
     try:
-        cfg = GeneratorConfig(**state["model"]["generator"])
-        generator = MultiScaleGenerator(cfg)
+        kind = state["model"]["kind"]
+        if kind == "oh":
+            from .oh2015 import OhConfig, OhModel
+
+            generator = OhModel(OhConfig(**state["model"]["generator"]))
+        else:
+            generator = MultiScaleGenerator(GeneratorConfig(**state["model"]["generator"]))
         generator.load_state_dict(state["generator"])
     except (KeyError, TypeError, ValueError, RuntimeError) as error:
         raise CheckpointError(f"{path}: mismatched or incomplete dynamics checkpoint ({str(error).splitlines()[0][:200]})") from None

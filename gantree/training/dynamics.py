@@ -25,6 +25,7 @@ from .. import __version__
 from ..data.episodes import open_dataset
 from ..errors import GantreeError, UsageError
 from ..models.dynamics import to_unit
+from ..models.oh2015 import OhConfig, OhModel
 from ..models.multiscale import (
     DiscriminatorConfig,
     GeneratorConfig,
@@ -34,7 +35,7 @@ from ..models.multiscale import (
 )
 from .checkpoint import latest_checkpoint, load_checkpoint, rng_state, save_checkpoint, set_rng_state
 
-MODEL_KINDS = ("gan", "mathieu", "l2")
+MODEL_KINDS = ("gan", "mathieu", "l2", "oh")
 
 
 @dataclass
@@ -45,8 +46,9 @@ class TrainModelConfig:
     """Dataset folder (from ``gantree collect``)."""
     out: Path
     """Run folder: config.json, metrics.jsonl, TensorBoard events, checkpoints/, model.pt."""
-    model: Literal["gan", "mathieu", "l2"] = "gan"
-    """gan: action-conditional GAN; mathieu: the same GAN without action planes; l2: G with L2 (+GDL) only."""
+    model: Literal["gan", "mathieu", "l2", "oh"] = "gan"
+    """gan: action-conditional GAN; mathieu: the same GAN without action planes; l2: G with L2 (+GDL) only;
+    oh: Oh et al. 2015's encoder / multiplicative action transform / decoder, L2 (+GDL) only."""
     preset: Literal["cpu", "paper", "tiny"] = "cpu"
     """cpu: a small net for a 2-core CPU (bf16); paper: the Mathieu-size net for a GPU; tiny: for tests."""
     iterations: int | None = None
@@ -210,22 +212,32 @@ def resolve_config(cfg: TrainModelConfig) -> TrainModelConfig:
     return cfg
 
 
-def model_configs(cfg: TrainModelConfig, meta: dict[str, Any]) -> tuple[GeneratorConfig, DiscriminatorConfig | None]:
+def model_configs(cfg: TrainModelConfig, meta: dict[str, Any]) -> tuple[GeneratorConfig | OhConfig,
+                                                                       DiscriminatorConfig | None]:
+    """The generator's (or Oh model's) and the discriminator's configs for this dataset."""
     preset = PRESETS[cfg.preset]
     frame_shape = meta["frame_shape"]
-    channels = 1 if len(frame_shape) == 2 else frame_shape[0]
+    shape = dict(frame_height=frame_shape[-2], frame_width=frame_shape[-1],
+                 channels=1 if len(frame_shape) == 2 else frame_shape[0], history=cfg.history,
+                 action_history=cfg.action_history, num_actions=len(meta["action_meanings"]))
     try:
-        generator = replace(
-            preset.generator,
-            frame_height=frame_shape[-2], frame_width=frame_shape[-1], channels=channels,
-            history=cfg.history, action_history=cfg.action_history, num_actions=len(meta["action_meanings"]),
-        )
+        if cfg.model == "oh":  # Oh et al.'s sizes for the paper preset, a quarter of them on CPU
+            generator = OhConfig(**shape) if cfg.preset == "paper" else OhConfig.cpu(**shape)
+        else:
+            generator = replace(preset.generator, **shape)
     except ValueError as error:
         raise UsageError(f"preset {cfg.preset} does not fit frames {frame_shape}: {error}") from None
+    if cfg.crop is not None and cfg.model == "oh":
+        raise UsageError("--crop does not work with --model oh (its fully connected layers fix the frame size)")
     if cfg.crop is not None and cfg.crop > min(frame_shape[-2:]):
         raise UsageError(f"--crop {cfg.crop} is larger than the frames {frame_shape}")
-    discriminator = None if cfg.model == "l2" else copy.deepcopy(preset.discriminator)
+    discriminator = None if cfg.model in ("l2", "oh") else copy.deepcopy(preset.discriminator)
     return generator, discriminator
+
+
+def build_generator(kind: str, cfg: GeneratorConfig | OhConfig):
+    """The network that predicts x_{t+1}: ``forward(frames, actions) -> [Y_1..Y_N]``, ``sizes_for(h, w)``."""
+    return OhModel(cfg) if kind == "oh" else MultiScaleGenerator(cfg)
 
 
 # --------------------------------------------------------------------------------------------
@@ -290,7 +302,7 @@ class Trainer:
         self.generator_cfg, self.discriminator_cfg = model_configs(cfg, self.dataset.meta)
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
-        self.generator = MultiScaleGenerator(self.generator_cfg).to(self.device)
+        self.generator = build_generator(cfg.model, self.generator_cfg).to(self.device)
         self.discriminator = (MultiScaleDiscriminator(self.discriminator_cfg, self.generator_cfg).to(self.device)
                               if self.discriminator_cfg else None)
         self.g_optimizer = torch.optim.Adam(self.generator.parameters(), cfg.lr_generator, betas=(0.9, 0.999))

@@ -1,0 +1,118 @@
+"""Generator speed: FLOPs per sample, inference and training samples/s, fp32 vs bf16, against a roofline.
+
+The roofline is a bf16 matrix product (2048^3) measured in the same run. Inference is measured at
+the tree's batch sizes (1, 6, 36 = one Pong root, depth 1, depth 2); training at the preset's batch
+(generator and discriminator, forward and backward, both optimiser steps: one iteration).
+
+    python benchmarks/model.py [--preset cpu] [--repeats 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from dataclasses import replace
+
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from gantree.models.multiscale import MultiScaleDiscriminator, MultiScaleGenerator, targets_at_scales
+from gantree.training.dynamics import PRESETS, bce, reconstruction_losses
+
+
+def best_seconds(fn, repeats: int) -> float:
+    fn()  # warm-up (oneDNN picks its kernels on first use)
+    times = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - started)
+    return min(times)
+
+
+def flops(fn) -> int:
+    counter = FlopCounterMode(display=False)
+    with counter:
+        fn()
+    return counter.get_total_flops()
+
+
+def matmul_roofline(repeats: int) -> float:
+    a = torch.randn(2048, 2048, dtype=torch.bfloat16)
+    b = torch.randn(2048, 2048, dtype=torch.bfloat16)
+    return 2 * 2048**3 / best_seconds(lambda: a @ b, repeats) / 1e9
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--preset", default="cpu", choices=sorted(PRESETS))
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+    preset = PRESETS[args.preset]
+    torch.manual_seed(0)
+    generator_cfg = replace(preset.generator)  # 84x84 gray, i = 4, j = 2, 6 actions
+    generator = MultiScaleGenerator(generator_cfg)
+    discriminator = MultiScaleDiscriminator(preset.discriminator, generator_cfg)
+    g_opt = torch.optim.Adam(generator.parameters(), 1e-4)
+    d_opt = torch.optim.Adam(discriminator.parameters(), 1e-4)
+    h, w = generator_cfg.frame_height, generator_cfg.frame_width
+
+    def batch(n):
+        frames = torch.rand(n, generator_cfg.history, h, w) * 2 - 1
+        actions = torch.randint(0, generator_cfg.num_actions, (n, generator_cfg.action_history))
+        return frames, actions, torch.rand(n, 1, h, w) * 2 - 1
+
+    roofline = matmul_roofline(args.repeats)
+    frames1, actions1, _ = batch(1)
+    g_flops = flops(lambda: generator(frames1, actions1))
+    print(f"machine: {len(os.sched_getaffinity(0))} cores, torch {torch.__version__}, {torch.get_num_threads()} threads")
+    print(f"roofline: bf16 matmul 2048^3 = {roofline:.0f} GFLOP/s")
+    print(f"generator ({args.preset} preset, {h}x{w}): {g_flops / 1e9:.3f} GFLOP per sample forward, "
+          f"{sum(p.numel() for p in generator.parameters()) / 1e6:.2f} M parameters")
+    print()
+    print("| what | batch | fp32 samples/s | bf16 samples/s | bf16 GFLOP/s | % of roofline |")
+    print("|---|---|---|---|---|---|")
+    for n in (1, 6, 36):
+        frames, actions, _ = batch(n)
+        rates = {}
+        for name, enabled in (("fp32", False), ("bf16", True)):
+            def infer():
+                with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=enabled):
+                    generator(frames, actions)
+            rates[name] = n / best_seconds(infer, args.repeats)
+        achieved = rates["bf16"] * g_flops / 1e9
+        print(f"| inference | {n} | {rates['fp32']:.0f} | {rates['bf16']:.0f} | {achieved:.0f} | "
+              f"{100 * achieved / roofline:.0f}% |")
+    n = preset.batch_size
+    frames, actions, target_frame = batch(n)
+    targets = targets_at_scales(target_frame, generator.sizes)
+
+    def iteration(enabled):
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=enabled):
+            predictions = generator(frames, actions)
+            real = discriminator(frames, actions, targets)
+            fake = discriminator(frames, actions, [p.detach() for p in predictions])
+        d_loss = bce(real, 1.0) + bce(fake, 0.0)
+        d_opt.zero_grad()
+        d_loss.backward()
+        d_opt.step()
+        l2, gdl = reconstruction_losses(predictions, targets)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=enabled):
+            adversarial = bce(discriminator(frames, actions, predictions), 1.0)
+        g_opt.zero_grad()
+        (l2 + gdl + 0.05 * adversarial).backward()
+        g_opt.step()
+
+    train_flops = flops(lambda: iteration(False))
+    rates = {name: n / best_seconds(lambda: iteration(enabled), args.repeats)
+             for name, enabled in (("fp32", False), ("bf16", True))}
+    achieved = rates["bf16"] / n * train_flops / 1e9
+    print(f"| training iteration (G + D) | {n} | {rates['fp32']:.0f} | {rates['bf16']:.0f} | {achieved:.0f} | "
+          f"{100 * achieved / roofline:.0f}% |")
+    print(f"\ntraining: {train_flops / n / 1e9:.3f} GFLOP per sample per iteration; "
+          f"{n / rates['bf16'] * 1000:.0f} ms per bf16 iteration; target >= 40% of the roofline")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,214 @@
+"""The prediction figures (Figure 3, Figure 4, rollout GIF) and open-loop rollouts, on real ALE frames."""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from gantree.data.episodes import open_dataset
+from gantree.models.dynamics import CopyLastDynamics
+from gantree.models.learned import load_dynamics
+from gantree.report import figures
+from gantree.training.dynamics import TrainModelConfig, train_model
+
+from .conftest import make_dataset
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    """Eight short random Breakout episodes (84x84 gray, 4 actions), one of them in the test split."""
+    return make_dataset(tmp_path_factory.mktemp("figures") / "data", steps=1500)
+
+
+def train_tiny(data, out, model):
+    train_model(TrainModelConfig(data=data, out=out, model=model, preset="tiny", iterations=20, eval_every=10,
+                                 eval_windows=32, progress=False))
+    return out / "model.pt"
+
+
+@pytest.fixture(scope="module")
+def gan(data, tmp_path_factory):
+    """A tiny action-conditional GAN (history 4, action history 2); barely trained, but a real checkpoint."""
+    return train_tiny(data, tmp_path_factory.mktemp("gan"), "gan")
+
+
+@pytest.fixture(scope="module")
+def mathieu(data, tmp_path_factory):
+    """A tiny Mathieu net: the same generator without action planes (action history 0)."""
+    return train_tiny(data, tmp_path_factory.mktemp("mathieu"), "mathieu")
+
+
+def lively(path):
+    """The tiny GAN with random last layers: a few iterations leave it exactly copy-last (its last layers start
+    at zero), and a model that predicts change and depends on actions makes the tests below mean something."""
+    dynamics = load_dynamics(path)
+    generator = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for net in dynamics.generator.nets:
+            net[-1].weight.copy_(0.05 * torch.randn(net[-1].weight.shape, generator=generator))
+    return dynamics
+
+
+@pytest.fixture(scope="module")
+def episode(data):
+    dataset = open_dataset(data)
+    return dataset.episode(max(range(len(dataset)), key=lambda e: dataset.episode_lengths[e]))
+
+
+def png_size(path):
+    with Image.open(path) as image:
+        assert image.format == "PNG"
+        image.verify()
+        return image.size
+
+
+def expected_png_size(rows, cols):
+    width, height = figures._figure_inches(rows, cols, (84, 84))
+    return round(width * figures.DPI), round(height * figures.DPI)
+
+
+# --- rollouts -------------------------------------------------------------------------------------
+def test_copy_last_rollout_repeats_the_start_frame(episode):
+    predicted, true = figures.rollout(CopyLastDynamics(), episode.frames, episode.actions, start=10, steps=7)
+    assert predicted.dtype == np.uint8 and predicted.shape == (7, 84, 84)
+    np.testing.assert_array_equal(predicted, np.repeat(episode.frames[10][None], 7, axis=0))
+    np.testing.assert_array_equal(true, episode.frames[11:18])
+
+
+def test_rollout_feeds_the_model_its_own_predictions(gan, episode):
+    dynamics = lively(gan)
+    t = 20
+    predicted, _ = figures.rollout(dynamics, episode.frames, episode.actions, start=t, steps=3)
+    assert (predicted[0] != episode.frames[t]).any()
+    step = dynamics.step(torch.from_numpy(episode.frames[t - 3:t + 1][None]),
+                         torch.from_numpy(episode.actions[t - 1:t + 1][None])).next_frame[0]
+    np.testing.assert_array_equal(predicted[0], step.numpy())  # step 1: the true history
+    second = dynamics.step(torch.from_numpy(np.concatenate([episode.frames[t - 2:t + 1], predicted[:1]])[None]),
+                           torch.from_numpy(episode.actions[t:t + 2][None])).next_frame[0]
+    np.testing.assert_array_equal(predicted[1], second.numpy())  # step 2: the prediction joins the history
+
+
+def test_rollout_batch_matches_single_rollouts_and_the_windows_time_convention(gan, data):
+    dynamics, steps = lively(gan), 5
+    dataset = open_dataset(data)
+    windows = dataset.windows("train", history=4, action_history=2, horizon=steps)
+    picks = [0, 37, 150]
+    batch = windows.batch(picks)
+    actions = torch.cat([batch["actions"], batch["future_actions"]], dim=1)
+    predicted = figures.rollout_batch(dynamics, batch["frames"], actions, steps)
+    assert predicted.dtype == torch.uint8 and predicted.shape == (3, steps, 84, 84)
+    # The same windows found in their episodes: rollout's truth is the windows' next frames, its predictions
+    # those of the batch.
+    bounds = np.cumsum([0] + [dataset.episode_lengths[e] + 1 for e in windows.episodes])
+    for row, pick in enumerate(picks):
+        position = windows.positions[pick]
+        k = int(np.searchsorted(bounds, position, side="right")) - 1
+        episode = dataset.episode(windows.episodes[k])
+        single, true = figures.rollout(dynamics, episode.frames, episode.actions, int(position - bounds[k]), steps)
+        np.testing.assert_array_equal(true, batch["next_frames"][row].numpy())
+        np.testing.assert_array_equal(single, predicted[row].numpy())
+
+
+def test_rollout_without_action_history_and_its_bounds(mathieu, episode):
+    dynamics = load_dynamics(mathieu)
+    assert dynamics.action_history == 0
+    predicted, true = figures.rollout(dynamics, episode.frames, episode.actions, start=3, steps=4)
+    assert predicted.shape == true.shape == (4, 84, 84)
+    with pytest.raises(ValueError, match="start"):
+        figures.rollout(dynamics, episode.frames, episode.actions, start=2, steps=4)  # needs 3 earlier frames
+    with pytest.raises(ValueError, match="start"):
+        figures.rollout(dynamics, episode.frames, episode.actions, start=episode.steps - 3, steps=4)
+    with pytest.raises(ValueError, match="steps"):
+        figures.rollout_batch(dynamics, torch.zeros(1, 4, 84, 84, dtype=torch.uint8), torch.zeros(1, 0), 0)
+
+
+# --- figures --------------------------------------------------------------------------------------
+def test_figure_scales_shows_every_scale(gan, episode, tmp_path):
+    dynamics = load_dynamics(gan)
+    t = 30
+    path = figures.figure_scales(dynamics, episode.frames[t - 3:t + 1], episode.actions[:t + 1], tmp_path / "f3.png",
+                                 true_next=episode.frames[t + 1], action_meanings=["NOOP", "FIRE", "RIGHT", "LEFT"])
+    assert path == tmp_path / "f3.png"
+    assert png_size(path) == expected_png_size(2, 4)  # 4 inputs; 2 scales and the truth
+    copy = figures.figure_scales(CopyLastDynamics(), episode.frames[:t + 1], [], tmp_path / "copy.png",
+                                 true_next=episode.frames[t + 1])
+    assert png_size(copy) == expected_png_size(2, 2)  # 1 input; the one prediction and the truth
+
+
+@pytest.mark.parametrize("model", ["mathieu", "copy"])
+def test_figure_actions_is_flat_for_models_without_actions(model, mathieu, episode, tmp_path):
+    dynamics = CopyLastDynamics() if model == "copy" else load_dynamics(mathieu)
+    meanings = ["NOOP", "FIRE", "RIGHT", "LEFT"]
+    t = 40
+    result = figures.figure_actions(dynamics, episode.frames[:t + 1], episode.actions[:t], tmp_path / "f4.png",
+                                    meanings, true_next=episode.frames[t + 1], true_action=int(episode.actions[t]))
+    assert result.differences == dict.fromkeys(meanings, 0.0)
+    assert png_size(result.png) == expected_png_size(2, 5)  # x_t / truth, then one column per action
+    saved = json.loads(result.json.read_text())
+    assert result.json == tmp_path / "f4.json"
+    assert saved["mean_abs_difference_to_reference"] == result.differences and saved["reference_action"] == "NOOP"
+
+
+def test_figure_actions_predicts_each_action_from_the_same_history(gan, episode, tmp_path):
+    dynamics = lively(gan)
+    meanings = ["NOOP", "FIRE", "RIGHT", "LEFT"]
+    t = 40
+    result = figures.figure_actions(dynamics, episode.frames[t - 3:t + 1], episode.actions[:t], tmp_path / "f4.png",
+                                    meanings)
+    history = torch.from_numpy(episode.frames[t - 3:t + 1][None])
+    for a, meaning in enumerate(meanings):  # each number is against the NOOP prediction on [a_(t-1), a]
+        prediction = dynamics.step(history, torch.tensor([[int(episode.actions[t - 1]), a]])).next_frame
+        noop = dynamics.step(history, torch.tensor([[int(episode.actions[t - 1]), 0]])).next_frame
+        expected = (prediction.int() - noop.int()).abs().float().mean().item()
+        assert result.differences[meaning] == pytest.approx(expected, abs=1e-6)
+    assert result.differences["NOOP"] == 0 and max(result.differences.values()) > 0
+
+
+def test_figure_actions_rejects_bad_inputs(gan, episode, tmp_path):
+    dynamics = load_dynamics(gan)
+    meanings = ["NOOP", "FIRE", "RIGHT", "LEFT"]
+    frames, actions = episode.frames[:10], episode.actions[:9]
+    with pytest.raises(ValueError, match="history of 4"):
+        figures.figure_actions(dynamics, frames[-3:], actions, tmp_path / "x.png", meanings)
+    with pytest.raises(ValueError, match="uint8"):
+        figures.figure_actions(dynamics, frames.astype(np.float32), actions, tmp_path / "x.png", meanings)
+    with pytest.raises(ValueError, match="at least j - 1 = 1"):
+        figures.figure_actions(dynamics, frames, [], tmp_path / "x.png", meanings)
+    with pytest.raises(ValueError, match="integers"):
+        figures.figure_actions(dynamics, frames, actions.astype(np.float32), tmp_path / "x.png", meanings)
+    with pytest.raises(ValueError, match="3 actions, the model has 4"):
+        figures.figure_actions(dynamics, frames, actions, tmp_path / "x.png", meanings[:3])
+    with pytest.raises(ValueError, match="uint8"):
+        figures.figure_scales(dynamics, frames.astype(np.int64), actions, tmp_path / "x.png")
+    assert not list(tmp_path.iterdir())
+
+
+def test_rollout_gif_frames_show_truth_prediction_and_difference(episode, tmp_path):
+    path = figures.rollout_gif(CopyLastDynamics(), episode.frames, episode.actions, 5, 6, tmp_path / "r.gif", fps=5)
+    zoom = math.ceil(figures.GIF_MIN_HEIGHT / 84)
+    with Image.open(path) as gif:
+        assert gif.format == "GIF" and gif.n_frames == 6 and gif.info["duration"] == 200
+        assert gif.size == (3 * 84 * zoom + 2 * figures.GIF_GAP, figures.GIF_HEADER + 84 * zoom)
+
+
+def test_movement_start_picks_the_biggest_change():
+    frames = np.zeros((6, 4, 4), np.uint8)
+    frames[3, :2] = 255  # frames 2 -> 3 and 3 -> 4 both change 8 pixels: the earliest wins
+    assert figures.movement_start(frames, 0, 4) == 2
+    assert figures.movement_start(frames, 3, 4) == 3
+
+
+def test_make_prediction_figures(gan, data, tmp_path):
+    paths = figures.make_prediction_figures(gan, data, tmp_path / "figs", split="test", seed=0)
+    assert set(paths) == {"figure3", "figure4", "figure4_json", "rollout"}
+    assert all(Path(p).is_file() and Path(p).parent == tmp_path / "figs" for p in paths.values())
+    assert png_size(paths["figure3"]) == expected_png_size(2, 4)
+    assert png_size(paths["figure4"]) == expected_png_size(2, 5)
+    assert set(json.loads(paths["figure4_json"].read_text())["mean_abs_difference_to_reference"]) == {
+        "NOOP", "FIRE", "RIGHT", "LEFT"}
+    with Image.open(paths["rollout"]) as gif:
+        assert gif.format == "GIF" and 1 <= gif.n_frames <= 30
