@@ -77,7 +77,7 @@ def main() -> None:
         frames, actions, _ = batch(n)
         rates = {}
         for name, enabled in (("fp32", False), ("bf16", True)):
-            def infer():
+            def infer(frames=frames, actions=actions, enabled=enabled):
                 with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=enabled):
                     generator(frames, actions)
             rates[name] = n / best_seconds(infer, args.repeats)
@@ -105,7 +105,7 @@ def main() -> None:
         g_opt.step()
 
     train_flops = flops(lambda: iteration(False))
-    rates = {name: n / best_seconds(lambda: iteration(enabled), args.repeats)
+    rates = {name: n / best_seconds(lambda enabled=enabled: iteration(enabled), args.repeats)
              for name, enabled in (("fp32", False), ("bf16", True))}
     achieved = rates["bf16"] / n * train_flops / 1e9
     print(f"| training iteration (G + D) | {n} | {rates['fp32']:.0f} | {rates['bf16']:.0f} | {achieved:.0f} | "

@@ -178,6 +178,32 @@ class EvalModel:
         return 0
 
 
+@dataclass
+class Figures:
+    """Figure 3 (prediction at each scale), Figure 4 (next frame per action) and an open-loop rollout GIF."""
+
+    checkpoint: Path
+    """A dynamics checkpoint (a run's model.pt)."""
+    data: Path
+    """Dataset folder; a test episode and a moving start are picked from it."""
+    out: Path
+    """Folder for figure3.png, figure4.png, figure4.json and rollout.gif."""
+    split: str = "test"
+    seed: int = 0
+    """Picks the episode."""
+    steps: int = 30
+    """Open-loop steps in the GIF."""
+
+    def run(self) -> int:
+        from .report.figures import make_prediction_figures
+
+        paths = make_prediction_figures(self.checkpoint, self.data, self.out, split=self.split, seed=self.seed,
+                                        steps=self.steps)
+        for name, path in paths.items():
+            print(f"{name:13s} {path}")
+        return 0
+
+
 def parse_frame_size(text: str) -> int | tuple[int, int] | str:
     text = text.strip().lower()
     if text == "full":
@@ -216,6 +242,7 @@ Command = tyro.conf.OmitSubcommandPrefixes[
     | Annotated[Info, tyro.conf.subcommand("info")]
     | Annotated[TrainModel, tyro.conf.subcommand("train-model")]
     | Annotated[EvalModel, tyro.conf.subcommand("eval-model")]
+    | Annotated[Figures, tyro.conf.subcommand("figures")]
     | Annotated[Demo, tyro.conf.subcommand("demo")]
 ]
 

@@ -136,7 +136,7 @@ def test_figure_scales_shows_every_scale(gan, episode, tmp_path):
     assert png_size(path) == expected_png_size(2, 4)  # 4 inputs; 2 scales and the truth
     copy = figures.figure_scales(CopyLastDynamics(), episode.frames[:t + 1], [], tmp_path / "copy.png",
                                  true_next=episode.frames[t + 1])
-    assert png_size(copy) == expected_png_size(2, 2)  # 1 input; the one prediction and the truth
+    assert png_size(copy) == expected_png_size(2, 4)  # 1 input; the one prediction and the truth (min. width)
 
 
 @pytest.mark.parametrize("model", ["mathieu", "copy"])
@@ -193,6 +193,18 @@ def test_rollout_gif_frames_show_truth_prediction_and_difference(episode, tmp_pa
     with Image.open(path) as gif:
         assert gif.format == "GIF" and gif.n_frames == 6 and gif.info["duration"] == 200
         assert gif.size == (3 * 84 * zoom + 2 * figures.GIF_GAP, figures.GIF_HEADER + 84 * zoom)
+
+
+def test_colour_frames(tmp_path):
+    """Full-size RGB frames [C, H, W] (the paper's setting) go through every figure."""
+    frames = np.random.default_rng(0).integers(0, 256, (12, 3, 210, 160), dtype=np.uint8)
+    actions = np.arange(11) % 6
+    copy, meanings = CopyLastDynamics(), [f"action {a}" for a in range(6)]
+    assert png_size(figures.figure_scales(copy, frames[:5], actions[:5], tmp_path / "f3.png", true_next=frames[5]))
+    result = figures.figure_actions(copy, frames[:5], actions[:4], tmp_path / "f4.png", meanings, true_next=frames[5])
+    assert set(result.differences.values()) == {0.0}
+    with Image.open(figures.rollout_gif(copy, frames, actions, 4, 3, tmp_path / "r.gif")) as gif:
+        assert gif.n_frames == 3 and gif.size[1] == figures.GIF_HEADER + 210 * 2
 
 
 def test_movement_start_picks_the_biggest_change():

@@ -43,6 +43,8 @@ LABEL_INCHES = 0.3
 """Room above each row of images for the panel titles."""
 TITLE_INCHES = 0.55
 """Room at the top of a figure for its two-line title."""
+MIN_COLUMNS = 4
+"""The narrowest figure, in panels (the title needs about that width)."""
 GIF_MIN_HEIGHT = 240
 """GIF panels are upscaled by the smallest integer factor that makes them at least this tall."""
 GIF_GAP = 6
@@ -75,7 +77,7 @@ def _uint8_frames(frames, name: str) -> torch.Tensor:
 
 def _int_actions(actions, name: str) -> torch.Tensor:
     """A sequence, numpy array or tensor of integer actions -> torch int64 (floats are refused)."""
-    tensor = torch.as_tensor(np.asarray(actions) if not isinstance(actions, torch.Tensor) else actions)
+    tensor = actions if isinstance(actions, torch.Tensor) else torch.as_tensor(np.asarray(actions))
     if tensor.numel() == 0:  # an empty list arrives as float64; there is no value to misread
         tensor = tensor.to(torch.int64)
     if tensor.dtype.is_floating_point or tensor.dtype.is_complex or tensor.dtype == torch.bool:
@@ -91,6 +93,16 @@ def _history(dynamics: Dynamics, frames, name: str = "frames") -> torch.Tensor:
     if len(frames) < dynamics.history:
         raise ValueError(f"{name} holds {len(frames)} frames, the model needs a history of {dynamics.history}")
     return frames[len(frames) - dynamics.history:]
+
+
+def _true_next(true_next, frame_shape: tuple[int, ...]) -> torch.Tensor | None:
+    """The optional true next frame, checked to be one frame like those of the history."""
+    if true_next is None:
+        return None
+    true_next = _uint8_frames(true_next, "true_next")
+    if tuple(true_next.shape) != frame_shape:
+        raise ValueError(f"true_next must be one frame {frame_shape}, got {tuple(true_next.shape)}")
+    return true_next
 
 
 def _last(actions: torch.Tensor, count: int) -> torch.Tensor:
@@ -117,9 +129,13 @@ def _action_names(actions, meanings: list[str] | None) -> str:
 
 # --- drawing --------------------------------------------------------------------------------------
 def _figure_inches(rows: int, cols: int, frame_shape: tuple[int, ...]) -> tuple[float, float]:
-    """(width, height) of a figure of ``rows`` x ``cols`` image panels; PNGs are this times ``DPI`` pixels."""
+    """(width, height) of a figure of ``rows`` x ``cols`` image panels; PNGs are this times ``DPI`` pixels.
+
+    Figures are at least ``MIN_COLUMNS`` panels wide so that their two-line title fits.
+    """
     height, width = frame_shape[-2:]
-    return cols * PANEL_INCHES, TITLE_INCHES + rows * ((PANEL_INCHES - 2 * PAD_INCHES) * height / width + LABEL_INCHES)
+    image_height = (PANEL_INCHES - 2 * PAD_INCHES) * height / width
+    return max(cols, MIN_COLUMNS) * PANEL_INCHES, TITLE_INCHES + rows * (image_height + LABEL_INCHES) + PAD_INCHES
 
 
 def _panels(rows: int, cols: int, frame_shape: tuple[int, ...], title: str):
@@ -188,10 +204,7 @@ def figure_scales(dynamics: Dynamics, frames, actions, out_png, true_next=None,
         raise ValueError(f"actions must be a 1-d sequence of at least {j} actions, got shape {tuple(actions.shape)}")
     actions = _last(actions, j)
     frame_shape = tuple(history.shape[1:])
-    if true_next is not None:
-        true_next = _uint8_frames(true_next, "true_next")
-        if tuple(true_next.shape) != frame_shape:
-            raise ValueError(f"true_next must be one frame {frame_shape}, got {tuple(true_next.shape)}")
+    true_next = _true_next(true_next, frame_shape)
     if hasattr(dynamics, "predict_scales"):
         scales = [to_uint8(p[0].cpu()) for p in dynamics.predict_scales(history[None], actions[None])]
     else:
@@ -240,10 +253,7 @@ def figure_actions(dynamics: Dynamics, frames, past_actions, out_png, action_mea
     if true_action is not None and not 0 <= true_action < count:
         raise ValueError(f"true_action {true_action} is not an action (0..{count - 1})")
     frame_shape = tuple(history.shape[1:])
-    if true_next is not None:
-        true_next = _uint8_frames(true_next, "true_next")
-        if tuple(true_next.shape) != frame_shape:
-            raise ValueError(f"true_next must be one frame {frame_shape}, got {tuple(true_next.shape)}")
+    true_next = _true_next(true_next, frame_shape)
 
     # One batch of `count` identical histories whose last action runs over every action.
     candidates = torch.arange(count)[:, None]

@@ -25,7 +25,6 @@ from .. import __version__
 from ..data.episodes import open_dataset
 from ..errors import GantreeError, UsageError
 from ..models.dynamics import to_unit
-from ..models.oh2015 import OhConfig, OhModel
 from ..models.multiscale import (
     DiscriminatorConfig,
     GeneratorConfig,
@@ -33,6 +32,7 @@ from ..models.multiscale import (
     MultiScaleGenerator,
     targets_at_scales,
 )
+from ..models.oh2015 import OhConfig, OhModel
 from .checkpoint import latest_checkpoint, load_checkpoint, rng_state, save_checkpoint, set_rng_state
 
 MODEL_KINDS = ("gan", "mathieu", "l2", "oh")
