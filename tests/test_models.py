@@ -201,3 +201,23 @@ def test_oh_model_trains_and_loads(breakout_dataset, tmp_path):
     assert step.next_frame.shape == (3, 84, 84)
     with pytest.raises(UsageError, match="--crop does not work"):
         train_model(tiny_config(breakout_dataset, tmp_path / "oh2", model="oh", crop=32))
+
+
+def test_data_parallel_with_two_cpu_processes(breakout_dataset, tmp_path):
+    """torchrun --nproc_per_node 2 (gloo): trains data-parallel; rank 0 writes the run."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    out = tmp_path / "ddp"
+    command = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
+               "-m", "gantree.cli", "train-model", "--data", str(breakout_dataset), "--out", str(out),
+               "--preset", "tiny", "--iterations", "6", "--eval-every", "3", "--eval-windows", "16", "--no-progress"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    result = subprocess.run(command, capture_output=True, text=True, env=env, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["world_size"] == 2 and summary["iterations"] == 6
+    assert json.loads((out / "config.json").read_text())["world_size"] == 2
+    assert load_dynamics(out / "model.pt").name == "gan"

@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import os
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -296,15 +297,26 @@ class Trainer:
 
     def __init__(self, cfg: TrainModelConfig):
         self.cfg = cfg = resolve_config(cfg)
-        self.device = torch.device("cuda" if cfg.device == "auto" and torch.cuda.is_available() else
-                                   (cfg.device if cfg.device != "auto" else "cpu"))
+        self.rank, self.world_size = distributed_setup(cfg.device)
+        use_cuda = cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available())
+        self.device = torch.device(f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}" if use_cuda else "cpu")
         self.dataset = open_dataset(cfg.data)
         self.generator_cfg, self.discriminator_cfg = model_configs(cfg, self.dataset.meta)
-        torch.manual_seed(cfg.seed)
-        self.rng = np.random.default_rng(cfg.seed)
+        torch.manual_seed(cfg.seed)  # the same initial weights on every rank
+        # Each data-parallel rank draws its own windows; rank 0 draws what a single process would.
+        self.rng = np.random.default_rng(cfg.seed if self.rank == 0 else [cfg.seed, self.rank])
         self.generator = build_generator(cfg.model, self.generator_cfg).to(self.device)
         self.discriminator = (MultiScaleDiscriminator(self.discriminator_cfg, self.generator_cfg).to(self.device)
                               if self.discriminator_cfg else None)
+        # The modules the training step calls: DDP wrappers under torchrun, the nets themselves otherwise.
+        self.g_train, self.d_train = self.generator, self.discriminator
+        if self.world_size > 1:
+            from torch.nn.parallel import DistributedDataParallel
+
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            self.g_train = DistributedDataParallel(self.generator, device_ids=ids)
+            if self.discriminator is not None:
+                self.d_train = DistributedDataParallel(self.discriminator, device_ids=ids)
         self.g_optimizer = torch.optim.Adam(self.generator.parameters(), cfg.lr_generator, betas=(0.9, 0.999))
         self.d_optimizer = (torch.optim.Adam(self.discriminator.parameters(), cfg.lr_discriminator, betas=(0.5, 0.999))
                             if self.discriminator else None)
@@ -346,6 +358,8 @@ class Trainer:
         self.iteration = state["iteration"]
         self.rollbacks = state["rollbacks"]
         set_rng_state(state["rng"], self.rng)
+        if self.rank > 0:  # only rank 0's RNG is saved: the others restart from a derived stream
+            self.rng = np.random.default_rng([self.cfg.seed, self.rank, self.iteration])
 
     # --- one iteration -----------------------------------------------------------------------
     def autocast(self):
@@ -360,11 +374,11 @@ class Trainer:
         target = targets_at_scales(unit_frame(batch["next_frame"], self.device), sizes)
         logs: dict[str, float] = {}
         with self.autocast():
-            predictions = self.generator(frames, actions)
+            predictions = self.g_train(frames, actions)
         if self.discriminator is not None:  # eq. (2): one D step on real vs generated frames
             with self.autocast():
-                real = self.discriminator(frames, actions, target)
-                fake = self.discriminator(frames, actions, [p.detach() for p in predictions])
+                real = self.d_train(frames, actions, target)
+                fake = self.d_train(frames, actions, [p.detach() for p in predictions])
             d_loss = bce(real, 1.0) + bce(fake, 0.0)
             self.d_optimizer.zero_grad(set_to_none=True)
             d_loss.backward()
@@ -375,7 +389,7 @@ class Trainer:
         g_loss = cfg.l2_weight * l2 + gdl_weight * gdl
         if self.discriminator is not None and cfg.adversarial_weight > 0:  # eq. (3)
             with self.autocast():
-                adversarial = bce(self.discriminator(frames, actions, predictions), 1.0)
+                adversarial = bce(self.d_train(frames, actions, predictions), 1.0)
             g_loss = g_loss + cfg.adversarial_weight * adversarial
             logs["loss/adversarial"] = adversarial.item()
         # Multi-step: the model's own full-scale prediction becomes the newest input frame.
@@ -384,7 +398,7 @@ class Trainer:
             actions = torch.cat([actions[:, 1:], batch["future_actions"][:, step - 1 : step].to(self.device)], dim=1)
             target = targets_at_scales(unit_frame(batch["next_frames"][:, step], self.device), sizes)
             with self.autocast():
-                predictions = self.generator(frames, actions)
+                predictions = self.g_train(frames, actions)
             step_l2, step_gdl = reconstruction_losses(predictions, target)
             g_loss = g_loss + (cfg.l2_weight * step_l2 + gdl_weight * step_gdl)
         self.g_optimizer.zero_grad(set_to_none=True)
@@ -446,11 +460,46 @@ def prepare_run_folder(cfg: TrainModelConfig) -> Path | None:
     return None
 
 
+def distributed_setup(device: str) -> tuple[int, int]:
+    """(rank, world size): joins the process group when launched by ``torchrun`` (gloo on CPU, NCCL on GPU)."""
+    world_size = int(os.environ.get("WORLD_SIZE", "1"))
+    if world_size == 1:
+        return 0, 1
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        use_cuda = device == "cuda" or (device == "auto" and torch.cuda.is_available())
+        if use_cuda:
+            torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", 0)))
+        dist.init_process_group("nccl" if use_cuda else "gloo")
+    return dist.get_rank(), dist.get_world_size()
+
+
+def _agree(trainer: Trainer, *flags: bool) -> list[bool]:
+    """Under DDP every rank must roll back or checkpoint together: a flag is set if any rank sets it."""
+    if trainer.world_size == 1:
+        return list(flags)
+    import torch.distributed as dist
+
+    tensor = torch.tensor([float(f) for f in flags], device=trainer.device)
+    dist.all_reduce(tensor, op=dist.ReduceOp.MAX)
+    return [bool(v) for v in tensor.tolist()]
+
+
 def train_model(cfg: TrainModelConfig) -> dict[str, Any]:
-    """Train to ``cfg.iterations``; returns the final summary (also written to summary.json)."""
-    checkpoint_path = prepare_run_folder(cfg)
+    """Train to ``cfg.iterations``; returns the final summary (also written to summary.json).
+
+    Under ``torchrun --nproc_per_node N`` it trains data-parallel (each rank a batch of
+    ``batch_size`` windows, so N times the windows per iteration); rank 0 writes everything.
+    """
+    checkpoint_path = prepare_run_folder(cfg)  # every rank checks before any rank writes
     trainer = Trainer(cfg)
     cfg = trainer.cfg
+    main = trainer.rank == 0
+    if trainer.world_size > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
     out = Path(cfg.out)
     if checkpoint_path is not None:
         state = load_checkpoint(checkpoint_path, kind="dynamics")
@@ -461,29 +510,35 @@ def train_model(cfg: TrainModelConfig) -> dict[str, Any]:
             raise UsageError(f"cannot resume {out}: options differ from the run's ({', '.join(differ)})")
         trainer.load_state(state)
         if trainer.iteration >= cfg.iterations:
-            print(f"{out}: run already finished at iteration {trainer.iteration}; nothing to do "
-                  f"(pass a larger --iterations to train on)")
+            if main:
+                print(f"{out}: run already finished at iteration {trainer.iteration}; nothing to do "
+                      f"(pass a larger --iterations to train on)")
             return json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
-        print(f"resuming {out} from iteration {trainer.iteration} ({checkpoint_path.name})")
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(json.dumps(asdict(cfg), indent=2, default=str) + "\n")
-    writer = _tensorboard(out)
-    metrics_file = open(out / "metrics.jsonl", "a")
+        if main:
+            print(f"resuming {out} from iteration {trainer.iteration} ({checkpoint_path.name})")
+    writer = metrics_file = bar = None
+    if main:
+        out.mkdir(parents=True, exist_ok=True)
+        resolved = {**asdict(cfg), "world_size": trainer.world_size}
+        (out / "config.json").write_text(json.dumps(resolved, indent=2, default=str) + "\n")
+        writer = _tensorboard(out)
+        metrics_file = open(out / "metrics.jsonl", "a")
+        if cfg.progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=cfg.iterations, initial=trainer.iteration, unit="it", desc=f"train {cfg.model}",
+                       dynamic_ncols=True)
     good_state = copy.deepcopy(trainer.state())
     last_checkpoint = time.monotonic()
     recent_l2: list[float] = []
-    bar = None
-    if cfg.progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=cfg.iterations, initial=trainer.iteration, unit="it", desc=f"train {cfg.model}",
-                   dynamic_ncols=True)
     started = time.perf_counter()
 
     def checkpoint():
         nonlocal good_state, last_checkpoint
         state = trainer.state()
-        save_checkpoint(state, out / "checkpoints" / f"ckpt-{trainer.iteration:08d}.pt", keep=cfg.keep_checkpoints)
+        if main:
+            save_checkpoint(state, out / "checkpoints" / f"ckpt-{trainer.iteration:08d}.pt",
+                            keep=cfg.keep_checkpoints)
         good_state = copy.deepcopy(state)
         last_checkpoint = time.monotonic()
 
@@ -492,14 +547,18 @@ def train_model(cfg: TrainModelConfig) -> dict[str, Any]:
             logs = trainer.train_step()
             l2 = logs["loss/l2"]
             exploding = len(recent_l2) >= 50 and l2 > 50 * float(np.median(recent_l2))
-            if not all(math.isfinite(v) for v in logs.values()) or exploding:
+            non_finite = not all(math.isfinite(v) for v in logs.values())
+            due = time.monotonic() - last_checkpoint > cfg.checkpoint_minutes * 60
+            non_finite, exploding, due = _agree(trainer, non_finite, exploding, due)
+            if non_finite or exploding:
                 trainer.rollbacks += 1
-                reason = "non-finite loss" if not exploding else f"L2 loss {l2:.3g} exploded"
+                reason = "non-finite loss" if non_finite else f"L2 loss {l2:.3g} exploded"
                 if trainer.rollbacks > 3:
                     raise GantreeError(f"training diverged ({reason}) at iteration {trainer.iteration + 1} after 3 "
                                        f"rollbacks; try lower learning rates or --no-bf16")
-                print(f"{reason} at iteration {trainer.iteration + 1}: rolling back to iteration "
-                      f"{good_state['iteration']} and halving the learning rates")
+                if main:
+                    print(f"{reason} at iteration {trainer.iteration + 1}: rolling back to iteration "
+                          f"{good_state['iteration']} and halving the learning rates")
                 rollbacks = trainer.rollbacks
                 trainer.load_state(good_state)
                 trainer.rollbacks = rollbacks
@@ -510,36 +569,40 @@ def train_model(cfg: TrainModelConfig) -> dict[str, Any]:
                 continue
             recent_l2 = (recent_l2 + [l2])[-200:]
             trainer.iteration += 1
-            if bar is not None:
-                bar.update(1)
             record = {"iteration": trainer.iteration, **logs}
-            if trainer.iteration % cfg.eval_every == 0 or trainer.iteration == cfg.iterations:
-                record.update(trainer.evaluate())
-                record["seconds"] = time.perf_counter() - started
-                if bar is not None and "val/psnr" in record:
-                    bar.set_postfix(psnr=f"{record['val/psnr']:.2f}", changed=f"{record['val/psnr_changed']:.2f}",
-                                    refresh=False)
+            evaluating = trainer.iteration % cfg.eval_every == 0 or trainer.iteration == cfg.iterations
+            if evaluating:
+                if main:
+                    record.update(trainer.evaluate())
+                    record["seconds"] = time.perf_counter() - started
                 checkpoint()
-            if trainer.iteration % 50 == 0 or "val/psnr" in record:
-                metrics_file.write(json.dumps(record) + "\n")
-                metrics_file.flush()
-                if writer is not None:
-                    for key, value in record.items():
-                        if key != "iteration":
-                            writer.add_scalar(key, value, trainer.iteration)
-            if time.monotonic() - last_checkpoint > cfg.checkpoint_minutes * 60:
+            elif due:
                 checkpoint()
+            if main:
+                if bar is not None:
+                    bar.update(1)
+                    if "val/psnr" in record:
+                        bar.set_postfix(psnr=f"{record['val/psnr']:.2f}",
+                                        changed=f"{record['val/psnr_changed']:.2f}", refresh=False)
+                if trainer.iteration % 50 == 0 or evaluating:
+                    metrics_file.write(json.dumps(record) + "\n")
+                    metrics_file.flush()
+                    if writer is not None:
+                        for key, value in record.items():
+                            if key != "iteration":
+                                writer.add_scalar(key, value, trainer.iteration)
     finally:
-        if bar is not None:
-            bar.close()
-        metrics_file.close()
-        if writer is not None:
-            writer.close()
+        for handle in (bar, metrics_file, writer):
+            if handle is not None:
+                handle.close()
     checkpoint()
+    if not main:
+        return {}
     export_generator(trainer, out / "model.pt")
     final = trainer.evaluate()
     summary = {"iterations": trainer.iteration, "seconds_this_session": time.perf_counter() - started, **final,
-               "model": cfg.model, "game": trainer.dataset.game, "rollbacks": trainer.rollbacks}
+               "model": cfg.model, "game": trainer.dataset.game, "rollbacks": trainer.rollbacks,
+               "world_size": trainer.world_size}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 
