@@ -14,6 +14,8 @@ _API = {
     "load_dynamics": ("gantree.models.learned", "load_dynamics"),
     "copy_dynamics": ("gantree.models.dynamics", "copy_dynamics"),
     "oracle_dynamics": ("gantree.models.oracle", "oracle_dynamics"),
+    "load_agent": ("gantree.agents", "load_agent"),
+    "evaluate_agent": ("gantree.agents", "evaluate_agent"),
     "TreePlanner": ("gantree.planning.tree", "TreePlanner"),
     "TreeSearchConfig": ("gantree.planning.tree", "TreeSearchConfig"),
     "GantreeError": ("gantree.errors", "GantreeError"),

@@ -16,6 +16,7 @@ import tyro
 
 from .errors import GantreeError, UsageError
 from .evaluation import EvalModelConfig as _EvalModelConfig
+from .training.dqn import TrainAgentConfig as _TrainAgentConfig
 from .training.dynamics import TrainModelConfig as _TrainModelConfig
 
 
@@ -204,6 +205,86 @@ class Figures:
         return 0
 
 
+@dataclass
+class TrainAgent:
+    """Train a DQN (optionally with the tree planner choosing the greedy actions, the paper's DQN + Tree)."""
+
+    config: tyro.conf.OmitArgPrefixes[_TrainAgentConfig]
+
+    def run(self) -> int:
+        from .training.dqn import train_agent
+
+        summary = train_agent(self.config)
+        if summary:
+            print(json.dumps(summary, indent=2, default=str))
+        return 0
+
+
+@dataclass
+class Evaluate:
+    """Play full games with an agent (DQN alone or with the tree planner) and report raw scores."""
+
+    agent: Path
+    """Agent run folder, its model.pt, or a checkpoint."""
+    out: Path
+    """Folder for evaluation.json and evaluation.md (refuses to overwrite them unless --overwrite)."""
+    episodes: int = 10
+    """Full games to play."""
+    planner: Literal["none", "tree"] = "none"
+    depth: int = 1
+    """Tree depth d (with --planner tree)."""
+    dynamics: str = "copy"
+    """With --planner tree: copy, oracle (the real emulator: an upper bound), or a dynamics checkpoint."""
+    protocol: Literal["agent", "paper", "machado"] = "agent"
+    """Protocol of the evaluation games; agent = the one the agent was trained under."""
+    noop_max: int = 30
+    """Up to this many random no-op frames at each reset (varies the games of the deterministic paper protocol)."""
+    epsilon: float = 0.0
+    """Probability of a random action at each decision."""
+    seed: int = 0
+    """Episode k starts from env.reset(seed=seed + k)."""
+    overwrite: bool = False
+
+    def run(self) -> int:
+        from dataclasses import replace
+
+        from .agents import evaluate_agent, load_agent
+        from .envs import AtariEnv, resolve_protocol
+        from .evaluation import git_revision
+
+        if self.episodes < 1 or self.depth < 1:
+            raise UsageError("--episodes and --depth must be >= 1")
+        out = Path(self.out)
+        if not self.overwrite and (out / "evaluation.json").exists():
+            raise UsageError(f"{out} already holds evaluation.json; pass --overwrite or choose another --out")
+        settings = load_agent(self.agent).settings
+        if settings is None:
+            raise UsageError(f"{self.agent}: the agent checkpoint records no env settings")
+        if self.protocol != "agent":
+            proto = resolve_protocol(self.protocol)
+            settings = replace(settings, protocol=proto.name, repeat_action_probability=proto.repeat_action_probability,
+                               frameskip=proto.frameskip, max_episode_steps=proto.max_episode_steps)
+        if not 0 <= self.noop_max <= 1000:
+            raise UsageError(f"--noop-max must be in 0..1000, got {self.noop_max}")
+        env = AtariEnv(replace(settings, noop_max=self.noop_max))
+        planner = None if self.planner == "none" else "tree"
+        agent = load_agent(self.agent, planner=planner, depth=self.depth,
+                           dynamics=self.dynamics if planner else None, env=env)
+        result = evaluate_agent(agent, env, self.episodes, self.seed, epsilon=self.epsilon)
+        result.update(game=settings.game, protocol=settings.protocol, noop_max=self.noop_max,
+                      dynamics=self.dynamics if planner else None, agent_path=str(self.agent),
+                      command="gantree " + " ".join(sys.argv[1:]), git_revision=git_revision())
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "evaluation.json").write_text(json.dumps(result, indent=2) + "\n")
+        what = "DQN" if not planner else f"DQN + tree d={self.depth} over {self.dynamics}"
+        line = (f"| {settings.game} | {what} | {result['score_mean']:.1f} ± {result['score_std']:.1f} | "
+                f"{self.episodes} | {result['latency_ms']['mean']:.1f} ms |")
+        (out / "evaluation.md").write_text("| game | agent | raw score (mean ± std) | episodes | ms per decision |\n"
+                                           "|---|---|---|---|---|\n" + line + "\n")
+        print(line)
+        return 0
+
+
 def parse_frame_size(text: str) -> int | tuple[int, int] | str:
     text = text.strip().lower()
     if text == "full":
@@ -243,6 +324,8 @@ Command = tyro.conf.OmitSubcommandPrefixes[
     | Annotated[TrainModel, tyro.conf.subcommand("train-model")]
     | Annotated[EvalModel, tyro.conf.subcommand("eval-model")]
     | Annotated[Figures, tyro.conf.subcommand("figures")]
+    | Annotated[TrainAgent, tyro.conf.subcommand("train-agent")]
+    | Annotated[Evaluate, tyro.conf.subcommand("evaluate")]
     | Annotated[Demo, tyro.conf.subcommand("demo")]
 ]
 

@@ -84,3 +84,22 @@ def test_games_lists_action_meanings():
     assert result.returncode == 0
     assert result.stdout.startswith("ms_pacman") and "UPRIGHT" in result.stdout
     one_line_error(gantree("games", "--game", "nope_game"), 2, "unknown game")
+
+
+def test_train_agent_and_evaluate_commands(tmp_path):
+    run = tmp_path / "agent"
+    result = gantree("train-agent", "--out", run, "--game", "breakout", "--agent-steps", "200",
+                     "--learning-starts-agent-steps", "100", "--buffer-agent-steps", "1000", "--eval-episodes", "0",
+                     "--noop-max", "0", "--no-progress", "--no-tensorboard")
+    assert result.returncode == 0, result.stderr[-1500:]
+    out = tmp_path / "eval"
+    result = gantree("evaluate", "--agent", run, "--episodes", "1", "--planner", "tree", "--dynamics", "oracle",
+                     "--epsilon", "0.2", "--out", out)
+    assert result.returncode == 0, result.stderr[-1500:]
+    saved = json.loads((out / "evaluation.json").read_text())
+    assert saved["planner"] == "oracle" and saved["depth"] == 1 and len(saved["scores"]) == 1
+    assert saved["game"] == "breakout" and saved["decisions"] == saved["lengths"][0]
+    one_line_error(gantree("evaluate", "--agent", run, "--out", out), 2, "--overwrite")
+    one_line_error(gantree("evaluate", "--agent", run, "--depth", "0", "--out", tmp_path / "e2"), 2, "--depth")
+    one_line_error(gantree("evaluate", "--agent", run, "--planner", "tree", "--dynamics", "nonsense",
+                           "--out", tmp_path / "e3"), 2, "nonsense")

@@ -134,6 +134,12 @@ def test_exact_resume(breakout_dataset, tmp_path):
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
     with pytest.raises(UsageError, match="already holds a run"):
         train_model(tiny_config(breakout_dataset, tmp_path / "split", iterations=30))
+    # Stopped after its last checkpoint but before exporting: resuming exports the same model.
+    (tmp_path / "split" / "model.pt").unlink()
+    (tmp_path / "split" / "summary.json").unlink()
+    assert train_model(tiny_config(breakout_dataset, tmp_path / "split", iterations=20, resume=True))["iterations"] == 20
+    c = torch.load(tmp_path / "split" / "model.pt", weights_only=True)["generator"]
+    assert all(torch.equal(a[k], c[k]) for k in a)
     with pytest.raises(UsageError, match="options differ"):
         train_model(tiny_config(breakout_dataset, tmp_path / "split", iterations=30, resume=True, seed=1))
 

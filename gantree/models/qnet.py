@@ -7,8 +7,15 @@ size after the convolutions is computed from the frame size, so 84x84 (the defau
 full 210x160 frames all work; frames smaller than 36 pixels on a side are refused (the three
 convolutions would leave nothing).
 
-Speed on CPU: the net is kept in ``channels_last`` memory format (oneDNN's fast layout for small
-convolutions) and ``forward`` can run under bf16 autocast (AMX), see :meth:`QNetwork.autocast`.
+Speed on CPU: the convolution weights are ``channels_last`` (oneDNN's fast layout for small
+convolutions), the fc weight is stored [in, out] (:class:`Dense`), the 1/255 scaling is folded into
+the first convolution, and ``forward`` runs in bf16 under autocast (AMX), see
+:meth:`QNetwork.autocast`. Measured on the project's 2-core machine with ONE thread, a batch-32
+Double-DQN gradient step (online forward + backward, online and target forwards on the next
+states, grad-norm clip, fused Adam; ``training/dqn.py``) takes ~17 ms in bf16 and ~32 ms in fp32,
+against ~29 / ~43 ms for the textbook module (``nn.Linear``, ``x / 255`` input, per-tensor Adam).
+Acting (batch 1, ~0.7 ms) stays fp32: at batch 1 the bf16 casts of the weights cost more than
+they save.
 """
 
 from __future__ import annotations
@@ -16,8 +23,10 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from ..errors import UsageError
 
@@ -81,25 +90,55 @@ class QNetConfig:
                    frame_width=settings.frame_width, history=history, channels=1 if settings.grayscale else 3)
 
 
-class QNetwork(nn.Module):
-    """Nature DQN: uint8 stacks -> float32 Q-values [B, A] (see the module docstring)."""
+class Dense(nn.Module):
+    """``y = x @ weight + bias`` with ``weight`` stored [in, out] (initialised as ``nn.Linear``).
 
-    def __init__(self, cfg: QNetConfig, bf16: bool = False):
+    ``nn.Linear`` stores [out, in]; under bf16 autocast on CPU the backward then casts a transposed
+    gradient back to fp32, a strided copy that made the fc layer's step 3.4x slower (7.3 ms against
+    2.1 ms for the 3136x512 layer at batch 32, measured on the 2-core machine)."""
+
+    def __init__(self, in_features: int, out_features: int):
+        super().__init__()
+        linear = nn.Linear(in_features, out_features)
+        self.weight = nn.Parameter(linear.weight.detach().t().contiguous())
+        self.bias = nn.Parameter(linear.bias.detach().clone())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.addmm(self.bias, x, self.weight)
+
+
+class QNetwork(nn.Module):
+    """Nature DQN: uint8 stacks -> float32 Q-values [B, A] (see the module docstring).
+
+    ``forward`` runs in fp32, or in bf16 inside ``with net.autocast():`` (any bf16 autocast region).
+    The 1/255 input scaling is folded into the first convolution's weights (``conv(x / 255, W) =
+    conv(x, W / 255)``), so the uint8 frames become floats in one cheap copy (0..255 are exact in
+    bf16) and are never rescaled; :meth:`prepare` makes that tensor once when two nets read the
+    same frames (the online and target nets on the next states).
+    """
+
+    def __init__(self, cfg: QNetConfig, channels_last: bool = True):
         super().__init__()
         self.cfg = cfg
-        self.bf16 = bf16  # forward under bf16 autocast (weights stay fp32, the output is fp32)
-        self.features = nn.Sequential(
-            nn.Conv2d(cfg.history * cfg.channels, 32, 8, stride=4), nn.ReLU(),
-            nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
-            nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(),
-        )
-        self.head = nn.Sequential(nn.Linear(cfg.flat_features, cfg.hidden), nn.ReLU(),
-                                  nn.Linear(cfg.hidden, cfg.num_actions))
-        self.to(memory_format=torch.channels_last)
+        self.conv1 = nn.Conv2d(cfg.history * cfg.channels, 32, 8, stride=4)
+        self.conv2 = nn.Conv2d(32, 64, 4, stride=2)
+        self.conv3 = nn.Conv2d(64, 64, 3, stride=1)
+        self.fc = Dense(cfg.flat_features, cfg.hidden)
+        self.out = Dense(cfg.hidden, cfg.num_actions)
+        if channels_last:
+            self.to(memory_format=torch.channels_last)
 
-    def autocast(self):
-        device = next(self.parameters()).device.type
-        return torch.autocast(device, dtype=torch.bfloat16, enabled=self.bf16)
+    @property
+    def device(self) -> torch.device:
+        return self.out.weight.device
+
+    def autocast(self, enabled: bool = True):
+        """A bf16 autocast region on the net's device (AMX on CPU, tensor cores on GPU).
+
+        Weights stay fp32; autocast caches their bf16 casts for the whole region, so run the
+        forward that needs gradients FIRST in a region and no-grad forwards of the same net after
+        it (a no-grad forward first would cache casts without autograd history)."""
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=enabled)
 
     def check_input(self, frames: torch.Tensor) -> None:
         expected = (self.cfg.history, *self.cfg.frame_shape)
@@ -107,22 +146,31 @@ class QNetwork(nn.Module):
             raise UsageError(f"the Q-network takes uint8 stacks [B, {', '.join(map(str, expected))}], "
                              f"got {frames.dtype} {tuple(frames.shape)}")
 
+    def prepare(self, frames: torch.Tensor) -> torch.Tensor:
+        """uint8 [B, history, (C,) H, W] -> float [B, history*C, H, W] holding 0..255 on the net's device:
+        bf16 under bf16 autocast or when the weights are bf16, else fp32."""
+        device = self.device
+        low = (torch.is_autocast_enabled(device.type) and torch.get_autocast_dtype(device.type) == torch.bfloat16)
+        dtype = torch.bfloat16 if low or self.out.weight.dtype == torch.bfloat16 else torch.float32
+        x = frames.reshape(frames.shape[0], -1, *frames.shape[-2:]).to(device, non_blocking=True)
+        return x.to(dtype)
+
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
-        """frames uint8 [B, history, (C,) H, W] -> float32 Q-values [B, A]."""
-        x = frames.reshape(frames.shape[0], -1, *frames.shape[-2:])
-        x = x.to(next(self.parameters()).device, non_blocking=True).float().div_(255.0)
-        x = x.contiguous(memory_format=torch.channels_last)
-        with self.autocast():
-            q = self.head(self.features(x).flatten(1))
-        return q.float()
+        """frames uint8 [B, history, (C,) H, W] (or :meth:`prepare`'s output) -> float32 Q-values [B, A]."""
+        x = frames if frames.is_floating_point() else self.prepare(frames)
+        x = F.relu(F.conv2d(x, self.conv1.weight * (1.0 / 255.0), self.conv1.bias, stride=4))
+        x = F.relu(self.conv2(x))
+        x = F.relu(self.conv3(x))
+        x = F.relu(self.fc(x.flatten(1)))
+        return self.out(x).float()
 
     @torch.inference_mode()
     def q_values(self, frames) -> torch.Tensor:
-        """Q-values of uint8 stacks (numpy or torch), float32 [B, A] on the CPU, no autograd.
+        """Q-values of uint8 stacks (numpy or torch), float32 [B, A] on the CPU, in fp32, no autograd.
 
         This is the ``q_values`` callable the tree planner takes."""
         if not isinstance(frames, torch.Tensor):
-            frames = torch.from_numpy(frames)
+            frames = torch.from_numpy(np.ascontiguousarray(frames))
         self.check_input(frames)
         return self(frames).cpu()
 

@@ -509,12 +509,15 @@ def train_model(cfg: TrainModelConfig) -> dict[str, Any]:
         if differ:
             raise UsageError(f"cannot resume {out}: options differ from the run's ({', '.join(differ)})")
         trainer.load_state(state)
-        if trainer.iteration >= cfg.iterations:
+        finished = trainer.iteration >= cfg.iterations
+        if finished and (out / "summary.json").exists() and (out / "model.pt").exists():
             if main:
                 print(f"{out}: run already finished at iteration {trainer.iteration}; nothing to do "
                       f"(pass a larger --iterations to train on)")
-            return json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
-        if main:
+            return json.loads((out / "summary.json").read_text())
+        if finished and main:  # stopped at its last checkpoint before exporting: export now
+            print(f"{out}: at iteration {trainer.iteration} >= --iterations {cfg.iterations}; exporting the model")
+        elif main:
             print(f"resuming {out} from iteration {trainer.iteration} ({checkpoint_path.name})")
     writer = metrics_file = bar = None
     if main:

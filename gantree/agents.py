@@ -1,0 +1,331 @@
+"""Agents: a trained Q-network, alone or with the tree planner over a dynamics model.
+
+``load_agent(path, planner=None | "tree", depth=1, dynamics=...)`` gives an :class:`Agent` any
+Gymnasium loop can drive::
+
+    env = gantree.make_env("pong")
+    agent = gantree.load_agent("runs/pong-dqn/model.pt", planner="tree", dynamics="copy")
+    observation, info = env.reset(seed=0)
+    agent.reset()
+    while True:
+        observation, reward, terminated, truncated, info = env.step(agent.act(observation))
+        if terminated or truncated:
+            break
+
+The agent keeps its own frame and action history: ``act(observation)`` / ``plan(observation)``
+take the env's newest observation (one frame, as the env returns it), append it, decide, and
+remember the action they return as the one taken. ``reset()`` starts a new episode: the first
+observation after it fills the whole frame history (the Q-network's stack repeats it, as the replay
+buffer's stacks do at an episode start) and the past actions are NOOP (action 0).
+
+Without a planner, ``plan`` returns the DQN's greedy action with ``root_values`` = the Q-values.
+With ``planner="tree"``, the :class:`~gantree.planning.tree.TreePlanner` expands every action to
+``depth`` with the dynamics model and scores leaves with the Q-network (Algorithm 1 of the paper).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .envs import AtariEnv, EnvSettings
+from .errors import UsageError
+from .models.dynamics import Dynamics
+from .models.qnet import QNetConfig, QNetwork
+from .planning.tree import Plan, TreePlanner, TreeSearchConfig
+from .training.checkpoint import CheckpointError, load_checkpoint
+
+PLANNERS = ("none", "tree")
+
+
+class Agent:
+    """A Q-network agent, optionally planning with a :class:`TreePlanner` (see the module docstring).
+
+    Args:
+        qnet: the Q-network.
+        planner: a tree planner whose ``q_values`` is this net's, or ``None`` for the greedy DQN.
+        epsilon: probability that ``act`` takes a uniformly random action instead (0 by default, so
+            ``act(obs) == plan(obs).action``; evaluation protocols use ~0.001).
+        rng: the generator of those random actions.
+        settings: the env settings the net was trained on (for checks and records), if known.
+    """
+
+    def __init__(self, qnet: QNetwork, planner: TreePlanner | None = None, epsilon: float = 0.0,
+                 rng: np.random.Generator | None = None, settings: EnvSettings | None = None):
+        if not 0.0 <= epsilon <= 1.0:
+            raise UsageError(f"epsilon must be in [0, 1], got {epsilon}")
+        self.qnet = qnet
+        self.planner = planner
+        self.epsilon = float(epsilon)
+        self.rng = rng if rng is not None else np.random.default_rng()
+        self.settings = settings
+        self.num_actions = qnet.cfg.num_actions
+        self.frame_shape = qnet.cfg.frame_shape
+        self.history = qnet.cfg.history
+        self.frames_kept = max(planner.frames_kept, self.history) if planner else self.history
+        self.actions_kept = planner.actions_kept if planner else 0
+        self._frames = np.zeros((self.frames_kept, *self.frame_shape), np.uint8)
+        self._actions = np.zeros(self.actions_kept, np.int64)
+        self._started = False
+
+    def __repr__(self) -> str:
+        what = f"tree depth {self.planner.config.depth} over {self.planner.model.name}" if self.planner else "greedy"
+        game = f" {self.settings.game}" if self.settings else ""
+        return f"<gantree Agent{game} {what}, epsilon {self.epsilon}>"
+
+    @property
+    def model_name(self) -> str:
+        """``none`` without a planner, else the planner model's name (``copy``, ``oracle``, ``gan``...)."""
+        return self.planner.model.name if self.planner else "none"
+
+    # --- history ------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Start a new episode: the next observation fills the whole frame history."""
+        self._started = False
+        self._actions[:] = 0
+
+    def _observe(self, observation) -> None:
+        observation = np.asarray(observation)
+        if observation.shape != self.frame_shape or observation.dtype != np.uint8:
+            raise UsageError(f"the agent takes the env's uint8 observations {self.frame_shape}, got "
+                             f"{observation.dtype} {observation.shape}")
+        if not self._started:
+            self._frames[:] = observation
+            self._started = True
+        else:
+            self._frames[:-1] = self._frames[1:]
+            self._frames[-1] = observation
+
+    def _taken(self, action: int) -> None:
+        if self.actions_kept:
+            self._actions[:-1] = self._actions[1:]
+            self._actions[-1] = action
+
+    # --- deciding -----------------------------------------------------------------------------
+    def _decide(self) -> Plan:
+        if self.planner is not None:
+            return self.planner.plan(self._frames, self._actions)
+        started = time.perf_counter()
+        q = self.qnet.q_values(self._frames[None, -self.history:])[0]
+        action = int(q.argmax())
+        values = q.double()
+        return Plan(action=action, root_values=values, greedy_action=action, root_q=q, leaf_values=values,
+                    depth=0, model="none", value_mode="q", nodes_expanded=0, leaves_evaluated=1,
+                    seconds=time.perf_counter() - started, q_calls=1)
+
+    def plan(self, observation) -> Plan:
+        """Append ``observation``, search (or take the greedy action), record the plan's action."""
+        self._observe(observation)
+        plan = self._decide()
+        self._taken(plan.action)
+        return plan
+
+    def act(self, observation) -> int:
+        """The action for the env's newest ``observation``: ``plan(observation).action``, or with
+        probability ``epsilon`` a uniformly random action (then no search is run)."""
+        if self.epsilon > 0.0 and self.rng.random() < self.epsilon:
+            self._observe(observation)
+            action = int(self.rng.integers(self.num_actions))
+            self._taken(action)
+            return action
+        return self.plan(observation).action
+
+    # --- state (for exact resume of training) -------------------------------------------------
+    def state(self) -> dict[str, Any]:
+        return {"frames": torch.from_numpy(self._frames.copy()), "actions": torch.from_numpy(self._actions.copy()),
+                "started": self._started}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        self._frames[:] = state["frames"].numpy()
+        self._actions[:] = state["actions"].numpy()
+        self._started = bool(state["started"])
+
+
+# ---------------------------------------------------------------------------------------------
+# Building planners and loading agents
+# ---------------------------------------------------------------------------------------------
+
+
+def _check_env(env, qnet_cfg: QNetConfig, game: str | None, what: str) -> None:
+    if not isinstance(env, AtariEnv):
+        raise UsageError(f"{what} needs a gantree AtariEnv (gantree.make_env), got {type(env).__name__}")
+    s = env.settings
+    if tuple(s.frame_shape) != tuple(qnet_cfg.frame_shape) or s.num_actions != qnet_cfg.num_actions:
+        raise UsageError(f"{what}: the env gives frames {s.frame_shape} with {s.num_actions} actions, the agent "
+                         f"takes frames {qnet_cfg.frame_shape} with {qnet_cfg.num_actions} actions")
+    if game is not None and s.game != game:
+        raise UsageError(f"{what}: the env plays {s.game}, the agent was trained on {game}")
+
+
+def resolve_dynamics(dynamics, env=None, qnet_cfg: QNetConfig | None = None, game: str | None = None):
+    """``"copy"``, ``"oracle"`` (on ``env``), a checkpoint path, or a Dynamics / TreeModel object ->
+    the planner's model, checked against the agent's frames, actions and game."""
+    from .models.dynamics import copy_dynamics
+
+    if dynamics is None:
+        raise UsageError("planner 'tree' needs dynamics: 'copy', 'oracle' (with env=), a dynamics checkpoint "
+                         "path, or a Dynamics object")
+    if isinstance(dynamics, str | Path):
+        name = str(dynamics)
+        if name == "copy":
+            model = copy_dynamics()
+        elif name == "oracle":
+            if env is None:
+                raise UsageError("dynamics 'oracle' plans on the live emulator: pass the env the agent plays in "
+                                 "(load_agent(..., env=env))")
+            from .models.oracle import oracle_dynamics
+
+            if qnet_cfg is not None:
+                _check_env(env, qnet_cfg, game, "dynamics 'oracle'")
+            model = oracle_dynamics(env)
+        elif Path(name).exists():
+            from .models.learned import load_dynamics
+
+            model = load_dynamics(name)
+        else:
+            raise UsageError(f"unknown dynamics {name!r}: not 'copy', 'oracle' or an existing checkpoint path")
+    else:
+        model = dynamics
+        if not (isinstance(model, Dynamics) or all(hasattr(model, n) for n in ("root", "expand", "keys"))):
+            raise UsageError(f"dynamics {type(model).__name__} is neither a Dynamics (history, action_history, "
+                             "step) nor a TreeModel")
+    name = getattr(model, "name", type(model).__name__)
+    if qnet_cfg is not None:
+        shape = getattr(model, "frame_shape", None)
+        if shape is not None and tuple(shape) != tuple(qnet_cfg.frame_shape):
+            raise UsageError(f"the {name} dynamics works on frames {tuple(shape)}, the agent on frames "
+                             f"{tuple(qnet_cfg.frame_shape)}")
+        actions = getattr(model, "num_actions", None)
+        if actions is not None and actions != qnet_cfg.num_actions:
+            raise UsageError(f"the {name} dynamics has {actions} actions, the agent {qnet_cfg.num_actions}")
+    model_game = getattr(model, "game", None)
+    if game is not None and model_game is not None and model_game != game:
+        raise UsageError(f"the {name} dynamics was trained on {model_game}, the agent on {game}")
+    return model
+
+
+def build_planner(qnet: QNetwork, planner: str | None, depth: int = 1, dynamics=None, env=None,
+                  game: str | None = None, gamma: float = 0.99) -> TreePlanner | None:
+    """The planner ``planner`` (``None``/``"none"`` or ``"tree"``) over ``dynamics`` for ``qnet``."""
+    if isinstance(depth, bool) or not isinstance(depth, int) or depth < 1:
+        raise UsageError(f"tree depth must be an integer >= 1, got {depth!r} (no planning is planner=None)")
+    planner = "none" if planner is None else planner
+    if planner not in PLANNERS:
+        raise UsageError(f"unknown planner {planner!r}; choose one of None, 'tree'")
+    if planner == "none":
+        if dynamics is not None:
+            raise UsageError(f"dynamics {dynamics!r} given without a planner: pass planner='tree'")
+        return None
+    model = resolve_dynamics(dynamics, env, qnet.cfg, game)
+    return TreePlanner(model, qnet.q_values, qnet.cfg.num_actions,
+                       TreeSearchConfig(depth=depth, gamma=gamma, q_history=qnet.cfg.history))
+
+
+def qnet_from_state(state: dict[str, Any], path: Path | str = "checkpoint") -> QNetwork:
+    try:
+        qnet = QNetwork(QNetConfig(**state["qnet"]["config"]))
+        qnet.load_state_dict(state["weights"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as error:
+        raise CheckpointError(f"{path}: mismatched or incomplete agent checkpoint "
+                              f"({str(error).splitlines()[0][:200]})") from None
+    return qnet.eval()
+
+
+def load_agent(path: str | Path, planner: str | None = None, depth: int = 1, dynamics=None, env=None,
+               epsilon: float = 0.0, seed: int | None = None) -> Agent:
+    """An :class:`Agent` from an agent checkpoint (a run folder, its ``model.pt`` or a ``ckpt-*.pt``).
+
+    Args:
+        planner: ``None`` (greedy DQN) or ``"tree"``.
+        depth: tree depth d >= 1.
+        dynamics: with ``planner="tree"``: ``"copy"`` (copy-last-frame), ``"oracle"`` (the live
+            emulator of ``env``), a dynamics checkpoint path, or any Dynamics / TreeModel object.
+        env: the env the agent will play in; required for the oracle, and checked against the
+            agent (game, frame shape, actions) whenever given.
+        epsilon: probability of a random action in ``act``.
+        seed: seeds the generator of those random actions.
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / "model.pt"
+    state = load_checkpoint(path, kind="agent")
+    qnet = qnet_from_state(state, path)
+    settings = None
+    if "env" in state:
+        env_state = dict(state["env"])
+        env_state["action_meanings"] = tuple(env_state["action_meanings"])
+        settings = EnvSettings(**env_state)
+    game = settings.game if settings else None
+    if env is not None:
+        _check_env(env, qnet.cfg, game, "load_agent")
+    search = build_planner(qnet, planner, depth, dynamics, env, game)
+    return Agent(qnet, search, epsilon=epsilon, rng=np.random.default_rng(seed), settings=settings)
+
+
+# ---------------------------------------------------------------------------------------------
+# Evaluation
+# ---------------------------------------------------------------------------------------------
+
+
+def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 0,
+                   epsilon: float | None = None) -> dict[str, Any]:
+    """Play ``episodes`` full games; raw scores (unclipped, whole games, not per life).
+
+    Episode ``k`` starts with ``env.reset(seed=seed + k)``, and the agent's random actions come
+    from a generator seeded with ``seed`` (the agent's own generator is left as it was), so the
+    result is a function of the agent, the env settings and ``seed``. ``epsilon`` overrides the
+    agent's for the evaluation. Returns scores, lengths (agent steps), their mean/std, and decision
+    latency (wall time of each ``act``) in ms: mean, p50, p95.
+    """
+    if episodes < 1:
+        raise UsageError(f"episodes must be >= 1, got {episodes}")
+    model = agent.planner.model if agent.planner else None
+    if model is not None and getattr(model, "name", None) == "oracle" and getattr(model, "env", None) is not env:
+        raise UsageError("the agent's oracle plans on another env than the one being evaluated: load the agent "
+                         "with env= this env")
+    saved_rng, saved_epsilon = agent.rng, agent.epsilon
+    agent.rng = np.random.default_rng(seed)
+    if epsilon is not None:
+        if not 0.0 <= epsilon <= 1.0:
+            raise UsageError(f"epsilon must be in [0, 1], got {epsilon}")
+        agent.epsilon = float(epsilon)
+    scores, lengths, truncated, latencies = [], [], 0, []
+    try:
+        for episode in range(episodes):
+            observation, _ = env.reset(seed=seed + episode)
+            agent.reset()
+            score, length = 0.0, 0
+            while True:
+                started = time.perf_counter()
+                action = agent.act(observation)
+                latencies.append(time.perf_counter() - started)
+                observation, reward, terminated, trunc, _ = env.step(action)
+                score += reward
+                length += 1
+                if terminated or trunc:
+                    truncated += int(trunc)
+                    break
+            scores.append(score)
+            lengths.append(length)
+    finally:
+        agent.rng, agent.epsilon = saved_rng, saved_epsilon
+    ms = np.asarray(latencies) * 1e3
+    return {
+        "episodes": episodes,
+        "seed": seed,
+        "epsilon": agent.epsilon if epsilon is None else float(epsilon),
+        "planner": agent.model_name if agent.planner else "none",
+        "depth": agent.planner.config.depth if agent.planner else 0,
+        "scores": scores,
+        "lengths": lengths,
+        "score_mean": float(np.mean(scores)),
+        "score_std": float(np.std(scores)),
+        "truncated_episodes": truncated,
+        "decisions": int(ms.size),
+        "latency_ms": {"mean": float(ms.mean()), "p50": float(np.percentile(ms, 50)),
+                       "p95": float(np.percentile(ms, 95))},
+    }

@@ -1,0 +1,655 @@
+"""Training the DQN agent (Mnih et al. 2015, with Double DQN by default), optionally planning.
+
+Reads top to bottom: the config, then :class:`DQNTrainer` (one agent step, one gradient step,
+target updates, evaluation, state for checkpoints), then :func:`train_agent` (run folder,
+metrics.jsonl, progress bar, TensorBoard, checkpoints, exact ``--resume``, the exported model.pt).
+
+Units, as in every name here: an *agent step* is one env step (``frameskip`` = 4 emulator
+*frames*, so frames = 4 x agent steps); a *gradient step* is one Adam update on one batch.
+
+What the learner sees differs from what is reported, on purpose and only for training targets:
+rewards are clipped to their sign and (by default) a lost life counts as terminal. Episodes,
+returns and evaluation scores are always raw full games (all lives, unclipped rewards).
+
+With ``--planner tree`` the tree planner over ``--dynamics`` picks the greedy action of every
+training step (epsilon exploration stays), as in the paper's "DQN + tree search" runs; evaluation
+uses the same planner.
+
+Resume is exact: checkpoints hold the weights, the target net, Adam, all RNG states, the counters,
+the agent's frame history and the training emulator's full state (serialized ALE snapshot), so a
+resumed run plays the same game on from the same frame. Only with ``--save-replay`` is the replay
+buffer saved too (1M agent steps are 7 GB); without it a resumed run refills the buffer for
+``--learning-starts-agent-steps`` steps before learning again, so it is not exact. A run killed
+after its last checkpoint but before model.pt / summary.json were written finishes them on resume.
+
+Speed (the project's 2-core machine, ONE thread, Pong, 3,000 agent steps with learning from step
+500 and a gradient step every 4): ~200 agent steps/s with bf16, ~120 with fp32 (SB3's DQN: ~75 with
+two threads). Before learning starts an agent step (emulator + fp32 acting forward) costs ~1.2 ms;
+once it has, each gradient step (~17 ms bf16) dominates, which caps train-every-4 at ~235 agent
+steps/s on one core whatever the rest costs.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .. import __version__
+from ..agents import Agent, build_planner, evaluate_agent, resolve_dynamics
+from ..envs import AtariEnv, EnvSettings, env_settings
+from ..errors import GantreeError, UsageError
+from ..models.qnet import QNetConfig, QNetwork
+from .checkpoint import latest_checkpoint, load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from .replay import ReplayBuffer, replay_bytes_per_step
+
+# Options that change what a run computes: a resumed run must have the same ones.
+RESUME_MUST_MATCH = (
+    "game", "protocol", "seed", "frame_size", "noop_max", "buffer_agent_steps", "learning_starts_agent_steps",
+    "train_every_agent_steps", "target_update_every_agent_steps", "batch_size", "lr", "gamma", "epsilon_start",
+    "epsilon_end", "epsilon_fraction", "double_dqn", "loss", "max_grad_norm", "clip_rewards",
+    "end_of_life_terminal", "planner", "depth", "dynamics", "bf16",
+)
+
+
+@dataclass
+class TrainAgentConfig:
+    """``gantree train-agent``: train a DQN on an Atari game, optionally with the tree planner acting."""
+
+    out: Path
+    """Run folder: config.json, metrics.jsonl, TensorBoard events, checkpoints/, model.pt, summary.json."""
+    game: str = "pong"
+    """Game: short name (pong, breakout, ms_pacman, beam_rider, ...) or an ALE id (ALE/Pong-v5)."""
+    protocol: Literal["paper", "machado"] = "paper"
+    """paper: frameskip 4, no sticky actions; machado: frameskip 4, sticky actions 0.25. Training and
+    evaluation both use it."""
+    seed: int = 0
+    """Seeds the weights, exploration, replay sampling, the training env and the evaluation episodes."""
+    agent_steps: int = 10_000_000
+    """Training length in agent steps (env steps; 1 agent step = 4 frames)."""
+    frame_size: str = "84"
+    """Frame size: N (NxN), HxW (e.g. 105x80), or full (native 210x160). Gray frames."""
+    noop_max: int = 30
+    """Up to this many random no-op frames at each episode start (training and evaluation), so the
+    paper protocol's deterministic emulator does not replay one game."""
+    buffer_agent_steps: int = 1_000_000
+    """Replay capacity in agent steps: 7,064 bytes each at 84x84 (1M = 7.06 GB)."""
+    learning_starts_agent_steps: int = 80_000
+    """Agent steps of experience (epsilon-greedy) before the first gradient step."""
+    train_every_agent_steps: int = 4
+    """One gradient step every this many agent steps."""
+    target_update_every_agent_steps: int = 1_000
+    """Copy the online net into the target net every this many agent steps."""
+    batch_size: int = 32
+    """Transitions per gradient step."""
+    lr: float = 1e-4
+    """Adam learning rate."""
+    gamma: float = 0.99
+    """Discount per agent step."""
+    epsilon_start: float = 1.0
+    """Exploration epsilon at agent step 0."""
+    epsilon_end: float = 0.01
+    """Exploration epsilon after the decay."""
+    epsilon_fraction: float = 0.1
+    """Fraction of --agent-steps over which epsilon decays linearly from start to end."""
+    double_dqn: bool = True
+    """Double DQN targets (the online net picks the next action, the target net scores it)."""
+    loss: Literal["huber", "mse"] = "huber"
+    """TD loss: Huber (smooth L1, as SB3 and Nature DQN's error clipping) or squared error."""
+    max_grad_norm: float = 10.0
+    """Clip the gradient norm to this; 0 disables clipping."""
+    clip_rewards: bool = True
+    """Train on sign(reward) (targets only; reported returns stay raw)."""
+    end_of_life_terminal: bool = True
+    """A lost life is terminal for training targets only (episodes and scores are full games)."""
+    eval_every_agent_steps: int = 250_000
+    """Evaluate every this many agent steps (and always at the end); 0: only at the end."""
+    eval_episodes: int = 10
+    """Full games per evaluation (raw scores); 0 disables evaluation."""
+    eval_epsilon: float = 0.001
+    """Epsilon of evaluation games."""
+    planner: Literal["none", "tree"] = "none"
+    """tree: the tree planner picks the greedy actions (training and evaluation), as in the paper."""
+    depth: int = 1
+    """Tree depth with --planner tree (the paper used 1)."""
+    dynamics: str = "copy"
+    """The tree's model with --planner tree: copy (copy-last-frame), oracle (the emulator), or a
+    dynamics checkpoint (model.pt of gantree train-model)."""
+    bf16: bool = True
+    """bf16 autocast for the gradient steps (AMX on CPU, tensor cores on GPU); acting stays fp32."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    """Where the Q-networks run."""
+    checkpoint_minutes: float = 10.0
+    """Minutes between checkpoints (also written at each evaluation and at the end)."""
+    keep_checkpoints: int = 2
+    """Checkpoints kept in checkpoints/ (the newest)."""
+    save_replay: bool = False
+    """Save the replay buffer in checkpoints (needed for an exact resume; 1M steps = 7 GB)."""
+    resume: bool = False
+    """Continue the run in --out from its latest checkpoint (a larger --agent-steps trains on)."""
+    progress: bool = True
+    """Show a progress bar."""
+    tensorboard: bool = True
+    """Write TensorBoard events (skipped when tensorboard is not installed)."""
+    log_every_agent_steps: int = 1_000
+    """Agent steps between training-loss records in metrics.jsonl."""
+
+
+def parse_frame_size(text: str) -> int | tuple[int, int] | str:
+    """``84`` -> 84, ``105x80`` -> (105, 80), ``full`` -> ``full``."""
+    text = str(text).strip().lower()
+    if text == "full":
+        return text
+    try:
+        if "x" in text:
+            height, width = text.split("x")
+            return int(height), int(width)
+        return int(text)
+    except ValueError:
+        raise UsageError(f"--frame-size {text!r}: expected N, HxW or full") from None
+
+
+def resolve_config(cfg: TrainAgentConfig) -> TrainAgentConfig:
+    """Check the options; raises ``UsageError`` naming the problem."""
+    checks = [
+        (cfg.agent_steps >= 1, f"--agent-steps must be positive, got {cfg.agent_steps}"),
+        (cfg.buffer_agent_steps >= 16, f"--buffer-agent-steps must be >= 16, got {cfg.buffer_agent_steps}"),
+        (cfg.learning_starts_agent_steps >= 1,
+         f"--learning-starts-agent-steps must be >= 1, got {cfg.learning_starts_agent_steps}"),
+        (cfg.train_every_agent_steps >= 1, f"--train-every-agent-steps must be >= 1, got {cfg.train_every_agent_steps}"),
+        (cfg.target_update_every_agent_steps >= 1,
+         f"--target-update-every-agent-steps must be >= 1, got {cfg.target_update_every_agent_steps}"),
+        (1 <= cfg.batch_size <= 4096, f"--batch-size must be in 1..4096, got {cfg.batch_size}"),
+        (cfg.lr > 0 and math.isfinite(cfg.lr), f"--lr must be positive, got {cfg.lr}"),
+        (0.0 <= cfg.gamma <= 1.0, f"--gamma must be in [0, 1], got {cfg.gamma}"),
+        (0.0 <= cfg.epsilon_end <= 1.0 and 0.0 <= cfg.epsilon_start <= 1.0,
+         f"epsilons must be in [0, 1], got start {cfg.epsilon_start}, end {cfg.epsilon_end}"),
+        (0.0 <= cfg.epsilon_fraction <= 1.0, f"--epsilon-fraction must be in [0, 1], got {cfg.epsilon_fraction}"),
+        (0.0 <= cfg.eval_epsilon <= 1.0, f"--eval-epsilon must be in [0, 1], got {cfg.eval_epsilon}"),
+        (cfg.max_grad_norm >= 0, f"--max-grad-norm must be >= 0, got {cfg.max_grad_norm}"),
+        (cfg.loss in ("huber", "mse"), f"--loss must be huber or mse, got {cfg.loss!r}"),
+        (cfg.eval_every_agent_steps >= 0 and cfg.eval_episodes >= 0,
+         "--eval-every-agent-steps and --eval-episodes must be >= 0"),
+        (cfg.planner in ("none", "tree"), f"--planner must be none or tree, got {cfg.planner!r}"),
+        (isinstance(cfg.depth, int) and not isinstance(cfg.depth, bool) and cfg.depth >= 1,
+         f"--depth must be an integer >= 1, got {cfg.depth!r} (no planning is --planner none)"),
+        (cfg.checkpoint_minutes > 0 and cfg.keep_checkpoints >= 1, "checkpoint options must be positive"),
+        (cfg.log_every_agent_steps >= 1, f"--log-every-agent-steps must be >= 1, got {cfg.log_every_agent_steps}"),
+        (cfg.device in ("auto", "cpu", "cuda"), f"--device must be auto, cpu or cuda, got {cfg.device}"),
+    ]
+    for ok, message in checks:
+        if not ok:
+            raise UsageError(message)
+    if cfg.device == "cuda" and not torch.cuda.is_available():
+        raise UsageError("--device cuda but no CUDA device is available")
+    if cfg.planner == "tree" and cfg.dynamics not in ("copy", "oracle") and not Path(cfg.dynamics).exists():
+        raise UsageError(f"--dynamics {cfg.dynamics!r}: not copy, oracle or an existing dynamics checkpoint")
+    parse_frame_size(cfg.frame_size)
+    return replace(cfg, out=Path(cfg.out))
+
+
+# --------------------------------------------------------------------------------------------
+# Env snapshots in a form the safe checkpoint loader accepts
+# --------------------------------------------------------------------------------------------
+
+
+def env_state(env: AtariEnv) -> dict[str, Any]:
+    """``env.clone_state()`` as tensors, numbers and strings (the ALE snapshot serialized)."""
+    ale_state, steps, observation, raw, generator, last_action = env.clone_state()
+    return {
+        "ale": torch.frombuffer(bytearray(ale_state.serialize()), dtype=torch.uint8),
+        "steps": int(steps),
+        "observation": torch.from_numpy(observation.copy()),
+        "raw": [torch.from_numpy(buffer.copy()) for buffer in raw],
+        "rng": json.dumps(generator),
+        "last_action": int(last_action.value),
+    }
+
+
+def restore_env_state(env: AtariEnv, state: dict[str, Any]) -> None:
+    import ale_py
+
+    env.restore_state((
+        ale_py.ALEState(state["ale"].numpy().tobytes()),
+        int(state["steps"]),
+        state["observation"].numpy().copy(),
+        [buffer.numpy().copy() for buffer in state["raw"]],
+        json.loads(state["rng"]),
+        ale_py.Action(int(state["last_action"])),
+    ))
+
+
+# --------------------------------------------------------------------------------------------
+# The trainer
+# --------------------------------------------------------------------------------------------
+
+
+def check_replay_memory(agent_steps: int, frame_shape: tuple[int, ...]) -> None:
+    """Refuse a replay buffer larger than the machine's memory (it would fail hours into a run,
+    when the lazily allocated pages fill up)."""
+    import os
+
+    needed = agent_steps * replay_bytes_per_step(frame_shape)
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - not POSIX
+        return
+    if needed > 0.9 * total:
+        raise UsageError(
+            f"a replay buffer of {agent_steps:,} agent steps of frames {tuple(frame_shape)} needs "
+            f"{needed / 1e9:.1f} GB ({replay_bytes_per_step(frame_shape):,} bytes per step) and this machine has "
+            f"{total / 1e9:.1f} GB: lower --buffer-agent-steps")
+
+
+def _adam(params, lr: float) -> torch.optim.Adam:
+    # The fused kernel is ~8 ms faster per step than the per-tensor loop on a 1-thread CPU.
+    try:
+        return torch.optim.Adam(params, lr, fused=True)
+    except (RuntimeError, TypeError):  # pragma: no cover - builds without the fused kernel
+        return torch.optim.Adam(params, lr)
+
+
+def clip_grad_norm(parameters, max_norm: float) -> float:
+    """``torch.nn.utils.clip_grad_norm_`` with the same result, but no multiply when the norm is
+    under ``max_norm`` (torch always scales, by 1.0 then: a full pass over 1.7M gradients)."""
+    grads = [p.grad for p in parameters if p.grad is not None]
+    norm = float(torch.nn.utils.get_total_norm(grads, foreach=True))
+    coefficient = max_norm / (norm + 1e-6)
+    if coefficient < 1.0:
+        torch._foreach_mul_(grads, coefficient)
+    return norm
+
+
+class DQNTrainer:
+    """The nets, optimiser, replay buffer, envs, agents, RNG and counters of one run."""
+
+    def __init__(self, cfg: TrainAgentConfig):
+        self.cfg = cfg = resolve_config(cfg)
+        self.device = torch.device("cuda" if cfg.device == "auto" and torch.cuda.is_available() else
+                                   (cfg.device if cfg.device != "auto" else "cpu"))
+        self.settings: EnvSettings = env_settings(cfg.game, cfg.protocol, parse_frame_size(cfg.frame_size),
+                                                  noop_max=cfg.noop_max)
+        torch.manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.qnet_cfg = QNetConfig.for_env(self.settings)
+        self.qnet = QNetwork(self.qnet_cfg).to(self.device)
+        self.target = copy.deepcopy(self.qnet).requires_grad_(False).eval()
+        if cfg.bf16:  # the target net only ever runs in bf16: keep it there, not cast it every step
+            self.target.to(torch.bfloat16)
+        self.optimizer = _adam(self.qnet.parameters(), cfg.lr)
+        check_replay_memory(cfg.buffer_agent_steps, self.settings.frame_shape)
+        self.buffer = ReplayBuffer(cfg.buffer_agent_steps, self.settings.frame_shape, self.qnet_cfg.history,
+                                   self.settings.num_actions)
+        self.env = AtariEnv(self.settings)
+        self.eval_env = AtariEnv(self.settings) if cfg.eval_episodes else None
+        game = self.settings.game
+        if cfg.planner == "tree" and cfg.dynamics != "oracle":
+            shared = resolve_dynamics(cfg.dynamics, None, self.qnet_cfg, game)  # load a checkpoint once
+            train_model = eval_model = shared
+        else:
+            train_model = eval_model = cfg.dynamics if cfg.planner == "tree" else None
+        self.agent = Agent(self.qnet, build_planner(self.qnet, cfg.planner, cfg.depth, train_model, self.env, game,
+                                                    cfg.gamma), rng=self.rng, settings=self.settings)
+        self.eval_agent = None
+        if self.eval_env is not None:
+            planner = build_planner(self.qnet, cfg.planner, cfg.depth, eval_model, self.eval_env, game, cfg.gamma)
+            self.eval_agent = Agent(self.qnet, planner, epsilon=cfg.eval_epsilon, settings=self.settings)
+        self.eval_seed = 1_000_003 * (cfg.seed + 1)  # the same evaluation games at every evaluation
+        # Counters.
+        self.agent_steps = 0
+        self.gradient_steps = 0
+        self.episodes = 0
+        self.evaluations = 0
+        self.train_from = cfg.learning_starts_agent_steps
+        self.episode_return = 0.0
+        self.episode_length = 0
+        self.lives = 0
+        self.observation: np.ndarray | None = None
+        self.epsilon_decay_agent_steps = max(1.0, cfg.epsilon_fraction * cfg.agent_steps)
+        self._loss_sum = 0.0
+        self._q_sum = 0.0
+        self._losses = 0
+
+    # --- episodes ---------------------------------------------------------------------------
+    def start(self) -> None:
+        """A fresh run: reset the training env with the run's seed."""
+        self._new_episode(seed=self.cfg.seed)
+
+    def _new_episode(self, seed: int | None = None) -> None:
+        observation, info = self.env.reset(seed=seed)
+        self.observation = observation
+        self.lives = info["lives"]
+        self.episode_return, self.episode_length = 0.0, 0
+        self.buffer.start_episode(observation)
+        self.agent.reset()
+
+    def epsilon(self) -> float:
+        cfg = self.cfg
+        progress = min(1.0, self.agent_steps / self.epsilon_decay_agent_steps)
+        return cfg.epsilon_start + progress * (cfg.epsilon_end - cfg.epsilon_start)
+
+    # --- one agent step ---------------------------------------------------------------------
+    def step(self) -> dict[str, Any] | None:
+        """One agent step (and the gradient step / target update it is due); returns the finished
+        episode's record when the step ended one."""
+        cfg, agent = self.cfg, self.agent
+        agent.epsilon = self.epsilon()
+        action = agent.act(self.observation)
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        lives = info["lives"]
+        done = terminated or (cfg.end_of_life_terminal and lives < self.lives)
+        self.lives = lives
+        ended = terminated or truncated
+        self.buffer.add(action, reward, done, observation, episode_end=ended)
+        self.agent_steps += 1
+        self.episode_return += reward
+        self.episode_length += 1
+        self.observation = observation
+        finished = None
+        if ended:
+            self.episodes += 1
+            finished = {"episode": self.episodes, "return": self.episode_return, "length": self.episode_length,
+                        "truncated": bool(truncated)}
+            self._new_episode()
+        if self.agent_steps >= self.train_from:
+            if self.agent_steps % cfg.train_every_agent_steps == 0:
+                self.train_step()
+            if self.agent_steps % cfg.target_update_every_agent_steps == 0:
+                self.update_target()
+        return finished
+
+    # --- one gradient step ------------------------------------------------------------------
+    def train_step(self) -> float:
+        cfg, device = self.cfg, self.device
+        obs, actions, rewards, next_obs, dones = self.buffer.sample(cfg.batch_size, self.rng)
+        actions, rewards, dones = actions.to(device), rewards.to(device), dones.to(device)
+        if cfg.clip_rewards:
+            rewards = torch.sign(rewards)
+        # One autocast region: the online net's forward with gradients first, so its bf16 weight
+        # casts are cached and reused by the no-grad forward on the next states.
+        with self.qnet.autocast(cfg.bf16):
+            q_all = self.qnet(obs)
+            with torch.no_grad():
+                next_x = self.qnet.prepare(next_obs)  # once for both nets
+                next_target = self.target(next_x)
+                if cfg.double_dqn:
+                    best = self.qnet(next_x).argmax(1, keepdim=True)
+                    next_value = next_target.gather(1, best).squeeze(1)
+                else:
+                    next_value = next_target.amax(1)
+        with torch.no_grad():
+            target = rewards + cfg.gamma * (~dones).float() * next_value
+        q = q_all.gather(1, actions[:, None]).squeeze(1)
+        loss = F.smooth_l1_loss(q, target) if cfg.loss == "huber" else F.mse_loss(q, target)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.max_grad_norm > 0:
+            clip_grad_norm(self.qnet.parameters(), cfg.max_grad_norm)
+        self.optimizer.step()
+        self.gradient_steps += 1
+        value = loss.item()
+        if not math.isfinite(value):
+            raise GantreeError(f"training diverged: non-finite TD loss at agent step {self.agent_steps} "
+                               f"(gradient step {self.gradient_steps}); try --no-bf16 or a lower --lr")
+        self._loss_sum += value
+        self._q_sum += float(q.detach().mean())
+        self._losses += 1
+        return value
+
+    def update_target(self) -> None:
+        self.target.load_state_dict(self.qnet.state_dict())  # casts to bf16 when the target is bf16
+
+    def training_logs(self) -> dict[str, float]:
+        """Mean TD loss and Q(s, a) since the last call (empty before learning starts)."""
+        if not self._losses:
+            return {}
+        logs = {"loss": self._loss_sum / self._losses, "q_mean": self._q_sum / self._losses}
+        self._loss_sum = self._q_sum = 0.0
+        self._losses = 0
+        return logs
+
+    # --- evaluation -------------------------------------------------------------------------
+    def evaluate(self) -> dict[str, Any]:
+        """Full games at ``eval_epsilon`` with raw scores; the same games (seeds) every time."""
+        if self.eval_agent is None:
+            return {}
+        self.evaluations += 1
+        return evaluate_agent(self.eval_agent, self.eval_env, self.cfg.eval_episodes, seed=self.eval_seed)
+
+    # --- state ------------------------------------------------------------------------------
+    def state(self, with_replay: bool | None = None) -> dict[str, Any]:
+        with_replay = self.cfg.save_replay if with_replay is None else with_replay
+        return {
+            "kind": "agent",
+            "qnet": {"config": self.qnet_cfg.to_dict()},
+            "env": self.settings.to_dict(),
+            "train_config": json.dumps(asdict(self.cfg), default=str),
+            "weights": self.qnet.state_dict(),
+            "target": self.target.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "counters": {"agent_steps": self.agent_steps, "gradient_steps": self.gradient_steps,
+                         "episodes": self.episodes, "evaluations": self.evaluations, "train_from": self.train_from},
+            "episode": {"return": self.episode_return, "length": self.episode_length, "lives": self.lives},
+            "rng": rng_state(self.rng),
+            "env_state": env_state(self.env),
+            "agent_state": self.agent.state(),
+            "replay": self.buffer.state_dict() if with_replay else None,
+            "gantree_version": __version__,
+        }
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        self.qnet.load_state_dict(state["weights"])
+        self.target.load_state_dict(state["target"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        counters = state["counters"]
+        self.agent_steps = counters["agent_steps"]
+        self.gradient_steps = counters["gradient_steps"]
+        self.episodes = counters["episodes"]
+        self.evaluations = counters["evaluations"]
+        self.train_from = counters["train_from"]
+        episode = state["episode"]
+        self.episode_return, self.episode_length, self.lives = episode["return"], episode["length"], episode["lives"]
+        set_rng_state(state["rng"], self.rng)
+        restore_env_state(self.env, state["env_state"])
+        self.observation = self.env.observation
+        self.agent.load_state(state["agent_state"])
+        if state.get("replay") is not None:
+            self.buffer.load_state_dict(state["replay"])
+        else:
+            # No saved experience: the current frame opens the buffer, and learning waits until it
+            # holds learning-starts agent steps again.
+            self.buffer.start_episode(self.observation)
+            self.train_from = max(self.train_from, self.agent_steps + self.cfg.learning_starts_agent_steps)
+
+
+# --------------------------------------------------------------------------------------------
+# The run
+# --------------------------------------------------------------------------------------------
+
+
+def prepare_run_folder(cfg: TrainAgentConfig) -> Path | None:
+    """Refuse to touch an existing run unless resuming; returns the checkpoint to resume from."""
+    out = Path(cfg.out)
+    if cfg.resume:
+        if not (out / "config.json").exists():
+            raise UsageError(f"--resume given but {out} holds no run to resume")
+        checkpoint = latest_checkpoint(out / "checkpoints")
+        if checkpoint is None:
+            raise UsageError(f"--resume: {out} has no checkpoint yet; start it again without --resume in a new folder")
+        return checkpoint
+    if out.exists() and any(out.iterdir()):
+        raise UsageError(f"{out} already holds a run; pass --resume to continue it, or choose another --out")
+    return None
+
+
+def _drop_records_after(path: Path, agent_steps: int) -> None:
+    """On resume: the records a killed run wrote after its last checkpoint will be written again."""
+    if not path.exists():
+        return
+    kept = []
+    for line in path.read_text().splitlines(keepends=True):
+        try:
+            if json.loads(line).get("agent_steps", 0) <= agent_steps:
+                kept.append(line if line.endswith("\n") else line + "\n")
+        except ValueError:  # a line cut short by the kill
+            continue
+    path.write_text("".join(kept))
+
+
+def _mismatched_options(saved: dict[str, Any], cfg: TrainAgentConfig) -> list[str]:
+    return [key for key in RESUME_MUST_MATCH if str(saved.get(key)) != str(getattr(cfg, key))]
+
+
+def train_agent(cfg: TrainAgentConfig) -> dict[str, Any]:
+    """Train to ``cfg.agent_steps``; returns the final summary (also written to summary.json)."""
+    checkpoint_path = prepare_run_folder(cfg)
+    trainer = DQNTrainer(cfg)
+    cfg = trainer.cfg
+    out = Path(cfg.out)
+    if checkpoint_path is not None:
+        state = load_checkpoint(checkpoint_path, kind="agent")
+        saved = json.loads(state["train_config"])
+        differ = _mismatched_options(saved, cfg)
+        if differ:
+            raise UsageError(f"cannot resume {out}: options differ from the run's ({', '.join(differ)})")
+        done = state["counters"]["agent_steps"]
+        if done >= cfg.agent_steps and (out / "summary.json").exists():
+            print(f"{out}: run already finished at agent step {done}; nothing to do "
+                  f"(pass a larger --agent-steps to train on)")
+            return json.loads((out / "summary.json").read_text())
+        trainer.load_state(state)
+        del state
+        _drop_records_after(out / "metrics.jsonl", trainer.agent_steps)
+        replay = "with its replay buffer" if trainer.buffer.transitions else (
+            f"without a saved replay buffer: refilling it until agent step {trainer.train_from}")
+        print(f"resuming {out} from agent step {trainer.agent_steps} ({checkpoint_path.name}), {replay}")
+    else:
+        trainer.start()
+    out.mkdir(parents=True, exist_ok=True)
+    config = {**asdict(cfg), "env_settings": trainer.settings.to_dict(), "qnet": trainer.qnet_cfg.to_dict(),
+              "gantree_version": __version__}
+    (out / "config.json").write_text(json.dumps(config, indent=2, default=str) + "\n")
+    writer = _tensorboard(out) if cfg.tensorboard else None
+    metrics_file = open(out / "metrics.jsonl", "a")
+    frameskip = trainer.settings.frameskip
+    started = time.perf_counter()
+    steps_at_start = trainer.agent_steps
+    last_checkpoint = time.monotonic()
+    last_eval: dict[str, Any] = {}
+    bar = None
+    if cfg.progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=cfg.agent_steps, initial=trainer.agent_steps, unit="step", desc=f"train dqn {cfg.game}",
+                   dynamic_ncols=True, smoothing=0.05)
+
+    def write(record: dict[str, Any]) -> None:
+        steps = record["agent_steps"]
+        metrics_file.write(json.dumps(record) + "\n")
+        metrics_file.flush()
+        if writer is not None:
+            for key, value in record.items():
+                if isinstance(value, int | float) and key not in ("agent_steps", "frames", "event"):
+                    writer.add_scalar(f"{record['event']}/{key}", value, steps)
+
+    def stamp(event: str) -> dict[str, Any]:
+        return {"event": event, "agent_steps": trainer.agent_steps, "frames": trainer.agent_steps * frameskip,
+                "gradient_steps": trainer.gradient_steps, "seconds": round(time.perf_counter() - started, 3)}
+
+    def evaluate() -> dict[str, Any]:
+        result = trainer.evaluate()
+        if result:
+            write({**stamp("eval"), "score_mean": result["score_mean"], "score_std": result["score_std"],
+                   "scores": result["scores"], "lengths": result["lengths"],
+                   "latency_ms_mean": result["latency_ms"]["mean"], "latency_ms_p95": result["latency_ms"]["p95"]})
+        return result
+
+    def checkpoint() -> None:
+        nonlocal last_checkpoint
+        save_checkpoint(trainer.state(), out / "checkpoints" / f"ckpt-{trainer.agent_steps:010d}.pt",
+                        keep=cfg.keep_checkpoints)
+        last_checkpoint = time.monotonic()
+
+    try:
+        while trainer.agent_steps < cfg.agent_steps:
+            finished = trainer.step()
+            steps = trainer.agent_steps
+            if finished is not None:
+                write({**stamp("episode"), **finished, "epsilon": round(trainer.epsilon(), 5)})
+                if bar is not None:
+                    bar.set_postfix(ret=f"{finished['return']:.0f}",
+                                    eval=f"{last_eval['score_mean']:.1f}" if last_eval else "-", refresh=False)
+            if steps % cfg.log_every_agent_steps == 0:
+                logs = trainer.training_logs()
+                elapsed = time.perf_counter() - started
+                write({**stamp("train"), **logs, "epsilon": round(trainer.epsilon(), 5),
+                       "agent_steps_per_second": (steps - steps_at_start) / max(elapsed, 1e-9)})
+            if cfg.eval_every_agent_steps and steps % cfg.eval_every_agent_steps == 0 and steps < cfg.agent_steps:
+                last_eval = evaluate() or last_eval
+                checkpoint()
+            if steps % 256 == 0:
+                if bar is not None:
+                    bar.update(steps - bar.n)
+                if time.monotonic() - last_checkpoint > cfg.checkpoint_minutes * 60:
+                    checkpoint()
+        if bar is not None:
+            bar.update(trainer.agent_steps - bar.n)
+            bar.close()
+            bar = None
+        seconds = time.perf_counter() - started
+        checkpoint()
+        final = evaluate()
+    finally:
+        if bar is not None:
+            bar.close()
+        metrics_file.close()
+        if writer is not None:
+            writer.close()
+    export_agent(trainer, out / "model.pt", final)
+    summary = {
+        "game": trainer.settings.game, "protocol": trainer.settings.protocol, "planner": cfg.planner,
+        "depth": cfg.depth if cfg.planner == "tree" else 0,
+        "dynamics": cfg.dynamics if cfg.planner == "tree" else None,
+        "agent_steps": trainer.agent_steps, "frames": trainer.agent_steps * frameskip,
+        "gradient_steps": trainer.gradient_steps, "episodes": trainer.episodes,
+        "seconds_this_session": seconds,
+        "agent_steps_per_second_this_session": (trainer.agent_steps - steps_at_start) / max(seconds, 1e-9),
+        "final_eval": {k: final[k] for k in ("score_mean", "score_std", "scores", "lengths", "episodes", "epsilon")}
+        if final else None,
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def export_agent(trainer: DQNTrainer, path: Path, final_eval: dict[str, Any] | None = None) -> Path:
+    """A small inference checkpoint (kind ``agent``): the Q-net config and fp32 weights (6.7 MB for
+    Pong at 84x84), the env settings and the training config; loadable by ``load_agent``."""
+    state = {
+        "kind": "agent",
+        "qnet": {"config": trainer.qnet_cfg.to_dict()},
+        "env": trainer.settings.to_dict(),
+        "train_config": json.dumps(asdict(trainer.cfg), default=str),
+        "weights": {key: value.detach().cpu() for key, value in trainer.qnet.state_dict().items()},
+        "agent_steps": trainer.agent_steps,
+        "frames": trainer.agent_steps * trainer.settings.frameskip,
+        "gradient_steps": trainer.gradient_steps,
+        "final_eval": json.dumps({k: v for k, v in (final_eval or {}).items()}),
+        "gantree_version": __version__,
+    }
+    return save_checkpoint(state, path)
+
+
+def _tensorboard(out: Path):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(str(out / "tensorboard"))

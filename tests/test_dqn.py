@@ -1,0 +1,422 @@
+"""The DQN agent: Q-network, replay buffer, trainer (determinism, exact resume), agents and planners."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from gantree.agents import Agent, evaluate_agent, load_agent
+from gantree.envs import make_env
+from gantree.errors import UsageError
+from gantree.models.dynamics import Step
+from gantree.models.qnet import QNetConfig, QNetwork
+from gantree.training.checkpoint import load_checkpoint
+from gantree.training.dqn import TrainAgentConfig, train_agent
+from gantree.training.replay import ReplayBuffer, replay_bytes_per_step
+
+FAST = dict(eval_episodes=0, progress=False, tensorboard=False, buffer_agent_steps=2_000, noop_max=0)
+
+
+def short_run(out, **options):
+    settings = {**FAST, "agent_steps": 300, "learning_starts_agent_steps": 100,
+                "target_update_every_agent_steps": 50, **options}
+    return train_agent(TrainAgentConfig(out=out, **settings))
+
+
+def weights(path):
+    return load_checkpoint(path, kind="agent")["weights"]
+
+
+def assert_same_tensors(a, b):
+    assert a.keys() == b.keys()
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+
+
+@pytest.fixture(scope="module")
+def pong_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("dqn") / "pong"
+    short_run(out, game="pong", seed=3, eval_episodes=1)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Q-network
+# ---------------------------------------------------------------------------------------------
+
+
+def test_qnet_is_the_nature_dqn_on_scaled_frames():
+    torch.manual_seed(0)
+    net = QNetwork(QNetConfig(num_actions=6))
+    reference = nn.Sequential(
+        nn.Conv2d(4, 32, 8, stride=4), nn.ReLU(), nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
+        nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(), nn.Flatten(), nn.Linear(3136, 512), nn.ReLU(), nn.Linear(512, 6),
+    )
+    with torch.no_grad():
+        for layer, conv in zip((0, 2, 4), (net.conv1, net.conv2, net.conv3)):
+            reference[layer].weight.copy_(conv.weight)
+            reference[layer].bias.copy_(conv.bias)
+        for layer, dense in ((7, net.fc), (9, net.out)):
+            reference[layer].weight.copy_(dense.weight.t())
+            reference[layer].bias.copy_(dense.bias)
+    frames = torch.randint(0, 256, (5, 4, 84, 84), dtype=torch.uint8)
+    expected = reference(frames.float() / 255.0)
+    torch.testing.assert_close(net(frames), expected, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(net.q_values(frames.numpy()), expected, rtol=1e-4, atol=1e-5)
+    with net.autocast():  # bf16 is close to fp32
+        torch.testing.assert_close(net(frames), expected, rtol=0.1, atol=0.05)
+    assert sum(p.numel() for p in net.parameters()) == sum(p.numel() for p in reference.parameters())
+
+
+def test_qnet_other_frame_sizes_and_errors():
+    for height, width in ((105, 80), (210, 160), (36, 36)):
+        net = QNetwork(QNetConfig(num_actions=4, frame_height=height, frame_width=width))
+        assert net(torch.zeros(2, 4, height, width, dtype=torch.uint8)).shape == (2, 4)
+    rgb = QNetwork(QNetConfig(num_actions=3, frame_height=64, frame_width=64, channels=3))
+    assert rgb(torch.zeros(1, 4, 3, 64, 64, dtype=torch.uint8)).shape == (1, 3)
+    with pytest.raises(UsageError, match="too small"):
+        QNetConfig(num_actions=4, frame_height=32, frame_width=84)
+    with pytest.raises(UsageError, match="uint8 stacks"):
+        QNetwork(QNetConfig(num_actions=4)).q_values(torch.zeros(1, 4, 64, 64, dtype=torch.uint8))
+
+
+def test_gradient_step_fits_a_fixed_batch(tmp_path):
+    """TD regression with gamma 0 on 48 fixed real transitions, so the targets are known:
+    sign(reward) = +1 or -1 by the game on screen (Pong or Breakout) times the action's parity."""
+    from gantree.training.dqn import DQNTrainer
+
+    cfg = TrainAgentConfig(out=tmp_path / "fit", game="pong", gamma=0.0, lr=1e-3, **FAST)
+    trainer = DQNTrainer(cfg)
+    pong, breakout = trainer.env, make_env("breakout")
+    pong.reset(seed=0)
+    breakout.reset(seed=0)
+    rng = np.random.default_rng(0)
+    buffer = trainer.buffer
+    for step in range(48):  # one-step episodes: each stack is one game's frame
+        env = pong if step % 2 == 0 else breakout
+        for _ in range(5):
+            observation, *_ = env.step(int(rng.integers(4)))
+        action = int(rng.integers(6))
+        buffer.start_episode(observation)
+        buffer.add(action, 3.0 * (1 if step % 2 == 0 else -1) * (1 if action % 2 else -1), False,
+                   env.step(0)[0], episode_end=True)
+    losses = [trainer.train_step() for _ in range(100)]
+    assert np.mean(losses[-5:]) < np.mean(losses[:5]) / 10
+    obs, actions, rewards, *_ = buffer.batch(np.arange(0, 96, 2))
+    with torch.no_grad():
+        q = trainer.qnet(obs).gather(1, actions[:, None])[:, 0]
+    assert (q - torch.sign(rewards)).abs().max() < 0.3
+
+
+# ---------------------------------------------------------------------------------------------
+# Replay buffer
+# ---------------------------------------------------------------------------------------------
+
+
+def test_replay_bytes_per_step():
+    assert replay_bytes_per_step((84, 84)) == 84 * 84 + 8 == 7_064
+    assert 1_000_000 * replay_bytes_per_step((84, 84)) == 7_064_000_000 < 8e9  # 1M steps fit in ~8 GB
+    small = ReplayBuffer(1_000, (84, 84))
+    held = sum(a.nbytes for a in (small.frames, small.actions, small.rewards, small.dones, small.starts, small.valid))
+    assert held == small.nbytes == 1_000 * 7_064  # what is allocated is what the formula says
+    assert ReplayBuffer(10, (3, 64, 64)).bytes_per_step == 3 * 64 * 64 + 8
+
+
+def test_replay_stacks_never_mix_episodes_and_match_frames():
+    """Real Pong frames, episodes of many lengths (some truncated), a ring that wraps several times."""
+    env = make_env("pong", seed=0)
+    observation, _ = env.reset(seed=0)
+    rng = np.random.default_rng(1)
+    buffer = ReplayBuffer(capacity=37, frame_shape=(84, 84), history=4, num_actions=6)
+    episodes, records = [], {}  # records: global position -> (episode, t, action, reward, done)
+
+    def stamped(frame, number):  # a unique mark, so that any mix-up shows
+        frame = frame.copy()
+        frame[0, :3] = (number % 251, number // 251 % 251, 7)
+        return frame
+
+    number = 0
+    for length in [1, 2, 3, 5, 8, 13, 4, 1, 30, 2, 6, 40, 3, 9]:
+        frames = [stamped(observation, number)]
+        number += 1
+        buffer.start_episode(frames[0])
+        start = buffer.written - 1
+        for t in range(length):
+            observation, reward, *_ = env.step(int(rng.integers(6)))
+            frames.append(stamped(observation, number))
+            number += 1
+            action, reward, done = int(rng.integers(6)), float(rng.integers(-1, 2)), bool(rng.random() < 0.2)
+            buffer.add(action, reward, done, frames[-1], episode_end=t == length - 1)
+            records[start + t] = (len(episodes), t, action, reward, done)
+        episodes.append(np.stack(frames))
+        low, high = buffer.valid_range()
+        if buffer.transitions:
+            positions = buffer.sample_positions(64, rng)
+            obs, actions, rewards, next_obs, dones = buffer.batch(positions)
+            for b, position in enumerate(positions):
+                assert low <= position < high
+                episode, t, action, reward, done = records[int(position)]
+                frames_of = episodes[episode]
+                expect = frames_of[[max(t + k, 0) for k in range(-3, 1)]]
+                expect_next = frames_of[[max(t + 1 + k, 0) for k in range(-3, 1)]]
+                np.testing.assert_array_equal(obs[b].numpy(), expect)
+                np.testing.assert_array_equal(next_obs[b].numpy(), expect_next)
+                assert (int(actions[b]), float(rewards[b]), bool(dones[b])) == (action, reward, done)
+    assert buffer.written > 3 * buffer.capacity
+    # The newest stack repeats the episode's first frame at a start.
+    buffer.start_episode(stamped(observation, 9999))
+    np.testing.assert_array_equal(buffer.recent(), np.stack([stamped(observation, 9999)] * 4))
+    # A round trip through state_dict keeps everything.
+    copy = ReplayBuffer(capacity=37, frame_shape=(84, 84), num_actions=6)
+    copy.load_state_dict(buffer.state_dict())
+    for name in ("frames", "actions", "rewards", "dones", "starts", "valid"):
+        np.testing.assert_array_equal(getattr(copy, name), getattr(buffer, name))
+    with pytest.raises(UsageError, match="holds 37"):
+        ReplayBuffer(capacity=38, frame_shape=(84, 84)).load_state_dict(buffer.state_dict())
+
+
+# ---------------------------------------------------------------------------------------------
+# Training: determinism, exact resume, the run folder, model.pt
+# ---------------------------------------------------------------------------------------------
+
+
+def test_seeded_runs_are_identical(pong_run, tmp_path):
+    short_run(tmp_path / "again", game="pong", seed=3)
+    assert_same_tensors(weights(pong_run / "model.pt"), weights(tmp_path / "again" / "model.pt"))
+    other = tmp_path / "other"
+    short_run(other, game="pong", seed=4)
+    assert not torch.equal(weights(pong_run / "model.pt")["fc.weight"], weights(other / "model.pt")["fc.weight"])
+
+
+def test_run_folder(pong_run):
+    config = json.loads((pong_run / "config.json").read_text())
+    assert config["seed"] == 3 and config["env_settings"]["protocol"] == "paper"
+    summary = json.loads((pong_run / "summary.json").read_text())
+    assert summary["agent_steps"] == 300 and summary["frames"] == 1200
+    assert summary["gradient_steps"] == (300 - 100) // 4 + 1
+    records = [json.loads(line) for line in (pong_run / "metrics.jsonl").read_text().splitlines()]
+    assert all({"event", "agent_steps", "frames"} <= set(r) for r in records)
+    assert (pong_run / "model.pt").stat().st_size < 20e6
+
+
+def test_exact_resume_with_replay(tmp_path, capsys):
+    """Breakout (lives are lost, episodes end): 300 agent steps straight == killed at its checkpoint
+    at 150 and resumed == run to 150 and extended to 300, with the replay buffer saved."""
+    import shutil
+
+    options = dict(game="breakout", seed=1, save_replay=True, eval_every_agent_steps=150,
+                   epsilon_start=0.3, epsilon_end=0.3)  # a schedule that does not depend on --agent-steps
+    short_run(tmp_path / "straight", **options)
+    # Killed after its checkpoint at agent step 150: only what was on disk then is left.
+    shutil.copytree(tmp_path / "straight", tmp_path / "killed")
+    for name in ("model.pt", "summary.json", "checkpoints/ckpt-0000000300.pt"):
+        (tmp_path / "killed" / name).unlink()
+    short_run(tmp_path / "killed", **options, resume=True)
+    short_run(tmp_path / "extended", **{**options, "agent_steps": 150})
+    short_run(tmp_path / "extended", **options, resume=True)
+    straight = load_checkpoint(tmp_path / "straight" / "checkpoints" / "ckpt-0000000300.pt", kind="agent")
+    assert straight["counters"]["episodes"] >= 1
+    for run in ("killed", "extended"):
+        other = load_checkpoint(tmp_path / run / "checkpoints" / "ckpt-0000000300.pt", kind="agent")
+        assert other["counters"] == straight["counters"]
+        for key in ("weights", "target"):
+            assert_same_tensors(straight[key], other[key])
+        assert torch.equal(straight["env_state"]["ale"], other["env_state"]["ale"])
+        assert_same_tensors({k: v for k, v in straight["replay"].items() if isinstance(v, torch.Tensor)},
+                            {k: v for k, v in other["replay"].items() if isinstance(v, torch.Tensor)})
+    # metrics.jsonl of the resumed run holds each record once.
+    def events(run):
+        return [(r["event"], r["agent_steps"]) for r in map(json.loads, (tmp_path / run / "metrics.jsonl").open())]
+
+    assert events("killed") == events("straight") == events("extended")
+    capsys.readouterr()
+    short_run(tmp_path / "extended", **options, resume=True)
+    assert "already finished at agent step 300" in capsys.readouterr().out
+    # Killed after the last checkpoint, before the export: resuming writes model.pt and summary.json.
+    for name in ("model.pt", "summary.json"):
+        (tmp_path / "extended" / name).unlink()
+    assert short_run(tmp_path / "extended", **options, resume=True)["agent_steps"] == 300
+    assert_same_tensors(weights(tmp_path / "extended" / "model.pt"), straight["weights"])
+    with pytest.raises(UsageError, match=r"options differ from the run's \(lr\)"):
+        short_run(tmp_path / "extended", **{**options, "lr": 3e-4, "agent_steps": 400}, resume=True)
+    with pytest.raises(UsageError, match="already holds a run"):
+        short_run(tmp_path / "extended", **options)
+    with pytest.raises(UsageError, match="holds no run to resume"):
+        short_run(tmp_path / "nothing", **options, resume=True)
+
+
+def test_resume_without_replay_refills_first(tmp_path, capsys):
+    short_run(tmp_path / "run", game="pong", agent_steps=150)
+    capsys.readouterr()
+    summary = short_run(tmp_path / "run", game="pong", agent_steps=300, resume=True)
+    assert "refilling it until agent step 250" in capsys.readouterr().out
+    assert summary["gradient_steps"] == (150 - 100) // 4 + 1 + (300 - 250) // 4 + 1
+
+
+def test_model_round_trip(pong_run):
+    state = load_checkpoint(pong_run / "model.pt", kind="agent")
+    assert set(state) >= {"qnet", "weights", "env", "train_config"} and "optimizer" not in state
+    for source in (pong_run, pong_run / "model.pt", sorted((pong_run / "checkpoints").glob("ckpt-*.pt"))[-1]):
+        agent = load_agent(source)
+        assert_same_tensors(agent.qnet.state_dict(), state["weights"])
+    assert agent.settings.game == "pong" and agent.num_actions == 6
+
+
+# ---------------------------------------------------------------------------------------------
+# Agents in a Gymnasium loop
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("planner,dynamics", [(None, None), ("tree", "copy"), ("tree", "oracle")])
+def test_agent_in_a_gymnasium_loop(pong_run, planner, dynamics):
+    env = make_env("pong", seed=5)
+    agent = load_agent(pong_run / "model.pt", planner=planner, dynamics=dynamics, env=env)
+    for episode in range(2):
+        observation, _ = env.reset(seed=episode)
+        agent.reset()
+        for _ in range(6):
+            plan = agent.plan(observation)
+            assert 0 <= plan.action < 6 and plan.root_values.shape == (6,)
+            observation, *_ = env.step(plan.action)
+            action = agent.act(observation)
+            assert isinstance(action, int) and 0 <= action < 6
+            observation, *_ = env.step(action)
+        if planner is None:
+            assert plan.nodes_expanded == 0 and torch.allclose(plan.root_values.float(), plan.root_q)
+            assert plan.action == int(agent.qnet.q_values(agent._frames[None])[0].argmax())
+        else:
+            assert plan.nodes_expanded == 6 and plan.model == dynamics
+        # The history repeats the episode's first observation after reset.
+        agent.reset()
+        agent.plan(observation)
+        assert all((frame == observation).all() for frame in agent._frames)
+
+
+def tiny_dynamics_checkpoint(path, game="pong", size=84, num_actions=6):
+    from gantree.models.multiscale import GeneratorConfig, MultiScaleGenerator
+    from gantree.training.checkpoint import save_checkpoint
+
+    cfg = GeneratorConfig(frame_height=size, frame_width=size, num_actions=num_actions, scales=(2, 1),
+                          feature_maps=((8, 8), (8, 8)), kernel_sizes=((3, 3, 3), (3, 3, 3)))
+    state = {"kind": "dynamics", "model": {"kind": "gan", "generator": cfg.to_dict(), "discriminator": None},
+             "dataset": {"game": game}, "generator": MultiScaleGenerator(cfg).state_dict()}
+    return save_checkpoint(state, path)
+
+
+def test_tree_over_a_learned_dynamics_checkpoint(pong_run, tmp_path):
+    path = tiny_dynamics_checkpoint(tmp_path / "gan.pt")
+    agent = load_agent(pong_run, planner="tree", dynamics=str(path), depth=1)
+    env = make_env("pong")
+    observation, _ = env.reset(seed=0)
+    agent.reset()
+    for _ in range(3):
+        plan = agent.plan(observation)
+        assert plan.model == "gan" and plan.nodes_expanded == 6
+        observation, *_ = env.step(plan.action)
+    assert agent._actions.shape == (1,) and agent._actions[-1] == plan.action  # j = 2: one past action kept
+    for options, message in [(dict(size=64), r"works on frames \(64, 64\)"),
+                             (dict(num_actions=4), "has 4 actions, the agent 6"),
+                             (dict(game="breakout"), "trained on breakout, the agent on pong")]:
+        bad = tiny_dynamics_checkpoint(tmp_path / "bad.pt", **options)
+        with pytest.raises(UsageError, match=message):
+            load_agent(pong_run, planner="tree", dynamics=bad)
+
+
+def test_copy_planner_agrees_with_greedy(pong_run):
+    env = make_env("pong", seed=0)
+    greedy, tree = load_agent(pong_run), load_agent(pong_run, planner="tree", dynamics="copy", depth=2)
+    observation, _ = env.reset(seed=0)
+    for _ in range(10):
+        a, b = greedy.act(observation), tree.act(observation)
+        assert a == b  # copy-last leaves all equal the root: ties go to the greedy action
+        observation, *_ = env.step(a)
+
+
+def test_evaluate_agent(pong_run):
+    env = make_env("pong")
+    agent = load_agent(pong_run)
+    result = evaluate_agent(agent, env, episodes=1, seed=0, epsilon=0.01)
+    assert result["episodes"] == 1 and len(result["scores"]) == len(result["lengths"]) == 1
+    assert -21 <= result["scores"][0] <= 21 and result["lengths"][0] > 100
+    assert result["decisions"] == result["lengths"][0]
+    assert 0 < result["latency_ms"]["p50"] <= result["latency_ms"]["p95"]
+    assert result == {**evaluate_agent(agent, env, episodes=1, seed=0, epsilon=0.01), "latency_ms": result["latency_ms"]}
+
+
+def test_training_with_the_tree_planner(tmp_path):
+    summary = short_run(tmp_path / "tree", game="pong", planner="tree", dynamics="oracle", agent_steps=120,
+                        learning_starts_agent_steps=60, epsilon_start=0.2)
+    assert summary["planner"] == "tree" and summary["gradient_steps"] == (120 - 60) // 4 + 1
+
+
+# ---------------------------------------------------------------------------------------------
+# Errors
+# ---------------------------------------------------------------------------------------------
+
+
+class FakeDynamics:
+    history = 1
+    action_history = 0
+    name = "fake"
+
+    def __init__(self, frame_shape=(84, 84), num_actions=6):
+        self.frame_shape = frame_shape
+        self.num_actions = num_actions
+
+    def step(self, frames, actions):
+        return Step(frames[:, -1].clone())
+
+
+@pytest.mark.parametrize(
+    "options,message",
+    [
+        (dict(planner="tree", depth=0, dynamics="copy"), "depth must be an integer >= 1"),
+        (dict(planner="tree", dynamics="nonsense"), "unknown dynamics 'nonsense'"),
+        (dict(planner="tree", dynamics="oracle"), "pass the env the agent plays in"),
+        (dict(planner="tree"), "planner 'tree' needs dynamics"),
+        (dict(planner="mcts", dynamics="copy"), "unknown planner 'mcts'"),
+        (dict(dynamics="copy"), "without a planner"),
+        (dict(planner="tree", dynamics=FakeDynamics(frame_shape=(64, 64))), r"frames \(64, 64\), the agent on frames \(84, 84\)"),
+        (dict(planner="tree", dynamics=FakeDynamics(num_actions=4)), "has 4 actions, the agent 6"),
+        (dict(env=("breakout", 84)), "the env gives frames"),
+        (dict(env=("pong", 64)), "the env gives frames"),
+    ],
+)
+def test_load_agent_errors(pong_run, options, message):
+    if isinstance(options.get("env"), tuple):
+        game, size = options["env"]
+        options = {**options, "env": make_env(game, frame_size=size)}
+    with pytest.raises(UsageError, match=message):
+        load_agent(pong_run, **options)
+
+
+def test_agent_and_evaluation_errors(pong_run):
+    agent = load_agent(pong_run)
+    with pytest.raises(UsageError, match="uint8 observations"):
+        agent.act(np.zeros((64, 64), np.uint8))
+    with pytest.raises(UsageError, match="epsilon"):
+        Agent(agent.qnet, epsilon=2.0)
+    oracle_env, other_env = make_env("pong"), make_env("pong")
+    oracle_agent = load_agent(pong_run, planner="tree", dynamics="oracle", env=oracle_env)
+    with pytest.raises(UsageError, match="oracle plans on another env"):
+        evaluate_agent(oracle_agent, other_env, episodes=1)
+
+
+@pytest.mark.parametrize(
+    "options,message",
+    [
+        (dict(agent_steps=0), "--agent-steps must be positive"),
+        (dict(epsilon_end=1.5), "epsilons must be in"),
+        (dict(planner="tree", dynamics="missing.pt"), "--dynamics 'missing.pt'"),
+        (dict(depth=0), "--depth must be an integer >= 1"),
+        (dict(frame_size="big"), "--frame-size"),
+        (dict(game="pongg"), "unknown game"),
+        (dict(buffer_agent_steps=10**9, frame_size="full"), "lower --buffer-agent-steps"),
+    ],
+)
+def test_train_agent_errors(tmp_path, options, message):
+    with pytest.raises(UsageError, match=message):
+        train_agent(TrainAgentConfig(out=tmp_path / "bad", **{**FAST, **options}))
+    assert not (tmp_path / "bad").exists()
