@@ -119,14 +119,18 @@ class Info:
 
 @dataclass
 class Demo:
-    """The main job on Pong, small: collect a dataset and summarise it (grows into the full pipeline)."""
+    """The main job on Pong, small: collect, train a GAN for a few minutes, evaluate it and the shipped one."""
 
     out: Path = Path("runs/demo")
-    """Folder for everything the demo makes."""
+    """Folder for everything the demo makes (re-running it reuses what is complete)."""
     steps: int = 5_000
     """Agent steps of random-policy Pong to collect."""
+    iterations: int = 300
+    """GAN training iterations (cpu preset, about 0.4 s each on a 2-core machine)."""
     seed: int = 0
-    """Collection seed."""
+    """Collection and training seed."""
+    pretrained: Path = Path("pretrained/pong/gan.pt")
+    """The shipped Pong GAN, evaluated beside the demo's own."""
 
     def run(self) -> int:
         import time
@@ -134,18 +138,61 @@ class Demo:
         from .data.collect import RandomPolicy, collect, default_envs
         from .data.episodes import open_dataset
         from .envs import env_settings
+        from .evaluation import evaluate_models, markdown_table
+        from .models.learned import load_dynamics
+        from .training.dynamics import TrainModelConfig, train_model
 
-        print(f"[demo 1/1] collect {self.steps} agent steps of random Pong into {self.out / 'data'}")
-        started = time.perf_counter()
+        stages = 4
+        data, gan = self.out / "data", self.out / "gan"
+
+        def stage(number: int, title: str) -> float:
+            print(f"\n[demo {number}/{stages}] {title}")
+            return time.perf_counter()
+
+        started = stage(1, f"collect {self.steps} agent steps of random Pong into {data}")
         settings = env_settings("pong")
-        data = self.out / "data"
-        resume = (data / "meta.json").exists()
-        result = collect(settings, data, self.steps, RandomPolicy(settings.num_actions), self.seed,
-                         default_envs(), resume=resume)
+        result = collect(settings, data, self.steps, RandomPolicy(settings.num_actions), self.seed, default_envs(),
+                         resume=(data / "meta.json").exists())
         for message in result.messages:
             print(message)
-        print(f"[demo 1/1] done in {time.perf_counter() - started:.1f} s")
         print_summary(open_dataset(data).summary())
+        print(f"[demo 1/{stages}] done in {time.perf_counter() - started:.1f} s")
+
+        started = stage(2, f"train an action-conditional GAN (cpu preset) for {self.iterations} iterations into {gan}")
+        train_model(TrainModelConfig(data=data, out=gan, model="gan", preset="cpu", iterations=self.iterations,
+                                     eval_every=max(1, self.iterations // 3), eval_windows=256, seed=self.seed,
+                                     resume=(gan / "config.json").exists() and any((gan / "checkpoints").glob("*.pt"))))
+        print(f"[demo 2/{stages}] done in {time.perf_counter() - started:.1f} s")
+
+        started = stage(3, "evaluate against copy-last on the held-out test episodes (open loop, true actions)")
+        models = {"demo_gan": load_dynamics(gan / "model.pt")}
+        if self.pretrained.exists():
+            models["shipped_gan"] = load_dynamics(self.pretrained)
+        else:
+            print(f"skipped the shipped GAN: {self.pretrained} is missing")
+        report = evaluate_models(models, data, "test", horizon=5, windows=300, progress=True)
+        table = markdown_table(report, horizons=[1, 5])
+        (self.out / "prediction.md").write_text(table)
+        print(table)
+        print(f"[demo 3/{stages}] done in {time.perf_counter() - started:.1f} s")
+
+        stage(4, "play Pong with the shipped DQN, alone and with the GAN tree and the oracle tree")
+        agent = Path("pretrained/pong/dqn.pt")
+        if not agent.exists():
+            print(f"skipped: {agent} is missing (no Pong DQN has been trained and shipped yet); the HTML report "
+                  f"is not built yet either")
+        else:
+            from .agents import evaluate_agent, load_agent
+            from .envs import AtariEnv
+
+            agent_settings = load_agent(agent).settings
+            for planner, dynamics in ((None, None), ("tree", str(gan / "model.pt")), ("tree", "oracle")):
+                env = AtariEnv(agent_settings)
+                played = evaluate_agent(load_agent(agent, planner=planner, dynamics=dynamics, env=env), env,
+                                        episodes=1, seed=self.seed)
+                print(f"{'DQN' if not planner else 'DQN + tree d=1 over ' + Path(dynamics).name:40s} "
+                      f"score {played['score_mean']:+.0f}, {played['latency_ms']['mean']:.1f} ms per decision")
+        print(f"\ndemo outputs in {self.out} (prediction table: {self.out / 'prediction.md'})")
         return 0
 
 

@@ -1,0 +1,76 @@
+"""Agent steps/s of gantree's DQN training on Pong, and of Stable-Baselines3's DQN when installed.
+
+Both: Nature DQN on 4x84x84 frames, batch 32, a gradient step every 4 agent steps, Adam, the same
+learning-starts and buffer size, in the same run. SB3 is a benchmark-only dependency
+(`pip install stable-baselines3`); without it only gantree's rate is printed.
+
+    python benchmarks/dqn.py [--agent-steps 6000] [--learning-starts 1000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+
+def gantree_rate(agent_steps: int, learning_starts: int, bf16: bool) -> float:
+    from gantree.training.dqn import TrainAgentConfig, train_agent
+
+    with tempfile.TemporaryDirectory() as folder:
+        cfg = TrainAgentConfig(out=Path(folder) / "run", game="pong", agent_steps=agent_steps,
+                               learning_starts_agent_steps=learning_starts, buffer_agent_steps=agent_steps,
+                               train_every_agent_steps=4, batch_size=32, eval_episodes=0, noop_max=0,
+                               bf16=bf16, progress=False, tensorboard=False)
+        started = time.perf_counter()
+        train_agent(cfg)
+        return agent_steps / (time.perf_counter() - started)
+
+
+def sb3_rate(agent_steps: int, learning_starts: int) -> float | None:
+    try:
+        import ale_py
+        import gymnasium as gym
+        from stable_baselines3 import DQN
+        from stable_baselines3.common.atari_wrappers import AtariWrapper
+        from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack
+    except ImportError:
+        return None
+    gym.register_envs(ale_py)
+
+    def make():
+        env = gym.make("ALE/Pong-v5", frameskip=1, repeat_action_probability=0.0)
+        return AtariWrapper(env, frame_skip=4, noop_max=0, terminal_on_life_loss=False)
+
+    env = VecFrameStack(DummyVecEnv([make]), 4)
+    model = DQN("CnnPolicy", env, buffer_size=agent_steps, learning_starts=learning_starts, batch_size=32,
+                train_freq=4, gradient_steps=1, optimize_memory_usage=False, verbose=0, seed=0, device="cpu")
+    started = time.perf_counter()
+    model.learn(agent_steps)
+    return agent_steps / (time.perf_counter() - started)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--agent-steps", type=int, default=6000)
+    parser.add_argument("--learning-starts", type=int, default=1000)
+    args = parser.parse_args()
+    import torch
+
+    print(f"{args.agent_steps} agent steps of Pong, learning from agent step {args.learning_starts}, "
+          f"torch {torch.__version__}, {torch.get_num_threads()} threads")
+    ours_fp32 = gantree_rate(args.agent_steps, args.learning_starts, bf16=False)
+    ours_bf16 = gantree_rate(args.agent_steps, args.learning_starts, bf16=True)
+    print(f"gantree DQN fp32: {ours_fp32:6.0f} agent steps/s")
+    print(f"gantree DQN bf16: {ours_bf16:6.0f} agent steps/s")
+    theirs = sb3_rate(args.agent_steps, args.learning_starts)
+    if theirs is None:
+        print("stable-baselines3 not installed: pip install stable-baselines3 to measure it in the same run")
+    else:
+        print(f"SB3 DQN (fp32):   {theirs:6.0f} agent steps/s")
+        print(f"ratio gantree bf16 / SB3: {ours_bf16 / theirs:.2f}x (target >= 5)")
+
+
+if __name__ == "__main__":
+    main()
