@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 import sys
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -16,6 +16,7 @@ import tyro
 
 from .errors import GantreeError, UsageError
 from .evaluation import EvalModelConfig as _EvalModelConfig
+from .report.html import ReportConfig as _ReportConfig
 from .training.dqn import TrainAgentConfig as _TrainAgentConfig
 from .training.dynamics import TrainModelConfig as _TrainModelConfig
 
@@ -142,7 +143,7 @@ class Demo:
         from .models.learned import load_dynamics
         from .training.dynamics import TrainModelConfig, train_model
 
-        stages = 4
+        stages = 5
         data, gan = self.out / "data", self.out / "gan"
 
         def stage(number: int, title: str) -> float:
@@ -179,8 +180,7 @@ class Demo:
         stage(4, "play Pong with the shipped DQN, alone and with the GAN tree and the oracle tree")
         agent = Path("pretrained/pong/dqn.pt")
         if not agent.exists():
-            print(f"skipped: {agent} is missing (no Pong DQN has been trained and shipped yet); the HTML report "
-                  f"is not built yet either")
+            print(f"skipped: {agent} is missing (no Pong DQN has been trained and shipped yet)")
         else:
             from .agents import evaluate_agent, load_agent
             from .envs import AtariEnv
@@ -192,7 +192,14 @@ class Demo:
                                         episodes=1, seed=self.seed)
                 print(f"{'DQN' if not planner else 'DQN + tree d=1 over ' + Path(dynamics).name:40s} "
                       f"score {played['score_mean']:+.0f}, {played['latency_ms']['mean']:.1f} ms per decision")
-        print(f"\ndemo outputs in {self.out} (prediction table: {self.out / 'prediction.md'})")
+        stage(5, "write the HTML report")
+        from .report.html import build_report
+
+        (self.out / "evaluation").mkdir(exist_ok=True)
+        (self.out / "evaluation" / "metrics.json").write_text(json.dumps(asdict(report), indent=2) + "\n")
+        inputs = [self.out / "evaluation"] + [p for p in (Path("results/pong"),) if p.exists()]
+        page = build_report(inputs, self.out / "report.html", title="gantree demo: Pong")
+        print(f"\nreport: {page}\nprediction table: {self.out / 'prediction.md'}")
         return 0
 
 
@@ -373,6 +380,7 @@ Command = tyro.conf.OmitSubcommandPrefixes[
     | Annotated[Figures, tyro.conf.subcommand("figures")]
     | Annotated[TrainAgent, tyro.conf.subcommand("train-agent")]
     | Annotated[Evaluate, tyro.conf.subcommand("evaluate")]
+    | Annotated[_ReportConfig, tyro.conf.subcommand("report")]
     | Annotated[Demo, tyro.conf.subcommand("demo")]
 ]
 

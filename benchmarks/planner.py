@@ -1,0 +1,82 @@
+"""Planner latency: ms per decision at depth 1, 2, 3 on Pong (6 actions), batched vs one node at a time.
+
+Models: the shipped GAN (`pretrained/pong/gan.pt`) and the emulator oracle, with a Nature-DQN
+Q-network at the leaves (random weights: latency does not depend on them). The batched search
+sends all nodes of a depth through the model in one call and all leaves through the Q-network in
+one call; the reference search expands one node at a time. Also the generator FLOPs per decision
+and the GFLOP/s achieved by the batched search. Target: depth 2 <= 30 ms per decision.
+
+    python benchmarks/planner.py [--gan pretrained/pong/gan.pt] [--decisions 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from gantree.envs import make_env
+from gantree.models.learned import load_dynamics
+from gantree.models.oracle import oracle_dynamics
+from gantree.models.qnet import QNetConfig, QNetwork
+from gantree.planning import TreePlanner, TreeSearchConfig
+
+
+def history(env, steps: int = 40, seed: int = 0):
+    """A real Pong history: frames [T, 84, 84] and the actions taken, from a short random play."""
+    rng = np.random.default_rng(seed)
+    frames = [env.reset(seed=seed)[0]]
+    actions = []
+    for _ in range(steps):
+        action = int(rng.integers(env.action_space.n))
+        frames.append(env.step(action)[0])
+        actions.append(action)
+    return torch.from_numpy(np.stack(frames)), torch.tensor(actions)
+
+
+def ms_per_decision(search, frames, actions, decisions: int) -> float:
+    search(frames, actions)  # warm-up
+    started = time.perf_counter()
+    for _ in range(decisions):
+        search(frames, actions)
+    return (time.perf_counter() - started) / decisions * 1e3
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--gan", type=Path, default=Path("pretrained/pong/gan.pt"))
+    parser.add_argument("--decisions", type=int, default=10)
+    args = parser.parse_args()
+    torch.manual_seed(0)
+    env = make_env("pong")
+    frames, actions = history(env)
+    qnet = QNetwork(QNetConfig(num_actions=6)).eval()
+    models = {"gan": load_dynamics(args.gan), "oracle": oracle_dynamics(env)}
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; Pong, 6 actions, "
+          f"{args.decisions} decisions each")
+    print("| model | depth | nodes | batched ms | one-at-a-time ms | speed-up | GFLOP per decision (G + Q) | GFLOP/s |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, model in models.items():
+        for depth in (1, 2, 3):
+            planner = TreePlanner(model, qnet.q_values, 6, TreeSearchConfig(depth=depth))
+            batched = ms_per_decision(planner.plan, frames, actions, args.decisions)
+            single = ms_per_decision(planner.reference_plan, frames, actions, max(1, args.decisions // 5))
+            gflop = ""
+            rate = ""
+            if name == "gan":
+                counter = FlopCounterMode(display=False)
+                with counter:
+                    planner.plan(frames, actions)
+                gflop = f"{counter.get_total_flops() / 1e9:.2f}"
+                rate = f"{counter.get_total_flops() / 1e9 / (batched / 1e3):.0f}"
+            nodes = sum(6**k for k in range(1, depth + 1))
+            print(f"| {name} | {depth} | {nodes} | {batched:.1f} | {single:.1f} | {single / batched:.1f}x | "
+                  f"{gflop} | {rate} |")
+
+
+if __name__ == "__main__":
+    main()

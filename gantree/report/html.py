@@ -1,0 +1,860 @@
+"""``gantree report``: one self-contained HTML page from results folders and run folders.
+
+Every input path is scanned recursively for what the other commands write, and each part found becomes a
+section; a part that is missing is left out with a one-line note saying which command produces it:
+
+- ``metrics.json`` (``gantree eval-model``): the paper's Table 1 regenerated, per game, model and horizon,
+  with the paper's own 1-step numbers beside ours, and a plot of PSNR on changed pixels against the horizon.
+- ``figure3.png``, ``figure4.png`` (+ ``figure4.json``), ``rollout.gif`` (``gantree figures``).
+- ``evaluation.json`` (``gantree evaluate``): raw scores of DQN alone and DQN + tree search.
+- agent run folders, ``config.json`` + ``metrics.jsonl`` (``gantree train-agent``): Figure 5, the raw
+  evaluation score against agent steps, mean over seeds with a min-max band, and the final scores.
+- ``plan.json`` + ``plan.png`` (:func:`draw_plan`): one planning decision drawn.
+
+Each table carries the command, config and git revision behind it in a ``<details>`` block. Images are
+embedded as base64 data URIs and the page has no script, so the one file is the whole report, readable
+offline. Nothing here imports torch: a report is built from JSON, JSONL and images alone.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tyro
+from matplotlib.figure import Figure
+
+from .. import __version__
+from ..errors import UsageError
+
+GAME_ORDER = ("pong", "breakout", "ms_pacman", "beam_rider")
+"""The paper's games, in its order; other games follow alphabetically."""
+GAME_NAMES = {"pong": "Pong", "breakout": "Breakout", "ms_pacman": "Ms.Pacman", "beam_rider": "BeamRider"}
+MODEL_ORDER = ("gan", "mathieu", "l2", "oh", "copy_last")
+MODEL_NOTES = {
+    "gan": "action-conditional multi-scale GAN (the paper's \u201caction\u201d network)",
+    "mathieu": "the same generator without action input, after Mathieu et al. 2016 "
+               "(the paper's \u201cnon-action\u201d)",
+    "l2": "the GAN's generator trained with the L2 loss only",
+    "oh": "Oh et al. 2015 encoder, multiplicative action transform, decoder (L2)",
+    "copy_last": "copy the last input frame (the null model)",
+}
+PAPER_TABLE1 = {
+    ("pong", "gan"): (13.7, 15.0), ("pong", "mathieu"): (22.5, 17.2),
+    ("breakout", "gan"): (14.5, 12.8), ("breakout", "mathieu"): (22.9, 13.3),
+    ("ms_pacman", "gan"): (23.2, 7.9), ("ms_pacman", "mathieu"): (26.9, 14.5),
+    ("beam_rider", "gan"): (1.4, 10.2), ("beam_rider", "mathieu"): (3.0, 12.3),
+}
+"""Xiao & Kesineni 2017, Table 1: (PSNR, Sharp.Diff.) at 1 step, in the paper's convention. Its "action"
+network is our ``gan``, its "non-action" (Mathieu et al.) network our ``mathieu``."""
+PAPER_ROW_NAMES = {"gan": "action", "mathieu": "non-action"}
+TABLE_HORIZONS = (1, 3, 5, 10)
+ORACLE = "oracle (real emulator, upper bound)"
+SKIPPED_FOLDERS = {"checkpoints", "tensorboard", "episodes", "__pycache__", "node_modules"}
+"""Folders that hold only checkpoints, event files or dataset episodes: never report inputs, and often
+thousands of files, so the scan does not walk them."""
+IMAGE_TYPES = {".png": "image/png", ".gif": "image/gif", ".jpg": "image/jpeg", ".jpeg": "image/jpeg"}
+PLOT_DPI = 100
+
+COMMANDS = {
+    "metrics": "gantree eval-model --checkpoint GAN.pt MATHIEU.pt ... --data DATA --out results/GAME/prediction",
+    "figures": "gantree figures --checkpoint GAN.pt --data DATA --out results/GAME/figures",
+    "evaluation": "gantree evaluate --agent RUN --out results/GAME/eval/NAME [--planner tree --depth 1 "
+                  "--dynamics GAN.pt|copy|oracle]",
+    "curves": "gantree train-agent --game GAME --seed SEED --out runs/NAME [--planner tree --dynamics GAN.pt|oracle]"
+              ", for each seed and agent",
+    "plan": "gantree.report.html.draw_plan(frames_per_action, leaf_values, chosen, action_meanings, 'plan.png'), "
+            "which writes plan.png and plan.json",
+}
+
+
+# --- the command ------------------------------------------------------------------------------------------
+@dataclass
+class ReportConfig:
+    """``gantree report``: one self-contained HTML page (tables, plots, figures) from results and run folders."""
+
+    inputs: tyro.conf.Positional[list[Path]]
+    """Results folders, run folders or single result files (metrics.json, evaluation.json, ...); folders are
+    scanned recursively and any mix may be given."""
+    out: Path = Path("report.html")
+    """The HTML file to write; its images are embedded, so this one file is the whole report."""
+    title: str | None = None
+    """Page title; by default 'gantree report' and the games found."""
+    overwrite: bool = False
+    """Replace --out if it exists (otherwise an existing file is refused)."""
+
+    def run(self) -> int:
+        out = Path(self.out)
+        if out.exists() and not self.overwrite:
+            raise UsageError(f"{out} already exists; pass --overwrite or choose another --out")
+        path = build_report(list(self.inputs), out, self.title)
+        print(f"wrote {path}")
+        return 0
+
+
+def build_report(inputs: list[Path], out: Path, title: str | None = None) -> Path:
+    """Scan ``inputs`` (folders recursively, or result files), write the HTML page to ``out``; returns ``out``.
+
+    Raises ``UsageError`` for an input path that does not exist; anything found but unreadable or not in
+    the expected format is listed at the end of the page rather than failing the report.
+    """
+    inputs = [Path(p) for p in inputs]
+    if not inputs:
+        raise UsageError("give at least one results folder, run folder or result file")
+    absent = [str(p) for p in inputs if not p.exists()]
+    if absent:
+        raise UsageError(f"no such file or folder: {', '.join(absent)}")
+    found = scan(inputs)
+    page = render(found, title, inputs)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    temporary = out.with_name(out.name + ".tmp")
+    temporary.write_text(page, encoding="utf-8")
+    temporary.replace(out)  # a killed build never leaves half a page under the real name
+    return out
+
+
+# --- what was found ---------------------------------------------------------------------------------------
+@dataclass
+class Prediction:
+    """One ``metrics.json`` of ``gantree eval-model``."""
+
+    path: Path
+    game: str
+    split: str
+    windows: int | None
+    models: list[str]
+    metrics: dict[str, dict[int, dict[str, float]]]
+    """model -> horizon -> metric."""
+    info: dict[str, Any]
+
+
+@dataclass
+class FigureSet:
+    """The files ``gantree figures`` wrote into one folder (any of them may be missing)."""
+
+    folder: Path
+    figure3: Path | None = None
+    figure4: Path | None = None
+    figure4_json: dict[str, Any] | None = None
+    rollout: Path | None = None
+
+
+@dataclass
+class Evaluation:
+    """One ``evaluation.json`` of ``gantree evaluate``."""
+
+    path: Path
+    data: dict[str, Any]
+
+    @property
+    def label(self) -> str:
+        planner = str(self.data.get("planner", "none"))
+        return agent_label(planner != "none", self.data.get("depth", 1), planner)
+
+
+@dataclass
+class AgentRun:
+    """An agent run folder of ``gantree train-agent``: its config and its evaluation records."""
+
+    folder: Path
+    config: dict[str, Any]
+    evals: list[dict[str, Any]]
+    """The ``event == "eval"`` records of metrics.jsonl, in agent-step order."""
+    finished: bool
+    """summary.json exists: the run reached its last agent step (else it is still training, or was stopped)."""
+    game: str
+    label: str
+    """The agent: ``DQN`` or ``DQN + tree d=D over X`` (see :func:`agent_label`)."""
+
+
+@dataclass
+class PlanFile:
+    """A ``plan.png`` and the ``plan.json`` beside it."""
+
+    png: Path
+    data: dict[str, Any]
+
+
+@dataclass
+class Found:
+    """Everything the scan found, and the files it could not use (with why)."""
+
+    predictions: list[Prediction] = field(default_factory=list)
+    figures: list[FigureSet] = field(default_factory=list)
+    evaluations: list[Evaluation] = field(default_factory=list)
+    runs: list[AgentRun] = field(default_factory=list)
+    plans: list[PlanFile] = field(default_factory=list)
+    skipped: list[tuple[Path, str]] = field(default_factory=list)
+
+
+# --- labels and order -------------------------------------------------------------------------------------
+def game_name(game: str) -> str:
+    """``ms_pacman`` -> ``Ms.Pacman`` (the paper's spelling), unknown games title-cased."""
+    return GAME_NAMES.get(game, game.replace("_", " ").title())
+
+
+def game_key(game: str) -> tuple[int, str]:
+    return (GAME_ORDER.index(game), "") if game in GAME_ORDER else (len(GAME_ORDER), game)
+
+
+def base_model(model: str) -> str:
+    """eval-model names a second model of the same kind with a prime (``gan'``): its kind is ``gan``."""
+    return model.rstrip("'")
+
+
+def model_key(model: str) -> tuple[int, str]:
+    base = base_model(model)
+    return (MODEL_ORDER.index(base), model) if base in MODEL_ORDER else (len(MODEL_ORDER), model)
+
+
+def agent_label(tree: bool, depth: Any, model: str) -> str:
+    """``DQN`` or ``DQN + tree d=D over X``; the oracle is named as the real emulator, an upper bound."""
+    if not tree:
+        return "DQN"
+    return f"DQN + tree d={depth} over {ORACLE if model == 'oracle' else model}"
+
+
+def label_key(label: str) -> tuple[int, str]:
+    """DQN first, then trees over learned models, copy-last, and the oracle last (it bounds the others)."""
+    if label == "DQN":
+        return 0, label
+    if label.endswith(ORACLE):
+        return 3, label
+    return (2 if label.endswith(" over copy") else 1), label
+
+
+def dynamics_name(dynamics: Any, run_folder: Path) -> str:
+    """The tree's model of an agent run: ``copy``, ``oracle``, or the kind of a dynamics checkpoint.
+
+    A checkpoint's kind (gan, l2, ...) is read from the config.json of the train-model run it came from
+    when that is found (its path is as the run recorded it: from where it ran, or from the run folder);
+    otherwise the file name stands for it (``pretrained/pong/gan.pt`` -> ``gan``).
+    """
+    name = str(dynamics or "copy")
+    if name in ("copy", "oracle"):
+        return name
+    checkpoint = Path(name)
+    for folder in (checkpoint.parent, run_folder / checkpoint.parent):
+        config = _read_json(folder / "config.json")
+        if isinstance(config, dict) and isinstance(config.get("model"), str):
+            return config["model"]
+    return checkpoint.parent.name if checkpoint.stem == "model" and checkpoint.parent.name else checkpoint.stem
+
+
+# --- scanning ---------------------------------------------------------------------------------------------
+def _read_json(path: Path) -> Any:
+    """The parsed file, or None when it is absent or not JSON."""
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _files(inputs: list[Path]) -> list[Path]:
+    """Every file under the inputs (or the input file itself), each once."""
+    seen: dict[Path, Path] = {}
+    for root in inputs:
+        if root.is_file():
+            seen.setdefault(root.resolve(), root)
+            continue
+        for folder, subfolders, names in os.walk(root):
+            subfolders[:] = sorted(d for d in subfolders if not d.startswith(".") and d not in SKIPPED_FOLDERS)
+            for name in sorted(names):
+                path = Path(folder) / name
+                seen.setdefault(path.resolve(), path)
+    return list(seen.values())
+
+
+def scan(inputs: list[Path]) -> Found:
+    """Find and parse the report's inputs under ``inputs``; never raises for a malformed file."""
+    found = Found()
+    figure_sets: dict[Path, FigureSet] = {}
+    for path in _files(inputs):
+        name = path.name
+        if name == "metrics.json":
+            _add(found, path, _prediction)
+        elif name == "evaluation.json":
+            _add(found, path, _evaluation)
+        elif name == "metrics.jsonl":
+            _add(found, path, _agent_run)
+        elif name == "plan.png":
+            _add(found, path, _plan)
+        elif name in ("figure3.png", "figure4.png", "rollout.gif"):
+            figures = figure_sets.setdefault(path.parent.resolve(), FigureSet(folder=path.parent))
+            setattr(figures, {"figure3.png": "figure3", "figure4.png": "figure4", "rollout.gif": "rollout"}[name], path)
+            if name == "figure4.png":
+                data = _read_json(path.with_suffix(".json"))
+                figures.figure4_json = data if isinstance(data, dict) else None
+    found.figures = sorted(figure_sets.values(), key=lambda f: str(f.folder))
+    found.predictions.sort(key=lambda p: (game_key(p.game), str(p.path)))
+    found.evaluations.sort(key=lambda e: (game_key(str(e.data.get("game", ""))), label_key(e.label), str(e.path)))
+    found.runs.sort(key=lambda r: (game_key(r.game), label_key(r.label), str(r.config.get("seed")), str(r.folder)))
+    return found
+
+
+def _add(found: Found, path: Path, parse) -> None:
+    """Parse one file into ``found``; a file of the wrong format is listed as skipped, with why."""
+    try:
+        parse(found, path)
+    except SkipFile as why:
+        found.skipped.append((path, str(why)))
+
+
+class SkipFile(Exception):
+    """A file with a report input's name that cannot be used; the message says why."""
+
+
+def _prediction(found: Found, path: Path) -> None:
+    data = _read_json(path)
+    if not isinstance(data, dict) or not isinstance(data.get("metrics"), dict) or "game" not in data:
+        raise SkipFile("not a gantree eval-model metrics.json (no game and metrics)")
+    metrics: dict[str, dict[int, dict[str, float]]] = {}
+    for model, per_horizon in data["metrics"].items():
+        if not isinstance(per_horizon, dict):
+            continue
+        rows = {int(h): m for h, m in per_horizon.items() if str(h).isdigit() and isinstance(m, dict)}
+        if rows:
+            metrics[str(model)] = dict(sorted(rows.items()))
+    if not metrics:
+        raise SkipFile("metrics.json holds no per-horizon metrics")
+    models = [m for m in data.get("models", []) if m in metrics]
+    models += [m for m in metrics if m not in models]
+    windows = data.get("windows")
+    found.predictions.append(Prediction(
+        path=path, game=str(data["game"]), split=str(data.get("split", "?")),
+        windows=windows if isinstance(windows, int) else None, models=sorted(models, key=model_key),
+        metrics=metrics, info=data.get("info") if isinstance(data.get("info"), dict) else {}))
+
+
+def _evaluation(found: Found, path: Path) -> None:
+    data = _read_json(path)
+    if not isinstance(data, dict) or "score_mean" not in data or "game" not in data:
+        raise SkipFile("not a gantree evaluate evaluation.json (no game and score_mean)")
+    found.evaluations.append(Evaluation(path=path, data=data))
+
+
+def _agent_run(found: Found, path: Path) -> None:
+    config = _read_json(path.parent / "config.json")
+    if not isinstance(config, dict):
+        raise SkipFile("metrics.jsonl without a readable config.json beside it")
+    if "planner" not in config:
+        # A train-model run has the same files; its curves (losses) are not in this report.
+        raise SkipFile("not an agent run (a dynamics training run?): its config.json names no planner")
+    evals = []
+    for line in path.read_text(errors="replace").splitlines():
+        try:
+            record = json.loads(line)
+        except ValueError:  # a running job may be writing its last line right now
+            continue
+        if isinstance(record, dict) and record.get("event") == "eval" and _is_number(record.get("score_mean")) \
+                and _is_number(record.get("agent_steps")):
+            evals.append(record)
+    if not evals:
+        raise SkipFile("agent run with no evaluation record yet")
+    evals.sort(key=lambda r: r["agent_steps"])
+    game = str((config.get("env_settings") or {}).get("game") or config.get("game", "?"))
+    tree = config.get("planner") == "tree"
+    label = agent_label(tree, config.get("depth", 1), dynamics_name(config.get("dynamics"), path.parent))
+    found.runs.append(AgentRun(folder=path.parent, config=config, evals=evals,
+                               finished=(path.parent / "summary.json").exists(), game=game, label=label))
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _plan(found: Found, path: Path) -> None:
+    data = _read_json(path.with_suffix(".json"))
+    if not isinstance(data, dict):
+        raise SkipFile("plan.png without a readable plan.json beside it")
+    found.plans.append(PlanFile(png=path, data=data))
+
+
+# --- HTML pieces ------------------------------------------------------------------------------------------
+def _e(value: Any) -> str:
+    return html.escape(str(value), quote=True)
+
+
+def _num(value: Any, digits: int = 2) -> str:
+    """A number for a table cell; missing or non-finite values are a dash."""
+    if not _is_number(value) or not math.isfinite(value):
+        return "\u2014"
+    return f"{value:.{digits}f}"
+
+
+def _table(headers: list[str], rows: list[list[str]], caption: str = "", classes: dict[int, str] | None = None
+           ) -> str:
+    """A table from already-escaped cells; ``classes`` gives a CSS class to some columns (by index)."""
+    classes = classes or {}
+
+    def cell(tag: str, k: int, text: str) -> str:
+        css = f' class="{classes[k]}"' if k in classes else ""
+        return f"<{tag}{css}>{text}</{tag}>"
+
+    head = "".join(cell("th", k, h) for k, h in enumerate(headers))
+    body = "\n".join("<tr>" + "".join(cell("td", k, c) for k, c in enumerate(row)) + "</tr>" for row in rows)
+    top = f"<caption>{caption}</caption>" if caption else ""
+    return f'<table>{top}<thead><tr>{head}</tr></thead>\n<tbody>\n{body}\n</tbody></table>'
+
+
+def _missing(what: str, command: str) -> str:
+    return f'<p class="missing">not available: {_e(what)} (produce it with <code>{_e(command)}</code>)</p>'
+
+
+def _provenance(entries: list[tuple[str, dict[str, Any]]], summary: str = "Provenance: command, config, git revision"
+                ) -> str:
+    """A collapsed block, one entry per source: ``(source, {"command", "git revision", "config", ...})``."""
+    parts = []
+    for source, fields in entries:
+        items = []
+        for key, value in fields.items():
+            if isinstance(value, dict | list):
+                items.append(f"<dt>{_e(key)}</dt><dd><pre>{_e(json.dumps(value, indent=2, default=str))}</pre></dd>")
+            else:
+                shown = "not recorded" if value in (None, "") else value
+                items.append(f"<dt>{_e(key)}</dt><dd><code>{_e(shown)}</code></dd>")
+        parts.append(f"<h4>{_e(source)}</h4><dl>{''.join(items)}</dl>")
+    return f"<details><summary>{_e(summary)}</summary>{''.join(parts)}</details>"
+
+
+def _data_uri(data: bytes, mime: str) -> str:
+    return f"data:{mime};base64,{base64.b64encode(data).decode('ascii')}"
+
+
+def _image(path: Path, alt: str, caption: str) -> str:
+    """An image file embedded in a captioned figure (or a note when it cannot be read)."""
+    try:
+        data = path.read_bytes()
+    except OSError as error:
+        return f'<p class="missing">not available: {_e(path)} ({_e(error.strerror or error)})</p>'
+    uri = _data_uri(data, IMAGE_TYPES.get(path.suffix.lower(), "application/octet-stream"))
+    return (f'<figure><img src="{uri}" alt="{_e(alt)}"><figcaption>{caption}'
+            f' <span class="source">({_e(path)})</span></figcaption></figure>')
+
+
+def _plot(figure: Figure, alt: str, caption: str) -> str:
+    """A matplotlib figure as an embedded PNG in a captioned figure."""
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=PLOT_DPI)
+    uri = _data_uri(buffer.getvalue(), "image/png")
+    return f'<figure><img src="{uri}" alt="{_e(alt)}"><figcaption>{caption}</figcaption></figure>'
+
+
+# --- sections ---------------------------------------------------------------------------------------------
+def _section_table1(found: Found) -> str:
+    parts = ['<h2 id="table1">1. Prediction quality: Table 1 regenerated</h2>']
+    if not found.predictions:
+        return parts[0] + _missing("prediction metrics (metrics.json)", COMMANDS["metrics"])
+    parts.append(
+        "<p>Open-loop prediction with the true actions on held-out windows: at horizon <i>h</i> the model has been "
+        "fed its own predictions for <i>h</i>&minus;1 steps. PSNR, Sharp.Diff. and SSIM are on uint8 frames "
+        "(peak 255); <i>PSNR changed</i> is PSNR on the pixels where the true frame differs from the last input "
+        "frame (in Pong fewer than 1% change per step, so full-frame PSNR mostly measures the background). "
+        "The <i>paper convention</i> is PSNR and Sharp.Diff. on [&minus;1, 1] frames with peak 1, the convention "
+        "the paper's Table 1 most likely used (about 6 dB below the uint8 one): compare the paper's numbers, in "
+        "the shaded columns, with ours in that convention. The paper reports 1-step numbers after 300,000 "
+        "training iterations, for its action-conditional network (our <code>gan</code>) and the non-action "
+        "Mathieu et al. network (our <code>mathieu</code>).</p>")
+    parts.append(_models_legend(found))
+    parts.append(_table1_side_by_side(found))
+    for prediction in found.predictions:
+        parts.append(_prediction_block(prediction))
+    return "\n".join(parts)
+
+
+def _models_legend(found: Found) -> str:
+    models = sorted({m for p in found.predictions for m in p.models}, key=model_key)
+    items = "".join(f"<li><code>{_e(m)}</code>: {_e(MODEL_NOTES.get(base_model(m), 'a dynamics model'))}</li>"
+                    for m in models)
+    return f"<ul class='legend'>{items}</ul>"
+
+
+def _table1_side_by_side(found: Found) -> str:
+    """The paper's eight Table 1 rows with ours beside each (1 step, paper convention)."""
+    rows, sources = [], []
+    for (game, model), (paper_psnr, paper_sharp) in sorted(PAPER_TABLE1.items(), key=lambda k: game_key(k[0][0])):
+        ours = [p for p in found.predictions if p.game == game and 1 in p.metrics.get(model, {})]
+        name = f"{game_name(game)} {PAPER_ROW_NAMES[model]} (<code>{model}</code>)"
+        if not ours:
+            rows.append([name, _num(paper_psnr, 1), "not measured", _num(paper_sharp, 1), "not measured", ""])
+        for p in ours:
+            m = p.metrics[model][1]
+            rows.append([name, _num(paper_psnr, 1), _num(m.get("psnr_paper")), _num(paper_sharp, 1),
+                         _num(m.get("sharp_diff_paper")), _e(p.path)])
+            if all(p is not s for s in sources):
+                sources.append(p)
+    table = _table(["network", "paper PSNR", "our PSNR", "paper Sharp.Diff.", "our Sharp.Diff.", "source"], rows,
+                   caption="Table 1 side by side: 1-step PSNR / Sharp.Diff. in dB, paper convention",
+                   classes={1: "paper", 3: "paper", 5: "t"})
+    return "<h3>Table 1 side by side</h3>" + table + _provenance([_prediction_provenance(p) for p in sources])
+
+
+def _prediction_provenance(prediction: Prediction) -> tuple[str, dict[str, Any]]:
+    info = prediction.info
+    return str(prediction.path), {"command": info.get("command"), "git revision": info.get("git_revision"),
+                                  "checkpoints": info.get("checkpoints"), "seconds": info.get("seconds"),
+                                  "config": info.get("config")}
+
+
+def _prediction_block(prediction: Prediction) -> str:
+    any_model = next(iter(prediction.metrics.values()))
+    horizons = [h for h in TABLE_HORIZONS if any(h in prediction.metrics[m] for m in prediction.models)]
+    rows = []
+    for model in prediction.models:
+        for h in horizons:
+            m = prediction.metrics[model].get(h)
+            if m is None:
+                continue
+            paper = PAPER_TABLE1.get((prediction.game, model)) if h == 1 else None
+            rows.append([f"<code>{_e(model)}</code>", str(h), _num(m.get("psnr")), _num(m.get("psnr_changed")),
+                         _num(m.get("sharp_diff")), _num(m.get("ssim"), 4), _num(m.get("psnr_paper")),
+                         _num(paper[0], 1) if paper else "", _num(m.get("sharp_diff_paper")),
+                         _num(paper[1], 1) if paper else ""])
+    first = any_model.get(1, next(iter(any_model.values())))
+    changed, skipped = first.get("psnr_changed_frames"), first.get("psnr_changed_nan")
+    coverage = (f" At h = 1, PSNR changed is over the {changed} of {changed + skipped} windows whose true frame "
+                "changed." if isinstance(changed, int) and isinstance(skipped, int) else "")
+    caption = (f"{_e(game_name(prediction.game))}: {_e(prediction.split)} split, "
+               f"{_e(prediction.windows if prediction.windows is not None else '?')} windows, horizons "
+               f"{', '.join(map(str, horizons))}; dB except SSIM.{_e(coverage)}")
+    headers = ["model", "horizon", "PSNR", "PSNR changed", "Sharp.Diff.", "SSIM", "PSNR (paper conv.)",
+               "paper's PSNR", "Sharp.Diff. (paper conv.)", "paper's Sharp.Diff."]
+    table = _table(headers, rows, caption=caption, classes={7: "paper", 9: "paper"})
+    return (f"<h3>{_e(game_name(prediction.game))} <span class='source'>({_e(prediction.path)})</span></h3>"
+            + table + _provenance([_prediction_provenance(prediction)]) + _horizon_plot(prediction))
+
+
+def _horizon_plot(prediction: Prediction) -> str:
+    figure = Figure(figsize=(6.4, 3.4), dpi=PLOT_DPI)
+    ax = figure.add_subplot()
+    drawn = 0
+    for model in prediction.models:
+        points = [(h, m.get("psnr_changed")) for h, m in prediction.metrics[model].items()]
+        points = [(h, v) for h, v in points if isinstance(v, int | float) and math.isfinite(v)]
+        if points:
+            h, v = zip(*points)
+            ax.plot(h, v, marker="o", markersize=3, label=model, linestyle="--" if model == "copy_last" else "-")
+            drawn += 1
+    if not drawn:
+        return _missing(f"{game_name(prediction.game)} PSNR on changed pixels (no finite value in {prediction.path})",
+                        COMMANDS["metrics"])
+    ax.set_xlabel("horizon h (open-loop steps)")
+    ax.set_ylabel("PSNR, changed pixels (dB, uint8)")
+    ax.set_title(f"{game_name(prediction.game)}: PSNR on changed pixels vs horizon", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    figure.tight_layout()
+    return _plot(figure, f"{game_name(prediction.game)} PSNR changed vs horizon",
+                 f"PSNR on the changed pixels against the open-loop horizon, per model "
+                 f"({_e(game_name(prediction.game))}, {_e(prediction.path)}).")
+
+
+def _section_figures(found: Found) -> str:
+    head = '<h2 id="figures">2. Prediction figures</h2>'
+    if not found.figures:
+        return head + _missing("prediction figures (figure3.png, figure4.png, rollout.gif)", COMMANDS["figures"])
+    parts = [head]
+    for figures in found.figures:
+        model = (figures.figure4_json or {}).get("model")
+        parts.append(f"<h3>{_e(figures.folder)}" + (f": <code>{_e(model)}</code>" if model else "") + "</h3>")
+        if figures.figure3:
+            parts.append(_image(figures.figure3, "Figure 3", "<b>Figure 3.</b> The prediction of the next frame at "
+                                "each scale of the generator, coarse to fine, beside the input frames and the "
+                                "true next frame."))
+        else:
+            parts.append(_missing("Figure 3 (figure3.png)", COMMANDS["figures"]))
+        if figures.figure4:
+            parts.append(_image(figures.figure4, "Figure 4", "<b>Figure 4.</b> From one history, the next frame "
+                                "predicted for every action, and each prediction minus the one for NOOP (what the "
+                                "action changes)."))
+            parts.append(_action_differences(figures))
+        else:
+            parts.append(_missing("Figure 4 (figure4.png)", COMMANDS["figures"]))
+        if figures.rollout:
+            parts.append(_image(figures.rollout, "open-loop rollout", "<b>Rollout.</b> Open loop with the true "
+                                "actions, the model fed its own predictions: truth | prediction | |difference|."))
+        else:
+            parts.append(_missing("rollout GIF (rollout.gif)", COMMANDS["figures"]))
+    return "\n".join(parts)
+
+
+def _action_differences(figures: FigureSet) -> str:
+    """Figure 4's JSON: how much each action changes the prediction (all zero: the model ignores actions)."""
+    data = figures.figure4_json or {}
+    differences = data.get("mean_abs_difference_to_reference")
+    if not isinstance(differences, dict):
+        return _missing("the per-action differences of Figure 4 (figure4.json)", COMMANDS["figures"])
+    reference = data.get("reference_action", "action 0")
+    rows = [[_e(action), _num(value, 3)] for action, value in differences.items()]
+    table = _table(["action a_t", f"mean |prediction \u2212 prediction for {reference}| (0..255)"], rows,
+                   caption="Figure 4 in numbers: 0 for every action means the model ignores the action")
+    source = str(figures.figure4.with_suffix(".json")) if figures.figure4 else str(figures.folder)
+    return table + _provenance([(source, {
+        "command": "not recorded by gantree figures (its command is: " + COMMANDS["figures"] + ")",
+        "git revision": None, "config": {k: v for k, v in data.items() if k != "mean_abs_difference_to_reference"}})])
+
+
+def _section_scores(found: Found) -> str:
+    head = '<h2 id="scores">3. Agent scores</h2>'
+    if not found.evaluations:
+        return head + _missing("agent evaluations (evaluation.json)", COMMANDS["evaluation"])
+    rows, sources = [], []
+    for evaluation in found.evaluations:
+        d = evaluation.data
+        latency = d.get("latency_ms") if isinstance(d.get("latency_ms"), dict) else {}
+        rows.append([_e(game_name(str(d.get("game")))), _e(evaluation.label),
+                     f"{_num(d.get('score_mean'), 1)} \u00b1 {_num(d.get('score_std'), 1)}", _e(d.get("episodes", "?")),
+                     f"{_num(latency.get('p50'))} / {_num(latency.get('p95'))}", _e(evaluation.path)])
+        sources.append((str(evaluation.path), {
+            "command": d.get("command"), "git revision": d.get("git_revision"),
+            "config": {k: d.get(k) for k in ("agent_path", "planner", "depth", "dynamics", "protocol", "noop_max",
+                                             "epsilon", "seed", "episodes") if k in d}}))
+    table = _table(["game", "agent", "raw score (mean \u00b1 std over episodes)", "episodes",
+                    "ms per decision (p50 / p95)", "source"], rows,
+                   caption="Full games, raw (unclipped) scores. The oracle plans on the real emulator: an upper "
+                           "bound for tree search, not a learned model.", classes={1: "t", 5: "t"})
+    return head + table + _provenance(sources)
+
+
+def _section_curves(found: Found) -> str:
+    head = '<h2 id="curves">4. Learning curves (Figure 5)</h2>'
+    if not found.runs:
+        return head + _missing("agent learning curves (run folders with metrics.jsonl and config.json)",
+                               COMMANDS["curves"])
+    frameskips = sorted({str((r.config.get("env_settings") or {}).get("frameskip", "?")) for r in found.runs})
+    parts = [head, "<p>Raw evaluation score (full games, unclipped) against agent steps (1 agent step = "
+                   f"{_e(' or '.join(frameskips))} emulator frames). Each line is the mean over the seeds of one game "
+                   "and agent, evaluated at the same steps; the band spans the minimum to the maximum over those "
+                   "seeds (no band for a single seed). The oracle tree plans on the real emulator: an upper bound, "
+                   "not a learned model.</p>"]
+    for game in sorted({r.game for r in found.runs}, key=game_key):
+        runs = [r for r in found.runs if r.game == game]
+        parts.append(f"<h3>{_e(game_name(game))}</h3>")
+        parts.append(_curve_plot(game, runs))
+        parts.append(_final_table(game, runs))
+    return "\n".join(parts)
+
+
+def _groups(runs: list[AgentRun]) -> dict[str, list[AgentRun]]:
+    groups: dict[str, list[AgentRun]] = {}
+    for run in runs:
+        groups.setdefault(run.label, []).append(run)
+    return dict(sorted(groups.items(), key=lambda item: label_key(item[0])))
+
+
+def _curve_plot(game: str, runs: list[AgentRun]) -> str:
+    figure = Figure(figsize=(7.2, 4.0), dpi=PLOT_DPI)
+    ax = figure.add_subplot()
+    for label, group in _groups(runs).items():
+        by_step: dict[int, list[float]] = {}
+        for run in group:
+            for record in run.evals:
+                by_step.setdefault(int(record["agent_steps"]), []).append(float(record["score_mean"]))
+        steps = np.array(sorted(by_step))
+        values = [np.array(by_step[s]) for s in steps]
+        mean = np.array([v.mean() for v in values])
+        style = "--" if label.endswith(ORACLE) else "-"
+        line, = ax.plot(steps, mean, style, marker="o", markersize=3, label=f"{label} ({len(group)} seed(s))")
+        if len(group) > 1:
+            ax.fill_between(steps, [v.min() for v in values], [v.max() for v in values], color=line.get_color(),
+                            alpha=0.2, linewidth=0)
+    ax.set_xlabel("agent steps")
+    ax.set_ylabel("raw evaluation score")
+    ax.set_title(f"{game_name(game)}: mean over seeds, band min-max over seeds", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    figure.tight_layout()
+    return _plot(figure, f"Figure 5, {game_name(game)}", f"<b>Figure 5 ({_e(game_name(game))}).</b> Raw evaluation "
+                 "score vs agent steps: line = mean over seeds, band = min\u2013max over seeds.")
+
+
+def _final_table(game: str, runs: list[AgentRun]) -> str:
+    rows, sources = [], []
+    for label, group in _groups(runs).items():
+        finals = [run.evals[-1] for run in group]
+        means = np.array([float(f["score_mean"]) for f in finals])
+        per_seed = ", ".join(f"seed {run.config.get('seed', '?')}: {_num(f['score_mean'], 1)} \u00b1 "
+                             f"{_num(f.get('score_std'), 1)}" for run, f in zip(group, finals))
+        steps = sorted({int(f["agent_steps"]) for f in finals})
+        done = sum(run.finished for run in group)
+        across = f"{_num(means.mean(), 1)} \u00b1 {_num(means.std(), 1)}" if len(group) > 1 else \
+            f"{_num(means[0], 1)} (one seed)"
+        rows.append([_e(label), str(len(group)), _e(", ".join(f"{s:,}" for s in steps)), across, _e(per_seed),
+                     _num(float(np.mean([f.get("latency_ms_mean", math.nan) for f in finals]))),
+                     f"{done} of {len(group)}"])
+        sources += [(str(run.folder), _run_provenance(run)) for run in group]
+    table = _table(["agent", "seeds", "agent steps at the last evaluation", "final raw score (mean \u00b1 std over "
+                    "seeds)", "per seed (mean \u00b1 std over evaluation games)", "ms per decision (mean)",
+                    "runs finished"], rows,
+                   caption=f"{_e(game_name(game))}: the last evaluation of each run (a run still training shows "
+                           "its latest)", classes={4: "t"})
+    return table + _provenance(sources)
+
+
+def _run_provenance(run: AgentRun) -> dict[str, Any]:
+    """train-agent records no command or git revision: the command is rebuilt from the run's config.json."""
+    c = run.config
+    options = [f"--out {run.folder}"] + [f"--{k.replace('_', '-')} {c[k]}" for k in
+                                         ("game", "seed", "agent_steps", "planner", "depth", "dynamics") if k in c]
+    return {"command": "gantree train-agent " + " ".join(options) + " (rebuilt from config.json)",
+            "git revision": None, "gantree version": c.get("gantree_version"),
+            "config": {k: v for k, v in c.items() if k not in ("env_settings", "qnet")}}
+
+
+def _section_plan(found: Found) -> str:
+    head = '<h2 id="plan">5. One planning decision</h2>'
+    if not found.plans:
+        return head + _missing("a planning decision (plan.json + plan.png)", COMMANDS["plan"])
+    parts = [head]
+    for plan in found.plans:
+        d = plan.data
+        meanings = d.get("action_meanings") or []
+        values = d.get("leaf_values") or []
+        chosen = d.get("chosen_index")
+        parts.append(_image(plan.png, "planning decision", "<b>One decision of the tree search.</b> For each first "
+                            "action, the predicted next frame and the best leaf value V = max<sub>a</sub> Q reachable "
+                            "through it; the chosen action is marked."))
+        rows = [[_e(meaning), _num(value, 3), "chosen" if k == chosen else ""]
+                for k, (meaning, value) in enumerate(zip(meanings, values))]
+        parts.append(_table(["first action", "best leaf value", ""], rows, caption="The decision in numbers"))
+        info = d.get("info") if isinstance(d.get("info"), dict) else {}
+        parts.append(_provenance([(str(plan.png.with_suffix(".json")), {
+            "command": info.get("command"), "git revision": info.get("git_revision"), "config": info})]))
+    return "\n".join(parts)
+
+
+def _section_skipped(found: Found) -> str:
+    if not found.skipped:
+        return ""
+    items = "".join(f"<li><code>{_e(path)}</code>: {_e(why)}</li>" for path, why in found.skipped)
+    return f'<h2 id="skipped">Files not used</h2><ul>{items}</ul>'
+
+
+STYLE = """
+body { font-family: system-ui, sans-serif; max-width: 1200px; margin: 2em auto; padding: 0 1em; color: #222;
+       line-height: 1.45; }
+h1 { margin-bottom: 0.2em; } h2 { border-bottom: 2px solid #ddd; padding-bottom: 0.2em; margin-top: 2em; }
+table { border-collapse: collapse; margin: 0.8em 0; font-size: 0.9em; }
+caption { text-align: left; font-style: italic; padding-bottom: 0.3em; }
+th, td { border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: right; vertical-align: top; }
+th { background: #f0f0f0; } td:first-child, th:first-child, .t { text-align: left; }
+.paper { background: #fff3d6; }
+.missing { color: #8a5a00; background: #fff8e6; border-left: 4px solid #e0a800; padding: 0.4em 0.8em; }
+.source { color: #777; font-size: 0.85em; font-weight: normal; }
+figure { margin: 1em 0; } figure img { max-width: 100%; border: 1px solid #ddd; }
+figcaption { font-size: 0.9em; color: #444; }
+details { margin: 0.4em 0 1.2em; font-size: 0.85em; } summary { cursor: pointer; color: #225; }
+pre { background: #f7f7f7; padding: 0.5em; overflow-x: auto; max-height: 24em; }
+dt { font-weight: bold; } dd { margin-left: 1em; }
+footer { margin-top: 3em; color: #777; font-size: 0.85em; border-top: 1px solid #ddd; }
+"""
+
+
+def render(found: Found, title: str | None, inputs: list[Path]) -> str:
+    """The whole page."""
+    games = sorted({p.game for p in found.predictions} | {str(e.data.get("game")) for e in found.evaluations}
+                   | {r.game for r in found.runs}, key=game_key)
+    title = title or "gantree report" + (f": {', '.join(game_name(g) for g in games)}" if games else "")
+    sections = [("table1", "1. Prediction quality: Table 1 regenerated", _section_table1(found)),
+                ("figures", "2. Prediction figures", _section_figures(found)),
+                ("scores", "3. Agent scores", _section_scores(found)),
+                ("curves", "4. Learning curves (Figure 5)", _section_curves(found)),
+                ("plan", "5. One planning decision", _section_plan(found))]
+    skipped = _section_skipped(found)
+    toc = "".join(f'<li><a href="#{anchor}">{_e(name)}</a></li>' for anchor, name, _ in sections)
+    if skipped:
+        toc += '<li><a href="#skipped">Files not used</a></li>'
+    generated = datetime.now(UTC).isoformat(timespec="seconds")
+    intro = (
+        "<p><b>gantree</b> reproduces Xiao &amp; Kesineni 2017, <i>Generative Adversarial Networks for Model Based "
+        "Reinforcement Learning with Tree Search</i>, in PyTorch: an action-conditional multi-scale GAN learns an "
+        "Atari game's dynamics from frames, and a breadth-first tree search of depth <i>d</i> over that learned "
+        "model, its leaves scored by a DQN's max<sub>a</sub> Q, picks the agent's actions. This page gathers the "
+        "prediction metrics (the paper's Table 1), the prediction figures (Figures 3 and 4, an open-loop "
+        "rollout), agent scores and learning curves (Figure 5).</p>"
+        "<p>The <b>oracle</b> is the real emulator (exact ALE clone and restore), planned over by the same tree "
+        "search: an upper bound on what any dynamics model can give the planner, <b>not a learned model</b>. "
+        "(The paper's public code expanded its tree with a copy of the emulator; here the learned model and the "
+        "oracle are never mixed up.)</p>")
+    body = "\n".join(text for _, _, text in sections)
+    sources = ", ".join(f"<code>{_e(p)}</code>" for p in inputs)
+    return f"""<!DOCTYPE html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>{_e(title)}</title>
+<style>{STYLE}</style>
+</head>
+<body>
+<h1>{_e(title)}</h1>
+<p class="source">generated at {_e(generated)} by gantree {_e(__version__)} from {sources}</p>
+{intro}
+<nav><h2 id="contents">Contents</h2><ol>{toc}</ol></nav>
+{body}
+{skipped}
+<footer><p>Generated at {_e(generated)} by gantree {_e(__version__)}. Self-contained: every image is embedded, the
+page loads nothing else.</p></footer>
+</body>
+</html>
+"""
+
+
+# --- a planning decision, drawn ---------------------------------------------------------------------------
+def draw_plan(frames_per_action, leaf_values, chosen: int, action_meanings: list[str], out_png,
+              info: dict[str, Any] | None = None) -> Path:
+    """Draw one tree-search decision: per first action its predicted next frame and best leaf value.
+
+    ``frames_per_action``: A uint8 frames, gray ``[H, W]`` or colour ``[C, H, W]`` (numpy arrays or CPU tensors),
+    the model's prediction of ``x_{t+1}`` for each first action; ``leaf_values``: A floats, the best leaf value
+    reachable through each first action (a :class:`~gantree.planning.tree.Plan`'s ``root_values``); ``chosen``:
+    the action taken. Writes ``out_png`` and a JSON beside it (same name, ``.json``: ``plan.png`` and
+    ``plan.json`` are the pair ``gantree report`` embeds); ``info`` (e.g. command, git_revision, game, model,
+    depth) goes into that JSON as the decision's provenance. Returns the PNG's path.
+    """
+    frames = [np.asarray(f) for f in frames_per_action]
+    values = [float(v) for v in np.asarray(leaf_values, dtype=np.float64).ravel()]
+    count = len(action_meanings)
+    if not count or len(frames) != count or len(values) != count:
+        raise ValueError(f"need one frame and one value per action: {count} action meanings, {len(frames)} frames, "
+                         f"{len(values)} values")
+    if not 0 <= chosen < count:
+        raise ValueError(f"chosen {chosen} is not an action (0..{count - 1})")
+    if any(f.dtype != np.uint8 or f.ndim not in (2, 3) for f in frames):
+        raise ValueError("frames must be uint8 [H, W] or [C, H, W]")
+    figure = Figure(figsize=(max(count, 3) * 1.8, 4.4), dpi=PLOT_DPI)
+    grid = figure.add_gridspec(2, count, height_ratios=(2.2, 1))
+    for k, frame in enumerate(frames):
+        ax = figure.add_subplot(grid[0, k])
+        image = frame if frame.ndim == 2 else (frame[0] if frame.shape[0] == 1 else np.moveaxis(frame, 0, -1))
+        ax.imshow(image, cmap="gray" if image.ndim == 2 else None, vmin=0, vmax=255, interpolation="nearest")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_title(f"{action_meanings[k]}{' (chosen)' if k == chosen else ''}\nV = {values[k]:.3f}", fontsize=8,
+                     color="tab:red" if k == chosen else "black")
+        if k == chosen:  # a thick red frame marks the choice even in a grayscale print
+            for spine in ax.spines.values():
+                spine.set_color("tab:red")
+                spine.set_linewidth(3)
+    bars = figure.add_subplot(grid[1, :])
+    bars.bar(range(count), values, color=["tab:red" if k == chosen else "tab:gray" for k in range(count)])
+    bars.set_xticks(range(count), action_meanings, fontsize=8)
+    bars.set_ylabel("best leaf value", fontsize=8)
+    figure.suptitle("One tree-search decision: predicted next frame and best leaf value per first action", fontsize=9)
+    path = Path(out_png)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, format="png", dpi=PLOT_DPI)
+    path.with_suffix(".json").write_text(json.dumps({
+        "chosen": action_meanings[chosen], "chosen_index": chosen, "action_meanings": list(action_meanings),
+        "leaf_values": values, "info": info or {}}, indent=2) + "\n")
+    return path

@@ -1,0 +1,328 @@
+"""The HTML report: built from small inputs in the formats the commands write, checked as text and in Chromium.
+
+The inputs are made with the producers' own code where it is cheap (eval-model's ``PredictionReport`` and
+metric functions, train-agent's config dataclass and env settings), and by hand in the exact shape of the
+records ``gantree evaluate`` and ``train_agent`` write where running them would take minutes.
+"""
+
+import base64
+import io
+import json
+import re
+import subprocess
+from dataclasses import asdict
+from html.parser import HTMLParser
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import tyro
+from PIL import Image
+
+from gantree import __version__
+from gantree.envs import env_settings
+from gantree.errors import UsageError
+from gantree.evaluation import EvalModelConfig, PredictionReport
+from gantree.metrics import frame_metrics, psnr, sharpness_difference, summarise
+from gantree.report.html import ORACLE, ReportConfig, build_report, draw_plan
+from gantree.training.dqn import TrainAgentConfig
+
+CHROMIUM = Path("/usr/bin/chromium")
+
+
+# --- inputs in the commands' formats ---------------------------------------------------------------------
+def write_metrics_json(folder: Path, game="pong", horizon=10) -> dict:
+    """A metrics.json as ``run_eval_model`` writes it: per model and horizon, ``summarise`` of frame metrics."""
+    generator = torch.Generator().manual_seed(0)
+    truth = torch.randint(0, 256, (6, horizon, 84, 84), generator=generator, dtype=torch.uint8)
+    last = torch.randint(0, 256, (6, 84, 84), generator=generator, dtype=torch.uint8)
+    truth[:2, 0] = last[:2]  # two windows whose next frame is the last input: no changed pixel at h = 1
+    metrics = {}
+    for k, model in enumerate(("gan", "mathieu", "copy_last")):
+        noise = torch.randint(-20 * (k + 1), 20 * (k + 1) + 1, truth.shape, generator=generator)
+        predicted = (truth.to(torch.int64) + noise).clamp(0, 255).to(torch.uint8)
+        metrics[model] = {}
+        for h in range(horizon):
+            values = frame_metrics(predicted[:, h], truth[:, h], last)
+            values["psnr_paper"] = psnr(predicted[:, h], truth[:, h], convention="paper")
+            values["sharp_diff_paper"] = sharpness_difference(predicted[:, h], truth[:, h], convention="paper")
+            metrics[model][h + 1] = summarise(values)
+    report = PredictionReport(models=list(metrics), metrics=metrics, windows=len(truth), split="test", game=game)
+    config = EvalModelConfig(checkpoint=[Path("runs/gan/model.pt"), Path("runs/mathieu/model.pt")], data=Path("d"),
+                             out=folder)
+    report.info = {"command": f"gantree eval-model --checkpoint runs/gan/model.pt --out {folder}",
+                   "config": json.loads(json.dumps(asdict(config), default=str)),
+                   "checkpoints": {"gan": "runs/gan/model.pt", "mathieu": "runs/mathieu/model.pt"},
+                   "git_revision": "abc1234", "seconds": 1.5}
+    folder.mkdir(parents=True)
+    text = json.dumps(asdict(report), indent=2) + "\n"
+    (folder / "metrics.json").write_text(text)
+    return json.loads(text)
+
+
+def write_evaluation_json(folder: Path, planner="none", depth=0, dynamics=None, scores=(-21.0, -19.0)) -> None:
+    """An evaluation.json with the keys of ``evaluate_agent`` plus those ``gantree evaluate`` adds."""
+    folder.mkdir(parents=True)
+    result = {"episodes": len(scores), "seed": 0, "epsilon": 0.0, "planner": planner, "depth": depth,
+              "scores": list(scores), "lengths": [800] * len(scores), "score_mean": float(np.mean(scores)),
+              "score_std": float(np.std(scores)), "truncated_episodes": 0, "decisions": 1600,
+              "latency_ms": {"mean": 1.2, "p50": 1.1, "p95": 2.5}, "game": "pong", "protocol": "paper",
+              "noop_max": 30, "dynamics": dynamics, "agent_path": "runs/dqn0",
+              "command": f"gantree evaluate --agent runs/dqn0 --out {folder}", "git_revision": "def5678"}
+    (folder / "evaluation.json").write_text(json.dumps(result, indent=2) + "\n")
+
+
+def write_agent_run(folder: Path, seed: int, scores: list[float], planner="none", dynamics="copy",
+                    finished=True) -> None:
+    """A train-agent run folder: config.json as ``train_agent`` writes it and metrics.jsonl records."""
+    cfg = TrainAgentConfig(out=folder, game="pong", seed=seed, agent_steps=1000 * len(scores), planner=planner,
+                           dynamics=dynamics, eval_every_agent_steps=1000)
+    settings = env_settings("pong")
+    folder.mkdir(parents=True)
+    config = {**asdict(cfg), "env_settings": settings.to_dict(), "qnet": {"channels": [32, 64, 64]},
+              "gantree_version": __version__}
+    (folder / "config.json").write_text(json.dumps(config, indent=2, default=str) + "\n")
+    lines = []
+    for k, score in enumerate(scores):
+        steps = 1000 * (k + 1)
+        stamp = {"agent_steps": steps, "frames": 4 * steps, "gradient_steps": steps // 4, "seconds": float(k)}
+        lines.append({"event": "episode", **stamp, "episode": k + 1, "return": score, "length": 900,
+                      "truncated": False, "epsilon": 0.5})
+        lines.append({"event": "train", **stamp, "loss": 0.01, "q_mean": 0.1, "epsilon": 0.5,
+                      "agent_steps_per_second": 200.0})
+        lines.append({"event": "eval", **stamp, "score_mean": score, "score_std": 1.0, "scores": [score - 1, score + 1],
+                      "lengths": [900, 900], "latency_ms_mean": 1.0, "latency_ms_p95": 2.0})
+    text = "".join(json.dumps(line) + "\n" for line in lines)
+    (folder / "metrics.jsonl").write_text(text + ('{"event": "ev' if not finished else ""))  # a record cut short
+    if finished:
+        (folder / "summary.json").write_text(json.dumps({"game": "pong", "final_eval": None}) + "\n")
+
+
+def tiny_png(path: Path, colour=(200, 40, 40)) -> None:
+    Image.new("RGB", (40, 30), colour).save(path)
+
+
+def tiny_gif(path: Path) -> None:
+    frames = [Image.new("RGB", (40, 30), (k * 60, 0, 0)) for k in range(3)]
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=100, loop=0)
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    """A results tree with every part but Figure 4 and the planning decision, plus files the report must skip."""
+    root = tmp_path_factory.mktemp("report")
+    results = root / "results" / "pong"
+    metrics = write_metrics_json(results / "prediction")
+    figures = results / "figures"
+    figures.mkdir()
+    tiny_png(figures / "figure3.png")
+    tiny_gif(figures / "rollout.gif")
+    write_evaluation_json(results / "eval" / "dqn", scores=(-21.0, -19.0))
+    write_evaluation_json(results / "eval" / "oracle", planner="oracle", depth=1, dynamics="oracle",
+                          scores=(15.0, 17.0))
+    runs = root / "runs"
+    write_agent_run(runs / "dqn0", 0, [-21.0, -18.0, -15.0])
+    write_agent_run(runs / "dqn1", 1, [-20.0, -16.0, -11.0], finished=False)
+    write_agent_run(runs / "oracle0", 0, [-10.0, 5.0, 12.0], planner="tree", dynamics="oracle")
+    # A dynamics training run has metrics.jsonl and config.json too; a broken metrics.json must not crash.
+    (runs / "dyn").mkdir()
+    (runs / "dyn" / "config.json").write_text(json.dumps({"model": "gan", "data": "d"}))
+    (runs / "dyn" / "metrics.jsonl").write_text(json.dumps({"iteration": 1, "loss/l2": 0.1}) + "\n")
+    (runs / "broken").mkdir()
+    (runs / "broken" / "metrics.json").write_text("{not json")
+    out = root / "report.html"
+    build_report([root / "results", runs], out)
+    return {"root": root, "out": out, "html": out.read_text(encoding="utf-8"), "metrics": metrics}
+
+
+# --- reading the page ------------------------------------------------------------------------------------
+class Links(HTMLParser):
+    """Every src and href of the page, and the ids it defines."""
+
+    def __init__(self):
+        super().__init__()
+        self.urls, self.ids = [], set()
+
+    def handle_starttag(self, tag, attrs):
+        for name, value in attrs:
+            if name in ("src", "href"):
+                self.urls.append(value)
+            if name == "id":
+                self.ids.add(value)
+
+
+def rows(page: str) -> list[str]:
+    """The table rows' text, tags stripped."""
+    return [re.sub(r"<[^>]+>", " ", row) for row in re.findall(r"<tr>(.*?)</tr>", page, flags=re.S)]
+
+
+def row_with(page: str, *needles: str) -> str:
+    matches = [r for r in rows(page) if all(n in r for n in needles)]
+    assert matches, f"no table row holds {needles}"
+    return matches[0]
+
+
+# --- the page's contents ---------------------------------------------------------------------------------
+def test_sections_table_of_contents_and_footer(results):
+    page = results["html"]
+    links = Links()
+    links.feed(page)
+    for anchor in ("table1", "figures", "scores", "curves", "plan", "skipped"):
+        assert anchor in links.ids and f"#{anchor}" in links.urls, anchor
+    assert "<title>gantree report: Pong</title>" in page
+    assert "generated at" in page.lower() and f"gantree {__version__}" in page
+    assert "oracle</b> is the real emulator" in page and "not a learned model" in page
+
+
+def test_table1_puts_the_papers_numbers_beside_ours(results):
+    page, metrics = results["html"], results["metrics"]["metrics"]
+    gan, mathieu = metrics["gan"]["1"], metrics["mathieu"]["1"]
+    action = row_with(page, "Pong action", "13.7", "15.0")
+    assert f"{gan['psnr_paper']:.2f}" in action and f"{gan['sharp_diff_paper']:.2f}" in action
+    non_action = row_with(page, "Pong non-action", "22.5", "17.2")
+    assert f"{mathieu['psnr_paper']:.2f}" in non_action
+    assert "not measured" in row_with(page, "Breakout action", "14.5", "12.8")
+    assert "not measured" in row_with(page, "BeamRider non-action", "3.0", "12.3")
+    # The per-game table: every metric in both conventions at horizons 1, 3, 5, 10, the paper's at h = 1.
+    one = row_with(page, "gan", f"{gan['psnr']:.2f}", f"{gan['psnr_changed']:.2f}", f"{gan['ssim']:.4f}")
+    assert "13.7" in one and "15.0" in one
+    ten = metrics["copy_last"]["10"]
+    assert row_with(page, "copy_last", f"{ten['psnr']:.2f}", f"{ten['sharp_diff']:.2f}")
+    assert sum("13.7" in r for r in rows(page)) == 2  # the side-by-side row and gan at h = 1, nowhere else
+    assert "At h = 1, PSNR changed is over the 4 of 6 windows whose true frame changed" in page
+    assert "abc1234" in page and "gantree eval-model --checkpoint runs/gan/model.pt" in page  # provenance
+    assert 'alt="Pong PSNR changed vs horizon"' in page
+
+
+def test_figures_scores_curves_and_missing_parts(results):
+    page = results["html"]
+    assert "<b>Figure 3.</b>" in page and "<b>Rollout.</b>" in page
+    assert "not available: Figure 4 (figure4.png)" in page and "gantree figures --checkpoint" in page
+    assert "not available: a planning decision (plan.json + plan.png)" in page
+    # Scores: DQN and the oracle labelled as the real emulator, with p50 / p95 latency.
+    assert row_with(page, "Pong", "DQN", "-20.0 \u00b1 1.0", "1.10 / 2.50")
+    assert row_with(page, f"DQN + tree d=1 over {ORACLE}", "16.0 \u00b1 1.0")
+    assert "def5678" in page
+    # Curves: two DQN seeds (mean of their last evals -13.0, std 2.0), one oracle-tree run; the cut line is ignored.
+    assert "Figure 5 (Pong)" in page and "band = min\u2013max over seeds" in page
+    dqn = row_with(page, "DQN", "3,000", "-13.0 \u00b1 2.0")
+    assert "seed 0: -15.0" in dqn and "seed 1: -11.0" in dqn and "1 of 2" in dqn
+    assert row_with(page, f"DQN + tree d=1 over {ORACLE}", "12.0 (one seed)")
+    assert "1 agent step = 4 emulator frames" in page
+    assert "rebuilt from config.json" in page
+    # What was found but not used is said, with why.
+    assert "not an agent run" in page and "not a gantree eval-model metrics.json" in page
+
+
+def test_page_is_self_contained(results):
+    links = Links()
+    links.feed(results["html"])
+    images = [u for u in links.urls if u.startswith("data:")]
+    assert all(u.startswith(("data:", "#")) for u in links.urls), [u[:40] for u in links.urls]
+    assert "<script" not in results["html"]
+    assert len(images) == 4  # Figure 3, the GIF, the horizon plot and Figure 5
+    for uri in images:
+        data = base64.b64decode(uri.split(",", 1)[1])
+        Image.open(io.BytesIO(data)).verify()  # every embedded image decodes
+
+
+def test_empty_folder_gives_a_page_of_notes(tmp_path):
+    (tmp_path / "empty").mkdir()
+    page = build_report([tmp_path / "empty"], tmp_path / "r.html", title="Nothing yet").read_text()
+    assert "<h1>Nothing yet</h1>" in page
+    for what in ("prediction metrics", "prediction figures", "agent evaluations", "agent learning curves",
+                 "a planning decision"):
+        assert f"not available: {what}" in page
+    with pytest.raises(UsageError, match="no such file"):
+        build_report([tmp_path / "absent"], tmp_path / "r2.html")
+
+
+def test_odd_and_partial_files_do_not_crash(tmp_path):
+    """Files with the right names but missing or odd fields give dashes and notes, never an exception."""
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "metrics.json").write_text(json.dumps(
+        {"game": "breakout", "metrics": {"gan": {"1": {"psnr": "x", "psnr_changed": float("nan")}, "best": {}}}}))
+    (tmp_path / "a" / "evaluation.json").write_text(json.dumps({"game": "breakout", "score_mean": "high"}))
+    tiny_png(tmp_path / "a" / "figure4.png")  # no figure4.json beside it
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({"planner": "tree", "depth": 2, "dynamics": "gone/l2_run/model.pt",
+                                                 "game": "breakout", "seed": 3}))
+    (run / "metrics.jsonl").write_text(json.dumps({"event": "eval", "agent_steps": 10, "score_mean": 2.0}) + "\n"
+                                       + json.dumps({"event": "eval", "agent_steps": 20, "score_mean": "?"}) + "\n")
+    page = build_report([tmp_path], tmp_path / "r.html").read_text()
+    assert row_with(page, "Breakout action", "14.5", "\u2014")
+    assert "not available: Breakout PSNR on changed pixels" in page
+    assert "not available: the per-action differences of Figure 4 (figure4.json)" in page
+    assert row_with(page, "Breakout", "DQN", "\u2014 \u00b1 \u2014")
+    assert row_with(page, "DQN + tree d=2 over l2_run", "2.0 (one seed)")
+
+
+def test_draw_plan_pair_is_embedded(tmp_path):
+    frames = [np.full((21, 16), 40 * k, np.uint8) for k in range(4)]
+    png = draw_plan(frames, [0.1, 0.5, 0.3, 0.2], 1, ["NOOP", "FIRE", "RIGHT", "LEFT"], tmp_path / "plan.png",
+                    info={"command": "python plan.py", "git_revision": "fff0000"})
+    assert png.exists() and json.loads(png.with_suffix(".json").read_text())["chosen"] == "FIRE"
+    page = build_report([tmp_path], tmp_path / "r.html").read_text()
+    assert "One decision of the tree search" in page and "fff0000" in page
+    assert "chosen" in row_with(page, "FIRE", "0.500")
+    with pytest.raises(ValueError, match="one frame and one value per action"):
+        draw_plan(frames[:3], [0.1, 0.5, 0.3, 0.2], 1, ["NOOP", "FIRE", "RIGHT", "LEFT"], tmp_path / "p.png")
+
+
+def test_report_config_parses_and_refuses_to_overwrite(results, tmp_path, capsys):
+    out = tmp_path / "r.html"
+    cfg = tyro.cli(ReportConfig, args=[str(results["root"] / "results"), str(results["root"] / "runs"),
+                                       "--out", str(out)])
+    assert len(cfg.inputs) == 2 and cfg.overwrite is False
+    assert cfg.run() == 0 and out.exists() and "wrote" in capsys.readouterr().out
+    with pytest.raises(UsageError, match="already exists"):
+        cfg.run()
+    cfg.overwrite = True
+    assert cfg.run() == 0
+
+
+# --- in a browser ----------------------------------------------------------------------------------------
+def chromium(url: str, profile: Path, *flags: str) -> subprocess.CompletedProcess:
+    """Headless Chromium on ``url``, logging to stderr; as root it needs --no-sandbox. Nothing goes on the net."""
+    command = [str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+               "--disable-background-networking", "--disable-component-update", "--disable-sync",
+               f"--user-data-dir={profile}", "--enable-logging=stderr", "--v=0", *flags, url]
+    return subprocess.run(command, capture_output=True, text=True, timeout=90)
+
+
+def console_lines(stderr: str, url: str) -> list[str]:
+    """Chromium's log lines for console messages of the page (errors, uncaught exceptions, warnings, logs).
+
+    Chromium logs each console message as ``...:INFO:CONSOLE:<line>] "<text>", source: <url> (<line>)``, one
+    level for all of them, so any console line from a page that has no script at all counts as a failure.
+    """
+    return [line for line in stderr.splitlines() if ":CONSOLE" in line and url in line]
+
+
+@pytest.mark.skipif(not CHROMIUM.exists(), reason="/usr/bin/chromium missing (Debian package chromium; "
+                    ".ci/run installs it)")
+def test_renders_in_chromium_without_console_errors(results, tmp_path):
+    # The check must be able to fail: a page with a console error and an uncaught exception is caught by it.
+    control = tmp_path / "control.html"
+    control.write_text('<!DOCTYPE html><html><head><meta charset="utf-8"><title>c</title></head><body>'
+                       '<script>console.error("control-error"); not_defined();</script></body></html>')
+    found = console_lines(chromium(control.as_uri(), tmp_path / "p0", "--dump-dom").stderr, control.as_uri())
+    assert any("control-error" in line for line in found) and any("Uncaught" in line for line in found), found
+
+    url = results["out"].as_uri()
+    loaded = chromium(url, tmp_path / "p1", "--dump-dom")
+    assert loaded.returncode == 0, loaded.stderr[-2000:]
+    assert console_lines(loaded.stderr, url) == []
+    assert "<h1>gantree report: Pong</h1>" in loaded.stdout and 'id="curves"' in loaded.stdout
+
+    screenshot = tmp_path / "report.png"
+    shot = chromium(url, tmp_path / "p2", f"--screenshot={screenshot}", "--window-size=1280,2000",
+                    "--hide-scrollbars")
+    assert shot.returncode == 0 and screenshot.exists(), shot.stderr[-2000:]
+    assert console_lines(shot.stderr, url) == []
+    image = Image.open(screenshot).convert("RGB")
+    assert image.size == (1280, 2000)
+    colours = image.getcolors(maxcolors=1 << 20)
+    assert colours is not None and len(colours) > 50  # text, tables and plots, not a blank page
