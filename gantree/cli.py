@@ -250,10 +250,15 @@ class Figures:
     """Open-loop steps in the GIF."""
 
     def run(self) -> int:
+        from .evaluation import git_revision
         from .report.figures import make_prediction_figures
 
         paths = make_prediction_figures(self.checkpoint, self.data, self.out, split=self.split, seed=self.seed,
                                         steps=self.steps)
+        provenance = {"command": "gantree " + " ".join(sys.argv[1:]), "git_revision": git_revision(),
+                      "checkpoint": str(self.checkpoint), "data": str(self.data), "split": self.split,
+                      "seed": self.seed, "steps": self.steps}
+        (Path(self.out) / "figures.json").write_text(json.dumps(provenance, indent=2) + "\n")
         for name, path in paths.items():
             print(f"{name:13s} {path}")
         return 0

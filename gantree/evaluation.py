@@ -62,6 +62,8 @@ class EvalModelConfig:
     """Dataset folder."""
     out: Path
     """Folder for metrics.json and metrics.md (refuses to overwrite them unless --overwrite)."""
+    names: list[str] | None = None
+    """A row name per checkpoint (default: each model's kind: gan, mathieu, l2, oh)."""
     split: str = "test"
     """Dataset split: train, val or test."""
     horizon: int = 10
@@ -190,11 +192,13 @@ def run_eval_model(cfg: EvalModelConfig) -> PredictionReport:
         raise UsageError(f"{out} already holds metrics.json/metrics.md; pass --overwrite or choose another --out")
     if cfg.batch_size < 1 or cfg.windows < 0:
         raise UsageError("--batch-size must be positive and --windows >= 0")
+    if cfg.names is not None and (len(cfg.names) != len(cfg.checkpoint) or len(set(cfg.names)) != len(cfg.names)):
+        raise UsageError(f"--names needs {len(cfg.checkpoint)} distinct names, one per --checkpoint")
     models = {}
-    for path in cfg.checkpoint:
+    for index, path in enumerate(cfg.checkpoint):
         model = load_dynamics(path, bf16=cfg.bf16)
-        name = model.name
-        while name in models:
+        name = cfg.names[index] if cfg.names else model.name
+        while name in models or name == "copy_last":
             name += "'"
         models[name] = model
     started = time.perf_counter()
