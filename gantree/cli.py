@@ -80,7 +80,7 @@ class Collect:
     def run(self) -> int:
         from .data.collect import POLICIES, collect, default_envs
         from .data.episodes import open_dataset
-        from .envs import env_settings
+        from .envs import env_settings, parse_frame_size
 
         settings = env_settings(self.game, self.protocol, parse_frame_size(self.frame_size), not self.rgb,
                                 self.full_action_space, self.noop_max)
@@ -342,19 +342,6 @@ class Evaluate:
                                            "|---|---|---|---|---|\n" + line + "\n")
         print(line)
         return 0
-
-
-def parse_frame_size(text: str) -> int | tuple[int, int] | str:
-    text = text.strip().lower()
-    if text == "full":
-        return "full"
-    try:
-        if "x" in text:
-            height, width = text.split("x")
-            return int(height), int(width)
-        return int(text)
-    except ValueError:
-        raise UsageError(f"--frame-size {text!r}: use N, HxW or full") from None
 
 
 def print_summary(summary: dict) -> None:

@@ -141,6 +141,20 @@ def resolve_frame_size(frame_size: int | tuple[int, int] | str | None) -> tuple[
     return height, width
 
 
+def parse_frame_size(text: str) -> int | tuple[int, int] | str:
+    """A command-line frame size: ``84`` -> 84, ``105x80`` -> (105, 80), ``full`` -> ``"full"``."""
+    text = str(text).strip().lower()
+    if text == "full":
+        return text
+    try:
+        if "x" in text:
+            height, width = text.split("x")
+            return int(height), int(width)
+        return int(text)
+    except ValueError:
+        raise UsageError(f"--frame-size {text!r}: use N, HxW or full") from None
+
+
 def _make_ale(game: str):
     ale_py = _import_ale()
     from ale_py import roms

@@ -77,3 +77,12 @@ def set_rng_state(state: dict[str, Any], generator: np.random.Generator) -> None
     generator.bit_generator.state = json.loads(state["numpy_generator"])
     version, internal, gauss = json.loads(state["python"])
     random.setstate((version, tuple(internal), gauss))
+
+
+def tensorboard_writer(out: Path):
+    """A TensorBoard writer for a run folder's ``tensorboard/``, or None where TensorBoard is not installed."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(str(Path(out) / "tensorboard"))

@@ -45,10 +45,17 @@ import torch.nn.functional as F
 
 from .. import __version__
 from ..agents import Agent, build_planner, evaluate_agent, resolve_dynamics
-from ..envs import AtariEnv, EnvSettings, env_settings
+from ..envs import AtariEnv, EnvSettings, env_settings, parse_frame_size
 from ..errors import GantreeError, UsageError
 from ..models.qnet import QNetConfig, QNetwork
-from .checkpoint import latest_checkpoint, load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from .checkpoint import (
+    latest_checkpoint,
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+    tensorboard_writer,
+)
 from .replay import ReplayBuffer, replay_bytes_per_step
 
 # Options that change what a run computes: a resumed run must have the same ones.
@@ -141,20 +148,6 @@ class TrainAgentConfig:
     """Write TensorBoard events (skipped when tensorboard is not installed)."""
     log_every_agent_steps: int = 1_000
     """Agent steps between training-loss records in metrics.jsonl."""
-
-
-def parse_frame_size(text: str) -> int | tuple[int, int] | str:
-    """``84`` -> 84, ``105x80`` -> (105, 80), ``full`` -> ``full``."""
-    text = str(text).strip().lower()
-    if text == "full":
-        return text
-    try:
-        if "x" in text:
-            height, width = text.split("x")
-            return int(height), int(width)
-        return int(text)
-    except ValueError:
-        raise UsageError(f"--frame-size {text!r}: expected N, HxW or full") from None
 
 
 def resolve_config(cfg: TrainAgentConfig) -> TrainAgentConfig:
@@ -537,7 +530,7 @@ def train_agent(cfg: TrainAgentConfig) -> dict[str, Any]:
     config = {**asdict(cfg), "env_settings": trainer.settings.to_dict(), "qnet": trainer.qnet_cfg.to_dict(),
               "gantree_version": __version__}
     (out / "config.json").write_text(json.dumps(config, indent=2, default=str) + "\n")
-    writer = _tensorboard(out) if cfg.tensorboard else None
+    writer = tensorboard_writer(out) if cfg.tensorboard else None
     metrics_file = open(out / "metrics.jsonl", "a")
     frameskip = trainer.settings.frameskip
     started = time.perf_counter()
@@ -645,11 +638,3 @@ def export_agent(trainer: DQNTrainer, path: Path, final_eval: dict[str, Any] | N
         "gantree_version": __version__,
     }
     return save_checkpoint(state, path)
-
-
-def _tensorboard(out: Path):
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError:
-        return None
-    return SummaryWriter(str(out / "tensorboard"))

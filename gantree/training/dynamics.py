@@ -34,7 +34,14 @@ from ..models.multiscale import (
     targets_at_scales,
 )
 from ..models.oh2015 import OhConfig, OhModel
-from .checkpoint import latest_checkpoint, load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from .checkpoint import (
+    latest_checkpoint,
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+    tensorboard_writer,
+)
 
 MODEL_KINDS = ("gan", "mathieu", "l2", "oh")
 
@@ -524,7 +531,7 @@ def train_model(cfg: TrainModelConfig) -> dict[str, Any]:
         out.mkdir(parents=True, exist_ok=True)
         resolved = {**asdict(cfg), "world_size": trainer.world_size}
         (out / "config.json").write_text(json.dumps(resolved, indent=2, default=str) + "\n")
-        writer = _tensorboard(out)
+        writer = tensorboard_writer(out)
         metrics_file = open(out / "metrics.jsonl", "a")
         if cfg.progress:
             from tqdm.auto import tqdm
@@ -616,12 +623,3 @@ def export_generator(trainer: Trainer, path: Path) -> Path:
              if key in ("kind", "model", "dataset", "train_config", "generator", "iteration", "gantree_version")}
     state["model"] = {**state["model"], "discriminator": None}
     return save_checkpoint(state, path)
-
-
-def _tensorboard(out: Path):
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError:
-        return None
-    return SummaryWriter(str(out / "tensorboard"))
-
