@@ -15,3 +15,10 @@ class UsageError(GantreeError, ValueError):
 
 class DatasetError(GantreeError):
     """A dataset on disk is missing, truncated, corrupt or does not match what was asked for."""
+
+
+def require(checks, error: type[Exception] = UsageError) -> None:
+    """Raise ``error`` with the message of the first ``(ok, message)`` pair whose ``ok`` is false."""
+    for ok, message in checks:
+        if not ok:
+            raise error(message)

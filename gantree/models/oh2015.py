@@ -38,6 +38,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..errors import require
+
 
 def conv_out(size: int, kernel: int, stride: int, padding: int) -> int:
     """Output length (pixels) of a convolution along one axis."""
@@ -98,9 +100,7 @@ class OhConfig:
             (all(0 <= p < k for p, k in zip(self.paddings, self.kernel_sizes)),
              f"paddings must be in 0..kernel-1: {self.paddings} for kernels {self.kernel_sizes}"),
         ]
-        for ok, message in checks:
-            if not ok:
-                raise ValueError(message)
+        require(checks, ValueError)
         height, width = self.frame_height, self.frame_width
         for index, (k, s, p) in enumerate(zip(self.kernel_sizes, self.strides, self.paddings)):
             height, width = conv_out(height, k, s, p), conv_out(width, k, s, p)

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..errors import GantreeError
+from ..errors import GantreeError, UsageError
 
 CHECKPOINT_FORMAT = 1
 
@@ -86,3 +86,11 @@ def tensorboard_writer(out: Path):
     except ImportError:
         return None
     return SummaryWriter(str(Path(out) / "tensorboard"))
+
+
+def check_device(device: str) -> None:
+    """``--device`` must be auto, cpu or cuda, and cuda must be there when asked for."""
+    if device not in ("auto", "cpu", "cuda"):
+        raise UsageError(f"--device must be auto, cpu or cuda, got {device}")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise UsageError("--device cuda but no CUDA device is available")

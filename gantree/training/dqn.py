@@ -46,9 +46,10 @@ import torch.nn.functional as F
 from .. import __version__
 from ..agents import Agent, build_planner, evaluate_agent, resolve_dynamics
 from ..envs import AtariEnv, EnvSettings, env_settings, parse_frame_size
-from ..errors import GantreeError, UsageError
+from ..errors import GantreeError, UsageError, require
 from ..models.qnet import QNetConfig, QNetwork
 from .checkpoint import (
+    check_device,
     latest_checkpoint,
     load_checkpoint,
     rng_state,
@@ -176,13 +177,9 @@ def resolve_config(cfg: TrainAgentConfig) -> TrainAgentConfig:
          f"--depth must be an integer >= 1, got {cfg.depth!r} (no planning is --planner none)"),
         (cfg.checkpoint_minutes > 0 and cfg.keep_checkpoints >= 1, "checkpoint options must be positive"),
         (cfg.log_every_agent_steps >= 1, f"--log-every-agent-steps must be >= 1, got {cfg.log_every_agent_steps}"),
-        (cfg.device in ("auto", "cpu", "cuda"), f"--device must be auto, cpu or cuda, got {cfg.device}"),
     ]
-    for ok, message in checks:
-        if not ok:
-            raise UsageError(message)
-    if cfg.device == "cuda" and not torch.cuda.is_available():
-        raise UsageError("--device cuda but no CUDA device is available")
+    require(checks)
+    check_device(cfg.device)
     if cfg.planner == "tree" and cfg.dynamics not in ("copy", "oracle") and not Path(cfg.dynamics).exists():
         raise UsageError(f"--dynamics {cfg.dynamics!r}: not copy, oracle or an existing dynamics checkpoint")
     parse_frame_size(cfg.frame_size)

@@ -24,7 +24,7 @@ import torch.nn.functional as F
 
 from .. import __version__
 from ..data.episodes import open_dataset
-from ..errors import GantreeError, UsageError
+from ..errors import GantreeError, UsageError, require
 from ..models.dynamics import to_unit
 from ..models.multiscale import (
     DiscriminatorConfig,
@@ -35,6 +35,7 @@ from ..models.multiscale import (
 )
 from ..models.oh2015 import OhConfig, OhModel
 from .checkpoint import (
+    check_device,
     latest_checkpoint,
     load_checkpoint,
     rng_state,
@@ -210,13 +211,9 @@ def resolve_config(cfg: TrainModelConfig) -> TrainModelConfig:
         (cfg.gdl_start >= 0, f"--gdl-start must be >= 0, got {cfg.gdl_start}"),
         (cfg.eval_every >= 1 and cfg.eval_windows >= 1, "--eval-every and --eval-windows must be positive"),
         (cfg.checkpoint_minutes > 0 and cfg.keep_checkpoints >= 1, "checkpoint options must be positive"),
-        (cfg.device in ("auto", "cpu", "cuda"), f"--device must be auto, cpu or cuda, got {cfg.device}"),
     ]
-    for ok, message in checks:
-        if not ok:
-            raise UsageError(message)
-    if cfg.device == "cuda" and not torch.cuda.is_available():
-        raise UsageError("--device cuda but no CUDA device is available")
+    require(checks)
+    check_device(cfg.device)
     return cfg
 
 
