@@ -164,6 +164,26 @@ def test_replay_stacks_never_mix_episodes_and_match_frames():
                 np.testing.assert_array_equal(obs[b].numpy(), expect)
                 np.testing.assert_array_equal(next_obs[b].numpy(), expect_next)
                 assert (int(actions[b]), float(rewards[b]), bool(dones[b])) == (action, reward, done)
+            # n-step paths: up to 3 steps, cut after a terminal step or at the episode's end.
+            obs3, actions3, rewards3, steps3, next_obs3, dones3 = buffer.batch_n_step(positions, 3)
+            np.testing.assert_array_equal(obs3.numpy(), obs.numpy())
+            for b, position in enumerate(positions):
+                episode, t, *_ = records[int(position)]
+                expect_rewards, taken, terminal = [0.0, 0.0, 0.0], 0, False
+                while taken < 3 and int(position) + taken in records and records[int(position) + taken][0] == episode:
+                    _, _, _, reward, done = records[int(position) + taken]
+                    expect_rewards[taken] = reward
+                    taken += 1
+                    if done:
+                        terminal = True
+                        break
+                assert rewards3[b].tolist() == expect_rewards and int(steps3[b]) == taken
+                assert bool(dones3[b]) == terminal
+                expect_next = episodes[episode][[max(t + taken + k, 0) for k in range(-3, 1)]]
+                np.testing.assert_array_equal(next_obs3[b].numpy(), expect_next)
+            one = buffer.batch_n_step(positions, 1)  # n = 1 is the one-step batch
+            for got, want in zip((one[0], one[1], one[2][:, 0], one[4], one[5]), (obs, actions, rewards, next_obs, dones)):
+                np.testing.assert_array_equal(got.numpy(), want.numpy())
     assert buffer.written > 3 * buffer.capacity
     # The newest stack repeats the episode's first frame at a start.
     buffer.start_episode(stamped(observation, 9999))

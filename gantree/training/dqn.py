@@ -63,7 +63,7 @@ from .replay import ReplayBuffer, replay_bytes_per_step
 RESUME_MUST_MATCH = (
     "game", "protocol", "seed", "frame_size", "noop_max", "buffer_agent_steps", "learning_starts_agent_steps",
     "train_every_agent_steps", "target_update_every_agent_steps", "batch_size", "lr", "gamma", "epsilon_start",
-    "epsilon_end", "epsilon_fraction", "double_dqn", "loss", "max_grad_norm", "clip_rewards",
+    "epsilon_end", "epsilon_fraction", "double_dqn", "n_step", "loss", "max_grad_norm", "clip_rewards",
     "end_of_life_terminal", "planner", "depth", "dynamics", "bf16",
 )
 
@@ -110,6 +110,9 @@ class TrainAgentConfig:
     """Fraction of --agent-steps over which epsilon decays linearly from start to end."""
     double_dqn: bool = True
     """Double DQN targets (the online net picks the next action, the target net scores it)."""
+    n_step: int = 1
+    """Bootstrap after this many agent steps (n-step returns, as in Rainbow; 1 is Nature DQN). The
+    path stops early at a terminal step or an episode's end."""
     loss: Literal["huber", "mse"] = "huber"
     """TD loss: Huber (smooth L1, as SB3 and Nature DQN's error clipping) or squared error."""
     max_grad_norm: float = 10.0
@@ -168,6 +171,7 @@ def resolve_config(cfg: TrainAgentConfig) -> TrainAgentConfig:
          f"epsilons must be in [0, 1], got start {cfg.epsilon_start}, end {cfg.epsilon_end}"),
         (0.0 <= cfg.epsilon_fraction <= 1.0, f"--epsilon-fraction must be in [0, 1], got {cfg.epsilon_fraction}"),
         (0.0 <= cfg.eval_epsilon <= 1.0, f"--eval-epsilon must be in [0, 1], got {cfg.eval_epsilon}"),
+        (isinstance(cfg.n_step, int) and 1 <= cfg.n_step <= 100, f"--n-step must be in 1..100, got {cfg.n_step!r}"),
         (cfg.max_grad_norm >= 0, f"--max-grad-norm must be >= 0, got {cfg.max_grad_norm}"),
         (cfg.loss in ("huber", "mse"), f"--loss must be huber or mse, got {cfg.loss!r}"),
         (cfg.eval_every_agent_steps >= 0 and cfg.eval_episodes >= 0,
@@ -359,10 +363,15 @@ class DQNTrainer:
     # --- one gradient step ------------------------------------------------------------------
     def train_step(self) -> float:
         cfg, device = self.cfg, self.device
-        obs, actions, rewards, next_obs, dones = self.buffer.sample(cfg.batch_size, self.rng)
-        actions, rewards, dones = actions.to(device), rewards.to(device), dones.to(device)
-        if cfg.clip_rewards:
+        obs, actions, rewards, steps, next_obs, dones = self.buffer.sample_n_step(cfg.batch_size, cfg.n_step, self.rng)
+        actions, rewards, steps, dones = actions.to(device), rewards.to(device), steps.to(device), dones.to(device)
+        if cfg.clip_rewards:  # per step, before discounting (rewards past the path's end are 0)
             rewards = torch.sign(rewards)
+        if cfg.n_step == 1:
+            returns, bootstrap = rewards[:, 0], cfg.gamma
+        else:
+            discounts = cfg.gamma ** torch.arange(cfg.n_step, device=device, dtype=torch.float32)
+            returns, bootstrap = rewards @ discounts, cfg.gamma ** steps.float()
         # One autocast region: the online net's forward with gradients first, so its bf16 weight
         # casts are cached and reused by the no-grad forward on the next states.
         with self.qnet.autocast(cfg.bf16):
@@ -376,7 +385,7 @@ class DQNTrainer:
                 else:
                     next_value = next_target.amax(1)
         with torch.no_grad():
-            target = rewards + cfg.gamma * (~dones).float() * next_value
+            target = returns + bootstrap * (~dones).float() * next_value
         q = q_all.gather(1, actions[:, None]).squeeze(1)
         loss = F.smooth_l1_loss(q, target) if cfg.loss == "huber" else F.mse_loss(q, target)
         self.optimizer.zero_grad(set_to_none=True)
@@ -495,7 +504,8 @@ def _drop_records_after(path: Path, agent_steps: int) -> None:
 
 
 def _mismatched_options(saved: dict[str, Any], cfg: TrainAgentConfig) -> list[str]:
-    return [key for key in RESUME_MUST_MATCH if str(saved.get(key)) != str(getattr(cfg, key))]
+    defaults = {"n_step": 1}  # options added after runs were saved without them
+    return [key for key in RESUME_MUST_MATCH if str(saved.get(key, defaults.get(key))) != str(getattr(cfg, key))]
 
 
 def train_agent(cfg: TrainAgentConfig) -> dict[str, Any]:

@@ -32,6 +32,13 @@ never mixes episodes. The next stack of ``s`` is the stack of ``s + 1``.
 ring has wrapped, the ``history - 1`` oldest slots are skipped: their older frames are already
 overwritten). Draws that hit an invalid slot are redrawn, so the result is a deterministic function
 of the numpy generator.
+
+**n-step returns** (:meth:`sample_n_step`): from slot ``s`` the path runs over up to ``n`` steps and
+stops after a training-terminal step (``done``), at the end of an episode (its last frame is not
+valid) or at the newest frame. It returns the raw rewards of the steps taken, how many were taken
+(``m``), the stack after them (that of ``s + m``) and whether the path ended in a terminal step;
+the learner computes ``sum_k gamma^k r_{s+k} + gamma^m max_a Q(x_{s+m})``. ``n = 1`` is
+:meth:`sample`.
 """
 
 from __future__ import annotations
@@ -202,6 +209,46 @@ class ReplayBuffer:
             torch.from_numpy(self.rewards[slots]),
             torch.from_numpy(self.frames[next_stack % self.capacity]),
             torch.from_numpy(self.dones[slots]),
+        )
+
+    def sample_n_step(self, batch_size: int, n_step: int, rng: np.random.Generator):
+        """``batch_size`` random n-step transitions: obs uint8 [B, history, *frame], actions int64
+        [B], rewards float32 [B, n_step] (raw, zero after the path's end), steps int64 [B] (1..n_step),
+        next_obs uint8 [B, history, *frame] (the stack ``steps`` agent steps later), dones bool [B]
+        (the path ended in a training-terminal step: no bootstrap). Draws the same positions as
+        :meth:`sample` for the same generator."""
+        return self.batch_n_step(self.sample_positions(batch_size, rng), n_step)
+
+    def batch_n_step(self, positions: np.ndarray, n_step: int):
+        """The n-step transitions starting at global ``positions`` (see :meth:`sample_n_step`)."""
+        if n_step < 1:
+            raise UsageError(f"n-step returns need n >= 1, got {n_step}")
+        positions = np.asarray(positions, dtype=np.int64)
+        count = len(positions)
+        rewards = np.zeros((count, n_step), np.float32)
+        dones = np.zeros(count, bool)
+        last = positions.copy()  # the path's last transition; its next frame is the bootstrap frame
+        alive = np.ones(count, bool)
+        for k in range(n_step):
+            position = positions + k
+            slot = position % self.capacity
+            # Slot p's transition exists once p's action is recorded (p < newest) and it is valid.
+            taken = alive & (position < self.written - 1) & self.valid[slot]
+            rewards[taken, k] = self.rewards[slot[taken]]
+            last[taken] = position[taken]
+            terminal = taken & self.dones[slot]
+            dones |= terminal
+            alive = taken & ~terminal
+        stack = self._stack_positions(positions, self.history)
+        next_stack = self._stack_positions(last + 1, self.history)
+        slots = positions % self.capacity
+        return (
+            torch.from_numpy(self.frames[stack % self.capacity]),
+            torch.from_numpy(self.actions[slots].astype(np.int64)),
+            torch.from_numpy(rewards),
+            torch.from_numpy(last - positions + 1),
+            torch.from_numpy(self.frames[next_stack % self.capacity]),
+            torch.from_numpy(dones),
         )
 
     # --- checkpoints ----------------------------------------------------------------------------
