@@ -94,3 +94,13 @@ def check_device(device: str) -> None:
         raise UsageError(f"--device must be auto, cpu or cuda, got {device}")
     if device == "cuda" and not torch.cuda.is_available():
         raise UsageError("--device cuda but no CUDA device is available")
+
+
+def flush_denormals() -> None:
+    """Treat denormal floats as zero on CPU, for the rest of the process.
+
+    Adam's moment estimates of parameters whose gradient stays zero (dead ReLU units) decay by
+    0.9 / 0.999 per step into the denormal range, where x86 float arithmetic is ~100x slower: on a
+    Pong DQN run the fused Adam step grew from 2 ms to ~17 ms after ~40k gradient steps (measured
+    with perf). Values below 1e-38 change no result that matters."""
+    torch.set_flush_denormal(True)

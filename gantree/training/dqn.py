@@ -49,6 +49,7 @@ from ..envs import AtariEnv, EnvSettings, env_settings, parse_frame_size
 from ..errors import GantreeError, UsageError, require
 from ..models.qnet import QNetConfig, QNetwork
 from .checkpoint import (
+    flush_denormals,
     check_device,
     latest_checkpoint,
     load_checkpoint,
@@ -271,6 +272,7 @@ class DQNTrainer:
                                    (cfg.device if cfg.device != "auto" else "cpu"))
         self.settings: EnvSettings = env_settings(cfg.game, cfg.protocol, parse_frame_size(cfg.frame_size),
                                                   noop_max=cfg.noop_max)
+        flush_denormals()
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
         self.qnet_cfg = QNetConfig.for_env(self.settings)

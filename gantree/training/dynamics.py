@@ -35,6 +35,7 @@ from ..models.multiscale import (
 )
 from ..models.oh2015 import OhConfig, OhModel
 from .checkpoint import (
+    flush_denormals,
     check_device,
     latest_checkpoint,
     load_checkpoint,
@@ -306,6 +307,7 @@ class Trainer:
         self.device = torch.device(f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}" if use_cuda else "cpu")
         self.dataset = open_dataset(cfg.data)
         self.generator_cfg, self.discriminator_cfg = model_configs(cfg, self.dataset.meta)
+        flush_denormals()
         torch.manual_seed(cfg.seed)  # the same initial weights on every rank
         # Each data-parallel rank draws its own windows; rank 0 draws what a single process would.
         self.rng = np.random.default_rng(cfg.seed if self.rank == 0 else [cfg.seed, self.rank])
