@@ -25,6 +25,7 @@ With ``planner="tree"``, the :class:`~gantree.planning.tree.TreePlanner` expands
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Any
@@ -329,3 +330,58 @@ def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 
         "latency_ms": {"mean": float(ms.mean()), "p50": float(np.percentile(ms, 50)),
                        "p95": float(np.percentile(ms, 95))},
     }
+
+
+def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 10, planner: str = "none",
+                       depth: int = 1, dynamics: str = "copy", protocol: str = "agent", noop_max: int = 30,
+                       epsilon: float = 0.0, seed: int = 0, overwrite: bool = False,
+                       command: str | None = None) -> tuple[dict[str, Any], str]:
+    """``gantree evaluate``: play ``episodes`` full games, write ``out``/evaluation.json and evaluation.md.
+
+    Args:
+        agent_path: an agent run folder, its model.pt, or a checkpoint.
+        planner: ``"none"`` (the DQN alone) or ``"tree"`` over ``dynamics`` (``copy``, ``oracle`` or a
+            dynamics checkpoint path) to ``depth``.
+        protocol: ``"agent"`` (the one the agent was trained under), ``"paper"`` or ``"machado"``.
+        noop_max: up to this many random no-op frames at each reset.
+        epsilon: probability of a random action at each decision.
+        seed: episode k starts from ``env.reset(seed=seed + k)``.
+        overwrite: replace an existing evaluation.json (otherwise refused).
+        command: the command line recorded as provenance.
+
+    Returns the result (what evaluation.json holds) and its markdown table row.
+    """
+    from dataclasses import replace
+
+    from .envs import resolve_protocol
+    from .evaluation import git_revision
+
+    if episodes < 1 or depth < 1:
+        raise UsageError("--episodes and --depth must be >= 1")
+    out = Path(out)
+    if not overwrite and (out / "evaluation.json").exists():
+        raise UsageError(f"{out} already holds evaluation.json; pass --overwrite or choose another --out")
+    settings = load_agent(agent_path).settings
+    if settings is None:
+        raise UsageError(f"{agent_path}: the agent checkpoint records no env settings")
+    if protocol != "agent":
+        proto = resolve_protocol(protocol)
+        settings = replace(settings, protocol=proto.name, repeat_action_probability=proto.repeat_action_probability,
+                           frameskip=proto.frameskip, max_episode_steps=proto.max_episode_steps)
+    if not 0 <= noop_max <= 1000:
+        raise UsageError(f"--noop-max must be in 0..1000, got {noop_max}")
+    env = AtariEnv(replace(settings, noop_max=noop_max))
+    tree = None if planner == "none" else "tree"
+    agent = load_agent(agent_path, planner=tree, depth=depth, dynamics=dynamics if tree else None, env=env)
+    result = evaluate_agent(agent, env, episodes, seed, epsilon=epsilon)
+    result.update(game=settings.game, protocol=settings.protocol, noop_max=noop_max,
+                  dynamics=dynamics if tree else None, agent_path=str(agent_path), command=command,
+                  git_revision=git_revision())
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "evaluation.json").write_text(json.dumps(result, indent=2) + "\n")
+    what = "DQN" if not tree else f"DQN + tree d={depth} over {dynamics}"
+    line = (f"| {settings.game} | {what} | {result['score_mean']:.1f} ± {result['score_std']:.1f} | "
+            f"{episodes} | {result['latency_ms']['mean']:.1f} ms |")
+    (out / "evaluation.md").write_text("| game | agent | raw score (mean ± std) | episodes | ms per decision |\n"
+                                       "|---|---|---|---|---|\n" + line + "\n")
+    return result, line

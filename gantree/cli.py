@@ -16,6 +16,7 @@ import tyro
 
 from .errors import GantreeError, UsageError
 from .evaluation import EvalModelConfig as _EvalModelConfig
+from .experiment import Stage as _Stage
 from .report.html import ReportConfig as _ReportConfig
 from .training.dqn import TrainAgentConfig as _TrainAgentConfig
 from .training.dynamics import TrainModelConfig as _TrainModelConfig
@@ -305,43 +306,32 @@ class Evaluate:
     overwrite: bool = False
 
     def run(self) -> int:
-        from dataclasses import replace
+        from .agents import evaluate_to_folder
 
-        from .agents import evaluate_agent, load_agent
-        from .envs import AtariEnv, resolve_protocol
-        from .evaluation import git_revision
-
-        if self.episodes < 1 or self.depth < 1:
-            raise UsageError("--episodes and --depth must be >= 1")
-        out = Path(self.out)
-        if not self.overwrite and (out / "evaluation.json").exists():
-            raise UsageError(f"{out} already holds evaluation.json; pass --overwrite or choose another --out")
-        settings = load_agent(self.agent).settings
-        if settings is None:
-            raise UsageError(f"{self.agent}: the agent checkpoint records no env settings")
-        if self.protocol != "agent":
-            proto = resolve_protocol(self.protocol)
-            settings = replace(settings, protocol=proto.name, repeat_action_probability=proto.repeat_action_probability,
-                               frameskip=proto.frameskip, max_episode_steps=proto.max_episode_steps)
-        if not 0 <= self.noop_max <= 1000:
-            raise UsageError(f"--noop-max must be in 0..1000, got {self.noop_max}")
-        env = AtariEnv(replace(settings, noop_max=self.noop_max))
-        planner = None if self.planner == "none" else "tree"
-        agent = load_agent(self.agent, planner=planner, depth=self.depth,
-                           dynamics=self.dynamics if planner else None, env=env)
-        result = evaluate_agent(agent, env, self.episodes, self.seed, epsilon=self.epsilon)
-        result.update(game=settings.game, protocol=settings.protocol, noop_max=self.noop_max,
-                      dynamics=self.dynamics if planner else None, agent_path=str(self.agent),
-                      command="gantree " + " ".join(sys.argv[1:]), git_revision=git_revision())
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "evaluation.json").write_text(json.dumps(result, indent=2) + "\n")
-        what = "DQN" if not planner else f"DQN + tree d={self.depth} over {self.dynamics}"
-        line = (f"| {settings.game} | {what} | {result['score_mean']:.1f} ± {result['score_std']:.1f} | "
-                f"{self.episodes} | {result['latency_ms']['mean']:.1f} ms |")
-        (out / "evaluation.md").write_text("| game | agent | raw score (mean ± std) | episodes | ms per decision |\n"
-                                           "|---|---|---|---|---|\n" + line + "\n")
+        _, line = evaluate_to_folder(self.agent, self.out, self.episodes, self.planner, self.depth, self.dynamics,
+                                     self.protocol, self.noop_max, self.epsilon, self.seed, self.overwrite,
+                                     command="gantree " + " ".join(sys.argv[1:]))
         print(line)
         return 0
+
+
+@dataclass
+class Experiment:
+    """The whole pipeline for one game from a TOML config (configs/README.md): collect, train-model,
+    eval-model, figures, train-agent, evaluate, report. Re-running it skips what is complete and resumes
+    what was stopped part way."""
+
+    config: tyro.conf.Positional[Path]
+    """The TOML config file (see configs/*.toml)."""
+    only: tuple[_Stage, ...] = ()
+    """Run only the steps of these stages (in pipeline order, whatever the order given)."""
+    dry_run: bool = False
+    """Print the plan (each step: run, resume or skip, and why) and exit."""
+
+    def run(self) -> int:
+        from .experiment import run_experiment
+
+        return run_experiment(self.config, self.only, self.dry_run)
 
 
 def print_summary(summary: dict) -> None:
@@ -373,6 +363,7 @@ Command = tyro.conf.OmitSubcommandPrefixes[
     | Annotated[TrainAgent, tyro.conf.subcommand("train-agent")]
     | Annotated[Evaluate, tyro.conf.subcommand("evaluate")]
     | Annotated[_ReportConfig, tyro.conf.subcommand("report")]
+    | Annotated[Experiment, tyro.conf.subcommand("experiment")]
     | Annotated[Demo, tyro.conf.subcommand("demo")]
 ]
 

@@ -1,0 +1,201 @@
+"""`gantree experiment CONFIG`: the shipped configs validate, a tiny pipeline runs end to end and then
+skips every step, stale and partial outputs are planned again, and bad configs are one-line errors (exit 2)."""
+
+import json
+import os
+import re
+from pathlib import Path
+
+import pytest
+
+from gantree.cli import main
+from gantree.experiment import STAGES, load_config, plan_steps
+
+CONFIGS = sorted((Path(__file__).parent.parent / "configs").glob("*.toml"))
+
+TINY = """\
+game = "pong"
+scale = "cpu"
+out = "{out}"
+seed = 0
+
+[collect]
+steps = 2500            # 3 random Pong episodes: train, val and test each get one
+envs = 1
+
+[models]
+train = ["gan", "l2"]
+preset = "tiny"
+iterations = 6
+eval_horizon = 2
+eval_windows = 20
+
+[agents]
+variants = ["dqn", "dqn+tree"]
+seeds = [0]
+agent_steps = 120
+learning_starts_agent_steps = 60
+buffer_agent_steps = 500
+n_step = 3
+epsilon_fraction = 0.05
+eval_every_agent_steps = 0
+eval_episodes = 1
+
+[evaluate]
+episodes = 1
+planners = [{{ dynamics = "none" }}, {{ dynamics = "gan", depth = 1 }}]
+
+[report]
+title = "tiny experiment"
+"""
+
+
+def write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+def step_lines(output: str) -> list[str]:
+    return [line for line in output.splitlines() if line.startswith("[experiment ")]
+
+
+def status_of(lines: list[str], name: str) -> str:
+    """What a --dry-run line says about the step ``name``."""
+    line = next(line for line in lines if re.match(rf"\[experiment \d+/\d+\] +{re.escape(name)} ", line))
+    return line.split(f" {name} ", 1)[1].strip()
+
+
+# --- (a) the shipped configs --------------------------------------------------------------------------
+def test_configs_folder_has_every_game_and_scale():
+    names = {p.stem for p in CONFIGS}
+    for game in ("pong", "breakout", "ms_pacman", "beam_rider"):
+        assert {f"{game}-cpu", f"{game}-paper"} <= names
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=[p.name for p in CONFIGS])
+def test_shipped_config_validates(path):
+    exp = load_config(path)
+    game, scale = path.stem.rsplit("-", 1)
+    assert (exp.game, exp.config.scale, exp.preset) == (game, scale, scale)
+    assert exp.root == Path(f"~/gantree-runs/experiments/{game}-{scale}").expanduser()
+    steps = plan_steps(exp)
+    assert [s.stage for s in steps] == sorted((s.stage for s in steps), key=STAGES.index)  # pipeline order
+    assert {s.stage for s in steps} == set(STAGES)
+    assert exp.config.agents.agent_steps == (2_000_000 if scale == "cpu" else 10_000_000)
+
+
+# --- (b) a tiny pipeline, end to end ------------------------------------------------------------------
+def test_tiny_experiment_runs_then_skips_everything(tmp_path, capsys):
+    out = tmp_path / "run"
+    config = write(tmp_path / "tiny.toml", TINY.format(out=out))
+
+    assert main(["experiment", str(config), "--dry-run"]) == 0
+    planned = step_lines(capsys.readouterr().out)
+    assert len(planned) == 10 and all(" run: " in line for line in planned), planned
+    assert not out.exists()  # a dry run writes nothing
+
+    assert main(["experiment", str(config)]) == 0
+    first = capsys.readouterr().out
+    done = [line for line in step_lines(first) if " done in " in line]
+    assert len(done) == 10, first
+    assert re.search(r"\[experiment 1/10\] collect done in \d+\.\d s", first)
+    for path in ("data/meta.json", "models/gan/model.pt", "models/l2/summary.json", "prediction/metrics.json",
+                 "figures/figure3.png", "figures/rollout.gif", "agents/dqn-seed0/model.pt",
+                 "agents/dqn+tree-seed0/summary.json", "evaluation/dqn/evaluation.json",
+                 "evaluation/tree-gan-d1/evaluation.json", "report.html", "experiment.toml"):
+        assert (out / path).exists(), path
+    metrics = json.loads((out / "prediction/metrics.json").read_text())
+    assert metrics["models"] == ["gan", "l2", "copy_last"] and set(metrics["metrics"]["gan"]) == {"1", "2"}
+    evaluation = json.loads((out / "evaluation/tree-gan-d1/evaluation.json").read_text())
+    assert evaluation["planner"] == "gan" and evaluation["depth"] == 1 and evaluation["episodes"] == 1
+    assert evaluation["command"] == f"gantree experiment {config} --only evaluate" and evaluation["git_revision"]
+    figures = json.loads((out / "figures/figures.json").read_text())
+    assert figures["checkpoint"] == str(out / "models/gan/model.pt") and figures["git_revision"]
+    tree_run = json.loads((out / "agents/dqn+tree-seed0/config.json").read_text())
+    assert (tree_run["planner"], tree_run["dynamics"], tree_run["n_step"]) == ("tree", str(out / "models/gan/model.pt"), 3)
+    page = (out / "report.html").read_text()
+    assert "tiny experiment" in page
+    assert "DQN + tree d=1 over gan" in page and "data:image/gif;base64" in page
+
+    # Again: every step is complete, nothing runs.
+    assert main(["experiment", str(config)]) == 0
+    second = step_lines(capsys.readouterr().out)
+    assert len(second) == 10 and all(" skipped: complete (" in line for line in second), second
+
+    # `gantree report` reads what the experiment wrote.
+    assert main(["report", str(out / "prediction"), str(out / "evaluation"), str(out / "agents"),
+                 "--out", str(tmp_path / "again.html")]) == 0
+    assert "DQN + tree d=1 over gan" in (tmp_path / "again.html").read_text()
+
+    # Plan logic on the finished run (dry runs only): a newer GAN makes what was made from it stale ...
+    later = os.stat(out / "report.html").st_mtime + 10
+    os.utime(out / "models/gan/model.pt", (later, later))
+    assert main(["experiment", str(config), "--dry-run"]) == 0
+    lines = step_lines(capsys.readouterr().out)
+    for name in ("eval-model", "figures", "evaluate tree-gan-d1"):
+        assert status_of(lines, name).startswith("run: stale: ") and "models/gan/model.pt is newer" in \
+            status_of(lines, name), lines
+    assert status_of(lines, "report").startswith("run: the steps above (re)make its inputs")
+    for name in ("collect", "train-model gan", "train-agent dqn+tree-seed0", "evaluate dqn"):
+        assert status_of(lines, name).startswith("skip: complete"), lines
+
+    # ... more iterations resume the models, more steps the dataset ...
+    more = write(tmp_path / "more.toml", TINY.format(out=out).replace("iterations = 6", "iterations = 9")
+                 .replace("steps = 2500", "steps = 2600"))
+    assert main(["experiment", str(more), "--dry-run"]) == 0
+    lines = step_lines(capsys.readouterr().out)
+    assert "resume: partial: 2,500 of 2,600 agent steps" in lines[0]
+    assert "resume: partial: resuming from ckpt-00000006.pt" in lines[1]
+
+    # ... and other agent settings are refused, naming the folder and the setting.
+    other = write(tmp_path / "other.toml", TINY.format(out=out).replace("n_step = 3", "n_step = 2"))
+    assert main(["experiment", str(other), "--only", "train-agent"]) == 2
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1 and "agents/dqn-seed0 holds a run with other settings" in error
+    assert "(n_step)" in error
+
+
+def test_missing_inputs_are_one_line_errors(tmp_path, capsys):
+    config = write(tmp_path / "tiny.toml", TINY.format(out=tmp_path / "run"))
+    assert main(["experiment", str(config), "--only", "evaluate"]) == 1
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1
+    assert "evaluate dqn: " in error and "agents/dqn-seed0/model.pt is missing" in error and "--only train-agent" in error
+    assert main(["experiment", str(config), "--only", "train-model"]) == 1
+    assert "data/meta.json is missing" in capsys.readouterr().err
+    assert main(["experiment", str(config), "--only", "evaluate", "--dry-run"]) == 0
+    assert "blocked: evaluate dqn" in capsys.readouterr().out
+    assert not (tmp_path / "run").exists()
+
+
+# --- (c) bad configs ----------------------------------------------------------------------------------
+@pytest.mark.parametrize("text,needles", [
+    ('game = "pong"\nfoo = 1\n', ["unknown key 'foo'"]),
+    ('game = "pong"\n[colect]\nsteps = 10\n', ["unknown section 'colect'", "did you mean 'collect'"]),
+    ('game = "pong"\n[agents]\nseed = [0]\n', ["[agents] unknown key 'seed'", "seeds"]),
+    ('game = "pong"\n[collect]\nsteps = "many"\n', ["[collect] steps must be an integer, got 'many'"]),
+    ('game = "pong"\n[collect]\nsteps = true\n', ["[collect] steps must be an integer"]),
+    ('game = "pong"\n[agents]\nseeds = [0, "one"]\n', ["[agents] seeds: 'one' is not an integer"]),
+    ('game = "pong"\n[agents]\nepsilon_fraction = "x"\n', ["[agents] epsilon_fraction must be a number"]),
+    ('game = "pongg"\n', ["game: unknown game 'pongg'", "closest: pong"]),
+    ('game = "pong"\n[models]\ntrain = ["gan", "gann"]\n', ["[models] train: 'gann' is not one of"]),
+    ('game = "pong"\n[models]\niterations = 0\n', ["[models] (gan): iterations must be positive"]),
+    ('game = "pong"\n[evaluate]\nplanners = [{ dynamics = "mathieu" }]\n', ["planners[0] dynamics: 'mathieu'"]),
+    ('game = "pong"\n[evaluate]\nplanners = [{ dynamics = "none", depth = 2 }]\n', ["planners[0]: depth"]),
+    ('game = "pong"\n[models]\ntrain = ["l2"]\n[evaluate]\nplanners = []\n', ["dqn+tree", "no gan"]),
+    ('game = "pong"\n[agents]\nn_step = 0\n', ["[agents]: n_step must be in 1..100"]),
+    ('scale = "cpu"\n', ["missing key 'game'"]),
+    ('game = "pong\n', ["not valid TOML"]),
+])
+def test_bad_config_exits_2_with_one_line(tmp_path, capsys, text, needles):
+    config = write(tmp_path / "bad.toml", text)
+    assert main(["experiment", str(config), "--dry-run"]) == 2
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1 and error.startswith(f"gantree: error: {config}: "), error
+    for needle in needles:
+        assert needle in error, error
+
+
+def test_missing_config_file_exits_2(tmp_path, capsys):
+    assert main(["experiment", str(tmp_path / "nope.toml")]) == 2
+    assert "no such config file" in capsys.readouterr().err
