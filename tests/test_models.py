@@ -250,7 +250,7 @@ def test_shuffled_actions_lose_to_true_actions(tmp_path):
         if shuffle:
             sample, permute = trainer.train_windows.sample, np.random.default_rng(1).permutation
 
-            def shuffled(*args, **kwargs):
+            def shuffled(*args, sample=sample, permute=permute, **kwargs):
                 batch = sample(*args, **kwargs)
                 batch["actions"] = batch["actions"][torch.from_numpy(permute(len(batch["actions"])))]
                 return batch

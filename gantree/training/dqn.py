@@ -49,8 +49,8 @@ from ..envs import AtariEnv, EnvSettings, env_settings, parse_frame_size
 from ..errors import GantreeError, UsageError, require
 from ..models.qnet import QNetConfig, QNetwork
 from .checkpoint import (
-    flush_denormals,
     check_device,
+    flush_denormals,
     latest_checkpoint,
     load_checkpoint,
     rng_state,

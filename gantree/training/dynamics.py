@@ -35,8 +35,8 @@ from ..models.multiscale import (
 )
 from ..models.oh2015 import OhConfig, OhModel
 from .checkpoint import (
-    flush_denormals,
     check_device,
+    flush_denormals,
     latest_checkpoint,
     load_checkpoint,
     rng_state,
