@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 TORCH ?= torch==2.13.0
 
-.PHONY: demo test test-slow lint bench install clean
+.PHONY: demo test test-slow lint bench docs install clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -24,6 +24,10 @@ demo: install
 
 test: install
 	$(BIN)/python -m pytest -q
+
+# The CLI reference is generated from the CLI (tests/test_cli.py checks it is current).
+docs: install
+	$(BIN)/python -m gantree.cli_reference > docs/cli.md
 
 test-slow: install
 	$(BIN)/python -m pytest -q -m slow

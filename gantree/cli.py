@@ -10,7 +10,7 @@ import json
 import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Literal, Union
 
 import tyro
 
@@ -353,18 +353,14 @@ def print_summary(summary: dict) -> None:
 
 
 
+# Subcommand name -> its dataclass, in the order of `gantree --help` and docs/cli.md.
+SUBCOMMANDS: dict[str, type] = {
+    "games": Games, "collect": Collect, "info": Info, "train-model": TrainModel, "eval-model": EvalModel,
+    "figures": Figures, "train-agent": TrainAgent, "evaluate": Evaluate, "report": _ReportConfig,
+    "experiment": Experiment, "demo": Demo,
+}
 Command = tyro.conf.OmitSubcommandPrefixes[
-    Annotated[Games, tyro.conf.subcommand("games")]
-    | Annotated[Collect, tyro.conf.subcommand("collect")]
-    | Annotated[Info, tyro.conf.subcommand("info")]
-    | Annotated[TrainModel, tyro.conf.subcommand("train-model")]
-    | Annotated[EvalModel, tyro.conf.subcommand("eval-model")]
-    | Annotated[Figures, tyro.conf.subcommand("figures")]
-    | Annotated[TrainAgent, tyro.conf.subcommand("train-agent")]
-    | Annotated[Evaluate, tyro.conf.subcommand("evaluate")]
-    | Annotated[_ReportConfig, tyro.conf.subcommand("report")]
-    | Annotated[Experiment, tyro.conf.subcommand("experiment")]
-    | Annotated[Demo, tyro.conf.subcommand("demo")]
+    Union[tuple(Annotated[cls, tyro.conf.subcommand(name)] for name, cls in SUBCOMMANDS.items())]  # noqa: UP007
 ]
 
 
@@ -376,7 +372,8 @@ def parse(argv: list[str] | None) -> object:
 
     captured = io.StringIO()
     columns = os.environ.get("COLUMNS")
-    os.environ["COLUMNS"] = "400"  # tyro wraps its message to the terminal; we want it whole
+    if not {"-h", "--help"} & set(argv if argv is not None else sys.argv[1:]):
+        os.environ["COLUMNS"] = "400"  # tyro wraps error messages to the terminal; we want them whole
     try:
         with contextlib.redirect_stderr(captured), contextlib.redirect_stdout(captured):
             return tyro.cli(Command, args=argv, prog="gantree",

@@ -103,3 +103,28 @@ def test_train_agent_and_evaluate_commands(tmp_path):
     one_line_error(gantree("evaluate", "--agent", run, "--depth", "0", "--out", tmp_path / "e2"), 2, "--depth")
     one_line_error(gantree("evaluate", "--agent", run, "--planner", "tree", "--dynamics", "nonsense",
                            "--out", tmp_path / "e3"), 2, "nonsense")
+
+
+def test_cli_reference_is_current():
+    """docs/cli.md is generated from the CLI (make docs); it must match what the CLI says now."""
+    from pathlib import Path
+
+    from gantree.cli_reference import cli_reference
+
+    committed = Path(__file__).resolve().parent.parent / "docs" / "cli.md"
+    assert committed.read_text() == cli_reference(), "docs/cli.md is stale: run `make docs`"
+
+
+def test_help_is_rendered_for_the_terminal(capsys):
+    """--help is not widened to the 400 columns used to keep error messages on one line."""
+    import os
+
+    from gantree.cli import main
+
+    os.environ["COLUMNS"] = "80"
+    try:
+        with pytest.raises(SystemExit):
+            main(["evaluate", "--help"])
+    finally:
+        os.environ.pop("COLUMNS")
+    assert max(len(line) for line in capsys.readouterr().out.splitlines()) <= 100  # tyro keeps a minimum width

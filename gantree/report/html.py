@@ -80,7 +80,7 @@ COMMANDS = {
 # --- the command ------------------------------------------------------------------------------------------
 @dataclass
 class ReportConfig:
-    """``gantree report``: one self-contained HTML page (tables, plots, figures) from results and run folders."""
+    """One self-contained HTML page (tables, plots, figures) from results and run folders, readable offline."""
 
     inputs: tyro.conf.Positional[list[Path]]
     """Results folders, run folders or single result files (metrics.json, evaluation.json, ...); folders are
