@@ -316,6 +316,34 @@ class Evaluate:
 
 
 @dataclass
+class Plan:
+    """Draw one tree-search decision of an agent: per first action the predicted next frame and the best
+    leaf value (plan.png + plan.json, which `gantree report` embeds)."""
+
+    agent: Path
+    """Agent run folder, its model.pt, or a checkpoint."""
+    out: Path
+    """Folder for plan.png and plan.json."""
+    dynamics: str = "copy"
+    """The tree's model: copy, oracle (the real emulator: an upper bound), or a dynamics checkpoint."""
+    depth: int = 1
+    """Tree depth d."""
+    decisions: int = 300
+    """Play up to this many agent steps of one game and draw the decision whose per-action values differ most."""
+    seed: int = 0
+    """The game: env.reset(seed=seed)."""
+
+    def run(self) -> int:
+        from .evaluation import git_revision
+        from .report.figures import draw_decision
+
+        path = draw_decision(self.agent, self.out, self.dynamics, self.depth, self.decisions, self.seed,
+                             info={"command": "gantree " + " ".join(sys.argv[1:]), "git_revision": git_revision()})
+        print(f"plan          {path}\nplan data     {path.with_suffix('.json')}")
+        return 0
+
+
+@dataclass
 class Experiment:
     """The whole pipeline for one game from a TOML config (configs/README.md): collect, train-model,
     eval-model, figures, train-agent, evaluate, report. Re-running it skips what is complete and resumes
@@ -356,7 +384,7 @@ def print_summary(summary: dict) -> None:
 # Subcommand name -> its dataclass, in the order of `gantree --help` and docs/cli.md.
 SUBCOMMANDS: dict[str, type] = {
     "games": Games, "collect": Collect, "info": Info, "train-model": TrainModel, "eval-model": EvalModel,
-    "figures": Figures, "train-agent": TrainAgent, "evaluate": Evaluate, "report": _ReportConfig,
+    "figures": Figures, "train-agent": TrainAgent, "evaluate": Evaluate, "plan": Plan, "report": _ReportConfig,
     "experiment": Experiment, "demo": Demo,
 }
 Command = tyro.conf.OmitSubcommandPrefixes[

@@ -103,6 +103,14 @@ def test_train_agent_and_evaluate_commands(tmp_path):
     one_line_error(gantree("evaluate", "--agent", run, "--depth", "0", "--out", tmp_path / "e2"), 2, "--depth")
     one_line_error(gantree("evaluate", "--agent", run, "--planner", "tree", "--dynamics", "nonsense",
                            "--out", tmp_path / "e3"), 2, "nonsense")
+    # One decision drawn, with the oracle: its first frames are the emulator's, per action.
+    result = gantree("plan", "--agent", run, "--dynamics", "oracle", "--decisions", "40", "--out", tmp_path / "plan")
+    assert result.returncode == 0, result.stderr[-1500:]
+    plan = json.loads((tmp_path / "plan" / "plan.json").read_text())
+    assert plan["action_meanings"] == ["NOOP", "FIRE", "RIGHT", "LEFT"] and len(plan["leaf_values"]) == 4
+    assert plan["chosen"] in plan["action_meanings"] and plan["info"]["model"] == "oracle"
+    assert (tmp_path / "plan" / "plan.png").stat().st_size > 1000
+    one_line_error(gantree("plan", "--agent", run, "--decisions", "0", "--out", tmp_path / "p2"), 2, "--decisions")
 
 
 def test_cli_reference_is_current():

@@ -390,6 +390,9 @@ def test_oracle_gives_true_frames_rewards_and_game_over(game, prefix, depth, exp
     assert plan.leaf_values.tolist() == expected
     leaf_frames = q.calls[1][:, -1].numpy()
     assert all(np.array_equal(leaf_frames[p], frame) for p, (_, _, frame) in enumerate(truth))
+    if depth == 1:  # what a drawing of the decision shows: the true next frame of each first action
+        assert plan.first_frames.shape == (num_actions, *history.shape[1:])
+        assert all(np.array_equal(plan.first_frames[a].numpy(), frame) for a, (_, _, frame) in enumerate(truth))
     if expect == "reward":
         assert any(any(rewards) for rewards, _, _ in truth)
     else:

@@ -246,6 +246,9 @@ class Plan:
     """Wall-clock time of the search."""
     model_calls: int = 0
     """Batched ``expand`` calls made."""
+    first_frames: torch.Tensor | None = None
+    """uint8 [A, H, W] (or [A, C, H, W]), CPU: the model's next frame x_{t+1} for each first action (the
+    emulator's for the oracle); what a drawing of the decision shows. ``None`` from ``reference_plan``."""
     q_calls: int = 0
     """Q-network calls made (the root's greedy call included)."""
 
@@ -448,6 +451,8 @@ class TreePlanner:
                 returns.repeat_interleave(num_actions), alive.repeat_interleave(num_actions), step, config.gamma**k
             )
             nodes = expansion.children
+            if k == 0:
+                first_frames = nodes.frames[:, -1].cpu()
             if config.merge_duplicates and k < config.depth - 1:
                 first, inverse = _unique(self.model.keys(nodes))
                 nodes, node_of_path = nodes.take(first), inverse[node_of_path]
@@ -469,6 +474,7 @@ class TreePlanner:
             merged_leaves=num_actions**config.depth - len(nodes),
             model_calls=config.depth,
             q_calls=2,
+            first_frames=first_frames,
         )
 
     @torch.no_grad()

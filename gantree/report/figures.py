@@ -445,3 +445,45 @@ def make_prediction_figures(model, data_path, out_dir, split: str = "test", seed
     gif = rollout_gif(dynamics, frames, actions, start, min(steps, total - start), out / "rollout.gif",
                       action_meanings=meanings)
     return {"figure3": figure3, "figure4": figure4.png, "figure4_json": figure4.json, "rollout": gif}
+
+
+def draw_decision(agent_path: str | Path, out: str | Path, dynamics: str = "copy", depth: int = 1,
+                  decisions: int = 300, seed: int = 0, info: dict | None = None) -> Path:
+    """Draw one decision of an agent's tree search: ``out/plan.png`` and ``out/plan.json``.
+
+    Plays one game (``env.reset(seed=seed)``) with the agent planning over ``dynamics`` (copy, oracle or
+    a dynamics checkpoint) at ``depth``, for up to ``decisions`` agent steps, and draws the decision
+    whose root values (best leaf value per first action) differ most: one where the choice mattered.
+    Returns the PNG's path."""
+    from ..agents import load_agent
+    from ..envs import AtariEnv
+    from ..errors import UsageError
+    from .html import draw_plan
+
+    if decisions < 1 or depth < 1:
+        raise UsageError(f"--decisions and --depth must be >= 1, got {decisions} and {depth}")
+    settings = load_agent(agent_path).settings
+    if settings is None:
+        raise UsageError(f"{agent_path}: the agent checkpoint records no env settings")
+    env = AtariEnv(settings)
+    agent = load_agent(agent_path, planner="tree", depth=depth, dynamics=dynamics, env=env)
+    observation, _ = env.reset(seed=seed)
+    agent.reset()
+    best = None
+    for step in range(decisions):
+        plan = agent.plan(observation)
+        spread = float(plan.root_values.max() - plan.root_values.min())
+        if best is None or spread > best[0]:
+            best = (spread, step, plan)
+        observation, _, terminated, truncated, _ = env.step(plan.action)
+        if terminated or truncated:
+            break
+    spread, step, plan = best
+    details = {"game": settings.game, "agent": str(agent_path), "dynamics": str(dynamics), "model": plan.model,
+               "depth": depth, "agent_step": step, "seed": seed, "value_mode": plan.value_mode,
+               "greedy_action": settings.action_meanings[plan.greedy_action],
+               "root_q": [round(float(v), 4) for v in plan.root_q], "seconds": round(plan.seconds, 4),
+               "picked": f"the largest spread of root values ({spread:.4f}) in up to {decisions} "
+                         "decisions", **(info or {})}
+    return draw_plan(plan.first_frames, plan.root_values, plan.action, list(settings.action_meanings),
+                     Path(out) / "plan.png", details)
