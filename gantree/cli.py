@@ -20,6 +20,7 @@ from .experiment import Stage as _Stage
 from .report.html import ReportConfig as _ReportConfig
 from .training.dqn import TrainAgentConfig as _TrainAgentConfig
 from .training.dynamics import TrainModelConfig as _TrainModelConfig
+from .training.reward import TrainRewardConfig as _TrainRewardConfig
 
 
 @dataclass
@@ -316,6 +317,19 @@ class Evaluate:
 
 
 @dataclass
+class TrainReward:
+    """Add a reward and termination head to a dynamics checkpoint (the planner then adds path rewards)."""
+
+    config: tyro.conf.OmitArgPrefixes[_TrainRewardConfig]
+
+    def run(self) -> int:
+        from .training.reward import train_reward
+
+        print(json.dumps(train_reward(self.config), indent=2))
+        return 0
+
+
+@dataclass
 class Plan:
     """Draw one tree-search decision of an agent: per first action the predicted next frame and the best
     leaf value (plan.png + plan.json, which `gantree report` embeds)."""
@@ -383,7 +397,8 @@ def print_summary(summary: dict) -> None:
 
 # Subcommand name -> its dataclass, in the order of `gantree --help` and docs/cli.md.
 SUBCOMMANDS: dict[str, type] = {
-    "games": Games, "collect": Collect, "info": Info, "train-model": TrainModel, "eval-model": EvalModel,
+    "games": Games, "collect": Collect, "info": Info, "train-model": TrainModel, "train-reward": TrainReward,
+    "eval-model": EvalModel,
     "figures": Figures, "train-agent": TrainAgent, "evaluate": Evaluate, "plan": Plan, "report": _ReportConfig,
     "experiment": Experiment, "demo": Demo,
 }

@@ -21,7 +21,7 @@ class Step:
     next_frame: torch.Tensor
     """uint8 [B, H, W] (or [B, C, H, W]): the predicted x_{t+1}."""
     reward: torch.Tensor | None = None
-    """float32 [B]: predicted raw r_t, when the model predicts rewards."""
+    """float32 [B]: predicted r_t, when the model predicts rewards (a reward head predicts its sign)."""
     done: torch.Tensor | None = None
     """bool [B]: predicted game over after the step, when the model predicts termination."""
 

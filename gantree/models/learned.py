@@ -18,8 +18,11 @@ class GeneratorDynamics:
     """
 
     def __init__(self, generator: torch.nn.Module, name: str, game: str | None = None,
-                 bf16: bool = True, device: str | torch.device = "cpu"):
+                 bf16: bool = True, device: str | torch.device = "cpu", reward_head: torch.nn.Module | None = None):
         self.generator = generator.eval().to(device)
+        self.reward_head = None if reward_head is None else reward_head.eval().to(device)
+        """A :class:`~gantree.models.reward.RewardHead`: then ``step`` also predicts the reward sign and
+        game over (``gantree train-reward`` adds one to a checkpoint)."""
         self.cfg = generator.cfg
         self.history = self.cfg.history
         self.action_history = self.cfg.action_history
@@ -54,7 +57,13 @@ class GeneratorDynamics:
     def step(self, frames: torch.Tensor, actions: torch.Tensor) -> Step:
         frames = as_uint8_tensor(frames)
         prediction = self.predict_scales(frames, actions)[-1]
-        return Step(next_frame=to_uint8(prediction.cpu()).reshape(frames.shape[0], *frames.shape[2:]))
+        step = Step(next_frame=to_uint8(prediction.cpu()).reshape(frames.shape[0], *frames.shape[2:]))
+        if self.reward_head is not None:
+            x = to_unit(frames.to(self.device).reshape(frames.shape[0], -1, *frames.shape[-2:]))
+            with torch.no_grad(), torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+                reward, done = self.reward_head.predict(x, torch.as_tensor(actions, dtype=torch.int64).to(self.device))
+            step.reward, step.done = reward.float().cpu(), done.cpu()
+        return step
 
 
 def load_dynamics(path: str | Path, bf16: bool = True, device: str = "cpu") -> GeneratorDynamics:
@@ -72,7 +81,15 @@ def load_dynamics(path: str | Path, bf16: bool = True, device: str = "cpu") -> G
         else:
             generator = MultiScaleGenerator(GeneratorConfig(**state["model"]["generator"]))
         generator.load_state_dict(state["generator"])
+        reward_head = None
+        if state.get("reward_head") is not None:
+            from .reward import RewardHead, RewardHeadConfig
+
+            head_cfg = dict(state["reward_head"]["config"])
+            head_cfg["feature_maps"] = tuple(head_cfg["feature_maps"])
+            reward_head = RewardHead(RewardHeadConfig(**head_cfg))
+            reward_head.load_state_dict(state["reward_head"]["weights"])
     except (KeyError, TypeError, ValueError, RuntimeError) as error:
         raise CheckpointError(f"{path}: mismatched or incomplete dynamics checkpoint ({str(error).splitlines()[0][:200]})") from None
     return GeneratorDynamics(generator, name=state["model"]["kind"], game=state.get("dataset", {}).get("game"),
-                             bf16=bf16, device=device)
+                             bf16=bf16, device=device, reward_head=reward_head)

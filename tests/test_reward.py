@@ -1,0 +1,88 @@
+"""The reward and termination head: learns rewards and game overs, loads with its dynamics, feeds the planner."""
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from gantree.errors import UsageError
+from gantree.models.dynamics import to_unit
+from gantree.models.learned import load_dynamics
+from gantree.models.reward import RewardHead, RewardHeadConfig, reward_class
+from gantree.training.dynamics import TrainModelConfig, train_model
+from gantree.training.reward import EVENT_FRACTION, TrainRewardConfig, prior_shift, train_reward
+
+
+@pytest.fixture(scope="module")
+def pong_model(pong_dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("pong-model") / "run"
+    train_model(TrainModelConfig(data=pong_dataset, out=out, preset="tiny", iterations=5, eval_windows=16,
+                                 progress=False))
+    return out / "model.pt"
+
+
+def test_head_overfits_real_reward_windows(pong_dataset):
+    """On fixed real Pong windows (half of them with a point scored), a small head learns which."""
+    from gantree.data.episodes import open_dataset
+
+    windows = open_dataset(pong_dataset).windows("train")
+    rewards = windows.rewards[windows.positions]
+    scored, quiet = np.flatnonzero(rewards != 0)[:16], np.flatnonzero(rewards == 0)[::53][:16]
+    assert len(scored) == 16 and len(quiet) == 16
+    batch = windows.batch(np.concatenate([scored, quiet]))
+    frames = to_unit(batch["frames"])
+    torch.manual_seed(0)
+    head = RewardHead(RewardHeadConfig(num_actions=6, feature_maps=(8, 16, 16), hidden=32))
+    optimizer = torch.optim.Adam(head.parameters(), 3e-3)
+    target = reward_class(batch["reward"])
+    for _ in range(150):
+        logits, done = head(frames, batch["actions"])
+        loss = F.cross_entropy(logits, target) + F.binary_cross_entropy_with_logits(done, batch["done"].float())
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    reward, _ = head.predict(frames, batch["actions"])
+    assert (reward == torch.sign(batch["reward"])).float().mean() >= 0.9
+
+
+def test_prior_shift_undoes_oversampling():
+    """With a quarter of the batches drawn from events, shifted logits recover the true frequencies."""
+    rewards = np.zeros(1000, np.float32)
+    rewards[:10], rewards[10:40] = 1.0, -1.0
+    dones = np.zeros(1000, bool)
+    dones[:5] = True
+    events = np.flatnonzero((rewards != 0) | dones)
+    shift = prior_shift(rewards, dones, events).numpy()
+    true = np.array([30.5, 960.5, 10.5]) / 1001.5
+    sampled = (1 - EVENT_FRACTION) * true + EVENT_FRACTION * np.array([30, 0, 10]) / 40
+    np.testing.assert_allclose(shift[:3], np.log(true) - np.log(sampled), rtol=1e-5)
+    # A classifier that learned the sampled frequencies exactly then predicts the true ones.
+    np.testing.assert_allclose(np.exp(np.log(sampled) + shift[:3]), true, rtol=1e-5)
+
+
+def test_train_reward_adds_a_head_the_planner_uses(pong_dataset, pong_model, tmp_path):
+    summary = train_reward(TrainRewardConfig(data=pong_dataset, dynamics=pong_model, out=tmp_path / "head",
+                                             iterations=20, batch_size=16, eval_every=10, progress=False))
+    assert summary["train_reward_steps"] > 0 and 0.0 <= summary["val/reward_accuracy"] <= 1.0
+    dynamics = load_dynamics(tmp_path / "head" / "model.pt")
+    assert dynamics.reward_head is not None and load_dynamics(pong_model).reward_head is None
+    frames = torch.zeros(5, 4, 84, 84, dtype=torch.uint8)
+    step = dynamics.step(frames, torch.zeros(5, 2, dtype=torch.int64))
+    assert step.next_frame.shape == (5, 84, 84) and step.reward.dtype == torch.float32
+    assert set(step.reward.tolist()) <= {-1.0, 0.0, 1.0} and step.done.dtype == torch.bool
+    from gantree.models.qnet import QNetConfig, QNetwork
+    from gantree.planning.tree import TreePlanner, TreeSearchConfig
+
+    qnet = QNetwork(QNetConfig(num_actions=6))
+    plan = TreePlanner(dynamics, qnet.q_values, 6, TreeSearchConfig(depth=1)).plan(np.zeros((4, 84, 84), np.uint8),
+                                                                                   [0, 0])
+    assert plan.value_mode == "return"
+    with pytest.raises(UsageError, match="already holds"):
+        train_reward(TrainRewardConfig(data=pong_dataset, dynamics=pong_model, out=tmp_path / "head", progress=False))
+
+
+def test_train_reward_refuses_a_mismatched_dataset(breakout_dataset, pong_model, tmp_path):
+    with pytest.raises(UsageError, match="actions"):
+        train_reward(TrainRewardConfig(data=breakout_dataset, dynamics=pong_model, out=tmp_path / "x", progress=False))
+    with pytest.raises(UsageError, match="--iterations"):
+        train_reward(TrainRewardConfig(data=breakout_dataset, dynamics=pong_model, out=tmp_path / "y", iterations=0))
