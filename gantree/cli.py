@@ -134,6 +134,10 @@ class Demo:
     """Collection and training seed."""
     pretrained: Path = Path("pretrained/pong/gan.pt")
     """The shipped Pong GAN, evaluated beside the demo's own."""
+    agent: Path = Path("pretrained/pong/dqn.pt")
+    """The shipped Pong DQN that plays the agent stage (skipped when it is missing)."""
+    episodes: int = 1
+    """Games per agent in the agent stage."""
 
     def run(self) -> int:
         import time
@@ -179,27 +183,33 @@ class Demo:
         print(table)
         print(f"[demo 3/{stages}] done in {time.perf_counter() - started:.1f} s")
 
-        stage(4, "play Pong with the shipped DQN, alone and with the GAN tree and the oracle tree")
-        agent = Path("pretrained/pong/dqn.pt")
+        started = stage(4, "play Pong with the shipped DQN, alone and with the GAN tree and the oracle tree")
+        agent = self.agent
         if not agent.exists():
             print(f"skipped: {agent} is missing (no Pong DQN has been trained and shipped yet)")
         else:
-            from .agents import evaluate_agent, load_agent
-            from .envs import AtariEnv
+            from .agents import evaluate_to_folder
+            from .report.figures import draw_decision
 
-            agent_settings = load_agent(agent).settings
-            for planner, dynamics in ((None, None), ("tree", str(gan / "model.pt")), ("tree", "oracle")):
-                env = AtariEnv(agent_settings)
-                played = evaluate_agent(load_agent(agent, planner=planner, dynamics=dynamics, env=env), env,
-                                        episodes=1, seed=self.seed)
-                print(f"{'DQN' if not planner else 'DQN + tree d=1 over ' + Path(dynamics).name:40s} "
-                      f"score {played['score_mean']:+.0f}, {played['latency_ms']['mean']:.1f} ms per decision")
+            tree_model = self.pretrained if self.pretrained.exists() else gan / "model.pt"
+            for label, planner, dynamics in (("dqn", "none", "copy"), ("tree-gan-d1", "tree", str(tree_model)),
+                                             ("tree-oracle-d1", "tree", "oracle")):
+                played, _ = evaluate_to_folder(agent, self.out / "agents" / label, self.episodes, planner, 1, dynamics,
+                                               seed=self.seed, overwrite=True, command="gantree demo")
+                what = "DQN" if planner == "none" else f"DQN + tree d=1 over {dynamics}"
+                print(f"{what:50s} score {played['score_mean']:+.1f} ({self.episodes} game(s)), "
+                      f"{played['latency_ms']['mean']:.1f} ms per decision")
+            drawn = draw_decision(agent, self.out / "plan", dynamics=str(tree_model), depth=1, decisions=200,
+                                  seed=self.seed, info={"command": "gantree demo"})
+            print(f"one planning decision of the GAN tree drawn: {drawn}")
+        print(f"[demo 4/{stages}] done in {time.perf_counter() - started:.1f} s")
         stage(5, "write the HTML report")
         from .report.html import build_report
 
         (self.out / "evaluation").mkdir(exist_ok=True)
         (self.out / "evaluation" / "metrics.json").write_text(json.dumps(asdict(report), indent=2) + "\n")
-        inputs = [self.out / "evaluation"] + [p for p in (Path("results/pong"),) if p.exists()]
+        inputs = [self.out / "evaluation"] + [p for p in (self.out / "agents", self.out / "plan", Path("results/pong"))
+                                              if p.exists()]
         page = build_report(inputs, self.out / "report.html", title="gantree demo: Pong")
         print(f"\nreport: {page}\nprediction table: {self.out / 'prediction.md'}")
         return 0
