@@ -39,9 +39,10 @@ class RewardHeadConfig:
     action_history: int = 2
     """j: actions of context (the last one acts on the last frame)."""
     feature_maps: tuple[int, ...] = (32, 64, 64)
-    """Channels of the stride-2 4x4 convolutions."""
-    hidden: int = 128
-    """Width of the fully connected layer after global average pooling."""
+    """Channels of the convolutions (kernels 8, 4, 3 with strides 4, 2, 1: the Nature DQN trunk, which
+    keeps where the ball is; a global average pool lost it: measured, the head learned nothing)."""
+    hidden: int = 256
+    """Width of the fully connected layer on the flattened features."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -55,11 +56,13 @@ class RewardHead(nn.Module):
         super().__init__()
         self.cfg = cfg
         layers, channels = [], cfg.history * cfg.channels + cfg.action_history * cfg.num_actions
-        for width in cfg.feature_maps:
-            layers += [nn.Conv2d(channels, width, 4, stride=2, padding=1), nn.ReLU()]
+        for width, (kernel, stride) in zip(cfg.feature_maps, ((8, 4), (4, 2), (3, 1)), strict=False):
+            layers += [nn.Conv2d(channels, width, kernel, stride=stride), nn.ReLU()]
             channels = width
-        self.features = nn.Sequential(*layers)
-        self.fc = nn.Sequential(nn.Linear(channels, cfg.hidden), nn.ReLU(), nn.Linear(cfg.hidden, len(REWARD_CLASSES) + 1))
+        self.features = nn.Sequential(*layers, nn.Flatten())
+        with torch.no_grad():
+            size = self.features(torch.zeros(1, layers[0].in_channels, cfg.frame_height, cfg.frame_width)).shape[1]
+        self.fc = nn.Sequential(nn.Linear(size, cfg.hidden), nn.ReLU(), nn.Linear(cfg.hidden, len(REWARD_CLASSES) + 1))
         # log(true frequency / sampled frequency) per reward class, then for game over (not done, done).
         self.register_buffer("prior_shift", torch.zeros(len(REWARD_CLASSES) + 2))
 
@@ -72,7 +75,7 @@ class RewardHead(nn.Module):
 
     def forward(self, frames: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = torch.cat([frames, self.action_planes(actions, *frames.shape[-2:]).to(frames.dtype)], dim=1)
-        out = self.fc(self.features(x).mean(dim=(2, 3))).float()
+        out = self.fc(self.features(x)).float()
         shift = self.prior_shift
         reward_logits = out[:, :3] + shift[:3]
         done_logit = out[:, 3] + (shift[4] - shift[3])
