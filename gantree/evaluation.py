@@ -215,3 +215,31 @@ def run_eval_model(cfg: EvalModelConfig) -> PredictionReport:
     (out / "metrics.json").write_text(json.dumps(asdict(report), indent=2) + "\n")
     (out / "metrics.md").write_text(markdown_table(report))
     return report
+
+
+def iqm_interval(run_scores, reps: int = 2_000, seed: int = 0, confidence: float = 0.95) -> dict[str, float]:
+    """Interquartile mean over runs with a stratified-bootstrap confidence interval (rliable).
+
+    ``run_scores``: one score per run (e.g. each seed's mean raw score over its evaluation games), or
+    [runs, games] for several games. Returns ``iqm``, ``low``, ``high`` and ``runs``; with one run
+    the interval is that run's score (nothing to resample)."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    scores = np.asarray(run_scores, dtype=np.float64)
+    if scores.ndim == 1:
+        scores = scores[:, None]
+    if scores.ndim != 2 or scores.shape[0] < 1 or not np.isfinite(scores).all():
+        raise ValueError(f"run_scores must be finite [runs] or [runs, games], got shape {scores.shape}")
+    iqm = float(metrics.aggregate_iqm(scores))
+    if scores.shape[0] == 1:
+        return {"iqm": iqm, "low": iqm, "high": iqm, "runs": 1}
+    import warnings
+
+    with warnings.catch_warnings():  # arch's notice about its future default generator
+        warnings.simplefilter("ignore", FutureWarning)
+        point, interval = rly.get_interval_estimates(
+            {"runs": scores}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
+            confidence_interval_size=confidence, random_state=np.random.RandomState(seed))
+    return {"iqm": float(point["runs"][0]), "low": float(interval["runs"][0, 0]),
+            "high": float(interval["runs"][1, 0]), "runs": int(scores.shape[0])}

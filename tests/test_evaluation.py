@@ -75,3 +75,15 @@ def test_eval_model_cli(breakout_dataset, tmp_path):
     assert saved["info"]["git_revision"]
     again = subprocess.run(command, capture_output=True, text=True)
     assert again.returncode == 2 and "--overwrite" in again.stderr
+
+
+def test_iqm_interval_over_runs():
+    from gantree.evaluation import iqm_interval
+
+    # IQM of 1..8 drops the lowest and highest quarter: mean of 3..6.
+    estimate = iqm_interval(np.arange(1.0, 9.0))
+    assert estimate["iqm"] == 4.5 and estimate["low"] < 4.5 < estimate["high"] and estimate["runs"] == 8
+    assert iqm_interval(np.arange(1.0, 9.0)) == estimate  # seeded: the same interval every time
+    assert iqm_interval([3.0]) == {"iqm": 3.0, "low": 3.0, "high": 3.0, "runs": 1}
+    with pytest.raises(ValueError, match="finite"):
+        iqm_interval([1.0, float("nan")])

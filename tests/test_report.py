@@ -205,8 +205,8 @@ def test_figures_scores_curves_and_missing_parts(results):
     assert row_with(page, f"DQN + tree d=1 over {ORACLE}", "16.0 \u00b1 1.0")
     assert "def5678" in page
     # Curves: two DQN seeds (mean of their last evals -13.0, std 2.0), one oracle-tree run; the cut line is ignored.
-    assert "Figure 5 (Pong)" in page and "band = min\u2013max over seeds" in page
-    dqn = row_with(page, "DQN", "3,000", "-13.0 \u00b1 2.0")
+    assert "Figure 5 (Pong)" in page and "band = its 95% stratified-bootstrap" in page
+    dqn = row_with(page, "DQN", "3,000", "-13.0 \u00b1 2.0; IQM -13.0 [-15.0, -11.0]")
     assert "seed 0: -15.0" in dqn and "seed 1: -11.0" in dqn and "1 of 2" in dqn
     assert row_with(page, f"DQN + tree d=1 over {ORACLE}", "12.0 (one seed)")
     assert "1 agent step = 4 emulator frames" in page

@@ -8,7 +8,7 @@ section; a part that is missing is left out with a one-line note saying which co
 - ``figure3.png``, ``figure4.png`` (+ ``figure4.json``), ``rollout.gif`` (``gantree figures``).
 - ``evaluation.json`` (``gantree evaluate``): raw scores of DQN alone and DQN + tree search.
 - agent run folders, ``config.json`` + ``metrics.jsonl`` (``gantree train-agent``): Figure 5, the raw
-  evaluation score against agent steps, mean over seeds with a min-max band, and the final scores.
+  evaluation score against agent steps, IQM over seeds with a 95% bootstrap band (rliable), and the final scores.
 - ``plan.json`` + ``plan.png`` (:func:`draw_plan`): one planning decision drawn.
 
 Each table carries the command, config and git revision behind it in a ``<details>`` block. Images are
@@ -35,6 +35,7 @@ from matplotlib.figure import Figure
 
 from .. import __version__
 from ..errors import UsageError
+from ..evaluation import iqm_interval
 
 GAME_ORDER = ("pong", "breakout", "ms_pacman", "beam_rider")
 """The paper's games, in its order; other games follow alphabetically."""
@@ -634,8 +635,8 @@ def _section_curves(found: Found) -> str:
     frameskips = sorted({str((r.config.get("env_settings") or {}).get("frameskip", "?")) for r in found.runs})
     parts = [head, "<p>Raw evaluation score (full games, unclipped) against agent steps (1 agent step = "
                    f"{_e(' or '.join(frameskips))} emulator frames). Each line is the mean over the seeds of one game "
-                   "and agent, evaluated at the same steps; the band spans the minimum to the maximum over those "
-                   "seeds (no band for a single seed). The oracle tree plans on the real emulator: an upper bound, "
+                   "and agent, evaluated at the same steps: the interquartile mean (IQM) over the seeds, with its 95% "
+                   "stratified-bootstrap confidence interval as the band (rliable; no band for a single seed). The oracle tree plans on the real emulator: an upper bound, "
                    "not a learned model.</p>"]
     for game in sorted({r.game for r in found.runs}, key=game_key):
         runs = [r for r in found.runs if r.game == game]
@@ -661,21 +662,22 @@ def _curve_plot(game: str, runs: list[AgentRun]) -> str:
             for record in run.evals:
                 by_step.setdefault(int(record["agent_steps"]), []).append(float(record["score_mean"]))
         steps = np.array(sorted(by_step))
-        values = [np.array(by_step[s]) for s in steps]
-        mean = np.array([v.mean() for v in values])
+        estimates = [iqm_interval(by_step[s]) for s in steps]
         style = "--" if label.endswith(ORACLE) else "-"
-        line, = ax.plot(steps, mean, style, marker="o", markersize=3, label=f"{label} ({len(group)} seed(s))")
+        line, = ax.plot(steps, [e["iqm"] for e in estimates], style, marker="o", markersize=3,
+                        label=f"{label} ({len(group)} seed(s))")
         if len(group) > 1:
-            ax.fill_between(steps, [v.min() for v in values], [v.max() for v in values], color=line.get_color(),
-                            alpha=0.2, linewidth=0)
+            ax.fill_between(steps, [e["low"] for e in estimates], [e["high"] for e in estimates],
+                            color=line.get_color(), alpha=0.2, linewidth=0)
     ax.set_xlabel("agent steps")
     ax.set_ylabel("raw evaluation score")
-    ax.set_title(f"{game_name(game)}: mean over seeds, band min-max over seeds", fontsize=10)
+    ax.set_title(f"{game_name(game)}: IQM over seeds, band 95% bootstrap CI (rliable)", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     figure.tight_layout()
     return _plot(figure, f"Figure 5, {game_name(game)}", f"<b>Figure 5 ({_e(game_name(game))}).</b> Raw evaluation "
-                 "score vs agent steps: line = mean over seeds, band = min\u2013max over seeds.")
+                 "score vs agent steps: line = interquartile mean over seeds, band = its 95% stratified-bootstrap "
+                 "confidence interval (rliable; no band for one seed).")
 
 
 def _final_table(game: str, runs: list[AgentRun]) -> str:
@@ -687,14 +689,16 @@ def _final_table(game: str, runs: list[AgentRun]) -> str:
                              f"{_num(f.get('score_std'), 1)}" for run, f in zip(group, finals))
         steps = sorted({int(f["agent_steps"]) for f in finals})
         done = sum(run.finished for run in group)
-        across = f"{_num(means.mean(), 1)} \u00b1 {_num(means.std(), 1)}" if len(group) > 1 else \
+        estimate = iqm_interval(means)
+        across = (f"{_num(means.mean(), 1)} \u00b1 {_num(means.std(), 1)}; IQM {_num(estimate['iqm'], 1)} "
+                  f"[{_num(estimate['low'], 1)}, {_num(estimate['high'], 1)}]") if len(group) > 1 else \
             f"{_num(means[0], 1)} (one seed)"
         rows.append([_e(label), str(len(group)), _e(", ".join(f"{s:,}" for s in steps)), across, _e(per_seed),
                      _num(float(np.mean([f.get("latency_ms_mean", math.nan) for f in finals]))),
                      f"{done} of {len(group)}"])
         sources += [(str(run.folder), _run_provenance(run)) for run in group]
     table = _table(["agent", "seeds", "agent steps at the last evaluation", "final raw score (mean \u00b1 std over "
-                    "seeds)", "per seed (mean \u00b1 std over evaluation games)", "ms per decision (mean)",
+                    "seeds; IQM [95% CI])", "per seed (mean \u00b1 std over evaluation games)", "ms per decision (mean)",
                     "runs finished"], rows,
                    caption=f"{_e(game_name(game))}: the last evaluation of each run (a run still training shows "
                            "its latest)", classes={4: "t"})
