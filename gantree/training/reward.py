@@ -9,7 +9,7 @@ The head sees what the generator sees (its i frames and j actions), so it is tra
 the same shape. Reward and game-over steps are rare, so a quarter of every batch is drawn from them;
 the head's ``prior_shift`` undoes that over-sampling at prediction time (module docstring of
 :mod:`gantree.models.reward`). Units: an *iteration* is one Adam step on one batch of windows. A run
-takes minutes on a CPU (no resume: rerun it into a new folder).
+takes ~15 minutes on one CPU core (no resume: rerun it into a new folder).
 """
 
 from __future__ import annotations
@@ -46,13 +46,13 @@ class TrainRewardConfig:
     """Dynamics checkpoint (a train-model run's model.pt, or its run folder) to add the head to."""
     out: Path
     """Run folder for model.pt (the dynamics checkpoint plus the head), metrics.jsonl and summary.json."""
-    iterations: int = 2_000
-    """Adam steps."""
+    iterations: int = 10_000
+    """Adam steps (Pong, 120k random steps: recall of reward steps 0.49 at 2,000, 0.85 at 6,000)."""
     batch_size: int = 64
     """Windows per step; a quarter of them with a reward or a game over."""
-    lr: float = 3e-4
-    """Adam learning rate."""
-    eval_every: int = 500
+    lr: float = 1e-3
+    """Adam learning rate (at 3e-4 the head had learned nothing after 3,000 steps on Pong)."""
+    eval_every: int = 2_000
     """Iterations between validation metrics (and at the end)."""
     seed: int = 0
     """Seeds the head's weights and the batches."""
