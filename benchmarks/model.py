@@ -71,8 +71,18 @@ def main() -> None:
     print(f"generator ({args.preset} preset, {h}x{w}): {g_flops / 1e9:.3f} GFLOP per sample forward, "
           f"{sum(p.numel() for p in generator.parameters()) / 1e6:.2f} M parameters")
     print()
-    print("| what | batch | fp32 samples/s | bf16 samples/s | bf16 GFLOP/s | % of roofline |")
-    print("|---|---|---|---|---|---|")
+    print("| what | memory format | batch | fp32 samples/s | bf16 samples/s | bf16 GFLOP/s | % of roofline |")
+    print("|---|---|---|---|---|---|---|")
+    for memory_format in (torch.contiguous_format, torch.channels_last):
+        generator.to(memory_format=memory_format)
+        discriminator.to(memory_format=memory_format)
+        measure(generator, discriminator, g_opt, d_opt, batch, g_flops, roofline, preset, memory_format, args.repeats)
+
+
+def measure(generator, discriminator, g_opt, d_opt, batch, g_flops, roofline, preset, memory_format, repeats):
+    """One table row per inference batch size and one for a training iteration, in ``memory_format``
+    (gantree's trainers and GeneratorDynamics use channels_last)."""
+    layout = "channels_last" if memory_format == torch.channels_last else "contiguous"
     for n in (1, 6, 36):
         frames, actions, _ = batch(n)
         rates = {}
@@ -80,9 +90,9 @@ def main() -> None:
             def infer(frames=frames, actions=actions, enabled=enabled):
                 with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=enabled):
                     generator(frames, actions)
-            rates[name] = n / best_seconds(infer, args.repeats)
+            rates[name] = n / best_seconds(infer, repeats)
         achieved = rates["bf16"] * g_flops / 1e9
-        print(f"| inference | {n} | {rates['fp32']:.0f} | {rates['bf16']:.0f} | {achieved:.0f} | "
+        print(f"| inference | {layout} | {n} | {rates['fp32']:.0f} | {rates['bf16']:.0f} | {achieved:.0f} | "
               f"{100 * achieved / roofline:.0f}% |")
     n = preset.batch_size
     frames, actions, target_frame = batch(n)
@@ -105,13 +115,13 @@ def main() -> None:
         g_opt.step()
 
     train_flops = flops(lambda: iteration(False))
-    rates = {name: n / best_seconds(lambda enabled=enabled: iteration(enabled), args.repeats)
+    rates = {name: n / best_seconds(lambda enabled=enabled: iteration(enabled), repeats)
              for name, enabled in (("fp32", False), ("bf16", True))}
     achieved = rates["bf16"] / n * train_flops / 1e9
-    print(f"| training iteration (G + D) | {n} | {rates['fp32']:.0f} | {rates['bf16']:.0f} | {achieved:.0f} | "
+    print(f"| training iteration (G + D) | {layout} | {n} | {rates['fp32']:.0f} | {rates['bf16']:.0f} | {achieved:.0f} | "
           f"{100 * achieved / roofline:.0f}% |")
-    print(f"\ntraining: {train_flops / n / 1e9:.3f} GFLOP per sample per iteration; "
-          f"{n / rates['bf16'] * 1000:.0f} ms per bf16 iteration; target >= 40% of the roofline")
+    print(f"|  | training: {train_flops / n / 1e9:.3f} GFLOP per sample per iteration, "
+          f"{n / rates['bf16'] * 1000:.0f} ms per bf16 iteration ({layout}); target >= 40% of the roofline | | | | | |")
 
 
 if __name__ == "__main__":
