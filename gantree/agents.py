@@ -272,15 +272,31 @@ def load_agent(path: str | Path, planner: str | None = None, depth: int = 1, dyn
 # ---------------------------------------------------------------------------------------------
 
 
+def write_gif(frames: list[np.ndarray], path: str | Path, fps: float = 15.0) -> Path:
+    """uint8 RGB [H, W, 3] frames -> an animated GIF (one shared palette: Atari screens have few colours)."""
+    from PIL import Image
+
+    if not frames:
+        raise UsageError("no frames to write")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    first = Image.fromarray(frames[0]).quantize(colors=64)
+    rest = [Image.fromarray(frame).quantize(palette=first) for frame in frames[1:]]
+    first.save(path, save_all=True, append_images=rest, duration=max(20, round(1000 / fps)), loop=0, optimize=False)
+    return path
+
+
 def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 0,
-                   epsilon: float | None = None) -> dict[str, Any]:
+                   epsilon: float | None = None, video: str | Path | None = None,
+                   video_every: int = 2) -> dict[str, Any]:
     """Play ``episodes`` full games; raw scores (unclipped, whole games, not per life).
 
     Episode ``k`` starts with ``env.reset(seed=seed + k)``, and the agent's random actions come
     from a generator seeded with ``seed`` (the agent's own generator is left as it was), so the
     result is a function of the agent, the env settings and ``seed``. ``epsilon`` overrides the
     agent's for the evaluation. Returns scores, lengths (agent steps), their mean/std, and decision
-    latency (wall time of each ``act``) in ms: mean, p50, p95.
+    latency (wall time of each ``act``) in ms: mean, p50, p95. ``video``: write the first game as an
+    animated GIF of the emulator's RGB screen, every ``video_every``-th agent step.
     """
     if episodes < 1:
         raise UsageError(f"episodes must be >= 1, got {episodes}")
@@ -294,13 +310,17 @@ def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 
         if not 0.0 <= epsilon <= 1.0:
             raise UsageError(f"epsilon must be in [0, 1], got {epsilon}")
         agent.epsilon = float(epsilon)
-    scores, lengths, truncated, latencies = [], [], 0, []
+    if video is not None and video_every < 1:
+        raise UsageError(f"video_every must be >= 1, got {video_every}")
+    scores, lengths, truncated, latencies, screens = [], [], 0, [], []
     try:
         for episode in range(episodes):
             observation, _ = env.reset(seed=seed + episode)
             agent.reset()
             score, length = 0.0, 0
             while True:
+                if video is not None and episode == 0 and length % video_every == 0:
+                    screens.append(env.render())
                 started = time.perf_counter()
                 action = agent.act(observation)
                 latencies.append(time.perf_counter() - started)
@@ -314,6 +334,8 @@ def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 
             lengths.append(length)
     finally:
         agent.rng, agent.epsilon = saved_rng, saved_epsilon
+    if video is not None:
+        write_gif(screens, video, fps=60 / (4 * video_every))  # real time at 60 emulator frames/s
     ms = np.asarray(latencies) * 1e3
     return {
         "episodes": episodes,
@@ -335,7 +357,7 @@ def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 
 def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 10, planner: str = "none",
                        depth: int = 1, dynamics: str = "copy", protocol: str = "agent", noop_max: int = 30,
                        epsilon: float = 0.0, seed: int = 0, overwrite: bool = False,
-                       command: str | None = None) -> tuple[dict[str, Any], str]:
+                       command: str | None = None, video: bool = False) -> tuple[dict[str, Any], str]:
     """``gantree evaluate``: play ``episodes`` full games, write ``out``/evaluation.json and evaluation.md.
 
     Args:
@@ -348,6 +370,7 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
         seed: episode k starts from ``env.reset(seed=seed + k)``.
         overwrite: replace an existing evaluation.json (otherwise refused).
         command: the command line recorded as provenance.
+        video: also write the first game as ``out``/episode0.gif.
 
     Returns the result (what evaluation.json holds) and its markdown table row.
     """
@@ -373,7 +396,7 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
     env = AtariEnv(replace(settings, noop_max=noop_max))
     tree = None if planner == "none" else "tree"
     agent = load_agent(agent_path, planner=tree, depth=depth, dynamics=dynamics if tree else None, env=env)
-    result = evaluate_agent(agent, env, episodes, seed, epsilon=epsilon)
+    result = evaluate_agent(agent, env, episodes, seed, epsilon=epsilon, video=out / "episode0.gif" if video else None)
     result.update(game=settings.game, protocol=settings.protocol, noop_max=noop_max,
                   dynamics=dynamics if tree else None, agent_path=str(agent_path), command=command,
                   git_revision=git_revision())

@@ -315,13 +315,16 @@ class Evaluate:
     seed: int = 0
     """Episode k starts from env.reset(seed=seed + k)."""
     overwrite: bool = False
+    """Replace an existing evaluation.json in --out."""
+    video: bool = False
+    """Also write the first game as OUT/episode0.gif (the emulator's RGB screen, every 2nd agent step)."""
 
     def run(self) -> int:
         from .agents import evaluate_to_folder
 
         _, line = evaluate_to_folder(self.agent, self.out, self.episodes, self.planner, self.depth, self.dynamics,
                                      self.protocol, self.noop_max, self.epsilon, self.seed, self.overwrite,
-                                     command="gantree " + " ".join(sys.argv[1:]))
+                                     command="gantree " + " ".join(sys.argv[1:]), video=self.video)
         print(line)
         return 0
 

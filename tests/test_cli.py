@@ -94,11 +94,16 @@ def test_train_agent_and_evaluate_commands(tmp_path):
     assert result.returncode == 0, result.stderr[-1500:]
     out = tmp_path / "eval"
     result = gantree("evaluate", "--agent", run, "--episodes", "1", "--planner", "tree", "--dynamics", "oracle",
-                     "--epsilon", "0.2", "--out", out)
+                     "--epsilon", "0.2", "--out", out, "--video")
     assert result.returncode == 0, result.stderr[-1500:]
     saved = json.loads((out / "evaluation.json").read_text())
     assert saved["planner"] == "oracle" and saved["depth"] == 1 and len(saved["scores"]) == 1
     assert saved["game"] == "breakout" and saved["decisions"] == saved["lengths"][0]
+    from PIL import Image
+
+    with Image.open(out / "episode0.gif") as gif:  # the first game, every 2nd agent step, RGB screen size
+        # (Pillow merges identical consecutive frames into one longer frame)
+        assert 10 < gif.n_frames <= (saved["lengths"][0] + 1) // 2 and gif.size == (160, 210)
     one_line_error(gantree("evaluate", "--agent", run, "--out", out), 2, "--overwrite")
     one_line_error(gantree("evaluate", "--agent", run, "--depth", "0", "--out", tmp_path / "e2"), 2, "--depth")
     one_line_error(gantree("evaluate", "--agent", run, "--planner", "tree", "--dynamics", "nonsense",
