@@ -318,13 +318,19 @@ class Evaluate:
     """Replace an existing evaluation.json in --out."""
     video: bool = False
     """Also write the first game as OUT/episode0.gif (the emulator's RGB screen, every 2nd agent step)."""
+    tie_tolerance: float = 0.02
+    """With --planner tree: root values within this of the best are ties, which go to the DQN's greedy
+    action (0: the paper's strict argmax; README, Agents)."""
 
     def run(self) -> int:
         from .agents import evaluate_to_folder
 
+        if self.tie_tolerance < 0:
+            raise UsageError(f"--tie-tolerance must be >= 0, got {self.tie_tolerance}")
         _, line = evaluate_to_folder(self.agent, self.out, self.episodes, self.planner, self.depth, self.dynamics,
                                      self.protocol, self.noop_max, self.epsilon, self.seed, self.overwrite,
-                                     command="gantree " + " ".join(sys.argv[1:]), video=self.video)
+                                     command="gantree " + " ".join(sys.argv[1:]), video=self.video,
+                                     tie_tolerance=self.tie_tolerance)
         print(line)
         return 0
 
@@ -359,13 +365,15 @@ class Plan:
     """Play up to this many agent steps of one game and draw the decision whose per-action values differ most."""
     seed: int = 0
     """The game: env.reset(seed=seed)."""
+    tie_tolerance: float = 0.02
+    """Root values within this of the best are ties, which go to the DQN's greedy action."""
 
     def run(self) -> int:
         from .evaluation import git_revision
         from .report.figures import draw_decision
 
         path = draw_decision(self.agent, self.out, self.dynamics, self.depth, self.decisions, self.seed,
-                             info={"command": "gantree " + " ".join(sys.argv[1:]), "git_revision": git_revision()})
+                             tie_tolerance=self.tie_tolerance, info={"command": "gantree " + " ".join(sys.argv[1:]), "git_revision": git_revision()})
         print(f"plan          {path}\nplan data     {path.with_suffix('.json')}")
         return 0
 

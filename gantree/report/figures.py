@@ -448,7 +448,8 @@ def make_prediction_figures(model, data_path, out_dir, split: str = "test", seed
 
 
 def draw_decision(agent_path: str | Path, out: str | Path, dynamics: str = "copy", depth: int = 1,
-                  decisions: int = 300, seed: int = 0, info: dict | None = None) -> Path:
+                  decisions: int = 300, seed: int = 0, info: dict | None = None,
+                  tie_tolerance: float | None = None) -> Path:
     """Draw one decision of an agent's tree search: ``out/plan.png`` and ``out/plan.json``.
 
     Plays one game (``env.reset(seed=seed)``) with the agent planning over ``dynamics`` (copy, oracle or
@@ -466,7 +467,10 @@ def draw_decision(agent_path: str | Path, out: str | Path, dynamics: str = "copy
     if settings is None:
         raise UsageError(f"{agent_path}: the agent checkpoint records no env settings")
     env = AtariEnv(settings)
-    agent = load_agent(agent_path, planner="tree", depth=depth, dynamics=dynamics, env=env)
+    from ..agents import AGENT_TIE_TOLERANCE
+
+    agent = load_agent(agent_path, planner="tree", depth=depth, dynamics=dynamics, env=env,
+                       tie_tolerance=AGENT_TIE_TOLERANCE if tie_tolerance is None else tie_tolerance)
     observation, _ = env.reset(seed=seed)
     agent.reset()
     best = None
@@ -480,7 +484,7 @@ def draw_decision(agent_path: str | Path, out: str | Path, dynamics: str = "copy
             break
     spread, step, plan = best
     details = {"game": settings.game, "agent": str(agent_path), "dynamics": str(dynamics), "model": plan.model,
-               "depth": depth, "agent_step": step, "seed": seed, "value_mode": plan.value_mode,
+               "depth": depth, "tie_tolerance": agent.planner.config.tie_tolerance, "agent_step": step, "seed": seed, "value_mode": plan.value_mode,
                "greedy_action": settings.action_meanings[plan.greedy_action],
                "root_q": [round(float(v), 4) for v in plan.root_q], "seconds": round(plan.seconds, 4),
                "picked": f"the largest spread of root values ({spread:.4f}) in up to {decisions} "

@@ -160,7 +160,12 @@ class Evaluation:
     @property
     def label(self) -> str:
         planner = str(self.data.get("planner", "none"))
-        return agent_label(planner != "none", self.data.get("depth", 1), planner)
+        label = agent_label(planner != "none", self.data.get("depth", 1), planner)
+        if planner == "none":
+            return label
+        # Files written before the option existed used 1e-6: the paper's strict argmax.
+        tolerance = self.data.get("tie_tolerance") or 1e-6
+        return label + (" (strict argmax)" if tolerance < 1e-4 else f" (ties within {tolerance:g})")
 
 
 @dataclass

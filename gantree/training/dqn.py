@@ -44,7 +44,7 @@ import torch
 import torch.nn.functional as F
 
 from .. import __version__
-from ..agents import Agent, build_planner, evaluate_agent, resolve_dynamics
+from ..agents import AGENT_TIE_TOLERANCE, Agent, build_planner, evaluate_agent, resolve_dynamics
 from ..envs import AtariEnv, EnvSettings, env_settings, parse_frame_size
 from ..errors import GantreeError, UsageError, require
 from ..models.qnet import QNetConfig, QNetwork
@@ -65,7 +65,7 @@ RESUME_MUST_MATCH = (
     "game", "protocol", "seed", "frame_size", "noop_max", "buffer_agent_steps", "learning_starts_agent_steps",
     "train_every_agent_steps", "target_update_every_agent_steps", "batch_size", "lr", "gamma", "epsilon_start",
     "epsilon_end", "epsilon_fraction", "double_dqn", "n_step", "loss", "max_grad_norm", "clip_rewards",
-    "end_of_life_terminal", "planner", "depth", "dynamics", "bf16",
+    "end_of_life_terminal", "planner", "depth", "dynamics", "tie_tolerance", "bf16",
 )
 
 
@@ -135,6 +135,9 @@ class TrainAgentConfig:
     dynamics: str = "copy"
     """The tree's model with --planner tree: copy (copy-last-frame), oracle (the emulator), or a
     dynamics checkpoint (model.pt of gantree train-model)."""
+    tie_tolerance: float = AGENT_TIE_TOLERANCE
+    """With --planner tree: root values within this of the best are ties, and ties go to the DQN's
+    greedy action (0: the paper's strict argmax; see gantree.agents.AGENT_TIE_TOLERANCE)."""
     bf16: bool = True
     """bf16 autocast for the gradient steps (AMX on CPU, tensor cores on GPU); acting stays fp32."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
@@ -173,6 +176,7 @@ def resolve_config(cfg: TrainAgentConfig) -> TrainAgentConfig:
         (0.0 <= cfg.epsilon_fraction <= 1.0, f"--epsilon-fraction must be in [0, 1], got {cfg.epsilon_fraction}"),
         (0.0 <= cfg.eval_epsilon <= 1.0, f"--eval-epsilon must be in [0, 1], got {cfg.eval_epsilon}"),
         (isinstance(cfg.n_step, int) and 1 <= cfg.n_step <= 100, f"--n-step must be in 1..100, got {cfg.n_step!r}"),
+        (cfg.tie_tolerance >= 0, f"--tie-tolerance must be >= 0, got {cfg.tie_tolerance}"),
         (cfg.max_grad_norm >= 0, f"--max-grad-norm must be >= 0, got {cfg.max_grad_norm}"),
         (cfg.loss in ("huber", "mse"), f"--loss must be huber or mse, got {cfg.loss!r}"),
         (cfg.eval_every_agent_steps >= 0 and cfg.eval_episodes >= 0,
@@ -294,10 +298,11 @@ class DQNTrainer:
         else:
             train_model = eval_model = cfg.dynamics if cfg.planner == "tree" else None
         self.agent = Agent(self.qnet, build_planner(self.qnet, cfg.planner, cfg.depth, train_model, self.env, game,
-                                                    cfg.gamma), rng=self.rng, settings=self.settings)
+                                                    cfg.gamma, cfg.tie_tolerance), rng=self.rng, settings=self.settings)
         self.eval_agent = None
         if self.eval_env is not None:
-            planner = build_planner(self.qnet, cfg.planner, cfg.depth, eval_model, self.eval_env, game, cfg.gamma)
+            planner = build_planner(self.qnet, cfg.planner, cfg.depth, eval_model, self.eval_env, game, cfg.gamma,
+                                    cfg.tie_tolerance)
             self.eval_agent = Agent(self.qnet, planner, epsilon=cfg.eval_epsilon, settings=self.settings)
         self.eval_seed = 1_000_003 * (cfg.seed + 1)  # the same evaluation games at every evaluation
         # Counters.
@@ -507,8 +512,10 @@ def _drop_records_after(path: Path, agent_steps: int) -> None:
 
 
 def _mismatched_options(saved: dict[str, Any], cfg: TrainAgentConfig) -> list[str]:
-    defaults = {"n_step": 1}  # options added after runs were saved without them
-    return [key for key in RESUME_MUST_MATCH if str(saved.get(key, defaults.get(key))) != str(getattr(cfg, key))]
+    defaults = {"n_step": 1, "tie_tolerance": 1e-6}  # options added after runs were saved without them
+    ignored = () if cfg.planner == "tree" else ("tie_tolerance",)  # no planner: it changes nothing
+    return [key for key in RESUME_MUST_MATCH
+            if key not in ignored and str(saved.get(key, defaults.get(key))) != str(getattr(cfg, key))]
 
 
 def train_agent(cfg: TrainAgentConfig) -> dict[str, Any]:
