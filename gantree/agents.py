@@ -214,9 +214,9 @@ AGENT_TIE_TOLERANCE = 0.02
 
 Measured on Pong (pretrained/pong/dqn.pt, depth 1 over the oracle): the successors of one state
 differ by a paddle's pixel, their values by ~0.04 on average against ~0.10 between the DQN's own
-Q(s, a); a strict argmax over them is mostly noise (it agreed with the DQN's choice in 20% of 600
-decisions) and scored -14.9 over 10 games against the DQN's -3.6, while 0.02 scored +20 and +20 on
-the two games where the DQN scored +9 and +9. 0 gives the paper's strict argmax."""
+Q(s, a), and a strict argmax over them agreed with the DQN's choice in 20% of 600 decisions
+(``python benchmarks/lookahead.py``): mostly noise. Over 10 games it scored -14.9 against the DQN's
+-3.6, and +3.2 with 0.02 (results/pong/README.md). 0 gives the paper's strict argmax."""
 
 
 def build_planner(qnet: QNetwork, planner: str | None, depth: int = 1, dynamics=None, env=None,
