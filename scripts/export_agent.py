@@ -5,7 +5,9 @@
 import json
 import sys
 from pathlib import Path
+
 from gantree.training.checkpoint import load_checkpoint, save_checkpoint
+
 ckpt, metrics, out = Path(sys.argv[1]), Path(sys.argv[2]), Path(sys.argv[3])
 state = load_checkpoint(ckpt, kind="agent")
 steps = state["counters"]["agent_steps"]
