@@ -218,13 +218,16 @@ def run_eval_model(cfg: EvalModelConfig) -> PredictionReport:
 
 
 def iqm_interval(run_scores, reps: int = 2_000, seed: int = 0, confidence: float = 0.95) -> dict[str, float]:
-    """Interquartile mean over runs with a stratified-bootstrap confidence interval (rliable).
+    """Interquartile mean over runs with a stratified-bootstrap percentile confidence interval.
 
     ``run_scores``: one score per run (e.g. each seed's mean raw score over its evaluation games), or
-    [runs, games] for several games. Returns ``iqm``, ``low``, ``high`` and ``runs``; with one run
-    the interval is that run's score (nothing to resample)."""
-    from rliable import library as rly
+    [runs, games] for several games. The IQM is rliable's ``aggregate_iqm``; the interval is rliable's
+    percentile stratified bootstrap (runs resampled with replacement within each game), drawn here
+    from ``numpy.random.default_rng(seed)`` because rliable's own ``random_state`` is not honoured by
+    arch 7 (measured: two calls with the same seed gave different intervals). Returns ``iqm``,
+    ``low``, ``high`` and ``runs``; with one run the interval is that run's score."""
     from rliable import metrics
+    from scipy.stats import trim_mean
 
     scores = np.asarray(run_scores, dtype=np.float64)
     if scores.ndim == 1:
@@ -232,14 +235,13 @@ def iqm_interval(run_scores, reps: int = 2_000, seed: int = 0, confidence: float
     if scores.ndim != 2 or scores.shape[0] < 1 or not np.isfinite(scores).all():
         raise ValueError(f"run_scores must be finite [runs] or [runs, games], got shape {scores.shape}")
     iqm = float(metrics.aggregate_iqm(scores))
-    if scores.shape[0] == 1:
+    runs, games = scores.shape
+    if runs == 1:
         return {"iqm": iqm, "low": iqm, "high": iqm, "runs": 1}
-    import warnings
-
-    with warnings.catch_warnings():  # arch's notice about its future default generator
-        warnings.simplefilter("ignore", FutureWarning)
-        point, interval = rly.get_interval_estimates(
-            {"runs": scores}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
-            confidence_interval_size=confidence, random_state=np.random.RandomState(seed))
-    return {"iqm": float(point["runs"][0]), "low": float(interval["runs"][0, 0]),
-            "high": float(interval["runs"][1, 0]), "runs": int(scores.shape[0])}
+    rng = np.random.default_rng(seed)
+    picks = rng.integers(0, runs, size=(reps, runs, games))
+    resampled = np.take_along_axis(np.broadcast_to(scores, (reps, runs, games)), picks, axis=1)
+    iqms = trim_mean(resampled.reshape(reps, -1), 0.25, axis=1)
+    tail = 100 * (1 - confidence) / 2
+    low, high = np.percentile(iqms, [tail, 100 - tail])
+    return {"iqm": iqm, "low": float(low), "high": float(high), "runs": int(runs)}
