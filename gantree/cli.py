@@ -14,6 +14,7 @@ from typing import Annotated, Literal, Union
 
 import tyro
 
+from .agents import AGENT_TIE_TOLERANCE
 from .errors import GantreeError, UsageError
 from .evaluation import EvalModelConfig as _EvalModelConfig
 from .experiment import Stage as _Stage
@@ -318,7 +319,7 @@ class Evaluate:
     """Replace an existing evaluation.json in --out."""
     video: bool = False
     """Also write the first game as OUT/episode0.gif (the emulator's RGB screen, every 2nd agent step)."""
-    tie_tolerance: float = 0.02
+    tie_tolerance: float = AGENT_TIE_TOLERANCE
     """With --planner tree: root values within this of the best are ties, which go to the DQN's greedy
     action (0: the paper's strict argmax; README, Agents)."""
 
@@ -365,7 +366,7 @@ class Plan:
     """Play up to this many agent steps of one game and draw the decision whose per-action values differ most."""
     seed: int = 0
     """The game: env.reset(seed=seed)."""
-    tie_tolerance: float = 0.02
+    tie_tolerance: float = AGENT_TIE_TOLERANCE
     """Root values within this of the best are ties, which go to the DQN's greedy action."""
 
     def run(self) -> int:

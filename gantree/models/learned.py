@@ -38,9 +38,8 @@ class GeneratorDynamics:
         hw = (self.cfg.frame_height, self.cfg.frame_width)
         return hw if self.cfg.channels == 1 else (self.cfg.channels, *hw)
 
-    @torch.no_grad()
-    def predict_scales(self, frames: torch.Tensor, actions: torch.Tensor) -> list[torch.Tensor]:
-        """The prediction at every scale (floats in [-1, 1], [B, C, h_k, w_k]), for Figure 3."""
+    def _inputs(self, frames, actions) -> tuple[torch.Tensor, torch.Tensor]:
+        """Checked model inputs on the device: frames in [-1, 1] [B, i*C, H, W], actions int64 [B, j']."""
         frames = as_uint8_tensor(frames)
         expected = (self.history, *self.frame_shape)
         if frames.ndim != len(expected) + 1 or tuple(frames.shape[1:]) != expected:
@@ -52,18 +51,25 @@ class GeneratorDynamics:
         if self.action_history and (actions.min() < 0 or actions.max() >= self.num_actions):
             raise ValueError(f"actions must be in 0..{self.num_actions - 1}")
         x = to_unit(frames.to(self.device).reshape(frames.shape[0], -1, *frames.shape[-2:]))
-        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
-            return [p.float() for p in self.generator(x, actions.to(self.device))]
+        return x, actions.to(self.device)
 
+    @torch.no_grad()
+    def predict_scales(self, frames: torch.Tensor, actions: torch.Tensor) -> list[torch.Tensor]:
+        """The prediction at every scale (floats in [-1, 1], [B, C, h_k, w_k]), for Figure 3."""
+        x, actions = self._inputs(frames, actions)
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+            return [p.float() for p in self.generator(x, actions)]
+
+    @torch.no_grad()
     def step(self, frames: torch.Tensor, actions: torch.Tensor) -> Step:
         frames = as_uint8_tensor(frames)
-        prediction = self.predict_scales(frames, actions)[-1]
+        x, actions = self._inputs(frames, actions)  # once for the generator and the reward head
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+            prediction = self.generator(x, actions)[-1].float()
+            head = self.reward_head.predict(x, actions) if self.reward_head is not None else None
         step = Step(next_frame=to_uint8(prediction.cpu()).reshape(frames.shape[0], *frames.shape[2:]))
-        if self.reward_head is not None:
-            x = to_unit(frames.to(self.device).reshape(frames.shape[0], -1, *frames.shape[-2:]))
-            with torch.no_grad(), torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
-                reward, done = self.reward_head.predict(x, torch.as_tensor(actions, dtype=torch.int64).to(self.device))
-            step.reward, step.done = reward.float().cpu(), done.cpu()
+        if head is not None:
+            step.reward, step.done = head[0].float().cpu(), head[1].cpu()
         return step
 
 

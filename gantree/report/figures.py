@@ -32,6 +32,7 @@ from matplotlib import colormaps
 from matplotlib.figure import Figure
 from PIL import Image, ImageDraw, ImageFont
 
+from ..agents import AGENT_TIE_TOLERANCE
 from ..models.dynamics import Dynamics, to_uint8
 
 DPI = 100
@@ -449,7 +450,7 @@ def make_prediction_figures(model, data_path, out_dir, split: str = "test", seed
 
 def draw_decision(agent_path: str | Path, out: str | Path, dynamics: str = "copy", depth: int = 1,
                   decisions: int = 300, seed: int = 0, info: dict | None = None,
-                  tie_tolerance: float | None = None) -> Path:
+                  tie_tolerance: float = AGENT_TIE_TOLERANCE) -> Path:
     """Draw one decision of an agent's tree search: ``out/plan.png`` and ``out/plan.json``.
 
     Plays one game (``env.reset(seed=seed)``) with the agent planning over ``dynamics`` (copy, oracle or
@@ -467,10 +468,8 @@ def draw_decision(agent_path: str | Path, out: str | Path, dynamics: str = "copy
     if settings is None:
         raise UsageError(f"{agent_path}: the agent checkpoint records no env settings")
     env = AtariEnv(settings)
-    from ..agents import AGENT_TIE_TOLERANCE
-
     agent = load_agent(agent_path, planner="tree", depth=depth, dynamics=dynamics, env=env,
-                       tie_tolerance=AGENT_TIE_TOLERANCE if tie_tolerance is None else tie_tolerance)
+                       tie_tolerance=tie_tolerance)
     observation, _ = env.reset(seed=seed)
     agent.reset()
     best = None

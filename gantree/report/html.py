@@ -448,6 +448,16 @@ def _image(path: Path, alt: str, caption: str) -> str:
             f' <span class="source">({_e(path)})</span></figcaption></figure>')
 
 
+def _finish_axes(figure: Figure, ax, xlabel: str, ylabel: str, title: str) -> None:
+    """Labels, title, grid and legend of a one-axes report plot."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    figure.tight_layout()
+
+
 def _plot(figure: Figure, alt: str, caption: str) -> str:
     """A matplotlib figure as an embedded PNG in a captioned figure."""
     buffer = io.BytesIO()
@@ -554,12 +564,8 @@ def _horizon_plot(prediction: Prediction) -> str:
     if not drawn:
         return _missing(f"{game_name(prediction.game)} PSNR on changed pixels (no finite value in {prediction.path})",
                         COMMANDS["metrics"])
-    ax.set_xlabel("horizon h (open-loop steps)")
-    ax.set_ylabel("PSNR, changed pixels (dB, uint8)")
-    ax.set_title(f"{game_name(prediction.game)}: PSNR on changed pixels vs horizon", fontsize=10)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    figure.tight_layout()
+    _finish_axes(figure, ax, "horizon h (open-loop steps)", "PSNR, changed pixels (dB, uint8)",
+                 f"{game_name(prediction.game)}: PSNR on changed pixels vs horizon")
     return _plot(figure, f"{game_name(prediction.game)} PSNR changed vs horizon",
                  f"PSNR on the changed pixels against the open-loop horizon, per model "
                  f"({_e(game_name(prediction.game))}, {_e(prediction.path)}).")
@@ -674,12 +680,8 @@ def _curve_plot(game: str, runs: list[AgentRun]) -> str:
         if len(group) > 1:
             ax.fill_between(steps, [e["low"] for e in estimates], [e["high"] for e in estimates],
                             color=line.get_color(), alpha=0.2, linewidth=0)
-    ax.set_xlabel("agent steps")
-    ax.set_ylabel("raw evaluation score")
-    ax.set_title(f"{game_name(game)}: IQM over seeds, band 95% bootstrap CI (rliable)", fontsize=10)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    figure.tight_layout()
+    _finish_axes(figure, ax, "agent steps", "raw evaluation score",
+                 f"{game_name(game)}: IQM over seeds, band 95% bootstrap CI (rliable)")
     return _plot(figure, f"Figure 5, {game_name(game)}", f"<b>Figure 5 ({_e(game_name(game))}).</b> Raw evaluation "
                  "score vs agent steps: line = interquartile mean over seeds, band = its 95% stratified-bootstrap "
                  "confidence interval (rliable; no band for one seed).")

@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -198,7 +198,7 @@ def train_reward(cfg: TrainRewardConfig) -> dict[str, Any]:
     state = dict(state)
     state["reward_head"] = {"config": head_cfg.to_dict(),
                             "weights": {k: v.detach().cpu() for k, v in head.state_dict().items()},
-                            "train_config": json.dumps(asdict(replace(cfg)), default=str), "source": str(source)}
+                            "train_config": json.dumps(asdict(cfg), default=str), "source": str(source)}
     save_checkpoint(state, out / "model.pt")
     summary = {"iterations": cfg.iterations, "seconds": round(time.perf_counter() - started, 1),
                "train_windows": len(train), "train_reward_steps": int((rewards != 0).sum()),
