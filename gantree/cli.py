@@ -58,8 +58,14 @@ class Collect:
     """Game: short name (pong, breakout, ms_pacman, beam_rider, ...) or an ALE id (ALE/Pong-v5)."""
     steps: int = 100_000
     """Agent steps in the finished dataset (one agent step = frameskip emulator frames)."""
-    policy: Literal["random"] = "random"
-    """Behaviour policy."""
+    policy: Literal["random", "agent"] = "random"
+    """Behaviour policy: random (the paper's data), or agent: a trained agent's epsilon-greedy play
+    (--agent), for a model of the states the agent visits (the paper trained its GAN on the DQN's
+    experience)."""
+    agent: Path | None = None
+    """With --policy agent: the agent checkpoint (a run folder, its model.pt or a ckpt-*.pt)."""
+    epsilon: float = 0.1
+    """With --policy agent: probability of a uniformly random action at each agent step."""
     seed: int = 0
     """Collection seed: episode k's env seed and policy RNG derive from (seed, k)."""
     protocol: Literal["paper", "machado"] = "paper"
@@ -81,13 +87,13 @@ class Collect:
     """Show a progress bar."""
 
     def run(self) -> int:
-        from .data.collect import POLICIES, collect, default_envs
+        from .data.collect import collect, default_envs, make_policy
         from .data.episodes import open_dataset
         from .envs import env_settings, parse_frame_size
 
         settings = env_settings(self.game, self.protocol, parse_frame_size(self.frame_size), not self.rgb,
                                 self.full_action_space, self.noop_max)
-        policy = POLICIES[self.policy](settings)
+        policy = make_policy(self.policy, settings, self.agent, self.epsilon)
         result = collect(settings, self.out, self.steps, policy, self.seed,
                          self.envs or default_envs(), self.resume, self.progress)
         for message in result.messages:

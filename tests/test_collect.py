@@ -112,3 +112,43 @@ def test_killed_collection_leaves_whole_episodes_and_resumes(tmp_path):
     assert episode_bytes(out) == episode_bytes(whole)
     assert len(list_episode_files(out)) > partial
     assert not [p for p in (out / "episodes").iterdir() if p.name.startswith(".")]
+
+
+def test_agent_policy_collects_the_agents_play_deterministically(tmp_path):
+    """--policy agent: the shipped Pong DQN, epsilon-greedy; identical for any worker count."""
+    from gantree.data.collect import collect, make_policy
+    from gantree.data.episodes import open_dataset
+    from gantree.envs import env_settings
+
+    settings = env_settings("pong")
+    paths = []
+    for envs in (1, 2):
+        policy = make_policy("agent", settings, "pretrained/pong/dqn.pt", epsilon=0.5)
+        paths.append(tmp_path / f"envs{envs}")
+        collect(settings, paths[-1], 400, policy, seed=3, envs=envs, progress=False)
+    assert episode_bytes(paths[0]) == episode_bytes(paths[1])
+    meta = open_dataset(paths[0]).meta
+    assert meta["policy"] == {"name": "agent", "agent": "pretrained/pong/dqn.pt", "epsilon": 0.5}
+    # Not random play: with epsilon 0 the same agent repeats its greedy choice for a given history.
+    greedy = make_policy("agent", settings, "pretrained/pong/dqn.pt", epsilon=0.0)
+    collect(settings, tmp_path / "greedy", 200, greedy, seed=3, envs=1, progress=False)
+    actions = np.load(sorted((tmp_path / "greedy" / "episodes").glob("*.npz"))[0])["actions"]
+    agent = greedy.load()
+    frames = np.load(sorted((tmp_path / "greedy" / "episodes").glob("*.npz"))[0])["frames"]
+    agent.reset()
+    replayed = [agent.act(frame) for frame in frames[: len(actions)]]
+    assert replayed == actions.tolist()
+
+
+def test_agent_policy_refuses_bad_options():
+    from gantree.data.collect import make_policy
+    from gantree.envs import env_settings
+
+    with pytest.raises(UsageError, match="plays pong"):
+        make_policy("agent", env_settings("breakout"), "pretrained/pong/dqn.pt")
+    with pytest.raises(UsageError, match="needs --agent"):
+        make_policy("agent", env_settings("pong"))
+    with pytest.raises(UsageError, match="epsilon"):
+        make_policy("agent", env_settings("pong"), "pretrained/pong/dqn.pt", epsilon=1.5)
+    with pytest.raises(UsageError, match="only for --policy agent"):
+        make_policy("random", env_settings("pong"), "pretrained/pong/dqn.pt")

@@ -266,3 +266,33 @@ def test_shuffled_actions_lose_to_true_actions(tmp_path):
         errors[shuffle] = float(((predicted.float() - batch["next_frame"].float())[..., paddle] ** 2).mean())
     copy_last = float(((batch["frames"][:, -1].float() - batch["next_frame"].float())[..., paddle] ** 2).mean())
     assert errors[False] < 0.85 * errors[True] < 0.85 * copy_last, (errors, copy_last)
+
+
+def test_init_from_starts_from_another_runs_weights(breakout_dataset, tmp_path):
+    """--init-from: the generator (and discriminator from a run checkpoint) start as the other
+    run's; a model of another kind or architecture is refused; counters start fresh."""
+    train_model(tiny_config(breakout_dataset, tmp_path / "first", iterations=12))
+    source = load_checkpoint_for_test(tmp_path / "first")
+    trainer = Trainer(tiny_config(breakout_dataset, tmp_path / "second", iterations=5))
+    message = trainer.init_from(tmp_path / "first")
+    assert "generator and discriminator" in message
+    for name, value in trainer.generator.state_dict().items():
+        assert torch.equal(value, source["generator"][name]), name
+    for name, value in trainer.discriminator.state_dict().items():
+        assert torch.equal(value, source["discriminator"][name]), name
+    assert trainer.iteration == 0
+    fresh = Trainer(tiny_config(breakout_dataset, tmp_path / "third", iterations=5))
+    assert fresh.init_from(tmp_path / "first" / "model.pt").startswith("generator from")
+    summary = train_model(tiny_config(breakout_dataset, tmp_path / "fourth", iterations=5,
+                                      init_from=tmp_path / "first"))
+    assert summary["iterations"] == 5
+    with pytest.raises(UsageError, match="a gan model, this run trains --model l2"):
+        Trainer(tiny_config(breakout_dataset, tmp_path / "l2", model="l2")).init_from(tmp_path / "first")
+    with pytest.raises(UsageError, match="generator differs"):
+        Trainer(tiny_config(breakout_dataset, tmp_path / "h3", history=3)).init_from(tmp_path / "first")
+
+
+def load_checkpoint_for_test(run):
+    from gantree.training.checkpoint import latest_checkpoint, load_checkpoint
+
+    return load_checkpoint(latest_checkpoint(run / "checkpoints"), kind="dynamics")

@@ -107,6 +107,12 @@ class TrainModelConfig:
     keep_checkpoints: int = 3
     resume: bool = False
     """Continue the run in --out from its latest checkpoint."""
+    init_from: Path | None = None
+    """Start from another run's weights (fine-tuning, e.g. on an agent's own data: ``collect
+    --policy agent``): a train-model run folder (its latest checkpoint: generator and
+    discriminator), a ``ckpt-*.pt``, or an exported ``model.pt`` (generator only; the
+    discriminator starts fresh). Its model kind and architecture must be what this run builds;
+    optimisers, iteration count and RNG start fresh."""
     progress: bool = True
 
 
@@ -358,6 +364,35 @@ class Trainer:
             "gantree_version": __version__,
         }
 
+    def init_from(self, path: Path) -> str:
+        """Load the weights of another run (see ``TrainModelConfig.init_from``); returns what was loaded."""
+        path = Path(path)
+        if path.is_dir():
+            found = latest_checkpoint(path / "checkpoints") if (path / "checkpoints").is_dir() else None
+            path = found or path / "model.pt"
+        state = load_checkpoint(path, kind="dynamics")
+        def plain(value):  # tuples and lists compare equal after a JSON round trip
+            return json.loads(json.dumps(value, default=str))
+
+        model = plain(state.get("model", {}))
+        mine = plain({"kind": self.cfg.model, "generator": self.generator_cfg.to_dict(),
+                      "discriminator": self.discriminator_cfg.to_dict() if self.discriminator_cfg else None})
+        if model.get("kind") != mine["kind"]:
+            raise UsageError(f"--init-from {path}: a {model.get('kind')} model, this run trains --model {self.cfg.model}")
+        if model.get("generator") != mine["generator"]:
+            theirs = model.get("generator") or {}
+            differ = sorted(k for k in set(theirs) | set(mine["generator"]) if theirs.get(k) != mine["generator"].get(k))
+            raise UsageError(f"--init-from {path}: its generator differs from this run's in {', '.join(differ)} "
+                             "(same --preset, --history, --action-history and frame size needed)")
+        self.generator.load_state_dict(state["generator"])
+        loaded = "generator"
+        if self.discriminator is not None and state.get("discriminator") is not None:
+            if model.get("discriminator") != mine["discriminator"]:
+                raise UsageError(f"--init-from {path}: its discriminator differs from this run's")
+            self.discriminator.load_state_dict(state["discriminator"])
+            loaded += " and discriminator"
+        return f"{loaded} from {path} (iteration {state.get('iteration', '?')})"
+
     def load_state(self, state: dict[str, Any]) -> None:
         self.generator.load_state_dict(state["generator"])
         self.g_optimizer.load_state_dict(state["g_optimizer"])
@@ -528,6 +563,10 @@ def train_model(cfg: TrainModelConfig) -> dict[str, Any]:
             print(f"{out}: at iteration {trainer.iteration} >= --iterations {cfg.iterations}; exporting the model")
         elif main:
             print(f"resuming {out} from iteration {trainer.iteration} ({checkpoint_path.name})")
+    elif cfg.init_from is not None:
+        loaded = trainer.init_from(cfg.init_from)
+        if main:
+            print(f"initialised the {loaded}")
     writer = metrics_file = bar = None
     if main:
         out.mkdir(parents=True, exist_ok=True)
