@@ -372,7 +372,8 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
                        depth: int = 1, dynamics: str = "copy", protocol: str = "agent", noop_max: int = 30,
                        epsilon: float = 0.0, seed: int = 0, overwrite: bool = False,
                        command: str | None = None, video: bool = False,
-                       tie_tolerance: float = AGENT_TIE_TOLERANCE) -> tuple[dict[str, Any], str]:
+                       tie_tolerance: float = AGENT_TIE_TOLERANCE,
+                       max_episode_steps: int | None = None) -> tuple[dict[str, Any], str]:
     """``gantree evaluate``: play ``episodes`` full games, write ``out``/evaluation.json and evaluation.md.
 
     Args:
@@ -386,6 +387,8 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
         overwrite: replace an existing evaluation.json (otherwise refused).
         command: the command line recorded as provenance.
         video: also write the first game as ``out``/episode0.gif.
+        max_episode_steps: cap each game at this many agent steps (default: the protocol's, 27,000
+            = 108k frames); a capped game is counted in ``truncated_episodes`` and the table says so.
 
     Returns the result (what evaluation.json holds) and its markdown table row.
     """
@@ -406,6 +409,10 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
         proto = resolve_protocol(protocol)
         settings = replace(settings, protocol=proto.name, repeat_action_probability=proto.repeat_action_probability,
                            frameskip=proto.frameskip, max_episode_steps=proto.max_episode_steps)
+    if max_episode_steps is not None:
+        if max_episode_steps < 1:
+            raise UsageError(f"--max-episode-steps must be >= 1, got {max_episode_steps}")
+        settings = replace(settings, max_episode_steps=int(max_episode_steps))
     if not 0 <= noop_max <= 1000:
         raise UsageError(f"--noop-max must be in 0..1000, got {noop_max}")
     env = AtariEnv(replace(settings, noop_max=noop_max))
@@ -414,14 +421,18 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
                        tie_tolerance=tie_tolerance)
     result = evaluate_agent(agent, env, episodes, seed, epsilon=epsilon, video=out / "episode0.gif" if video else None)
     result.update(game=settings.game, protocol=settings.protocol, noop_max=noop_max,
+                  max_episode_steps=settings.max_episode_steps,
                   tie_tolerance=tie_tolerance if tree else None,
                   dynamics=dynamics if tree else None, agent_path=str(agent_path), command=command,
                   git_revision=git_revision())
     out.mkdir(parents=True, exist_ok=True)
     (out / "evaluation.json").write_text(json.dumps(result, indent=2) + "\n")
     what = "DQN" if not tree else f"DQN + tree d={depth} over {dynamics} (ties within {tie_tolerance:g})"
+    games = str(episodes)
+    if result["truncated_episodes"]:
+        games += f" ({result['truncated_episodes']} cut at {settings.max_episode_steps:,} steps)"
     line = (f"| {settings.game} | {what} | {result['score_mean']:.1f} ± {result['score_std']:.1f} | "
-            f"{episodes} | {result['latency_ms']['mean']:.1f} ms |")
+            f"{games} | {result['latency_ms']['mean']:.1f} ms |")
     (out / "evaluation.md").write_text("| game | agent | raw score (mean ± std) | episodes | ms per decision |\n"
                                        "|---|---|---|---|---|\n" + line + "\n")
     return result, line

@@ -328,6 +328,9 @@ class Evaluate:
     tie_tolerance: float = AGENT_TIE_TOLERANCE
     """With --planner tree: root values within this of the best are ties, which go to the DQN's greedy
     action (0: the paper's strict argmax; README, Agents)."""
+    max_episode_steps: int | None = None
+    """Cap each game at this many agent steps (default: the protocol's 27,000 = 108k frames); capped
+    games are counted and marked in the table."""
 
     def run(self) -> int:
         from .agents import evaluate_to_folder
@@ -337,7 +340,7 @@ class Evaluate:
         _, line = evaluate_to_folder(self.agent, self.out, self.episodes, self.planner, self.depth, self.dynamics,
                                      self.protocol, self.noop_max, self.epsilon, self.seed, self.overwrite,
                                      command="gantree " + " ".join(sys.argv[1:]), video=self.video,
-                                     tie_tolerance=self.tie_tolerance)
+                                     tie_tolerance=self.tie_tolerance, max_episode_steps=self.max_episode_steps)
         print(line)
         return 0
 

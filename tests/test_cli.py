@@ -105,6 +105,14 @@ def test_train_agent_and_evaluate_commands(tmp_path):
         # (Pillow merges identical consecutive frames into one longer frame)
         assert 10 < gif.n_frames <= (saved["lengths"][0] + 1) // 2 and gif.size == (160, 210)
     one_line_error(gantree("evaluate", "--agent", run, "--out", out), 2, "--overwrite")
+    # A game cap: games cut there are counted and marked.
+    result = gantree("evaluate", "--agent", run, "--episodes", "2", "--max-episode-steps", "25", "--out", tmp_path / "cap")
+    assert result.returncode == 0, result.stderr[-1500:]
+    capped = json.loads((tmp_path / "cap" / "evaluation.json").read_text())
+    assert capped["lengths"] == [25, 25] and capped["truncated_episodes"] == 2 and capped["max_episode_steps"] == 25
+    assert "(2 cut at 25 steps)" in result.stdout
+    one_line_error(gantree("evaluate", "--agent", run, "--max-episode-steps", "0", "--out", tmp_path / "c0"), 2,
+                   "--max-episode-steps")
     one_line_error(gantree("evaluate", "--agent", run, "--depth", "0", "--out", tmp_path / "e2"), 2, "--depth")
     one_line_error(gantree("evaluate", "--agent", run, "--planner", "tree", "--dynamics", "nonsense",
                            "--out", tmp_path / "e3"), 2, "nonsense")
