@@ -1,8 +1,9 @@
 #!/bin/bash
-# Agent tables (issue 4): full games (seed 0, up to 30 no-ops). Usage: results/eval_agents.sh QUEUE (a, b or strict),
-# from the repository root; queues a and b ran in parallel, one per core.
-# Skips evaluations already written, so it can be rerun after a stop.
-cd /work/main
+# Agent tables (issue 4): full games (seed 0, up to 30 no-ops), with the shipped DQNs.
+# Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, breakout, extra
+# (pong and breakout ran in parallel, one per core). Skips evaluations already written, so it can
+# be rerun after a stop; after shipping a new DQN delete results/GAME/agents first.
+cd "$(dirname "$0")/.."
 ev() { # game label episodes args...
   game=$1; label=$2; n=$3; shift 3
   R=results/$game/agents; mkdir -p $R
@@ -10,20 +11,26 @@ ev() { # game label episodes args...
   OMP_NUM_THREADS=1 .venv/bin/gantree evaluate --agent pretrained/$game/dqn.pt --episodes $n --out $R/$label "$@" > $R/$label.log 2>&1
 }
 case $1 in
-a)  # the GAN trees (the slow ones); ties within 0.02 go to the DQN (the default)
-  ev pong tree-gan-d1 10 --planner tree --depth 1 --dynamics pretrained/pong/gan.pt
-  ev pong tree-gan-d2 1 --planner tree --depth 2 --dynamics pretrained/pong/gan.pt
-  ev breakout tree-gan-d1 10 --planner tree --depth 1 --dynamics pretrained/breakout/gan.pt ;;
-b)  # the oracle trees, the GAN with its reward head, the decisions drawn
+pong)
+  ev pong dqn 10 --video
+  ev pong tree-copy-d1 10 --planner tree --depth 1 --dynamics copy
   ev pong tree-oracle-d1 10 --planner tree --depth 1 --dynamics oracle
-  ev breakout tree-oracle-d1 10 --planner tree --depth 1 --dynamics oracle
-  ev pong tree-gan-reward-d1 5 --planner tree --depth 1 --dynamics pretrained/pong/gan-reward.pt
-  [ -f results/pong/plan/plan.png ] || OMP_NUM_THREADS=1 .venv/bin/gantree plan --agent pretrained/pong/dqn.pt --dynamics pretrained/pong/gan.pt --out results/pong/plan > results/pong/plan.log 2>&1
-  [ -f results/breakout/plan/plan.png ] || OMP_NUM_THREADS=1 .venv/bin/gantree plan --agent pretrained/breakout/dqn.pt --dynamics pretrained/breakout/gan.pt --out results/breakout/plan > results/breakout/plan.log 2>&1
+  ev pong tree-gan-d1 10 --planner tree --depth 1 --dynamics pretrained/pong/gan.pt
+  ev pong tree-gan-agent-d1 10 --planner tree --depth 1 --dynamics pretrained/pong/gan-agent.pt
+  ev pong tree-oracle-d1-strict 10 --planner tree --depth 1 --dynamics oracle --tie-tolerance 0
   ev pong tree-oracle-d2 5 --planner tree --depth 2 --dynamics oracle
-  ev breakout tree-oracle-d2 5 --planner tree --depth 2 --dynamics oracle ;;
-strict)  # what was run first, with the paper's strict argmax (tie tolerance 1e-6, the earlier default)
-  ev pong tree-gan-d1-strict 10 --planner tree --depth 1 --dynamics pretrained/pong/gan.pt --tie-tolerance 1e-6
-  ev pong tree-oracle-d1-strict 10 --planner tree --depth 1 --dynamics oracle --tie-tolerance 1e-6 ;;
+  ev pong tree-copy-d2 10 --planner tree --depth 2 --dynamics copy ;;
+breakout)  # games cut at 5,000 agent steps (20k frames): a tree that never presses FIRE stalls to the cap
+  cap="--max-episode-steps 5000"
+  ev breakout dqn 10 $cap --video
+  ev breakout tree-copy-d1 10 $cap --planner tree --depth 1 --dynamics copy
+  ev breakout tree-oracle-d1 10 $cap --planner tree --depth 1 --dynamics oracle
+  ev breakout tree-gan-d1 10 $cap --planner tree --depth 1 --dynamics pretrained/breakout/gan.pt
+  ev breakout tree-oracle-d2 5 $cap --planner tree --depth 2 --dynamics oracle ;;
+extra)  # the GAN trees at depth 2 (~0.1-0.2 s per decision), and the strict argmax over the GAN
+  ev pong tree-gan-d2 1 --planner tree --depth 2 --dynamics pretrained/pong/gan.pt
+  ev pong tree-gan-agent-d2 1 --planner tree --depth 2 --dynamics pretrained/pong/gan-agent.pt
+  ev pong tree-gan-d1-strict 10 --planner tree --depth 1 --dynamics pretrained/pong/gan.pt --tie-tolerance 0 ;;
+*) echo "usage: results/eval_agents.sh pong|breakout|extra"; exit 2 ;;
 esac
 echo "queue $1 done $(date)"
