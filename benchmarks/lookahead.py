@@ -6,10 +6,12 @@ history. Prints, per model: how often the lookahead's strict argmax picks the DQ
 spread of the values between actions (lookahead vs Q(s, .)), the error of the model's lookahead
 values against the oracle's (the part of the tree's signal that is model error), and for each tie
 tolerance tau how often the tree would override the DQN, and how often such an override picks an
-action the oracle's lookahead also rates above the DQN's.
+action the oracle's lookahead also rates above the DQN's; and the smallest tolerance whose
+overrides are right at least ``--trust`` of the time (a way to calibrate ``--tie-tolerance`` for a
+model on games other than the evaluation's: the evaluation uses game seeds 0-9).
 
     python benchmarks/lookahead.py [--agent pretrained/pong/dqn.pt] [--dynamics pretrained/pong/gan.pt]
-                                   [--seed 3] [--decisions 600]
+                                   [--seed 3] [--decisions 600] [--trust 0.7]
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import gantree
 from gantree.agents import build_planner
 from gantree.envs import AtariEnv
 
-TOLERANCES = (0.0, 0.005, 0.01, 0.02, 0.05, 0.1)
+TOLERANCES = (0.0, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
 
 
 def main() -> None:
@@ -32,6 +34,8 @@ def main() -> None:
     parser.add_argument("--dynamics", nargs="*", default=[], help="dynamics checkpoints to compare with the oracle")
     parser.add_argument("--seed", type=int, default=3)
     parser.add_argument("--decisions", type=int, default=600)
+    parser.add_argument("--trust", type=float, default=0.7,
+                        help="the share of right overrides a calibrated tie tolerance must reach")
     args = parser.parse_args()
     torch.set_num_threads(1)
     dqn = gantree.load_agent(args.agent)
@@ -74,14 +78,20 @@ def main() -> None:
             relative = (v - v[rows, greedy][:, None]) - (oracle - oracle[rows, greedy][:, None])
             print(f"value error vs the oracle: mean {error.mean():+.3f}, mean |error| {np.abs(error).mean():.3f}; "
                   f"error of the advantage over the DQN's action: mean |.| {np.abs(relative).mean():.3f}")
+        trusted = None
         for tau in TOLERANCES:
             keep = v[rows, greedy] >= v.max(1) - tau
             picked = v.argmax(1)
             overrides = ~keep
             better = oracle[rows, picked] > oracle[rows, greedy]
             share = better[overrides].mean() if overrides.any() else float("nan")
+            if trusted is None and name != "oracle" and share >= args.trust:
+                trusted = tau
             print(f"tie tolerance {tau}: overrides the DQN in {overrides.mean():.3f} of decisions; "
                   f"the oracle agrees the override is better in {share:.2f} of them")
+        if name != "oracle":
+            print(f"smallest tie tolerance whose overrides the oracle agrees with in >= {args.trust:.0%} of them: "
+                  f"{trusted if trusted is not None else 'none of ' + str(TOLERANCES)}")
 
 
 if __name__ == "__main__":

@@ -25,7 +25,7 @@ breakout)  # games cut at 5,000 agent steps (20k frames): a tree that never pres
   ev breakout dqn 10 $cap --video
   ev breakout tree-copy-d1 10 $cap --planner tree --depth 1 --dynamics copy
   ev breakout tree-oracle-d1 10 $cap --planner tree --depth 1 --dynamics oracle
-  ev breakout tree-gan-d1 10 $cap --planner tree --depth 1 --dynamics pretrained/breakout/gan.pt
+  ev breakout tree-gan-d1 5 $cap --planner tree --depth 1 --dynamics pretrained/breakout/gan.pt
   ev breakout tree-oracle-d2 5 $cap --planner tree --depth 2 --dynamics oracle ;;
 extra)  # the GAN trees at depth 2 (~0.1-0.2 s per decision), and the strict argmax over the GAN
   ev pong tree-gan-d2 1 --planner tree --depth 2 --dynamics pretrained/pong/gan.pt
