@@ -75,13 +75,19 @@ def test_configs_folder_has_every_game_and_scale():
 @pytest.mark.parametrize("path", CONFIGS, ids=[p.name for p in CONFIGS])
 def test_shipped_config_validates(path):
     exp = load_config(path)
-    game, scale = path.stem.rsplit("-", 1)
+    game, name = path.stem.rsplit("-", 1)
+    scale = "cpu" if name == "figure5" else name  # pong-figure5: the Figure 5 runs at CPU scale
     assert (exp.game, exp.config.scale, exp.preset) == (game, scale, scale)
-    assert exp.root == Path(f"~/gantree-runs/experiments/{game}-{scale}").expanduser()
+    assert exp.root == Path(f"~/gantree-runs/experiments/{game}-{name}").expanduser()
     steps = plan_steps(exp)
     assert [s.stage for s in steps] == sorted((s.stage for s in steps), key=STAGES.index)  # pipeline order
     assert {s.stage for s in steps} == set(STAGES)
-    assert exp.config.agents.agent_steps == (2_000_000 if scale == "cpu" else 10_000_000)
+    if name == "figure5":  # the smallest Figure 5: >= 250k agent steps, >= 2 seeds, the 3 variants
+        agents = exp.config.agents
+        assert agents.agent_steps >= 250_000 and len(agents.seeds) >= 2
+        assert set(agents.variants) == {"dqn", "dqn+tree", "dqn+oracle-tree"}
+    else:
+        assert exp.config.agents.agent_steps == (2_000_000 if scale == "cpu" else 10_000_000)
 
 
 # --- (b) a tiny pipeline, end to end ------------------------------------------------------------------
