@@ -73,6 +73,14 @@ def main() -> None:
         print(f"strict argmax = the DQN's action: {np.mean(v.argmax(1) == greedy):.3f}; "
               f"= the oracle lookahead's argmax: {np.mean(v.argmax(1) == oracle.argmax(1)):.3f}")
         print(f"mean spread between actions: {np.mean(v.max(1) - v.min(1)):.3f}")
+        if name == "oracle":
+            # With an exact Q, r + gamma max Q(s'_a) = Q(s, a): their difference is the Q-network's
+            # one-step inconsistency, and only its part that differs between actions can reorder them.
+            residual = v - q
+            relative = residual - residual.mean(1, keepdims=True)
+            print(f"one-step inconsistency r + gamma max Q(s'_a) - Q(s, a): mean {residual.mean():+.3f}; its part "
+                  f"that differs between actions: mean |.| {np.abs(relative).mean():.3f}, against a mean "
+                  f"|Q(s, a) - mean_a Q(s, .)| of {np.abs(q - q.mean(1, keepdims=True)).mean():.3f}")
         if name != "oracle":
             error = v - oracle
             relative = (v - v[rows, greedy][:, None]) - (oracle - oracle[rows, greedy][:, None])
