@@ -216,7 +216,9 @@ Measured on Pong (pretrained/pong/dqn.pt, depth 1 over the oracle): the successo
 differ by a paddle's pixel, their values by ~0.04 on average against ~0.10 between the DQN's own
 Q(s, a), and a strict argmax over them agreed with the DQN's choice in 20% of 600 decisions
 (``python benchmarks/lookahead.py``): mostly noise. Over 10 games it scored -14.9 against the DQN's
--3.6, and +3.2 with 0.02 (results/pong/README.md). 0 gives the paper's strict argmax."""
+-3.6, and +3.2 with 0.02. With the stronger 1.1M-step DQN: strict -6.2, 0.02 +5.6, the DQN alone
++16.4: the tolerance limits how often the lookahead's noise overrides the DQN, it does not make the
+tree win (results/pong/README.md). 0 gives the paper's strict argmax."""
 
 
 def build_planner(qnet: QNetwork, planner: str | None, depth: int = 1, dynamics=None, env=None,
