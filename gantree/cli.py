@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import sys
+import types
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Annotated, Literal, Union
@@ -438,12 +439,55 @@ Command = tyro.conf.OmitSubcommandPrefixes[
 ]
 
 
+def list_flags(cls: type) -> set[str]:
+    """The ``--flags`` of ``cls``'s list- or tuple-valued fields (nested config dataclasses included)."""
+    import dataclasses
+    import typing
+
+    flags: set[str] = set()
+    if not dataclasses.is_dataclass(cls):
+        return flags
+    for name, hint in typing.get_type_hints(cls, include_extras=True).items():
+        while typing.get_origin(hint) is Annotated:
+            hint = typing.get_args(hint)[0]
+        options = typing.get_args(hint) if typing.get_origin(hint) in (Union, types.UnionType) else (hint,)
+        for option in options:
+            if typing.get_origin(option) in (list, tuple):
+                flags.add("--" + name.replace("_", "-"))
+            elif dataclasses.is_dataclass(option):
+                flags |= list_flags(option)
+    return flags
+
+
+def repeated_flag(argv: list[str]) -> str | None:
+    """The first list option given twice (``--checkpoint A --checkpoint B``): argparse would keep
+    the last silently, so eval-model would score B alone. List options take all their values after
+    one flag; a scalar option given twice keeps its last value, as argparse does."""
+    if not argv or argv[0] not in SUBCOMMANDS:
+        return None
+    lists, seen = list_flags(SUBCOMMANDS[argv[0]]), set()
+    for token in argv[1:]:
+        if token == "--":
+            break
+        flag = token.split("=", 1)[0]
+        if flag in lists:
+            if flag in seen:
+                return flag
+            seen.add(flag)
+    return None
+
+
 def parse(argv: list[str] | None) -> object:
     """Parse with tyro; its boxed parse errors become one ``gantree: error: ...`` line, exit 2."""
     import contextlib
     import io
     import os
 
+    flag = repeated_flag(list(argv if argv is not None else sys.argv[1:]))
+    if flag is not None:
+        print(f"gantree: error: {flag} given twice; a list option takes all its values after one flag "
+              f"({flag} A B)", file=sys.stderr)
+        raise SystemExit(2)
     captured = io.StringIO()
     columns = os.environ.get("COLUMNS")
     if not {"-h", "--help"} & set(argv if argv is not None else sys.argv[1:]):

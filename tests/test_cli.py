@@ -126,6 +126,20 @@ def test_train_agent_and_evaluate_commands(tmp_path):
     one_line_error(gantree("plan", "--agent", run, "--decisions", "0", "--out", tmp_path / "p2"), 2, "--decisions")
 
 
+def test_a_flag_given_twice_is_an_error(tmp_path):
+    """argparse would keep the last value silently (eval-model would score one checkpoint of two)."""
+    result = gantree("eval-model", "--checkpoint", "a.pt", "--checkpoint", "b.pt", "--data", tmp_path,
+                     "--out", tmp_path / "out")
+    one_line_error(result, 2, "--checkpoint given twice", "--checkpoint A B")
+    assert not (tmp_path / "out").exists()
+    from gantree.cli import repeated_flag
+
+    assert repeated_flag(["eval-model", "--checkpoint", "a", "b", "--names=x", "--out", "o"]) is None
+    assert repeated_flag(["eval-model", "--names=x", "--names", "y"]) == "--names"
+    assert repeated_flag(["experiment", "c.toml", "--only", "collect", "--only", "report"]) == "--only"
+    assert repeated_flag(["evaluate", "--seed=1", "--seed", "2"]) is None  # a scalar: the last wins, as in argparse
+
+
 def test_cli_reference_is_current():
     """docs/cli.md is generated from the CLI (make docs); it must match what the CLI says now."""
     from pathlib import Path
