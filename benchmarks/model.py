@@ -18,7 +18,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from gantree.models.multiscale import MultiScaleDiscriminator, MultiScaleGenerator, targets_at_scales
-from gantree.training.dynamics import PRESETS, bce, reconstruction_losses
+from gantree.training.dynamics import PRESETS, bce, real_and_fake_logits, reconstruction_losses
 
 
 def best_seconds(fn, repeats: int) -> float:
@@ -101,8 +101,7 @@ def measure(generator, discriminator, g_opt, d_opt, batch, g_flops, roofline, pr
     def iteration(enabled):
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=enabled):
             predictions = generator(frames, actions)
-            real = discriminator(frames, actions, targets)
-            fake = discriminator(frames, actions, [p.detach() for p in predictions])
+            real, fake = real_and_fake_logits(discriminator, frames, actions, targets, predictions)
         d_loss = bce(real, 1.0) + bce(fake, 0.0)
         d_opt.zero_grad()
         d_loss.backward()

@@ -279,6 +279,17 @@ def bce(logits: list[torch.Tensor], label: float) -> torch.Tensor:
     return sum(F.binary_cross_entropy_with_logits(l.float(), torch.full_like(l.float(), label)) for l in logits)
 
 
+def real_and_fake_logits(discriminator, frames: torch.Tensor, actions: torch.Tensor, targets: list[torch.Tensor],
+                         predictions: list[torch.Tensor]) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    """D's logits per scale on the real next frames and on the (detached) predictions, in ONE
+    batched call: the same logits as two calls (D keeps no batch statistics), with half as many and
+    twice as large convolutions, which the CPU runs faster (measured in ``benchmarks/model.py``)."""
+    count = frames.shape[0]
+    logits = discriminator(torch.cat([frames, frames]), torch.cat([actions, actions]),
+                           [torch.cat([t, p.detach().to(t.dtype)]) for t, p in zip(targets, predictions)])
+    return [l[:count] for l in logits], [l[count:] for l in logits]
+
+
 def reconstruction_losses(predictions: list[torch.Tensor], targets: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
     """L2 (sum of squared errors per sample) and GDL, summed over scales, on [-1, 1] frames."""
     l2 = sum(per_sample_sum((p.float() - t) ** 2) for p, t in zip(predictions, targets))
@@ -421,8 +432,7 @@ class Trainer:
             predictions = self.g_train(frames, actions)
         if self.discriminator is not None:  # eq. (2): one D step on real vs generated frames
             with self.autocast():
-                real = self.d_train(frames, actions, target)
-                fake = self.d_train(frames, actions, [p.detach() for p in predictions])
+                real, fake = real_and_fake_logits(self.d_train, frames, actions, target, predictions)
             d_loss = bce(real, 1.0) + bce(fake, 0.0)
             self.d_optimizer.zero_grad(set_to_none=True)
             d_loss.backward()
