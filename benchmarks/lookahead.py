@@ -81,7 +81,7 @@ def main() -> None:
             print(f"one-step inconsistency r + gamma max Q(s'_a) - Q(s, a): mean {residual.mean():+.3f}; its part "
                   f"that differs between actions: mean |.| {np.abs(relative).mean():.3f}, against a mean "
                   f"|Q(s, a) - mean_a Q(s, .)| of {np.abs(q - q.mean(1, keepdims=True)).mean():.3f}")
-        if name != "oracle":
+        else:
             error = v - oracle
             relative = (v - v[rows, greedy][:, None]) - (oracle - oracle[rows, greedy][:, None])
             print(f"value error vs the oracle: mean {error.mean():+.3f}, mean |error| {np.abs(error).mean():.3f}; "

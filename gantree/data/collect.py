@@ -99,7 +99,7 @@ class AgentPolicy:
         return {"agent": self.agent, "epsilon": self.epsilon, "_agent": None}
 
     def describe(self) -> dict[str, Any]:
-        return {"name": "agent", "agent": str(self.agent), "epsilon": self.epsilon}
+        return {"name": "agent", "agent": self.agent, "epsilon": self.epsilon}
 
     def load(self):
         if self._agent is None:
@@ -122,12 +122,12 @@ class AgentPolicy:
                              f"the collection makes frames {settings.frame_shape} with {settings.num_actions}")
 
     def reset(self, rng: np.random.Generator) -> None:
-        self.load().reset()
+        agent = self.load()
+        agent.reset()
+        agent.rng = rng  # the episode's generator draws the agent's random actions
 
     def act(self, observation: np.ndarray, rng: np.random.Generator) -> int:
-        agent = self.load()
-        agent.rng = rng
-        return agent.act(observation)
+        return self.load().act(observation)
 
 
 def make_policy(name: str, settings: EnvSettings, agent: str | Path | None = None, epsilon: float = 0.1) -> Policy:

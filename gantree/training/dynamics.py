@@ -379,9 +379,9 @@ class Trainer:
         """Load the weights of another run (see ``TrainModelConfig.init_from``); returns what was loaded."""
         path = Path(path)
         if path.is_dir():
-            found = latest_checkpoint(path / "checkpoints") if (path / "checkpoints").is_dir() else None
-            path = found or path / "model.pt"
+            path = latest_checkpoint(path / "checkpoints") or path / "model.pt"
         state = load_checkpoint(path, kind="dynamics")
+
         def plain(value):  # tuples and lists compare equal after a JSON round trip
             return json.loads(json.dumps(value, default=str))
 
