@@ -4,6 +4,12 @@ Both: Nature DQN on 4x84x84 frames, batch 32, a gradient step every 4 agent step
 learning-starts and buffer size, in the same run. SB3 is a benchmark-only dependency
 (`pip install stable-baselines3`); without it only gantree's rate is printed.
 
+Also the parts of gantree's loop on their own, to say what rate is possible at all: ms per gradient
+step (batch 32, from a filled buffer, no env) and ms per acting step (env step + Q-network forward +
+replay add, no learning). One gradient step per 4 agent steps, so the loop can run at most at
+1 / (act + grad / 4) agent steps/s done one after the other, and at 1 / max(act, grad / 4) with acting
+and learning perfectly overlapped on separate cores.
+
     python benchmarks/dqn.py [--agent-steps 6000] [--learning-starts 1000]
 """
 
@@ -26,6 +32,32 @@ def gantree_rate(agent_steps: int, learning_starts: int, bf16: bool) -> float:
         started = time.perf_counter()
         train_agent(cfg)
         return agent_steps / (time.perf_counter() - started)
+
+
+def gantree_parts(bf16: bool, steps: int = 2000, gradient_steps: int = 300) -> tuple[float, float]:
+    """(ms per acting step, ms per gradient step) of gantree's DQN trainer on Pong, measured apart."""
+    from gantree.training.dqn import DQNTrainer, TrainAgentConfig
+
+    with tempfile.TemporaryDirectory() as folder:
+        cfg = TrainAgentConfig(out=Path(folder) / "run", game="pong", agent_steps=10**9,
+                               learning_starts_agent_steps=10**9, buffer_agent_steps=steps + 10, batch_size=32,
+                               eval_episodes=0, noop_max=0, bf16=bf16, progress=False, tensorboard=False,
+                               epsilon_start=0.0, epsilon_end=0.0)  # greedy: every step runs the Q-network
+        trainer = DQNTrainer(cfg)
+        trainer.start()
+        for _ in range(100):  # warm-up
+            trainer.step()
+        started = time.perf_counter()
+        for _ in range(steps):
+            trainer.step()
+        act_ms = (time.perf_counter() - started) / steps * 1e3
+        for _ in range(10):
+            trainer.train_step()
+        started = time.perf_counter()
+        for _ in range(gradient_steps):
+            trainer.train_step()
+        grad_ms = (time.perf_counter() - started) / gradient_steps * 1e3
+        return act_ms, grad_ms
 
 
 def sb3_rate(agent_steps: int, learning_starts: int) -> float | None:
@@ -70,6 +102,15 @@ def main() -> None:
     else:
         print(f"SB3 DQN (fp32):   {theirs:6.0f} agent steps/s")
         print(f"ratio gantree bf16 / SB3: {ours_bf16 / theirs:.2f}x (target >= 5)")
+    act_ms, grad_ms = gantree_parts(bf16=True)
+    serial, overlapped = 1e3 / (act_ms + grad_ms / 4), 1e3 / max(act_ms, grad_ms / 4)
+    print(f"gantree bf16 parts: {act_ms:.2f} ms per acting step, {grad_ms:.2f} ms per gradient step "
+          f"(1 per 4 agent steps)")
+    print(f"  at most {serial:.0f} agent steps/s one after the other, {overlapped:.0f} with acting and "
+          f"learning perfectly overlapped")
+    if theirs is not None:
+        print(f"  5x SB3 = {5 * theirs:.0f} agent steps/s: "
+              f"{'within' if overlapped >= 5 * theirs else 'beyond'} even the overlapped bound")
 
 
 if __name__ == "__main__":

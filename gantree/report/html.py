@@ -665,6 +665,14 @@ def _groups(runs: list[AgentRun]) -> dict[str, list[AgentRun]]:
 
 
 def _curve_plot(game: str, runs: list[AgentRun]) -> str:
+    return _plot(curve_figure(game, runs), f"Figure 5, {game_name(game)}", f"<b>Figure 5 ({_e(game_name(game))}).</b> Raw evaluation "
+                 "score vs agent steps: line = interquartile mean over seeds, band = its 95% stratified-bootstrap "
+                 "confidence interval (rliable; no band for one seed).")
+
+
+def curve_figure(game: str, runs: list[AgentRun]) -> Figure:
+    """Figure 5 of one game: raw evaluation score against agent steps, one line per agent (IQM over its
+    seeds at each evaluation step) with a 95% bootstrap band when there are several seeds."""
     figure = Figure(figsize=(7.2, 4.0), dpi=PLOT_DPI)
     ax = figure.add_subplot()
     for label, group in _groups(runs).items():
@@ -682,9 +690,7 @@ def _curve_plot(game: str, runs: list[AgentRun]) -> str:
                             color=line.get_color(), alpha=0.2, linewidth=0)
     _finish_axes(figure, ax, "agent steps", "raw evaluation score",
                  f"{game_name(game)}: IQM over seeds, band 95% bootstrap CI (rliable)")
-    return _plot(figure, f"Figure 5, {game_name(game)}", f"<b>Figure 5 ({_e(game_name(game))}).</b> Raw evaluation "
-                 "score vs agent steps: line = interquartile mean over seeds, band = its 95% stratified-bootstrap "
-                 "confidence interval (rliable; no band for one seed).")
+    return figure
 
 
 def _final_table(game: str, runs: list[AgentRun]) -> str:

@@ -1,0 +1,51 @@
+"""Figure 5 from agent run folders: the plot (PNG) and every evaluation's raw numbers (JSON, Markdown).
+
+    python scripts/figure5.py RUN_FOLDER [RUN_FOLDER ...] --out results/pong/figure5
+
+Each RUN_FOLDER is a ``gantree train-agent`` run (config.json + metrics.jsonl); runs still training are
+drawn up to their latest evaluation and marked as such. The plot is the one ``gantree report`` embeds:
+per agent, the IQM over its seeds at each evaluation step, with a 95% bootstrap band (rliable).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from gantree.report.html import PLOT_DPI, curve_figure, game_key, scan
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", type=Path)
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args()
+    found = scan(args.runs)
+    if not found.runs:
+        raise SystemExit(f"error: no agent run with an evaluation under {', '.join(map(str, args.runs))}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    records = []
+    lines = ["| game | agent | seed | agent steps | raw score per evaluation game | mean |", "|---|---|---|---|---|---|"]
+    for game in sorted({r.game for r in found.runs}, key=game_key):
+        runs = sorted((r for r in found.runs if r.game == game), key=lambda r: (r.label, r.config.get("seed", 0)))
+        png = args.out / ("figure5.png" if len({r.game for r in found.runs}) == 1 else f"figure5-{game}.png")
+        curve_figure(game, runs).savefig(png, dpi=PLOT_DPI)
+        for run in runs:
+            seed = run.config.get("seed")
+            records.append({"game": game, "agent": run.label, "seed": seed, "folder": str(run.folder),
+                            "finished": run.finished, "agent_steps_planned": run.config.get("agent_steps"),
+                            "evaluations": [{k: e.get(k) for k in ("agent_steps", "frames", "scores", "score_mean")}
+                                            for e in run.evals]})
+            for e in run.evals:
+                lines.append(f"| {game} | {run.label} | {seed} | {e['agent_steps']:,} | "
+                             f"{', '.join(f'{s:g}' for s in e['scores'])} | {e['score_mean']:.1f} |")
+        latest = ", ".join(f"{r.evals[-1]['agent_steps']:,}" for r in runs)
+        print(f"{png}: {len(runs)} runs ({sum(r.finished for r in runs)} finished, latest evaluations at "
+              f"{latest} agent steps)")
+    (args.out / "curves.json").write_text(json.dumps(records, indent=1) + "\n")
+    (args.out / "curves.md").write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()
