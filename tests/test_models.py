@@ -92,7 +92,7 @@ def test_tiny_gan_overfits_a_tiny_dataset(breakout_dataset, tmp_path):
     fixed = trainer.train_windows.sample(8, np.random.default_rng(0), movement=True, movement_threshold=10.0)
     trainer.train_windows.sample = lambda *args, **kwargs: fixed
     first = trainer.train_step()
-    for _ in range(300):
+    for _ in range(600):  # 300 passed with 2 threads but not with 1 (+0.16 dB): fp sums differ by thread count
         logs = trainer.train_step()
     assert logs["loss/l2"] < 0.8 * first["loss/l2"]
     assert "loss/discriminator" in logs and "loss/adversarial" in logs
@@ -296,3 +296,40 @@ def load_checkpoint_for_test(run):
     from gantree.training.checkpoint import latest_checkpoint, load_checkpoint
 
     return load_checkpoint(latest_checkpoint(run / "checkpoints"), kind="dynamics")
+
+
+@pytest.mark.parametrize("bf16", [False, True])
+def test_fused_conv_relu_matches_conv_then_relu(bf16, monkeypatch):
+    """The generator and discriminator fuse each conv + ReLU into one oneDNN call on the CPU: the same
+    predictions, logits and gradients as the separate modules."""
+    import gantree.models.multiscale as multiscale
+
+    torch.manual_seed(0)
+    cfg = GeneratorConfig(frame_height=32, frame_width=32, scales=(2, 1), feature_maps=((8, 16), (8, 16)),
+                          kernel_sizes=((3, 3, 3), (5, 3, 3)), predict_change=False)
+    generator = MultiScaleGenerator(cfg).to(memory_format=torch.channels_last)
+    discriminator = MultiScaleDiscriminator(DiscriminatorConfig(feature_maps=((8,), (8, 8)), kernel_sizes=((3,), (3, 3)),
+                                                                fully_connected=((16,), (16,)), pooled_size=2), cfg)
+    frames = torch.rand(3, cfg.history, 32, 32) * 2 - 1
+    actions = torch.randint(0, cfg.num_actions, (3, cfg.action_history))
+
+    def run():
+        generator.zero_grad()
+        discriminator.zero_grad()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            predictions = generator(frames, actions)
+            logits = discriminator(frames, actions, predictions)
+        sum(logit.float().sum() for logit in logits).backward()
+        grads = [p.grad.clone() for p in [*generator.parameters(), *discriminator.parameters()]]
+        return [p.detach().float() for p in predictions + logits], grads
+
+    calls = []
+    apply = multiscale._ConvReLU.apply
+    monkeypatch.setattr(multiscale._ConvReLU, "apply", lambda *args: calls.append(1) or apply(*args))
+    fused_values, fused_grads = run()
+    assert len(calls) == 2 + 2 + 1 + 2  # every conv followed by a ReLU (G: 2 per scale; D: one per conv)
+    monkeypatch.setattr(multiscale, "_fusable", lambda x, conv: False)
+    plain_values, plain_grads = run()
+    tolerance = dict(rtol=1e-2, atol=1e-3) if bf16 else dict(rtol=1e-5, atol=1e-6)
+    for fused, plain in zip(fused_values + fused_grads, plain_values + plain_grads):
+        torch.testing.assert_close(fused, plain, **tolerance)

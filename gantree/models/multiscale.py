@@ -126,6 +126,74 @@ def action_planes(actions: torch.Tensor, num_actions: int, size: tuple[int, int]
     return one_hot[:, :, None, None].expand(-1, -1, *size)
 
 
+# --- convolution + ReLU in one oneDNN call on the CPU -------------------------------------------
+# A separate ReLU is a full extra pass over the largest activations: measured at 30% of a depth-2
+# tree's time and 12% of a GAN training iteration on the AMX CPU. oneDNN applies it inside the
+# convolution (the same values: max(conv, 0) either way).
+
+
+def _fusable(x: torch.Tensor, conv: nn.Conv2d) -> bool:
+    return (x.device.type == "cpu" and torch.backends.mkldnn.is_available() and conv.groups == 1
+            and conv.padding_mode == "zeros" and isinstance(conv.padding, tuple) and x.dim() == 4)
+
+
+def _compute_dtype(x: torch.Tensor) -> torch.dtype:
+    if torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16:
+        return torch.bfloat16
+    return x.dtype
+
+
+class _ConvReLU(torch.autograd.Function):
+    """relu(conv2d(x, w, b)) with the ReLU fused into oneDNN's convolution; backward: the ReLU's
+    mask on the output, then the convolution's own backward (as autograd would)."""
+
+    @staticmethod
+    def forward(ctx, x, weight, bias, stride, padding, dilation, dtype):
+        xc, wc, bc = x.to(dtype), weight.to(dtype), None if bias is None else bias.to(dtype)
+        out = torch.ops.mkldnn._convolution_pointwise(xc, wc, bc, list(padding), list(stride), list(dilation), 1,
+                                                      "relu", [None], "")
+        ctx.save_for_backward(xc, wc, out)
+        ctx.meta = (stride, padding, dilation, x.dtype, weight.dtype, bias is not None)
+        return out
+
+    @staticmethod
+    def backward(ctx, grad_out):
+        xc, wc, out = ctx.saved_tensors
+        stride, padding, dilation, x_dtype, w_dtype, has_bias = ctx.meta
+        grad = torch.ops.aten.threshold_backward(grad_out.to(out.dtype), out, 0)
+        mask = [ctx.needs_input_grad[0], ctx.needs_input_grad[1], has_bias and ctx.needs_input_grad[2]]
+        grad_x, grad_w, grad_b = torch.ops.aten.convolution_backward(
+            grad, xc, wc, [wc.shape[0]] if has_bias else None, list(stride), list(padding), list(dilation),
+            False, [0, 0], 1, mask)
+        return (None if grad_x is None else grad_x.to(x_dtype), None if grad_w is None else grad_w.to(w_dtype),
+                None if grad_b is None else grad_b.to(w_dtype), None, None, None, None)
+
+
+def conv_relu(x: torch.Tensor, conv: nn.Conv2d) -> torch.Tensor:
+    """``relu(conv(x))``, fused on the CPU (bf16 under CPU autocast, else x's dtype)."""
+    if not _fusable(x, conv):
+        return F.relu(conv(x))
+    return _ConvReLU.apply(x, conv.weight, conv.bias, conv.stride, conv.padding, conv.dilation, _compute_dtype(x))
+
+
+class ConvSequential(nn.Sequential):
+    """``nn.Sequential`` that runs each Conv2d followed by a ReLU as one fused :func:`conv_relu`
+    (same modules and parameter names as the plain Sequential, so checkpoints are unchanged)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        layers = list(self)
+        index = 0
+        while index < len(layers):
+            layer = layers[index]
+            if (isinstance(layer, nn.Conv2d) and index + 1 < len(layers) and isinstance(layers[index + 1], nn.ReLU)):
+                x = conv_relu(x, layer)
+                index += 2
+            else:
+                x = layer(x)
+                index += 1
+        return x
+
+
 def conv_stack(in_channels: int, hidden: tuple[int, ...], kernels: tuple[int, ...], out_channels: int) -> nn.Sequential:
     layers: list[nn.Module] = []
     channels = [in_channels, *hidden, out_channels]
@@ -133,7 +201,7 @@ def conv_stack(in_channels: int, hidden: tuple[int, ...], kernels: tuple[int, ..
         layers.append(nn.Conv2d(channels[index], channels[index + 1], kernel, padding=kernel // 2))
         if index < len(kernels) - 1:
             layers.append(nn.ReLU(inplace=True))
-    return nn.Sequential(*layers)
+    return ConvSequential(*layers)
 
 
 class MultiScaleGenerator(nn.Module):
@@ -199,7 +267,7 @@ class MultiScaleDiscriminator(nn.Module):
                 layers += [nn.Conv2d(channels, out, kernel, padding=kernel // 2), nn.ReLU(inplace=True)]
                 channels = out
             layers.append(nn.AdaptiveMaxPool2d(cfg.pooled_size))
-            self.convs.append(nn.Sequential(*layers))
+            self.convs.append(ConvSequential(*layers))
             fc: list[nn.Module] = [nn.Flatten()]
             width = channels * cfg.pooled_size**2
             for size in hidden:
