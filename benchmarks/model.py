@@ -17,6 +17,7 @@ from dataclasses import replace
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from gantree.cpu_memory import keep_large_allocations
 from gantree.models.multiscale import MultiScaleDiscriminator, MultiScaleGenerator, targets_at_scales
 from gantree.training.dynamics import PRESETS, bce, real_and_fake_logits, reconstruction_losses
 
@@ -50,6 +51,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
     preset = PRESETS[args.preset]
+    keep_large_allocations()  # as gantree's trainer and learned dynamics do
     torch.manual_seed(0)
     generator_cfg = replace(preset.generator)  # 84x84 gray, i = 4, j = 2, 6 actions
     generator = MultiScaleGenerator(generator_cfg)

@@ -16,6 +16,7 @@ from typing import Annotated, Literal, Union
 import tyro
 
 from .agents import AGENT_TIE_TOLERANCE
+from .cpu_memory import keep_large_allocations
 from .errors import GantreeError, UsageError
 from .evaluation import EvalModelConfig as _EvalModelConfig
 from .experiment import Stage as _Stage
@@ -521,6 +522,7 @@ def parse(argv: list[str] | None) -> object:
 
 def main(argv: list[str] | None = None) -> int:
     command = parse(argv)
+    keep_large_allocations()
     try:
         return command.run()
     except UsageError as error:

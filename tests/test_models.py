@@ -333,3 +333,22 @@ def test_fused_conv_relu_matches_conv_then_relu(bf16, monkeypatch):
     tolerance = dict(rtol=1e-2, atol=1e-3) if bf16 else dict(rtol=1e-5, atol=1e-6)
     for fused, plain in zip(fused_values + fused_grads, plain_values + plain_grads):
         torch.testing.assert_close(fused, plain, **tolerance)
+
+
+def test_keep_large_allocations_is_set_once_and_changes_no_value():
+    """glibc's thresholds are raised (Linux), repeat calls are no-ops, and the generator's outputs are the same."""
+    import sys
+
+    from gantree.cpu_memory import keep_large_allocations
+
+    torch.manual_seed(0)
+    generator = MultiScaleGenerator(GeneratorConfig(frame_height=32, frame_width=32, scales=(2, 1),
+                                                    feature_maps=((8,), (8,)), kernel_sizes=((3, 3),) * 2,
+                                                    predict_change=False))
+    frames, actions = torch.rand(2, 4, 32, 32) * 2 - 1, torch.randint(0, 6, (2, 2))
+    with torch.no_grad():
+        before = generator(frames, actions)[-1]
+        assert keep_large_allocations() == keep_large_allocations()
+        if sys.platform.startswith("linux"):
+            assert keep_large_allocations()
+        torch.testing.assert_close(generator(frames, actions)[-1], before, rtol=0, atol=0)

@@ -143,6 +143,23 @@ def _compute_dtype(x: torch.Tensor) -> torch.dtype:
     return x.dtype
 
 
+def _register_fused_flops() -> None:
+    """Let ``torch.utils.flop_counter`` count the fused op as the convolution it is (benchmarks)."""
+    try:
+        from torch.utils.flop_counter import conv_flop_count, register_flop_formula
+
+        op = torch.ops.mkldnn._convolution_pointwise
+    except (ImportError, AttributeError, RuntimeError):  # pragma: no cover - builds without oneDNN
+        return
+
+    @register_flop_formula(op)
+    def _flops(x_shape, w_shape, *args, out_shape=None, **kwargs) -> int:
+        return conv_flop_count(x_shape, w_shape, out_shape, transposed=False)
+
+
+_register_fused_flops()
+
+
 class _ConvReLU(torch.autograd.Function):
     """relu(conv2d(x, w, b)) with the ReLU fused into oneDNN's convolution; backward: the ReLU's
     mask on the output, then the convolution's own backward (as autograd would)."""

@@ -45,6 +45,7 @@ import torch.nn.functional as F
 
 from .. import __version__
 from ..agents import AGENT_TIE_TOLERANCE, Agent, build_planner, evaluate_agent, resolve_dynamics
+from ..cpu_memory import keep_large_allocations
 from ..envs import AtariEnv, EnvSettings, env_settings, parse_frame_size
 from ..errors import GantreeError, UsageError, require
 from ..models.qnet import QNetConfig, QNetwork
@@ -277,6 +278,7 @@ class DQNTrainer:
         self.settings: EnvSettings = env_settings(cfg.game, cfg.protocol, parse_frame_size(cfg.frame_size),
                                                   noop_max=cfg.noop_max)
         flush_denormals()
+        keep_large_allocations()
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
         self.qnet_cfg = QNetConfig.for_env(self.settings)

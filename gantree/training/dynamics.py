@@ -23,6 +23,7 @@ import torch
 import torch.nn.functional as F
 
 from .. import __version__
+from ..cpu_memory import keep_large_allocations
 from ..data.episodes import open_dataset
 from ..errors import GantreeError, UsageError, require
 from ..models.dynamics import to_unit
@@ -326,6 +327,7 @@ class Trainer:
         self.dataset = open_dataset(cfg.data)
         self.generator_cfg, self.discriminator_cfg = model_configs(cfg, self.dataset.meta)
         flush_denormals()
+        keep_large_allocations()
         torch.manual_seed(cfg.seed)  # the same initial weights on every rank
         # Each data-parallel rank draws its own windows; rank 0 draws what a single process would.
         self.rng = np.random.default_rng(cfg.seed if self.rank == 0 else [cfg.seed, self.rank])

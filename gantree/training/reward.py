@@ -26,6 +26,7 @@ import torch
 import torch.nn.functional as F
 
 from .. import __version__
+from ..cpu_memory import keep_large_allocations
 from ..data.episodes import open_dataset
 from ..errors import UsageError, require
 from ..models.dynamics import to_unit
@@ -136,6 +137,7 @@ def train_reward(cfg: TrainRewardConfig) -> dict[str, Any]:
     if dataset.num_actions != generator["num_actions"]:
         raise UsageError(f"{cfg.data} has {dataset.num_actions} actions, the model {source} {generator['num_actions']}")
     flush_denormals()
+    keep_large_allocations()
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     device = torch.device("cpu")
