@@ -65,7 +65,8 @@ def main() -> None:
         actions = torch.randint(0, generator_cfg.num_actions, (n, generator_cfg.action_history))
         return frames, actions, torch.rand(n, 1, h, w) * 2 - 1
 
-    roofline = matmul_roofline(args.repeats)
+    # The peak varies by up to a third between runs here (turbo, neighbours): take the best of 30.
+    roofline = max(matmul_roofline(10) for _ in range(3))
     frames1, actions1, _ = batch(1)
     g_flops = flops(lambda: generator(frames1, actions1))
     print(f"machine: {len(os.sched_getaffinity(0))} cores, torch {torch.__version__}, {torch.get_num_threads()} threads")
