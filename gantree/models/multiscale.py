@@ -133,7 +133,8 @@ def action_planes(actions: torch.Tensor, num_actions: int, size: tuple[int, int]
 
 
 def _fusable(x: torch.Tensor, conv: nn.Conv2d) -> bool:
-    return (x.device.type == "cpu" and torch.backends.mkldnn.is_available() and conv.groups == 1
+    return (x.device.type == "cpu" and x.dtype in (torch.float32, torch.bfloat16)
+            and torch.backends.mkldnn.is_available() and conv.groups == 1
             and conv.padding_mode == "zeros" and isinstance(conv.padding, tuple) and x.dim() == 4)
 
 
