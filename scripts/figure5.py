@@ -43,8 +43,16 @@ def main() -> None:
         latest = ", ".join(f"{r.evals[-1]['agent_steps']:,}" for r in runs)
         print(f"{png}: {len(runs)} runs ({sum(r.finished for r in runs)} finished, latest evaluations at "
               f"{latest} agent steps)")
+    summary = ["| game | agent | seed | finished | evaluations (agent steps) | last evaluation | mean of all evaluations |",
+               "|---|---|---|---|---|---|---|"]
+    for r in records:
+        means = [e["score_mean"] for e in r["evaluations"]]
+        summary.append(f"| {r['game']} | {r['agent']} | {r['seed']} | {'yes' if r['finished'] else 'no'} | "
+                       f"{len(means)} (to {r['evaluations'][-1]['agent_steps']:,}) | {means[-1]:.1f} | "
+                       f"{sum(means) / len(means):.2f} |")
     (args.out / "curves.json").write_text(json.dumps(records, indent=1) + "\n")
-    (args.out / "curves.md").write_text("\n".join(lines) + "\n")
+    (args.out / "curves.md").write_text("\n".join(summary) + "\n\n" + "\n".join(lines) + "\n")
+    print("\n".join(summary))
 
 
 if __name__ == "__main__":

@@ -683,8 +683,10 @@ def curve_figure(game: str, runs: list[AgentRun]) -> Figure:
         steps = np.array(sorted(by_step))
         estimates = [iqm_interval(by_step[s]) for s in steps]
         style = "--" if label.endswith(ORACLE) else "-"
+        training = sum(not run.finished for run in group)
+        unfinished = f", {training} unfinished" if training else ""  # its points: the evaluations so far
         line, = ax.plot(steps, [e["iqm"] for e in estimates], style, marker="o", markersize=3,
-                        label=f"{label} ({len(group)} seed(s))")
+                        label=f"{label} ({len(group)} seed(s){unfinished})")
         if len(group) > 1:
             ax.fill_between(steps, [e["low"] for e in estimates], [e["high"] for e in estimates],
                             color=line.get_color(), alpha=0.2, linewidth=0)
