@@ -440,3 +440,38 @@ def test_train_agent_errors(tmp_path, options, message):
     with pytest.raises(UsageError, match=message):
         train_agent(TrainAgentConfig(out=tmp_path / "bad", **{**FAST, **options}))
     assert not (tmp_path / "bad").exists()
+
+
+def test_sigterm_stops_at_a_checkpoint_and_resumes(tmp_path):
+    """SIGTERM (a session or job scheduler stopping the run): a checkpoint at the step it stopped,
+    exit 130 with the resume command; --resume then finishes the run."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    command = [sys.executable, "-m", "gantree.cli", "train-agent", "--game", "pong", "--out", str(out),
+               "--agent-steps", "100000", "--learning-starts-agent-steps", "100", "--buffer-agent-steps", "2000",
+               "--eval-episodes", "0", "--noop-max", "0", "--no-progress", "--no-tensorboard", "--save-replay",
+               "--log-every-agent-steps", "100", "--checkpoint-minutes", "60"]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not ((out / "metrics.jsonl").exists()
+                                          and '"train"' in (out / "metrics.jsonl").read_text()):
+        time.sleep(0.05)
+    process.send_signal(signal.SIGTERM)
+    stdout, stderr = process.communicate(timeout=120)
+    assert process.returncode == 130, stderr
+    assert "stopped by SIGTERM at agent step" in stdout and "--resume" in stdout
+    checkpoints = sorted((out / "checkpoints").glob("ckpt-*.pt"))
+    assert len(checkpoints) == 1  # only the stop wrote one (60-minute interval, no evaluations)
+    state = load_checkpoint(checkpoints[0], kind="agent")
+    stopped_at = state["counters"]["agent_steps"]
+    assert stopped_at >= 100 and state["replay"] is not None
+    assert f"agent step {stopped_at:,}" in stdout
+    resumed = subprocess.run(command[:9] + [str(stopped_at + 50)] + command[10:] + ["--resume"], capture_output=True,
+                             text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"from agent step {stopped_at}" in resumed.stdout and "with its replay buffer" in resumed.stdout
+    assert json.loads((out / "summary.json").read_text())["agent_steps"] == stopped_at + 50

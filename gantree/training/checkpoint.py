@@ -104,3 +104,47 @@ def flush_denormals() -> None:
     Pong DQN run the fused Adam step grew from 2 ms to ~17 ms after ~40k gradient steps (measured
     with perf). Values below 1e-38 change no result that matters."""
     torch.set_flush_denormal(True)
+
+
+class StopSignals:
+    """SIGINT / SIGTERM become a request that a training loop checks between steps, so a stopped run
+    first writes a checkpoint at a step boundary (a signal mid-step would catch the state half
+    updated). A second SIGINT interrupts at once. Handlers are installed only in the main thread and
+    restored on exit."""
+
+    def __init__(self):
+        self.signal: int | None = None
+        self._previous: dict[int, object] = {}
+
+    def __enter__(self) -> StopSignals:
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for number in (signal.SIGINT, signal.SIGTERM):
+                self._previous[number] = signal.signal(number, self._handle)
+        return self
+
+    def _handle(self, number, frame) -> None:
+        import signal
+
+        if self.signal is not None and number == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.signal = number
+
+    def __exit__(self, *exc) -> None:
+        import signal
+
+        for number, handler in self._previous.items():
+            signal.signal(number, handler)
+
+    @property
+    def requested(self) -> bool:
+        return self.signal is not None
+
+    @property
+    def name(self) -> str:
+        import signal
+
+        return signal.Signals(self.signal).name if self.signal is not None else ""
+

@@ -50,6 +50,7 @@ from ..envs import AtariEnv, EnvSettings, env_settings, parse_frame_size
 from ..errors import GantreeError, UsageError, require
 from ..models.qnet import QNetConfig, QNetwork
 from .checkpoint import (
+    StopSignals,
     check_device,
     flush_denormals,
     latest_checkpoint,
@@ -590,28 +591,37 @@ def train_agent(cfg: TrainAgentConfig) -> dict[str, Any]:
                         keep=cfg.keep_checkpoints)
         last_checkpoint = time.monotonic()
 
+    stop = StopSignals()
     try:
-        while trainer.agent_steps < cfg.agent_steps:
-            finished = trainer.step()
-            steps = trainer.agent_steps
-            if finished is not None:
-                write({**stamp("episode"), **finished, "epsilon": round(trainer.epsilon(), 5)})
-                if bar is not None:
-                    bar.set_postfix(ret=f"{finished['return']:.0f}",
-                                    eval=f"{last_eval['score_mean']:.1f}" if last_eval else "-", refresh=False)
-            if steps % cfg.log_every_agent_steps == 0:
-                logs = trainer.training_logs()
-                elapsed = time.perf_counter() - started
-                write({**stamp("train"), **logs, "epsilon": round(trainer.epsilon(), 5),
-                       "agent_steps_per_second": (steps - steps_at_start) / max(elapsed, 1e-9)})
-            if cfg.eval_every_agent_steps and steps % cfg.eval_every_agent_steps == 0 and steps < cfg.agent_steps:
-                last_eval = evaluate() or last_eval
-                checkpoint()
-            if steps % 256 == 0:
-                if bar is not None:
-                    bar.update(steps - bar.n)
-                if time.monotonic() - last_checkpoint > cfg.checkpoint_minutes * 60:
+        with stop:
+            while trainer.agent_steps < cfg.agent_steps:
+                if stop.requested:
                     checkpoint()
+                    print(f"{out}: stopped by {stop.name} at agent step {trainer.agent_steps:,}; checkpoint written, "
+                          f"continue with the same command plus --resume"
+                          + ("" if cfg.save_replay else " (without --save-replay the replay buffer is refilled)"),
+                          flush=True)
+                    raise KeyboardInterrupt
+                finished = trainer.step()
+                steps = trainer.agent_steps
+                if finished is not None:
+                    write({**stamp("episode"), **finished, "epsilon": round(trainer.epsilon(), 5)})
+                    if bar is not None:
+                        bar.set_postfix(ret=f"{finished['return']:.0f}",
+                                        eval=f"{last_eval['score_mean']:.1f}" if last_eval else "-", refresh=False)
+                if steps % cfg.log_every_agent_steps == 0:
+                    logs = trainer.training_logs()
+                    elapsed = time.perf_counter() - started
+                    write({**stamp("train"), **logs, "epsilon": round(trainer.epsilon(), 5),
+                           "agent_steps_per_second": (steps - steps_at_start) / max(elapsed, 1e-9)})
+                if cfg.eval_every_agent_steps and steps % cfg.eval_every_agent_steps == 0 and steps < cfg.agent_steps:
+                    last_eval = evaluate() or last_eval
+                    checkpoint()
+                if steps % 256 == 0:
+                    if bar is not None:
+                        bar.update(steps - bar.n)
+                    if time.monotonic() - last_checkpoint > cfg.checkpoint_minutes * 60:
+                        checkpoint()
         if bar is not None:
             bar.update(trainer.agent_steps - bar.n)
             bar.close()
