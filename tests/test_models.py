@@ -352,3 +352,35 @@ def test_keep_large_allocations_is_set_once_and_changes_no_value():
         if sys.platform.startswith("linux"):
             assert keep_large_allocations()
         torch.testing.assert_close(generator(frames, actions)[-1], before, rtol=0, atol=0)
+
+
+def test_sigterm_stops_training_at_a_checkpoint_and_resumes(breakout_dataset, tmp_path):
+    """SIGTERM: train-model writes a checkpoint at the iteration it stopped, exits 130 and says how to
+    resume; --resume then finishes the run."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    command = [sys.executable, "-m", "gantree.cli", "train-model", "--data", str(breakout_dataset), "--out", str(out),
+               "--model", "gan", "--preset", "tiny", "--iterations", "100000", "--eval-every", "100000",
+               "--checkpoint-minutes", "60", "--no-progress"]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not ((out / "metrics.jsonl").exists() and (out / "metrics.jsonl").read_text()):
+        time.sleep(0.05)  # a record every 50 iterations
+    process.send_signal(signal.SIGTERM)
+    stdout, stderr = process.communicate(timeout=120)
+    assert process.returncode == 130, stderr
+    assert "stopped by a signal at iteration" in stdout and "--resume" in stdout
+    checkpoints = sorted((out / "checkpoints").glob("ckpt-*.pt"))
+    assert len(checkpoints) == 1
+    stopped_at = int(checkpoints[0].stem.split("-")[1])
+    assert stopped_at >= 50 and f"iteration {stopped_at:,}" in stdout
+    index = command.index("--iterations") + 1
+    resumed = subprocess.run(command[:index] + [str(stopped_at + 10)] + command[index + 1:] + ["--resume"],
+                             capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    assert json.loads((out / "summary.json").read_text())["iterations"] == stopped_at + 10

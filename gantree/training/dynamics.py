@@ -36,6 +36,7 @@ from ..models.multiscale import (
 )
 from ..models.oh2015 import OhConfig, OhModel
 from .checkpoint import (
+    StopSignals,
     check_device,
     flush_denormals,
     latest_checkpoint,
@@ -605,55 +606,64 @@ def train_model(cfg: TrainModelConfig) -> dict[str, Any]:
         good_state = copy.deepcopy(state)
         last_checkpoint = time.monotonic()
 
+    stop = StopSignals()
     try:
-        while trainer.iteration < cfg.iterations:
-            logs = trainer.train_step()
-            l2 = logs["loss/l2"]
-            exploding = len(recent_l2) >= 50 and l2 > 50 * float(np.median(recent_l2))
-            non_finite = not all(math.isfinite(v) for v in logs.values())
-            due = time.monotonic() - last_checkpoint > cfg.checkpoint_minutes * 60
-            non_finite, exploding, due = _agree(trainer, non_finite, exploding, due)
-            if non_finite or exploding:
-                trainer.rollbacks += 1
-                reason = "non-finite loss" if non_finite else f"L2 loss {l2:.3g} exploded"
-                if trainer.rollbacks > 3:
-                    raise GantreeError(f"training diverged ({reason}) at iteration {trainer.iteration + 1} after 3 "
-                                       f"rollbacks; try lower learning rates or --no-bf16")
+        with stop:
+            while trainer.iteration < cfg.iterations:
+                logs = trainer.train_step()
+                l2 = logs["loss/l2"]
+                exploding = len(recent_l2) >= 50 and l2 > 50 * float(np.median(recent_l2))
+                non_finite = not all(math.isfinite(v) for v in logs.values())
+                due = time.monotonic() - last_checkpoint > cfg.checkpoint_minutes * 60
+                non_finite, exploding, due, stopping = _agree(trainer, non_finite, exploding, due, stop.requested)
+                if non_finite or exploding:
+                    trainer.rollbacks += 1
+                    reason = "non-finite loss" if non_finite else f"L2 loss {l2:.3g} exploded"
+                    if trainer.rollbacks > 3:
+                        raise GantreeError(f"training diverged ({reason}) at iteration {trainer.iteration + 1} after 3 "
+                                           f"rollbacks; try lower learning rates or --no-bf16")
+                    if main:
+                        print(f"{reason} at iteration {trainer.iteration + 1}: rolling back to iteration "
+                              f"{good_state['iteration']} and halving the learning rates")
+                    rollbacks = trainer.rollbacks
+                    trainer.load_state(good_state)
+                    trainer.rollbacks = rollbacks
+                    for optimizer in (trainer.g_optimizer, trainer.d_optimizer):
+                        for group in (optimizer.param_groups if optimizer else []):
+                            group["lr"] *= 0.5
+                    recent_l2.clear()
+                    continue
+                recent_l2 = (recent_l2 + [l2])[-200:]
+                trainer.iteration += 1
+                record = {"iteration": trainer.iteration, **logs}
+                evaluating = trainer.iteration % cfg.eval_every == 0 or trainer.iteration == cfg.iterations
+                if evaluating:
+                    if main:
+                        record.update(trainer.evaluate())
+                        record["seconds"] = time.perf_counter() - started
+                    checkpoint()
+                elif due:
+                    checkpoint()
                 if main:
-                    print(f"{reason} at iteration {trainer.iteration + 1}: rolling back to iteration "
-                          f"{good_state['iteration']} and halving the learning rates")
-                rollbacks = trainer.rollbacks
-                trainer.load_state(good_state)
-                trainer.rollbacks = rollbacks
-                for optimizer in (trainer.g_optimizer, trainer.d_optimizer):
-                    for group in (optimizer.param_groups if optimizer else []):
-                        group["lr"] *= 0.5
-                recent_l2.clear()
-                continue
-            recent_l2 = (recent_l2 + [l2])[-200:]
-            trainer.iteration += 1
-            record = {"iteration": trainer.iteration, **logs}
-            evaluating = trainer.iteration % cfg.eval_every == 0 or trainer.iteration == cfg.iterations
-            if evaluating:
-                if main:
-                    record.update(trainer.evaluate())
-                    record["seconds"] = time.perf_counter() - started
-                checkpoint()
-            elif due:
-                checkpoint()
-            if main:
-                if bar is not None:
-                    bar.update(1)
-                    if "val/psnr" in record:
-                        bar.set_postfix(psnr=f"{record['val/psnr']:.2f}",
-                                        changed=f"{record['val/psnr_changed']:.2f}", refresh=False)
-                if trainer.iteration % 50 == 0 or evaluating:
-                    metrics_file.write(json.dumps(record) + "\n")
-                    metrics_file.flush()
-                    if writer is not None:
-                        for key, value in record.items():
-                            if key != "iteration":
-                                writer.add_scalar(key, value, trainer.iteration)
+                    if bar is not None:
+                        bar.update(1)
+                        if "val/psnr" in record:
+                            bar.set_postfix(psnr=f"{record['val/psnr']:.2f}",
+                                            changed=f"{record['val/psnr_changed']:.2f}", refresh=False)
+                    if trainer.iteration % 50 == 0 or evaluating:
+                        metrics_file.write(json.dumps(record) + "\n")
+                        metrics_file.flush()
+                        if writer is not None:
+                            for key, value in record.items():
+                                if key != "iteration":
+                                    writer.add_scalar(key, value, trainer.iteration)
+                if stopping:  # every rank agreed (DDP), after this iteration's records
+                    if not (evaluating or due):
+                        checkpoint()
+                    if main:
+                        print(f"{out}: stopped by a signal at iteration {trainer.iteration:,}; checkpoint written, "
+                              f"continue with the same command plus --resume", flush=True)
+                    raise KeyboardInterrupt
     finally:
         for handle in (bar, metrics_file, writer):
             if handle is not None:
