@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -302,17 +303,44 @@ def write_gif(frames: list[np.ndarray], path: str | Path, fps: float = 15.0) -> 
     return path
 
 
+def play_episode(agent: Agent, env: AtariEnv, seed: int, episode: int, screens: list | None = None,
+                 video_every: int = 2) -> dict[str, Any]:
+    """Play game ``episode`` of an evaluation with ``seed``: ``env.reset(seed=seed + episode)`` and the
+    agent's random actions from a generator seeded by ``(seed, episode)``, so each game is a function
+    of the agent, the env settings, ``seed`` and ``episode`` alone (games can be resumed or split).
+    Returns its raw score, length (agent steps), whether the env cut it, and each decision's wall
+    time in ms. ``screens``: append the emulator's RGB screen every ``video_every``-th agent step."""
+    agent.rng = np.random.default_rng([seed, episode])
+    observation, _ = env.reset(seed=seed + episode)
+    agent.reset()
+    score, length, latencies = 0.0, 0, []
+    while True:
+        if screens is not None and length % video_every == 0:
+            screens.append(env.render())
+        started = time.perf_counter()
+        action = agent.act(observation)
+        latencies.append(round((time.perf_counter() - started) * 1e3, 4))
+        observation, reward, terminated, truncated, _ = env.step(action)
+        score += reward
+        length += 1
+        if terminated or truncated:
+            return {"episode": episode, "score": score, "length": length, "truncated": bool(truncated),
+                    "latency_ms": latencies}
+
+
 def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 0,
                    epsilon: float | None = None, video: str | Path | None = None,
-                   video_every: int = 2) -> dict[str, Any]:
+                   video_every: int = 2, played: dict[int, dict[str, Any]] | None = None,
+                   on_episode: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Play ``episodes`` full games; raw scores (unclipped, whole games, not per life).
 
-    Episode ``k`` starts with ``env.reset(seed=seed + k)``, and the agent's random actions come
-    from a generator seeded with ``seed`` (the agent's own generator is left as it was), so the
-    result is a function of the agent, the env settings and ``seed``. ``epsilon`` overrides the
+    Game ``k`` is :func:`play_episode` ``(seed, k)``, so the result is a function of the agent, the env
+    settings and ``seed`` (the agent's own generator is left as it was). ``epsilon`` overrides the
     agent's for the evaluation. Returns scores, lengths (agent steps), their mean/std, and decision
     latency (wall time of each ``act``) in ms: mean, p50, p95. ``video``: write the first game as an
-    animated GIF of the emulator's RGB screen, every ``video_every``-th agent step.
+    animated GIF of the emulator's RGB screen, every ``video_every``-th agent step. ``played``: games
+    already played (by number, as :func:`play_episode` returned them), not played again;
+    ``on_episode`` is called with each new game's record (``gantree evaluate --resume`` keeps them).
     """
     if episodes < 1:
         raise UsageError(f"episodes must be >= 1, got {episodes}")
@@ -321,38 +349,30 @@ def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 
         raise UsageError("the agent's oracle plans on another env than the one being evaluated: load the agent "
                          "with env= this env")
     saved_rng, saved_epsilon = agent.rng, agent.epsilon
-    agent.rng = np.random.default_rng(seed)
     if epsilon is not None:
         if not 0.0 <= epsilon <= 1.0:
             raise UsageError(f"epsilon must be in [0, 1], got {epsilon}")
         agent.epsilon = float(epsilon)
     if video is not None and video_every < 1:
         raise UsageError(f"video_every must be >= 1, got {video_every}")
-    scores, lengths, truncated, latencies, screens = [], [], 0, [], []
+    games = dict(played or {})
+    screens: list = []
     try:
         for episode in range(episodes):
-            observation, _ = env.reset(seed=seed + episode)
-            agent.reset()
-            score, length = 0.0, 0
-            while True:
-                if video is not None and episode == 0 and length % video_every == 0:
-                    screens.append(env.render())
-                started = time.perf_counter()
-                action = agent.act(observation)
-                latencies.append(time.perf_counter() - started)
-                observation, reward, terminated, trunc, _ = env.step(action)
-                score += reward
-                length += 1
-                if terminated or trunc:
-                    truncated += int(trunc)
-                    break
-            scores.append(score)
-            lengths.append(length)
+            if episode in games:
+                continue
+            record = play_episode(agent, env, seed, episode, screens if video is not None and episode == 0 else None,
+                                  video_every)
+            games[episode] = record
+            if on_episode is not None:
+                on_episode(record)
     finally:
         agent.rng, agent.epsilon = saved_rng, saved_epsilon
-    if video is not None:
+    if video is not None and screens:
         write_gif(screens, video, fps=60 / (4 * video_every))  # real time at 60 emulator frames/s
-    ms = np.asarray(latencies) * 1e3
+    records = [games[k] for k in range(episodes)]
+    scores = [r["score"] for r in records]
+    ms = np.concatenate([np.asarray(r["latency_ms"], dtype=np.float64) for r in records])
     return {
         "episodes": episodes,
         "seed": seed,
@@ -360,10 +380,10 @@ def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 
         "planner": agent.model_name if agent.planner else "none",
         "depth": agent.planner.config.depth if agent.planner else 0,
         "scores": scores,
-        "lengths": lengths,
+        "lengths": [r["length"] for r in records],
         "score_mean": float(np.mean(scores)),
         "score_std": float(np.std(scores)),
-        "truncated_episodes": truncated,
+        "truncated_episodes": sum(r["truncated"] for r in records),
         "decisions": int(ms.size),
         "latency_ms": {"mean": float(ms.mean()), "p50": float(np.percentile(ms, 50)),
                        "p95": float(np.percentile(ms, 95))},
@@ -375,7 +395,7 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
                        epsilon: float = 0.0, seed: int = 0, overwrite: bool = False,
                        command: str | None = None, video: bool = False,
                        tie_tolerance: float = AGENT_TIE_TOLERANCE,
-                       max_episode_steps: int | None = None) -> tuple[dict[str, Any], str]:
+                       max_episode_steps: int | None = None, resume: bool = False) -> tuple[dict[str, Any], str]:
     """``gantree evaluate``: play ``episodes`` full games, write ``out``/evaluation.json and evaluation.md.
 
     Args:
@@ -391,6 +411,8 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
         video: also write the first game as ``out``/episode0.gif.
         max_episode_steps: cap each game at this many agent steps (default: the protocol's, 27,000
             = 108k frames); a capped game is counted in ``truncated_episodes`` and the table says so.
+        resume: each finished game is appended to ``out``/episodes.jsonl as it ends; with ``resume`` an
+            evaluation stopped part way plays only the games it is missing (same settings required).
 
     Returns the result (what evaluation.json holds) and its markdown table row.
     """
@@ -402,8 +424,15 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
     if episodes < 1 or depth < 1:
         raise UsageError("--episodes and --depth must be >= 1")
     out = Path(out)
+    if overwrite and resume:
+        raise UsageError("--overwrite and --resume contradict each other: choose one")
     if not overwrite and (out / "evaluation.json").exists():
-        raise UsageError(f"{out} already holds evaluation.json; pass --overwrite or choose another --out")
+        what = "a finished evaluation (evaluation.json)" if resume else "evaluation.json"
+        raise UsageError(f"{out} already holds {what}; pass --overwrite or choose another --out")
+    games_file = out / "episodes.jsonl"
+    if games_file.exists() and not (resume or overwrite):
+        raise UsageError(f"{out} holds a partial evaluation ({games_file.name}); pass --resume to finish it or "
+                         f"--overwrite to start again")
     settings = load_agent(agent_path).settings
     if settings is None:
         raise UsageError(f"{agent_path}: the agent checkpoint records no env settings")
@@ -421,13 +450,30 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
     tree = None if planner == "none" else "tree"
     agent = load_agent(agent_path, planner=tree, depth=depth, dynamics=dynamics if tree else None, env=env,
                        tie_tolerance=tie_tolerance)
-    result = evaluate_agent(agent, env, episodes, seed, epsilon=epsilon, video=out / "episode0.gif" if video else None)
+    recorded = {"agent_path": str(agent_path), "planner": planner, "depth": depth if tree else 0,
+                "dynamics": dynamics if tree else None, "tie_tolerance": tie_tolerance if tree else None,
+                "settings": settings.to_dict(), "noop_max": noop_max, "epsilon": float(epsilon), "seed": seed}
+    played = _played_games(games_file, recorded) if resume and games_file.exists() else {}
+    played = {k: v for k, v in played.items() if k < episodes}
+    out.mkdir(parents=True, exist_ok=True)
+    # (Re)write the log: the settings, then the games kept (a line cut short by a kill is dropped).
+    games_file.write_text("".join(json.dumps(line) + "\n" for line in
+                                  [{"settings": recorded}, *(played[k] for k in sorted(played))]))
+    if 0 < len(played) < episodes:
+        print(f"{out}: resuming, {len(played)} of {episodes} games already played")
+
+    def keep(record: dict[str, Any]) -> None:
+        with games_file.open("a") as handle:
+            handle.write(json.dumps(record) + "\n")
+
+    result = evaluate_agent(agent, env, episodes, seed, epsilon=epsilon,
+                            video=out / "episode0.gif" if video and 0 not in played else None,
+                            played=played, on_episode=keep)
     result.update(game=settings.game, protocol=settings.protocol, noop_max=noop_max,
                   max_episode_steps=settings.max_episode_steps,
                   tie_tolerance=tie_tolerance if tree else None,
                   dynamics=dynamics if tree else None, agent_path=str(agent_path), command=command,
                   git_revision=git_revision())
-    out.mkdir(parents=True, exist_ok=True)
     (out / "evaluation.json").write_text(json.dumps(result, indent=2) + "\n")
     what = "DQN" if not tree else f"DQN + tree d={depth} over {dynamics} (ties within {tie_tolerance:g})"
     games = str(episodes)
@@ -438,3 +484,28 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
     (out / "evaluation.md").write_text("| game | agent | raw score (mean ± std) | episodes | ms per decision |\n"
                                        "|---|---|---|---|---|\n" + line + "\n")
     return result, line
+
+
+def _played_games(path: Path, recorded: dict[str, Any]) -> dict[int, dict[str, Any]]:
+    """The finished games of a partial evaluation, after checking it was made with ``recorded``'s
+    settings (a line cut short by a kill is dropped: that game is played again)."""
+    lines = path.read_text().splitlines()
+    try:
+        header = json.loads(lines[0])["settings"] if lines else None
+    except (ValueError, KeyError, TypeError):
+        header = None
+    if not isinstance(header, dict):
+        raise UsageError(f"{path} is not a gantree evaluation's game log; remove it or pass --overwrite")
+    differ = sorted(k for k in set(header) | set(recorded) if header.get(k) != recorded.get(k))
+    if differ:
+        raise UsageError(f"cannot resume {path.parent}: its games were played with other settings "
+                         f"({', '.join(differ)}); pass --overwrite to start again")
+    games: dict[int, dict[str, Any]] = {}
+    for line in lines[1:]:
+        try:
+            record = json.loads(line)
+            games[int(record["episode"])] = record
+        except (ValueError, KeyError, TypeError):
+            continue
+    return games
+

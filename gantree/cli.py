@@ -333,6 +333,10 @@ class Evaluate:
     max_episode_steps: int | None = None
     """Cap each game at this many agent steps (default: the protocol's 27,000 = 108k frames); capped
     games are counted and marked in the table."""
+    resume: bool = False
+    """Finish an evaluation stopped part way: every finished game is kept in OUT/episodes.jsonl, and
+    only the missing ones are played (same options required; each game depends only on --seed and
+    its number)."""
 
     def run(self) -> int:
         from .agents import evaluate_to_folder
@@ -342,7 +346,8 @@ class Evaluate:
         _, line = evaluate_to_folder(self.agent, self.out, self.episodes, self.planner, self.depth, self.dynamics,
                                      self.protocol, self.noop_max, self.epsilon, self.seed, self.overwrite,
                                      command="gantree " + " ".join(sys.argv[1:]), video=self.video,
-                                     tie_tolerance=self.tie_tolerance, max_episode_steps=self.max_episode_steps)
+                                     tie_tolerance=self.tie_tolerance, max_episode_steps=self.max_episode_steps,
+                                     resume=self.resume)
         print(line)
         return 0
 

@@ -689,9 +689,10 @@ def evaluate_step(exp: Experiment, planner: PlannerSpec) -> Step:
     def run(st: Status) -> None:
         from .agents import evaluate_to_folder
 
+        partial = (out / "episodes.jsonl").exists() and not (out / "evaluation.json").exists()
         _, line = evaluate_to_folder(agent, out, exp.config.evaluate.episodes, "tree" if tree else "none",
-                                     planner.depth, dynamics, seed=exp.config.seed, overwrite=True,
-                                     command=exp.command("evaluate"))
+                                     planner.depth, dynamics, seed=exp.config.seed, overwrite=not partial,
+                                     resume=partial, command=exp.command("evaluate"))
         print(line)
 
     return Step("evaluate", f"evaluate {planner.label}", inputs, [out / "evaluation.json"], status, run,

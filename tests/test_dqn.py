@@ -365,6 +365,34 @@ def test_evaluate_agent(pong_run):
     assert result == {**evaluate_agent(agent, env, episodes=1, seed=0, epsilon=0.01), "latency_ms": result["latency_ms"]}
 
 
+def test_evaluation_resumes_a_stopped_one_and_refuses_other_settings(pong_run, tmp_path):
+    """Each finished game goes to episodes.jsonl; --resume after a kill plays only the missing games and
+    gives the uninterrupted result (epsilon > 0: each game's random actions depend on its number only)."""
+    from gantree.agents import evaluate_to_folder
+
+    options = dict(episodes=3, epsilon=0.05, seed=4)
+    straight, _ = evaluate_to_folder(pong_run, tmp_path / "straight", **options)
+    stopped = tmp_path / "stopped"
+    evaluate_to_folder(pong_run, stopped, **options)
+    lines = (stopped / "episodes.jsonl").read_text().splitlines()
+    assert len(lines) == 4  # the settings, then one line per game
+    (stopped / "evaluation.json").unlink()  # killed during game 3, half-way through writing game 2's line
+    (stopped / "episodes.jsonl").write_text("\n".join(lines[:2]) + "\n" + lines[2][:40])
+    with pytest.raises(UsageError, match="partial evaluation.*--resume"):
+        evaluate_to_folder(pong_run, stopped, **options)
+    with pytest.raises(UsageError, match=r"other settings \(epsilon\)"):
+        evaluate_to_folder(pong_run, stopped, **{**options, "epsilon": 0.1}, resume=True)
+    with pytest.raises(UsageError, match="contradict"):
+        evaluate_to_folder(pong_run, stopped, **options, resume=True, overwrite=True)
+    resumed, _ = evaluate_to_folder(pong_run, stopped, **options, resume=True)
+    for key in ("scores", "lengths", "decisions", "score_mean"):
+        assert resumed[key] == straight[key], key
+    games = [json.loads(line) for line in (stopped / "episodes.jsonl").read_text().splitlines()[1:]]
+    assert [game["episode"] for game in games] == [0, 1, 2]
+    with pytest.raises(UsageError, match="finished evaluation"):
+        evaluate_to_folder(pong_run, stopped, **options, resume=True)
+
+
 def test_training_with_the_tree_planner(tmp_path):
     summary = short_run(tmp_path / "tree", game="pong", planner="tree", dynamics="oracle", agent_steps=120,
                         learning_starts_agent_steps=60, epsilon_start=0.2)
