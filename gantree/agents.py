@@ -25,9 +25,12 @@ With ``planner="tree"``, the :class:`~gantree.planning.tree.TreePlanner` expands
 
 from __future__ import annotations
 
+import functools
 import json
+import multiprocessing
 import time
 from collections.abc import Callable
+from concurrent import futures
 from pathlib import Path
 from typing import Any
 
@@ -395,7 +398,8 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
                        epsilon: float = 0.0, seed: int = 0, overwrite: bool = False,
                        command: str | None = None, video: bool = False,
                        tie_tolerance: float = AGENT_TIE_TOLERANCE,
-                       max_episode_steps: int | None = None, resume: bool = False) -> tuple[dict[str, Any], str]:
+                       max_episode_steps: int | None = None, resume: bool = False,
+                       workers: int = 1) -> tuple[dict[str, Any], str]:
     """``gantree evaluate``: play ``episodes`` full games, write ``out``/evaluation.json and evaluation.md.
 
     Args:
@@ -413,6 +417,8 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
             = 108k frames); a capped game is counted in ``truncated_episodes`` and the table says so.
         resume: each finished game is appended to ``out``/episodes.jsonl as it ends; with ``resume`` an
             evaluation stopped part way plays only the games it is missing (same settings required).
+        workers: play the games in this many processes at once (one thread each); the same games as
+            one process up to floating-point near-ties, which can differ between thread counts.
 
     Returns the result (what evaluation.json holds) and its markdown table row.
     """
@@ -423,6 +429,8 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
 
     if episodes < 1 or depth < 1:
         raise UsageError("--episodes and --depth must be >= 1")
+    if not isinstance(workers, int) or workers < 1:
+        raise UsageError(f"--workers must be an integer >= 1, got {workers!r}")
     out = Path(out)
     if overwrite and resume:
         raise UsageError("--overwrite and --resume contradict each other: choose one")
@@ -466,9 +474,21 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
         with games_file.open("a") as handle:
             handle.write(json.dumps(record) + "\n")
 
-    result = evaluate_agent(agent, env, episodes, seed, epsilon=epsilon,
-                            video=out / "episode0.gif" if video and 0 not in played else None,
-                            played=played, on_episode=keep)
+    video_path = out / "episode0.gif" if video and 0 not in played else None
+    missing = [k for k in range(episodes) if k not in played]
+    if workers > 1 and len(missing) > 1:
+        game = functools.partial(_worker_game, seed=seed, video=video_path)
+        context = multiprocessing.get_context("spawn")  # safe whatever the parent has imported
+        loader = dict(path=agent_path, planner=tree, depth=depth, dynamics=dynamics if tree else None,
+                      tie_tolerance=tie_tolerance, settings=replace(settings, noop_max=noop_max), epsilon=epsilon)
+        with futures.ProcessPoolExecutor(min(workers, len(missing)), mp_context=context, initializer=_init_worker,
+                                         initargs=(loader,)) as pool:
+            for record in pool.map(game, missing):
+                played[record["episode"]] = record
+                keep(record)
+        video_path = None
+    result = evaluate_agent(agent, env, episodes, seed, epsilon=epsilon, video=video_path, played=played,
+                            on_episode=keep)
     result.update(game=settings.game, protocol=settings.protocol, noop_max=noop_max,
                   max_episode_steps=settings.max_episode_steps,
                   tie_tolerance=tie_tolerance if tree else None,
@@ -508,4 +528,25 @@ def _played_games(path: Path, recorded: dict[str, Any]) -> dict[int, dict[str, A
         except (ValueError, KeyError, TypeError):
             continue
     return games
+
+
+_WORKER: dict[str, Any] = {}
+"""A worker process's agent and env (``evaluate --workers``)."""
+
+
+def _init_worker(loader: dict[str, Any]) -> None:
+    torch.set_num_threads(1)  # workers run side by side, one per core
+    env = AtariEnv(loader["settings"])
+    agent = load_agent(loader["path"], planner=loader["planner"], depth=loader["depth"], dynamics=loader["dynamics"],
+                       env=env, tie_tolerance=loader["tie_tolerance"])
+    agent.epsilon = float(loader["epsilon"])
+    _WORKER.update(agent=agent, env=env)
+
+
+def _worker_game(episode: int, seed: int, video: Path | None) -> dict[str, Any]:
+    screens = [] if video is not None and episode == 0 else None
+    record = play_episode(_WORKER["agent"], _WORKER["env"], seed, episode, screens)
+    if screens:
+        write_gif(screens, video, fps=60 / (4 * 2))
+    return record
 

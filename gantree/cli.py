@@ -337,6 +337,9 @@ class Evaluate:
     """Finish an evaluation stopped part way: every finished game is kept in OUT/episodes.jsonl, and
     only the missing ones are played (same options required; each game depends only on --seed and
     its number)."""
+    workers: int = 1
+    """Play the games in this many processes at once (one thread each; e.g. one per core). Games are
+    the same as with one process up to floating-point near-ties, which can differ with thread counts."""
 
     def run(self) -> int:
         from .agents import evaluate_to_folder
@@ -347,7 +350,7 @@ class Evaluate:
                                      self.protocol, self.noop_max, self.epsilon, self.seed, self.overwrite,
                                      command="gantree " + " ".join(sys.argv[1:]), video=self.video,
                                      tie_tolerance=self.tie_tolerance, max_episode_steps=self.max_episode_steps,
-                                     resume=self.resume)
+                                     resume=self.resume, workers=self.workers)
         print(line)
         return 0
 

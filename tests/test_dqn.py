@@ -393,6 +393,23 @@ def test_evaluation_resumes_a_stopped_one_and_refuses_other_settings(pong_run, t
         evaluate_to_folder(pong_run, stopped, **options, resume=True)
 
 
+def test_evaluation_in_worker_processes(pong_run, tmp_path):
+    """--workers 2: every game played once, in order in episodes.jsonl, the scores of one process
+    (this tiny agent's Q-values are far from near-ties), and the oracle tree works in a worker."""
+    from gantree.agents import evaluate_to_folder
+
+    one, _ = evaluate_to_folder(pong_run, tmp_path / "one", episodes=3, epsilon=0.05, seed=2)
+    two, _ = evaluate_to_folder(pong_run, tmp_path / "two", episodes=3, epsilon=0.05, seed=2, workers=2)
+    assert two["scores"] == one["scores"] and two["lengths"] == one["lengths"]
+    games = [json.loads(line) for line in (tmp_path / "two" / "episodes.jsonl").read_text().splitlines()[1:]]
+    assert [game["episode"] for game in games] == [0, 1, 2]
+    oracle, _ = evaluate_to_folder(pong_run, tmp_path / "oracle", episodes=2, planner="tree", dynamics="oracle",
+                                   seed=2, workers=2, max_episode_steps=300)
+    assert len(oracle["scores"]) == 2 and oracle["decisions"] == sum(oracle["lengths"])
+    with pytest.raises(UsageError, match="--workers"):
+        evaluate_to_folder(pong_run, tmp_path / "bad", episodes=2, workers=0)
+
+
 def test_training_with_the_tree_planner(tmp_path):
     summary = short_run(tmp_path / "tree", game="pong", planner="tree", dynamics="oracle", agent_steps=120,
                         learning_starts_agent_steps=60, epsilon_start=0.2)
