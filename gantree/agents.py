@@ -322,7 +322,7 @@ def play_episode(agent: Agent, env: AtariEnv, seed: int, episode: int, screens: 
             screens.append(env.render())
         started = time.perf_counter()
         action = agent.act(observation)
-        latencies.append(round((time.perf_counter() - started) * 1e3, 4))
+        latencies.append(round((time.perf_counter() - started) * 1e3, 2))  # 10 us: short episodes.jsonl lines
         observation, reward, terminated, truncated, _ = env.step(action)
         score += reward
         length += 1
