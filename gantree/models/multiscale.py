@@ -126,6 +126,16 @@ def action_planes(actions: torch.Tensor, num_actions: int, size: tuple[int, int]
     return one_hot[:, :, None, None].expand(-1, -1, *size)
 
 
+def concat_inputs(parts: list[torch.Tensor]) -> torch.Tensor:
+    """The channels of a scale's input, concatenated in the dtype its first convolution computes in:
+    under autocast each part is cast first (the same values as casting the concatenation, as
+    autocast would, but the small parts are cast instead of the wide input: measured at 4% of a
+    bf16 training iteration)."""
+    device = parts[0].device.type
+    dtype = torch.get_autocast_dtype(device) if torch.is_autocast_enabled(device) else parts[0].dtype
+    return torch.cat([part.to(dtype) for part in parts], dim=1)
+
+
 # --- convolution + ReLU in one oneDNN call on the CPU -------------------------------------------
 # A separate ReLU is a full extra pass over the largest activations: measured at 30% of a depth-2
 # tree's time and 12% of a GAN training iteration on the AMX CPU. oneDNN applies it inside the
@@ -255,8 +265,8 @@ class MultiScaleGenerator(nn.Module):
                 guess = upscale(predictions[-1], size)
                 inputs.append(guess)
             if cfg.action_history:
-                inputs.append(action_planes(actions[:, -cfg.action_history:], cfg.num_actions, size).to(frames.dtype))
-            delta = net(torch.cat(inputs, dim=1))
+                inputs.append(action_planes(actions[:, -cfg.action_history:], cfg.num_actions, size))
+            delta = net(concat_inputs(inputs))
             if cfg.predict_change:
                 change = delta if k == 0 else upscale(change, size) + delta
                 predictions.append(downscale(last, size) + change)
@@ -303,8 +313,8 @@ class MultiScaleDiscriminator(nn.Module):
             size = tuple(target.shape[-2:])
             inputs = [downscale(frames, size), target]
             if gen.action_history:
-                inputs.append(action_planes(actions[:, -gen.action_history:], gen.num_actions, size).to(frames.dtype))
-            logits.append(head(conv(torch.cat(inputs, dim=1))).squeeze(1))
+                inputs.append(action_planes(actions[:, -gen.action_history:], gen.num_actions, size))
+            logits.append(head(conv(concat_inputs(inputs))).squeeze(1))
         return logits
 
 
