@@ -124,6 +124,18 @@ def measure(generator, discriminator, g_opt, d_opt, batch, g_flops, roofline, pr
           f"{100 * achieved / roofline:.0f}% |")
     print(f"|  | training: {train_flops / n / 1e9:.3f} GFLOP per sample per iteration, "
           f"{n / rates['bf16'] * 1000:.0f} ms per bf16 iteration ({layout}); target >= 40% of the roofline | | | | | |")
+    # This machine's speed drifts by up to a third within minutes (turbo, neighbours), so the same
+    # iteration against a roofline measured earlier reads 37% to 55%. Pairs measured back to back:
+    pairs = []
+    for _ in range(5):
+        peak = max(matmul_roofline(10) for _ in range(2))
+        seconds = best_seconds(lambda: iteration(True), 3)
+        pairs.append((train_flops / seconds / 1e9 / peak, seconds, peak))
+    pairs.sort()
+    ratio, seconds, peak = pairs[len(pairs) // 2]
+    print(f"|  | {layout}: 5 pairs of (roofline, bf16 iteration) measured back to back: median "
+          f"{100 * ratio:.0f}% ({seconds * 1000:.0f} ms against {peak:.0f} GFLOP/s), range "
+          f"{100 * pairs[0][0]:.0f}-{100 * pairs[-1][0]:.0f}% | | | | | |")
 
 
 if __name__ == "__main__":
