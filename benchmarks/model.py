@@ -18,8 +18,8 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from gantree.cpu_memory import keep_large_allocations
-from gantree.models.multiscale import MultiScaleDiscriminator, MultiScaleGenerator, targets_at_scales
-from gantree.training.dynamics import PRESETS, bce, real_and_fake_logits, reconstruction_losses
+from gantree.models.multiscale import MultiScaleDiscriminator, MultiScaleGenerator, frame_pyramid, targets_at_scales
+from gantree.training.dynamics import PRESETS, adversarial_logits, bce, real_and_fake_logits, reconstruction_losses
 
 
 def best_seconds(fn, repeats: int) -> float:
@@ -103,15 +103,16 @@ def measure(generator, discriminator, g_opt, d_opt, batch, g_flops, roofline, pr
 
     def iteration(enabled):
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=enabled):
-            predictions = generator(frames, actions)
-            real, fake = real_and_fake_logits(discriminator, frames, actions, targets, predictions)
+            pyramid = frame_pyramid(frames, generator.sizes)
+            predictions = generator(frames, actions, pyramid)
+            real, fake = real_and_fake_logits(discriminator, frames, actions, targets, predictions, pyramid)
         d_loss = bce(real, 1.0) + bce(fake, 0.0)
         d_opt.zero_grad()
         d_loss.backward()
         d_opt.step()
         l2, gdl = reconstruction_losses(predictions, targets)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=enabled):
-            adversarial = bce(discriminator(frames, actions, predictions), 1.0)
+            adversarial = bce(adversarial_logits(discriminator, frames, actions, predictions, pyramid), 1.0)
         g_opt.zero_grad()
         (l2 + gdl + 0.05 * adversarial).backward()
         g_opt.step()

@@ -300,8 +300,9 @@ def load_checkpoint_for_test(run):
 
 @pytest.mark.parametrize("bf16", [False, True])
 def test_fused_conv_relu_matches_conv_then_relu(bf16, monkeypatch):
-    """The generator and discriminator fuse each conv + ReLU into one oneDNN call on the CPU: the same
-    predictions, logits and gradients as the separate modules."""
+    """The generator and discriminator fuse each conv + ReLU into one oneDNN call on the CPU, take
+    their first convolution's input as parts (input gradients only for the parts that need one) and
+    pool before the ReLU: the same predictions, logits and gradients as the plain modules in order."""
     import gantree.models.multiscale as multiscale
 
     torch.manual_seed(0)
@@ -324,15 +325,42 @@ def test_fused_conv_relu_matches_conv_then_relu(bf16, monkeypatch):
         return [p.detach().float() for p in predictions + logits], grads
 
     calls = []
-    apply = multiscale._ConvReLU.apply
-    monkeypatch.setattr(multiscale._ConvReLU, "apply", lambda *args: calls.append(1) or apply(*args))
+    apply = multiscale._FusedConv.apply
+    monkeypatch.setattr(multiscale._FusedConv, "apply", lambda *args: calls.append(1) or apply(*args))
     fused_values, fused_grads = run()
     assert len(calls) == 2 + 2 + 1 + 2  # every conv followed by a ReLU (G: 2 per scale; D: one per conv)
-    monkeypatch.setattr(multiscale, "_fusable", lambda x, conv: False)
+    monkeypatch.setattr(multiscale.ConvSequential, "forward", lambda self, x: torch.nn.Sequential.forward(
+        self, multiscale.concat_inputs(x) if isinstance(x, list) else x))
     plain_values, plain_grads = run()
     tolerance = dict(rtol=1e-2, atol=1e-3) if bf16 else dict(rtol=1e-5, atol=1e-6)
     for fused, plain in zip(fused_values + fused_grads, plain_values + plain_grads):
         torch.testing.assert_close(fused, plain, **tolerance)
+
+
+def test_adversarial_logits_freeze_the_discriminator_only_while_building_the_graph():
+    """G's adversarial loss through a frozen D: G gets the same gradients, D gets none, and D's
+    parameters train again afterwards."""
+    from gantree.training.dynamics import adversarial_logits, bce
+
+    torch.manual_seed(0)
+    cfg = GeneratorConfig(frame_height=32, frame_width=32, scales=(2, 1), feature_maps=((8,), (8,)),
+                          kernel_sizes=((3, 3), (3, 3)), predict_change=False)
+    generator = MultiScaleGenerator(cfg)
+    discriminator = MultiScaleDiscriminator(DiscriminatorConfig(feature_maps=((8,), (8,)), kernel_sizes=((3,), (3,)),
+                                                                fully_connected=((8,), (8,)), pooled_size=2), cfg)
+    frames = torch.rand(2, cfg.history, 32, 32) * 2 - 1
+    actions = torch.randint(0, cfg.num_actions, (2, cfg.action_history))
+    grads = []
+    for logits_of in (lambda p: discriminator(frames, actions, p), lambda p: adversarial_logits(discriminator, frames, actions, p)):
+        generator.zero_grad(set_to_none=True)
+        discriminator.zero_grad(set_to_none=True)
+        bce(logits_of(generator(frames, actions)), 1.0).backward()
+        grads.append([p.grad.clone() for p in generator.parameters()])
+        d_grads = [p.grad for p in discriminator.parameters()]
+    assert all(g is None for g in d_grads)
+    assert all(p.requires_grad for p in discriminator.parameters())
+    for frozen, plain in zip(grads[1], grads[0]):
+        torch.testing.assert_close(frozen, plain, rtol=0, atol=0)
 
 
 def test_keep_large_allocations_is_set_once_and_changes_no_value():

@@ -110,6 +110,9 @@ def downscale(frames: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """[B, C, H, W] -> [B, C, *size] by area averaging (X_k of the paper)."""
     if frames.shape[-2:] == size:
         return frames
+    height, width = frames.shape[-2:]
+    if height % size[0] == 0 and width % size[1] == 0 and height // size[0] == width // size[1]:
+        return F.avg_pool2d(frames, height // size[0])  # the same values, ~1.4x faster on the CPU
     return F.interpolate(frames, size=size, mode="area")
 
 
@@ -120,10 +123,25 @@ def upscale(frames: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     return F.interpolate(frames, size=size, mode="bilinear", align_corners=False)
 
 
-def action_planes(actions: torch.Tensor, num_actions: int, size: tuple[int, int]) -> torch.Tensor:
-    """int64 [B, j] -> one-hot planes [B, j * A, *size], each constant over the image."""
-    one_hot = F.one_hot(actions, num_actions).flatten(1).float()
+def action_planes(actions: torch.Tensor, num_actions: int, size: tuple[int, int],
+                  dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """int64 [B, j] -> one-hot planes [B, j * A, *size], each constant over the image (an expanded
+    view: made in the dtype the convolution computes in, so no full-size copy is cast)."""
+    one_hot = F.one_hot(actions, num_actions).flatten(1).to(dtype)
     return one_hot[:, :, None, None].expand(-1, -1, *size)
+
+
+def input_dtype(frames: torch.Tensor) -> torch.dtype:
+    """The dtype a convolution on ``frames`` computes in (the autocast dtype where autocast is on)."""
+    device = frames.device.type
+    return torch.get_autocast_dtype(device) if torch.is_autocast_enabled(device) else frames.dtype
+
+
+def frame_pyramid(frames: torch.Tensor, sizes: list[tuple[int, int]]) -> list[torch.Tensor]:
+    """X_k of every scale: ``frames`` downscaled to each size, in the dtype the convolutions compute
+    in (the same values G and D compute from ``frames`` themselves). A training iteration feeds the
+    same history to G and twice to D: made once, they are passed as ``pyramid``."""
+    return [downscale(frames, size).to(input_dtype(frames)) for size in sizes]
 
 
 def concat_inputs(parts: list[torch.Tensor]) -> torch.Tensor:
@@ -131,15 +149,18 @@ def concat_inputs(parts: list[torch.Tensor]) -> torch.Tensor:
     under autocast each part is cast first (the same values as casting the concatenation, as
     autocast would, but the small parts are cast instead of the wide input: measured at 4% of a
     bf16 training iteration)."""
-    device = parts[0].device.type
-    dtype = torch.get_autocast_dtype(device) if torch.is_autocast_enabled(device) else parts[0].dtype
+    dtype = input_dtype(parts[0])
     return torch.cat([part.to(dtype) for part in parts], dim=1)
 
 
 # --- convolution + ReLU in one oneDNN call on the CPU -------------------------------------------
 # A separate ReLU is a full extra pass over the largest activations: measured at 30% of a depth-2
 # tree's time and 12% of a GAN training iteration on the AMX CPU. oneDNN applies it inside the
-# convolution (the same values: max(conv, 0) either way).
+# convolution (the same values: max(conv, 0) either way). The first convolution of every scale
+# takes its input as the parts it is made of (history frames, the guess from the scale below, the
+# action planes, D's candidate frame): they are concatenated straight into the weight's memory
+# format, and the backward computes an input gradient only for the parts that need one (the guess,
+# D's candidate frame: 1 of 17 channels), not for the whole input.
 
 
 def _fusable(x: torch.Tensor, conv: nn.Conv2d) -> bool:
@@ -171,53 +192,106 @@ def _register_fused_flops() -> None:
 _register_fused_flops()
 
 
-class _ConvReLU(torch.autograd.Function):
-    """relu(conv2d(x, w, b)) with the ReLU fused into oneDNN's convolution; backward: the ReLU's
-    mask on the output, then the convolution's own backward (as autograd would)."""
+def _concat(parts: tuple[torch.Tensor, ...], dtype: torch.dtype, weight: torch.Tensor) -> torch.Tensor:
+    """The parts concatenated along channels, in ``dtype`` and in the weight's memory format (the
+    layout oneDNN computes in, so it need not reorder the input)."""
+    if len(parts) == 1 and parts[0].dtype == dtype:
+        return parts[0]
+    first = parts[0]
+    shape = (first.shape[0], sum(part.shape[1] for part in parts), *first.shape[2:])
+    layout = torch.channels_last if weight.is_contiguous(memory_format=torch.channels_last) else torch.contiguous_format
+    out = torch.empty(shape, dtype=dtype, device=first.device, memory_format=layout)
+    return torch.cat([part.to(dtype) for part in parts], dim=1, out=out)
+
+
+class _FusedConv(torch.autograd.Function):
+    """``[relu](conv2d(cat(parts, dim=1), w, b))`` in one oneDNN call; backward: the ReLU's mask on
+    the output, the weight and bias gradients, and the input gradient of each part that needs one
+    (the slice of the weight over its channels: the same values as slicing the full input gradient)."""
 
     @staticmethod
-    def forward(ctx, x, weight, bias, stride, padding, dilation, dtype):
-        xc, wc, bc = x.to(dtype), weight.to(dtype), None if bias is None else bias.to(dtype)
-        out = torch.ops.mkldnn._convolution_pointwise(xc, wc, bc, list(padding), list(stride), list(dilation), 1,
-                                                      "relu", [None], "")
-        ctx.save_for_backward(xc, wc, out)
-        ctx.meta = (stride, padding, dilation, x.dtype, weight.dtype, bias is not None)
+    def forward(ctx, weight, bias, stride, padding, dilation, dtype, relu, *parts):
+        wc, bc = weight.to(dtype), None if bias is None else bias.to(dtype)
+        x = _concat(parts, dtype, weight)
+        out = torch.ops.mkldnn._convolution_pointwise(x, wc, bc, list(padding), list(stride), list(dilation), 1,
+                                                      "relu" if relu else "none", [None], "")
+        ctx.save_for_backward(x, wc, out if relu else None)
+        ctx.meta = (stride, padding, dilation, relu, weight.dtype, bias is not None,
+                    [part.shape[1] for part in parts], [part.dtype for part in parts])
         return out
 
     @staticmethod
     def backward(ctx, grad_out):
-        xc, wc, out = ctx.saved_tensors
-        stride, padding, dilation, x_dtype, w_dtype, has_bias = ctx.meta
-        grad = torch.ops.aten.threshold_backward(grad_out.to(out.dtype), out, 0)
-        mask = [ctx.needs_input_grad[0], ctx.needs_input_grad[1], has_bias and ctx.needs_input_grad[2]]
-        grad_x, grad_w, grad_b = torch.ops.aten.convolution_backward(
-            grad, xc, wc, [wc.shape[0]] if has_bias else None, list(stride), list(padding), list(dilation),
-            False, [0, 0], 1, mask)
-        return (None if grad_x is None else grad_x.to(x_dtype), None if grad_w is None else grad_w.to(w_dtype),
-                None if grad_b is None else grad_b.to(w_dtype), None, None, None, None)
+        x, wc, out = ctx.saved_tensors
+        stride, padding, dilation, relu, w_dtype, has_bias, widths, part_dtypes = ctx.meta
+        grad = grad_out.to(wc.dtype)
+        if relu:
+            grad = torch.ops.aten.threshold_backward(grad, out, 0)
+        conv_args = (list(stride), list(padding), list(dilation), False, [0, 0], 1)
+        need_w, need_b = ctx.needs_input_grad[0], has_bias and ctx.needs_input_grad[1]
+        need_parts = ctx.needs_input_grad[7:]
+        grad_w = grad_b = None
+        if all(need_parts):  # one call for the whole input (and the weight), as autograd would
+            grad_x, grad_w, grad_b = torch.ops.aten.convolution_backward(
+                grad, x, wc, [wc.shape[0]] if has_bias else None, *conv_args, [True, need_w, need_b])
+            grad_parts = list(grad_x.split(widths, dim=1))
+        else:
+            if need_w or need_b:
+                _, grad_w, grad_b = torch.ops.aten.convolution_backward(
+                    grad, x, wc, [wc.shape[0]] if has_bias else None, *conv_args, [False, need_w, need_b])
+            grad_parts, start = [], 0
+            for width, need in zip(widths, need_parts):
+                grad_parts.append(None if not need else torch.ops.aten.convolution_backward(
+                    grad, x[:, start : start + width], wc[:, start : start + width], None, *conv_args,
+                    [True, False, False])[0])
+                start += width
+        grad_parts = [None if g is None else g.to(dtype) for g, dtype in zip(grad_parts, part_dtypes)]
+        return (None if grad_w is None else grad_w.to(w_dtype), None if grad_b is None else grad_b.to(w_dtype),
+                None, None, None, None, None, *grad_parts)
 
 
-def conv_relu(x: torch.Tensor, conv: nn.Conv2d) -> torch.Tensor:
-    """``relu(conv(x))``, fused on the CPU (bf16 under CPU autocast, else x's dtype)."""
-    if not _fusable(x, conv):
-        return F.relu(conv(x))
-    return _ConvReLU.apply(x, conv.weight, conv.bias, conv.stride, conv.padding, conv.dilation, _compute_dtype(x))
+def fused_conv(x: torch.Tensor | list[torch.Tensor], conv: nn.Conv2d, relu: bool = True) -> torch.Tensor:
+    """``relu(conv(x))`` (or ``conv(x)``), fused on the CPU (bf16 under CPU autocast, else x's dtype);
+    ``x`` may be a list of parts to concatenate along channels."""
+    parts = list(x) if isinstance(x, (list, tuple)) else [x]
+    if not _fusable(parts[0], conv):
+        out = conv(concat_inputs(parts))
+        return F.relu(out) if relu else out
+    return _FusedConv.apply(conv.weight, conv.bias, conv.stride, conv.padding, conv.dilation,
+                            _compute_dtype(parts[0]), relu, *parts)
+
+
+def conv_relu(x: torch.Tensor | list[torch.Tensor], conv: nn.Conv2d) -> torch.Tensor:
+    """``relu(conv(x))``, fused on the CPU: :func:`fused_conv`."""
+    return fused_conv(x, conv, relu=True)
+
+
+_MAX_POOLS = (nn.MaxPool2d, nn.AdaptiveMaxPool2d)
 
 
 class ConvSequential(nn.Sequential):
     """``nn.Sequential`` that runs each Conv2d followed by a ReLU as one fused :func:`conv_relu`
-    (same modules and parameter names as the plain Sequential, so checkpoints are unchanged)."""
+    (same modules and parameter names as the plain Sequential, so checkpoints are unchanged). A
+    Conv2d, ReLU, max-pool triple runs as conv, max-pool, ReLU: max-pooling and ReLU commute
+    (relu(max x) = max relu(x), and the gradient reaches the same input in every window), so the
+    ReLU and its backward work on the 4x smaller pooled tensor. The input may be a list of parts
+    (the channels of the first convolution, see :func:`fused_conv`)."""
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor | list[torch.Tensor]) -> torch.Tensor:
         layers = list(self)
         index = 0
         while index < len(layers):
             layer = layers[index]
-            if (isinstance(layer, nn.Conv2d) and index + 1 < len(layers) and isinstance(layers[index + 1], nn.ReLU)):
-                x = conv_relu(x, layer)
-                index += 2
+            follows = layers[index + 1 : index + 3]
+            if isinstance(layer, nn.Conv2d) and follows and isinstance(follows[0], nn.ReLU):
+                if len(follows) == 2 and isinstance(follows[1], _MAX_POOLS):
+                    x = F.relu(follows[1](fused_conv(x, layer, relu=False)))
+                    index += 3
+                else:
+                    x = conv_relu(x, layer)
+                    index += 2
             else:
-                x = layer(x)
+                x = layer(concat_inputs(x) if isinstance(x, (list, tuple)) else x)
                 index += 1
         return x
 
@@ -252,21 +326,24 @@ class MultiScaleGenerator(nn.Module):
     def sizes_for(self, height: int, width: int) -> list[tuple[int, int]]:
         return [scale_size(height, width, f) for f in self.cfg.scales]
 
-    def forward(self, frames: torch.Tensor, actions: torch.Tensor | None) -> list[torch.Tensor]:
-        """frames float [B, i*C, H, W] in [-1, 1], actions int64 [B, j] -> [Y_1, ..., Y_N]."""
+    def forward(self, frames: torch.Tensor, actions: torch.Tensor | None,
+                pyramid: list[torch.Tensor] | None = None) -> list[torch.Tensor]:
+        """frames float [B, i*C, H, W] in [-1, 1], actions int64 [B, j] -> [Y_1, ..., Y_N];
+        ``pyramid``: :func:`frame_pyramid` of ``frames``, if already made."""
         cfg = self.cfg
         sizes = self.sizes_for(*frames.shape[-2:])  # fully convolutional: crops or full frames
         last = frames[:, -cfg.channels:]
+        dtype = input_dtype(frames)
         predictions: list[torch.Tensor] = []
         change = guess = None
         for k, (net, size) in enumerate(zip(self.nets, sizes)):
-            inputs = [downscale(frames, size)]
+            inputs = [downscale(frames, size) if pyramid is None else pyramid[k]]
             if k > 0:
                 guess = upscale(predictions[-1], size)
                 inputs.append(guess)
             if cfg.action_history:
-                inputs.append(action_planes(actions[:, -cfg.action_history:], cfg.num_actions, size))
-            delta = net(concat_inputs(inputs))
+                inputs.append(action_planes(actions[:, -cfg.action_history:], cfg.num_actions, size, dtype))
+            delta = net(inputs)
             if cfg.predict_change:
                 change = delta if k == 0 else upscale(change, size) + delta
                 predictions.append(downscale(last, size) + change)
@@ -304,17 +381,19 @@ class MultiScaleDiscriminator(nn.Module):
             fc.append(nn.Linear(width, 1))
             self.heads.append(nn.Sequential(*fc))
 
-    def forward(self, frames: torch.Tensor, actions: torch.Tensor | None,
-                next_frames: list[torch.Tensor]) -> list[torch.Tensor]:
-        """frames [B, i*C, H, W], actions [B, j], next_frames [Y_1..Y_N] -> logits [B] per scale."""
+    def forward(self, frames: torch.Tensor, actions: torch.Tensor | None, next_frames: list[torch.Tensor],
+                pyramid: list[torch.Tensor] | None = None) -> list[torch.Tensor]:
+        """frames [B, i*C, H, W], actions [B, j], next_frames [Y_1..Y_N] -> logits [B] per scale;
+        ``pyramid``: :func:`frame_pyramid` of ``frames``, if already made."""
         gen = self.gen
+        dtype = input_dtype(frames)
         logits = []
-        for conv, head, target in zip(self.convs, self.heads, next_frames):
+        for k, (conv, head, target) in enumerate(zip(self.convs, self.heads, next_frames)):
             size = tuple(target.shape[-2:])
-            inputs = [downscale(frames, size), target]
+            inputs = [downscale(frames, size) if pyramid is None else pyramid[k], target]
             if gen.action_history:
-                inputs.append(action_planes(actions[:, -gen.action_history:], gen.num_actions, size))
-            logits.append(head(conv(concat_inputs(inputs))).squeeze(1))
+                inputs.append(action_planes(actions[:, -gen.action_history:], gen.num_actions, size, dtype))
+            logits.append(head(conv(inputs)).squeeze(1))
         return logits
 
 

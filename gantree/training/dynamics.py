@@ -32,6 +32,7 @@ from ..models.multiscale import (
     GeneratorConfig,
     MultiScaleDiscriminator,
     MultiScaleGenerator,
+    frame_pyramid,
     targets_at_scales,
 )
 from ..models.oh2015 import OhConfig, OhModel
@@ -282,14 +283,31 @@ def bce(logits: list[torch.Tensor], label: float) -> torch.Tensor:
 
 
 def real_and_fake_logits(discriminator, frames: torch.Tensor, actions: torch.Tensor, targets: list[torch.Tensor],
-                         predictions: list[torch.Tensor]) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+                         predictions: list[torch.Tensor], pyramid: list[torch.Tensor] | None = None,
+                         ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
     """D's logits per scale on the real next frames and on the (detached) predictions, in ONE
     batched call: the same logits as two calls (D keeps no batch statistics), with half as many and
     twice as large convolutions, which the CPU runs faster (measured in ``benchmarks/model.py``)."""
     count = frames.shape[0]
+    pyramid = None if pyramid is None else [torch.cat([level, level]) for level in pyramid]
     logits = discriminator(torch.cat([frames, frames]), torch.cat([actions, actions]),
-                           [torch.cat([t, p.detach().to(t.dtype)]) for t, p in zip(targets, predictions)])
+                           [torch.cat([t, p.detach().to(t.dtype)]) for t, p in zip(targets, predictions)], pyramid)
     return [l[:count] for l in logits], [l[count:] for l in logits]
+
+
+def adversarial_logits(discriminator, frames: torch.Tensor, actions: torch.Tensor,
+                       predictions: list[torch.Tensor], pyramid: list[torch.Tensor] | None = None) -> list[torch.Tensor]:
+    """D's logits on the generated frames for G's adversarial loss (eq. 3), with D's parameters
+    frozen while the graph is built: G's backward then computes the gradient through D to its input
+    only, not D's weight gradients, which the G step never uses (measured ~4% of an iteration).
+    Pass the plain module, not a DDP wrapper: no D gradients are made, so none need reducing."""
+    flags = [p.requires_grad for p in discriminator.parameters()]
+    discriminator.requires_grad_(False)
+    try:
+        return discriminator(frames, actions, predictions, pyramid)
+    finally:
+        for p, flag in zip(discriminator.parameters(), flags):
+            p.requires_grad_(flag)
 
 
 def reconstruction_losses(predictions: list[torch.Tensor], targets: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -431,11 +449,13 @@ class Trainer:
         sizes = self.generator.sizes_for(*frames.shape[-2:])
         target = targets_at_scales(unit_frame(batch["next_frame"], self.device), sizes)
         logs: dict[str, float] = {}
+        multiscale = isinstance(self.generator, MultiScaleGenerator)
         with self.autocast():
-            predictions = self.g_train(frames, actions)
+            pyramid = frame_pyramid(frames, sizes) if multiscale else None  # X_k made once for G and D
+            predictions = self.g_train(frames, actions, pyramid) if multiscale else self.g_train(frames, actions)
         if self.discriminator is not None:  # eq. (2): one D step on real vs generated frames
             with self.autocast():
-                real, fake = real_and_fake_logits(self.d_train, frames, actions, target, predictions)
+                real, fake = real_and_fake_logits(self.d_train, frames, actions, target, predictions, pyramid)
             d_loss = bce(real, 1.0) + bce(fake, 0.0)
             self.d_optimizer.zero_grad(set_to_none=True)
             d_loss.backward()
@@ -446,7 +466,7 @@ class Trainer:
         g_loss = cfg.l2_weight * l2 + gdl_weight * gdl
         if self.discriminator is not None and cfg.adversarial_weight > 0:  # eq. (3)
             with self.autocast():
-                adversarial = bce(self.d_train(frames, actions, predictions), 1.0)
+                adversarial = bce(adversarial_logits(self.discriminator, frames, actions, predictions, pyramid), 1.0)
             g_loss = g_loss + cfg.adversarial_weight * adversarial
             logs["loss/adversarial"] = adversarial.item()
         # Multi-step: the model's own full-scale prediction becomes the newest input frame.
