@@ -8,7 +8,9 @@ Also the parts of gantree's loop on their own, to say what rate is possible at a
 step (batch 32, from a filled buffer, no env) and ms per acting step (env step + Q-network forward +
 replay add, no learning). One gradient step per 4 agent steps, so the loop can run at most at
 1 / (act + grad / 4) agent steps/s done one after the other, and at 1 / max(act, grad / 4) with acting
-and learning perfectly overlapped on separate cores.
+and learning perfectly overlapped on separate cores. And the FLOPs of one gradient step (counted by
+torch.utils.flop_counter) against a bf16 matrix product measured in the same run: how fast a
+gradient step could be at that roofline, and so what any rate needs.
 
     python benchmarks/dqn.py [--agent-steps 6000] [--learning-starts 1000]
 """
@@ -34,8 +36,25 @@ def gantree_rate(agent_steps: int, learning_starts: int, bf16: bool) -> float:
         return agent_steps / (time.perf_counter() - started)
 
 
-def gantree_parts(bf16: bool, steps: int = 2000, gradient_steps: int = 300) -> tuple[float, float]:
-    """(ms per acting step, ms per gradient step) of gantree's DQN trainer on Pong, measured apart."""
+def matmul_roofline() -> float:
+    """GFLOP/s of a 2048^3 bf16 matrix product, best of 20 (as benchmarks/model.py)."""
+    import torch
+
+    a, b = torch.randn(2048, 2048, dtype=torch.bfloat16), torch.randn(2048, 2048, dtype=torch.bfloat16)
+    a @ b
+    best = float("inf")
+    for _ in range(20):
+        started = time.perf_counter()
+        a @ b
+        best = min(best, time.perf_counter() - started)
+    return 2 * 2048**3 / best / 1e9
+
+
+def gantree_parts(bf16: bool, steps: int = 2000, gradient_steps: int = 300) -> tuple[float, float, int]:
+    """(ms per acting step, ms per gradient step, FLOPs per gradient step) of gantree's DQN trainer
+    on Pong, measured apart."""
+    from torch.utils.flop_counter import FlopCounterMode
+
     from gantree.training.dqn import DQNTrainer, TrainAgentConfig
 
     with tempfile.TemporaryDirectory() as folder:
@@ -57,7 +76,9 @@ def gantree_parts(bf16: bool, steps: int = 2000, gradient_steps: int = 300) -> t
         for _ in range(gradient_steps):
             trainer.train_step()
         grad_ms = (time.perf_counter() - started) / gradient_steps * 1e3
-        return act_ms, grad_ms
+        with FlopCounterMode(display=False) as counter:
+            trainer.train_step()
+        return act_ms, grad_ms, counter.get_total_flops()
 
 
 def sb3_rate(agent_steps: int, learning_starts: int) -> float | None:
@@ -102,15 +123,27 @@ def main() -> None:
     else:
         print(f"SB3 DQN (fp32):   {theirs:6.0f} agent steps/s")
         print(f"ratio gantree bf16 / SB3: {ours_bf16 / theirs:.2f}x (target >= 5)")
-    act_ms, grad_ms = gantree_parts(bf16=True)
+    act_ms, grad_ms, grad_flops = gantree_parts(bf16=True)
     serial, overlapped = 1e3 / (act_ms + grad_ms / 4), 1e3 / max(act_ms, grad_ms / 4)
     print(f"gantree bf16 parts: {act_ms:.2f} ms per acting step, {grad_ms:.2f} ms per gradient step "
           f"(1 per 4 agent steps)")
     print(f"  at most {serial:.0f} agent steps/s one after the other, {overlapped:.0f} with acting and "
           f"learning perfectly overlapped")
+    roofline = matmul_roofline()
+    achieved = grad_flops / (grad_ms / 1e3) / 1e9
+    peak_ms = grad_flops / (roofline * 1e9) * 1e3
+    print(f"  a gradient step is {grad_flops / 1e9:.2f} GFLOP: {achieved:.0f} GFLOP/s = {100 * achieved / roofline:.0f}% of "
+          f"the bf16 matmul roofline measured now ({roofline:.0f} GFLOP/s, {torch.get_num_threads()} threads); "
+          f"at the roofline it would take {peak_ms:.2f} ms")
+    print(f"  with gradient steps at the roofline: at most {1e3 / (act_ms + peak_ms / 4):.0f} agent steps/s one "
+          f"after the other; overlapped, learning on one core (half the roofline), at most "
+          f"{1e3 / max(act_ms, 2 * peak_ms / 4):.0f}")
     if theirs is not None:
-        print(f"  5x SB3 = {5 * theirs:.0f} agent steps/s: "
-              f"{'within' if overlapped >= 5 * theirs else 'beyond'} even the overlapped bound")
+        target = 5 * theirs
+        print(f"  5x SB3 = {target:.0f} agent steps/s: "
+              f"{'within' if overlapped >= target else 'beyond'} the overlapped bound of these parts; it needs "
+              f"acting <= {1e3 / target:.2f} ms per step on one core and a gradient step <= {4e3 / target:.1f} ms on the "
+              f"other, {100 * grad_flops / (4 / target) / (roofline / 2 * 1e9):.0f}% of one core's share of the roofline")
 
 
 if __name__ == "__main__":
