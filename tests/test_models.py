@@ -1,5 +1,7 @@
 """The multi-scale generator and discriminator (eq. 1, 2), their training loop and checkpoints."""
 
+import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -412,3 +414,17 @@ def test_sigterm_stops_training_at_a_checkpoint_and_resumes(breakout_dataset, tm
                              capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr
     assert json.loads((out / "summary.json").read_text())["iterations"] == stopped_at + 10
+
+
+def test_paper_preset_trains_on_crops_and_predicts_full_frames(breakout_dataset, tmp_path):
+    """The `paper` preset (Mathieu et al.'s sizes, 4 scales): trains on 32x32 crops, validates and
+    predicts on full 84x84 frames (its generator is fully convolutional)."""
+    summary = train_model(TrainModelConfig(data=Path(breakout_dataset), out=tmp_path / "paper", preset="paper",
+                                           iterations=2, eval_every=2, eval_windows=4, progress=False))
+    assert summary["iterations"] == 2 and math.isfinite(summary["val/psnr"])
+    config = json.loads((tmp_path / "paper" / "config.json").read_text())
+    assert config["crop"] == 32 and config["batch_size"] == 8
+    dynamics = load_dynamics(tmp_path / "paper" / "model.pt")
+    assert dynamics.name == "gan"
+    step = dynamics.step(torch.zeros(2, 4, 84, 84, dtype=torch.uint8), torch.zeros(2, 2, dtype=torch.int64))
+    assert step.next_frame.shape == (2, 84, 84) and step.next_frame.dtype == torch.uint8
