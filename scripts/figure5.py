@@ -50,8 +50,19 @@ def main() -> None:
         summary.append(f"| {r['game']} | {r['agent']} | {r['seed']} | {'yes' if r['finished'] else 'no'} | "
                        f"{len(means)} (to {r['evaluations'][-1]['agent_steps']:,}) | {means[-1]:.1f} | "
                        f"{sum(means) / len(means):.2f} |")
+    aggregate = ["| game | agent | seeds | last evaluation, mean over seeds (each seed) | "
+                 "mean of all evaluations, mean over seeds (each seed) |", "|---|---|---|---|---|"]
+    for game, agent in sorted({(r["game"], r["agent"]) for r in records}):
+        group = [r for r in records if r["game"] == game and r["agent"] == agent]
+        last = [r["evaluations"][-1]["score_mean"] for r in group]
+        overall = [sum(e["score_mean"] for e in r["evaluations"]) / len(r["evaluations"]) for r in group]
+        aggregate.append(f"| {game} | {agent} | {len(group)} | {sum(last) / len(last):.1f} "
+                         f"({', '.join(f'{x:.1f}' for x in last)}) | {sum(overall) / len(overall):.2f} "
+                         f"({', '.join(f'{x:.2f}' for x in overall)}) |")
     (args.out / "curves.json").write_text(json.dumps(records, indent=1) + "\n")
-    (args.out / "curves.md").write_text("\n".join(summary) + "\n\n" + "\n".join(lines) + "\n")
+    (args.out / "curves.md").write_text("\n".join(aggregate) + "\n\n" + "\n".join(summary) + "\n\n"
+                                        + "\n".join(lines) + "\n")
+    print("\n".join(aggregate))
     print("\n".join(summary))
 
 
