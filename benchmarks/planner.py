@@ -7,12 +7,17 @@ one call; the reference search expands one node at a time. Also the generator FL
 and the GFLOP/s achieved by the batched search. Target: depth 2 <= 30 ms per decision.
 
     python benchmarks/planner.py [--gan pretrained/pong/gan.pt] [--decisions 10]
+
+``--widths 64,128,64/32,64,32/16,32,16`` adds rows for an untrained generator of those hidden
+widths per scale (coarse to fine; the shipped GAN's kernels and scales): what a smaller model would
+cost before one is trained (latency does not depend on the weights).
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +25,8 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from gantree.envs import make_env
-from gantree.models.learned import load_dynamics
+from gantree.models.learned import GeneratorDynamics, load_dynamics
+from gantree.models.multiscale import MultiScaleGenerator
 from gantree.models.oracle import oracle_dynamics
 from gantree.models.qnet import QNetConfig, QNetwork
 from gantree.planning import TreePlanner, TreeSearchConfig
@@ -50,24 +56,35 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--gan", type=Path, default=Path("pretrained/pong/gan.pt"))
     parser.add_argument("--decisions", type=int, default=10)
+    parser.add_argument("--widths", action="append", default=[],
+                        help="hidden widths per scale of an untrained generator to time too, e.g. 64,128,64/32,64,32/16,32,16")
+    parser.add_argument("--depths", type=int, nargs="+", default=[1, 2, 3])
+    parser.add_argument("--no-oracle", action="store_true")
     args = parser.parse_args()
     torch.manual_seed(0)
     env = make_env("pong")
     frames, actions = history(env)
     qnet = QNetwork(QNetConfig(num_actions=6)).eval()
-    models = {"gan": load_dynamics(args.gan), "oracle": oracle_dynamics(env)}
+    models = {"gan": load_dynamics(args.gan)}
+    for widths in args.widths:
+        maps = tuple(tuple(int(w) for w in scale.split(",")) for scale in widths.split("/"))
+        shipped = models["gan"].generator.cfg
+        cfg = replace(shipped, feature_maps=maps)  # checks one width list per scale
+        models[f"untrained {widths}"] = GeneratorDynamics(MultiScaleGenerator(cfg), "gan", game="pong")
+    if not args.no_oracle:
+        models["oracle"] = oracle_dynamics(env)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; Pong, 6 actions, "
           f"{args.decisions} decisions each")
     print("| model | depth | nodes | batched ms | one-at-a-time ms | speed-up | GFLOP per decision (G + Q) | GFLOP/s |")
     print("|---|---|---|---|---|---|---|---|")
     for name, model in models.items():
-        for depth in (1, 2, 3):
+        for depth in args.depths:
             planner = TreePlanner(model, qnet.q_values, 6, TreeSearchConfig(depth=depth))
             batched = ms_per_decision(planner.plan, frames, actions, args.decisions)
             single = ms_per_decision(planner.reference_plan, frames, actions, max(1, args.decisions // 5))
             gflop = ""
             rate = ""
-            if name == "gan":
+            if name != "oracle":
                 counter = FlopCounterMode(display=False)
                 with counter:
                     planner.plan(frames, actions)

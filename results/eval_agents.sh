@@ -1,6 +1,6 @@
 #!/bin/bash
 # Agent tables (issue 4): full games (seed 0, up to 30 no-ops), with the shipped DQNs.
-# Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, breakout
+# Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout
 # (run two at a time, one per core). Skips evaluations already written, so it can
 # be rerun after a stop; after shipping a new DQN delete results/GAME/agents first.
 cd "$(dirname "$0")/.."
@@ -16,14 +16,18 @@ pong)
   ev pong tree-gan-d1 10 --planner tree --depth 1 --dynamics pretrained/pong/gan.pt
   ev pong tree-oracle-d1 10 --planner tree --depth 1 --dynamics oracle
   ev pong tree-copy-d1 10 --planner tree --depth 1 --dynamics copy
-  ev pong tree-oracle-d2 5 --planner tree --depth 2 --dynamics oracle
+  ev pong tree-oracle-d2 10 --planner tree --depth 2 --dynamics oracle
   ev pong tree-copy-d2 10 --planner tree --depth 2 --dynamics copy ;;
 pong2)  # the GAN fine-tuned on the DQN's play, the paper's strict argmax, the GAN trees at depth 2 (~0.1-0.2 s per decision)
   ev pong tree-gan-agent-d1 10 --planner tree --depth 1 --dynamics pretrained/pong/gan-agent.pt
   ev pong tree-oracle-d1-strict 10 --planner tree --depth 1 --dynamics oracle --tie-tolerance 0
-  ev pong tree-gan-d2 1 --planner tree --depth 2 --dynamics pretrained/pong/gan.pt
-  ev pong tree-gan-agent-d2 1 --planner tree --depth 2 --dynamics pretrained/pong/gan-agent.pt
+  ev pong tree-gan-d2 10 --planner tree --depth 2 --dynamics pretrained/pong/gan.pt
+  ev pong tree-gan-agent-d2 10 --planner tree --depth 2 --dynamics pretrained/pong/gan-agent.pt
   ev pong tree-gan-d1-strict 10 --planner tree --depth 1 --dynamics pretrained/pong/gan.pt --tie-tolerance 0 ;;
+pong3)  # the depth-2 rows of pong and pong2, alone (~10 min each on one core)
+  ev pong tree-oracle-d2 10 --planner tree --depth 2 --dynamics oracle
+  ev pong tree-gan-d2 10 --planner tree --depth 2 --dynamics pretrained/pong/gan.pt
+  ev pong tree-gan-agent-d2 10 --planner tree --depth 2 --dynamics pretrained/pong/gan-agent.pt ;;
 breakout)  # games cut at 5,000 agent steps (20k frames): a tree that never presses FIRE stalls to the cap
   cap="--max-episode-steps 5000"
   ev breakout dqn 10 $cap --video
@@ -31,6 +35,6 @@ breakout)  # games cut at 5,000 agent steps (20k frames): a tree that never pres
   ev breakout tree-oracle-d1 10 $cap --planner tree --depth 1 --dynamics oracle
   ev breakout tree-gan-d1 5 $cap --planner tree --depth 1 --dynamics pretrained/breakout/gan.pt
   ev breakout tree-oracle-d2 5 $cap --planner tree --depth 2 --dynamics oracle ;;
-*) echo "usage: results/eval_agents.sh pong|pong2|breakout"; exit 2 ;;
+*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout"; exit 2 ;;
 esac
 echo "queue $1 done $(date)"
