@@ -9,8 +9,9 @@ and the GFLOP/s achieved by the batched search. Target: depth 2 <= 30 ms per dec
     python benchmarks/planner.py [--gan pretrained/pong/gan.pt] [--decisions 10]
 
 ``--widths 64,128,64/32,64,32/16,32,16`` adds rows for an untrained generator of those hidden
-widths per scale (coarse to fine; the shipped GAN's kernels and scales): what a smaller model would
-cost before one is trained (latency does not depend on the weights).
+widths per scale (coarse to fine; the shipped GAN's kernels and scales unless a scale says its own,
+``32,32:5,3,5``): what a smaller model would cost before one is trained (latency does not depend
+on the weights).
 """
 
 from __future__ import annotations
@@ -57,7 +58,8 @@ def main() -> None:
     parser.add_argument("--gan", type=Path, default=Path("pretrained/pong/gan.pt"))
     parser.add_argument("--decisions", type=int, default=10)
     parser.add_argument("--widths", action="append", default=[],
-                        help="hidden widths per scale of an untrained generator to time too, e.g. 64,128,64/32,64,32/16,32,16")
+                        help="hidden widths per scale of an untrained generator to time too, e.g. 64,128,64/32,64,32/16,32,16 "
+                             "(a scale may add its kernels: 32,32:5,3,5)")
     parser.add_argument("--depths", type=int, nargs="+", default=[1, 2, 3])
     parser.add_argument("--no-oracle", action="store_true")
     args = parser.parse_args()
@@ -67,9 +69,13 @@ def main() -> None:
     qnet = QNetwork(QNetConfig(num_actions=6)).eval()
     models = {"gan": load_dynamics(args.gan)}
     for widths in args.widths:
-        maps = tuple(tuple(int(w) for w in scale.split(",")) for scale in widths.split("/"))
         shipped = models["gan"].generator.cfg
-        cfg = replace(shipped, feature_maps=maps)  # checks one width list per scale
+        maps, kernels = [], []
+        for k, scale in enumerate(widths.split("/")):
+            hidden, _, sizes = scale.partition(":")  # "32,32:5,3,5": own kernels, else the shipped ones
+            maps.append(tuple(int(w) for w in hidden.split(",")))
+            kernels.append(tuple(int(x) for x in sizes.split(",")) if sizes else shipped.kernel_sizes[k])
+        cfg = replace(shipped, feature_maps=tuple(maps), kernel_sizes=tuple(kernels))  # checks them
         models[f"untrained {widths}"] = GeneratorDynamics(MultiScaleGenerator(cfg), "gan", game="pong")
     if not args.no_oracle:
         models["oracle"] = oracle_dynamics(env)
