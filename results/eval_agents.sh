@@ -3,12 +3,14 @@
 # Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout
 # (run two at a time, one per core). Skips evaluations already written, so it can
 # be rerun after a stop; after shipping a new DQN delete results/GAME/agents first.
+# WORKERS=N plays N games at a time (one process each).
 cd "$(dirname "$0")/.."
 ev() { # game label episodes args...
   game=$1; label=$2; n=$3; shift 3
   R=results/$game/agents; mkdir -p $R
   [ -f $R/$label/evaluation.json ] && return
-  OMP_NUM_THREADS=1 .venv/bin/gantree evaluate --agent pretrained/$game/dqn.pt --episodes $n --out $R/$label "$@" > $R/$label.log 2>&1
+  OMP_NUM_THREADS=1 .venv/bin/gantree evaluate --agent pretrained/$game/dqn.pt --episodes $n --out $R/$label \
+    ${WORKERS:+--workers $WORKERS} "$@" > $R/$label.log 2>&1
 }
 case $1 in
 pong)
@@ -33,8 +35,10 @@ breakout)  # games cut at 5,000 agent steps (20k frames): a tree that never pres
   ev breakout dqn 10 $cap --video
   ev breakout tree-copy-d1 10 $cap --planner tree --depth 1 --dynamics copy
   ev breakout tree-oracle-d1 10 $cap --planner tree --depth 1 --dynamics oracle
-  ev breakout tree-gan-d1 5 $cap --planner tree --depth 1 --dynamics pretrained/breakout/gan.pt
-  ev breakout tree-oracle-d2 5 $cap --planner tree --depth 2 --dynamics oracle ;;
+  ev breakout tree-gan-d1 10 $cap --planner tree --depth 1 --dynamics pretrained/breakout/gan.pt
+  ev breakout tree-oracle-d2 10 $cap --planner tree --depth 2 --dynamics oracle
+  ev breakout tree-copy-d2 10 $cap --planner tree --depth 2 --dynamics copy
+  ev breakout tree-gan-d2 10 $cap --planner tree --depth 2 --dynamics pretrained/breakout/gan.pt ;;
 *) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout"; exit 2 ;;
 esac
 echo "queue $1 done $(date)"
