@@ -15,6 +15,7 @@ from gantree.models.multiscale import (
     GeneratorConfig,
     MultiScaleDiscriminator,
     MultiScaleGenerator,
+    frame_pyramid,
     targets_at_scales,
 )
 from gantree.training.checkpoint import CheckpointError
@@ -337,6 +338,31 @@ def test_fused_conv_relu_matches_conv_then_relu(bf16, monkeypatch):
     tolerance = dict(rtol=1e-2, atol=1e-3) if bf16 else dict(rtol=1e-5, atol=1e-6)
     for fused, plain in zip(fused_values + fused_grads, plain_values + plain_grads):
         torch.testing.assert_close(fused, plain, **tolerance)
+
+
+@pytest.mark.parametrize("bf16", [False, True])
+def test_a_frame_pyramid_made_once_gives_the_same_outputs(bf16):
+    """The trainer makes the history's downscaled frames once for G and both D calls: the same
+    predictions and logits as G and D downscaling the frames themselves."""
+    torch.manual_seed(0)
+    cfg = GeneratorConfig(frame_height=32, frame_width=32, scales=(4, 2, 1), feature_maps=((8,), (8,), (8,)),
+                          kernel_sizes=((3, 3), (3, 3), (3, 3)))
+    generator = MultiScaleGenerator(cfg)
+    for net in generator.nets:  # predict_change starts the last layers at zero: make them act
+        torch.nn.init.normal_(net[-1].weight, std=0.1)
+    discriminator = MultiScaleDiscriminator(DiscriminatorConfig(feature_maps=((8,), (8,), (8,)), kernel_sizes=((3,),) * 3,
+                                                                fully_connected=((8,),) * 3, pooled_size=2), cfg)
+    frames = torch.rand(3, cfg.history, 32, 32) * 2 - 1
+    actions = torch.randint(0, cfg.num_actions, (3, cfg.action_history))
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        pyramid = frame_pyramid(frames, generator.sizes)
+        assert [level.shape[-1] for level in pyramid] == [8, 16, 32]
+        own = generator(frames, actions)
+        shared = generator(frames, actions, pyramid)
+        logits_own = discriminator(frames, actions, own)
+        logits_shared = discriminator(frames, actions, own, pyramid)
+    for a, b in zip(own + logits_own, shared + logits_shared):
+        assert torch.equal(a, b)
 
 
 def test_adversarial_logits_freeze_the_discriminator_only_while_building_the_graph():
