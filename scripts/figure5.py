@@ -1,16 +1,20 @@
 """Figure 5 from agent run folders: the plot (PNG) and every evaluation's raw numbers (JSON, Markdown).
 
-    python scripts/figure5.py RUN_FOLDER [RUN_FOLDER ...] --out results/pong/figure5
+    python scripts/figure5.py RUN_FOLDER [RUN_FOLDER ...] --out results/pong/figure5 [--keep-runs]
 
 Each RUN_FOLDER is a ``gantree train-agent`` run (config.json + metrics.jsonl); runs still training are
 drawn up to their latest evaluation and marked as such. The plot is the one ``gantree report`` embeds:
 per agent, the IQM over its seeds at each evaluation step, with a 95% bootstrap band (rliable).
+``--keep-runs`` also copies each run's small files (config.json, metrics.jsonl, summary.json) to
+OUT/runs/<run folder name>/, so that ``gantree report`` and this script can redraw the figure from
+the committed results alone (checkpoints and replay buffers stay where they are).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 from pathlib import Path
 
 from gantree.report.html import PLOT_DPI, curve_figure, game_key, scan
@@ -20,6 +24,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path)
     parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--keep-runs", action="store_true", help="copy each run's config, metrics and summary to OUT/runs/")
     args = parser.parse_args()
     found = scan(args.runs)
     if not found.runs:
@@ -59,6 +64,15 @@ def main() -> None:
         aggregate.append(f"| {game} | {agent} | {len(group)} | {sum(last) / len(last):.1f} "
                          f"({', '.join(f'{x:.1f}' for x in last)}) | {sum(overall) / len(overall):.2f} "
                          f"({', '.join(f'{x:.2f}' for x in overall)}) |")
+    if args.keep_runs:
+        for run in found.runs:
+            kept = args.out / "runs" / run.folder.name
+            if kept.resolve() == run.folder.resolve():
+                continue
+            kept.mkdir(parents=True, exist_ok=True)
+            for name in ("config.json", "metrics.jsonl", "summary.json"):
+                if (run.folder / name).is_file():
+                    shutil.copy2(run.folder / name, kept / name)
     (args.out / "curves.json").write_text(json.dumps(records, indent=1) + "\n")
     (args.out / "curves.md").write_text("\n".join(aggregate) + "\n\n" + "\n".join(summary) + "\n\n"
                                         + "\n".join(lines) + "\n")
