@@ -73,9 +73,18 @@ def main() -> None:
             for name in ("config.json", "metrics.jsonl", "summary.json"):
                 if (run.folder / name).is_file():
                     shutil.copy2(run.folder / name, kept / name)
+    steps = sorted({e["agent_steps"] for r in records for e in r["evaluations"]})
+    columns = [f"{r['agent']} seed {r['seed']}" for r in records]
+    wide = ["| agent steps | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns)]
+    for step in steps:
+        cells = []
+        for r in records:
+            score = next((e["score_mean"] for e in r["evaluations"] if e["agent_steps"] == step), None)
+            cells.append("—" if score is None else f"{score:.1f}")
+        wide.append(f"| {step:,} | " + " | ".join(cells) + " |")
     (args.out / "curves.json").write_text(json.dumps(records, indent=1) + "\n")
-    (args.out / "curves.md").write_text("\n".join(aggregate) + "\n\n" + "\n".join(summary) + "\n\n"
-                                        + "\n".join(lines) + "\n")
+    (args.out / "curves.md").write_text("\n".join(aggregate) + "\n\n" + "\n".join(wide) + "\n\n"
+                                        + "\n".join(summary) + "\n\n" + "\n".join(lines) + "\n")
     print("\n".join(aggregate))
     print("\n".join(summary))
 
