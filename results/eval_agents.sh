@@ -2,7 +2,8 @@
 # Agent tables (issue 4): full games (seed 0, up to 30 no-ops), with the shipped DQNs.
 # Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout
 # (run two at a time, one per core). Skips evaluations already written, so it can
-# be rerun after a stop; after shipping a new DQN delete results/GAME/agents first.
+# be rerun after a stop (a stopped row resumes: its finished games are in LABEL/episodes.jsonl);
+# after shipping a new DQN delete results/GAME/agents first.
 # WORKERS=N plays N games at a time (one process each).
 cd "$(dirname "$0")/.."
 ev() { # game label episodes args...
@@ -10,7 +11,7 @@ ev() { # game label episodes args...
   R=results/$game/agents; mkdir -p $R
   [ -f $R/$label/evaluation.json ] && return
   OMP_NUM_THREADS=1 .venv/bin/gantree evaluate --agent pretrained/$game/dqn.pt --episodes $n --out $R/$label \
-    ${WORKERS:+--workers $WORKERS} "$@" > $R/$label.log 2>&1
+    --resume ${WORKERS:+--workers $WORKERS} "$@" >> $R/$label.log 2>&1
 }
 case $1 in
 pong)
