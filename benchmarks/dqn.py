@@ -22,6 +22,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from model import flops, matmul_roofline  # benchmarks/model.py: the same roofline and FLOP count
+
 
 def gantree_rate(agent_steps: int, learning_starts: int, bf16: bool) -> float:
     from gantree.training.dqn import TrainAgentConfig, train_agent
@@ -36,25 +38,9 @@ def gantree_rate(agent_steps: int, learning_starts: int, bf16: bool) -> float:
         return agent_steps / (time.perf_counter() - started)
 
 
-def matmul_roofline() -> float:
-    """GFLOP/s of a 2048^3 bf16 matrix product, best of 20 (as benchmarks/model.py)."""
-    import torch
-
-    a, b = torch.randn(2048, 2048, dtype=torch.bfloat16), torch.randn(2048, 2048, dtype=torch.bfloat16)
-    a @ b
-    best = float("inf")
-    for _ in range(20):
-        started = time.perf_counter()
-        a @ b
-        best = min(best, time.perf_counter() - started)
-    return 2 * 2048**3 / best / 1e9
-
-
 def gantree_parts(bf16: bool, steps: int = 2000, gradient_steps: int = 300) -> tuple[float, float, int]:
     """(ms per acting step, ms per gradient step, FLOPs per gradient step) of gantree's DQN trainer
     on Pong, measured apart."""
-    from torch.utils.flop_counter import FlopCounterMode
-
     from gantree.training.dqn import DQNTrainer, TrainAgentConfig
 
     with tempfile.TemporaryDirectory() as folder:
@@ -76,9 +62,7 @@ def gantree_parts(bf16: bool, steps: int = 2000, gradient_steps: int = 300) -> t
         for _ in range(gradient_steps):
             trainer.train_step()
         grad_ms = (time.perf_counter() - started) / gradient_steps * 1e3
-        with FlopCounterMode(display=False) as counter:
-            trainer.train_step()
-        return act_ms, grad_ms, counter.get_total_flops()
+        return act_ms, grad_ms, flops(trainer.train_step)
 
 
 def sb3_rate(agent_steps: int, learning_starts: int) -> float | None:
@@ -129,7 +113,7 @@ def main() -> None:
           f"(1 per 4 agent steps)")
     print(f"  at most {serial:.0f} agent steps/s one after the other, {overlapped:.0f} with acting and "
           f"learning perfectly overlapped")
-    roofline = matmul_roofline()
+    roofline = matmul_roofline(20)
     achieved = grad_flops / (grad_ms / 1e3) / 1e9
     peak_ms = grad_flops / (roofline * 1e9) * 1e3
     print(f"  a gradient step is {grad_flops / 1e9:.2f} GFLOP: {achieved:.0f} GFLOP/s = {100 * achieved / roofline:.0f}% of "

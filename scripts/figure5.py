@@ -20,6 +20,11 @@ from pathlib import Path
 from gantree.report.html import PLOT_DPI, curve_figure, game_key, scan
 
 
+def mean_of_evaluations(record: dict) -> float:
+    """A run's mean evaluation score over all its evaluations (each the mean of its games)."""
+    return sum(e["score_mean"] for e in record["evaluations"]) / len(record["evaluations"])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path)
@@ -51,16 +56,16 @@ def main() -> None:
     summary = ["| game | agent | seed | finished | evaluations (agent steps) | last evaluation | mean of all evaluations |",
                "|---|---|---|---|---|---|---|"]
     for r in records:
-        means = [e["score_mean"] for e in r["evaluations"]]
+        last = r["evaluations"][-1]
         summary.append(f"| {r['game']} | {r['agent']} | {r['seed']} | {'yes' if r['finished'] else 'no'} | "
-                       f"{len(means)} (to {r['evaluations'][-1]['agent_steps']:,}) | {means[-1]:.1f} | "
-                       f"{sum(means) / len(means):.2f} |")
+                       f"{len(r['evaluations'])} (to {last['agent_steps']:,}) | {last['score_mean']:.1f} | "
+                       f"{mean_of_evaluations(r):.2f} |")
     aggregate = ["| game | agent | seeds | last evaluation, mean over seeds (each seed) | "
                  "mean of all evaluations, mean over seeds (each seed) |", "|---|---|---|---|---|"]
     for game, agent in sorted({(r["game"], r["agent"]) for r in records}):
         group = [r for r in records if r["game"] == game and r["agent"] == agent]
         last = [r["evaluations"][-1]["score_mean"] for r in group]
-        overall = [sum(e["score_mean"] for e in r["evaluations"]) / len(r["evaluations"]) for r in group]
+        overall = [mean_of_evaluations(r) for r in group]
         aggregate.append(f"| {game} | {agent} | {len(group)} | {sum(last) / len(last):.1f} "
                          f"({', '.join(f'{x:.1f}' for x in last)}) | {sum(overall) / len(overall):.2f} "
                          f"({', '.join(f'{x:.2f}' for x in overall)}) |")

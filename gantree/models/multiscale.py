@@ -261,16 +261,11 @@ def fused_conv(x: torch.Tensor | list[torch.Tensor], conv: nn.Conv2d, relu: bool
                             _compute_dtype(parts[0]), relu, *parts)
 
 
-def conv_relu(x: torch.Tensor | list[torch.Tensor], conv: nn.Conv2d) -> torch.Tensor:
-    """``relu(conv(x))``, fused on the CPU: :func:`fused_conv`."""
-    return fused_conv(x, conv, relu=True)
-
-
 _MAX_POOLS = (nn.MaxPool2d, nn.AdaptiveMaxPool2d)
 
 
 class ConvSequential(nn.Sequential):
-    """``nn.Sequential`` that runs each Conv2d followed by a ReLU as one fused :func:`conv_relu`
+    """``nn.Sequential`` that runs each Conv2d followed by a ReLU as one :func:`fused_conv`
     (same modules and parameter names as the plain Sequential, so checkpoints are unchanged). A
     Conv2d, ReLU, max-pool triple runs as conv, max-pool, ReLU: max-pooling and ReLU commute
     (relu(max x) = max relu(x), and the gradient reaches the same input in every window), so the
@@ -288,7 +283,7 @@ class ConvSequential(nn.Sequential):
                     x = F.relu(follows[1](fused_conv(x, layer, relu=False)))
                     index += 3
                 else:
-                    x = conv_relu(x, layer)
+                    x = fused_conv(x, layer)
                     index += 2
             else:
                 x = layer(concat_inputs(x) if isinstance(x, (list, tuple)) else x)
