@@ -50,6 +50,7 @@ from ..envs import AtariEnv, EnvSettings, env_settings, parse_frame_size
 from ..errors import GantreeError, UsageError, require
 from ..models.qnet import QNetConfig, QNetwork
 from .checkpoint import (
+    CheckpointError,
     StopSignals,
     check_device,
     flush_denormals,
@@ -67,7 +68,7 @@ RESUME_MUST_MATCH = (
     "game", "protocol", "seed", "frame_size", "noop_max", "buffer_agent_steps", "learning_starts_agent_steps",
     "train_every_agent_steps", "target_update_every_agent_steps", "batch_size", "lr", "gamma", "epsilon_start",
     "epsilon_end", "epsilon_fraction", "double_dqn", "n_step", "loss", "max_grad_norm", "clip_rewards",
-    "end_of_life_terminal", "planner", "depth", "dynamics", "tie_tolerance", "bf16",
+    "end_of_life_terminal", "planner", "depth", "dynamics", "tie_tolerance", "bf16", "init_agent",
 )
 
 
@@ -150,6 +151,10 @@ class TrainAgentConfig:
     """Checkpoints kept in checkpoints/ (the newest)."""
     save_replay: bool = False
     """Save the replay buffer in checkpoints (needed for an exact resume; 1M steps = 7 GB)."""
+    init_agent: str | None = None
+    """Start from this agent's Q-network (a model.pt such as pretrained/pong/dqn.pt, or a train-agent
+    checkpoint) instead of random weights: fine-tuning. Only the weights are taken (the target net
+    starts as a copy, Adam and the counters start fresh); its game, frame size and actions must match."""
     resume: bool = False
     """Continue the run in --out from its latest checkpoint (a larger --agent-steps trains on)."""
     progress: bool = True
@@ -269,6 +274,21 @@ def clip_grad_norm(parameters, max_norm: float) -> float:
     return norm
 
 
+def initial_weights(path: str | Path, qnet_cfg: QNetConfig) -> dict[str, torch.Tensor]:
+    """The Q-network weights of the agent at ``path``, checked against the run's network."""
+    if not Path(path).is_file():
+        raise UsageError(f"--init-agent: no such file {path}")
+    state = load_checkpoint(path, kind="agent")
+    try:
+        saved = QNetConfig(**state["qnet"]["config"])
+    except (KeyError, TypeError) as error:
+        raise CheckpointError(f"{path}: not an agent checkpoint ({error})") from None
+    if saved.to_dict() != qnet_cfg.to_dict():
+        raise UsageError(f"--init-agent {path}: its Q-network ({saved.to_dict()}) does not match this run's "
+                         f"({qnet_cfg.to_dict()}); use an agent of the same game, frame size and actions")
+    return state["weights"]
+
+
 class DQNTrainer:
     """The nets, optimiser, replay buffer, envs, agents, RNG and counters of one run."""
 
@@ -285,6 +305,8 @@ class DQNTrainer:
         self.qnet_cfg = QNetConfig.for_env(self.settings)
         # channels_last: ~15% faster gradient steps with oneDNN on the AMX CPU (measured), same values.
         self.qnet = QNetwork(self.qnet_cfg).to(self.device, memory_format=torch.channels_last)
+        if cfg.init_agent is not None:
+            self.qnet.load_state_dict(initial_weights(cfg.init_agent, self.qnet_cfg))
         self.target = copy.deepcopy(self.qnet).requires_grad_(False).eval()
         if cfg.bf16:  # the target net only ever runs in bf16: keep it there, not cast it every step
             self.target.to(torch.bfloat16)
