@@ -87,7 +87,7 @@ class ModelsSection:
     train: list[Literal["gan", "mathieu", "l2", "oh"]] = field(default_factory=lambda: ["gan", "l2"])
     """Models to train: gan (the action-conditional GAN), mathieu (the same without actions), l2 (G with
     L2 + GDL only), oh (Oh et al. 2015). The GAN is the one the figures and the dqn+tree agents use."""
-    preset: Literal["cpu", "paper", "tiny"] | None = None
+    preset: Literal["cpu", "fast", "paper", "tiny"] | None = None
     """Network size and training defaults (see ``gantree train-model --preset``); default: the top-level scale."""
     iterations: int | None = None
     """Training iterations of each model (one D step + one G step on one batch each); default: the preset's."""

@@ -63,8 +63,10 @@ class TrainModelConfig:
     model: Literal["gan", "mathieu", "l2", "oh"] = "gan"
     """gan: action-conditional GAN; mathieu: the same GAN without action planes; l2: G with L2 (+GDL) only;
     oh: Oh et al. 2015's encoder / multiplicative action transform / decoder, L2 (+GDL) only."""
-    preset: Literal["cpu", "paper", "tiny"] = "cpu"
-    """cpu: a small net for a 2-core CPU (bf16); paper: the Mathieu-size net for a GPU; tiny: for tests."""
+    preset: Literal["cpu", "fast", "paper", "tiny"] = "cpu"
+    """cpu: a small net for a 2-core CPU (bf16); fast: cpu with a 3.4x cheaper generator, for the tree
+XX: the Mathieu-size
+    net for a GPU; tiny: for tests."""
     iterations: int | None = None
     """Iterations (one D step + one G step each); default: the preset's."""
     batch_size: int | None = None
@@ -147,6 +149,25 @@ PRESETS: dict[str, Preset] = {
         batch_size=32,
         crop=None,
         movement_threshold=10.0,  # random Pong full frames: 5% of windows below 7, median 26
+        lr_generator=3e-4,
+        lr_discriminator=1e-4,
+        bf16=True,
+        gdl_start=3_000,
+    ),
+    # cpu with the two finer scales of G narrowed (the fine scale refines the upscaled guess with one
+    # 16-map layer): what the tree search can afford per node on 2 cores (benchmarks/planner.py --widths).
+    "fast": Preset(
+        generator=GeneratorConfig(
+            scales=(4, 2, 1),
+            feature_maps=((64, 128, 64), (32, 64, 32), (16,)),
+            kernel_sizes=((3, 3, 3, 3), (5, 3, 3, 5), (5, 5)),
+            predict_change=True,
+        ),
+        discriminator=DiscriminatorConfig(),
+        iterations=10_000,
+        batch_size=32,
+        crop=None,
+        movement_threshold=10.0,
         lr_generator=3e-4,
         lr_discriminator=1e-4,
         bf16=True,
