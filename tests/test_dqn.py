@@ -210,6 +210,24 @@ def test_seeded_runs_are_identical(pong_run, tmp_path):
     assert not torch.equal(weights(pong_run / "model.pt")["fc.weight"], weights(other / "model.pt")["fc.weight"])
 
 
+def test_init_agent_starts_from_its_weights(pong_run, tmp_path):
+    """--init-agent: the run's first weights are the agent's (so before any gradient step its Q-values
+    are the agent's); a different game's network is refused before anything is written."""
+    from gantree.training.dqn import DQNTrainer
+
+    trainer = DQNTrainer(TrainAgentConfig(out=tmp_path / "ft", game="pong", init_agent=str(pong_run / "model.pt"), **FAST))
+    assert_same_tensors(trainer.qnet.state_dict(), weights(pong_run / "model.pt"))
+    assert_same_tensors({k: v.float() for k, v in trainer.target.state_dict().items()},
+                        {k: v.bfloat16().float() for k, v in weights(pong_run / "model.pt").items()})
+    short_run(tmp_path / "ft2", game="pong", seed=3, init_agent=str(pong_run / "model.pt"), agent_steps=120)
+    assert json.loads((tmp_path / "ft2" / "config.json").read_text())["init_agent"] == str(pong_run / "model.pt")
+    with pytest.raises(UsageError, match="does not match this run's"):
+        short_run(tmp_path / "bad", game="breakout", init_agent=str(pong_run / "model.pt"))
+    with pytest.raises(UsageError, match="no such file"):
+        short_run(tmp_path / "bad", game="pong", init_agent=str(tmp_path / "missing.pt"))
+    assert not (tmp_path / "bad").exists()
+
+
 def test_run_folder(pong_run):
     config = json.loads((pong_run / "config.json").read_text())
     assert config["seed"] == 3 and config["env_settings"]["protocol"] == "paper"
