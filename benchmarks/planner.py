@@ -8,6 +8,10 @@ and the GFLOP/s achieved by the batched search. Target: depth 2 <= 30 ms per dec
 
     python benchmarks/planner.py [--gan pretrained/pong/gan.pt] [--decisions 10]
 
+``--gan`` may be given several times (each row is named by the file's stem, ``gan`` for the shipped
+cpu-preset GAN, ``gan-fast`` for the fast-preset one): ``--gan pretrained/pong/gan.pt --gan
+pretrained/pong/gan-fast.pt`` times both in one run.
+
 ``--widths 64,128,64/32,64,32/16,32,16`` adds rows for an untrained generator of those hidden
 widths per scale (coarse to fine; the shipped GAN's kernels and scales unless a scale says its own,
 ``32,32:5,3,5``): what a smaller model would cost before one is trained (latency does not depend
@@ -55,7 +59,8 @@ def ms_per_decision(search, frames, actions, decisions: int) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--gan", type=Path, default=Path("pretrained/pong/gan.pt"))
+    parser.add_argument("--gan", type=Path, action="append", default=[],
+                        help="a trained Pong dynamics checkpoint (repeatable); default pretrained/pong/gan.pt")
     parser.add_argument("--decisions", type=int, default=10)
     parser.add_argument("--widths", action="append", default=[],
                         help="hidden widths per scale of an untrained generator to time too, e.g. 64,128,64/32,64,32/16,32,16 "
@@ -67,9 +72,9 @@ def main() -> None:
     env = make_env("pong")
     frames, actions = history(env)
     qnet = QNetwork(QNetConfig(num_actions=6)).eval()
-    models = {"gan": load_dynamics(args.gan)}
+    models = {path.stem: load_dynamics(path) for path in args.gan or [Path("pretrained/pong/gan.pt")]}
     for widths in args.widths:
-        shipped = models["gan"].generator.cfg
+        shipped = load_dynamics("pretrained/pong/gan.pt").generator.cfg
         maps, kernels = [], []
         for k, scale in enumerate(widths.split("/")):
             hidden, _, sizes = scale.partition(":")  # "32,32:5,3,5": own kernels, else the shipped ones

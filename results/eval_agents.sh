@@ -21,12 +21,15 @@ pong)
   ev pong tree-copy-d1 10 --planner tree --depth 1 --dynamics copy
   ev pong tree-oracle-d2 10 --planner tree --depth 2 --dynamics oracle
   ev pong tree-copy-d2 10 --planner tree --depth 2 --dynamics copy ;;
-pong2)  # the GAN fine-tuned on the DQN's play, the paper's strict argmax, the GAN trees at depth 2 (~0.1-0.2 s per decision)
+pong2)  # the GAN fine-tuned on the DQN's play, the paper's strict argmax, the GAN trees at depth 2 (~0.1-0.2 s per decision),
+        # the fast-preset GAN
   ev pong tree-gan-agent-d1 10 --planner tree --depth 1 --dynamics pretrained/pong/gan-agent.pt
   ev pong tree-oracle-d1-strict 10 --planner tree --depth 1 --dynamics oracle --tie-tolerance 0
   ev pong tree-gan-d2 10 --planner tree --depth 2 --dynamics pretrained/pong/gan.pt
   ev pong tree-gan-agent-d2 10 --planner tree --depth 2 --dynamics pretrained/pong/gan-agent.pt
-  ev pong tree-gan-d1-strict 10 --planner tree --depth 1 --dynamics pretrained/pong/gan.pt --tie-tolerance 0 ;;
+  ev pong tree-gan-d1-strict 10 --planner tree --depth 1 --dynamics pretrained/pong/gan.pt --tie-tolerance 0
+  ev pong tree-gan-fast-d1 10 --planner tree --depth 1 --dynamics pretrained/pong/gan-fast.pt
+  ev pong tree-gan-fast-d2 10 --planner tree --depth 2 --dynamics pretrained/pong/gan-fast.pt ;;
 pong3)  # the depth-2 rows of pong and pong2, alone (~10 min each on one core)
   ev pong tree-oracle-d2 10 --planner tree --depth 2 --dynamics oracle
   ev pong tree-gan-d2 10 --planner tree --depth 2 --dynamics pretrained/pong/gan.pt

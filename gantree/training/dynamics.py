@@ -160,7 +160,7 @@ PRESETS: dict[str, Preset] = {
         generator=GeneratorConfig(
             scales=(4, 2, 1),
             feature_maps=((64, 128, 64), (32, 64, 32), (16,)),
-            kernel_sizes=((3, 3, 3, 3), (5, 3, 3, 5), (5, 5)),
+            kernel_sizes=((3, 3, 3, 3), (5, 3, 3, 5), (3, 3)),
             predict_change=True,
         ),
         discriminator=DiscriminatorConfig(),
