@@ -50,11 +50,16 @@ def history(env, steps: int = 40, seed: int = 0):
 
 
 def ms_per_decision(search, frames, actions, decisions: int) -> float:
-    search(frames, actions)  # warm-up
-    started = time.perf_counter()
-    for _ in range(decisions):
+    """Median wall time of ``decisions`` searches, after warm-up ones (the median: on a shared
+    2-core machine a few decisions catch another process's time slice)."""
+    for _ in range(3):
         search(frames, actions)
-    return (time.perf_counter() - started) / decisions * 1e3
+    times = []
+    for _ in range(decisions):
+        started = time.perf_counter()
+        search(frames, actions)
+        times.append(time.perf_counter() - started)
+    return float(np.median(times)) * 1e3
 
 
 def main() -> None:
@@ -84,8 +89,8 @@ def main() -> None:
         models[f"untrained {widths}"] = GeneratorDynamics(MultiScaleGenerator(cfg), "gan", game="pong")
     if not args.no_oracle:
         models["oracle"] = oracle_dynamics(env)
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; Pong, 6 actions, "
-          f"{args.decisions} decisions each")
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; Pong, 6 actions; "
+          f"median ms of {args.decisions} decisions each (one-at-a-time: of {max(1, args.decisions // 5)})")
     print("| model | depth | nodes | batched ms | one-at-a-time ms | speed-up | GFLOP per decision (G + Q) | GFLOP/s |")
     print("|---|---|---|---|---|---|---|---|")
     for name, model in models.items():

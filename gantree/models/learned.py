@@ -7,7 +7,7 @@ from pathlib import Path
 import torch
 
 from ..cpu_memory import keep_large_allocations
-from ..training.checkpoint import CheckpointError, load_checkpoint
+from ..training.checkpoint import CheckpointError, flush_denormals, load_checkpoint
 from .dynamics import Step, as_uint8_tensor, to_uint8, to_unit
 from .multiscale import GeneratorConfig, MultiScaleGenerator
 
@@ -21,6 +21,7 @@ class GeneratorDynamics:
     def __init__(self, generator: torch.nn.Module, name: str, game: str | None = None,
                  bf16: bool = True, device: str | torch.device = "cpu", reward_head: torch.nn.Module | None = None):
         keep_large_allocations()  # batched tree searches reuse the same large activations
+        flush_denormals()  # a trained net's near-zero predicted changes would hit slow denormal arithmetic
         # channels_last: the same outputs, ~2x faster batched inference on the AMX CPU (measured, batch 36).
         self.generator = generator.eval().to(device, memory_format=torch.channels_last)
         self.reward_head = None if reward_head is None else reward_head.eval().to(device)
