@@ -64,9 +64,9 @@ class TrainModelConfig:
     """gan: action-conditional GAN; mathieu: the same GAN without action planes; l2: G with L2 (+GDL) only;
     oh: Oh et al. 2015's encoder / multiplicative action transform / decoder, L2 (+GDL) only."""
     preset: Literal["cpu", "fast", "paper", "tiny"] = "cpu"
-    """cpu: a small net for a 2-core CPU (bf16); fast: cpu with a 3.4x cheaper generator, for the tree
-XX: the Mathieu-size
-    net for a GPU; tiny: for tests."""
+    """cpu: a small net for a 2-core CPU (bf16); fast: cpu with a smaller generator, for the tree
+    planner's latency (a depth-2 decision on Pong: 16 GFLOP with the Q-network instead of 63); paper:
+    the Mathieu-size net for a GPU; tiny: for tests."""
     iterations: int | None = None
     """Iterations (one D step + one G step each); default: the preset's."""
     batch_size: int | None = None
