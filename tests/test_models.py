@@ -454,3 +454,27 @@ def test_paper_preset_trains_on_crops_and_predicts_full_frames(breakout_dataset,
     assert dynamics.name == "gan"
     step = dynamics.step(torch.zeros(2, 4, 84, 84, dtype=torch.uint8), torch.zeros(2, 2, dtype=torch.int64))
     assert step.next_frame.shape == (2, 84, 84) and step.next_frame.dtype == torch.uint8
+
+
+def test_fast_preset_is_the_shipped_fast_gan_and_cheaper(pong_dataset, tmp_path):
+    """`--preset fast` builds the generator of pretrained/pong/gan-fast.pt, which costs about a
+    quarter of the cpu preset's per prediction, and trains like any other preset."""
+    from dataclasses import replace
+
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from gantree.training.dynamics import PRESETS
+
+    shipped = load_dynamics(Path(__file__).parents[1] / "pretrained" / "pong" / "gan-fast.pt")
+    assert shipped.generator.cfg == replace(PRESETS["fast"].generator, num_actions=6)
+    frames, actions = torch.zeros(1, 4, 84, 84), torch.zeros(1, 2, dtype=torch.int64)
+    flops = {}
+    for name in ("cpu", "fast"):
+        counter = FlopCounterMode(display=False)
+        with counter, torch.no_grad():
+            MultiScaleGenerator(replace(PRESETS[name].generator, num_actions=6))(frames, actions)
+        flops[name] = counter.get_total_flops()
+    assert 0.2 < flops["fast"] / flops["cpu"] < 0.3
+    summary = train_model(TrainModelConfig(data=Path(pong_dataset), out=tmp_path / "fast", preset="fast",
+                                           iterations=2, batch_size=4, eval_every=2, eval_windows=4, progress=False))
+    assert summary["iterations"] == 2 and math.isfinite(summary["val/psnr"])
