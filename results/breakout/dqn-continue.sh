@@ -4,6 +4,7 @@
 # and replay buffer were not kept). Run from the repository root; resumable (rerun it).
 set -e
 cd "$(dirname "$0")/../.."
+export PYTHONPATH=$PWD  # this checkout's code, even where .venv has another installed
 R=~/gantree-runs/agents/breakout-dqn-2
 start=~/gantree-runs/breakout-dqn-200k.pt
 [ -f $start ] || { mkdir -p ~/gantree-runs; git show 7c1243e:pretrained/breakout/dqn.pt > $start; }

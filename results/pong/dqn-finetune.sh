@@ -5,6 +5,7 @@
 # The run was stopped at agent step 309k; its evaluations are in dqn-finetune-learning-curve.jsonl.
 set -e
 cd "$(dirname "$0")/../.."
+export PYTHONPATH=$PWD  # this checkout's code, even where .venv has another installed
 R=~/gantree-runs/agents/pong-dqn-ft
 start=~/gantree-runs/pong-dqn-1.1M.pt
 [ -f $start ] || { mkdir -p ~/gantree-runs; git show 7c1243e:pretrained/pong/dqn.pt > $start; }
