@@ -154,7 +154,7 @@ class QNetwork(nn.Module):
         dtype = torch.bfloat16 if low or self.out.weight.dtype == torch.bfloat16 else torch.float32
         x = frames.reshape(frames.shape[0], -1, *frames.shape[-2:]).to(device, non_blocking=True)
         # In the first convolution's memory format: oneDNN would otherwise reorder the input on every
-        # call (the same values and gradients, bit for bit; measured 1.5x faster first layer on the CPU).
+        # call (the same values and gradients, bit for bit; the first layer measured 1.2x faster on the CPU, batch 42).
         layout = (torch.channels_last if self.conv1.weight.is_contiguous(memory_format=torch.channels_last)
                   else torch.contiguous_format)
         return x.to(dtype, memory_format=layout)
