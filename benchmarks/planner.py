@@ -6,7 +6,7 @@ sends all nodes of a depth through the model in one call and all leaves through 
 one call; the reference search expands one node at a time. Also the generator FLOPs per decision
 and the GFLOP/s achieved by the batched search. Target: depth 2 <= 30 ms per decision.
 
-    python benchmarks/planner.py [--gan pretrained/pong/gan.pt] [--decisions 10]
+    python benchmarks/planner.py [--gan pretrained/pong/gan.pt] [--decisions 10] [--repeats 5]
 
 ``--gan`` may be given several times (each row is named by the file's stem, ``gan`` for the shipped
 cpu-preset GAN, ``gan-fast`` for the fast-preset one): ``--gan pretrained/pong/gan.pt --gan
@@ -71,6 +71,9 @@ def main() -> None:
                         help="hidden widths per scale of an untrained generator to time too, e.g. 64,128,64/32,64,32/16,32,16 "
                              "(a scale may add its kernels: 32,32:5,3,5)")
     parser.add_argument("--depths", type=int, nargs="+", default=[1, 2, 3])
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="measure the batched search this many times (each a median of --decisions) and report "
+                             "the median and the range: the machine's speed drifts by a third within minutes")
     parser.add_argument("--no-oracle", action="store_true")
     args = parser.parse_args()
     torch.manual_seed(0)
@@ -91,12 +94,15 @@ def main() -> None:
         models["oracle"] = oracle_dynamics(env)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; Pong, 6 actions; "
           f"median ms of {args.decisions} decisions each (one-at-a-time: of {max(1, args.decisions // 5)})")
+    if args.repeats > 1:
+        print(f"batched ms: median of {args.repeats} measurements (their range in brackets)")
     print("| model | depth | nodes | batched ms | one-at-a-time ms | speed-up | GFLOP per decision (G + Q) | GFLOP/s |")
     print("|---|---|---|---|---|---|---|---|")
     for name, model in models.items():
         for depth in args.depths:
             planner = TreePlanner(model, qnet.q_values, 6, TreeSearchConfig(depth=depth))
-            batched = ms_per_decision(planner.plan, frames, actions, args.decisions)
+            runs = sorted(ms_per_decision(planner.plan, frames, actions, args.decisions) for _ in range(args.repeats))
+            batched = float(np.median(runs))
             single = ms_per_decision(planner.reference_plan, frames, actions, max(1, args.decisions // 5))
             gflop = ""
             rate = ""
@@ -107,7 +113,8 @@ def main() -> None:
                 gflop = f"{counter.get_total_flops() / 1e9:.2f}"
                 rate = f"{counter.get_total_flops() / 1e9 / (batched / 1e3):.0f}"
             nodes = sum(6**k for k in range(1, depth + 1))
-            print(f"| {name} | {depth} | {nodes} | {batched:.1f} | {single:.1f} | {single / batched:.1f}x | "
+            spread = f" ({runs[0]:.1f}-{runs[-1]:.1f})" if len(runs) > 1 else ""
+            print(f"| {name} | {depth} | {nodes} | {batched:.1f}{spread} | {single:.1f} | {single / batched:.1f}x | "
                   f"{gflop} | {rate} |")
 
 
