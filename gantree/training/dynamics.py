@@ -154,25 +154,6 @@ PRESETS: dict[str, Preset] = {
         bf16=True,
         gdl_start=3_000,
     ),
-    # cpu with the two finer scales of G narrowed (the fine scale refines the upscaled guess with one
-    # 16-map layer): what the tree search can afford per node on 2 cores (benchmarks/planner.py --widths).
-    "fast": Preset(
-        generator=GeneratorConfig(
-            scales=(4, 2, 1),
-            feature_maps=((64, 128, 64), (32, 64, 32), (16,)),
-            kernel_sizes=((3, 3, 3, 3), (5, 3, 3, 5), (3, 3)),
-            predict_change=True,
-        ),
-        discriminator=DiscriminatorConfig(),
-        iterations=10_000,
-        batch_size=32,
-        crop=None,
-        movement_threshold=10.0,
-        lr_generator=3e-4,
-        lr_discriminator=1e-4,
-        bf16=True,
-        gdl_start=3_000,
-    ),
     # A few thousand parameters: for tests and for seeing the pipeline run in seconds.
     "tiny": Preset(
         generator=GeneratorConfig(
@@ -214,6 +195,11 @@ PRESETS: dict[str, Preset] = {
         bf16=True,
     ),
 }
+# cpu with the two finer scales of G narrowed (the fine scale refines the upscaled guess with one
+# 16-map 3x3 layer): what the tree search can afford per node on 2 cores (benchmarks/planner.py).
+PRESETS["fast"] = replace(PRESETS["cpu"], generator=replace(
+    PRESETS["cpu"].generator, feature_maps=((64, 128, 64), (32, 64, 32), (16,)),
+    kernel_sizes=((3, 3, 3, 3), (5, 3, 3, 5), (3, 3))))
 
 
 def resolve_config(cfg: TrainModelConfig) -> TrainModelConfig:
