@@ -81,8 +81,8 @@ def main() -> None:
     frames, actions = history(env)
     qnet = QNetwork(QNetConfig(num_actions=6)).eval()
     models = {path.stem: load_dynamics(path) for path in args.gan or [Path("pretrained/pong/gan.pt")]}
+    shipped = load_dynamics("pretrained/pong/gan.pt").generator.cfg if args.widths else None
     for widths in args.widths:
-        shipped = load_dynamics("pretrained/pong/gan.pt").generator.cfg
         maps, kernels = [], []
         for k, scale in enumerate(widths.split("/")):
             hidden, _, sizes = scale.partition(":")  # "32,32:5,3,5": own kernels, else the shipped ones
