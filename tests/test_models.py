@@ -225,7 +225,9 @@ def test_data_parallel_with_two_cpu_processes(breakout_dataset, tmp_path):
                "--preset", "tiny", "--iterations", "6", "--eval-every", "3", "--eval-windows", "16", "--no-progress"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     result = subprocess.run(command, capture_output=True, text=True, env=env, timeout=300)
-    assert result.returncode == 0, result.stderr[-2000:]
+    # the ranks' own errors come before torchrun's summary of them
+    errors = [line for line in result.stderr.splitlines() if "rror" in line or "what()" in line or "terminate" in line]
+    assert result.returncode == 0, "\n".join(errors[:20]) + "\n" + result.stderr[-1500:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["world_size"] == 2 and summary["iterations"] == 6
     assert json.loads((out / "config.json").read_text())["world_size"] == 2

@@ -576,6 +576,19 @@ def train_model(cfg: TrainModelConfig) -> dict[str, Any]:
     Under ``torchrun --nproc_per_node N`` it trains data-parallel (each rank a batch of
     ``batch_size`` windows, so N times the windows per iteration); rank 0 writes everything.
     """
+    import torch.distributed as dist
+
+    joins_here = int(os.environ.get("WORLD_SIZE", "1")) > 1 and not (dist.is_available() and dist.is_initialized())
+    try:
+        return _train_model(cfg)
+    finally:
+        # A gloo process group left for interpreter shutdown can abort the process (SIGABRT) while its
+        # worker threads still hold tensors: leave the group we joined before returning.
+        if joins_here and dist.is_initialized():
+            dist.destroy_process_group()
+
+
+def _train_model(cfg: TrainModelConfig) -> dict[str, Any]:
     checkpoint_path = prepare_run_folder(cfg)  # every rank checks before any rank writes
     trainer = Trainer(cfg)
     cfg = trainer.cfg
