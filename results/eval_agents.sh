@@ -1,6 +1,6 @@
 #!/bin/bash
 # Agent tables (issue 4): full games (seed 0, up to 30 no-ops), with the shipped DQNs.
-# Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout
+# Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout, breakout2
 # (run two at a time, one per core). Skips evaluations already written, so it can
 # be rerun after a stop (a stopped row resumes: its finished games are in LABEL/episodes.jsonl);
 # after shipping a new DQN delete results/GAME/agents first.
@@ -40,9 +40,11 @@ breakout)  # games cut at 5,000 agent steps (20k frames): a tree that never pres
   ev breakout tree-copy-d1 10 $cap --planner tree --depth 1 --dynamics copy
   ev breakout tree-oracle-d1 10 $cap --planner tree --depth 1 --dynamics oracle
   ev breakout tree-gan-d1 10 $cap --planner tree --depth 1 --dynamics pretrained/breakout/gan.pt
+  ev breakout tree-copy-d2 10 $cap --planner tree --depth 2 --dynamics copy ;;
+breakout2)  # the depth-2 trees over the emulator and the GAN (the slow rows: run beside `breakout`)
+  cap="--max-episode-steps 5000"
   ev breakout tree-oracle-d2 10 $cap --planner tree --depth 2 --dynamics oracle
-  ev breakout tree-copy-d2 10 $cap --planner tree --depth 2 --dynamics copy
   ev breakout tree-gan-d2 10 $cap --planner tree --depth 2 --dynamics pretrained/breakout/gan.pt ;;
-*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout"; exit 2 ;;
+*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2"; exit 2 ;;
 esac
 echo "queue $1 done $(date)"
