@@ -26,6 +26,7 @@ With ``planner="tree"``, the :class:`~gantree.planning.tree.TreePlanner` expands
 from __future__ import annotations
 
 import functools
+import hashlib
 import json
 import multiprocessing
 import time
@@ -311,24 +312,27 @@ def play_episode(agent: Agent, env: AtariEnv, seed: int, episode: int, screens: 
     """Play game ``episode`` of an evaluation with ``seed``: ``env.reset(seed=seed + episode)`` and the
     agent's random actions from a generator seeded by ``(seed, episode)``, so each game is a function
     of the agent, the env settings, ``seed`` and ``episode`` alone (games can be resumed or split).
-    Returns its raw score, length (agent steps), whether the env cut it, and each decision's wall
-    time in ms. ``screens``: append the emulator's RGB screen every ``video_every``-th agent step."""
+    Returns its raw score, length (agent steps), whether the env cut it, a fingerprint of its frames
+    and actions (``game_sha1``: equal for games played alike) and each decision's wall time in ms.
+    ``screens``: append the emulator's RGB screen every ``video_every``-th agent step."""
     agent.rng = np.random.default_rng([seed, episode])
     observation, _ = env.reset(seed=seed + episode)
     agent.reset()
-    score, length, latencies = 0.0, 0, []
+    score, length, latencies, game = 0.0, 0, [], hashlib.sha1()
     while True:
         if screens is not None and length % video_every == 0:
             screens.append(env.render())
         started = time.perf_counter()
         action = agent.act(observation)
         latencies.append(round((time.perf_counter() - started) * 1e3, 2))  # 10 us: short episodes.jsonl lines
+        game.update(np.ascontiguousarray(observation).data)
+        game.update(bytes([int(action)]))
         observation, reward, terminated, truncated, _ = env.step(action)
         score += reward
         length += 1
         if terminated or truncated:
             return {"episode": episode, "score": score, "length": length, "truncated": bool(truncated),
-                    "latency_ms": latencies}
+                    "game_sha1": game.hexdigest()[:16], "latency_ms": latencies}
 
 
 def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 0,
@@ -375,6 +379,10 @@ def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 
         write_gif(screens, video, fps=60 / (4 * video_every))  # real time at 60 emulator frames/s
     records = [games[k] for k in range(episodes)]
     scores = [r["score"] for r in records]
+    # Under a deterministic protocol two seeds that draw the same no-op count replay the same game
+    # (frame for frame): count the games that differ.
+    fingerprints = [r.get("game_sha1") for r in records]
+    distinct = len(set(fingerprints)) if None not in fingerprints else None
     ms = np.concatenate([np.asarray(r["latency_ms"], dtype=np.float64) for r in records])
     return {
         "episodes": episodes,
@@ -387,6 +395,7 @@ def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 
         "score_mean": float(np.mean(scores)),
         "score_std": float(np.std(scores)),
         "truncated_episodes": sum(r["truncated"] for r in records),
+        "distinct_games": distinct,
         "decisions": int(ms.size),
         "latency_ms": {"mean": float(ms.mean()), "p50": float(np.percentile(ms, 50)),
                        "p95": float(np.percentile(ms, 95))},
@@ -496,9 +505,14 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
                   git_revision=git_revision())
     (out / "evaluation.json").write_text(json.dumps(result, indent=2) + "\n")
     what = "DQN" if not tree else f"DQN + tree d={depth} over {dynamics} (ties within {tie_tolerance:g})"
-    games = str(episodes)
+    if settings.protocol != "paper":
+        what += f", {settings.protocol} protocol"
+    notes = []
     if result["truncated_episodes"]:
-        games += f" ({result['truncated_episodes']} cut at {settings.max_episode_steps:,} steps)"
+        notes.append(f"{result['truncated_episodes']} cut at {settings.max_episode_steps:,} steps")
+    if result["distinct_games"] is not None and result["distinct_games"] < episodes:
+        notes.append(f"{result['distinct_games']} distinct")
+    games = f"{episodes} ({'; '.join(notes)})" if notes else str(episodes)
     line = (f"| {settings.game} | {what} | {result['score_mean']:.1f} ± {result['score_std']:.1f} | "
             f"{games} | {result['latency_ms']['mean']:.1f} ms |")
     (out / "evaluation.md").write_text("| game | agent | raw score (mean ± std) | episodes | ms per decision |\n"

@@ -383,6 +383,21 @@ def test_evaluate_agent(pong_run):
     assert result == {**evaluate_agent(agent, env, episodes=1, seed=0, epsilon=0.01), "latency_ms": result["latency_ms"]}
 
 
+def test_evaluation_counts_the_distinct_games(pong_run, tmp_path):
+    """Under the deterministic paper protocol seeds 2, 3 and 4 draw 7, 19 and 7 no-op frames, so a
+    greedy agent plays games 0 and 2 frame for frame alike, and the table says so; a row played under
+    another protocol than the paper's says which."""
+    from gantree.agents import evaluate_to_folder
+
+    options = dict(episodes=3, seed=2, max_episode_steps=300)
+    paper, line = evaluate_to_folder(pong_run, tmp_path / "paper", **options)
+    games = [json.loads(g) for g in (tmp_path / "paper" / "episodes.jsonl").read_text().splitlines()[1:]]
+    assert paper["distinct_games"] == 2 and games[0]["game_sha1"] == games[2]["game_sha1"] != games[1]["game_sha1"]
+    assert "(3 cut at 300 steps; 2 distinct)" in line
+    _, line = evaluate_to_folder(pong_run, tmp_path / "machado", protocol="machado", **options)
+    assert "| DQN, machado protocol |" in line
+
+
 def test_evaluation_resumes_a_stopped_one_and_refuses_other_settings(pong_run, tmp_path):
     """Each finished game goes to episodes.jsonl; --resume after a kill plays only the missing games and
     gives the uninterrupted result (epsilon > 0: each game's random actions depend on its number only)."""
