@@ -110,7 +110,8 @@ def test_train_agent_and_evaluate_commands(tmp_path):
     assert result.returncode == 0, result.stderr[-1500:]
     capped = json.loads((tmp_path / "cap" / "evaluation.json").read_text())
     assert capped["lengths"] == [25, 25] and capped["truncated_episodes"] == 2 and capped["max_episode_steps"] == 25
-    assert "(2 cut at 25 steps)" in result.stdout
+    # (this agent's 25 first steps of Breakout look alike from both no-op starts: no ball in play yet)
+    assert "(2 cut at 25 steps; 1 distinct)" in result.stdout and capped["distinct_games"] == 1
     one_line_error(gantree("evaluate", "--agent", run, "--max-episode-steps", "0", "--out", tmp_path / "c0"), 2,
                    "--max-episode-steps")
     one_line_error(gantree("evaluate", "--agent", run, "--depth", "0", "--out", tmp_path / "e2"), 2, "--depth")
