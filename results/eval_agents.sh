@@ -1,6 +1,6 @@
 #!/bin/bash
 # Agent tables (issue 4): full games (seed 0, up to 30 no-ops), with the shipped DQNs.
-# Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout, breakout2, machado
+# Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout, breakout2, machado, machado2
 # (run two at a time, one per core). Skips evaluations already written, so it can
 # be rerun after a stop (a stopped row resumes: its finished games are in LABEL/episodes.jsonl);
 # after shipping a new DQN delete results/GAME/agents first.
@@ -48,10 +48,11 @@ breakout2)  # the depth-2 trees over the emulator and the GAN (the slow rows: ru
 machado)  # the same agents under sticky actions (Machado et al. 2018): ten games that differ all the way
   ev pong dqn-machado 10 --protocol machado
   ev pong tree-oracle-d1-machado 10 --protocol machado --planner tree --depth 1 --dynamics oracle
-  ev pong tree-gan-d1-machado 10 --protocol machado --planner tree --depth 1 --dynamics pretrained/pong/gan.pt
+  ev pong tree-gan-d1-machado 10 --protocol machado --planner tree --depth 1 --dynamics pretrained/pong/gan.pt ;;
+machado2)  # (beside `machado`)
   ev breakout dqn-machado 10 --protocol machado --max-episode-steps 5000
   ev breakout tree-oracle-d1-machado 10 --protocol machado --max-episode-steps 5000 --planner tree --depth 1 --dynamics oracle
   ev pong tree-oracle-d2-machado 10 --protocol machado --planner tree --depth 2 --dynamics oracle ;;
-*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado"; exit 2 ;;
+*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2"; exit 2 ;;
 esac
 echo "queue $1 done $(date)"
