@@ -48,7 +48,8 @@ breakout2)  # the depth-2 trees over the emulator and the GAN (the slow rows: ru
 machado)  # the same agents under sticky actions (Machado et al. 2018): ten games that differ all the way
   ev pong dqn-machado 10 --protocol machado
   ev pong tree-oracle-d1-machado 10 --protocol machado --planner tree --depth 1 --dynamics oracle
-  ev pong tree-gan-d1-machado 10 --protocol machado --planner tree --depth 1 --dynamics pretrained/pong/gan.pt ;;
+  ev pong tree-gan-d1-machado 10 --protocol machado --planner tree --depth 1 --dynamics pretrained/pong/gan.pt
+  ev breakout tree-oracle-d2-machado 10 --protocol machado --max-episode-steps 5000 --planner tree --depth 2 --dynamics oracle ;;
 machado2)  # (beside `machado`)
   ev breakout dqn-machado 10 --protocol machado --max-episode-steps 5000
   ev breakout tree-oracle-d1-machado 10 --protocol machado --max-episode-steps 5000 --planner tree --depth 1 --dynamics oracle
