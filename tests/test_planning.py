@@ -1,10 +1,11 @@
 import itertools
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
 
-from gantree.envs import make_env
+from gantree.envs import AtariEnv, make_env
 from gantree.errors import UsageError
 from gantree.models.dynamics import CopyLastDynamics, Step
 from gantree.models.oracle import OracleDynamics, oracle_dynamics
@@ -418,6 +419,27 @@ def test_oracle_leaves_the_live_env_untouched(game, protocol):
         action = (3 * t) % num_actions
         got, want = live.step(action), untouched.step(action)
         assert np.array_equal(got[0], want[0]) and got[1:] == want[1:]
+
+
+def test_oracle_predicts_the_live_step_under_sticky_actions():
+    """The snapshot holds the RNG that draws the sticky repeats: the frame the live env shows after
+    an action is the one the oracle predicted for it, step after step."""
+    live = replay("breakout", BREAKOUT_RANDOM[:10], "machado")
+    num_actions = live.settings.num_actions
+    history = np.stack([live.observation] * 4)
+    search = planner(OracleDynamics(live), constant_q(0, num_actions), num_actions, depth=1)
+    # the same game without sticky actions, from the same snapshot: it must come apart from the live one
+    unsticky = AtariEnv(replace(live.settings, repeat_action_probability=0.0))
+    unsticky.restore_state(live.clone_state())
+    apart = 0
+    for t in range(60):
+        plan = search.plan(history)
+        action = BREAKOUT_RANDOM[t % 40]
+        observation, *_ = live.step(action)
+        assert np.array_equal(plan.first_frames[action].numpy(), observation), t
+        history = np.concatenate([history[1:], observation[None]])
+        apart += not np.array_equal(unsticky.step(action)[0], observation)
+    assert apart > 0  # the sticky repeats changed the game
 
 
 def test_oracle_errors():
