@@ -53,7 +53,8 @@ machado)  # the same agents under sticky actions (Machado et al. 2018): ten game
 machado2)  # (beside `machado`)
   ev breakout dqn-machado 10 --protocol machado --max-episode-steps 5000
   ev breakout tree-oracle-d1-machado 10 --protocol machado --max-episode-steps 5000 --planner tree --depth 1 --dynamics oracle
-  ev pong tree-oracle-d2-machado 10 --protocol machado --planner tree --depth 2 --dynamics oracle ;;
+  ev pong tree-oracle-d2-machado 10 --protocol machado --planner tree --depth 2 --dynamics oracle
+  ev breakout tree-gan-d1-machado 10 --protocol machado --max-episode-steps 5000 --planner tree --depth 1 --dynamics pretrained/breakout/gan.pt ;;
 *) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2"; exit 2 ;;
 esac
 echo "queue $1 done $(date)"
