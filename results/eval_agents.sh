@@ -6,6 +6,8 @@
 # after shipping a new DQN delete results/GAME/agents first.
 # WORKERS=N plays N games at a time (one process each).
 cd "$(dirname "$0")/.."
+cap="--max-episode-steps 5000"  # Breakout: a tree that never presses FIRE stalls to the cap
+sticky="--protocol machado"
 ev() { # game label episodes args...
   game=$1; label=$2; n=$3; shift 3
   R=results/$game/agents; mkdir -p $R
@@ -34,27 +36,25 @@ pong3)  # the depth-2 rows of pong and pong2, alone (~10 min each on one core)
   ev pong tree-oracle-d2 10 --planner tree --depth 2 --dynamics oracle
   ev pong tree-gan-d2 10 --planner tree --depth 2 --dynamics pretrained/pong/gan.pt
   ev pong tree-gan-agent-d2 10 --planner tree --depth 2 --dynamics pretrained/pong/gan-agent.pt ;;
-breakout)  # games cut at 5,000 agent steps (20k frames): a tree that never presses FIRE stalls to the cap
-  cap="--max-episode-steps 5000"
+breakout)  # games cut at 5,000 agent steps (20k frames)
   ev breakout dqn 10 $cap --video
   ev breakout tree-copy-d1 10 $cap --planner tree --depth 1 --dynamics copy
   ev breakout tree-oracle-d1 10 $cap --planner tree --depth 1 --dynamics oracle
   ev breakout tree-gan-d1 10 $cap --planner tree --depth 1 --dynamics pretrained/breakout/gan.pt
   ev breakout tree-copy-d2 10 $cap --planner tree --depth 2 --dynamics copy ;;
 breakout2)  # the depth-2 trees over the emulator and the GAN (the slow rows: run beside `breakout`)
-  cap="--max-episode-steps 5000"
   ev breakout tree-oracle-d2 10 $cap --planner tree --depth 2 --dynamics oracle
   ev breakout tree-gan-d2 10 $cap --planner tree --depth 2 --dynamics pretrained/breakout/gan.pt ;;
 machado)  # the same agents under sticky actions (Machado et al. 2018): ten games that differ all the way
-  ev pong dqn-machado 10 --protocol machado
-  ev pong tree-oracle-d1-machado 10 --protocol machado --planner tree --depth 1 --dynamics oracle
-  ev pong tree-gan-d1-machado 10 --protocol machado --planner tree --depth 1 --dynamics pretrained/pong/gan.pt
-  ev breakout tree-oracle-d2-machado 10 --protocol machado --max-episode-steps 5000 --planner tree --depth 2 --dynamics oracle ;;
+  ev pong dqn-machado 10 $sticky
+  ev pong tree-oracle-d1-machado 10 $sticky --planner tree --depth 1 --dynamics oracle
+  ev pong tree-gan-d1-machado 10 $sticky --planner tree --depth 1 --dynamics pretrained/pong/gan.pt
+  ev breakout tree-oracle-d2-machado 10 $sticky $cap --planner tree --depth 2 --dynamics oracle ;;
 machado2)  # (beside `machado`)
-  ev breakout dqn-machado 10 --protocol machado --max-episode-steps 5000
-  ev breakout tree-oracle-d1-machado 10 --protocol machado --max-episode-steps 5000 --planner tree --depth 1 --dynamics oracle
-  ev pong tree-oracle-d2-machado 10 --protocol machado --planner tree --depth 2 --dynamics oracle
-  ev breakout tree-gan-d1-machado 10 --protocol machado --max-episode-steps 5000 --planner tree --depth 1 --dynamics pretrained/breakout/gan.pt ;;
+  ev breakout dqn-machado 10 $sticky $cap
+  ev breakout tree-oracle-d1-machado 10 $sticky $cap --planner tree --depth 1 --dynamics oracle
+  ev pong tree-oracle-d2-machado 10 $sticky --planner tree --depth 2 --dynamics oracle
+  ev breakout tree-gan-d1-machado 10 $sticky $cap --planner tree --depth 1 --dynamics pretrained/breakout/gan.pt ;;
 *) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2"; exit 2 ;;
 esac
 echo "queue $1 done $(date)"
