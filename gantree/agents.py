@@ -32,17 +32,18 @@ import multiprocessing
 import time
 from collections.abc import Callable
 from concurrent import futures
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from .envs import AtariEnv, EnvSettings
+from .envs import AtariEnv, EnvSettings, resolve_protocol
 from .errors import UsageError
 from .models.dynamics import Dynamics
 from .models.qnet import QNetConfig, QNetwork
-from .planning.tree import Plan, TreePlanner, TreeSearchConfig
+from .planning.tree import DEFAULT_TIE_TOLERANCE, Plan, TreePlanner, TreeSearchConfig, check_depth
 from .training.checkpoint import CheckpointError, load_checkpoint
 
 PLANNERS = ("none", "tree")
@@ -77,9 +78,16 @@ class Agent:
         self._frames = np.zeros((self.frames_kept, *self.frame_shape), np.uint8)
         self._actions = np.zeros(self.actions_kept, np.int64)
         self._started = False
+        self.last_plan: Plan | None = None
+        """The plan behind the last action ``act`` or ``plan`` returned (``None`` after a random one)."""
 
     def __repr__(self) -> str:
-        what = f"tree depth {self.planner.config.depth} over {self.planner.model.name}" if self.planner else "greedy"
+        if self.planner:
+            config = self.planner.config
+            what = (f"tree depth {config.depth} over {self.planner.model.name}, blend {config.blend:g}, "
+                    f"ties within {config.tie_tolerance:g}")
+        else:
+            what = "greedy"
         game = f" {self.settings.game}" if self.settings else ""
         return f"<gantree Agent{game} {what}, epsilon {self.epsilon}>"
 
@@ -128,6 +136,7 @@ class Agent:
         self._observe(observation)
         plan = self._decide()
         self._taken(plan.action)
+        self.last_plan = plan
         return plan
 
     def act(self, observation) -> int:
@@ -137,6 +146,7 @@ class Agent:
             self._observe(observation)
             action = int(self.rng.integers(self.num_actions))
             self._taken(action)
+            self.last_plan = None
             return action
         return self.plan(observation).action
 
@@ -214,24 +224,34 @@ def resolve_dynamics(dynamics, env=None, qnet_cfg: QNetConfig | None = None, gam
     return model
 
 
-AGENT_TIE_TOLERANCE = 0.02
-"""Root values within this of the best count as tied, and a tie goes to the DQN's greedy action.
+AGENT_TIE_TOLERANCE = DEFAULT_TIE_TOLERANCE
+"""The tie tolerance (trust margin tau) a planning agent uses when neither the caller nor the
+planning model's checkpoint gives one (:data:`gantree.planning.tree.DEFAULT_TIE_TOLERANCE`)."""
 
-Measured on Pong (pretrained/pong/dqn.pt, depth 1 over the oracle): the successors of one state
-differ by a paddle's pixel, their values by ~0.04 on average against ~0.10 between the DQN's own
-Q(s, a), and a strict argmax over them agreed with the DQN's choice in 20% of 600 decisions
-(``python benchmarks/lookahead.py``): mostly noise. Over 10 games it scored -14.9 against the DQN's
--3.6, and +3.2 with 0.02. With the stronger 1.1M-step DQN: strict -6.2, 0.02 +5.6, the DQN alone
-+16.4: the tolerance limits how often the lookahead's noise overrides the DQN, it does not make the
-tree win (results/pong/README.md). 0 gives the paper's strict argmax."""
+PLANNING_DEFAULTS = {"depth": 1, "tie_tolerance": DEFAULT_TIE_TOLERANCE, "blend": 1.0}
+"""The decision-rule settings a planning agent uses when neither the caller nor the model gives them."""
 
 
-def build_planner(qnet: QNetwork, planner: str | None, depth: int = 1, dynamics=None, env=None,
-                  game: str | None = None, gamma: float = 0.99,
-                  tie_tolerance: float = AGENT_TIE_TOLERANCE) -> TreePlanner | None:
-    """The planner ``planner`` (``None``/``"none"`` or ``"tree"``) over ``dynamics`` for ``qnet``."""
-    if isinstance(depth, bool) or not isinstance(depth, int) or depth < 1:
-        raise UsageError(f"tree depth must be an integer >= 1, got {depth!r} (no planning is planner=None)")
+def planning_settings(model, depth: int | None = None, tie_tolerance: float | None = None,
+                      blend: float | None = None) -> dict[str, Any]:
+    """depth, tie_tolerance and blend for planning over ``model``: each explicit argument, else the
+    model's own ``planning_defaults`` (a ``planning.pt`` checkpoint's, fitted by ``gantree eval-planner``),
+    else :data:`PLANNING_DEFAULTS`."""
+    stored = getattr(model, "planning_defaults", None) or {}
+    given = {"depth": depth, "tie_tolerance": tie_tolerance, "blend": blend}
+    settings = {key: given[key] if given[key] is not None else stored.get(key, default)
+                for key, default in PLANNING_DEFAULTS.items()}
+    settings["depth"] = check_depth(settings["depth"])
+    return settings
+
+
+def build_planner(qnet: QNetwork, planner: str | None, depth: int | None = None, dynamics=None, env=None,
+                  game: str | None = None, gamma: float = 0.99, tie_tolerance: float | None = None,
+                  blend: float | None = None) -> TreePlanner | None:
+    """The planner ``planner`` (``None``/``"none"`` or ``"tree"``) over ``dynamics`` for ``qnet``; depth,
+    tie tolerance and blend left ``None`` come from the model's checkpoint or :data:`PLANNING_DEFAULTS`."""
+    if depth is not None:
+        check_depth(depth)
     planner = "none" if planner is None else planner
     if planner not in PLANNERS:
         raise UsageError(f"unknown planner {planner!r}; choose one of None, 'tree'")
@@ -240,9 +260,9 @@ def build_planner(qnet: QNetwork, planner: str | None, depth: int = 1, dynamics=
             raise UsageError(f"dynamics {dynamics!r} given without a planner: pass planner='tree'")
         return None
     model = resolve_dynamics(dynamics, env, qnet.cfg, game)
+    settings = planning_settings(model, depth, tie_tolerance, blend)
     return TreePlanner(model, qnet.q_values, qnet.cfg.num_actions,
-                       TreeSearchConfig(depth=depth, gamma=gamma, q_history=qnet.cfg.history,
-                                        tie_tolerance=tie_tolerance))
+                       TreeSearchConfig(gamma=gamma, q_history=qnet.cfg.history, **settings))
 
 
 def qnet_from_state(state: dict[str, Any], path: Path | str = "checkpoint") -> QNetwork:
@@ -255,21 +275,24 @@ def qnet_from_state(state: dict[str, Any], path: Path | str = "checkpoint") -> Q
     return qnet.eval()
 
 
-def load_agent(path: str | Path, planner: str | None = None, depth: int = 1, dynamics=None, env=None,
-               epsilon: float = 0.0, seed: int | None = None, tie_tolerance: float = AGENT_TIE_TOLERANCE) -> Agent:
+def load_agent(path: str | Path, planner: str | None = None, depth: int | None = None, dynamics=None, env=None,
+               epsilon: float = 0.0, seed: int | None = None, tie_tolerance: float | None = None,
+               blend: float | None = None) -> Agent:
     """An :class:`Agent` from an agent checkpoint (a run folder, its ``model.pt`` or a ``ckpt-*.pt``).
 
     Args:
         planner: ``None`` (greedy DQN) or ``"tree"``.
-        depth: tree depth d >= 1.
+        depth: tree depth d >= 1 (default: the dynamics checkpoint's planning default, else 1).
         dynamics: with ``planner="tree"``: ``"copy"`` (copy-last-frame), ``"oracle"`` (the live
             emulator of ``env``), a dynamics checkpoint path, or any Dynamics / TreeModel object.
         env: the env the agent will play in; required for the oracle, and checked against the
             agent (game, frame shape, actions) whenever given.
         epsilon: probability of a random action in ``act``.
         seed: seeds the generator of those random actions.
-        tie_tolerance: root values within this of the best are ties, which go to the DQN's greedy
-            action (:data:`AGENT_TIE_TOLERANCE`; 0 is the paper's strict argmax).
+        tie_tolerance: tau, root scores within this of the best are ties, which go to the DQN's greedy
+            action (default: the checkpoint's, else :data:`AGENT_TIE_TOLERANCE`; 0 is the paper's strict argmax).
+        blend: w, the weight of the tree's values against the DQN's own Q in each first action's score
+            (default: the checkpoint's, else 1, the tree alone; see ``TreeSearchConfig.blend``).
     """
     path = Path(path)
     if path.is_dir():
@@ -284,7 +307,7 @@ def load_agent(path: str | Path, planner: str | None = None, depth: int = 1, dyn
     game = settings.game if settings else None
     if env is not None:
         _check_env(env, qnet.cfg, game, "load_agent")
-    search = build_planner(qnet, planner, depth, dynamics, env, game, tie_tolerance=tie_tolerance)
+    search = build_planner(qnet, planner, depth, dynamics, env, game, tie_tolerance=tie_tolerance, blend=blend)
     return Agent(qnet, search, epsilon=epsilon, rng=np.random.default_rng(seed), settings=settings)
 
 
@@ -319,12 +342,16 @@ def play_episode(agent: Agent, env: AtariEnv, seed: int, episode: int, screens: 
     observation, _ = env.reset(seed=seed + episode)
     agent.reset()
     score, length, latencies, game = 0.0, 0, [], hashlib.sha1()
+    planned = overrides = 0
     while True:
         if screens is not None and length % video_every == 0:
             screens.append(env.render())
         started = time.perf_counter()
         action = agent.act(observation)
         latencies.append(round((time.perf_counter() - started) * 1e3, 2))  # 10 us: short episodes.jsonl lines
+        if agent.last_plan is not None:
+            planned += 1
+            overrides += agent.last_plan.overrode
         game.update(np.ascontiguousarray(observation).data)
         game.update(bytes([int(action)]))
         observation, reward, terminated, truncated, _ = env.step(action)
@@ -332,7 +359,8 @@ def play_episode(agent: Agent, env: AtariEnv, seed: int, episode: int, screens: 
         length += 1
         if terminated or truncated:
             return {"episode": episode, "score": score, "length": length, "truncated": bool(truncated),
-                    "game_sha1": game.hexdigest()[:16], "latency_ms": latencies}
+                    "game_sha1": game.hexdigest()[:16], "planned_decisions": planned, "overrides": overrides,
+                    "latency_ms": latencies}
 
 
 def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 0,
@@ -384,6 +412,9 @@ def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 
     fingerprints = [r.get("game_sha1") for r in records]
     distinct = len(set(fingerprints)) if None not in fingerprints else None
     ms = np.concatenate([np.asarray(r["latency_ms"], dtype=np.float64) for r in records])
+    planned = sum(r.get("planned_decisions", 0) for r in records)
+    overrides = sum(r.get("overrides", 0) for r in records)
+    config = agent.planner.config if agent.planner else None
     return {
         "episodes": episodes,
         "seed": seed,
@@ -394,6 +425,10 @@ def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 
         "lengths": [r["length"] for r in records],
         "score_mean": float(np.mean(scores)),
         "score_std": float(np.std(scores)),
+        "score_sem": float(np.std(scores, ddof=1) / np.sqrt(len(scores))) if len(scores) > 1 else None,
+        "tie_tolerance": config.tie_tolerance if config else None,
+        "blend": config.blend if config else None,
+        "override_rate": overrides / planned if planned else None,
         "truncated_episodes": sum(r["truncated"] for r in records),
         "distinct_games": distinct,
         "decisions": int(ms.size),
@@ -402,19 +437,40 @@ def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 
     }
 
 
+def evaluation_settings(settings: EnvSettings, protocol: str = "agent", max_episode_steps: int | None = None,
+                        noop_max: int | None = None) -> EnvSettings:
+    """The env settings of games played by an agent trained under ``settings``: ``protocol`` ``agent``
+    (its own), ``paper`` or ``machado``; a cap of ``max_episode_steps`` agent steps; ``noop_max``."""
+    if protocol != "agent":
+        proto = resolve_protocol(protocol)
+        settings = replace(settings, protocol=proto.name, repeat_action_probability=proto.repeat_action_probability,
+                           frameskip=proto.frameskip, max_episode_steps=proto.max_episode_steps)
+    if max_episode_steps is not None:
+        if max_episode_steps < 1:
+            raise UsageError(f"--max-episode-steps must be >= 1, got {max_episode_steps}")
+        settings = replace(settings, max_episode_steps=int(max_episode_steps))
+    if noop_max is not None:
+        if not 0 <= noop_max <= 1000:
+            raise UsageError(f"--noop-max must be in 0..1000, got {noop_max}")
+        settings = replace(settings, noop_max=int(noop_max))
+    return settings
+
+
 def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 10, planner: str = "none",
-                       depth: int = 1, dynamics: str = "copy", protocol: str = "agent", noop_max: int = 30,
+                       depth: int | None = None, dynamics: str = "copy", protocol: str = "agent", noop_max: int = 30,
                        epsilon: float = 0.0, seed: int = 0, overwrite: bool = False,
                        command: str | None = None, video: bool = False,
-                       tie_tolerance: float = AGENT_TIE_TOLERANCE,
+                       tie_tolerance: float | None = None,
                        max_episode_steps: int | None = None, resume: bool = False,
-                       workers: int = 1) -> tuple[dict[str, Any], str]:
+                       workers: int = 1, blend: float | None = None) -> tuple[dict[str, Any], str]:
     """``gantree evaluate``: play ``episodes`` full games, write ``out``/evaluation.json and evaluation.md.
 
     Args:
         agent_path: an agent run folder, its model.pt, or a checkpoint.
         planner: ``"none"`` (the DQN alone) or ``"tree"`` over ``dynamics`` (``copy``, ``oracle`` or a
             dynamics checkpoint path) to ``depth``.
+        depth, tie_tolerance, blend: the tree's decision rule (see :func:`load_agent`); ``None``: the
+            dynamics checkpoint's planning defaults, else :data:`PLANNING_DEFAULTS`.
         protocol: ``"agent"`` (the one the agent was trained under), ``"paper"`` or ``"machado"``.
         noop_max: up to this many random no-op frames at each reset.
         epsilon: probability of a random action at each decision.
@@ -431,13 +487,10 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
 
     Returns the result (what evaluation.json holds) and its markdown table row.
     """
-    from dataclasses import replace
-
-    from .envs import resolve_protocol
     from .evaluation import git_revision
 
-    if episodes < 1 or depth < 1:
-        raise UsageError("--episodes and --depth must be >= 1")
+    if episodes < 1:
+        raise UsageError(f"--episodes must be >= 1, got {episodes}")
     if not isinstance(workers, int) or workers < 1:
         raise UsageError(f"--workers must be an integer >= 1, got {workers!r}")
     out = Path(out)
@@ -453,22 +506,19 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
     settings = load_agent(agent_path).settings
     if settings is None:
         raise UsageError(f"{agent_path}: the agent checkpoint records no env settings")
-    if protocol != "agent":
-        proto = resolve_protocol(protocol)
-        settings = replace(settings, protocol=proto.name, repeat_action_probability=proto.repeat_action_probability,
-                           frameskip=proto.frameskip, max_episode_steps=proto.max_episode_steps)
-    if max_episode_steps is not None:
-        if max_episode_steps < 1:
-            raise UsageError(f"--max-episode-steps must be >= 1, got {max_episode_steps}")
-        settings = replace(settings, max_episode_steps=int(max_episode_steps))
+    settings = evaluation_settings(settings, protocol, max_episode_steps)
     if not 0 <= noop_max <= 1000:
         raise UsageError(f"--noop-max must be in 0..1000, got {noop_max}")
     env = AtariEnv(replace(settings, noop_max=noop_max))
     tree = None if planner == "none" else "tree"
     agent = load_agent(agent_path, planner=tree, depth=depth, dynamics=dynamics if tree else None, env=env,
-                       tie_tolerance=tie_tolerance)
+                       tie_tolerance=tie_tolerance, blend=blend)
+    if tree:  # the settings as resolved from the arguments and the model's planning defaults
+        depth, tie_tolerance, blend = (agent.planner.config.depth, agent.planner.config.tie_tolerance,
+                                       agent.planner.config.blend)
     recorded = {"agent_path": str(agent_path), "planner": planner, "depth": depth if tree else 0,
                 "dynamics": dynamics if tree else None, "tie_tolerance": tie_tolerance if tree else None,
+                "blend": blend if tree else None,
                 "settings": settings.to_dict(), "noop_max": noop_max, "epsilon": float(epsilon), "seed": seed}
     played = _played_games(games_file, recorded) if resume and games_file.exists() else {}
     played = {k: v for k, v in played.items() if k < episodes}
@@ -489,7 +539,7 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
         game = functools.partial(_worker_game, seed=seed, video=video_path)
         context = multiprocessing.get_context("spawn")  # safe whatever the parent has imported
         loader = dict(path=agent_path, planner=tree, depth=depth, dynamics=dynamics if tree else None,
-                      tie_tolerance=tie_tolerance, settings=replace(settings, noop_max=noop_max), epsilon=epsilon)
+                      tie_tolerance=tie_tolerance, blend=blend, settings=replace(settings, noop_max=noop_max), epsilon=epsilon)
         with futures.ProcessPoolExecutor(min(workers, len(missing)), mp_context=context, initializer=_init_worker,
                                          initargs=(loader,)) as pool:
             for record in pool.map(game, missing):
@@ -500,24 +550,49 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
                             on_episode=keep)
     result.update(game=settings.game, protocol=settings.protocol, noop_max=noop_max,
                   max_episode_steps=settings.max_episode_steps,
-                  tie_tolerance=tie_tolerance if tree else None,
                   dynamics=dynamics if tree else None, agent_path=str(agent_path), command=command,
                   git_revision=git_revision())
     (out / "evaluation.json").write_text(json.dumps(result, indent=2) + "\n")
-    what = "DQN" if not tree else f"DQN + tree d={depth} over {dynamics} (ties within {tie_tolerance:g})"
-    if settings.protocol != "paper":
-        what += f", {settings.protocol} protocol"
-    notes = []
+    line = agent_table_row(result)
+    (out / "evaluation.md").write_text(AGENT_TABLE_HEADER + line + "\n")
+    return result, line
+
+
+AGENT_TABLE_HEADER = ("| game | agent | raw score (mean ± std) | s.e. | episodes | overrides | ms per decision |\n"
+                      "|---|---|---|---|---|---|---|\n")
+"""The header of the agent tables: one row per ``gantree evaluate`` (:func:`agent_table_row`)."""
+
+
+def agent_table_row(result: dict[str, Any]) -> str:
+    """The agent-table row of an evaluation (what evaluation.json holds; older files lack the blend, the
+    standard error and the override rate: the blend is then 1, the others are computed or shown as -)."""
+    planned = result.get("depth", 0) > 0
+    what = "DQN"
+    if planned:
+        rule = decision_rule(result.get("blend") or 1.0, result["tie_tolerance"])
+        what = f"DQN + tree d={result['depth']} over {result['dynamics']} ({rule})"
+    if result.get("protocol", "paper") != "paper":
+        what += f", {result['protocol']} protocol"
+    notes, episodes = [], result["episodes"]
     if result["truncated_episodes"]:
-        notes.append(f"{result['truncated_episodes']} cut at {settings.max_episode_steps:,} steps")
-    if result["distinct_games"] is not None and result["distinct_games"] < episodes:
+        notes.append(f"{result['truncated_episodes']} cut at {result['max_episode_steps']:,} steps")
+    if result.get("distinct_games") is not None and result["distinct_games"] < episodes:
         notes.append(f"{result['distinct_games']} distinct")
     games = f"{episodes} ({'; '.join(notes)})" if notes else str(episodes)
-    line = (f"| {settings.game} | {what} | {result['score_mean']:.1f} ± {result['score_std']:.1f} | "
-            f"{games} | {result['latency_ms']['mean']:.1f} ms |")
-    (out / "evaluation.md").write_text("| game | agent | raw score (mean ± std) | episodes | ms per decision |\n"
-                                       "|---|---|---|---|---|\n" + line + "\n")
-    return result, line
+    scores = np.asarray(result["scores"], dtype=np.float64)
+    sem = result.get("score_sem")
+    if sem is None and len(scores) > 1:
+        sem = float(scores.std(ddof=1) / np.sqrt(len(scores)))
+    rate = result.get("override_rate")
+    overrides = "-" if not planned or rate is None else f"{100 * rate:.1f}%"
+    return (f"| {result['game']} | {what} | {result['score_mean']:.1f} ± {result['score_std']:.1f} | "
+            f"{'-' if sem is None else f'{sem:.1f}'} | {games} | {overrides} | {result['latency_ms']['mean']:.1f} ms |")
+
+
+def decision_rule(blend: float, tie_tolerance: float) -> str:
+    """How a table names a tree's decision rule: ``ties within 0.02``, or ``w 0.5, ties within 0.02``."""
+    ties = f"ties within {tie_tolerance:g}"
+    return ties if blend == 1.0 else f"w {blend:g}, {ties}"
 
 
 def _played_games(path: Path, recorded: dict[str, Any]) -> dict[int, dict[str, Any]]:
@@ -530,6 +605,7 @@ def _played_games(path: Path, recorded: dict[str, Any]) -> dict[int, dict[str, A
         header = None
     if not isinstance(header, dict):
         raise UsageError(f"{path} is not a gantree evaluation's game log; remove it or pass --overwrite")
+    header.setdefault("blend", 1.0 if header.get("planner") == "tree" else None)  # logs from before the blend
     differ = sorted(k for k in set(header) | set(recorded) if header.get(k) != recorded.get(k))
     if differ:
         raise UsageError(f"cannot resume {path.parent}: its games were played with other settings "
@@ -552,7 +628,7 @@ def _init_worker(loader: dict[str, Any]) -> None:
     torch.set_num_threads(1)  # workers run side by side, one per core
     env = AtariEnv(loader["settings"])
     agent = load_agent(loader["path"], planner=loader["planner"], depth=loader["depth"], dynamics=loader["dynamics"],
-                       env=env, tie_tolerance=loader["tie_tolerance"])
+                       env=env, tie_tolerance=loader["tie_tolerance"], blend=loader["blend"])
     agent.epsilon = float(loader["epsilon"])
     _WORKER.update(agent=agent, env=env)
 

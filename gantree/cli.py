@@ -15,11 +15,11 @@ from typing import Annotated, Literal, Union
 
 import tyro
 
-from .agents import AGENT_TIE_TOLERANCE
 from .cpu_memory import keep_large_allocations
 from .errors import GantreeError, UsageError
 from .evaluation import EvalModelConfig as _EvalModelConfig
 from .experiment import Stage as _Stage
+from .planner_benchmark import EvalPlannerConfig as _EvalPlannerConfig
 from .report.html import ReportConfig as _ReportConfig
 from .training.dqn import TrainAgentConfig as _TrainAgentConfig
 from .training.dynamics import TrainModelConfig as _TrainModelConfig
@@ -300,6 +300,18 @@ class TrainAgent:
         return 0
 
 
+def check_decision_rule(depth: int | None, tie_tolerance: float | None, blend: float | None) -> None:
+    """--depth, --tie-tolerance and --blend where given: in range, or a one-line UsageError naming the flag."""
+    from .planning.tree import MAX_DEPTH
+
+    if depth is not None and not 1 <= depth <= MAX_DEPTH:
+        raise UsageError(f"--depth must be an integer in 1..{MAX_DEPTH}, got {str(depth)[:20]}")
+    if tie_tolerance is not None and not tie_tolerance >= 0:
+        raise UsageError(f"--tie-tolerance must be >= 0, got {tie_tolerance}")
+    if blend is not None and not 0 <= blend <= 1:
+        raise UsageError(f"--blend must be in [0, 1], got {blend}")
+
+
 @dataclass
 class Evaluate:
     """Play full games with an agent (DQN alone or with the tree planner) and report raw scores."""
@@ -311,10 +323,11 @@ class Evaluate:
     episodes: int = 10
     """Full games to play."""
     planner: Literal["none", "tree"] = "none"
-    depth: int = 1
-    """Tree depth d (with --planner tree)."""
+    depth: int | None = None
+    """Tree depth d (with --planner tree); default: the dynamics checkpoint's planning default, else 1."""
     dynamics: str = "copy"
-    """With --planner tree: copy, oracle (the real emulator: an upper bound), or a dynamics checkpoint."""
+    """With --planner tree: copy, oracle (the real emulator: an upper bound), or a dynamics checkpoint
+    (a planning.pt carries its fitted depth, --blend and --tie-tolerance as defaults)."""
     protocol: Literal["agent", "paper", "machado"] = "agent"
     """Protocol of the evaluation games; agent = the one the agent was trained under."""
     noop_max: int = 30
@@ -327,9 +340,12 @@ class Evaluate:
     """Replace an existing evaluation.json in --out."""
     video: bool = False
     """Also write the first game as OUT/episode0.gif (the emulator's RGB screen, every 2nd agent step)."""
-    tie_tolerance: float = AGENT_TIE_TOLERANCE
-    """With --planner tree: root values within this of the best are ties, which go to the DQN's greedy
-    action (0: the paper's strict argmax; README, Agents)."""
+    tie_tolerance: float | None = None
+    """With --planner tree: tau, root scores within this of the best are ties, which go to the DQN's
+    greedy action (0: the paper's strict argmax); default: the checkpoint's, else 0.02."""
+    blend: float | None = None
+    """With --planner tree: w, each first action is scored w * tree value + (1 - w) * the DQN's Q
+    (1: the tree alone, Algorithm 1); default: the checkpoint's, else 1."""
     max_episode_steps: int | None = None
     """Cap each game at this many agent steps (default: the protocol's 27,000 = 108k frames); capped
     games are counted and marked in the table."""
@@ -344,14 +360,32 @@ class Evaluate:
     def run(self) -> int:
         from .agents import evaluate_to_folder
 
-        if self.tie_tolerance < 0:
-            raise UsageError(f"--tie-tolerance must be >= 0, got {self.tie_tolerance}")
+        check_decision_rule(self.depth, self.tie_tolerance, self.blend)
         _, line = evaluate_to_folder(self.agent, self.out, self.episodes, self.planner, self.depth, self.dynamics,
                                      self.protocol, self.noop_max, self.epsilon, self.seed, self.overwrite,
                                      command="gantree " + " ".join(sys.argv[1:]), video=self.video,
                                      tie_tolerance=self.tie_tolerance, max_episode_steps=self.max_episode_steps,
-                                     resume=self.resume, workers=self.workers)
+                                     resume=self.resume, workers=self.workers, blend=self.blend)
         print(line)
+        return 0
+
+
+@dataclass
+class EvalPlanner:
+    """The offline planning benchmark: trees over models judged by the tree over the emulator on stored
+    states of the agent's play (agreement, regret, overrides); fits the blend w and trust margin tau."""
+
+    config: tyro.conf.OmitArgPrefixes[_EvalPlannerConfig]
+
+    def run(self) -> int:
+        from .planner_benchmark import run_eval_planner
+
+        result = run_eval_planner(self.config, command="gantree " + " ".join(sys.argv[1:]))
+        print((self.config.out / "benchmark.md").read_text(), end="")
+        if self.config.export is not None:
+            fitted = result["rows"][0]["fitted"]
+            print(f"wrote {self.config.export} (depth {result['rows'][0]['depth']}, w {fitted['blend']:g}, "
+                  f"tau {fitted['tie_tolerance']:g})")
         return 0
 
 
@@ -379,21 +413,25 @@ class Plan:
     """Folder for plan.png and plan.json."""
     dynamics: str = "copy"
     """The tree's model: copy, oracle (the real emulator: an upper bound), or a dynamics checkpoint."""
-    depth: int = 1
-    """Tree depth d."""
+    depth: int | None = None
+    """Tree depth d; default: the dynamics checkpoint's planning default, else 1."""
     decisions: int = 300
     """Play up to this many agent steps of one game and draw the decision whose per-action values differ most."""
     seed: int = 0
     """The game: env.reset(seed=seed)."""
-    tie_tolerance: float = AGENT_TIE_TOLERANCE
-    """Root values within this of the best are ties, which go to the DQN's greedy action."""
+    tie_tolerance: float | None = None
+    """tau: root scores within this of the best are ties, which go to the DQN's greedy action;
+    default: the checkpoint's, else 0.02."""
+    blend: float | None = None
+    """w: the tree's weight against the DQN's Q in each first action's score; default: the checkpoint's, else 1."""
 
     def run(self) -> int:
         from .evaluation import git_revision
         from .report.figures import draw_decision
 
+        check_decision_rule(self.depth, self.tie_tolerance, self.blend)
         path = draw_decision(self.agent, self.out, self.dynamics, self.depth, self.decisions, self.seed,
-                             tie_tolerance=self.tie_tolerance, info={"command": "gantree " + " ".join(sys.argv[1:]), "git_revision": git_revision()})
+                             tie_tolerance=self.tie_tolerance, blend=self.blend, info={"command": "gantree " + " ".join(sys.argv[1:]), "git_revision": git_revision()})
         print(f"plan          {path}\nplan data     {path.with_suffix('.json')}")
         return 0
 
@@ -440,7 +478,7 @@ def print_summary(summary: dict) -> None:
 SUBCOMMANDS: dict[str, type] = {
     "games": Games, "collect": Collect, "info": Info, "train-model": TrainModel, "train-reward": TrainReward,
     "eval-model": EvalModel,
-    "figures": Figures, "train-agent": TrainAgent, "evaluate": Evaluate, "plan": Plan, "report": _ReportConfig,
+    "figures": Figures, "train-agent": TrainAgent, "evaluate": Evaluate, "eval-planner": EvalPlanner, "plan": Plan, "report": _ReportConfig,
     "experiment": Experiment, "demo": Demo,
 }
 Command = tyro.conf.OmitSubcommandPrefixes[

@@ -470,7 +470,7 @@ class FakeDynamics:
 @pytest.mark.parametrize(
     "options,message",
     [
-        (dict(planner="tree", depth=0, dynamics="copy"), "depth must be an integer >= 1"),
+        (dict(planner="tree", depth=0, dynamics="copy"), "depth must be an integer in 1..64"),
         (dict(planner="tree", dynamics="nonsense"), "unknown dynamics 'nonsense'"),
         (dict(planner="tree", dynamics="oracle"), "pass the env the agent plays in"),
         (dict(planner="tree"), "planner 'tree' needs dynamics"),
@@ -508,7 +508,7 @@ def test_agent_and_evaluation_errors(pong_run):
         (dict(agent_steps=0), "--agent-steps must be positive"),
         (dict(epsilon_end=1.5), "epsilons must be in"),
         (dict(planner="tree", dynamics="missing.pt"), "--dynamics 'missing.pt'"),
-        (dict(depth=0), "--depth must be an integer >= 1"),
+        (dict(depth=0), "--depth must be an integer in 1..64"),
         (dict(frame_size="big"), "--frame-size"),
         (dict(game="pongg"), "unknown game"),
         (dict(buffer_agent_steps=10**9, frame_size="full"), "lower --buffer-agent-steps"),

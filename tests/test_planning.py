@@ -464,7 +464,7 @@ def test_oracle_errors():
 @pytest.mark.parametrize(
     "options,message",
     [
-        ({"depth": 0}, "depth must be an integer >= 1"),
+        ({"depth": 0}, "depth must be an integer in 1..64"),
         ({"gamma": 0.0}, "gamma must be in"),
         ({"value_mode": "mean"}, "value_mode must be"),
         ({"q_history": 0}, "q_history must be"),

@@ -19,7 +19,8 @@ class GeneratorDynamics:
     """
 
     def __init__(self, generator: torch.nn.Module, name: str, game: str | None = None,
-                 bf16: bool = True, device: str | torch.device = "cpu", reward_head: torch.nn.Module | None = None):
+                 bf16: bool = True, device: str | torch.device = "cpu", reward_head: torch.nn.Module | None = None,
+                 planning_defaults: dict | None = None):
         keep_large_allocations()  # batched tree searches reuse the same large activations
         flush_denormals()  # a trained net's near-zero predicted changes would hit slow denormal arithmetic
         # channels_last: the same outputs, ~2x faster batched inference on the AMX CPU (measured, batch 36).
@@ -33,6 +34,9 @@ class GeneratorDynamics:
         self.num_actions = self.cfg.num_actions
         self.name = name
         self.game = game
+        self.planning_defaults = planning_defaults
+        """depth, blend and tie_tolerance a planner over this model uses unless told otherwise (a
+        ``planning.pt`` written by ``gantree eval-planner --export``), or ``None``."""
         self.bf16 = bf16
         self.device = torch.device(device)
 
@@ -102,4 +106,19 @@ def load_dynamics(path: str | Path, bf16: bool = True, device: str = "cpu") -> G
     except (KeyError, TypeError, ValueError, RuntimeError) as error:
         raise CheckpointError(f"{path}: mismatched or incomplete dynamics checkpoint ({str(error).splitlines()[0][:200]})") from None
     return GeneratorDynamics(generator, name=state["model"]["kind"], game=state.get("dataset", {}).get("game"),
-                             bf16=bf16, device=device, reward_head=reward_head)
+                             bf16=bf16, device=device, reward_head=reward_head,
+                             planning_defaults=_planning_defaults(state.get("planning"), path))
+
+
+def _planning_defaults(planning, path: Path) -> dict | None:
+    """The checked planning defaults of a checkpoint (depth, blend, tie_tolerance), or None."""
+    if planning is None:
+        return None
+    try:
+        defaults = {"depth": int(planning["depth"]), "blend": float(planning["blend"]),
+                    "tie_tolerance": float(planning["tie_tolerance"])}
+    except (KeyError, TypeError, ValueError):
+        raise CheckpointError(f"{path}: malformed planning defaults {str(planning)[:100]}") from None
+    if defaults["depth"] < 1 or not 0 <= defaults["blend"] <= 1 or not defaults["tie_tolerance"] >= 0:
+        raise CheckpointError(f"{path}: planning defaults out of range: {defaults}")
+    return defaults

@@ -30,6 +30,46 @@ import torch
 from ..errors import UsageError
 from ..models.dynamics import Dynamics
 
+DEFAULT_TIE_TOLERANCE = 0.02
+"""tau's default: root scores within 0.02 of the best are ties, and a tie goes to the DQN's action.
+
+Measured on Pong (pretrained/pong/dqn.pt, depth 1 over the oracle): the successors of one state
+differ by a paddle's pixel, their values by ~0.04 on average against ~0.10 between the DQN's own
+Q(s, a), and a strict argmax over them agreed with the DQN's choice in 20% of 600 decisions: mostly
+noise. Over 10 games it scored -14.9 against the DQN's -3.6, and +3.2 with 0.02 (results/pong/README.md).
+``gantree eval-planner`` fits tau (and the blend w) for a model on states of its own."""
+
+MAX_DEPTH = 64
+"""A sanity bound on d (the leaf count A**d is capped separately by ``max_leaves``)."""
+
+
+def check_depth(depth) -> int:
+    """``depth`` as the tree depth d, an integer in 1..MAX_DEPTH, or a one-line UsageError."""
+    if isinstance(depth, bool) or not isinstance(depth, int | np.integer) or not 1 <= depth <= MAX_DEPTH:
+        shown = repr(depth) if len(repr(depth)) <= 20 else repr(depth)[:17] + "..."
+        raise UsageError(f"tree depth must be an integer in 1..{MAX_DEPTH}, got {shown}")
+    return int(depth)
+
+
+def decision_scores(root_q, root_values, blend: float, q_scale: float):
+    """Scores of the first actions, ``blend * root_values + (1 - blend) * root_q / q_scale`` (numpy or
+    torch, any leading batch shape; float64). ``q_scale`` is ``gamma**d`` in ``q`` value mode, else 1."""
+    if blend == 1.0:
+        return root_values * 1.0
+    return blend * root_values + (1.0 - blend) * (root_q * 1.0) / q_scale
+
+
+def choose_actions(scores: np.ndarray, greedy: np.ndarray, tie_tolerance: float) -> np.ndarray:
+    """Algorithm 1's choice with a trust margin, batched: scores float [S, A], the DQN's actions int [S]
+    -> int64 [S]. Scores within ``tie_tolerance`` of the best are tied; a tie goes to the DQN's action,
+    else to the lowest tied index."""
+    scores = np.asarray(scores, dtype=np.float64)
+    greedy = np.asarray(greedy, dtype=np.int64)
+    rows = np.arange(len(scores))
+    tied = scores >= scores.max(axis=1, keepdims=True) - tie_tolerance
+    return np.where(tied[rows, greedy], greedy, tied.argmax(axis=1)).astype(np.int64)
+
+
 QValues = Callable[[torch.Tensor], torch.Tensor]
 """A Q-network: frames uint8 [B, q_history, H, W] (or [B, q_history, C, H, W]) -> float [B, A]."""
 
@@ -193,15 +233,20 @@ class TreeSearchConfig:
     """Expand nodes that are identical for the model (same frames, action history and model
     state) once, and score leaves with identical Q-input once. Values are unchanged. A model
     that sees j >= 2 actions tells siblings apart by their last action, so only leaves merge."""
-    tie_tolerance: float = 1e-6
-    """Root values within this much of the best (value units) count as tied; ties go to the
-    DQN's own greedy action at the root, else to the lowest action index."""
+    tie_tolerance: float = DEFAULT_TIE_TOLERANCE
+    """tau, the trust margin: root scores within this much of the best (value units) count as tied;
+    ties go to the DQN's own greedy action at the root, else to the lowest action index. So the tree
+    overrides the DQN only where its margin exceeds tau (0: the paper's strict argmax)."""
+    blend: float = 1.0
+    """w: each first action is scored ``w * V_tree(a) + (1 - w) * Q(root, a) / c``, the tree's backed-up
+    value blended with the DQN's own Q, where ``c = gamma**d`` in ``q`` value mode (the tree's values
+    are undiscounted max Q at the leaves) and 1 in ``return`` mode. 1 is Algorithm 1 (the tree alone),
+    0 the DQN alone."""
     device: str = "cpu"
     """Where node histories live and the model and Q-network are called."""
 
     def __post_init__(self):
-        if not isinstance(self.depth, int) or self.depth < 1:
-            raise UsageError(f"tree depth must be an integer >= 1, got {self.depth!r}")
+        check_depth(self.depth)
         if not 0.0 < self.gamma <= 1.0:
             raise UsageError(f"gamma must be in (0, 1], got {self.gamma}")
         if self.value_mode not in ("auto", "q", "return"):
@@ -210,8 +255,10 @@ class TreeSearchConfig:
             raise UsageError(f"q_history must be >= 1, got {self.q_history}")
         if self.max_leaves < 1:
             raise UsageError(f"max_leaves must be >= 1, got {self.max_leaves}")
-        if self.tie_tolerance < 0:
+        if not self.tie_tolerance >= 0:
             raise UsageError(f"tie_tolerance must be >= 0, got {self.tie_tolerance}")
+        if not 0.0 <= self.blend <= 1.0:
+            raise UsageError(f"blend must be in [0, 1], got {self.blend}")
 
 
 @dataclass
@@ -251,6 +298,14 @@ class Plan:
     emulator's for the oracle); what a drawing of the decision shows. ``None`` from ``reference_plan``."""
     q_calls: int = 0
     """Q-network calls made (the root's greedy call included)."""
+    scores: torch.Tensor | None = None
+    """float64 [A]: what the choice maximised: the root values blended with Q(root, .) (``blend``);
+    equal to ``root_values`` with the tree alone."""
+
+    @property
+    def overrode(self) -> bool:
+        """The plan takes another action than the DQN's own greedy one."""
+        return self.action != self.greedy_action
 
 
 def _digest_frames(frames: torch.Tensor) -> list[bytes]:
@@ -296,8 +351,9 @@ class TreePlanner:
             raise UsageError(f"the {self.model.name} model has {model_actions} actions, the planner {self.num_actions}")
         leaves = self.num_actions**config.depth
         if leaves > config.max_leaves:
+            shown = f"{leaves:,}" if leaves < 10**12 else f"{self.num_actions}^{config.depth}"
             raise UsageError(
-                f"depth {config.depth} with {self.num_actions} actions makes {leaves:,} leaves, "
+                f"depth {config.depth} with {self.num_actions} actions makes {shown} leaves, "
                 f"over max_leaves={config.max_leaves:,}: lower the depth or raise the cap"
             )
         if self.model.history < 1 or self.model.action_history < 0:
@@ -397,14 +453,19 @@ class TreePlanner:
         discount = self.config.gamma**self.config.depth if mode == "return" else 1.0
         return returns + torch.where(alive, discount * q.double().amax(dim=1), 0.0)
 
+    def q_scale(self, mode: str) -> float:
+        """What Q(root, .) is divided by to share the root values' units (see ``blend``)."""
+        return self.config.gamma**self.config.depth if mode == "q" else 1.0
+
     def _plan(self, root_q, leaf_values, mode, started, **counts) -> Plan:
         root_values = leaf_values.view(self.num_actions, -1).amax(dim=1)
         greedy = int(root_q[0].argmax())
-        tied = root_values >= root_values.max() - self.config.tie_tolerance
-        action = greedy if bool(tied[greedy]) else int(tied.nonzero()[0, 0])
+        scores = decision_scores(root_q[0].double(), root_values, self.config.blend, self.q_scale(mode))
+        action = int(choose_actions(scores[None].numpy(), np.array([greedy]), self.config.tie_tolerance)[0])
         return Plan(
             action=action,
             root_values=root_values,
+            scores=scores,
             greedy_action=greedy,
             root_q=root_q[0],
             leaf_values=leaf_values,

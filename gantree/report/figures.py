@@ -32,7 +32,6 @@ from matplotlib import colormaps
 from matplotlib.figure import Figure
 from PIL import Image, ImageDraw, ImageFont
 
-from ..agents import AGENT_TIE_TOLERANCE
 from ..models.dynamics import Dynamics, to_uint8
 
 DPI = 100
@@ -448,9 +447,9 @@ def make_prediction_figures(model, data_path, out_dir, split: str = "test", seed
     return {"figure3": figure3, "figure4": figure4.png, "figure4_json": figure4.json, "rollout": gif}
 
 
-def draw_decision(agent_path: str | Path, out: str | Path, dynamics: str = "copy", depth: int = 1,
+def draw_decision(agent_path: str | Path, out: str | Path, dynamics: str = "copy", depth: int | None = None,
                   decisions: int = 300, seed: int = 0, info: dict | None = None,
-                  tie_tolerance: float = AGENT_TIE_TOLERANCE) -> Path:
+                  tie_tolerance: float | None = None, blend: float | None = None) -> Path:
     """Draw one decision of an agent's tree search: ``out/plan.png`` and ``out/plan.json``.
 
     Plays one game (``env.reset(seed=seed)``) with the agent planning over ``dynamics`` (copy, oracle or
@@ -462,14 +461,15 @@ def draw_decision(agent_path: str | Path, out: str | Path, dynamics: str = "copy
     from ..errors import UsageError
     from .html import draw_plan
 
-    if decisions < 1 or depth < 1:
-        raise UsageError(f"--decisions and --depth must be >= 1, got {decisions} and {depth}")
+    if decisions < 1:
+        raise UsageError(f"--decisions must be >= 1, got {decisions}")
     settings = load_agent(agent_path).settings
     if settings is None:
         raise UsageError(f"{agent_path}: the agent checkpoint records no env settings")
     env = AtariEnv(settings)
     agent = load_agent(agent_path, planner="tree", depth=depth, dynamics=dynamics, env=env,
-                       tie_tolerance=tie_tolerance)
+                       tie_tolerance=tie_tolerance, blend=blend)
+    depth = agent.planner.config.depth
     observation, _ = env.reset(seed=seed)
     agent.reset()
     best = None
@@ -483,7 +483,8 @@ def draw_decision(agent_path: str | Path, out: str | Path, dynamics: str = "copy
             break
     spread, step, plan = best
     details = {"game": settings.game, "agent": str(agent_path), "dynamics": str(dynamics), "model": plan.model,
-               "depth": depth, "tie_tolerance": agent.planner.config.tie_tolerance, "agent_step": step, "seed": seed, "value_mode": plan.value_mode,
+               "depth": depth, "tie_tolerance": agent.planner.config.tie_tolerance,
+               "blend": agent.planner.config.blend, "agent_step": step, "seed": seed, "value_mode": plan.value_mode,
                "greedy_action": settings.action_meanings[plan.greedy_action],
                "root_q": [round(float(v), 4) for v in plan.root_q], "seconds": round(plan.seconds, 4),
                "picked": f"the largest spread of root values ({spread:.4f}) in up to {decisions} "

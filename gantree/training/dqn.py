@@ -49,6 +49,7 @@ from ..cpu_memory import keep_large_allocations
 from ..envs import AtariEnv, EnvSettings, env_settings, parse_frame_size
 from ..errors import GantreeError, UsageError, require
 from ..models.qnet import QNetConfig, QNetwork
+from ..planning.tree import MAX_DEPTH
 from .checkpoint import (
     CheckpointError,
     StopSignals,
@@ -189,8 +190,8 @@ def resolve_config(cfg: TrainAgentConfig) -> TrainAgentConfig:
         (cfg.eval_every_agent_steps >= 0 and cfg.eval_episodes >= 0,
          "--eval-every-agent-steps and --eval-episodes must be >= 0"),
         (cfg.planner in ("none", "tree"), f"--planner must be none or tree, got {cfg.planner!r}"),
-        (isinstance(cfg.depth, int) and not isinstance(cfg.depth, bool) and cfg.depth >= 1,
-         f"--depth must be an integer >= 1, got {cfg.depth!r} (no planning is --planner none)"),
+        (isinstance(cfg.depth, int) and not isinstance(cfg.depth, bool) and 1 <= cfg.depth <= MAX_DEPTH,
+         f"--depth must be an integer in 1..{MAX_DEPTH}, got {str(cfg.depth)[:20]} (no planning is --planner none)"),
         (cfg.checkpoint_minutes > 0 and cfg.keep_checkpoints >= 1, "checkpoint options must be positive"),
         (cfg.log_every_agent_steps >= 1, f"--log-every-agent-steps must be >= 1, got {cfg.log_every_agent_steps}"),
     ]

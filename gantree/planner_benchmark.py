@@ -1,0 +1,486 @@
+"""The offline planning benchmark: how well a tree over a model decides, judged by the tree over the emulator.
+
+A **state set** is a stored sample of the DQN's own epsilon-greedy play on game seeds no evaluation
+uses (``seed`` 1000 and up by default; evaluations use 0-29), each state labelled once with the
+Q-network's root values Q(s, .) and, for every labelled depth d, the *oracle tree's* per-action root
+values at that depth with the same Q-network (the emulator's clipped path rewards plus gamma^d max Q
+at its leaves). States of even-numbered games form the ``fit`` split, odd ones the ``test`` split:
+decision-rule settings are fitted on one and reported on the other.
+
+For a model and depth the benchmark plans from every state with the pure tree (w = 1, tau = 0) once,
+stores its per-action root values, and scores any decision rule from them without planning again:
+
+- the rule's action is ``choose_actions(decision_scores(Q, V, w, c), greedy, tau)`` (the planner's
+  own functions, so the benchmark scores exactly what an agent would do);
+- *agreement*: the share of states where it takes the oracle tree's action;
+- *regret*: oracle value of the oracle's best action minus oracle value of the chosen one (>= 0),
+  its mean, and its ratio to the DQN alone's (< 1: the rule decides better than the DQN);
+- the *opportunity* set (the oracle tree and the DQN disagree: where planning can gain) and the
+  *risk* set (they agree: where it can lose): agreement on each;
+- *override rate* (the rule leaves the DQN's action) and *override precision* (overrides the oracle
+  rates above the DQN's action);
+- *value-difference error*: the mean |.| of the model's centred per-action values minus the
+  oracle's (the part of the tree's signal that is model error);
+- ms per decision of the pure tree.
+
+The emulator only labels the states here: it never feeds a learned model's decisions.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .agents import evaluation_settings, load_agent, qnet_from_state, resolve_dynamics
+from .envs import AtariEnv
+from .errors import UsageError
+from .evaluation import git_revision
+from .planning.tree import TreePlanner, TreeSearchConfig, check_depth, choose_actions, decision_scores
+from .training.checkpoint import load_checkpoint, save_checkpoint
+
+STATES_FORMAT = 1
+BLENDS = tuple(round(0.1 * k, 1) for k in range(11))
+"""The blend weights w the fit tries."""
+TOLERANCES = (0.0, 0.001, 0.002, 0.005, 0.01, 0.02, 0.03, 0.05, 0.1, 0.2)
+"""The trust margins tau the fit tries (value units)."""
+PAST_ACTIONS = 3
+"""Past actions stored per state (models that see up to 4 actions, the one taken included)."""
+
+
+# ---------------------------------------------------------------------------------------------
+# State sets
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class StateSetConfig:
+    """How a state set is made (stored in its meta.json, so the same settings regenerate it)."""
+
+    agent: str
+    """The agent checkpoint whose epsilon-greedy play visits the states and whose Q labels them."""
+    count: int = 2000
+    """States to keep."""
+    depths: tuple[int, ...] = (1, 2)
+    """Depths the oracle tree labels every state at."""
+    protocol: str = "agent"
+    """agent (the one the agent was trained under), paper or machado."""
+    epsilon: float = 0.05
+    """Probability of a random action at each agent step of the play."""
+    seed: int = 1000
+    """Game k is env.reset(seed=seed + k) (evaluations use seeds 0-29: keep this away from them)."""
+    stride: int = 8
+    """Keep every stride-th agent step's state (neighbouring states are nearly alike)."""
+    states_per_game: int = 0
+    """Keep at most this many states of one game, then start the next (0: count // 8, so the set
+    spans at least 8 games and both splits hold several)."""
+    noop_max: int = 30
+    """Up to this many random no-op frames at each reset."""
+    max_game_steps: int = 5000
+    """Cut a game after this many agent steps (Breakout's trees can stall without serving)."""
+    gamma: float = 0.99
+    """Discount of the oracle tree's path rewards and leaves."""
+
+    def __post_init__(self):
+        if self.count < 2:
+            raise UsageError(f"--num-states must be >= 2, got {self.count}")
+        if not self.depths:
+            raise UsageError("a state set needs at least one labelled depth")
+        for depth in self.depths:
+            check_depth(depth)
+        if not 0.0 <= self.epsilon <= 1.0:
+            raise UsageError(f"--state-epsilon must be in [0, 1], got {self.epsilon}")
+        if self.stride < 1 or self.max_game_steps < 1 or self.states_per_game < 0:
+            raise UsageError("stride and max_game_steps must be >= 1, states_per_game >= 0")
+
+
+@dataclass
+class StateSet:
+    """A labelled state set (see the module docstring)."""
+
+    frames: np.ndarray
+    """uint8 [S, K, H, W] (or [S, K, C, H, W]): each state's last K frames, oldest first."""
+    actions: np.ndarray
+    """int64 [S, PAST_ACTIONS]: the actions taken before each state, oldest first (NOOP before the start)."""
+    q: np.ndarray
+    """float32 [S, A]: the agent's Q(s, .)."""
+    oracle: dict[int, np.ndarray]
+    """depth -> float64 [S, A]: the oracle tree's root values at that depth."""
+    game: np.ndarray
+    """int64 [S]: the game each state comes from (its number k: env seed = seed + k)."""
+    step: np.ndarray
+    """int64 [S]: the agent step of the game at which the state was seen."""
+    meta: dict[str, Any]
+    """How it was made (StateSetConfig, the agent's digest, game, protocol, git revision)."""
+
+    def __len__(self) -> int:
+        return len(self.q)
+
+    @property
+    def greedy(self) -> np.ndarray:
+        """int64 [S]: the DQN's own action in each state."""
+        return self.q.argmax(axis=1)
+
+    def split(self, name: str) -> np.ndarray:
+        """Indices of the ``fit`` (even games), ``test`` (odd games) or ``all`` states."""
+        if name == "all":
+            return np.arange(len(self))
+        if name not in ("fit", "test"):
+            raise UsageError(f"split must be fit, test or all, got {name!r}")
+        return np.flatnonzero(self.game % 2 == (0 if name == "fit" else 1))
+
+
+def _digest(path: Path) -> str:
+    digest = hashlib.sha1()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()[:16]
+
+
+def make_states(cfg: StateSetConfig, out: Path, progress: bool = True) -> StateSet:
+    """Play the agent's epsilon-greedy games and label every kept state with the oracle tree (see the
+    module docstring); writes ``out``/states.npz and ``out``/meta.json and returns the set."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    if (out / "states.npz").exists():
+        raise UsageError(f"{out} already holds a state set (states.npz): use it, or choose another folder")
+    greedy_agent = load_agent(cfg.agent)
+    if greedy_agent.settings is None:
+        raise UsageError(f"{cfg.agent}: the agent checkpoint records no env settings")
+    settings = evaluation_settings(greedy_agent.settings, cfg.protocol, cfg.max_game_steps, cfg.noop_max)
+    env = AtariEnv(settings)
+    qnet = greedy_agent.qnet
+    oracle = resolve_dynamics("oracle", env, qnet.cfg, settings.game)
+    planners = {d: TreePlanner(oracle, qnet.q_values, qnet.cfg.num_actions,
+                               TreeSearchConfig(depth=d, gamma=cfg.gamma, q_history=qnet.cfg.history,
+                                                tie_tolerance=0.0))
+                for d in cfg.depths}
+    kept = qnet.cfg.history
+    records: dict[str, list] = {"frames": [], "actions": [], "q": [], "game": [], "step": []}
+    labels: dict[int, list] = {d: [] for d in cfg.depths}
+    bar = tqdm(total=cfg.count, desc="labelling states", unit="state", disable=not progress)
+    per_game = cfg.states_per_game or max(1, cfg.count // 8)
+    game, started = 0, time.perf_counter()
+    while len(records["q"]) < cfg.count:
+        game_states = 0
+        rng = np.random.default_rng([cfg.seed, game])
+        observation, _ = env.reset(seed=cfg.seed + game)
+        frames = np.repeat(observation[None], kept, axis=0)
+        actions = np.zeros(PAST_ACTIONS, np.int64)
+        for step in range(cfg.max_game_steps):
+            q = qnet.q_values(frames[None])[0].float().numpy()
+            if step % cfg.stride == 0:
+                for depth, planner in planners.items():
+                    labels[depth].append(planner.plan(frames).root_values.numpy())
+                for name, value in (("frames", frames.copy()), ("actions", actions.copy()), ("q", q),
+                                    ("game", game), ("step", step)):
+                    records[name].append(value)
+                bar.update(1)
+                game_states += 1
+                if len(records["q"]) == cfg.count or game_states == per_game:
+                    break
+            action = int(rng.integers(qnet.cfg.num_actions)) if rng.random() < cfg.epsilon else int(q.argmax())
+            observation, _, terminated, truncated, _ = env.step(action)
+            frames = np.concatenate([frames[1:], observation[None]])
+            actions = np.concatenate([actions[1:], [action]])
+            if terminated or truncated:
+                break
+        game += 1
+    bar.close()
+    arrays = {name: np.stack(values) for name, values in records.items()}
+    arrays["q"] = arrays["q"].astype(np.float32)
+    for depth, values in labels.items():
+        arrays[f"oracle_d{depth}"] = np.stack(values).astype(np.float64)
+    agent_file = Path(cfg.agent) / "model.pt" if Path(cfg.agent).is_dir() else Path(cfg.agent)
+    meta = {"format": STATES_FORMAT, "config": {**asdict(cfg), "depths": list(cfg.depths)},
+            "agent_sha1": _digest(agent_file), "game": settings.game, "protocol": settings.protocol,
+            "action_meanings": list(settings.action_meanings), "games_played": game, "states": cfg.count,
+            "label_seconds": round(time.perf_counter() - started, 1), "git_revision": git_revision()}
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = out / f".states.npz.tmp-{os.getpid()}"
+    with open(tmp, "wb") as handle:
+        np.savez_compressed(handle, **arrays)
+    (out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+    tmp.replace(out / "states.npz")
+    return load_states(out)
+
+
+def load_states(folder: str | Path) -> StateSet:
+    """A state set written by :func:`make_states`."""
+    folder = Path(folder)
+    try:
+        meta = json.loads((folder / "meta.json").read_text())
+        with np.load(folder / "states.npz") as data:
+            arrays = {name: data[name] for name in data.files}
+        oracle = {int(name.removeprefix("oracle_d")): arrays[name] for name in arrays if name.startswith("oracle_d")}
+        states = StateSet(arrays["frames"], arrays["actions"], arrays["q"], oracle, arrays["game"], arrays["step"],
+                          meta)
+    except (OSError, ValueError, KeyError) as error:
+        raise UsageError(f"{folder}: not a readable state set ({type(error).__name__}: {str(error)[:120]})") from None
+    if meta.get("format") != STATES_FORMAT:
+        raise UsageError(f"{folder}: state set format {meta.get('format')!r}, expected {STATES_FORMAT}")
+    return states
+
+
+# ---------------------------------------------------------------------------------------------
+# Planning from the states, and the metrics of a decision rule
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class TreeValues:
+    """A model's pure-tree root values on every state of a set, at one depth."""
+
+    model: str
+    depth: int
+    values: np.ndarray
+    """float64 [S, A]: the tree's root values (w = 1, tau = 0)."""
+    q_scale: float
+    """gamma**d in ``q`` value mode, else 1 (what Q is divided by in a blended score)."""
+    value_mode: str
+    ms_per_decision: float
+    """The median wall time of one pure-tree decision."""
+
+
+def plan_states(states: StateSet, qnet, dynamics, depth: int, name: str, gamma: float = 0.99,
+                progress: bool = True) -> TreeValues:
+    """Run the pure tree over ``dynamics`` (a learned model or ``copy``; never the oracle) from every state."""
+    from tqdm import tqdm
+
+    if dynamics == "oracle":
+        raise UsageError("the oracle labels the states; it is not a model to benchmark")
+    model = resolve_dynamics(dynamics, None, qnet.cfg, states.meta["game"])
+    planner = TreePlanner(model, qnet.q_values, qnet.cfg.num_actions,
+                          TreeSearchConfig(depth=depth, gamma=gamma, q_history=qnet.cfg.history, tie_tolerance=0.0))
+    if planner.actions_kept > states.actions.shape[1]:
+        raise UsageError(f"the {name} model sees {planner.model.action_history} actions; the state set keeps "
+                         f"{states.actions.shape[1]} past ones")
+    values, seconds, mode = [], [], "q"
+    for s in tqdm(range(len(states)), desc=f"{name} d={depth}", unit="state", disable=not progress):
+        actions = states.actions[s, states.actions.shape[1] - planner.actions_kept:] if planner.actions_kept else None
+        plan = planner.plan(states.frames[s], actions)
+        values.append(plan.root_values.numpy())
+        seconds.append(plan.seconds)
+        mode = plan.value_mode
+    # The median: the first searches also pay for allocation and kernel selection.
+    return TreeValues(name, depth, np.stack(values), planner.q_scale(mode), mode, 1e3 * float(np.median(seconds)))
+
+
+def rule_actions(states: StateSet, tree: TreeValues, blend: float, tie_tolerance: float) -> np.ndarray:
+    """int64 [S]: the actions the decision rule (w, tau) takes in every state."""
+    scores = decision_scores(states.q.astype(np.float64), tree.values, blend, tree.q_scale)
+    return choose_actions(scores, states.greedy, tie_tolerance)
+
+
+def decision_metrics(chosen: np.ndarray, greedy: np.ndarray, oracle: np.ndarray) -> dict[str, float]:
+    """The benchmark's figures of actions ``chosen`` (int [S]) against the oracle tree's values
+    (float [S, A]) and the DQN's actions ``greedy`` (int [S]) (see the module docstring)."""
+    rows = np.arange(len(chosen))
+    best = choose_actions(oracle, greedy, 0.0)
+    regret = oracle[rows, best] - oracle[rows, chosen]
+    dqn_regret = oracle[rows, best] - oracle[rows, greedy]
+    opportunity, override = best != greedy, chosen != greedy
+    mean = float(regret.mean())
+    dqn_mean = float(dqn_regret.mean())
+
+    def share(mask: np.ndarray, among: np.ndarray) -> float | None:
+        return float(mask[among].mean()) if among.any() else None
+
+    return {
+        "states": int(len(chosen)),
+        "agreement": float((chosen == best).mean()),
+        "regret": mean,
+        "dqn_regret": dqn_mean,
+        "regret_ratio": mean / dqn_mean if dqn_mean > 0 else None,
+        "opportunity_states": int(opportunity.sum()),
+        "opportunity_agreement": share(chosen == best, opportunity),
+        "risk_keep": share(chosen == best, ~opportunity),
+        "override_rate": float(override.mean()),
+        "override_precision": share(oracle[rows, chosen] > oracle[rows, greedy], override),
+    }
+
+
+def value_difference_error(values: np.ndarray, q_scale: float, oracle: np.ndarray) -> float:
+    """Mean |.| of a model tree's centred per-action values ``values`` [S, A] (in the oracle's units)
+    minus the oracle's ``oracle`` [S, A]."""
+    model = values * q_scale  # q mode: gamma^d max Q(leaf), what the oracle's value holds besides rewards
+    model = model - model.mean(axis=1, keepdims=True)
+    truth = oracle - oracle.mean(axis=1, keepdims=True)
+    return float(np.abs(model - truth).mean())
+
+
+def fit_rule(states: StateSet, tree: TreeValues, oracle: np.ndarray, index: np.ndarray,
+             min_override: float = 0.0) -> tuple[float, float]:
+    """The (w, tau) of the grid (:data:`BLENDS` x :data:`TOLERANCES`) with the lowest mean regret on the
+    states ``index`` among rules overriding the DQN in at least ``min_override`` of them (ties: the
+    higher agreement, then the larger w, then the smaller tau)."""
+    best, best_key = None, None
+    greedy = states.greedy[index]
+    for blend in BLENDS:
+        scores = decision_scores(states.q[index].astype(np.float64), tree.values[index], blend, tree.q_scale)
+        for tau in TOLERANCES:
+            chosen = choose_actions(scores, greedy, tau)
+            figures = decision_metrics(chosen, greedy, oracle[index])
+            if figures["override_rate"] < min_override:
+                continue
+            key = (figures["regret"], -figures["agreement"], -blend, tau)
+            if best_key is None or key < best_key:
+                best, best_key = (blend, tau), key
+    if best is None:
+        raise UsageError(f"no decision rule of the grid overrides the DQN in >= {min_override:.0%} of the fit states")
+    return best
+
+
+# ---------------------------------------------------------------------------------------------
+# gantree eval-planner
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class EvalPlannerConfig:
+    """``gantree eval-planner``: the offline planning benchmark of tree planners over learned models."""
+
+    states: Path
+    """A state set folder (states.npz + meta.json); made first, from --agent's play, when it does not exist."""
+    out: Path
+    """Folder for benchmark.json and benchmark.md."""
+    dynamics: list[str] = field(default_factory=lambda: ["copy"])
+    """Models to plan over: dynamics checkpoints, or copy (copy-last-frame)."""
+    depth: list[int] = field(default_factory=lambda: [1])
+    """Tree depths; each must be labelled in the state set."""
+    agent: Path | None = None
+    """The agent whose Q-network plans (default: the one the state set was made with)."""
+    num_states: int = 2000
+    """When making the state set: states to keep."""
+    state_protocol: str = "agent"
+    """When making the state set: agent (the one the agent was trained under), paper or machado."""
+    state_seed: int = 1000
+    """When making the state set: game k is env.reset(seed=state_seed + k), away from evaluation seeds 0-29."""
+    state_epsilon: float = 0.05
+    """When making the state set: probability of a random action at each agent step."""
+    label_depths: list[int] = field(default_factory=lambda: [1, 2])
+    """When making the state set: depths the oracle tree labels (with --depth added)."""
+    min_override: float = 0.0
+    """The fitted rule must override the DQN in at least this share of the fit states."""
+    export: Path | None = None
+    """Write the first --dynamics checkpoint with the first depth's fitted rule (depth, w, tau) stored as its
+    planning defaults here (e.g. pretrained/pong/planning.pt)."""
+    overwrite: bool = False
+    """Replace an existing benchmark.json in --out (and an existing --export file)."""
+    quiet: bool = False
+    """No progress bars."""
+
+
+def _rule_rows(states: StateSet, tree: TreeValues, oracle: np.ndarray, fitted: tuple[float, float],
+               split: np.ndarray) -> dict[str, dict[str, Any]]:
+    rules = {"dqn": (0.0, 0.0), "tree": (1.0, 0.0), "tree_ties_0.02": (1.0, 0.02), "fitted": fitted}
+    greedy = states.greedy[split]
+    rows = {}
+    for name, (blend, tau) in rules.items():
+        chosen = rule_actions(states, tree, blend, tau)[split]
+        rows[name] = {"blend": blend, "tie_tolerance": tau, **decision_metrics(chosen, greedy, oracle[split])}
+    return rows
+
+
+def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict[str, Any]:
+    """Make or load the state set, plan over every model and depth, fit (w, tau) on the fit split, report
+    every rule on the test split; write ``out``/benchmark.json and benchmark.md (and ``export``)."""
+    out = Path(cfg.out)
+    if (out / "benchmark.json").exists() and not cfg.overwrite:
+        raise UsageError(f"{out} already holds benchmark.json; pass --overwrite or choose another --out")
+    if cfg.export is not None and Path(cfg.export).exists() and not cfg.overwrite:
+        raise UsageError(f"--export {cfg.export} exists; pass --overwrite to replace it")
+    if cfg.export is not None and (not cfg.dynamics or cfg.dynamics[0] in ("copy", "oracle")):
+        raise UsageError("--export needs a dynamics checkpoint as the first --dynamics")
+    depths = [check_depth(d) for d in cfg.depth]
+    if not (cfg.states / "states.npz").exists():
+        if cfg.agent is None:
+            raise UsageError(f"{cfg.states} holds no state set; pass --agent to make one there")
+        label = tuple(sorted(set(cfg.label_depths) | set(depths)))
+        make_states(StateSetConfig(str(cfg.agent), cfg.num_states, label, cfg.state_protocol, cfg.state_epsilon,
+                                   cfg.state_seed), cfg.states, progress=not cfg.quiet)
+    states = load_states(cfg.states)
+    missing = [d for d in depths if d not in states.oracle]
+    if missing:
+        raise UsageError(f"{cfg.states} is labelled at depths {sorted(states.oracle)}, not {missing}: make a state "
+                         "set with those depths in --label-depths")
+    agent_path = cfg.agent if cfg.agent is not None else Path(states.meta["config"]["agent"])
+    agent_file = agent_path / "model.pt" if agent_path.is_dir() else agent_path
+    if _digest(agent_file) != states.meta["agent_sha1"]:
+        raise UsageError(f"{agent_path} is not the agent that labelled {cfg.states} (its Q-values are the labels)")
+    qnet = qnet_from_state(load_checkpoint(agent_file, kind="agent"), agent_file)
+    gamma = states.meta["config"]["gamma"]
+    fit_index, test_index = states.split("fit"), states.split("test")
+    if not len(fit_index) or not len(test_index):
+        raise UsageError(f"{cfg.states}: the fit and test splits need states of at least two games")
+    rows = []
+    for dynamics in cfg.dynamics:
+        for depth in depths:
+            oracle = states.oracle[depth]
+            tree = plan_states(states, qnet, dynamics, depth, Path(dynamics).stem if dynamics != "copy" else "copy",
+                               gamma, progress=not cfg.quiet)
+            fitted = fit_rule(states, tree, oracle, fit_index, cfg.min_override)
+            rows.append({"dynamics": dynamics, "depth": depth, "value_mode": tree.value_mode,
+                         "ms_per_decision": round(tree.ms_per_decision, 2),
+                         "value_difference_error": value_difference_error(tree.values[test_index], tree.q_scale,
+                                                                          oracle[test_index]),
+                         "fitted": {"blend": fitted[0], "tie_tolerance": fitted[1]},
+                         "test": _rule_rows(states, tree, oracle, fitted, test_index),
+                         "fit": _rule_rows(states, tree, oracle, fitted, fit_index)})
+    result = {"states": str(cfg.states), "state_meta": states.meta, "agent": str(agent_path),
+              "fit_states": int(len(fit_index)), "test_states": int(len(test_index)), "rows": rows,
+              "command": command, "git_revision": git_revision()}
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "benchmark.json").write_text(json.dumps(result, indent=2) + "\n")
+    (out / "benchmark.md").write_text(markdown_table(result))
+    if cfg.export is not None:
+        first = rows[0]
+        export_planning(first["dynamics"], cfg.export, {
+            "depth": first["depth"], **first["fitted"],
+            "fitted_on": {"states": str(cfg.states), "agent": str(agent_path), "agent_sha1": states.meta["agent_sha1"],
+                          "game": states.meta["game"], "protocol": states.meta["protocol"],
+                          "test": first["test"]["fitted"], "git_revision": result["git_revision"]}})
+    return result
+
+
+def export_planning(dynamics: str | Path, out: str | Path, planning: dict[str, Any]) -> Path:
+    """A copy of the dynamics checkpoint ``dynamics`` carrying ``planning`` (depth, blend, tie_tolerance
+    and how they were fitted) as its planning defaults: ``load_agent(..., dynamics=out)`` uses them."""
+    state = load_checkpoint(dynamics, kind="dynamics")
+    state.pop("format", None)
+    state["planning"] = planning
+    return save_checkpoint(state, Path(out))
+
+
+def _share(value: float | None) -> str:
+    return "-" if value is None else f"{100 * value:.1f}%"
+
+
+def markdown_table(result: dict[str, Any]) -> str:
+    """benchmark.md: one row per model, depth and decision rule, on the test split."""
+    meta = result["state_meta"]
+    lines = [f"Planning benchmark: {result['test_states']} held-out states ({result['fit_states']} fit states) of "
+             f"{meta['game']} ({meta['protocol']} protocol), agent {result['agent']}; judged by the oracle tree "
+             "at the same depth.", "",
+             "| model | d | rule | agreement | regret (x DQN) | opportunity: picks oracle's | risk: keeps | overrides "
+             "| override precision | value-diff error | ms |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    names = {"dqn": "DQN alone", "tree": "tree, strict", "tree_ties_0.02": "tree, ties 0.02"}
+    for row in result["rows"]:
+        for rule, figures in row["test"].items():
+            name = names.get(rule) or f"fitted: w {figures['blend']:g}, tau {figures['tie_tolerance']:g}"
+            ratio = figures["regret_ratio"]
+            lines.append(
+                f"| {Path(row['dynamics']).stem} | {row['depth']} | {name} | {_share(figures['agreement'])} | "
+                f"{figures['regret']:.4f} ({'-' if ratio is None else f'{ratio:.2f}x'}) | "
+                f"{_share(figures['opportunity_agreement'])} | {_share(figures['risk_keep'])} | "
+                f"{_share(figures['override_rate'])} | {_share(figures['override_precision'])} | "
+                f"{row['value_difference_error']:.4f} | {row['ms_per_decision']:.1f} |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,174 @@
+"""The decision rule (blend w, trust margin tau), planning defaults in checkpoints, and the offline
+planning benchmark (`gantree eval-planner`) on real Pong states."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from gantree.agents import load_agent
+from gantree.errors import UsageError
+from gantree.models.learned import load_dynamics
+from gantree.planner_benchmark import (
+    EvalPlannerConfig,
+    StateSetConfig,
+    decision_metrics,
+    export_planning,
+    fit_rule,
+    load_states,
+    make_states,
+    run_eval_planner,
+)
+from gantree.planning.tree import TreeSearchConfig, choose_actions, decision_scores
+from tests.test_planning import VALUES, PathDynamics, PathQ, blank_history, planner
+
+PONG_DQN = "pretrained/pong/dqn.pt"
+PONG_GAN = "pretrained/pong/gan.pt"
+
+# ---------------------------------------------------------------------------------------------
+# The decision rule
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("blend,action", [(1.0, 1), (0.8, 1), (0.5, 0), (0.0, 0)])
+def test_blend_mixes_the_dqn_q_with_the_tree_values(blend, action):
+    # Depth 1: the tree values [0.5, 0.9, 0.1]; the DQN prefers action 0 (Q = [1, 0, 0]).
+    q = PathQ(3, VALUES, root_q=[1.0, 0.0, 0.0])
+    plan = planner(PathDynamics(), q, 3, depth=1, blend=blend, tie_tolerance=0.0).plan(blank_history())
+    expected = blend * np.array([0.5, 0.9, 0.1]) + (1 - blend) * np.array([1.0, 0.0, 0.0]) / 0.99
+    assert plan.scores.tolist() == pytest.approx(expected.tolist(), rel=1e-6)
+    assert plan.root_values.tolist() == pytest.approx([0.5, 0.9, 0.1], rel=1e-6)  # the tree's, unblended
+    assert plan.action == action and plan.greedy_action == 0 and plan.overrode == (action != 0)
+
+
+def test_trust_margin_keeps_the_dqn_action_unless_the_tree_is_clearly_better():
+    q = PathQ(3, VALUES, root_q=[1.0, 0.0, 0.0])  # tree: action 1 beats the DQN's action 0 by 0.4
+    assert planner(PathDynamics(), q, 3, depth=1, tie_tolerance=0.39).plan(blank_history()).action == 1
+    assert planner(PathDynamics(), q, 3, depth=1, tie_tolerance=0.41).plan(blank_history()).action == 0
+
+
+def test_choose_actions_by_hand():
+    scores = np.array([[0.1, 0.5, 0.45], [0.3, 0.3, 0.1], [0.2, 0.6, 0.6]])
+    greedy = np.array([2, 0, 0])
+    assert choose_actions(scores, greedy, 0.0).tolist() == [1, 0, 1]  # ties go to the DQN, else the lowest
+    assert choose_actions(scores, greedy, 0.06).tolist() == [2, 0, 1]
+    assert choose_actions(scores, greedy, 0.5).tolist() == [2, 0, 0]
+    assert decision_scores(np.array([1.0]), np.array([2.0]), 0.25, 0.5).tolist() == [0.25 * 2 + 0.75 * 2.0]
+
+
+@pytest.mark.parametrize("options,message", [({"blend": 1.5}, "blend must be in"), ({"tie_tolerance": -1}, "tie_tolerance"),
+                                             ({"depth": 10**6}, "depth must be an integer in 1..64")])
+def test_bad_rule_options(options, message):
+    with pytest.raises(UsageError, match=message):
+        TreeSearchConfig(**options)
+
+
+# ---------------------------------------------------------------------------------------------
+# Planning defaults stored with a model
+# ---------------------------------------------------------------------------------------------
+
+
+def test_planning_defaults_are_stored_with_the_model_and_used_by_load_agent(tmp_path):
+    path = export_planning(PONG_GAN, tmp_path / "planning.pt", {"depth": 2, "blend": 0.3, "tie_tolerance": 0.01})
+    assert load_dynamics(path).planning_defaults == {"depth": 2, "blend": 0.3, "tie_tolerance": 0.01}
+    assert load_dynamics(PONG_GAN).planning_defaults is None
+    config = load_agent(PONG_DQN, planner="tree", dynamics=path).planner.config
+    assert (config.depth, config.blend, config.tie_tolerance) == (2, 0.3, 0.01)
+    config = load_agent(PONG_DQN, planner="tree", dynamics=path, depth=1, blend=1.0).planner.config
+    assert (config.depth, config.blend, config.tie_tolerance) == (1, 1.0, 0.01)  # explicit arguments win
+    config = load_agent(PONG_DQN, planner="tree", dynamics=PONG_GAN).planner.config
+    assert (config.depth, config.blend, config.tie_tolerance) == (1, 1.0, 0.02)  # the library's defaults
+
+
+def test_malformed_planning_defaults_are_refused(tmp_path):
+    from gantree.training.checkpoint import CheckpointError
+
+    path = export_planning(PONG_GAN, tmp_path / "bad.pt", {"depth": 2, "blend": 3.0, "tie_tolerance": 0.01})
+    with pytest.raises(CheckpointError, match="out of range"):
+        load_dynamics(path)
+
+
+# ---------------------------------------------------------------------------------------------
+# The benchmark's figures
+# ---------------------------------------------------------------------------------------------
+
+
+def test_decision_metrics_by_hand():
+    oracle = np.array([[1.0, 0.5, 0.2], [0.3, 0.9, 0.1], [0.2, 0.2, 0.5]])
+    greedy = np.array([0, 0, 2])
+    chosen = np.array([1, 1, 2])
+    m = decision_metrics(chosen, greedy, oracle)
+    # The oracle's actions: 0, 1, 2. Regrets: 0.5, 0, 0 (the DQN's: 0, 0.6, 0).
+    assert m["regret"] == pytest.approx(0.5 / 3) and m["dqn_regret"] == pytest.approx(0.2)
+    assert m["regret_ratio"] == pytest.approx((0.5 / 3) / 0.2)
+    assert m["agreement"] == pytest.approx(2 / 3)
+    assert m["opportunity_states"] == 1 and m["opportunity_agreement"] == 1.0  # state 1
+    assert m["risk_keep"] == 0.5  # states 0 and 2: left the oracle's action in state 0
+    assert m["override_rate"] == pytest.approx(2 / 3)
+    assert m["override_precision"] == 0.5  # state 1's override is better, state 0's is not
+
+
+@pytest.fixture(scope="module")
+def pong_states(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("states") / "pong"
+    cfg = StateSetConfig(PONG_DQN, count=24, depths=(1,), states_per_game=6, stride=3, seed=7000,
+                         max_game_steps=200)
+    make_states(cfg, folder, progress=False)
+    return folder
+
+
+def test_state_set_holds_real_labelled_states(pong_states):
+    states = load_states(pong_states)
+    assert states.frames.shape == (24, 4, 84, 84) and states.frames.dtype == np.uint8
+    assert states.actions.shape == (24, 3) and states.q.shape == (24, 6) and states.oracle[1].shape == (24, 6)
+    assert sorted(set(states.game.tolist())) == [0, 1, 2, 3]
+    assert len(states.split("fit")) == len(states.split("test")) == 12
+    # The stored Q is the agent's on the stored frames.
+    qnet = load_agent(PONG_DQN).qnet
+    assert np.allclose(qnet.q_values(torch.from_numpy(states.frames)).numpy(), states.q, atol=1e-5)
+    # The oracle labels are r + gamma max Q(next frame): finite and of the Q-values' size.
+    assert np.isfinite(states.oracle[1]).all() and np.abs(states.oracle[1] - states.q).max() < 1.0
+    with pytest.raises(UsageError, match="already holds a state set"):
+        make_states(StateSetConfig(PONG_DQN, count=4, depths=(1,)), pong_states, progress=False)
+
+
+def test_eval_planner_end_to_end(pong_states, tmp_path):
+    cfg = EvalPlannerConfig(states=pong_states, out=tmp_path / "bench", dynamics=["copy", PONG_GAN], depth=[1],
+                            quiet=True, export=tmp_path / "planning.pt")
+    with pytest.raises(UsageError, match="first --dynamics"):
+        run_eval_planner(cfg)
+    cfg.dynamics = [PONG_GAN, "copy"]
+    result = run_eval_planner(cfg, command="test")
+    gan, copy = result["rows"]
+    assert gan["dynamics"] == PONG_GAN and copy["dynamics"] == "copy"
+    # The DQN alone has the DQN's regret; copy-last's tree sees no difference between actions, so every
+    # rule over it is the DQN.
+    for row in (gan, copy):
+        dqn = row["test"]["dqn"]
+        assert dqn["override_rate"] == 0 and dqn["regret"] == pytest.approx(dqn["dqn_regret"])
+    assert all(rule["override_rate"] == 0 for rule in copy["test"].values())
+    # The fitted rule is the best of the grid on the fit states: no worse there than the DQN or the tree.
+    fit = gan["fit"]
+    assert fit["fitted"]["regret"] <= min(fit["dqn"]["regret"], fit["tree"]["regret"]) + 1e-12
+    saved = json.loads((tmp_path / "bench" / "benchmark.json").read_text())
+    assert saved["rows"][0]["fitted"] == gan["fitted"]
+    assert "| gan | 1 | DQN alone |" in (tmp_path / "bench" / "benchmark.md").read_text()
+    assert load_dynamics(tmp_path / "planning.pt").planning_defaults == {"depth": 1, **gan["fitted"]}
+    with pytest.raises(UsageError, match="already holds benchmark.json"):
+        run_eval_planner(cfg)
+    cfg.overwrite, cfg.depth, cfg.export = True, [2], None
+    with pytest.raises(UsageError, match="labelled at depths"):
+        run_eval_planner(cfg)
+
+
+def test_fit_rule_respects_the_override_floor(pong_states):
+    from gantree.planner_benchmark import TreeValues
+
+    states = load_states(pong_states)
+    index = states.split("fit")
+    tree = TreeValues("oracle", 1, states.oracle[1], 1.0, "return", 0.0)  # the oracle's own tree: no regret
+    blend, tau = fit_rule(states, tree, states.oracle[1], index)
+    assert blend == 1.0 and tau == 0.0
+    with pytest.raises(UsageError, match="overrides the DQN"):
+        fit_rule(states, tree, states.oracle[1], index, min_override=1.01)
