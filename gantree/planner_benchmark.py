@@ -371,8 +371,8 @@ class EvalPlannerConfig:
     min_override: float = 0.0
     """The fitted rule must override the DQN in at least this share of the fit states."""
     export: Path | None = None
-    """Write the first --dynamics checkpoint with the first depth's fitted rule (depth, w, tau) stored as its
-    planning defaults here (e.g. pretrained/pong/planning.pt)."""
+    """Write the first --dynamics checkpoint here with its fitted rules stored as planning defaults (e.g.
+    pretrained/pong/planning.pt): the first --depth and its (w, tau) by default, and (w, tau) per depth."""
     overwrite: bool = False
     """Replace an existing benchmark.json in --out (and an existing --export file)."""
     quiet: bool = False
@@ -442,12 +442,14 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
     (out / "benchmark.json").write_text(json.dumps(result, indent=2) + "\n")
     (out / "benchmark.md").write_text(markdown_table(result))
     if cfg.export is not None:
-        first = rows[0]
-        export_planning(first["dynamics"], cfg.export, {
-            "depth": first["depth"], **first["fitted"],
+        first = [row for row in rows if row["dynamics"] == cfg.dynamics[0]]
+        export_planning(first[0]["dynamics"], cfg.export, {
+            "depth": first[0]["depth"], **first[0]["fitted"],
+            "by_depth": {str(row["depth"]): row["fitted"] for row in first},
             "fitted_on": {"states": str(cfg.states), "agent": str(agent_path), "agent_sha1": states.meta["agent_sha1"],
                           "game": states.meta["game"], "protocol": states.meta["protocol"],
-                          "test": first["test"]["fitted"], "git_revision": result["git_revision"]}})
+                          "test": {str(row["depth"]): row["test"]["fitted"] for row in first},
+                          "git_revision": result["git_revision"]}})
     return result
 
 

@@ -75,8 +75,15 @@ def test_planning_defaults_are_stored_with_the_model_and_used_by_load_agent(tmp_
     assert load_dynamics(PONG_GAN).planning_defaults is None
     config = load_agent(PONG_DQN, planner="tree", dynamics=path).planner.config
     assert (config.depth, config.blend, config.tie_tolerance) == (2, 0.3, 0.01)
-    config = load_agent(PONG_DQN, planner="tree", dynamics=path, depth=1, blend=1.0).planner.config
-    assert (config.depth, config.blend, config.tie_tolerance) == (1, 1.0, 0.01)  # explicit arguments win
+    config = load_agent(PONG_DQN, planner="tree", dynamics=path, blend=0.5).planner.config
+    assert (config.depth, config.blend, config.tie_tolerance) == (2, 0.5, 0.01)  # explicit arguments win
+    # Another depth than the stored one: its own fitted rule where there is one, else the library's.
+    config = load_agent(PONG_DQN, planner="tree", dynamics=path, depth=1).planner.config
+    assert (config.depth, config.blend, config.tie_tolerance) == (1, 1.0, 0.02)
+    per_depth = export_planning(PONG_GAN, tmp_path / "per-depth.pt", {
+        "depth": 2, "blend": 0.3, "tie_tolerance": 0.01, "by_depth": {"1": {"blend": 0.6, "tie_tolerance": 0.0}}})
+    config = load_agent(PONG_DQN, planner="tree", dynamics=per_depth, depth=1).planner.config
+    assert (config.depth, config.blend, config.tie_tolerance) == (1, 0.6, 0.0)
     config = load_agent(PONG_DQN, planner="tree", dynamics=PONG_GAN).planner.config
     assert (config.depth, config.blend, config.tie_tolerance) == (1, 1.0, 0.02)  # the library's defaults
 
@@ -154,7 +161,8 @@ def test_eval_planner_end_to_end(pong_states, tmp_path):
     saved = json.loads((tmp_path / "bench" / "benchmark.json").read_text())
     assert saved["rows"][0]["fitted"] == gan["fitted"]
     assert "| gan | 1 | DQN alone |" in (tmp_path / "bench" / "benchmark.md").read_text()
-    assert load_dynamics(tmp_path / "planning.pt").planning_defaults == {"depth": 1, **gan["fitted"]}
+    assert load_dynamics(tmp_path / "planning.pt").planning_defaults == {"depth": 1, **gan["fitted"],
+                                                                         "by_depth": {1: gan["fitted"]}}
     with pytest.raises(UsageError, match="already holds benchmark.json"):
         run_eval_planner(cfg)
     cfg.overwrite, cfg.depth, cfg.export = True, [2], None
@@ -172,3 +180,48 @@ def test_fit_rule_respects_the_override_floor(pong_states):
     assert blend == 1.0 and tau == 0.0
     with pytest.raises(UsageError, match="overrides the DQN"):
         fit_rule(states, tree, states.oracle[1], index, min_override=1.01)
+
+
+# ---------------------------------------------------------------------------------------------
+# Joint training: the value-consistency loss
+# ---------------------------------------------------------------------------------------------
+
+
+def test_value_consistency_loss_is_zero_for_the_true_frame_and_grows_with_a_shift(pong_dataset):
+    from gantree.data.episodes import open_dataset
+    from gantree.models.dynamics import to_unit
+    from gantree.training.dynamics import value_consistency_loss
+
+    qnet = load_agent(PONG_DQN).qnet
+    for parameter in qnet.parameters():
+        parameter.requires_grad_(False)
+    windows = open_dataset(pong_dataset).windows("train", history=4, action_history=2)
+    batch = windows.batch(np.arange(200, 216))
+    history = to_unit(batch["frames"].float())
+    truth = to_unit(batch["next_frame"].float())[:, None]
+    assert value_consistency_loss(qnet, history, truth, truth, 1).item() == 0.0
+    losses = []
+    for shift in (1, 4):  # the ball and paddles moved by `shift` pixels
+        predicted = torch.roll(truth, shifts=shift, dims=-1).requires_grad_(True)
+        loss = value_consistency_loss(qnet, history, predicted, truth, 1)
+        loss.backward()
+        assert predicted.grad is not None and predicted.grad.abs().sum() > 0
+        losses.append(loss.item())
+    assert 0 < losses[0] < losses[1]
+    assert all(p.grad is None for p in qnet.parameters())
+
+
+def test_train_model_with_the_value_loss(pong_dataset, tmp_path):
+    from gantree.training.dynamics import TrainModelConfig, train_model
+
+    cfg = TrainModelConfig(data=pong_dataset, out=tmp_path / "run", preset="tiny", iterations=4, eval_every=2,
+                           eval_windows=16, progress=False, value_weight=10.0, value_agent=PONG_DQN)
+    train_model(cfg)
+    records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    values = [r["loss/value"] for r in records if "loss/value" in r]
+    assert values and all(np.isfinite(values))
+    with pytest.raises(UsageError, match="go together"):
+        train_model(TrainModelConfig(data=pong_dataset, out=tmp_path / "bad", preset="tiny", value_weight=1.0))
+    with pytest.raises(UsageError, match="plays breakout"):
+        train_model(TrainModelConfig(data=pong_dataset, out=tmp_path / "bad2", preset="tiny", value_weight=1.0,
+                                     value_agent="pretrained/breakout/dqn.pt"))

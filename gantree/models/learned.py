@@ -35,8 +35,9 @@ class GeneratorDynamics:
         self.name = name
         self.game = game
         self.planning_defaults = planning_defaults
-        """depth, blend and tie_tolerance a planner over this model uses unless told otherwise (a
-        ``planning.pt`` written by ``gantree eval-planner --export``), or ``None``."""
+        """depth, blend and tie_tolerance a planner over this model uses unless told otherwise, and in
+        ``by_depth`` the blend and tie_tolerance fitted for each depth (a ``planning.pt`` written by
+        ``gantree eval-planner --export``), or ``None``."""
         self.bf16 = bf16
         self.device = torch.device(device)
 
@@ -114,11 +115,19 @@ def _planning_defaults(planning, path: Path) -> dict | None:
     """The checked planning defaults of a checkpoint (depth, blend, tie_tolerance), or None."""
     if planning is None:
         return None
+    def rule(entry) -> dict:
+        rule = {"blend": float(entry["blend"]), "tie_tolerance": float(entry["tie_tolerance"])}
+        if not 0 <= rule["blend"] <= 1 or not rule["tie_tolerance"] >= 0:
+            raise ValueError(f"out of range: {rule}")
+        return rule
+
     try:
-        defaults = {"depth": int(planning["depth"]), "blend": float(planning["blend"]),
-                    "tie_tolerance": float(planning["tie_tolerance"])}
-    except (KeyError, TypeError, ValueError):
-        raise CheckpointError(f"{path}: malformed planning defaults {str(planning)[:100]}") from None
-    if defaults["depth"] < 1 or not 0 <= defaults["blend"] <= 1 or not defaults["tie_tolerance"] >= 0:
-        raise CheckpointError(f"{path}: planning defaults out of range: {defaults}")
+        defaults = {"depth": int(planning["depth"]), **rule(planning)}
+        if defaults["depth"] < 1:
+            raise ValueError(f"out of range: depth {defaults['depth']}")
+        by_depth = {int(depth): rule(entry) for depth, entry in (planning.get("by_depth") or {}).items()}
+    except (KeyError, TypeError, ValueError, AttributeError) as error:
+        raise CheckpointError(f"{path}: malformed planning defaults ({str(error)[:100]})") from None
+    if by_depth:
+        defaults["by_depth"] = by_depth
     return defaults

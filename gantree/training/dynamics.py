@@ -91,6 +91,14 @@ class TrainModelConfig:
     """beta."""
     gdl_weight: float = 1.0
     """Weight of the gradient difference loss (Mathieu et al.); 0 disables it."""
+    value_weight: float = 0.0
+    """Weight of the value-consistency loss (with --value-agent; 0: off): per sample, the squared
+    differences, summed over actions, between the frozen Q-network's Q of the history ending in the
+    predicted frame and of the history ending in the true frame (:func:`value_consistency_loss`), so
+    that the planner's leaf values over predicted frames match those over real ones."""
+    value_agent: Path | None = None
+    """The agent checkpoint (a DQN) whose Q-network the value-consistency loss uses, frozen; its frame
+    size and game must be the dataset's."""
     gdl_start: int | None = None
     """Iteration from which the GDL is on; default: the preset's. GDL acts like an L1 penalty on the
     gradients of the predicted change, and at the copy-last start of a ``predict_change`` net it
@@ -225,7 +233,11 @@ def resolve_config(cfg: TrainModelConfig) -> TrainModelConfig:
         (cfg.model == "mathieu" or cfg.action_history >= 1, "--action-history 0 is the mathieu model: use --model mathieu"),
         (1 <= cfg.horizon <= 50, f"--horizon must be in 1..50, got {cfg.horizon}"),
         (cfg.lr_generator > 0 and cfg.lr_discriminator > 0, "learning rates must be positive"),
-        (min(cfg.adversarial_weight, cfg.l2_weight, cfg.gdl_weight) >= 0, "loss weights must be >= 0"),
+        (min(cfg.adversarial_weight, cfg.l2_weight, cfg.gdl_weight, cfg.value_weight) >= 0,
+         "loss weights must be >= 0"),
+        ((cfg.value_weight > 0) == (cfg.value_agent is not None),
+         "--value-weight > 0 and --value-agent go together (the loss needs the agent's Q-network)"),
+        (cfg.value_weight == 0 or cfg.crop is None, "--value-weight needs full frames (no --crop): the Q-network reads them"),
         (cfg.gdl_start >= 0, f"--gdl-start must be >= 0, got {cfg.gdl_start}"),
         (cfg.eval_every >= 1 and cfg.eval_windows >= 1, "--eval-every and --eval-windows must be positive"),
         (cfg.checkpoint_minutes > 0 and cfg.keep_checkpoints >= 1, "checkpoint options must be positive"),
@@ -329,6 +341,46 @@ def reconstruction_losses(predictions: list[torch.Tensor], targets: list[torch.T
 # --------------------------------------------------------------------------------------------
 
 
+def value_consistency_loss(qnet, history: torch.Tensor, predicted: torch.Tensor, true_next: torch.Tensor,
+                           channels: int) -> torch.Tensor:
+    """Per-sample sum over actions of (Q(h + predicted) - Q(h + true))^2, averaged over the batch.
+
+    ``history`` [B, i*C, H, W], ``predicted`` and ``true_next`` [B, C, H, W] are frames in [-1, 1]; the
+    stacks are the last ``q_history - 1`` history frames followed by the predicted or the true next frame,
+    as the planner's leaves are. Gradients reach ``predicted`` only (the Q-network's weights are frozen
+    by the caller; the true stack's Q is a constant)."""
+    kept = (qnet.cfg.history - 1) * channels
+
+    def q_of(last: torch.Tensor) -> torch.Tensor:
+        stack = torch.cat([history[:, history.shape[1] - kept:], last], dim=1) if kept else last
+        return qnet((stack.float() + 1.0) * 127.5)  # the Q-network reads 0..255
+
+    with torch.no_grad():
+        target = q_of(true_next)
+    return (q_of(predicted) - target).pow(2).sum(dim=1).mean()
+
+
+def load_value_qnet(cfg: TrainModelConfig, meta: dict[str, Any], device):
+    """The frozen Q-network of ``cfg.value_agent``, checked against the dataset (or None without one)."""
+    if cfg.value_agent is None:
+        return None
+    from ..agents import qnet_from_state
+
+    path = Path(cfg.value_agent) / "model.pt" if Path(cfg.value_agent).is_dir() else Path(cfg.value_agent)
+    state = load_checkpoint(path, kind="agent")
+    qnet = qnet_from_state(state, path).to(device)
+    frame_shape = tuple(meta["frame_shape"])
+    if tuple(qnet.cfg.frame_shape) != frame_shape or qnet.cfg.history > cfg.history + 1:
+        raise UsageError(f"--value-agent {cfg.value_agent}: its Q-network reads {qnet.cfg.history} frames "
+                         f"{tuple(qnet.cfg.frame_shape)}, the model predicts frames {frame_shape} from {cfg.history}")
+    game = state.get("env", {}).get("game")
+    if game is not None and game != meta.get("game"):
+        raise UsageError(f"--value-agent {cfg.value_agent} plays {game}, the dataset is {meta.get('game')}")
+    for parameter in qnet.parameters():
+        parameter.requires_grad_(False)
+    return qnet
+
+
 def prepare(batch: dict[str, torch.Tensor], channels: int, device) -> tuple[torch.Tensor, torch.Tensor]:
     """Window frames uint8 [B, i, (C), H, W] -> float [B, i*C, H, W] in [-1, 1]; actions to device."""
     frames = batch["frames"].to(device)
@@ -380,6 +432,7 @@ class Trainer:
                                                   action_history=cfg.action_history, horizon=cfg.horizon)
         if len(self.train_windows) == 0:
             raise UsageError(f"{cfg.data}: no training windows (too few or too short episodes)")
+        self.value_qnet = load_value_qnet(cfg, self.dataset.meta, self.device)
         self.val_windows = self.dataset.windows("val", history=cfg.history, action_history=cfg.action_history)
         picker = np.random.default_rng(12345)  # fixed validation windows, the same in every run
         count = min(cfg.eval_windows, len(self.val_windows))
@@ -476,6 +529,11 @@ class Trainer:
                 adversarial = bce(adversarial_logits(self.discriminator, frames, actions, predictions, pyramid), 1.0)
             g_loss = g_loss + cfg.adversarial_weight * adversarial
             logs["loss/adversarial"] = adversarial.item()
+        if self.value_qnet is not None:
+            with self.autocast():
+                value = value_consistency_loss(self.value_qnet, frames, predictions[-1], target[-1], channels)
+            g_loss = g_loss + cfg.value_weight * value
+            logs["loss/value"] = value.item()
         # Multi-step: the model's own full-scale prediction becomes the newest input frame.
         for step in range(1, cfg.horizon):
             frames = torch.cat([frames[:, channels:], predictions[-1].float().clamp(-1, 1)], dim=1)
@@ -601,8 +659,9 @@ def _train_model(cfg: TrainModelConfig) -> dict[str, Any]:
     if checkpoint_path is not None:
         state = load_checkpoint(checkpoint_path, kind="dynamics")
         saved = json.loads(state["train_config"])
-        differ = [k for k in ("data", "model", "preset", "history", "action_history", "horizon", "seed", "batch_size")
-                  if str(saved.get(k)) != str(getattr(cfg, k))]
+        added_later = {"value_weight": 0.0, "value_agent": None}  # runs saved before these options lack them
+        differ = [k for k in ("data", "model", "preset", "history", "action_history", "horizon", "seed", "batch_size",
+                              *added_later) if str(saved.get(k, added_later.get(k))) != str(getattr(cfg, k))]
         if differ:
             raise UsageError(f"cannot resume {out}: options differ from the run's ({', '.join(differ)})")
         trainer.load_state(state)
