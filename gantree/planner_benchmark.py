@@ -127,6 +127,12 @@ class StateSet:
         """int64 [S]: the DQN's own action in each state."""
         return self.q.argmax(axis=1)
 
+    def subset(self, index: np.ndarray) -> StateSet:
+        """The states at ``index``, in that order."""
+        return StateSet(self.frames[index], self.actions[index], self.q[index],
+                        {depth: values[index] for depth, values in self.oracle.items()}, self.game[index],
+                        self.step[index], self.meta)
+
     def split(self, name: str) -> np.ndarray:
         """Indices of the ``fit`` (even games), ``test`` (odd games) or ``all`` states."""
         if name == "all":
@@ -368,6 +374,9 @@ class EvalPlannerConfig:
     """When making the state set: probability of a random action at each agent step."""
     label_depths: list[int] = field(default_factory=lambda: [1, 2])
     """When making the state set: depths the oracle tree labels (with --depth added)."""
+    every: int = 1
+    """Plan from every N-th state of the set only (a faster, coarser benchmark: a depth-2 tree over the cpu
+    GAN costs ~63 GFLOP per decision)."""
     min_override: float = 0.0
     """The fitted rule must override the DQN in at least this share of the fit states."""
     export: Path | None = None
@@ -408,6 +417,10 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
         make_states(StateSetConfig(str(cfg.agent), cfg.num_states, label, cfg.state_protocol, cfg.state_epsilon,
                                    cfg.state_seed), cfg.states, progress=not cfg.quiet)
     states = load_states(cfg.states)
+    if cfg.every < 1:
+        raise UsageError(f"--every must be >= 1, got {cfg.every}")
+    if cfg.every > 1:
+        states = states.subset(np.arange(0, len(states), cfg.every))
     missing = [d for d in depths if d not in states.oracle]
     if missing:
         raise UsageError(f"{cfg.states} is labelled at depths {sorted(states.oracle)}, not {missing}: make a state "
@@ -435,7 +448,7 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
                          "fitted": {"blend": fitted[0], "tie_tolerance": fitted[1]},
                          "test": _rule_rows(states, tree, oracle, fitted, test_index),
                          "fit": _rule_rows(states, tree, oracle, fitted, fit_index)})
-    result = {"states": str(cfg.states), "state_meta": states.meta, "agent": str(agent_path),
+    result = {"states": str(cfg.states), "every": cfg.every, "state_meta": states.meta, "agent": str(agent_path),
               "fit_states": int(len(fit_index)), "test_states": int(len(test_index)), "rows": rows,
               "command": command, "git_revision": git_revision()}
     out.mkdir(parents=True, exist_ok=True)

@@ -7,6 +7,7 @@ from pathlib import Path
 import torch
 
 from ..cpu_memory import keep_large_allocations
+from ..precision import native_bf16
 from ..training.checkpoint import CheckpointError, flush_denormals, load_checkpoint
 from .dynamics import Step, as_uint8_tensor, to_uint8, to_unit
 from .multiscale import GeneratorConfig, MultiScaleGenerator
@@ -81,8 +82,13 @@ class GeneratorDynamics:
         return step
 
 
-def load_dynamics(path: str | Path, bf16: bool = True, device: str = "cpu") -> GeneratorDynamics:
-    """Any learned dynamics from a checkpoint (a run's ``model.pt`` or ``checkpoints/ckpt-*.pt``)."""
+def load_dynamics(path: str | Path, bf16: bool | None = None, device: str = "cpu") -> GeneratorDynamics:
+    """Any learned dynamics from a checkpoint (a run's ``model.pt`` or ``checkpoints/ckpt-*.pt``).
+
+    ``bf16``: predict under bf16 autocast; ``None`` (default): where the device does bf16 natively
+    (:func:`gantree.precision.native_bf16`), else fp32."""
+    if bf16 is None:
+        bf16 = native_bf16(device)
     path = Path(path)
     if path.is_dir():
         path = path / "model.pt"
