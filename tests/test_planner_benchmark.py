@@ -225,3 +225,13 @@ def test_train_model_with_the_value_loss(pong_dataset, tmp_path):
     with pytest.raises(UsageError, match="plays breakout"):
         train_model(TrainModelConfig(data=pong_dataset, out=tmp_path / "bad2", preset="tiny", value_weight=1.0,
                                      value_agent="pretrained/breakout/dqn.pt"))
+
+
+def test_models_plan_in_bf16_only_where_it_is_native():
+    from gantree.precision import cpu_has_native_bf16, native_bf16
+
+    with open("/proc/cpuinfo") as handle:
+        flags = next(line for line in handle if line.startswith("flags")).split()
+    assert cpu_has_native_bf16() == bool({"amx_bf16", "avx512_bf16"} & set(flags))
+    assert load_dynamics(PONG_GAN).bf16 == native_bf16("cpu")
+    assert load_dynamics(PONG_GAN, bf16=True).bf16 is True
