@@ -55,17 +55,13 @@ machado2)  # (beside `machado`)
   ev breakout tree-oracle-d1-machado 10 $sticky $cap --planner tree --depth 1 --dynamics oracle
   ev pong tree-oracle-d2-machado 10 $sticky --planner tree --depth 2 --dynamics oracle
   ev breakout tree-gan-d1-machado 10 $sticky $cap --planner tree --depth 1 --dynamics pretrained/breakout/gan.pt ;;
-planning)  # the learned model shipped for planning (pretrained/GAME/planning.pt: the GAN with the decision rule
-           # fitted by `gantree eval-planner`, results/GAME/planner-benchmark); Breakout over 30 games
+planning)  # the learned model shipped for planning: pretrained/breakout/planning.pt, the GAN with the decision
+           # rule fitted by `gantree eval-planner` (results/breakout/planner-benchmark); 30 games (WORKERS=2)
   ev breakout dqn-30 30 $cap
-  ev breakout tree-planning-d1 30 $cap --planner tree --depth 1 --dynamics pretrained/breakout/planning.pt
-  ev pong tree-planning-d2 10 --planner tree --depth 2 --dynamics pretrained/pong/planning.pt ;;
-planning2)  # (beside `planning`) sticky actions, and the other depths
+  ev breakout tree-planning-d1 30 $cap --planner tree --depth 1 --dynamics pretrained/breakout/planning.pt ;;
+planning2)  # the same under sticky actions
   ev breakout dqn-machado-30 30 $sticky $cap
-  ev breakout tree-planning-d1-machado 30 $sticky $cap --planner tree --depth 1 --dynamics pretrained/breakout/planning.pt
-  ev pong tree-planning-d2-machado 10 $sticky --planner tree --depth 2 --dynamics pretrained/pong/planning.pt
-  ev pong tree-planning-d1 10 --planner tree --depth 1 --dynamics pretrained/pong/planning.pt
-  ev breakout tree-planning-d2 30 $cap --planner tree --depth 2 --dynamics pretrained/breakout/planning.pt ;;
+  ev breakout tree-planning-d1-machado 30 $sticky $cap --planner tree --depth 1 --dynamics pretrained/breakout/planning.pt ;;
 *) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2"; exit 2 ;;
 esac
 echo "queue $1 done $(date)"
