@@ -22,3 +22,10 @@ def require(checks, error: type[Exception] = UsageError) -> None:
     for ok, message in checks:
         if not ok:
             raise error(message)
+
+
+def first_line(error: BaseException, limit: int = 200) -> str:
+    """The first non-empty line of ``error``'s message (cut to ``limit`` characters), or its type's
+    name when the message is empty (torch raises some errors with none)."""
+    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+    return lines[0][:limit] if lines else type(error).__name__

@@ -21,6 +21,7 @@ import torch
 
 from .data.episodes import open_dataset
 from .errors import UsageError
+from .files import atomic_write_json, atomic_write_text
 from .models.dynamics import CopyLastDynamics
 
 
@@ -211,9 +212,8 @@ def run_eval_model(cfg: EvalModelConfig) -> PredictionReport:
         "git_revision": git_revision(),
         "seconds": time.perf_counter() - started,
     }
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "metrics.json").write_text(json.dumps(asdict(report), indent=2) + "\n")
-    (out / "metrics.md").write_text(markdown_table(report))
+    atomic_write_json(out / "metrics.json", asdict(report))
+    atomic_write_text(out / "metrics.md", markdown_table(report))
     return report
 
 

@@ -160,7 +160,7 @@ def test_corrupt_and_mismatched_checkpoints(breakout_dataset, tmp_path):
     model = tmp_path / "run" / "model.pt"
     truncated = tmp_path / "truncated.pt"
     truncated.write_bytes(model.read_bytes()[:300])
-    with pytest.raises(CheckpointError, match="truncated, corrupt"):
+    with pytest.raises(CheckpointError, match="truncated"):
         load_dynamics(truncated)
     with pytest.raises(CheckpointError, match="no such checkpoint"):
         load_dynamics(tmp_path / "missing.pt")

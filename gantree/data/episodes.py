@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import warnings
 import zipfile
 import zlib
@@ -25,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import DatasetError
+from ..files import atomic_write_bytes
 
 META_FILE = "meta.json"
 EPISODES_DIR = "episodes"
@@ -34,17 +34,6 @@ EPISODE_KEYS = ("frames", "actions", "rewards", "terminated", "truncated")
 
 def episode_path(root: Path, index: int) -> Path:
     return Path(root) / EPISODES_DIR / f"{index:06d}.npz"
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and an atomic rename."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as handle:
-        handle.write(data)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
 
 
 def encode_episode(

@@ -7,6 +7,7 @@ from pathlib import Path
 import torch
 
 from ..cpu_memory import keep_large_allocations
+from ..errors import first_line
 from ..training.checkpoint import CheckpointError, flush_denormals, load_checkpoint
 from .dynamics import Step, as_uint8_tensor, to_uint8, to_unit
 from .multiscale import GeneratorConfig, MultiScaleGenerator
@@ -105,7 +106,7 @@ def load_dynamics(path: str | Path, bf16: bool = True, device: str = "cpu") -> G
             reward_head = RewardHead(RewardHeadConfig(**head_cfg))
             reward_head.load_state_dict(state["reward_head"]["weights"])
     except (KeyError, TypeError, ValueError, RuntimeError) as error:
-        raise CheckpointError(f"{path}: mismatched or incomplete dynamics checkpoint ({str(error).splitlines()[0][:200]})") from None
+        raise CheckpointError(f"{path}: mismatched or incomplete dynamics checkpoint ({first_line(error)})") from None
     return GeneratorDynamics(generator, name=state["model"]["kind"], game=state.get("dataset", {}).get("game"),
                              bf16=bf16, device=device, reward_head=reward_head,
                              planning_defaults=_planning_defaults(state.get("planning"), path))

@@ -32,6 +32,7 @@ from matplotlib import colormaps
 from matplotlib.figure import Figure
 from PIL import Image, ImageDraw, ImageFont
 
+from ..files import atomic_write, atomic_write_text
 from ..models.dynamics import Dynamics, to_uint8
 
 DPI = 100
@@ -181,10 +182,7 @@ def _show_difference(ax, difference: np.ndarray, limit: float, label: str) -> No
 
 
 def _save(figure: Figure, out_png) -> Path:
-    path = Path(out_png)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=DPI, format="png")
-    return path
+    return atomic_write(out_png, lambda handle: figure.savefig(handle, dpi=DPI, format="png"))
 
 
 # --- Figure 3 -------------------------------------------------------------------------------------
@@ -284,7 +282,7 @@ def figure_actions(dynamics: Dynamics, frames, past_actions, out_png, action_mea
         _show_difference(axes[1, a + 1], shown[a], limit, f"vs {reference}: mean |d| = {per_action[a]:.3f}")
     png = _save(figure, out_png)
     json_path = png.with_suffix(".json")
-    json_path.write_text(json.dumps({
+    atomic_write_text(json_path, json.dumps({
         "model": _model_name(dynamics),
         "reference_action": reference,
         "mean_abs_difference_to_reference": differences,
@@ -391,10 +389,9 @@ def rollout_gif(dynamics: Dynamics, episode_frames, episode_actions, start: int,
         for k, label in enumerate(("truth", "prediction", "|difference|")):
             draw.text((k * (width * zoom + gap) + 4, 21), label, fill=(0, 0, 0), font=font)
         images.append(image)
-    path = Path(out_gif)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    images[0].save(path, format="GIF", save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0)
-    return path
+    return atomic_write(out_gif, lambda handle: images[0].save(handle, format="GIF", save_all=True,
+                                                               append_images=images[1:], duration=round(1000 / fps),
+                                                               loop=0))
 
 
 # --- all of them ----------------------------------------------------------------------------------

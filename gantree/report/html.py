@@ -36,6 +36,7 @@ from matplotlib.figure import Figure
 from .. import __version__
 from ..errors import UsageError
 from ..evaluation import iqm_interval
+from ..files import atomic_write, atomic_write_text
 
 GAME_ORDER = ("pong", "breakout", "ms_pacman", "beam_rider")
 """The paper's games, in its order; other games follow alphabetically."""
@@ -116,12 +117,7 @@ def build_report(inputs: list[Path], out: Path, title: str | None = None) -> Pat
         raise UsageError(f"no such file or folder: {', '.join(absent)}")
     found = scan(inputs)
     page = render(found, title, inputs)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    temporary = out.with_name(out.name + ".tmp")
-    temporary.write_text(page, encoding="utf-8")
-    temporary.replace(out)  # a killed build never leaves half a page under the real name
-    return out
+    return atomic_write_text(out, page)  # a killed build never leaves half a page under the real name
 
 
 # --- what was found ---------------------------------------------------------------------------------------
@@ -870,10 +866,8 @@ def draw_plan(frames_per_action, leaf_values, chosen: int, action_meanings: list
     bars.set_xticks(range(count), action_meanings, fontsize=8)
     bars.set_ylabel("best leaf value", fontsize=8)
     figure.suptitle("One tree-search decision: predicted next frame and best leaf value per first action", fontsize=9)
-    path = Path(out_png)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, format="png", dpi=PLOT_DPI)
-    path.with_suffix(".json").write_text(json.dumps({
+    path = atomic_write(out_png, lambda handle: figure.savefig(handle, format="png", dpi=PLOT_DPI))
+    atomic_write_text(path.with_suffix(".json"), json.dumps({
         "chosen": action_meanings[chosen], "chosen_index": chosen, "action_meanings": list(action_meanings),
         "leaf_values": values, "info": info or {}}, indent=2) + "\n")
     return path

@@ -7,15 +7,18 @@ stored as JSON strings so the safe unpickler accepts them.
 from __future__ import annotations
 
 import json
-import os
+import pickle
 import random
+import warnings
+import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from ..errors import GantreeError, UsageError
+from ..errors import GantreeError, UsageError, first_line
+from ..files import atomic_write
 
 CHECKPOINT_FORMAT = 1
 
@@ -28,12 +31,7 @@ def save_checkpoint(state: dict[str, Any], path: Path, keep: int | None = None) 
     """Write ``state`` to ``path`` atomically; with ``keep``, delete all but the newest ``keep``
     files matching ``ckpt-*.pt`` beside it."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    torch.save({"format": CHECKPOINT_FORMAT, **state}, tmp)
-    with open(tmp, "rb") as handle:
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
+    atomic_write(path, lambda handle: torch.save({"format": CHECKPOINT_FORMAT, **state}, handle))
     if keep:
         old = sorted(path.parent.glob("ckpt-*.pt"))[:-keep]
         for stale in old:
@@ -47,15 +45,82 @@ def load_checkpoint(path: str | Path, kind: str | None = None) -> dict[str, Any]
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint")
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        if path.stat().st_size == 0:
+            raise CheckpointError(f"{path}: empty file (0 bytes), not a checkpoint")
+        if not zipfile.is_zipfile(path):  # torch.save has written zip archives since torch 1.6
+            raise CheckpointError(f"{path}: truncated, or not a checkpoint (no complete PyTorch zip archive)")
+        with warnings.catch_warnings():  # torch warns about the pickle protocol of foreign files
+            warnings.simplefilter("ignore")
+            state = torch.load(path, map_location="cpu", weights_only=True)
+    except CheckpointError:
+        raise
+    except pickle.UnpicklingError as error:
+        if "weights only" not in str(error).lower():
+            raise CheckpointError(f"{path}: truncated, corrupt or not a gantree checkpoint ({first_line(error)})") from None
+        # torch's own message suggests weights_only=False: never right for a file from elsewhere.
+        raise CheckpointError(f"{path}: refused: it holds Python objects that are not tensors, numbers or strings "
+                              f"(not a gantree checkpoint; loading it could run code)") from None
     except Exception as error:  # torch raises many types for truncated or foreign files
         raise CheckpointError(f"{path}: truncated, corrupt or not a gantree checkpoint ({type(error).__name__}: "
-                              f"{str(error).splitlines()[0][:200]})") from None
+                              f"{first_line(error)})") from None
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{path}: not a gantree checkpoint (format {state.get('format') if isinstance(state, dict) else '?'})")
+        found = f"format {str(state.get('format'))[:20]}" if isinstance(state, dict) else f"a {type(state).__name__}"
+        raise CheckpointError(f"{path}: not a gantree checkpoint ({found})")
     if kind is not None and state.get("kind") != kind:
-        raise CheckpointError(f"{path}: is a {state.get('kind')!r} checkpoint, expected {kind!r}")
+        raise CheckpointError(f"{path}: is a {str(state.get('kind'))[:40]!r} checkpoint, expected {kind!r}")
+    missing = _malformed_fields(state)
+    if missing:
+        raise CheckpointError(f"{path}: incomplete {state.get('kind')} checkpoint ({missing})")
     return state
+
+
+# What every loader of a kind reads (a forged or foreign file must fail here, in one line).
+REQUIRED_FIELDS = {
+    "agent": {"qnet": dict, "weights": dict},
+    "dynamics": {"model": dict, "generator": dict},
+}
+
+
+def _malformed_fields(state: dict[str, Any]) -> str:
+    """A description of the required fields that are missing or of the wrong type ("" if none)."""
+    problems = [f"{name} {'missing' if name not in state else 'not a ' + kind.__name__}"
+                for name, kind in REQUIRED_FIELDS.get(state.get("kind"), {}).items()
+                if not isinstance(state.get(name), kind)]
+    if state.get("kind") == "agent" and "env" in state:
+        from dataclasses import fields
+
+        from ..envs import EnvSettings
+
+        known = {f.name for f in fields(EnvSettings)}
+        if not isinstance(state["env"], dict) or set(state["env"]) != known:
+            problems.append("env settings unreadable")
+    return ", ".join(problems)
+
+
+def check_run_folder(out: str | Path, resume: bool) -> Path | None:
+    """Refuse to touch an existing run unless resuming, and never write into a folder of other
+    files; returns the checkpoint to resume from (None for a new run)."""
+    from ..locks import describe_entries, folder_entries
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is a file, not a folder")
+    entries = folder_entries(out)
+    is_run = (out / "config.json").exists()
+    if resume:
+        if not is_run:
+            held = f" (it holds {describe_entries(entries)})" if entries else ""
+            raise UsageError(f"--resume given but {out} holds no run to resume{held}")
+        checkpoint = latest_checkpoint(out / "checkpoints")
+        if checkpoint is None:
+            raise UsageError(f"--resume: {out} has no checkpoint yet; start it again without --resume in a new folder")
+        return checkpoint
+    if is_run:
+        raise UsageError(f"{out} already holds a run; pass --resume to continue it, or choose another --out")
+    if entries:
+        raise UsageError(f"{out} is not empty and holds no gantree run (it holds {describe_entries(entries)}); "
+                         f"choose another --out")
+    return None
 
 
 def latest_checkpoint(folder: Path) -> Path | None:
