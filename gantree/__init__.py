@@ -5,6 +5,18 @@ The public API is imported lazily, so ``import gantree`` stays cheap (no torch, 
 
 __version__ = "0.1.0"
 
+
+def _workers_die_with_their_parent() -> None:
+    # A spawn worker imports gantree to unpickle its task, whichever pool started it (collect,
+    # evaluate --workers, a user's own): from then on it ends when its parent ends, even by SIGKILL.
+    from .processes import die_with_parent, is_spawned_worker
+
+    if is_spawned_worker():
+        die_with_parent()
+
+
+_workers_die_with_their_parent()
+
 _API = {
     "make_env": ("gantree.envs", "make_env"),
     "PROTOCOLS": ("gantree.envs", "PROTOCOLS"),
