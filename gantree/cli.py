@@ -359,13 +359,15 @@ class Evaluate:
 
     def run(self) -> int:
         from .agents import evaluate_to_folder
+        from .locks import writer_lock
 
         check_decision_rule(self.depth, self.tie_tolerance, self.blend)
-        _, line = evaluate_to_folder(self.agent, self.out, self.episodes, self.planner, self.depth, self.dynamics,
-                                     self.protocol, self.noop_max, self.epsilon, self.seed, self.overwrite,
-                                     command="gantree " + " ".join(sys.argv[1:]), video=self.video,
-                                     tie_tolerance=self.tie_tolerance, max_episode_steps=self.max_episode_steps,
-                                     resume=self.resume, workers=self.workers, blend=self.blend)
+        with writer_lock(self.out, "evaluate"):
+            _, line = evaluate_to_folder(self.agent, self.out, self.episodes, self.planner, self.depth, self.dynamics,
+                                         self.protocol, self.noop_max, self.epsilon, self.seed, self.overwrite,
+                                         command="gantree " + " ".join(sys.argv[1:]), video=self.video,
+                                         tie_tolerance=self.tie_tolerance, max_episode_steps=self.max_episode_steps,
+                                         resume=self.resume, workers=self.workers, blend=self.blend)
         print(line)
         return 0
 
@@ -580,6 +582,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("gantree: interrupted", file=sys.stderr)
         return 130
+    except OSError as error:  # a file that could not be read or written, outside the wrapped paths
+        from .files import describe_os_error
+
+        print(f"gantree: error: {describe_os_error(error)}", file=sys.stderr)
+        return 1
 
 
 def entry_point() -> None:

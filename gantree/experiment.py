@@ -495,9 +495,10 @@ def _run_folder_status(folder: Path, done: Callable[[dict], bool], saved_differ:
                        source: Path) -> Status:
     """A training run folder: complete (summary.json + model.pt, target reached), partial (a checkpoint to
     resume from), or new. A folder with other settings than the config's is an error."""
+    from .locks import folder_entries
     from .training.checkpoint import latest_checkpoint
 
-    if not folder.exists() or not any(folder.iterdir()):
+    if not folder_entries(folder):  # a lock file alone is left by a run killed before it wrote anything
         return Status("run", f"new run in {folder}")
     saved = _read_json(folder / "config.json")
     if not isinstance(saved, dict):
@@ -688,11 +689,13 @@ def evaluate_step(exp: Experiment, planner: PlannerSpec) -> Step:
 
     def run(st: Status) -> None:
         from .agents import evaluate_to_folder
+        from .locks import writer_lock
 
-        partial = (out / "episodes.jsonl").exists() and not (out / "evaluation.json").exists()
-        _, line = evaluate_to_folder(agent, out, exp.config.evaluate.episodes, "tree" if tree else "none",
-                                     planner.depth, dynamics, seed=exp.config.seed, overwrite=not partial,
-                                     resume=partial, command=exp.command("evaluate"))
+        with writer_lock(out, "evaluate"):
+            partial = (out / "episodes.jsonl").exists() and not (out / "evaluation.json").exists()
+            _, line = evaluate_to_folder(agent, out, exp.config.evaluate.episodes, "tree" if tree else "none",
+                                         planner.depth, dynamics, seed=exp.config.seed, overwrite=not partial,
+                                         resume=partial, command=exp.command("evaluate"))
         print(line)
 
     return Step("evaluate", f"evaluate {planner.label}", inputs, [out / "evaluation.json"], status, run,

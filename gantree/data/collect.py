@@ -29,10 +29,12 @@ import numpy as np
 from .. import __version__
 from ..envs import AtariEnv, EnvSettings
 from ..errors import UsageError
+from ..files import atomic_write_bytes, make_folder
+from ..locks import folder_entries, writer_lock
+from ..processes import die_with_parent
 from .episodes import (
     EPISODES_DIR,
     FORMAT_VERSION,
-    atomic_write_bytes,
     encode_episode,
     episode_path,
     list_episode_files,
@@ -179,6 +181,7 @@ _WORKER: dict[str, Any] = {}
 
 
 def _init_worker(settings: EnvSettings, policy: Policy) -> None:
+    die_with_parent()
     _WORKER["env"] = AtariEnv(settings)
     _WORKER["policy"] = policy
 
@@ -240,7 +243,7 @@ class CollectResult:
 
 def _check_existing(out: Path, meta: dict[str, Any], resume: bool) -> tuple[int, int]:
     """Validate an existing ``out`` for resuming; returns (episodes, steps) already there."""
-    if not out.exists() or (out.is_dir() and not any(out.iterdir())):
+    if not out.exists() or (out.is_dir() and not folder_entries(out)):
         if resume:
             raise UsageError(f"--resume given but {out} holds no dataset to resume")
         return 0, 0
@@ -287,7 +290,14 @@ def collect(
     policy = policy if policy is not None else RandomPolicy(settings.num_actions)
     out = Path(out)
     meta = dataset_meta(settings, policy, seed, steps)
-    episodes_done, steps_done = _check_existing(out, meta, resume)
+    _check_existing(out, meta, resume)  # a refusal touches nothing, not even a lock file
+    with writer_lock(out, "collect"):
+        # Checked again under the lock: another writer may have changed the dataset in between.
+        episodes_done, steps_done = _check_existing(out, meta, resume)
+        return _collect_locked(settings, out, steps, policy, seed, envs, meta, episodes_done, steps_done, progress)
+
+
+def _collect_locked(settings, out, steps, policy, seed, envs, meta, episodes_done, steps_done, progress) -> CollectResult:
     started = time.perf_counter()
     result = CollectResult(out, 0, 0, episodes_done, steps_done, 0.0)
     if steps_done >= steps:
@@ -295,9 +305,9 @@ def collect(
         result.messages.append(f"{out} already holds {steps_done} >= {steps} agent steps; nothing to do")
         return result
 
-    (out / EPISODES_DIR).mkdir(parents=True, exist_ok=True)
+    make_folder(out / EPISODES_DIR)
     for stale in (out / EPISODES_DIR).glob(".*.tmp-*"):  # left by a killed writer: never whole
-        stale.unlink()
+        stale.unlink()  # the lock is ours: no other writer is filling it
     meta["target_steps"] = steps
     write_meta(out, meta)
 

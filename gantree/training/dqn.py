@@ -47,15 +47,17 @@ from .. import __version__
 from ..agents import AGENT_TIE_TOLERANCE, Agent, build_planner, evaluate_agent, resolve_dynamics
 from ..cpu_memory import keep_large_allocations
 from ..envs import AtariEnv, EnvSettings, env_settings, parse_frame_size
-from ..errors import GantreeError, UsageError, require
+from ..errors import GantreeError, UsageError, first_line, require
+from ..files import LineLog, atomic_write_json, drop_records_after
+from ..locks import run_lock
 from ..models.qnet import QNetConfig, QNetwork
 from ..planning.tree import MAX_DEPTH
 from .checkpoint import (
     CheckpointError,
     StopSignals,
     check_device,
+    check_run_folder,
     flush_denormals,
-    latest_checkpoint,
     load_checkpoint,
     rng_state,
     save_checkpoint,
@@ -510,31 +512,7 @@ class DQNTrainer:
 
 def prepare_run_folder(cfg: TrainAgentConfig) -> Path | None:
     """Refuse to touch an existing run unless resuming; returns the checkpoint to resume from."""
-    out = Path(cfg.out)
-    if cfg.resume:
-        if not (out / "config.json").exists():
-            raise UsageError(f"--resume given but {out} holds no run to resume")
-        checkpoint = latest_checkpoint(out / "checkpoints")
-        if checkpoint is None:
-            raise UsageError(f"--resume: {out} has no checkpoint yet; start it again without --resume in a new folder")
-        return checkpoint
-    if out.exists() and any(out.iterdir()):
-        raise UsageError(f"{out} already holds a run; pass --resume to continue it, or choose another --out")
-    return None
-
-
-def _drop_records_after(path: Path, agent_steps: int) -> None:
-    """On resume: the records a killed run wrote after its last checkpoint will be written again."""
-    if not path.exists():
-        return
-    kept = []
-    for line in path.read_text().splitlines(keepends=True):
-        try:
-            if json.loads(line).get("agent_steps", 0) <= agent_steps:
-                kept.append(line if line.endswith("\n") else line + "\n")
-        except ValueError:  # a line cut short by the kill
-            continue
-    path.write_text("".join(kept))
+    return check_run_folder(cfg.out, cfg.resume)
 
 
 def _mismatched_options(saved: dict[str, Any], cfg: TrainAgentConfig) -> list[str]:
@@ -546,7 +524,13 @@ def _mismatched_options(saved: dict[str, Any], cfg: TrainAgentConfig) -> list[st
 
 def train_agent(cfg: TrainAgentConfig) -> dict[str, Any]:
     """Train to ``cfg.agent_steps``; returns the final summary (also written to summary.json)."""
-    checkpoint_path = prepare_run_folder(cfg)
+    prepare_run_folder(cfg)  # a refusal touches nothing, not even a lock file
+    with run_lock(cfg.out, "train-agent"):
+        return _train_agent(cfg)
+
+
+def _train_agent(cfg: TrainAgentConfig) -> dict[str, Any]:
+    checkpoint_path = prepare_run_folder(cfg)  # again, under the lock
     trainer = DQNTrainer(cfg)
     cfg = trainer.cfg
     out = Path(cfg.out)
@@ -561,20 +545,23 @@ def train_agent(cfg: TrainAgentConfig) -> dict[str, Any]:
             print(f"{out}: run already finished at agent step {done}; nothing to do "
                   f"(pass a larger --agent-steps to train on)")
             return json.loads((out / "summary.json").read_text())
-        trainer.load_state(state)
+        try:
+            trainer.load_state(state)
+        except (KeyError, TypeError, ValueError, RuntimeError) as error:
+            raise CheckpointError(f"{checkpoint_path}: mismatched or incomplete training checkpoint "
+                                  f"({first_line(error)})") from None
         del state
-        _drop_records_after(out / "metrics.jsonl", trainer.agent_steps)
+        drop_records_after(out / "metrics.jsonl", "agent_steps", trainer.agent_steps)
         replay = "with its replay buffer" if trainer.buffer.transitions else (
             f"without a saved replay buffer: refilling it until agent step {trainer.train_from}")
         print(f"resuming {out} from agent step {trainer.agent_steps} ({checkpoint_path.name}), {replay}")
     else:
         trainer.start()
-    out.mkdir(parents=True, exist_ok=True)
     config = {**asdict(cfg), "env_settings": trainer.settings.to_dict(), "qnet": trainer.qnet_cfg.to_dict(),
               "gantree_version": __version__}
-    (out / "config.json").write_text(json.dumps(config, indent=2, default=str) + "\n")
+    atomic_write_json(out / "config.json", config, default=str)
     writer = tensorboard_writer(out) if cfg.tensorboard else None
-    metrics_file = open(out / "metrics.jsonl", "a")
+    metrics_file = LineLog(out / "metrics.jsonl")
     frameskip = trainer.settings.frameskip
     started = time.perf_counter()
     steps_at_start = trainer.agent_steps
@@ -589,8 +576,7 @@ def train_agent(cfg: TrainAgentConfig) -> dict[str, Any]:
 
     def write(record: dict[str, Any]) -> None:
         steps = record["agent_steps"]
-        metrics_file.write(json.dumps(record) + "\n")
-        metrics_file.flush()
+        metrics_file.write(record)
         if writer is not None:
             for key, value in record.items():
                 if isinstance(value, int | float) and key not in ("agent_steps", "frames", "event"):
@@ -670,7 +656,7 @@ def train_agent(cfg: TrainAgentConfig) -> dict[str, Any]:
         "final_eval": {k: final[k] for k in ("score_mean", "score_std", "scores", "lengths", "episodes", "epsilon")}
         if final else None,
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    atomic_write_json(out / "summary.json", summary)
     return summary
 
 

@@ -25,7 +25,9 @@ import torch.nn.functional as F
 from .. import __version__
 from ..cpu_memory import keep_large_allocations
 from ..data.episodes import open_dataset
-from ..errors import GantreeError, UsageError, require
+from ..errors import GantreeError, UsageError, first_line, require
+from ..files import LineLog, atomic_write_json, drop_records_after
+from ..locks import run_lock
 from ..models.dynamics import to_unit
 from ..models.multiscale import (
     DiscriminatorConfig,
@@ -37,8 +39,10 @@ from ..models.multiscale import (
 )
 from ..models.oh2015 import OhConfig, OhModel
 from .checkpoint import (
+    CheckpointError,
     StopSignals,
     check_device,
+    check_run_folder,
     flush_denormals,
     latest_checkpoint,
     load_checkpoint,
@@ -588,18 +592,7 @@ def to_uint8_like(prediction: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
 
 def prepare_run_folder(cfg: TrainModelConfig) -> Path | None:
     """Refuse to touch an existing run unless resuming; returns the checkpoint to resume from."""
-    out = Path(cfg.out)
-    exists = out.exists() and any(out.iterdir())
-    if cfg.resume:
-        if not (out / "config.json").exists():
-            raise UsageError(f"--resume given but {out} holds no run to resume")
-        checkpoint = latest_checkpoint(out / "checkpoints")
-        if checkpoint is None:
-            raise UsageError(f"--resume: {out} has no checkpoint yet; start it again without --resume in a new folder")
-        return checkpoint
-    if exists:
-        raise UsageError(f"{out} already holds a run; pass --resume to continue it, or choose another --out")
-    return None
+    return check_run_folder(cfg.out, cfg.resume)
 
 
 def distributed_setup(device: str) -> tuple[int, int]:
@@ -638,7 +631,9 @@ def train_model(cfg: TrainModelConfig) -> dict[str, Any]:
 
     joins_here = int(os.environ.get("WORLD_SIZE", "1")) > 1 and not (dist.is_available() and dist.is_initialized())
     try:
-        return _train_model(cfg)
+        prepare_run_folder(cfg)  # a refusal touches nothing, not even a lock file
+        with run_lock(cfg.out, "train-model"):
+            return _train_model(cfg)
     finally:
         # A gloo process group left for interpreter shutdown can abort the process (SIGABRT) while its
         # worker threads still hold tensors: leave the group we joined before returning.
@@ -647,7 +642,7 @@ def train_model(cfg: TrainModelConfig) -> dict[str, Any]:
 
 
 def _train_model(cfg: TrainModelConfig) -> dict[str, Any]:
-    checkpoint_path = prepare_run_folder(cfg)  # every rank checks before any rank writes
+    checkpoint_path = prepare_run_folder(cfg)  # every rank checks before any rank writes (again, under the lock)
     trainer = Trainer(cfg)
     cfg = trainer.cfg
     main = trainer.rank == 0
@@ -664,7 +659,11 @@ def _train_model(cfg: TrainModelConfig) -> dict[str, Any]:
                               *added_later) if str(saved.get(k, added_later.get(k))) != str(getattr(cfg, k))]
         if differ:
             raise UsageError(f"cannot resume {out}: options differ from the run's ({', '.join(differ)})")
-        trainer.load_state(state)
+        try:
+            trainer.load_state(state)
+        except (KeyError, TypeError, ValueError, RuntimeError) as error:
+            raise CheckpointError(f"{checkpoint_path}: mismatched or incomplete training checkpoint "
+                                  f"({first_line(error)})") from None
         finished = trainer.iteration >= cfg.iterations
         if finished and (out / "summary.json").exists() and (out / "model.pt").exists():
             if main:
@@ -675,17 +674,18 @@ def _train_model(cfg: TrainModelConfig) -> dict[str, Any]:
             print(f"{out}: at iteration {trainer.iteration} >= --iterations {cfg.iterations}; exporting the model")
         elif main:
             print(f"resuming {out} from iteration {trainer.iteration} ({checkpoint_path.name})")
+        if main:
+            drop_records_after(out / "metrics.jsonl", "iteration", trainer.iteration)
     elif cfg.init_from is not None:
         loaded = trainer.init_from(cfg.init_from)
         if main:
             print(f"initialised the {loaded}")
     writer = metrics_file = bar = None
     if main:
-        out.mkdir(parents=True, exist_ok=True)
         resolved = {**asdict(cfg), "world_size": trainer.world_size}
-        (out / "config.json").write_text(json.dumps(resolved, indent=2, default=str) + "\n")
+        atomic_write_json(out / "config.json", resolved, default=str)
         writer = tensorboard_writer(out)
-        metrics_file = open(out / "metrics.jsonl", "a")
+        metrics_file = LineLog(out / "metrics.jsonl")
         if cfg.progress:
             from tqdm.auto import tqdm
 
@@ -750,8 +750,7 @@ def _train_model(cfg: TrainModelConfig) -> dict[str, Any]:
                             bar.set_postfix(psnr=f"{record['val/psnr']:.2f}",
                                             changed=f"{record['val/psnr_changed']:.2f}", refresh=False)
                     if trainer.iteration % 50 == 0 or evaluating:
-                        metrics_file.write(json.dumps(record) + "\n")
-                        metrics_file.flush()
+                        metrics_file.write(record)
                         if writer is not None:
                             for key, value in record.items():
                                 if key != "iteration":
@@ -775,7 +774,7 @@ def _train_model(cfg: TrainModelConfig) -> dict[str, Any]:
     summary = {"iterations": trainer.iteration, "seconds_this_session": time.perf_counter() - started, **final,
                "model": cfg.model, "game": trainer.dataset.game, "rollbacks": trainer.rollbacks,
                "world_size": trainer.world_size}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    atomic_write_json(out / "summary.json", summary)
     return summary
 
 

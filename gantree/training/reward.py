@@ -29,6 +29,8 @@ from .. import __version__
 from ..cpu_memory import keep_large_allocations
 from ..data.episodes import open_dataset
 from ..errors import UsageError, require
+from ..files import LineLog, atomic_write_json
+from ..locks import writer_lock
 from ..models.dynamics import to_unit
 from ..models.reward import REWARD_CLASSES, RewardHead, RewardHeadConfig, reward_class
 from .checkpoint import flush_denormals, load_checkpoint, save_checkpoint
@@ -116,6 +118,19 @@ def head_metrics(head: RewardHead, windows, indices: np.ndarray, device, bf16: b
 
 def train_reward(cfg: TrainRewardConfig) -> dict[str, Any]:
     """Train the head; writes ``cfg.out/model.pt`` and returns the summary (also summary.json)."""
+    _check_out(Path(cfg.out))  # a refusal touches nothing, not even a lock file
+    with writer_lock(cfg.out, "train-reward"):
+        return _train_reward(cfg)
+
+
+def _check_out(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is a file, not a folder")
+    if (out / "model.pt").exists():
+        raise UsageError(f"{out} already holds a model.pt; choose another --out")
+
+
+def _train_reward(cfg: TrainRewardConfig) -> dict[str, Any]:
     require([
         (cfg.iterations >= 1, f"--iterations must be >= 1, got {cfg.iterations}"),
         (cfg.batch_size >= 4, f"--batch-size must be >= 4, got {cfg.batch_size}"),
@@ -123,8 +138,7 @@ def train_reward(cfg: TrainRewardConfig) -> dict[str, Any]:
         (cfg.eval_every >= 1, f"--eval-every must be >= 1, got {cfg.eval_every}"),
     ])
     out = Path(cfg.out)
-    if (out / "model.pt").exists():
-        raise UsageError(f"{out} already holds a model.pt; choose another --out")
+    _check_out(out)  # again, under the lock
     source = Path(cfg.dynamics) / "model.pt" if Path(cfg.dynamics).is_dir() else Path(cfg.dynamics)
     state = load_checkpoint(source, kind="dynamics")
     generator = state["model"]["generator"]
@@ -157,8 +171,7 @@ def train_reward(cfg: TrainRewardConfig) -> dict[str, Any]:
     head.prior_shift.copy_(prior_shift(rewards, dones, events))
     optimizer = torch.optim.Adam(head.parameters(), cfg.lr)
     val_indices = np.arange(len(val))
-    out.mkdir(parents=True, exist_ok=True)
-    metrics_file = open(out / "metrics.jsonl", "w")
+    metrics_file = LineLog(out / "metrics.jsonl", mode="w")
     events_per_batch = max(1, round(EVENT_FRACTION * cfg.batch_size))
     started = time.perf_counter()
     bar = None
@@ -189,8 +202,7 @@ def train_reward(cfg: TrainRewardConfig) -> dict[str, Any]:
                     record.update({f"val/{k}": v for k, v in head_metrics(head, val, val_indices, device, cfg.bf16).items()})
                 last = record
             if iteration % 50 == 0 or "val/windows" in record:
-                metrics_file.write(json.dumps(record) + "\n")
-                metrics_file.flush()
+                metrics_file.write(record)
             if bar is not None:
                 bar.update(1)
     finally:
@@ -206,5 +218,5 @@ def train_reward(cfg: TrainRewardConfig) -> dict[str, Any]:
                "train_windows": len(train), "train_reward_steps": int((rewards != 0).sum()),
                "train_game_overs": int(dones.sum()), "source": str(source), "gantree_version": __version__,
                **{k: v for k, v in last.items() if k.startswith("val/")}}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    atomic_write_json(out / "summary.json", summary)
     return summary

@@ -1,0 +1,106 @@
+"""One writer per run folder and per dataset: an advisory lock that dies with its process.
+
+A writer (collect, train-model, train-agent, train-reward, evaluate) holds an exclusive
+``flock`` on ``FOLDER/.gantree.lock`` for as long as it runs. The kernel drops the lock when the
+process ends, however it ends (SIGKILL included), so a lock is never stale; the PID and command
+written into the file only name the holder in the refusal message. Readers (info, eval-model,
+report) never take it. Where ``fcntl`` is missing (Windows) nothing is locked.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+from .errors import GantreeError
+from .files import make_folder, write_error
+
+LOCK_FILE = ".gantree.lock"
+
+try:
+    import fcntl
+except ImportError:  # not POSIX
+    fcntl = None
+
+
+class LockedError(GantreeError):
+    """Another gantree process is writing the same run folder or dataset (exit 1)."""
+
+
+def folder_entries(folder: Path) -> list[Path]:
+    """What ``folder`` holds besides its lock file (``[]`` when it does not exist)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    return [p for p in folder.iterdir() if p.name != LOCK_FILE]
+
+
+def describe_entries(entries: list[Path], shown: int = 3) -> str:
+    """``a.txt, b/ and 2 more``: what a folder holds, for messages."""
+    names = sorted(p.name + ("/" if p.is_dir() else "") for p in entries)
+    more = f" and {len(names) - shown} more" if len(names) > shown else ""
+    return ", ".join(names[:shown]) + more
+
+
+def _holder(path: Path) -> str:
+    try:
+        text = path.read_text().strip()
+    except OSError:
+        text = ""
+    pid, _, command = text.partition(" ")
+    if not pid.isdigit():
+        return "another process"
+    return f"PID {pid}" + (f", {command}" if command else "")
+
+
+@contextlib.contextmanager
+def run_lock(folder: str | Path, command: str) -> Iterator[Path | None]:
+    """:func:`writer_lock` in the process that writes the run: under ``torchrun`` only rank 0 writes
+    (and locks); the other ranks only compute."""
+    if int(os.environ.get("RANK", "0")) != 0:
+        yield None
+        return
+    with writer_lock(folder, command) as path:
+        yield path
+
+
+@contextlib.contextmanager
+def writer_lock(folder: str | Path, command: str) -> Iterator[Path]:
+    """Hold the writer lock of ``folder`` (made if missing) for the ``with`` block.
+
+    Raises :class:`LockedError` at once, naming the holder's PID, when another process holds it,
+    and :class:`~gantree.files.WriteError` when the folder or its lock file cannot be made. When
+    the block fails and the lock file or the folder were made for it, they are removed again, so a
+    refused command leaves nothing behind.
+    """
+    folder = Path(folder)
+    path = folder / LOCK_FILE
+    made_folder = not folder.exists()
+    make_folder(folder)
+    try:
+        made_file = not path.exists()
+        descriptor = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as error:
+        raise write_error(path, error) from None
+    try:
+        if fcntl is not None:
+            try:
+                fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise LockedError(f"{folder} is being written by another gantree process ({_holder(path)}); "
+                                  f"wait for it to end or stop it") from None
+        with contextlib.suppress(OSError):  # a full disk: the lock holds, only its note is missing
+            os.ftruncate(descriptor, 0)
+            os.write(descriptor, f"{os.getpid()} {command}\n".encode())
+        try:
+            yield path
+        except BaseException:
+            if made_file:  # still ours: we hold the lock
+                path.unlink(missing_ok=True)
+                if made_folder and not any(folder.iterdir()):
+                    folder.rmdir()
+            raise
+    finally:
+        os.close(descriptor)  # releases the lock
