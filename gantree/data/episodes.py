@@ -107,6 +107,7 @@ def read_episode(path: Path, frame_shape: tuple[int, ...] | None = None) -> Epis
         raise DatasetError(f"{path}: episode file is missing") from error
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError, zlib.error) as error:
         raise DatasetError(f"{path}: truncated or corrupt episode file ({error})") from error
+    _check_actions_and_rewards(path, episode.actions, episode.rewards)
     steps = len(episode.actions)
     if (
         episode.frames.dtype != np.uint8
@@ -132,6 +133,7 @@ def read_episode_summary(path: Path) -> dict[str, Any]:
         with np.load(path, allow_pickle=False) as data:
             actions = data["actions"]
             rewards = data["rewards"]
+            _check_actions_and_rewards(path, actions, rewards)
             summary = {
                 "steps": int(len(actions)),
                 "return": float(rewards.sum(dtype=np.float64)),
@@ -141,13 +143,25 @@ def read_episode_summary(path: Path) -> dict[str, Any]:
             }
             if "frames" not in data.files:  # checked without decompressing the frames
                 raise KeyError("frames")
+    except DatasetError:
+        raise
     except FileNotFoundError as error:
         raise DatasetError(f"{path}: episode file is missing") from error
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError, zlib.error) as error:
         raise DatasetError(f"{path}: truncated or corrupt episode file ({error})") from error
+    if len(actions) and actions.min() < 0:
+        raise DatasetError(f"{path}: negative actions (min {actions.min()})")
+    return summary
+
+
+def _check_actions_and_rewards(path: Path, actions: np.ndarray, rewards: np.ndarray) -> None:
+    """Actions must be integers (a float cannot index an action) and rewards real numbers, one each per step."""
+    if not np.issubdtype(actions.dtype, np.integer):
+        raise DatasetError(f"{path}: actions are {actions.dtype}, expected integers (int64)")
+    if not (np.issubdtype(rewards.dtype, np.floating) or np.issubdtype(rewards.dtype, np.integer)):
+        raise DatasetError(f"{path}: rewards are {rewards.dtype}, expected float32")
     if actions.ndim != 1 or rewards.shape != actions.shape:
         raise DatasetError(f"{path}: inconsistent episode arrays (actions {actions.shape}, rewards {rewards.shape})")
-    return summary
 
 
 def read_meta(root: Path) -> dict[str, Any]:
@@ -207,6 +221,13 @@ class Dataset:
             except DatasetError as error:
                 if not skip_corrupt:
                     raise DatasetError(f"{error} (open with skip_corrupt=True / --skip-corrupt to skip it)") from None
+                warnings.warn(f"skipping {error}", stacklevel=2)
+                continue
+            if len(summary["actions"]) and summary["actions"].max() >= len(self.meta["action_meanings"]):
+                error = DatasetError(f"{path}: action {summary['actions'].max()} is out of range for the dataset's "
+                                     f"{len(self.meta['action_meanings'])} actions")
+                if not skip_corrupt:
+                    raise error
                 warnings.warn(f"skipping {error}", stacklevel=2)
                 continue
             self.files.append(path)
