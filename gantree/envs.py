@@ -14,6 +14,7 @@ same actions gives byte-identical observations. The emulator oracle of the plann
 from __future__ import annotations
 
 import difflib
+import operator
 import re
 from dataclasses import asdict, dataclass
 from functools import cache, lru_cache
@@ -101,6 +102,8 @@ def resolve_game(name: str) -> str:
 
     Raises ``UsageError`` naming the game and the closest known names.
     """
+    if not isinstance(name, str):
+        raise UsageError(f"game must be a name such as 'pong' or 'ALE/Pong-v5', got {name!r}")
     games = all_games()
     key = _normalise_name(name)
     key = _ALIASES.get(key.replace("_", ""), key)
@@ -280,7 +283,7 @@ class AtariEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Start a new game. ``seed`` reseeds the emulator (sticky actions) and the no-op starts."""
         if seed is not None:
-            seq = np.random.SeedSequence(seed)
+            seq = np.random.SeedSequence(check_seed(seed))
             self._rng = np.random.default_rng(seq.spawn(1)[0])
             self._ale.setInt("random_seed", int(seq.generate_state(1)[0] % (2**31 - 1)))
             self._ale.loadROM(self._rom)  # ALE applies a new seed only on ROM load
@@ -301,9 +304,14 @@ class AtariEnv(gym.Env):
         """One agent step: ``frameskip`` frames. Returns (obs, raw reward, terminated, truncated, info)."""
         if self._observation is None:
             raise RuntimeError("call reset() before step()")
-        if not 0 <= int(action) < len(self._actions):
+        try:
+            action = operator.index(action)  # ints, numpy and torch integers; never a float
+        except TypeError:
+            raise UsageError(f"action must be an integer in 0..{len(self._actions) - 1}, got {action!r} "
+                             f"({type(action).__name__})") from None
+        if not 0 <= action < len(self._actions):
             raise UsageError(f"action {action} is out of range 0..{len(self._actions) - 1}")
-        ale_action = self._actions[int(action)]
+        ale_action = self._actions[action]
         reward = 0.0
         skip = self.settings.frameskip
         sticky = self.settings.repeat_action_probability
@@ -351,6 +359,12 @@ class AtariEnv(gym.Env):
         )
 
     def restore_state(self, state: tuple) -> None:
+        """Bring back a snapshot taken by :meth:`clone_state` (of an env with the same settings)."""
+        if not (isinstance(state, tuple) and len(state) == 6 and isinstance(state[2], np.ndarray)
+                and state[2].shape == self.settings.frame_shape):
+            what = f"a {type(state).__name__}" if state is not None else "None"
+            raise UsageError(f"restore_state needs a snapshot from clone_state() of an env with these settings, "
+                             f"got {what}")
         ale_state, steps, observation, raw, rng_state, last_action = state
         self._ale.restoreState(ale_state)
         self._steps = steps
@@ -420,8 +434,23 @@ def make_env(
         noop_max: up to this many random no-op frames at each reset (0 = none; 30 is usual
             for evaluation under the paper protocol, whose emulator is otherwise deterministic).
     """
+    if seed is not None:
+        check_seed(seed)  # before the emulator is built
     spec = env_settings(game, protocol, frame_size, grayscale, full_action_space, noop_max)
     env = AtariEnv(spec)
     if seed is not None:
         env.reset(seed=seed)
     return env
+
+
+def check_seed(seed) -> int:
+    """A seed must be a non-negative integer (numpy's SeedSequence takes no others)."""
+    if isinstance(seed, bool):
+        raise UsageError(f"seed must be a non-negative integer, got {seed!r}")
+    try:
+        value = operator.index(seed)
+    except TypeError:
+        raise UsageError(f"seed must be a non-negative integer, got {seed!r} ({type(seed).__name__})") from None
+    if value < 0:
+        raise UsageError(f"seed must be a non-negative integer, got {value}")
+    return value

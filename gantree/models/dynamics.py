@@ -13,6 +13,8 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import torch
 
+from ..errors import UsageError
+
 
 @dataclass
 class Step:
@@ -41,8 +43,10 @@ class Dynamics(Protocol):
 def as_uint8_tensor(frames) -> torch.Tensor:
     if isinstance(frames, np.ndarray):
         frames = torch.from_numpy(frames)
+    if not isinstance(frames, torch.Tensor):
+        raise UsageError(f"frames must be a uint8 tensor or numpy array, got {type(frames).__name__}")
     if frames.dtype != torch.uint8:
-        raise ValueError(f"frames must be uint8, got {frames.dtype}")
+        raise UsageError(f"frames must be uint8, got {frames.dtype}")
     return frames
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import torch
 
 from ..cpu_memory import keep_large_allocations
-from ..errors import first_line
+from ..errors import UsageError, first_line
 from ..training.checkpoint import CheckpointError, flush_denormals, load_checkpoint
 from .dynamics import Step, as_uint8_tensor, to_uint8, to_unit
 from .multiscale import GeneratorConfig, MultiScaleGenerator
@@ -52,13 +52,18 @@ class GeneratorDynamics:
         frames = as_uint8_tensor(frames)
         expected = (self.history, *self.frame_shape)
         if frames.ndim != len(expected) + 1 or tuple(frames.shape[1:]) != expected:
-            raise ValueError(f"frames must be uint8 [B, {', '.join(map(str, expected))}], got {tuple(frames.shape)}")
-        actions = torch.as_tensor(actions, dtype=torch.int64)
+            raise UsageError(f"frames must be uint8 [B, {', '.join(map(str, expected))}], got {tuple(frames.shape)}")
+        if frames.shape[0] == 0:
+            raise UsageError("empty batch: frames must hold at least one history (B >= 1)")
+        actions = torch.as_tensor(actions)
+        if actions.numel() and (actions.dtype.is_floating_point or actions.dtype.is_complex or actions.dtype == torch.bool):
+            raise UsageError(f"actions must be integers (int64), got {actions.dtype}")
+        actions = actions.to(torch.int64)
         if self.action_history and (actions.ndim != 2 or actions.shape[1] < self.action_history
                                     or actions.shape[0] != frames.shape[0]):
-            raise ValueError(f"actions must be int64 [B, >={self.action_history}], got {tuple(actions.shape)}")
+            raise UsageError(f"actions must be int64 [B, >={self.action_history}], got {tuple(actions.shape)}")
         if self.action_history and (actions.min() < 0 or actions.max() >= self.num_actions):
-            raise ValueError(f"actions must be in 0..{self.num_actions - 1}")
+            raise UsageError(f"actions must be in 0..{self.num_actions - 1}")
         x = to_unit(frames.to(self.device).reshape(frames.shape[0], -1, *frames.shape[-2:]))
         return x, actions.to(self.device)
 
