@@ -635,12 +635,13 @@ def figures_step(exp: Experiment) -> Step:
 
     def run(st: Status) -> None:
         from .evaluation import git_revision
+        from .files import atomic_write_json
         from .report.figures import make_prediction_figures
 
         paths = make_prediction_figures(gan, exp.data, exp.figures, split="test", seed=exp.config.seed,
                                         steps=FIGURE_STEPS)
         provenance = {"command": exp.command("figures"), "git_revision": git_revision(), **expected}
-        (exp.figures / "figures.json").write_text(json.dumps(provenance, indent=2) + "\n")  # as `gantree figures`
+        atomic_write_json(exp.figures / "figures.json", provenance)  # as `gantree figures`
         print(" ".join(str(p) for p in paths.values()))
 
     inputs = [gan, exp.data / "meta.json"]
