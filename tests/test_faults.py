@@ -383,10 +383,11 @@ def kill_when(command: list, ready, rng: np.random.Generator, timeout: float = 3
 
 def run_killed(command: list, ready, points: int, seed: int, resume_flag="--resume") -> None:
     """Kill ``command`` at ``points`` seeded points (each after ``ready(k)``), resuming each time, then run
-    it to its end."""
+    it to its end. At least the first kill must land before the command ends."""
     rng = np.random.default_rng(seed)
     for k in range(points):
         killed = kill_when(command + ([resume_flag] if k else []), lambda k=k: ready(k, rng), rng)
+        assert killed or k > 0, "the command ended before the first kill: nothing was tested"
         if not killed:
             return
     result = subprocess.run([sys.executable, "-m", "gantree.cli", *map(str, command), resume_flag],
