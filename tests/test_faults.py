@@ -360,7 +360,11 @@ def test_collect_workers_die_with_a_killed_parent(tmp_path):
     deadline = time.monotonic() + 10
     while any(alive(pid) for pid in children) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert not [pid for pid in children if alive(pid)], "workers outlived their SIGKILLed parent"
+    survivors = [pid for pid in children if alive(pid)]
+    for pid in survivors:  # a failing run must not leave them playing (as they did, for minutes)
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGKILL)
+    assert not survivors, "workers outlived their SIGKILLed parent"
 
 
 # --- kill -9 at seeded random points, then resume ----------------------------------------------------
