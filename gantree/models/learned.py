@@ -7,6 +7,7 @@ from pathlib import Path
 import torch
 
 from ..cpu_memory import keep_large_allocations
+from ..errors import UsageError, first_line
 from ..precision import native_bf16
 from ..training.checkpoint import CheckpointError, flush_denormals, load_checkpoint
 from .dynamics import Step, as_uint8_tensor, to_uint8, to_unit
@@ -52,13 +53,18 @@ class GeneratorDynamics:
         frames = as_uint8_tensor(frames)
         expected = (self.history, *self.frame_shape)
         if frames.ndim != len(expected) + 1 or tuple(frames.shape[1:]) != expected:
-            raise ValueError(f"frames must be uint8 [B, {', '.join(map(str, expected))}], got {tuple(frames.shape)}")
-        actions = torch.as_tensor(actions, dtype=torch.int64)
+            raise UsageError(f"frames must be uint8 [B, {', '.join(map(str, expected))}], got {tuple(frames.shape)}")
+        if frames.shape[0] == 0:
+            raise UsageError("empty batch: frames must hold at least one history (B >= 1)")
+        actions = torch.as_tensor(actions)
+        if actions.numel() and (actions.dtype.is_floating_point or actions.dtype.is_complex or actions.dtype == torch.bool):
+            raise UsageError(f"actions must be integers (int64), got {actions.dtype}")
+        actions = actions.to(torch.int64)
         if self.action_history and (actions.ndim != 2 or actions.shape[1] < self.action_history
                                     or actions.shape[0] != frames.shape[0]):
-            raise ValueError(f"actions must be int64 [B, >={self.action_history}], got {tuple(actions.shape)}")
+            raise UsageError(f"actions must be int64 [B, >={self.action_history}], got {tuple(actions.shape)}")
         if self.action_history and (actions.min() < 0 or actions.max() >= self.num_actions):
-            raise ValueError(f"actions must be in 0..{self.num_actions - 1}")
+            raise UsageError(f"actions must be in 0..{self.num_actions - 1}")
         x = to_unit(frames.to(self.device).reshape(frames.shape[0], -1, *frames.shape[-2:]))
         return x, actions.to(self.device)
 
@@ -111,7 +117,7 @@ def load_dynamics(path: str | Path, bf16: bool | None = None, device: str = "cpu
             reward_head = RewardHead(RewardHeadConfig(**head_cfg))
             reward_head.load_state_dict(state["reward_head"]["weights"])
     except (KeyError, TypeError, ValueError, RuntimeError) as error:
-        raise CheckpointError(f"{path}: mismatched or incomplete dynamics checkpoint ({str(error).splitlines()[0][:200]})") from None
+        raise CheckpointError(f"{path}: mismatched or incomplete dynamics checkpoint ({first_line(error)})") from None
     return GeneratorDynamics(generator, name=state["model"]["kind"], game=state.get("dataset", {}).get("game"),
                              bf16=bf16, device=device, reward_head=reward_head,
                              planning_defaults=_planning_defaults(state.get("planning"), path))
