@@ -44,6 +44,7 @@ from .errors import UsageError
 from .models.dynamics import Dynamics
 from .models.qnet import QNetConfig, QNetwork
 from .planning.tree import DEFAULT_TIE_TOLERANCE, Plan, TreePlanner, TreeSearchConfig, check_depth
+from .processes import die_with_parent
 from .training.checkpoint import CheckpointError, load_checkpoint
 
 PLANNERS = ("none", "tree")
@@ -628,6 +629,7 @@ _WORKER: dict[str, Any] = {}
 
 
 def _init_worker(loader: dict[str, Any]) -> None:
+    die_with_parent()  # a killed evaluate leaves no worker playing on
     torch.set_num_threads(1)  # workers run side by side, one per core
     env = AtariEnv(loader["settings"])
     agent = load_agent(loader["path"], planner=loader["planner"], depth=loader["depth"], dynamics=loader["dynamics"],
