@@ -8,7 +8,7 @@ __version__ = "0.1.0"
 _API = {
     "make_env": ("gantree.envs", "make_env"),
     "PROTOCOLS": ("gantree.envs", "PROTOCOLS"),
-    "all_games": ("gantree.envs", "all_games"),
+    "all_games": ("gantree.games", "all_games"),
     "open_dataset": ("gantree.data.episodes", "open_dataset"),
     "collect": ("gantree.data.collect", "collect"),
     "load_dynamics": ("gantree.models.learned", "load_dynamics"),

@@ -36,17 +36,16 @@ class Games:
     """Show the full 18-action set instead of each game's minimal set."""
 
     def run(self) -> int:
-        from .envs import action_meanings, all_games, resolve_game
+        from .games import action_meanings, ale_version, all_games, resolve_game, unsupported_games
 
         games = [resolve_game(self.game)] if self.game else list(all_games())
-        width = max(len(g) for g in games)
+        unsupported = [] if self.game else list(unsupported_games())
+        width = max(len(g) for g in games + unsupported)
         for game in games:
-            try:
-                meanings = action_meanings(game, self.full_action_space)
-            except RuntimeError as error:  # a ROM that fails to load is reported, not fatal
-                print(f"{game:<{width}}  (cannot load: {error})")
-                continue
+            meanings = action_meanings(game, self.full_action_space)
             print(f"{game:<{width}}  {len(meanings):2d} actions: {' '.join(meanings)}")
+        for game in unsupported:
+            print(f"{game:<{width}}  not playable: ale-py {ale_version()} ships its ROM but cannot load it")
         return 0
 
 

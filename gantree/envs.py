@@ -13,16 +13,20 @@ same actions gives byte-identical observations. The emulator oracle of the plann
 
 from __future__ import annotations
 
-import difflib
-import re
 from dataclasses import asdict, dataclass
-from functools import cache, lru_cache
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from .errors import UsageError
+from .errors import GantreeError, UsageError
+from .games import action_meanings, all_games, import_ale, resolve_game, rom_path
+
+# The game registry lives in gantree.games (no numpy, no gymnasium: `gantree games` starts fast);
+# its functions are part of this module's API too.
+__all__ = ["NATIVE_HEIGHT", "NATIVE_WIDTH", "PROTOCOLS", "AtariEnv", "EnvSettings", "Protocol", "action_meanings",
+           "all_games", "env_settings", "make_env", "parse_frame_size",
+           "resolve_frame_size", "resolve_game", "resolve_protocol"]
 
 NATIVE_HEIGHT, NATIVE_WIDTH = 210, 160
 
@@ -60,58 +64,6 @@ PROTOCOLS: dict[str, Protocol] = {
         "termination, 27k agent steps (108k frames) at most (Machado et al. 2018)",
     ),
 }
-
-
-# ---------------------------------------------------------------------------------------------
-# Game registry
-# ---------------------------------------------------------------------------------------------
-
-
-def _import_ale():
-    try:
-        import ale_py
-    except ImportError as error:  # pragma: no cover - ale-py is a hard dependency
-        raise UsageError("ale-py is not installed: pip install 'ale-py>=0.9'") from error
-    return ale_py
-
-
-@lru_cache(maxsize=1)
-def all_games() -> tuple[str, ...]:
-    """Every game that ale-py ships a ROM for, as short snake_case names (``pong``, ``ms_pacman``)."""
-    from ale_py import roms
-
-    return tuple(sorted(roms.get_all_rom_ids()))
-
-
-def _normalise_name(name: str) -> str:
-    text = name.strip()
-    text = re.sub(r"^ALE/", "", text)
-    text = re.sub(r"-v\d+$", "", text)
-    text = re.sub(r"(NoFrameskip|Deterministic)$", "", text)
-    # CamelCase -> snake_case ("MsPacman" -> "ms_pacman", "BeamRider" -> "beam_rider").
-    text = re.sub(r"(?<=[a-z0-9])(?=[A-Z])", "_", text)
-    return re.sub(r"[\s\-]+", "_", text).lower()
-
-
-_ALIASES = {"mspacman": "ms_pacman", "beamrider": "beam_rider", "spaceinvaders": "space_invaders"}
-
-
-def resolve_game(name: str) -> str:
-    """Map ``pong``, ``Pong``, ``ALE/Pong-v5``, ``PongNoFrameskip-v4``, ``MsPacman`` ... to the ROM id.
-
-    Raises ``UsageError`` naming the game and the closest known names.
-    """
-    games = all_games()
-    key = _normalise_name(name)
-    key = _ALIASES.get(key.replace("_", ""), key)
-    if key in games:
-        return key
-    squashed = {g.replace("_", ""): g for g in games}
-    if key.replace("_", "") in squashed:
-        return squashed[key.replace("_", "")]
-    close = difflib.get_close_matches(key, games, n=3, cutoff=0.6)
-    hint = f"; closest: {', '.join(close)}" if close else "; `gantree games` lists them"
-    raise UsageError(f"unknown game {name!r}{hint}")
 
 
 def resolve_protocol(protocol: str | Protocol) -> Protocol:
@@ -156,27 +108,14 @@ def parse_frame_size(text: str) -> int | tuple[int, int] | str:
 
 
 def _make_ale(game: str):
-    ale_py = _import_ale()
-    from ale_py import roms
-
-    ale_py.ALEInterface.setLoggerMode(ale_py.LoggerMode.Error)  # before construction: no banner
+    ale_py = import_ale()
     ale = ale_py.ALEInterface()
     ale.setInt("frame_skip", 1)  # frameskip is done here so that we can max-pool the last two
     # Sticky actions are applied by AtariEnv itself, with its own RNG and last action, because
     # ALE's snapshots do not hold the last action it would repeat (restore would not replay).
     ale.setFloat("repeat_action_probability", 0.0)
     ale.setInt("max_num_frames_per_episode", 0)  # the time limit is ours, in agent steps
-    return ale, roms.get_rom_path(game)
-
-
-@cache
-def action_meanings(game: str, full_action_space: bool = False) -> tuple[str, ...]:
-    """Names of the actions of ``game`` in action-index order (``NOOP``, ``FIRE``, ``RIGHT``...)."""
-    game = resolve_game(game)
-    ale, rom = _make_ale(game)
-    ale.loadROM(rom)
-    actions = ale.getLegalActionSet() if full_action_space else ale.getMinimalActionSet()
-    return tuple(a.name for a in actions)
+    return ale, rom_path(game)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -239,6 +178,9 @@ class AtariEnv(gym.Env):
         self._ale.loadROM(self._rom)
         actions = self._ale.getLegalActionSet() if spec.full_action_space else self._ale.getMinimalActionSet()
         self._actions = list(actions)
+        if tuple(a.name for a in self._actions) != tuple(spec.action_meanings):
+            raise GantreeError(f"{spec.game}: the emulator's actions {[a.name for a in self._actions]} are not "
+                               f"the settings' {list(spec.action_meanings)}")
         self.action_space = gym.spaces.Discrete(len(self._actions))
         self.observation_space = gym.spaces.Box(0, 255, spec.frame_shape, np.uint8)
         self._size = (spec.frame_height, spec.frame_width)
@@ -425,3 +367,4 @@ def make_env(
     if seed is not None:
         env.reset(seed=seed)
     return env
+

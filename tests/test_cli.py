@@ -84,6 +84,32 @@ def test_games_lists_action_meanings():
     assert result.returncode == 0
     assert result.stdout.startswith("ms_pacman") and "UPRIGHT" in result.stdout
     one_line_error(gantree("games", "--game", "nope_game"), 2, "unknown game")
+    one_line_error(gantree("games", "--game", "Combat"), 2, "ships its ROM but its emulator cannot load it")
+
+
+@pytest.mark.parametrize("full", [False, True])
+def test_games_lists_every_rom_ale_py_ships(full):
+    """The whole listing: one line per ROM in ale-py's wheel, the ROMs its emulator cannot load
+    (which abort the process if loaded) marked, and exit 0."""
+    from ale_py import roms
+
+    result = gantree("games", *(["--full-action-space"] if full else []))
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.splitlines()
+    listed = {line.split()[0]: line for line in lines}
+    assert len(listed) == len(lines) and set(listed) == set(roms.get_all_rom_ids())
+    playable = {game: line for game, line in listed.items() if "not playable" not in line}
+    assert len(playable) >= 100 and len(listed) - len(playable) <= 10
+    all_actions = ["NOOP", "FIRE", "UP", "RIGHT", "LEFT", "DOWN", "UPRIGHT", "UPLEFT", "DOWNRIGHT", "DOWNLEFT",
+                   "UPFIRE", "RIGHTFIRE", "LEFTFIRE", "DOWNFIRE", "UPRIGHTFIRE", "UPLEFTFIRE", "DOWNRIGHTFIRE",
+                   "DOWNLEFTFIRE"]
+    for line in playable.values():
+        count, names = line.split(" actions: ")
+        names = names.split()
+        assert int(count.split()[-1]) == len(names) >= 2, line
+        # ALE's actions in ALE's order: all 18, or the game's minimal set.
+        assert names == all_actions if full else names == sorted(set(names), key=all_actions.index), line
+    assert "combat" in listed and "combat" not in playable
 
 
 def test_train_agent_and_evaluate_commands(tmp_path):

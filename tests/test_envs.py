@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 import gantree
+from gantree import games
 from gantree.envs import PROTOCOLS, action_meanings, make_env, resolve_game
 from gantree.errors import UsageError
 
@@ -61,6 +62,44 @@ def test_game_names_resolve():
     assert len(gantree.all_games()) > 50
     assert action_meanings("pong") == ("NOOP", "FIRE", "RIGHT", "LEFT", "RIGHTFIRE", "LEFTFIRE")
     assert len(action_meanings("pong", full_action_space=True)) == 18
+
+
+def _check_recorded_action_sets(names):
+    recorded = games._recorded()
+    assert recorded is not None, "game_actions.json is not the installed ale-py's: python -m gantree.games --write"
+    for game in names:
+        assert games._loaded_minimal_actions(game) == tuple(recorded["games"][game]), game
+
+
+def test_recorded_games_are_what_ale_py_ships():
+    """game_actions.json names the same games as the installed ale-py, the same ones unloadable
+    (ale-py's isSupportedROM, no ROM loaded), and the recorded action sets of a spread of games
+    are what the emulator reports (all of them: the slow test below)."""
+    assert (games.all_games(), games.unsupported_games()) == games._probed()
+    assert {"combat", "joust", "maze_craze", "warlords"} & set(games.unsupported_games())
+    _check_recorded_action_sets(["pong", "breakout", *games.all_games()[::12]])
+
+
+@pytest.mark.slow
+def test_recorded_action_sets_of_every_game_are_the_emulators():
+    _check_recorded_action_sets(games.all_games())
+
+
+def test_an_unloadable_rom_is_a_usage_error_not_an_abort():
+    with pytest.raises(UsageError, match="ships its ROM but its emulator cannot load it"):
+        make_env("combat")
+    with pytest.raises(UsageError, match="cannot load"):
+        resolve_game("ALE/Warlords-v5")
+
+
+def test_an_env_checks_its_action_set_against_the_settings():
+    from dataclasses import replace
+
+    from gantree.envs import AtariEnv, env_settings
+    from gantree.errors import GantreeError
+
+    with pytest.raises(GantreeError, match="emulator's actions"):
+        AtariEnv(replace(env_settings("pong"), action_meanings=action_meanings("breakout")))
 
 
 def test_unknown_game_names_closest():
