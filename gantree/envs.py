@@ -20,12 +20,12 @@ import gymnasium as gym
 import numpy as np
 
 from .errors import GantreeError, UsageError
-from .games import action_meanings, all_games, import_ale, resolve_game, rom_path
+from .games import action_meanings, all_games, gym_name, import_ale, resolve_game, rom_path
 
 # The game registry lives in gantree.games (no numpy, no gymnasium: `gantree games` starts fast);
 # its functions are part of this module's API too.
 __all__ = ["NATIVE_HEIGHT", "NATIVE_WIDTH", "PROTOCOLS", "AtariEnv", "EnvSettings", "Protocol", "action_meanings",
-           "all_games", "env_settings", "make_env", "parse_frame_size",
+           "all_games", "env_settings", "gym_id", "make_env", "parse_frame_size", "register_gym_ids",
            "resolve_frame_size", "resolve_game", "resolve_protocol"]
 
 NATIVE_HEIGHT, NATIVE_WIDTH = 210, 160
@@ -107,7 +107,7 @@ def parse_frame_size(text: str) -> int | tuple[int, int] | str:
         raise UsageError(f"--frame-size {text!r}: use N, HxW or full") from None
 
 
-def _make_ale(game: str):
+def _make_ale(game: str, display: bool = False):
     ale_py = import_ale()
     ale = ale_py.ALEInterface()
     ale.setInt("frame_skip", 1)  # frameskip is done here so that we can max-pool the last two
@@ -115,6 +115,7 @@ def _make_ale(game: str):
     # ALE's snapshots do not hold the last action it would repeat (restore would not replay).
     ale.setFloat("repeat_action_probability", 0.0)
     ale.setInt("max_num_frames_per_episode", 0)  # the time limit is ours, in agent steps
+    ale.setBool("display_screen", display)  # render_mode "human": ALE's own window, at 60 frames/s
     return ale, rom_path(game)
 
 
@@ -167,14 +168,21 @@ class AtariEnv(gym.Env):
     """A preprocessed Atari game as a Gymnasium env (see the module docstring).
 
     Built by :func:`make_env`; ``settings`` (an :class:`EnvSettings`) says exactly how.
+    ``render_mode``: ``"rgb_array"`` (``render()`` returns the full-size RGB screen), ``"human"``
+    (ALE shows every emulator frame in its own window, at the game's 60 frames/s; ``render()``
+    returns None) or None.
     """
 
-    metadata = {"render_modes": ["rgb_array"]}
-    render_mode = "rgb_array"
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 15}
 
-    def __init__(self, settings: EnvSettings):
+    def __init__(self, settings: EnvSettings, render_mode: str | None = "rgb_array"):
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise UsageError(f"render_mode {render_mode!r}: choose rgb_array, human or None")
         self.settings = spec = settings
-        self._ale, self._rom = _make_ale(spec.game)
+        self.render_mode = render_mode
+        # One rendered frame per agent step: the game's 60 frames/s over the frameskip.
+        self.metadata = {**self.metadata, "render_fps": 60 / spec.frameskip}
+        self._ale, self._rom = _make_ale(spec.game, display=render_mode == "human")
         self._ale.loadROM(self._rom)
         actions = self._ale.getLegalActionSet() if spec.full_action_space else self._ale.getMinimalActionSet()
         self._actions = list(actions)
@@ -188,7 +196,8 @@ class AtariEnv(gym.Env):
         channels = () if spec.grayscale else (3,)
         # Two raw-frame buffers, filled in place by the emulator, for the max over the last two.
         self._raw = [np.zeros((h, w, *channels), np.uint8) for _ in range(2)]
-        self._rng = np.random.default_rng()
+        # np_random (Gymnasium's attribute) draws the sticky actions and the no-op starts.
+        self._np_random = np.random.default_rng()
         self._last_action = self._actions[0]  # what a sticky frame repeats (NOOP after reset)
         self._steps = 0
         self._observation: np.ndarray | None = None
@@ -221,13 +230,16 @@ class AtariEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Start a new game. ``seed`` reseeds the emulator (sticky actions) and the no-op starts."""
+        super().reset(seed=seed)
         if seed is not None:
+            # The generator is derived from the seed as recorded datasets and runs derive it
+            # (a SeedSequence spawn), not as Gymnasium derives its own, so their seeds replay.
             seq = np.random.SeedSequence(seed)
-            self._rng = np.random.default_rng(seq.spawn(1)[0])
+            self._np_random = np.random.default_rng(seq.spawn(1)[0])
             self._ale.setInt("random_seed", int(seq.generate_state(1)[0] % (2**31 - 1)))
             self._ale.loadROM(self._rom)  # ALE applies a new seed only on ROM load
         self._ale.reset_game()
-        noops = int(self._rng.integers(0, self.settings.noop_max + 1)) if self.settings.noop_max else 0
+        noops = int(self._np_random.integers(0, self.settings.noop_max + 1)) if self.settings.noop_max else 0
         for _ in range(noops):
             self._ale.act(self._actions[0])
             if self._ale.game_over():
@@ -251,7 +263,7 @@ class AtariEnv(gym.Env):
         sticky = self.settings.repeat_action_probability
         for frame in range(skip):
             # Machado et al.'s sticky actions, per frame: with probability p repeat the previous action.
-            if sticky > 0 and self._rng.random() < sticky:
+            if sticky > 0 and self._np_random.random() < sticky:
                 applied = self._last_action
             else:
                 applied = ale_action
@@ -270,9 +282,12 @@ class AtariEnv(gym.Env):
         self._observation = self._make_observation()
         return self._observation, float(reward), terminated, truncated, self._info()
 
-    def render(self) -> np.ndarray:
-        """The current full-size RGB screen, [210, 160, 3]."""
-        return self._ale.getScreenRGB()
+    def render(self) -> np.ndarray | None:
+        """The current full-size RGB screen, [210, 160, 3], in render mode rgb_array; else None
+        (in human mode ALE draws each frame as it is emulated)."""
+        if self.render_mode == "rgb_array":
+            return self._ale.getScreenRGB()
+        return None
 
     def close(self) -> None:
         pass
@@ -288,7 +303,7 @@ class AtariEnv(gym.Env):
             self._steps,
             self._observation.copy(),
             [r.copy() for r in self._raw],
-            self._rng.bit_generator.state,
+            self._np_random.bit_generator.state,
             self._last_action,
         )
 
@@ -299,7 +314,7 @@ class AtariEnv(gym.Env):
         self._observation = observation.copy()
         for buffer, saved in zip(self._raw, raw):
             buffer[...] = saved
-        self._rng.bit_generator.state = rng_state
+        self._np_random.bit_generator.state = rng_state
         self._last_action = last_action
 
     @property
@@ -349,6 +364,7 @@ def make_env(
     grayscale: bool = True,
     full_action_space: bool = False,
     noop_max: int = 0,
+    render_mode: str | None = "rgb_array",
 ) -> AtariEnv:
     """A preprocessed Atari env (Gymnasium API). See the module docstring.
 
@@ -361,10 +377,35 @@ def make_env(
         full_action_space: all 18 actions instead of the game's minimal set.
         noop_max: up to this many random no-op frames at each reset (0 = none; 30 is usual
             for evaluation under the paper protocol, whose emulator is otherwise deterministic).
+        render_mode: ``"rgb_array"`` (``render()`` returns the RGB screen), ``"human"`` (ALE's
+            window) or None.
     """
     spec = env_settings(game, protocol, frame_size, grayscale, full_action_space, noop_max)
-    env = AtariEnv(spec)
+    env = AtariEnv(spec, render_mode=render_mode)
     if seed is not None:
         env.reset(seed=seed)
     return env
 
+
+# ---------------------------------------------------------------------------------------------
+# Gymnasium ids
+# ---------------------------------------------------------------------------------------------
+
+
+def gym_id(game: str) -> str:
+    """The Gymnasium id of a game: ``pong`` -> ``gantree/Pong-v0``, ``ms_pacman`` -> ``gantree/MsPacman-v0``."""
+    return f"gantree/{gym_name(resolve_game(game))}-v0"
+
+
+def register_gym_ids() -> None:
+    """Register ``gantree/<Game>-v0`` for every game, so ``gymnasium.make("gantree/Pong-v0",
+    protocol="machado", ...)`` builds ``make_env("pong", protocol="machado", ...)``. Importing
+    this module does it; ``gymnasium.make("gantree.envs:gantree/Pong-v0")`` imports it first."""
+    for game in all_games():
+        env_id = f"gantree/{gym_name(game)}-v0"
+        if env_id not in gym.registry:
+            # No max_episode_steps: the protocol's time limit is the env's own (``truncated``).
+            gym.register(env_id, entry_point="gantree.envs:make_env", kwargs={"game": game})
+
+
+register_gym_ids()

@@ -1,9 +1,15 @@
+import subprocess
+import sys
+import warnings
+
+import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.utils.env_checker import check_env
 
 import gantree
 from gantree import games
-from gantree.envs import PROTOCOLS, action_meanings, make_env, resolve_game
+from gantree.envs import PROTOCOLS, action_meanings, gym_id, make_env, resolve_game
 from gantree.errors import UsageError
 
 
@@ -100,6 +106,53 @@ def test_an_env_checks_its_action_set_against_the_settings():
 
     with pytest.raises(GantreeError, match="emulator's actions"):
         AtariEnv(replace(env_settings("pong"), action_meanings=action_meanings("breakout")))
+
+
+@pytest.mark.parametrize("protocol", ["paper", "machado"])
+def test_gymnasium_env_checker_passes(protocol):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(make_env("pong", protocol=protocol, noop_max=30))
+    problems = [str(w.message) for w in caught if "having a spec" not in str(w.message)]
+    assert not problems, problems
+
+
+def test_gymnasium_make_with_registered_ids_passes_the_checker_in_every_render_mode():
+    assert gym_id("ms_pacman") == "gantree/MsPacman-v0" and gym_id("ALE/Pong-v5") == "gantree/Pong-v0"
+    assert {gym_id(game) for game in gantree.all_games()} <= set(gym.registry)
+    env = gym.make("gantree/Breakout-v0", protocol="machado", frame_size=64)
+    assert env.unwrapped.settings == make_env("breakout", protocol="machado", frame_size=64).settings
+    assert env.unwrapped.metadata["render_fps"] == 15
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped)  # with a spec: also remakes the env in rgb_array and human mode
+    assert not [str(w.message) for w in caught], [str(w.message) for w in caught]
+    # The same frames as make_env under the same seed and actions, through gymnasium's wrappers.
+    direct = make_env("breakout", protocol="machado", frame_size=64)
+    (observation, info), (direct_observation, direct_info) = env.reset(seed=5), direct.reset(seed=5)
+    np.testing.assert_array_equal(observation, direct_observation)
+    assert info == direct_info
+    for step in range(50):
+        np.testing.assert_array_equal(env.step(step % 4)[0], direct.step(step % 4)[0])
+
+
+def test_render_modes():
+    env = make_env("pong", render_mode="rgb_array")
+    env.reset(seed=0)
+    screen = env.render()
+    assert screen.shape == (210, 160, 3) and screen.dtype == np.uint8 and screen.mean() > 40
+    human = make_env("pong", render_mode="human")
+    human.reset(seed=0)
+    assert human.render() is None
+    np.testing.assert_array_equal(human.step(2)[0], env.step(2)[0])  # a window changes nothing it plays
+    with pytest.raises(UsageError, match="render_mode 'ansi'"):
+        make_env("pong", render_mode="ansi")
+
+
+def test_gymnasium_id_with_the_module_prefix_needs_no_import():
+    code = "import gymnasium; env = gymnasium.make('gantree.envs:gantree/Pong-v0'); print(env.reset(seed=0)[0].shape)"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0 and result.stdout.strip() == "(84, 84)", result.stderr
 
 
 def test_unknown_game_names_closest():
