@@ -15,15 +15,17 @@ from typing import Annotated, Literal, Union
 
 import tyro
 
+# Start-up stays fast (benchmarks/startup.py): nothing imported here imports torch or matplotlib
+# (tests/test_cli.py checks); each command imports what it runs inside its run().
+from .configs import EvalModelConfig as _EvalModelConfig
+from .configs import EvalPlannerConfig as _EvalPlannerConfig
+from .configs import ReportConfig as _ReportConfig
+from .configs import TrainAgentConfig as _TrainAgentConfig
+from .configs import TrainModelConfig as _TrainModelConfig
+from .configs import TrainRewardConfig as _TrainRewardConfig
 from .cpu_memory import keep_large_allocations
 from .errors import GantreeError, UsageError
-from .evaluation import EvalModelConfig as _EvalModelConfig
 from .experiment import Stage as _Stage
-from .planner_benchmark import EvalPlannerConfig as _EvalPlannerConfig
-from .report.html import ReportConfig as _ReportConfig
-from .training.dqn import TrainAgentConfig as _TrainAgentConfig
-from .training.dynamics import TrainModelConfig as _TrainModelConfig
-from .training.reward import TrainRewardConfig as _TrainRewardConfig
 
 
 @dataclass
@@ -523,6 +525,35 @@ def repeated_flag(argv: list[str]) -> str | None:
     return None
 
 
+def one_line_error(box: str) -> str:
+    """tyro's boxed parse error as one line: the message, and its "Perhaps you meant" flags or the
+    subcommand closest to an unknown one as a "did you mean" hint."""
+    import difflib
+
+    # The box: a title line, then sections between rules; the first section is the message.
+    sections: list[list[str]] = [[]]
+    for line in box.strip().splitlines()[1:]:
+        line = line.strip().strip("│|").strip()
+        if not line or set(line) <= set("─-+╭╮╰╯ "):
+            if sections[-1]:
+                sections.append([])
+        else:
+            sections[-1].append(line)
+    message, *more = [section for section in sections if section] or [[box.strip()]]
+    text = " ".join(message)
+    for section in more:
+        if section[0].startswith("Perhaps you meant"):
+            flags = dict.fromkeys(line.split()[0] for line in section[1:] if line.startswith("-"))
+            if flags:
+                return f"{text}; did you mean {' or '.join(flags)}?"
+        if section[0].startswith("Available subcommands") and text.startswith("Unrecognized options:"):
+            unknown = text.split(":", 1)[1].replace(",", " ").split()
+            close = [match for token in unknown for match in difflib.get_close_matches(token, SUBCOMMANDS, n=1)]
+            hint = f"did you mean {' or '.join(dict.fromkeys(close))}?" if close else f"commands: {', '.join(SUBCOMMANDS)}"
+            return f"{text}; {hint}"
+    return text
+
+
 def parse(argv: list[str] | None) -> object:
     """Parse with tyro; its boxed parse errors become one ``gantree: error: ...`` line, exit 2."""
     import contextlib
@@ -547,16 +578,7 @@ def parse(argv: list[str] | None) -> object:
         if exit_.code in (0, None):
             sys.stdout.write(text)
             raise
-        # The box: a title line, then sections between rules; the first section is the message.
-        message = []
-        for line in text.strip().splitlines()[1:]:
-            line = line.strip().strip("│|").strip()
-            is_rule = not line or set(line) <= set("─-+╭╮╰╯ ")
-            if is_rule and message:
-                break
-            if not is_rule:
-                message.append(line)
-        print(f"gantree: error: {' '.join(message) or text.strip()}", file=sys.stderr)
+        print(f"gantree: error: {one_line_error(text)}", file=sys.stderr)
         raise SystemExit(2) from None
     finally:
         if columns is None:

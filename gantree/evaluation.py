@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from .configs import EvalModelConfig
 from .data.episodes import open_dataset
 from .errors import UsageError
 from .models.dynamics import CopyLastDynamics
@@ -50,32 +51,6 @@ def open_loop_rollout(dynamics, frames: torch.Tensor, actions: torch.Tensor, hor
         predictions.append(predicted)
         history = torch.cat([history[:, 1:], predicted[:, None]], dim=1)
     return torch.stack(predictions, dim=1)
-
-
-@dataclass
-class EvalModelConfig:
-    """``gantree eval-model``: open-loop prediction metrics of dynamics models against copy-last."""
-
-    checkpoint: list[Path]
-    """One or more dynamics checkpoints (a run's model.pt); all are scored on the same windows."""
-    data: Path
-    """Dataset folder."""
-    out: Path
-    """Folder for metrics.json and metrics.md (refuses to overwrite them unless --overwrite)."""
-    names: list[str] | None = None
-    """A row name per checkpoint (default: each model's kind: gan, mathieu, l2, oh)."""
-    split: str = "test"
-    """Dataset split: train, val or test."""
-    horizon: int = 10
-    """Open-loop steps: metrics are reported at horizons 1..horizon."""
-    windows: int = 1000
-    """Windows to evaluate (a fixed random subset of the split, by --seed); 0 = all."""
-    batch_size: int = 100
-    seed: int = 0
-    bf16: bool = True
-    """bf16 autocast for the models (as they were trained)."""
-    overwrite: bool = False
-    progress: bool = True
 
 
 @dataclass

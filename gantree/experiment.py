@@ -45,9 +45,8 @@ from dataclasses import MISSING, asdict, dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
+from .configs import RESUME_MUST_MATCH, TrainAgentConfig, TrainModelConfig
 from .errors import GantreeError, UsageError
-from .training.dqn import RESUME_MUST_MATCH, TrainAgentConfig
-from .training.dynamics import TrainModelConfig
 
 Stage = Literal["collect", "train-model", "eval-model", "figures", "train-agent", "evaluate", "report"]
 STAGES: tuple[str, ...] = get_args(Stage)
@@ -588,7 +587,7 @@ def train_model_step(exp: Experiment, name: str, progress: bool) -> Step:
 
 
 def eval_model_step(exp: Experiment, progress: bool) -> Step:
-    from .evaluation import EvalModelConfig
+    from .configs import EvalModelConfig
 
     names = exp.config.models.train
     checkpoints = [exp.model(name) / "model.pt" for name in names]

@@ -32,13 +32,14 @@ import hashlib
 import json
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .agents import evaluation_settings, load_agent, qnet_from_state, resolve_dynamics
+from .configs import EvalPlannerConfig
 from .envs import AtariEnv
 from .errors import UsageError
 from .evaluation import git_revision
@@ -348,44 +349,6 @@ def fit_rule(states: StateSet, tree: TreeValues, oracle: np.ndarray, index: np.n
 # ---------------------------------------------------------------------------------------------
 # gantree eval-planner
 # ---------------------------------------------------------------------------------------------
-
-
-@dataclass
-class EvalPlannerConfig:
-    """``gantree eval-planner``: the offline planning benchmark of tree planners over learned models."""
-
-    states: Path
-    """A state set folder (states.npz + meta.json); made first, from --agent's play, when it does not exist."""
-    out: Path
-    """Folder for benchmark.json and benchmark.md."""
-    dynamics: list[str] = field(default_factory=lambda: ["copy"])
-    """Models to plan over: dynamics checkpoints, or copy (copy-last-frame)."""
-    depth: list[int] = field(default_factory=lambda: [1])
-    """Tree depths; each must be labelled in the state set."""
-    agent: Path | None = None
-    """The agent whose Q-network plans (default: the one the state set was made with)."""
-    num_states: int = 2000
-    """When making the state set: states to keep."""
-    state_protocol: str = "agent"
-    """When making the state set: agent (the one the agent was trained under), paper or machado."""
-    state_seed: int = 1000
-    """When making the state set: game k is env.reset(seed=state_seed + k), away from evaluation seeds 0-29."""
-    state_epsilon: float = 0.05
-    """When making the state set: probability of a random action at each agent step."""
-    label_depths: list[int] = field(default_factory=lambda: [1, 2])
-    """When making the state set: depths the oracle tree labels (with --depth added)."""
-    every: int = 1
-    """Plan from every N-th state of the set only (a faster, coarser benchmark: a depth-2 tree over the cpu
-    GAN costs ~63 GFLOP per decision)."""
-    min_override: float = 0.0
-    """The fitted rule must override the DQN in at least this share of the fit states."""
-    export: Path | None = None
-    """Write the first --dynamics checkpoint here with its fitted rules stored as planning defaults (e.g.
-    pretrained/pong/planning.pt): the first --depth and its (w, tau) by default, and (w, tau) per depth."""
-    overwrite: bool = False
-    """Replace an existing benchmark.json in --out (and an existing --export file)."""
-    quiet: bool = False
-    """No progress bars."""
 
 
 def _rule_rows(states: StateSet, tree: TreeValues, oracle: np.ndarray, fitted: tuple[float, float],

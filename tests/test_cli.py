@@ -190,3 +190,35 @@ def test_help_is_rendered_for_the_terminal(capsys):
     finally:
         os.environ.pop("COLUMNS")
     assert max(len(line) for line in capsys.readouterr().out.splitlines()) <= 100  # tyro keeps a minimum width
+
+
+@pytest.mark.parametrize("args", [[], ["--help"], ["games"], ["games", "--game", "pong"], ["info", "DATASET"],
+                                  ["evalute"]])
+def test_cli_start_up_imports_neither_torch_nor_matplotlib(tmp_path, args):
+    """What keeps `gantree --help`, `games` and `info` fast (benchmarks/startup.py measures them):
+    importing the CLI and running these commands loads neither torch nor matplotlib."""
+    if "DATASET" in args:
+        args = ["info", str(make_dataset(tmp_path / "d", game="pong", steps=200))]
+    code = ("import sys\nfrom gantree.cli import main\n"
+            f"try:\n    main({args!r})\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m for m in ('torch', 'matplotlib', 'scipy', 'tensorboard') if m in sys.modules))")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip().splitlines()[-1] == "[]", result.stdout[-500:]
+
+
+@pytest.mark.parametrize("args,hint", [
+    (["evalute"], "did you mean evaluate?"),
+    (["train-agent", "--out", "x", "--gmae", "pong"], "did you mean --game?"),
+    (["xyzzy"], "commands: games, collect, info"),
+])
+def test_parse_errors_keep_tyros_hints_on_one_line(args, hint):
+    one_line_error(gantree(*args), 2, hint)
+    assert len(gantree(*args).stderr.strip().splitlines()) == 1
+
+
+def test_the_cli_default_tie_tolerance_is_the_agents():
+    from gantree.agents import AGENT_TIE_TOLERANCE
+    from gantree.configs import AGENT_TIE_TOLERANCE as CLI_DEFAULT
+
+    assert CLI_DEFAULT == AGENT_TIE_TOLERANCE

@@ -30,10 +30,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tyro
 from matplotlib.figure import Figure
 
 from .. import __version__
+from ..configs import ReportConfig as ReportConfig  # re-exported: the options of this module's command
 from ..errors import UsageError
 from ..evaluation import iqm_interval
 
@@ -79,29 +79,6 @@ COMMANDS = {
 
 
 # --- the command ------------------------------------------------------------------------------------------
-@dataclass
-class ReportConfig:
-    """One self-contained HTML page (tables, plots, figures) from results and run folders, readable offline."""
-
-    inputs: tyro.conf.Positional[list[Path]]
-    """Results folders, run folders or single result files (metrics.json, evaluation.json, ...); folders are
-    scanned recursively and any mix may be given."""
-    out: Path = Path("report.html")
-    """The HTML file to write; its images are embedded, so this one file is the whole report."""
-    title: str | None = None
-    """Page title; by default 'gantree report' and the games found."""
-    overwrite: bool = False
-    """Replace --out if it exists (otherwise an existing file is refused)."""
-
-    def run(self) -> int:
-        out = Path(self.out)
-        if out.exists() and not self.overwrite:
-            raise UsageError(f"{out} already exists; pass --overwrite or choose another --out")
-        path = build_report(list(self.inputs), out, self.title)
-        print(f"wrote {path}")
-        return 0
-
-
 def build_report(inputs: list[Path], out: Path, title: str | None = None) -> Path:
     """Scan ``inputs`` (folders recursively, or result files), write the HTML page to ``out``; returns ``out``.
 

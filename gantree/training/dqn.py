@@ -35,16 +35,17 @@ import copy
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
 from .. import __version__
-from ..agents import AGENT_TIE_TOLERANCE, Agent, build_planner, evaluate_agent, resolve_dynamics
+from ..agents import Agent, build_planner, evaluate_agent, resolve_dynamics
+from ..configs import RESUME_MUST_MATCH, TrainAgentConfig
 from ..cpu_memory import keep_large_allocations
 from ..envs import AtariEnv, EnvSettings, env_settings, parse_frame_size
 from ..errors import GantreeError, UsageError, require
@@ -63,107 +64,6 @@ from .checkpoint import (
     tensorboard_writer,
 )
 from .replay import ReplayBuffer, replay_bytes_per_step
-
-# Options that change what a run computes: a resumed run must have the same ones.
-RESUME_MUST_MATCH = (
-    "game", "protocol", "seed", "frame_size", "noop_max", "buffer_agent_steps", "learning_starts_agent_steps",
-    "train_every_agent_steps", "target_update_every_agent_steps", "batch_size", "lr", "gamma", "epsilon_start",
-    "epsilon_end", "epsilon_fraction", "double_dqn", "n_step", "loss", "max_grad_norm", "clip_rewards",
-    "end_of_life_terminal", "planner", "depth", "dynamics", "tie_tolerance", "bf16", "init_agent",
-)
-
-
-@dataclass
-class TrainAgentConfig:
-    """``gantree train-agent``: train a DQN on an Atari game, optionally with the tree planner acting."""
-
-    out: Path
-    """Run folder: config.json, metrics.jsonl, TensorBoard events, checkpoints/, model.pt, summary.json."""
-    game: str = "pong"
-    """Game: short name (pong, breakout, ms_pacman, beam_rider, ...) or an ALE id (ALE/Pong-v5)."""
-    protocol: Literal["paper", "machado"] = "paper"
-    """paper: frameskip 4, no sticky actions; machado: frameskip 4, sticky actions 0.25. Training and
-    evaluation both use it."""
-    seed: int = 0
-    """Seeds the weights, exploration, replay sampling, the training env and the evaluation episodes."""
-    agent_steps: int = 10_000_000
-    """Training length in agent steps (env steps; 1 agent step = 4 frames)."""
-    frame_size: str = "84"
-    """Frame size: N (NxN), HxW (e.g. 105x80), or full (native 210x160). Gray frames."""
-    noop_max: int = 30
-    """Up to this many random no-op frames at each episode start (training and evaluation), so the
-    paper protocol's deterministic emulator does not replay one game."""
-    buffer_agent_steps: int = 1_000_000
-    """Replay capacity in agent steps: 7,064 bytes each at 84x84 (1M = 7.06 GB)."""
-    learning_starts_agent_steps: int = 80_000
-    """Agent steps of experience (epsilon-greedy) before the first gradient step."""
-    train_every_agent_steps: int = 4
-    """One gradient step every this many agent steps."""
-    target_update_every_agent_steps: int = 1_000
-    """Copy the online net into the target net every this many agent steps."""
-    batch_size: int = 32
-    """Transitions per gradient step."""
-    lr: float = 1e-4
-    """Adam learning rate."""
-    gamma: float = 0.99
-    """Discount per agent step."""
-    epsilon_start: float = 1.0
-    """Exploration epsilon at agent step 0."""
-    epsilon_end: float = 0.01
-    """Exploration epsilon after the decay."""
-    epsilon_fraction: float = 0.1
-    """Fraction of --agent-steps over which epsilon decays linearly from start to end."""
-    double_dqn: bool = True
-    """Double DQN targets (the online net picks the next action, the target net scores it)."""
-    n_step: int = 1
-    """Bootstrap after this many agent steps (n-step returns, as in Rainbow; 1 is Nature DQN). The
-    path stops early at a terminal step or an episode's end."""
-    loss: Literal["huber", "mse"] = "huber"
-    """TD loss: Huber (smooth L1, as SB3 and Nature DQN's error clipping) or squared error."""
-    max_grad_norm: float = 10.0
-    """Clip the gradient norm to this; 0 disables clipping."""
-    clip_rewards: bool = True
-    """Train on sign(reward) (targets only; reported returns stay raw)."""
-    end_of_life_terminal: bool = True
-    """A lost life is terminal for training targets only (episodes and scores are full games)."""
-    eval_every_agent_steps: int = 250_000
-    """Evaluate every this many agent steps (and always at the end); 0: only at the end."""
-    eval_episodes: int = 10
-    """Full games per evaluation (raw scores); 0 disables evaluation."""
-    eval_epsilon: float = 0.001
-    """Epsilon of evaluation games."""
-    planner: Literal["none", "tree"] = "none"
-    """tree: the tree planner picks the greedy actions (training and evaluation), as in the paper."""
-    depth: int = 1
-    """Tree depth with --planner tree (the paper used 1)."""
-    dynamics: str = "copy"
-    """The tree's model with --planner tree: copy (copy-last-frame), oracle (the emulator), or a
-    dynamics checkpoint (model.pt of gantree train-model)."""
-    tie_tolerance: float = AGENT_TIE_TOLERANCE
-    """With --planner tree: root values within this of the best are ties, and ties go to the DQN's
-    greedy action (0: the paper's strict argmax; see gantree.agents.AGENT_TIE_TOLERANCE)."""
-    bf16: bool = True
-    """bf16 autocast for the gradient steps (AMX on CPU, tensor cores on GPU); acting stays fp32."""
-    device: Literal["auto", "cpu", "cuda"] = "auto"
-    """Where the Q-networks run."""
-    checkpoint_minutes: float = 10.0
-    """Minutes between checkpoints (also written at each evaluation and at the end)."""
-    keep_checkpoints: int = 2
-    """Checkpoints kept in checkpoints/ (the newest)."""
-    save_replay: bool = False
-    """Save the replay buffer in checkpoints (needed for an exact resume; 1M steps = 7 GB)."""
-    init_agent: str | None = None
-    """Start from this agent's Q-network (a model.pt such as pretrained/pong/dqn.pt, or a train-agent
-    checkpoint) instead of random weights: fine-tuning. Only the weights are taken (the target net
-    starts as a copy, Adam and the counters start fresh); its game, frame size and actions must match."""
-    resume: bool = False
-    """Continue the run in --out from its latest checkpoint (a larger --agent-steps trains on)."""
-    progress: bool = True
-    """Show a progress bar."""
-    tensorboard: bool = True
-    """Write TensorBoard events (skipped when tensorboard is not installed)."""
-    log_every_agent_steps: int = 1_000
-    """Agent steps between training-loss records in metrics.jsonl."""
 
 
 def resolve_config(cfg: TrainAgentConfig) -> TrainAgentConfig:

@@ -16,13 +16,14 @@ import os
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
 from .. import __version__
+from ..configs import TrainModelConfig
 from ..cpu_memory import keep_large_allocations
 from ..data.episodes import open_dataset
 from ..errors import GantreeError, UsageError, require
@@ -50,83 +51,6 @@ from .checkpoint import (
 
 MODEL_KINDS = ("gan", "mathieu", "l2", "oh")
 CHANNELS_LAST = torch.channels_last
-
-
-@dataclass
-class TrainModelConfig:
-    """``gantree train-model``: train a dynamics model on a dataset."""
-
-    data: Path
-    """Dataset folder (from ``gantree collect``)."""
-    out: Path
-    """Run folder: config.json, metrics.jsonl, TensorBoard events, checkpoints/, model.pt."""
-    model: Literal["gan", "mathieu", "l2", "oh"] = "gan"
-    """gan: action-conditional GAN; mathieu: the same GAN without action planes; l2: G with L2 (+GDL) only;
-    oh: Oh et al. 2015's encoder / multiplicative action transform / decoder, L2 (+GDL) only."""
-    preset: Literal["cpu", "fast", "paper", "tiny"] = "cpu"
-    """cpu: a small net for a 2-core CPU (bf16); fast: cpu with a smaller generator, for the tree
-    planner's latency (a depth-2 decision on Pong: 16 GFLOP with the Q-network instead of 63); paper:
-    the Mathieu-size net for a GPU; tiny: for tests."""
-    iterations: int | None = None
-    """Iterations (one D step + one G step each); default: the preset's."""
-    batch_size: int | None = None
-    """Windows per iteration; default: the preset's."""
-    history: int = 4
-    """i: input frames."""
-    action_history: int = 2
-    """j: input actions (the paper found j >= 2 necessary); ignored by --model mathieu."""
-    horizon: int = 1
-    """Multi-step training: feed the model its own predictions for this many steps (Oh et al.)."""
-    crop: int | None = None
-    """Train on random square crops of this size (the net is fully convolutional); default: the preset's."""
-    movement: bool = True
-    """Sample windows "with movement" (Mathieu et al.)."""
-    movement_threshold: float | None = None
-    """Summed squared frame differences (on [-1, 1] frames) a clip needs to count as moving; default: the preset's."""
-    lr_generator: float | None = None
-    lr_discriminator: float | None = None
-    adversarial_weight: float = 0.05
-    """alpha of the generator loss alpha * L_adv + beta * L2 (+ gdl_weight * GDL)."""
-    l2_weight: float = 1.0
-    """beta."""
-    gdl_weight: float = 1.0
-    """Weight of the gradient difference loss (Mathieu et al.); 0 disables it."""
-    value_weight: float = 0.0
-    """Weight of the value-consistency loss (with --value-agent; 0: off): per sample, the squared
-    differences, summed over actions, between the frozen Q-network's Q of the history ending in the
-    predicted frame and of the history ending in the true frame (:func:`value_consistency_loss`), so
-    that the planner's leaf values over predicted frames match those over real ones."""
-    value_agent: Path | None = None
-    """The agent checkpoint (a DQN) whose Q-network the value-consistency loss uses, frozen; its frame
-    size and game must be the dataset's."""
-    gdl_start: int | None = None
-    """Iteration from which the GDL is on; default: the preset's. GDL acts like an L1 penalty on the
-    gradients of the predicted change, and at the copy-last start of a ``predict_change`` net it
-    holds the change at exactly zero (measured: with weight 0.1 a small net's L2 did not move in
-    200 iterations; with 0 it fell 16%), so the cpu preset switches it on once L2 has taught the
-    net where things move."""
-    bf16: bool | None = None
-    """bf16 autocast (AMX on CPU, tensor cores on GPU); default: the preset's."""
-    device: str = "auto"
-    """cpu, cuda, or auto."""
-    seed: int = 0
-    """Seeds weights, window sampling and everything else."""
-    eval_every: int = 500
-    """Iterations between validation metrics."""
-    eval_windows: int = 512
-    """Validation windows (fixed) per evaluation."""
-    checkpoint_minutes: float = 5.0
-    """Minutes between checkpoints (also written at each evaluation and at the end)."""
-    keep_checkpoints: int = 3
-    resume: bool = False
-    """Continue the run in --out from its latest checkpoint."""
-    init_from: Path | None = None
-    """Start from another run's weights (fine-tuning, e.g. on an agent's own data: ``collect
-    --policy agent``): a train-model run folder (its latest checkpoint: generator and
-    discriminator), a ``ckpt-*.pt``, or an exported ``model.pt`` (generator only; the
-    discriminator starts fresh). Its model kind and architecture must be what this run builds;
-    optimisers, iteration count and RNG start fresh."""
-    progress: bool = True
 
 
 @dataclass

@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +26,7 @@ import torch
 import torch.nn.functional as F
 
 from .. import __version__
+from ..configs import TrainRewardConfig
 from ..cpu_memory import keep_large_allocations
 from ..data.episodes import open_dataset
 from ..errors import UsageError, require
@@ -35,32 +36,6 @@ from .checkpoint import flush_denormals, load_checkpoint, save_checkpoint
 
 EVENT_FRACTION = 0.25
 """Share of each batch drawn from steps with a reward or a game over."""
-
-
-@dataclass
-class TrainRewardConfig:
-    """``gantree train-reward``: add a reward and termination head to a dynamics checkpoint."""
-
-    data: Path
-    """Dataset folder (the one the dynamics model was trained on, or any of the same game and frames)."""
-    dynamics: Path
-    """Dynamics checkpoint (a train-model run's model.pt, or its run folder) to add the head to."""
-    out: Path
-    """Run folder for model.pt (the dynamics checkpoint plus the head), metrics.jsonl and summary.json."""
-    iterations: int = 10_000
-    """Adam steps (Pong, 120k random steps: recall of reward steps 0.49 at 2,000, 0.85 at 6,000)."""
-    batch_size: int = 64
-    """Windows per step; a quarter of them with a reward or a game over."""
-    lr: float = 1e-3
-    """Adam learning rate (at 3e-4 the head had learned nothing after 3,000 steps on Pong)."""
-    eval_every: int = 2_000
-    """Iterations between validation metrics (and at the end)."""
-    seed: int = 0
-    """Seeds the head's weights and the batches."""
-    bf16: bool = True
-    """bf16 autocast (AMX on CPU)."""
-    progress: bool = True
-    """Show a progress bar."""
 
 
 def _sign_counts(rewards: np.ndarray) -> np.ndarray:

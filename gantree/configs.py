@@ -1,0 +1,322 @@
+"""The options of gantree's commands that train, evaluate and report, as plain dataclasses.
+
+Their docstrings are the command-line help. They live here, apart from the code that runs them,
+because ``gantree`` builds its parser from them at start-up: this module imports neither torch
+nor matplotlib (tests/test_cli.py checks), so ``gantree --help`` starts fast. Each is also
+importable from the module that runs it (``gantree.training.dqn.TrainAgentConfig``, ...).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import tyro
+
+from .errors import UsageError
+
+AGENT_TIE_TOLERANCE = 0.02
+"""The default tie tolerance of the tree planner's root values: gantree.agents.AGENT_TIE_TOLERANCE
+(documented there), repeated here because gantree.agents imports torch; tests/test_cli.py checks
+that the two agree."""
+
+
+# --- gantree train-agent (gantree.training.dqn) --------------------------------------------------
+# Options that change what a run computes: a resumed run must have the same ones.
+RESUME_MUST_MATCH = (
+    "game", "protocol", "seed", "frame_size", "noop_max", "buffer_agent_steps", "learning_starts_agent_steps",
+    "train_every_agent_steps", "target_update_every_agent_steps", "batch_size", "lr", "gamma", "epsilon_start",
+    "epsilon_end", "epsilon_fraction", "double_dqn", "n_step", "loss", "max_grad_norm", "clip_rewards",
+    "end_of_life_terminal", "planner", "depth", "dynamics", "tie_tolerance", "bf16", "init_agent",
+)
+
+
+@dataclass
+class TrainAgentConfig:
+    """``gantree train-agent``: train a DQN on an Atari game, optionally with the tree planner acting."""
+
+    out: Path
+    """Run folder: config.json, metrics.jsonl, TensorBoard events, checkpoints/, model.pt, summary.json."""
+    game: str = "pong"
+    """Game: short name (pong, breakout, ms_pacman, beam_rider, ...) or an ALE id (ALE/Pong-v5)."""
+    protocol: Literal["paper", "machado"] = "paper"
+    """paper: frameskip 4, no sticky actions; machado: frameskip 4, sticky actions 0.25. Training and
+    evaluation both use it."""
+    seed: int = 0
+    """Seeds the weights, exploration, replay sampling, the training env and the evaluation episodes."""
+    agent_steps: int = 10_000_000
+    """Training length in agent steps (env steps; 1 agent step = 4 frames)."""
+    frame_size: str = "84"
+    """Frame size: N (NxN), HxW (e.g. 105x80), or full (native 210x160). Gray frames."""
+    noop_max: int = 30
+    """Up to this many random no-op frames at each episode start (training and evaluation), so the
+    paper protocol's deterministic emulator does not replay one game."""
+    buffer_agent_steps: int = 1_000_000
+    """Replay capacity in agent steps: 7,064 bytes each at 84x84 (1M = 7.06 GB)."""
+    learning_starts_agent_steps: int = 80_000
+    """Agent steps of experience (epsilon-greedy) before the first gradient step."""
+    train_every_agent_steps: int = 4
+    """One gradient step every this many agent steps."""
+    target_update_every_agent_steps: int = 1_000
+    """Copy the online net into the target net every this many agent steps."""
+    batch_size: int = 32
+    """Transitions per gradient step."""
+    lr: float = 1e-4
+    """Adam learning rate."""
+    gamma: float = 0.99
+    """Discount per agent step."""
+    epsilon_start: float = 1.0
+    """Exploration epsilon at agent step 0."""
+    epsilon_end: float = 0.01
+    """Exploration epsilon after the decay."""
+    epsilon_fraction: float = 0.1
+    """Fraction of --agent-steps over which epsilon decays linearly from start to end."""
+    double_dqn: bool = True
+    """Double DQN targets (the online net picks the next action, the target net scores it)."""
+    n_step: int = 1
+    """Bootstrap after this many agent steps (n-step returns, as in Rainbow; 1 is Nature DQN). The
+    path stops early at a terminal step or an episode's end."""
+    loss: Literal["huber", "mse"] = "huber"
+    """TD loss: Huber (smooth L1, as SB3 and Nature DQN's error clipping) or squared error."""
+    max_grad_norm: float = 10.0
+    """Clip the gradient norm to this; 0 disables clipping."""
+    clip_rewards: bool = True
+    """Train on sign(reward) (targets only; reported returns stay raw)."""
+    end_of_life_terminal: bool = True
+    """A lost life is terminal for training targets only (episodes and scores are full games)."""
+    eval_every_agent_steps: int = 250_000
+    """Evaluate every this many agent steps (and always at the end); 0: only at the end."""
+    eval_episodes: int = 10
+    """Full games per evaluation (raw scores); 0 disables evaluation."""
+    eval_epsilon: float = 0.001
+    """Epsilon of evaluation games."""
+    planner: Literal["none", "tree"] = "none"
+    """tree: the tree planner picks the greedy actions (training and evaluation), as in the paper."""
+    depth: int = 1
+    """Tree depth with --planner tree (the paper used 1)."""
+    dynamics: str = "copy"
+    """The tree's model with --planner tree: copy (copy-last-frame), oracle (the emulator), or a
+    dynamics checkpoint (model.pt of gantree train-model)."""
+    tie_tolerance: float = AGENT_TIE_TOLERANCE
+    """With --planner tree: root values within this of the best are ties, and ties go to the DQN's
+    greedy action (0: the paper's strict argmax; see gantree.agents.AGENT_TIE_TOLERANCE)."""
+    bf16: bool = True
+    """bf16 autocast for the gradient steps (AMX on CPU, tensor cores on GPU); acting stays fp32."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    """Where the Q-networks run."""
+    checkpoint_minutes: float = 10.0
+    """Minutes between checkpoints (also written at each evaluation and at the end)."""
+    keep_checkpoints: int = 2
+    """Checkpoints kept in checkpoints/ (the newest)."""
+    save_replay: bool = False
+    """Save the replay buffer in checkpoints (needed for an exact resume; 1M steps = 7 GB)."""
+    init_agent: str | None = None
+    """Start from this agent's Q-network (a model.pt such as pretrained/pong/dqn.pt, or a train-agent
+    checkpoint) instead of random weights: fine-tuning. Only the weights are taken (the target net
+    starts as a copy, Adam and the counters start fresh); its game, frame size and actions must match."""
+    resume: bool = False
+    """Continue the run in --out from its latest checkpoint (a larger --agent-steps trains on)."""
+    progress: bool = True
+    """Show a progress bar."""
+    tensorboard: bool = True
+    """Write TensorBoard events (skipped when tensorboard is not installed)."""
+    log_every_agent_steps: int = 1_000
+    """Agent steps between training-loss records in metrics.jsonl."""
+
+
+# --- gantree train-model (gantree.training.dynamics) ----------------------------------------------
+@dataclass
+class TrainModelConfig:
+    """``gantree train-model``: train a dynamics model on a dataset."""
+
+    data: Path
+    """Dataset folder (from ``gantree collect``)."""
+    out: Path
+    """Run folder: config.json, metrics.jsonl, TensorBoard events, checkpoints/, model.pt."""
+    model: Literal["gan", "mathieu", "l2", "oh"] = "gan"
+    """gan: action-conditional GAN; mathieu: the same GAN without action planes; l2: G with L2 (+GDL) only;
+    oh: Oh et al. 2015's encoder / multiplicative action transform / decoder, L2 (+GDL) only."""
+    preset: Literal["cpu", "fast", "paper", "tiny"] = "cpu"
+    """cpu: a small net for a 2-core CPU (bf16); fast: cpu with a smaller generator, for the tree
+    planner's latency (a depth-2 decision on Pong: 16 GFLOP with the Q-network instead of 63); paper:
+    the Mathieu-size net for a GPU; tiny: for tests."""
+    iterations: int | None = None
+    """Iterations (one D step + one G step each); default: the preset's."""
+    batch_size: int | None = None
+    """Windows per iteration; default: the preset's."""
+    history: int = 4
+    """i: input frames."""
+    action_history: int = 2
+    """j: input actions (the paper found j >= 2 necessary); ignored by --model mathieu."""
+    horizon: int = 1
+    """Multi-step training: feed the model its own predictions for this many steps (Oh et al.)."""
+    crop: int | None = None
+    """Train on random square crops of this size (the net is fully convolutional); default: the preset's."""
+    movement: bool = True
+    """Sample windows "with movement" (Mathieu et al.)."""
+    movement_threshold: float | None = None
+    """Summed squared frame differences (on [-1, 1] frames) a clip needs to count as moving; default: the preset's."""
+    lr_generator: float | None = None
+    lr_discriminator: float | None = None
+    adversarial_weight: float = 0.05
+    """alpha of the generator loss alpha * L_adv + beta * L2 (+ gdl_weight * GDL)."""
+    l2_weight: float = 1.0
+    """beta."""
+    gdl_weight: float = 1.0
+    """Weight of the gradient difference loss (Mathieu et al.); 0 disables it."""
+    value_weight: float = 0.0
+    """Weight of the value-consistency loss (with --value-agent; 0: off): per sample, the squared
+    differences, summed over actions, between the frozen Q-network's Q of the history ending in the
+    predicted frame and of the history ending in the true frame (:func:`value_consistency_loss`), so
+    that the planner's leaf values over predicted frames match those over real ones."""
+    value_agent: Path | None = None
+    """The agent checkpoint (a DQN) whose Q-network the value-consistency loss uses, frozen; its frame
+    size and game must be the dataset's."""
+    gdl_start: int | None = None
+    """Iteration from which the GDL is on; default: the preset's. GDL acts like an L1 penalty on the
+    gradients of the predicted change, and at the copy-last start of a ``predict_change`` net it
+    holds the change at exactly zero (measured: with weight 0.1 a small net's L2 did not move in
+    200 iterations; with 0 it fell 16%), so the cpu preset switches it on once L2 has taught the
+    net where things move."""
+    bf16: bool | None = None
+    """bf16 autocast (AMX on CPU, tensor cores on GPU); default: the preset's."""
+    device: str = "auto"
+    """cpu, cuda, or auto."""
+    seed: int = 0
+    """Seeds weights, window sampling and everything else."""
+    eval_every: int = 500
+    """Iterations between validation metrics."""
+    eval_windows: int = 512
+    """Validation windows (fixed) per evaluation."""
+    checkpoint_minutes: float = 5.0
+    """Minutes between checkpoints (also written at each evaluation and at the end)."""
+    keep_checkpoints: int = 3
+    resume: bool = False
+    """Continue the run in --out from its latest checkpoint."""
+    init_from: Path | None = None
+    """Start from another run's weights (fine-tuning, e.g. on an agent's own data: ``collect
+    --policy agent``): a train-model run folder (its latest checkpoint: generator and
+    discriminator), a ``ckpt-*.pt``, or an exported ``model.pt`` (generator only; the
+    discriminator starts fresh). Its model kind and architecture must be what this run builds;
+    optimisers, iteration count and RNG start fresh."""
+    progress: bool = True
+
+
+# --- gantree train-reward (gantree.training.reward) ----------------------------------------------
+@dataclass
+class TrainRewardConfig:
+    """``gantree train-reward``: add a reward and termination head to a dynamics checkpoint."""
+
+    data: Path
+    """Dataset folder (the one the dynamics model was trained on, or any of the same game and frames)."""
+    dynamics: Path
+    """Dynamics checkpoint (a train-model run's model.pt, or its run folder) to add the head to."""
+    out: Path
+    """Run folder for model.pt (the dynamics checkpoint plus the head), metrics.jsonl and summary.json."""
+    iterations: int = 10_000
+    """Adam steps (Pong, 120k random steps: recall of reward steps 0.49 at 2,000, 0.85 at 6,000)."""
+    batch_size: int = 64
+    """Windows per step; a quarter of them with a reward or a game over."""
+    lr: float = 1e-3
+    """Adam learning rate (at 3e-4 the head had learned nothing after 3,000 steps on Pong)."""
+    eval_every: int = 2_000
+    """Iterations between validation metrics (and at the end)."""
+    seed: int = 0
+    """Seeds the head's weights and the batches."""
+    bf16: bool = True
+    """bf16 autocast (AMX on CPU)."""
+    progress: bool = True
+    """Show a progress bar."""
+
+
+# --- gantree eval-model (gantree.evaluation) -----------------------------------------------------
+@dataclass
+class EvalModelConfig:
+    """``gantree eval-model``: open-loop prediction metrics of dynamics models against copy-last."""
+
+    checkpoint: list[Path]
+    """One or more dynamics checkpoints (a run's model.pt); all are scored on the same windows."""
+    data: Path
+    """Dataset folder."""
+    out: Path
+    """Folder for metrics.json and metrics.md (refuses to overwrite them unless --overwrite)."""
+    names: list[str] | None = None
+    """A row name per checkpoint (default: each model's kind: gan, mathieu, l2, oh)."""
+    split: str = "test"
+    """Dataset split: train, val or test."""
+    horizon: int = 10
+    """Open-loop steps: metrics are reported at horizons 1..horizon."""
+    windows: int = 1000
+    """Windows to evaluate (a fixed random subset of the split, by --seed); 0 = all."""
+    batch_size: int = 100
+    seed: int = 0
+    bf16: bool = True
+    """bf16 autocast for the models (as they were trained)."""
+    overwrite: bool = False
+    progress: bool = True
+
+
+# --- gantree eval-planner (gantree.planner_benchmark) -------------------------------------------
+@dataclass
+class EvalPlannerConfig:
+    """``gantree eval-planner``: the offline planning benchmark of tree planners over learned models."""
+
+    states: Path
+    """A state set folder (states.npz + meta.json); made first, from --agent's play, when it does not exist."""
+    out: Path
+    """Folder for benchmark.json and benchmark.md."""
+    dynamics: list[str] = field(default_factory=lambda: ["copy"])
+    """Models to plan over: dynamics checkpoints, or copy (copy-last-frame)."""
+    depth: list[int] = field(default_factory=lambda: [1])
+    """Tree depths; each must be labelled in the state set."""
+    agent: Path | None = None
+    """The agent whose Q-network plans (default: the one the state set was made with)."""
+    num_states: int = 2000
+    """When making the state set: states to keep."""
+    state_protocol: str = "agent"
+    """When making the state set: agent (the one the agent was trained under), paper or machado."""
+    state_seed: int = 1000
+    """When making the state set: game k is env.reset(seed=state_seed + k), away from evaluation seeds 0-29."""
+    state_epsilon: float = 0.05
+    """When making the state set: probability of a random action at each agent step."""
+    label_depths: list[int] = field(default_factory=lambda: [1, 2])
+    """When making the state set: depths the oracle tree labels (with --depth added)."""
+    every: int = 1
+    """Plan from every N-th state of the set only (a faster, coarser benchmark: a depth-2 tree over the cpu
+    GAN costs ~63 GFLOP per decision)."""
+    min_override: float = 0.0
+    """The fitted rule must override the DQN in at least this share of the fit states."""
+    export: Path | None = None
+    """Write the first --dynamics checkpoint here with its fitted rules stored as planning defaults (e.g.
+    pretrained/pong/planning.pt): the first --depth and its (w, tau) by default, and (w, tau) per depth."""
+    overwrite: bool = False
+    """Replace an existing benchmark.json in --out (and an existing --export file)."""
+    quiet: bool = False
+    """No progress bars."""
+
+
+# --- gantree report (gantree.report.html) -------------------------------------------------------
+@dataclass
+class ReportConfig:
+    """One self-contained HTML page (tables, plots, figures) from results and run folders, readable offline."""
+
+    inputs: tyro.conf.Positional[list[Path]]
+    """Results folders, run folders or single result files (metrics.json, evaluation.json, ...); folders are
+    scanned recursively and any mix may be given."""
+    out: Path = Path("report.html")
+    """The HTML file to write; its images are embedded, so this one file is the whole report."""
+    title: str | None = None
+    """Page title; by default 'gantree report' and the games found."""
+    overwrite: bool = False
+    """Replace --out if it exists (otherwise an existing file is refused)."""
+
+    def run(self) -> int:
+        from .report.html import build_report  # here, not above: it imports matplotlib, and the CLI imports this module
+
+        out = Path(self.out)
+        if out.exists() and not self.overwrite:
+            raise UsageError(f"{out} already exists; pass --overwrite or choose another --out")
+        path = build_report(list(self.inputs), out, self.title)
+        print(f"wrote {path}")
+        return 0
