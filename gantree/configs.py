@@ -120,7 +120,7 @@ class TrainAgentConfig:
     progress: bool = True
     """Show a progress bar."""
     tensorboard: bool = True
-    """Write TensorBoard events (skipped when tensorboard is not installed)."""
+    """Write TensorBoard events to the run folder's tensorboard/."""
     log_every_agent_steps: int = 1_000
     """Agent steps between training-loss records in metrics.jsonl."""
 

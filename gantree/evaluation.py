@@ -196,12 +196,12 @@ def iqm_interval(run_scores, reps: int = 2_000, seed: int = 0, confidence: float
     """Interquartile mean over runs with a stratified-bootstrap percentile confidence interval.
 
     ``run_scores``: one score per run (e.g. each seed's mean raw score over its evaluation games), or
-    [runs, games] for several games. The IQM is rliable's ``aggregate_iqm``; the interval is rliable's
-    percentile stratified bootstrap (runs resampled with replacement within each game), drawn here
-    from ``numpy.random.default_rng(seed)`` because rliable's own ``random_state`` is not honoured by
-    arch 7 (measured: two calls with the same seed gave different intervals). Returns ``iqm``,
-    ``low``, ``high`` and ``runs``; with one run the interval is that run's score."""
-    from rliable import metrics
+    [runs, games] for several games. The IQM is the 25% trimmed mean over all scores, and the
+    interval the percentile stratified bootstrap (runs resampled with replacement within each
+    game), both as rliable computes them (Agarwal et al. 2021, "Deep Reinforcement Learning at the
+    Edge of the Statistical Precipice", https://arxiv.org/abs/2108.13264), with the resamples drawn
+    from ``numpy.random.default_rng(seed)`` so that the same seed gives the same interval. Returns
+    ``iqm``, ``low``, ``high`` and ``runs``; with one run the interval is that run's score."""
     from scipy.stats import trim_mean
 
     scores = np.asarray(run_scores, dtype=np.float64)
@@ -209,7 +209,7 @@ def iqm_interval(run_scores, reps: int = 2_000, seed: int = 0, confidence: float
         scores = scores[:, None]
     if scores.ndim != 2 or scores.shape[0] < 1 or not np.isfinite(scores).all():
         raise ValueError(f"run_scores must be finite [runs] or [runs, games], got shape {scores.shape}")
-    iqm = float(metrics.aggregate_iqm(scores))
+    iqm = float(trim_mean(scores, 0.25, axis=None))
     runs, games = scores.shape
     if runs == 1:
         return {"iqm": iqm, "low": iqm, "high": iqm, "runs": 1}

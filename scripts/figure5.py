@@ -4,7 +4,7 @@
 
 Each RUN_FOLDER is a ``gantree train-agent`` run (config.json + metrics.jsonl); runs still training are
 drawn up to their latest evaluation and marked as such. The plot is the one ``gantree report`` embeds:
-per agent, the IQM over its seeds at each evaluation step, with a 95% bootstrap band (rliable).
+per agent, the IQM over its seeds at each evaluation step, with a 95% stratified-bootstrap band (as rliable computes it).
 ``--keep-runs`` also copies each run's small files (config.json, metrics.jsonl, summary.json) to
 OUT/runs/<run folder name>/, so that ``gantree report`` and this script can redraw the figure from
 the committed results alone (checkpoints and replay buffers stay where they are).

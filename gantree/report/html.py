@@ -8,7 +8,7 @@ section; a part that is missing is left out with a one-line note saying which co
 - ``figure3.png``, ``figure4.png`` (+ ``figure4.json``), ``rollout.gif`` (``gantree figures``).
 - ``evaluation.json`` (``gantree evaluate``): raw scores of DQN alone and DQN + tree search.
 - agent run folders, ``config.json`` + ``metrics.jsonl`` (``gantree train-agent``): Figure 5, the raw
-  evaluation score against agent steps, IQM over seeds with a 95% bootstrap band (rliable), and the final scores.
+  evaluation score against agent steps, IQM over seeds with a 95% stratified-bootstrap band (as rliable computes it), and the final scores.
 - ``plan.json`` + ``plan.png`` (:func:`draw_plan`): one planning decision drawn.
 
 Each table carries the command, config and git revision behind it in a ``<details>`` block. Images are
@@ -624,7 +624,7 @@ def _section_curves(found: Found) -> str:
     parts = [head, "<p>Raw evaluation score (full games, unclipped) against agent steps (1 agent step = "
                    f"{_e(' or '.join(frameskips))} emulator frames). Each line is the mean over the seeds of one game "
                    "and agent, evaluated at the same steps: the interquartile mean (IQM) over the seeds, with its 95% "
-                   "stratified-bootstrap confidence interval as the band (rliable; no band for a single seed). The oracle tree plans on the real emulator: an upper bound, "
+                   "stratified-bootstrap confidence interval as the band (as rliable computes it; no band for a single seed). The oracle tree plans on the real emulator: an upper bound, "
                    "not a learned model.</p>"]
     for game in sorted({r.game for r in found.runs}, key=game_key):
         runs = [r for r in found.runs if r.game == game]
@@ -644,7 +644,7 @@ def _groups(runs: list[AgentRun]) -> dict[str, list[AgentRun]]:
 def _curve_plot(game: str, runs: list[AgentRun]) -> str:
     return _plot(curve_figure(game, runs), f"Figure 5, {game_name(game)}", f"<b>Figure 5 ({_e(game_name(game))}).</b> Raw evaluation "
                  "score vs agent steps: line = interquartile mean over seeds, band = its 95% stratified-bootstrap "
-                 "confidence interval (rliable; no band for one seed).")
+                 "confidence interval (as rliable computes it; no band for one seed).")
 
 
 def curve_figure(game: str, runs: list[AgentRun]) -> Figure:
@@ -668,7 +668,7 @@ def curve_figure(game: str, runs: list[AgentRun]) -> Figure:
             ax.fill_between(steps, [e["low"] for e in estimates], [e["high"] for e in estimates],
                             color=line.get_color(), alpha=0.2, linewidth=0)
     _finish_axes(figure, ax, "agent steps", "raw evaluation score",
-                 f"{game_name(game)}: IQM over seeds, band 95% bootstrap CI (rliable)")
+                 f"{game_name(game)}: IQM over seeds, band 95% stratified-bootstrap CI")
     return figure
 
 

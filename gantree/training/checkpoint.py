@@ -80,11 +80,9 @@ def set_rng_state(state: dict[str, Any], generator: np.random.Generator) -> None
 
 
 def tensorboard_writer(out: Path):
-    """A TensorBoard writer for a run folder's ``tensorboard/``, or None where TensorBoard is not installed."""
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError:
-        return None
+    """A TensorBoard writer for a run folder's ``tensorboard/`` (tensorboard is a dependency)."""
+    from torch.utils.tensorboard import SummaryWriter  # here: a second of imports, paid only by runs that log
+
     return SummaryWriter(str(Path(out) / "tensorboard"))
 
 
