@@ -1,5 +1,5 @@
 #!/bin/bash
-# Agent tables (issue 4): full games (seed 0, up to 30 no-ops), with the shipped DQNs.
+# Agent tables: full games (seed 0, up to 30 no-ops), with the shipped DQNs.
 # Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout, breakout2, machado, machado2
 # (run two at a time, one per core). Skips evaluations already written, so it can
 # be rerun after a stop (a stopped row resumes: its finished games are in LABEL/episodes.jsonl);

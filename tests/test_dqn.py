@@ -233,6 +233,7 @@ def test_run_folder(pong_run):
     assert config["seed"] == 3 and config["env_settings"]["protocol"] == "paper"
     summary = json.loads((pong_run / "summary.json").read_text())
     assert summary["agent_steps"] == 300 and summary["frames"] == 1200
+    assert summary["seconds_this_run"] > 0 and summary["agent_steps_per_second_this_run"] > 0
     assert summary["gradient_steps"] == (300 - 100) // 4 + 1
     records = [json.loads(line) for line in (pong_run / "metrics.jsonl").read_text().splitlines()]
     assert all({"event", "agent_steps", "frames"} <= set(r) for r in records)

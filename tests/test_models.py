@@ -112,6 +112,7 @@ def test_tiny_gan_overfits_a_tiny_dataset(breakout_dataset, tmp_path):
 def test_train_export_and_load(breakout_dataset, tmp_path):
     summary = train_model(tiny_config(breakout_dataset, tmp_path / "run", iterations=20))
     assert summary["iterations"] == 20 and "val/psnr" in summary and "val/psnr_changed_copy_last" in summary
+    assert summary["seconds_this_run"] > 0
     import json
 
     records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]

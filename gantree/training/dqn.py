@@ -565,8 +565,8 @@ def train_agent(cfg: TrainAgentConfig) -> dict[str, Any]:
         "dynamics": cfg.dynamics if cfg.planner == "tree" else None,
         "agent_steps": trainer.agent_steps, "frames": trainer.agent_steps * frameskip,
         "gradient_steps": trainer.gradient_steps, "episodes": trainer.episodes,
-        "seconds_this_session": seconds,
-        "agent_steps_per_second_this_session": (trainer.agent_steps - steps_at_start) / max(seconds, 1e-9),
+        "seconds_this_run": seconds,
+        "agent_steps_per_second_this_run": (trainer.agent_steps - steps_at_start) / max(seconds, 1e-9),
         "final_eval": {k: final[k] for k in ("score_mean", "score_std", "scores", "lengths", "episodes", "epsilon")}
         if final else None,
     }

@@ -105,7 +105,9 @@ PRESETS: dict[str, Preset] = {
         bf16=False,
         gdl_start=100,
     ),
-    # Mathieu et al.'s sizes (REFERENCES.md): 32x32 crops for training, full frames for testing.
+    # Mathieu, Couprie & LeCun 2016's sizes ("Deep multi-scale video prediction beyond mean square error",
+    # https://arxiv.org/abs/1511.05440; their code: github.com/dyelax/Adversarial_Video_Generation):
+    # 32x32 crops for training, full frames for testing.
     "paper": Preset(
         generator=GeneratorConfig(
             scales=(8, 4, 2, 1),
@@ -696,7 +698,7 @@ def _train_model(cfg: TrainModelConfig) -> dict[str, Any]:
         return {}
     export_generator(trainer, out / "model.pt")
     final = trainer.evaluate()
-    summary = {"iterations": trainer.iteration, "seconds_this_session": time.perf_counter() - started, **final,
+    summary = {"iterations": trainer.iteration, "seconds_this_run": time.perf_counter() - started, **final,
                "model": cfg.model, "game": trainer.dataset.game, "rollbacks": trainer.rollbacks,
                "world_size": trainer.world_size}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Breakout DQN, run 2 (session 6): the shipped 200k-agent-step DQN (git 7c1243e) trained on with
+# Breakout DQN, run 2 (2026-12-15, git fdc2f27): the shipped 200k-agent-step DQN (git 7c1243e) trained on with
 # the settings of run 1 (results/breakout/README.md), starting from its weights (its optimiser state
 # and replay buffer were not kept). Run from the repository root; resumable (rerun it).
 set -e

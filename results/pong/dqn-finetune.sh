@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# How pretrained/pong/dqn.pt was made (session 6): the 1.1M-agent-step Pong DQN shipped before
-# (git 7c1243e) trained on for 200k agent steps on its own play, then its 200k checkpoint (the best
+# How pretrained/pong/dqn.pt was made (2026-12-15, git 502da54): the 1.1M-agent-step Pong DQN shipped
+# before (git 7c1243e) trained on for 200k agent steps on its own play, then its 200k checkpoint (the best
 # of its training evaluations) exported. Run from the repository root; resumable (rerun it).
 # The run was stopped at agent step 309k; its evaluations are in dqn-finetune-learning-curve.jsonl.
 set -e

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Session 7: the shipped Pong DQN (pretrained/pong/dqn.pt, trained with 3-step returns) trained on with
+# 2026-12-16 (git 111010e): the shipped Pong DQN (pretrained/pong/dqn.pt, trained with 3-step returns) trained on with
 # 1-step returns, to test whether the depth-1 tree's loss comes from n-step targets. Run from anywhere;
 # resumable (rerun it). It was stopped at agent step 152k; model.pt is its 100k checkpoint:
 #   python scripts/export_agent.py $R/checkpoints/ckpt-0000100000.pt $R/metrics.jsonl results/pong/one-step-dqn/model.pt
