@@ -9,6 +9,9 @@ flicker), resized to ``frame_size`` with area interpolation, gray (``[H, W]``) o
 ``env.clone_state()`` / ``env.restore_state(state)`` snapshot the whole env (emulator, its RNG
 for sticky actions, the step counter and the last observation), so restoring and replaying the
 same actions gives byte-identical observations. The emulator oracle of the planner builds on it.
+
+Importing this module registers ``gantree/<Game>-v0`` with Gymnasium for every game
+(:func:`register_gym_ids`), so ``gymnasium.make("gantree/Pong-v0", protocol="machado")`` works.
 """
 
 from __future__ import annotations
