@@ -9,21 +9,28 @@ flicker), resized to ``frame_size`` with area interpolation, gray (``[H, W]``) o
 ``env.clone_state()`` / ``env.restore_state(state)`` snapshot the whole env (emulator, its RNG
 for sticky actions, the step counter and the last observation), so restoring and replaying the
 same actions gives byte-identical observations. The emulator oracle of the planner builds on it.
+
+Importing this module registers ``gantree/<Game>-v0`` with Gymnasium for every game
+(:func:`register_gym_ids`), so ``gymnasium.make("gantree/Pong-v0", protocol="machado")`` works.
 """
 
 from __future__ import annotations
 
-import difflib
 import operator
-import re
 from dataclasses import asdict, dataclass
-from functools import cache, lru_cache
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from .errors import UsageError
+from .errors import GantreeError, UsageError
+from .games import action_meanings, all_games, gym_name, import_ale, resolve_game, rom_path
+
+# The game registry lives in gantree.games (no numpy, no gymnasium: `gantree games` starts fast);
+# its functions are part of this module's API too.
+__all__ = ["NATIVE_HEIGHT", "NATIVE_WIDTH", "PROTOCOLS", "AtariEnv", "EnvSettings", "Protocol", "action_meanings",
+           "all_games", "env_settings", "gym_id", "make_env", "parse_frame_size", "register_gym_ids",
+           "resolve_frame_size", "resolve_game", "resolve_protocol"]
 
 NATIVE_HEIGHT, NATIVE_WIDTH = 210, 160
 
@@ -61,60 +68,6 @@ PROTOCOLS: dict[str, Protocol] = {
         "termination, 27k agent steps (108k frames) at most (Machado et al. 2018)",
     ),
 }
-
-
-# ---------------------------------------------------------------------------------------------
-# Game registry
-# ---------------------------------------------------------------------------------------------
-
-
-def _import_ale():
-    try:
-        import ale_py
-    except ImportError as error:  # pragma: no cover - ale-py is a hard dependency
-        raise UsageError("ale-py is not installed: pip install 'ale-py>=0.9'") from error
-    return ale_py
-
-
-@lru_cache(maxsize=1)
-def all_games() -> tuple[str, ...]:
-    """Every game that ale-py ships a ROM for, as short snake_case names (``pong``, ``ms_pacman``)."""
-    from ale_py import roms
-
-    return tuple(sorted(roms.get_all_rom_ids()))
-
-
-def _normalise_name(name: str) -> str:
-    text = name.strip()
-    text = re.sub(r"^ALE/", "", text)
-    text = re.sub(r"-v\d+$", "", text)
-    text = re.sub(r"(NoFrameskip|Deterministic)$", "", text)
-    # CamelCase -> snake_case ("MsPacman" -> "ms_pacman", "BeamRider" -> "beam_rider").
-    text = re.sub(r"(?<=[a-z0-9])(?=[A-Z])", "_", text)
-    return re.sub(r"[\s\-]+", "_", text).lower()
-
-
-_ALIASES = {"mspacman": "ms_pacman", "beamrider": "beam_rider", "spaceinvaders": "space_invaders"}
-
-
-def resolve_game(name: str) -> str:
-    """Map ``pong``, ``Pong``, ``ALE/Pong-v5``, ``PongNoFrameskip-v4``, ``MsPacman`` ... to the ROM id.
-
-    Raises ``UsageError`` naming the game and the closest known names.
-    """
-    if not isinstance(name, str):
-        raise UsageError(f"game must be a name such as 'pong' or 'ALE/Pong-v5', got {name!r}")
-    games = all_games()
-    key = _normalise_name(name)
-    key = _ALIASES.get(key.replace("_", ""), key)
-    if key in games:
-        return key
-    squashed = {g.replace("_", ""): g for g in games}
-    if key.replace("_", "") in squashed:
-        return squashed[key.replace("_", "")]
-    close = difflib.get_close_matches(key, games, n=3, cutoff=0.6)
-    hint = f"; closest: {', '.join(close)}" if close else "; `gantree games` lists them"
-    raise UsageError(f"unknown game {name!r}{hint}")
 
 
 def resolve_protocol(protocol: str | Protocol) -> Protocol:
@@ -158,28 +111,16 @@ def parse_frame_size(text: str) -> int | tuple[int, int] | str:
         raise UsageError(f"--frame-size {text!r}: use N, HxW or full") from None
 
 
-def _make_ale(game: str):
-    ale_py = _import_ale()
-    from ale_py import roms
-
-    ale_py.ALEInterface.setLoggerMode(ale_py.LoggerMode.Error)  # before construction: no banner
+def _make_ale(game: str, display: bool = False):
+    ale_py = import_ale()
     ale = ale_py.ALEInterface()
     ale.setInt("frame_skip", 1)  # frameskip is done here so that we can max-pool the last two
     # Sticky actions are applied by AtariEnv itself, with its own RNG and last action, because
     # ALE's snapshots do not hold the last action it would repeat (restore would not replay).
     ale.setFloat("repeat_action_probability", 0.0)
     ale.setInt("max_num_frames_per_episode", 0)  # the time limit is ours, in agent steps
-    return ale, roms.get_rom_path(game)
-
-
-@cache
-def action_meanings(game: str, full_action_space: bool = False) -> tuple[str, ...]:
-    """Names of the actions of ``game`` in action-index order (``NOOP``, ``FIRE``, ``RIGHT``...)."""
-    game = resolve_game(game)
-    ale, rom = _make_ale(game)
-    ale.loadROM(rom)
-    actions = ale.getLegalActionSet() if full_action_space else ale.getMinimalActionSet()
-    return tuple(a.name for a in actions)
+    ale.setBool("display_screen", display)  # render_mode "human": ALE's own window, at 60 frames/s
+    return ale, rom_path(game)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -231,17 +172,27 @@ class AtariEnv(gym.Env):
     """A preprocessed Atari game as a Gymnasium env (see the module docstring).
 
     Built by :func:`make_env`; ``settings`` (an :class:`EnvSettings`) says exactly how.
+    ``render_mode``: ``"rgb_array"`` (``render()`` returns the full-size RGB screen), ``"human"``
+    (ALE shows every emulator frame in its own window, at the game's 60 frames/s; ``render()``
+    returns None) or None.
     """
 
-    metadata = {"render_modes": ["rgb_array"]}
-    render_mode = "rgb_array"
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 15}
 
-    def __init__(self, settings: EnvSettings):
+    def __init__(self, settings: EnvSettings, render_mode: str | None = "rgb_array"):
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise UsageError(f"render_mode {render_mode!r}: choose rgb_array, human or None")
         self.settings = spec = settings
-        self._ale, self._rom = _make_ale(spec.game)
+        self.render_mode = render_mode
+        # One rendered frame per agent step: the game's 60 frames/s over the frameskip.
+        self.metadata = {**self.metadata, "render_fps": 60 / spec.frameskip}
+        self._ale, self._rom = _make_ale(spec.game, display=render_mode == "human")
         self._ale.loadROM(self._rom)
         actions = self._ale.getLegalActionSet() if spec.full_action_space else self._ale.getMinimalActionSet()
         self._actions = list(actions)
+        if tuple(a.name for a in self._actions) != tuple(spec.action_meanings):
+            raise GantreeError(f"{spec.game}: the emulator's actions {[a.name for a in self._actions]} are not "
+                               f"the settings' {list(spec.action_meanings)}")
         self.action_space = gym.spaces.Discrete(len(self._actions))
         self.observation_space = gym.spaces.Box(0, 255, spec.frame_shape, np.uint8)
         self._size = (spec.frame_height, spec.frame_width)
@@ -249,7 +200,8 @@ class AtariEnv(gym.Env):
         channels = () if spec.grayscale else (3,)
         # Two raw-frame buffers, filled in place by the emulator, for the max over the last two.
         self._raw = [np.zeros((h, w, *channels), np.uint8) for _ in range(2)]
-        self._rng = np.random.default_rng()
+        # np_random (Gymnasium's attribute) draws the sticky actions and the no-op starts.
+        self._np_random = np.random.default_rng()
         self._last_action = self._actions[0]  # what a sticky frame repeats (NOOP after reset)
         self._steps = 0
         self._observation: np.ndarray | None = None
@@ -282,13 +234,16 @@ class AtariEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Start a new game. ``seed`` reseeds the emulator (sticky actions) and the no-op starts."""
+        super().reset(seed=seed)
         if seed is not None:
+            # The generator is derived from the seed as recorded datasets and runs derive it
+            # (a SeedSequence spawn), not as Gymnasium derives its own, so their seeds replay.
             seq = np.random.SeedSequence(check_seed(seed))
-            self._rng = np.random.default_rng(seq.spawn(1)[0])
+            self._np_random = np.random.default_rng(seq.spawn(1)[0])
             self._ale.setInt("random_seed", int(seq.generate_state(1)[0] % (2**31 - 1)))
             self._ale.loadROM(self._rom)  # ALE applies a new seed only on ROM load
         self._ale.reset_game()
-        noops = int(self._rng.integers(0, self.settings.noop_max + 1)) if self.settings.noop_max else 0
+        noops = int(self._np_random.integers(0, self.settings.noop_max + 1)) if self.settings.noop_max else 0
         for _ in range(noops):
             self._ale.act(self._actions[0])
             if self._ale.game_over():
@@ -317,7 +272,7 @@ class AtariEnv(gym.Env):
         sticky = self.settings.repeat_action_probability
         for frame in range(skip):
             # Machado et al.'s sticky actions, per frame: with probability p repeat the previous action.
-            if sticky > 0 and self._rng.random() < sticky:
+            if sticky > 0 and self._np_random.random() < sticky:
                 applied = self._last_action
             else:
                 applied = ale_action
@@ -336,9 +291,12 @@ class AtariEnv(gym.Env):
         self._observation = self._make_observation()
         return self._observation, float(reward), terminated, truncated, self._info()
 
-    def render(self) -> np.ndarray:
-        """The current full-size RGB screen, [210, 160, 3]."""
-        return self._ale.getScreenRGB()
+    def render(self) -> np.ndarray | None:
+        """The current full-size RGB screen, [210, 160, 3], in render mode rgb_array; else None
+        (in human mode ALE draws each frame as it is emulated)."""
+        if self.render_mode == "rgb_array":
+            return self._ale.getScreenRGB()
+        return None
 
     def close(self) -> None:
         pass
@@ -354,7 +312,7 @@ class AtariEnv(gym.Env):
             self._steps,
             self._observation.copy(),
             [r.copy() for r in self._raw],
-            self._rng.bit_generator.state,
+            self._np_random.bit_generator.state,
             self._last_action,
         )
 
@@ -371,7 +329,7 @@ class AtariEnv(gym.Env):
         self._observation = observation.copy()
         for buffer, saved in zip(self._raw, raw):
             buffer[...] = saved
-        self._rng.bit_generator.state = rng_state
+        self._np_random.bit_generator.state = rng_state
         self._last_action = last_action
 
     @property
@@ -421,6 +379,7 @@ def make_env(
     grayscale: bool = True,
     full_action_space: bool = False,
     noop_max: int = 0,
+    render_mode: str | None = "rgb_array",
 ) -> AtariEnv:
     """A preprocessed Atari env (Gymnasium API). See the module docstring.
 
@@ -433,11 +392,13 @@ def make_env(
         full_action_space: all 18 actions instead of the game's minimal set.
         noop_max: up to this many random no-op frames at each reset (0 = none; 30 is usual
             for evaluation under the paper protocol, whose emulator is otherwise deterministic).
+        render_mode: ``"rgb_array"`` (``render()`` returns the RGB screen), ``"human"`` (ALE's
+            window) or None.
     """
     if seed is not None:
         check_seed(seed)  # before the emulator is built
     spec = env_settings(game, protocol, frame_size, grayscale, full_action_space, noop_max)
-    env = AtariEnv(spec)
+    env = AtariEnv(spec, render_mode=render_mode)
     if seed is not None:
         env.reset(seed=seed)
     return env
@@ -454,3 +415,27 @@ def check_seed(seed) -> int:
     if value < 0:
         raise UsageError(f"seed must be a non-negative integer, got {value}")
     return value
+
+
+# ---------------------------------------------------------------------------------------------
+# Gymnasium ids
+# ---------------------------------------------------------------------------------------------
+
+
+def gym_id(game: str) -> str:
+    """The Gymnasium id of a game: ``pong`` -> ``gantree/Pong-v0``, ``ms_pacman`` -> ``gantree/MsPacman-v0``."""
+    return f"gantree/{gym_name(resolve_game(game))}-v0"
+
+
+def register_gym_ids() -> None:
+    """Register ``gantree/<Game>-v0`` for every game, so ``gymnasium.make("gantree/Pong-v0",
+    protocol="machado", ...)`` builds ``make_env("pong", protocol="machado", ...)``. Importing
+    this module does it; ``gymnasium.make("gantree.envs:gantree/Pong-v0")`` imports it first."""
+    for game in all_games():
+        env_id = f"gantree/{gym_name(game)}-v0"
+        if env_id not in gym.registry:
+            # No max_episode_steps: the protocol's time limit is the env's own (``truncated``).
+            gym.register(env_id, entry_point="gantree.envs:make_env", kwargs={"game": game})
+
+
+register_gym_ids()

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from .configs import EvalModelConfig
 from .data.episodes import open_dataset
 from .errors import UsageError
 from .files import atomic_write_json, atomic_write_text
@@ -51,32 +52,6 @@ def open_loop_rollout(dynamics, frames: torch.Tensor, actions: torch.Tensor, hor
         predictions.append(predicted)
         history = torch.cat([history[:, 1:], predicted[:, None]], dim=1)
     return torch.stack(predictions, dim=1)
-
-
-@dataclass
-class EvalModelConfig:
-    """``gantree eval-model``: open-loop prediction metrics of dynamics models against copy-last."""
-
-    checkpoint: list[Path]
-    """One or more dynamics checkpoints (a run's model.pt); all are scored on the same windows."""
-    data: Path
-    """Dataset folder."""
-    out: Path
-    """Folder for metrics.json and metrics.md (refuses to overwrite them unless --overwrite)."""
-    names: list[str] | None = None
-    """A row name per checkpoint (default: each model's kind: gan, mathieu, l2, oh)."""
-    split: str = "test"
-    """Dataset split: train, val or test."""
-    horizon: int = 10
-    """Open-loop steps: metrics are reported at horizons 1..horizon."""
-    windows: int = 1000
-    """Windows to evaluate (a fixed random subset of the split, by --seed); 0 = all."""
-    batch_size: int = 100
-    seed: int = 0
-    bf16: bool = True
-    """bf16 autocast for the models (as they were trained)."""
-    overwrite: bool = False
-    progress: bool = True
 
 
 @dataclass
@@ -221,12 +196,12 @@ def iqm_interval(run_scores, reps: int = 2_000, seed: int = 0, confidence: float
     """Interquartile mean over runs with a stratified-bootstrap percentile confidence interval.
 
     ``run_scores``: one score per run (e.g. each seed's mean raw score over its evaluation games), or
-    [runs, games] for several games. The IQM is rliable's ``aggregate_iqm``; the interval is rliable's
-    percentile stratified bootstrap (runs resampled with replacement within each game), drawn here
-    from ``numpy.random.default_rng(seed)`` because rliable's own ``random_state`` is not honoured by
-    arch 7 (measured: two calls with the same seed gave different intervals). Returns ``iqm``,
-    ``low``, ``high`` and ``runs``; with one run the interval is that run's score."""
-    from rliable import metrics
+    [runs, games] for several games. The IQM is the 25% trimmed mean over all scores, and the
+    interval the percentile stratified bootstrap (runs resampled with replacement within each
+    game), both as rliable computes them (Agarwal et al. 2021, "Deep Reinforcement Learning at the
+    Edge of the Statistical Precipice", https://arxiv.org/abs/2108.13264), with the resamples drawn
+    from ``numpy.random.default_rng(seed)`` so that the same seed gives the same interval. Returns
+    ``iqm``, ``low``, ``high`` and ``runs``; with one run the interval is that run's score."""
     from scipy.stats import trim_mean
 
     scores = np.asarray(run_scores, dtype=np.float64)
@@ -234,7 +209,7 @@ def iqm_interval(run_scores, reps: int = 2_000, seed: int = 0, confidence: float
         scores = scores[:, None]
     if scores.ndim != 2 or scores.shape[0] < 1 or not np.isfinite(scores).all():
         raise ValueError(f"run_scores must be finite [runs] or [runs, games], got shape {scores.shape}")
-    iqm = float(metrics.aggregate_iqm(scores))
+    iqm = float(trim_mean(scores, 0.25, axis=None))
     runs, games = scores.shape
     if runs == 1:
         return {"iqm": iqm, "low": iqm, "high": iqm, "runs": 1}

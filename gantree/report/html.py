@@ -8,7 +8,7 @@ section; a part that is missing is left out with a one-line note saying which co
 - ``figure3.png``, ``figure4.png`` (+ ``figure4.json``), ``rollout.gif`` (``gantree figures``).
 - ``evaluation.json`` (``gantree evaluate``): raw scores of DQN alone and DQN + tree search.
 - agent run folders, ``config.json`` + ``metrics.jsonl`` (``gantree train-agent``): Figure 5, the raw
-  evaluation score against agent steps, IQM over seeds with a 95% bootstrap band (rliable), and the final scores.
+  evaluation score against agent steps, IQM over seeds with a 95% stratified-bootstrap band (as rliable computes it), and the final scores.
 - ``plan.json`` + ``plan.png`` (:func:`draw_plan`): one planning decision drawn.
 
 Each table carries the command, config and git revision behind it in a ``<details>`` block. Images are
@@ -30,10 +30,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tyro
 from matplotlib.figure import Figure
 
 from .. import __version__
+from ..configs import ReportConfig as ReportConfig  # re-exported: the options of this module's command
 from ..errors import UsageError
 from ..evaluation import iqm_interval
 from ..files import atomic_write, atomic_write_text
@@ -80,29 +80,6 @@ COMMANDS = {
 
 
 # --- the command ------------------------------------------------------------------------------------------
-@dataclass
-class ReportConfig:
-    """One self-contained HTML page (tables, plots, figures) from results and run folders, readable offline."""
-
-    inputs: tyro.conf.Positional[list[Path]]
-    """Results folders, run folders or single result files (metrics.json, evaluation.json, ...); folders are
-    scanned recursively and any mix may be given."""
-    out: Path = Path("report.html")
-    """The HTML file to write; its images are embedded, so this one file is the whole report."""
-    title: str | None = None
-    """Page title; by default 'gantree report' and the games found."""
-    overwrite: bool = False
-    """Replace --out if it exists (otherwise an existing file is refused)."""
-
-    def run(self) -> int:
-        out = Path(self.out)
-        if out.exists() and not self.overwrite:
-            raise UsageError(f"{out} already exists; pass --overwrite or choose another --out")
-        path = build_report(list(self.inputs), out, self.title)
-        print(f"wrote {path}")
-        return 0
-
-
 def build_report(inputs: list[Path], out: Path, title: str | None = None) -> Path:
     """Scan ``inputs`` (folders recursively, or result files), write the HTML page to ``out``; returns ``out``.
 
@@ -643,7 +620,7 @@ def _section_curves(found: Found) -> str:
     parts = [head, "<p>Raw evaluation score (full games, unclipped) against agent steps (1 agent step = "
                    f"{_e(' or '.join(frameskips))} emulator frames). Each line is the mean over the seeds of one game "
                    "and agent, evaluated at the same steps: the interquartile mean (IQM) over the seeds, with its 95% "
-                   "stratified-bootstrap confidence interval as the band (rliable; no band for a single seed). The oracle tree plans on the real emulator: an upper bound, "
+                   "stratified-bootstrap confidence interval as the band (as rliable computes it; no band for a single seed). The oracle tree plans on the real emulator: an upper bound, "
                    "not a learned model.</p>"]
     for game in sorted({r.game for r in found.runs}, key=game_key):
         runs = [r for r in found.runs if r.game == game]
@@ -663,7 +640,7 @@ def _groups(runs: list[AgentRun]) -> dict[str, list[AgentRun]]:
 def _curve_plot(game: str, runs: list[AgentRun]) -> str:
     return _plot(curve_figure(game, runs), f"Figure 5, {game_name(game)}", f"<b>Figure 5 ({_e(game_name(game))}).</b> Raw evaluation "
                  "score vs agent steps: line = interquartile mean over seeds, band = its 95% stratified-bootstrap "
-                 "confidence interval (rliable; no band for one seed).")
+                 "confidence interval (as rliable computes it; no band for one seed).")
 
 
 def curve_figure(game: str, runs: list[AgentRun]) -> Figure:
@@ -687,7 +664,7 @@ def curve_figure(game: str, runs: list[AgentRun]) -> Figure:
             ax.fill_between(steps, [e["low"] for e in estimates], [e["high"] for e in estimates],
                             color=line.get_color(), alpha=0.2, linewidth=0)
     _finish_axes(figure, ax, "agent steps", "raw evaluation score",
-                 f"{game_name(game)}: IQM over seeds, band 95% bootstrap CI (rliable)")
+                 f"{game_name(game)}: IQM over seeds, band 95% stratified-bootstrap CI")
     return figure
 
 
