@@ -32,9 +32,9 @@ from torch.utils.flop_counter import FlopCounterMode
 from gantree.envs import make_env
 from gantree.models.learned import GeneratorDynamics, load_dynamics
 from gantree.models.multiscale import MultiScaleGenerator
-from gantree.models.oracle import oracle_dynamics
 from gantree.models.qnet import QNetConfig, QNetwork
 from gantree.planning import TreePlanner, TreeSearchConfig
+from gantree.planning.oracle import oracle_dynamics
 
 
 def history(env, steps: int = 40, seed: int = 0):

@@ -25,7 +25,7 @@ _API = {
     "collect": ("gantree.data.collect", "collect"),
     "load_dynamics": ("gantree.models.learned", "load_dynamics"),
     "copy_dynamics": ("gantree.models.dynamics", "copy_dynamics"),
-    "oracle_dynamics": ("gantree.models.oracle", "oracle_dynamics"),
+    "oracle_dynamics": ("gantree.planning.oracle", "oracle_dynamics"),
     "load_agent": ("gantree.agents", "load_agent"),
     "evaluate_agent": ("gantree.agents", "evaluate_agent"),
     "TreePlanner": ("gantree.planning.tree", "TreePlanner"),

@@ -39,13 +39,14 @@ from typing import Any
 import numpy as np
 import torch
 
+from .checkpoints import CheckpointError, load_checkpoint
 from .envs import AtariEnv, EnvSettings, resolve_protocol
 from .errors import UsageError
+from .files import atomic_write_json, atomic_write_text
 from .models.dynamics import Dynamics
 from .models.qnet import QNetConfig, QNetwork
 from .planning.tree import DEFAULT_TIE_TOLERANCE, Plan, TreePlanner, TreeSearchConfig, check_depth
 from .processes import die_with_parent
-from .training.checkpoint import CheckpointError, load_checkpoint
 
 PLANNERS = ("none", "tree")
 
@@ -194,7 +195,7 @@ def resolve_dynamics(dynamics, env=None, qnet_cfg: QNetConfig | None = None, gam
             if env is None:
                 raise UsageError("dynamics 'oracle' plans on the live emulator: pass the env the agent plays in "
                                  "(load_agent(..., env=env))")
-            from .models.oracle import oracle_dynamics
+            from .planning.oracle import oracle_dynamics
 
             if qnet_cfg is not None:
                 _check_env(env, qnet_cfg, game, "dynamics 'oracle'")
@@ -491,7 +492,7 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
 
     Returns the result (what evaluation.json holds) and its markdown table row.
     """
-    from .evaluation import git_revision
+    from .provenance import git_revision
 
     if episodes < 1:
         raise UsageError(f"--episodes must be >= 1, got {episodes}")
@@ -556,9 +557,9 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
                   max_episode_steps=settings.max_episode_steps,
                   dynamics=dynamics if tree else None, agent_path=str(agent_path), command=command,
                   git_revision=git_revision())
-    (out / "evaluation.json").write_text(json.dumps(result, indent=2) + "\n")
+    atomic_write_json(out / "evaluation.json", result)
     line = agent_table_row(result)
-    (out / "evaluation.md").write_text(AGENT_TABLE_HEADER + line + "\n")
+    atomic_write_text(out / "evaluation.md", AGENT_TABLE_HEADER + line + "\n")
     return result, line
 
 

@@ -272,7 +272,7 @@ class Figures:
     """Open-loop steps in the GIF."""
 
     def run(self) -> int:
-        from .evaluation import git_revision
+        from .provenance import git_revision
         from .report.figures import make_prediction_figures
 
         paths = make_prediction_figures(self.checkpoint, self.data, self.out, split=self.split, seed=self.seed,
@@ -429,7 +429,7 @@ class Plan:
     """w: the tree's weight against the DQN's Q in each first action's score; default: the checkpoint's, else 1."""
 
     def run(self) -> int:
-        from .evaluation import git_revision
+        from .provenance import git_revision
         from .report.figures import draw_decision
 
         check_decision_rule(self.depth, self.tie_tolerance, self.blend)
@@ -437,6 +437,15 @@ class Plan:
                              tie_tolerance=self.tie_tolerance, blend=self.blend, info={"command": "gantree " + " ".join(sys.argv[1:]), "git_revision": git_revision()})
         print(f"plan          {path}\nplan data     {path.with_suffix('.json')}")
         return 0
+
+
+class Report(_ReportConfig):
+    __doc__ = _ReportConfig.__doc__
+
+    def run(self) -> int:
+        from .report.html import run_report  # here: it imports matplotlib
+
+        return run_report(self)
 
 
 @dataclass
@@ -481,7 +490,7 @@ def print_summary(summary: dict) -> None:
 SUBCOMMANDS: dict[str, type] = {
     "games": Games, "collect": Collect, "info": Info, "train-model": TrainModel, "train-reward": TrainReward,
     "eval-model": EvalModel,
-    "figures": Figures, "train-agent": TrainAgent, "evaluate": Evaluate, "eval-planner": EvalPlanner, "plan": Plan, "report": _ReportConfig,
+    "figures": Figures, "train-agent": TrainAgent, "evaluate": Evaluate, "eval-planner": EvalPlanner, "plan": Plan, "report": Report,
     "experiment": Experiment, "demo": Demo,
 }
 Command = tyro.conf.OmitSubcommandPrefixes[

@@ -14,8 +14,6 @@ from typing import Literal
 
 import tyro
 
-from .errors import UsageError
-
 AGENT_TIE_TOLERANCE = 0.02
 """The default tie tolerance of the tree planner's root values: gantree.agents.AGENT_TIE_TOLERANCE
 (documented there), repeated here because gantree.agents imports torch; tests/test_cli.py checks
@@ -310,13 +308,3 @@ class ReportConfig:
     """Page title; by default 'gantree report' and the games found."""
     overwrite: bool = False
     """Replace --out if it exists (otherwise an existing file is refused)."""
-
-    def run(self) -> int:
-        from .report.html import build_report  # here, not above: it imports matplotlib, and the CLI imports this module
-
-        out = Path(self.out)
-        if out.exists() and not self.overwrite:
-            raise UsageError(f"{out} already exists; pass --overwrite or choose another --out")
-        path = build_report(list(self.inputs), out, self.title)
-        print(f"wrote {path}")
-        return 0

@@ -37,3 +37,15 @@ def keep_large_allocations() -> bool:
         return False
     _done = bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)) and bool(mallopt(_M_TRIM_THRESHOLD, TRIM_BYTES))
     return _done
+
+
+def flush_denormals() -> None:
+    """Treat denormal floats as zero on CPU, for the rest of the process.
+
+    Adam's moment estimates of parameters whose gradient stays zero (dead ReLU units) decay by
+    0.9 / 0.999 per step into the denormal range, where x86 float arithmetic is ~100x slower: on a
+    Pong DQN run the fused Adam step grew from 2 ms to ~17 ms after ~40k gradient steps (measured
+    with perf). Values below 1e-38 change no result that matters."""
+    import torch  # here: the CLI imports this module, and torch is slow to import
+
+    torch.set_flush_denormal(True)

@@ -9,7 +9,6 @@ alone). See :mod:`gantree.metrics` for the definitions and the two PSNR conventi
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -24,6 +23,7 @@ from .data.episodes import open_dataset
 from .errors import UsageError
 from .files import atomic_write_json, atomic_write_text
 from .models.dynamics import CopyLastDynamics
+from .provenance import git_revision  # noqa: F401  (re-exported)
 
 
 def open_loop_rollout(dynamics, frames: torch.Tensor, actions: torch.Tensor, horizon: int) -> torch.Tensor:
@@ -147,17 +147,6 @@ def markdown_table(report: PredictionReport, horizons: list[int] | None = None) 
             lines.append(f"| {name} | {h} | {m['psnr']:.2f} | {m['psnr_changed']:.2f} | {m['sharp_diff']:.2f} | "
                          f"{m['ssim']:.4f} | {m['psnr_paper']:.2f} | {m['sharp_diff_paper']:.2f} |")
     return "\n".join(lines) + "\n"
-
-
-def git_revision() -> str:
-    try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                             cwd=Path(__file__).parent, timeout=5)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                               text=True, cwd=Path(__file__).parent, timeout=5).stdout.strip()
-        return out.stdout.strip() + ("-dirty" if dirty else "") if out.returncode == 0 else "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
 
 
 def run_eval_model(cfg: EvalModelConfig) -> PredictionReport:

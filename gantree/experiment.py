@@ -633,8 +633,8 @@ def figures_step(exp: Experiment) -> Step:
                                expected)
 
     def run(st: Status) -> None:
-        from .evaluation import git_revision
         from .files import atomic_write_json
+        from .provenance import git_revision
         from .report.figures import make_prediction_figures
 
         paths = make_prediction_figures(gan, exp.data, exp.figures, split="test", seed=exp.config.seed,

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -39,12 +38,14 @@ from typing import Any
 import numpy as np
 
 from .agents import evaluation_settings, load_agent, qnet_from_state, resolve_dynamics
+from .checkpoints import checkpoint_file, load_checkpoint, save_checkpoint
 from .configs import EvalPlannerConfig
 from .envs import AtariEnv
 from .errors import UsageError
-from .evaluation import git_revision
+from .files import atomic_write, atomic_write_json, atomic_write_text, make_folder
+from .locks import writer_lock
 from .planning.tree import TreePlanner, TreeSearchConfig, check_depth, choose_actions, decision_scores
-from .training.checkpoint import load_checkpoint, save_checkpoint
+from .provenance import git_revision
 
 STATES_FORMAT = 1
 BLENDS = tuple(round(0.1 * k, 1) for k in range(11))
@@ -206,17 +207,15 @@ def make_states(cfg: StateSetConfig, out: Path, progress: bool = True) -> StateS
     arrays["q"] = arrays["q"].astype(np.float32)
     for depth, values in labels.items():
         arrays[f"oracle_d{depth}"] = np.stack(values).astype(np.float64)
-    agent_file = Path(cfg.agent) / "model.pt" if Path(cfg.agent).is_dir() else Path(cfg.agent)
+    agent_file = checkpoint_file(cfg.agent)
     meta = {"format": STATES_FORMAT, "config": {**asdict(cfg), "depths": list(cfg.depths)},
             "agent_sha1": _digest(agent_file), "game": settings.game, "protocol": settings.protocol,
             "action_meanings": list(settings.action_meanings), "games_played": game, "states": cfg.count,
             "label_seconds": round(time.perf_counter() - started, 1), "git_revision": git_revision()}
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = out / f".states.npz.tmp-{os.getpid()}"
-    with open(tmp, "wb") as handle:
-        np.savez_compressed(handle, **arrays)
-    (out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
-    tmp.replace(out / "states.npz")
+    make_folder(out)
+    # meta.json first: a set is complete once states.npz is there.
+    atomic_write_json(out / "meta.json", meta)
+    atomic_write(out / "states.npz", lambda handle: np.savez_compressed(handle, **arrays))
     return load_states(out)
 
 
@@ -377,8 +376,9 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
         if cfg.agent is None:
             raise UsageError(f"{cfg.states} holds no state set; pass --agent to make one there")
         label = tuple(sorted(set(cfg.label_depths) | set(depths)))
-        make_states(StateSetConfig(str(cfg.agent), cfg.num_states, label, cfg.state_protocol, cfg.state_epsilon,
-                                   cfg.state_seed), cfg.states, progress=not cfg.quiet)
+        with writer_lock(cfg.states, "eval-planner"):
+            make_states(StateSetConfig(str(cfg.agent), cfg.num_states, label, cfg.state_protocol, cfg.state_epsilon,
+                                       cfg.state_seed), cfg.states, progress=not cfg.quiet)
     states = load_states(cfg.states)
     if cfg.every < 1:
         raise UsageError(f"--every must be >= 1, got {cfg.every}")
@@ -389,7 +389,7 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
         raise UsageError(f"{cfg.states} is labelled at depths {sorted(states.oracle)}, not {missing}: make a state "
                          "set with those depths in --label-depths")
     agent_path = cfg.agent if cfg.agent is not None else Path(states.meta["config"]["agent"])
-    agent_file = agent_path / "model.pt" if agent_path.is_dir() else agent_path
+    agent_file = checkpoint_file(agent_path)
     if _digest(agent_file) != states.meta["agent_sha1"]:
         raise UsageError(f"{agent_path} is not the agent that labelled {cfg.states} (its Q-values are the labels)")
     qnet = qnet_from_state(load_checkpoint(agent_file, kind="agent"), agent_file)
@@ -414,9 +414,9 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
     result = {"states": str(cfg.states), "every": cfg.every, "state_meta": states.meta, "agent": str(agent_path),
               "fit_states": int(len(fit_index)), "test_states": int(len(test_index)), "rows": rows,
               "command": command, "git_revision": git_revision()}
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "benchmark.json").write_text(json.dumps(result, indent=2) + "\n")
-    (out / "benchmark.md").write_text(markdown_table(result))
+    make_folder(out)
+    atomic_write_json(out / "benchmark.json", result)
+    atomic_write_text(out / "benchmark.md", markdown_table(result))
     if cfg.export is not None:
         first = [row for row in rows if row["dynamics"] == cfg.dynamics[0]]
         export_planning(first[0]["dynamics"], cfg.export, {

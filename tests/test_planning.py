@@ -8,8 +8,8 @@ import torch
 from gantree.envs import AtariEnv, make_env
 from gantree.errors import UsageError
 from gantree.models.dynamics import CopyLastDynamics, Step
-from gantree.models.oracle import OracleDynamics, oracle_dynamics
 from gantree.planning import TreePlanner, TreeSearchConfig, as_tree_model
+from gantree.planning.oracle import OracleDynamics, oracle_dynamics
 
 # ---------------------------------------------------------------------------------------------
 # Toy models: the path to a node is written into its frame, so values of paths are known exactly.

@@ -13,10 +13,13 @@ differences (on frames scaled to [-1, 1]) exceed ``movement_threshold``.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import torch
 
-from .episodes import Dataset
+if TYPE_CHECKING:  # for the annotation only: episodes.Dataset.windows builds Windows
+    from .episodes import Dataset
 
 
 class Windows(torch.utils.data.Dataset):

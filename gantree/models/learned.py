@@ -6,10 +6,10 @@ from pathlib import Path
 
 import torch
 
-from ..cpu_memory import keep_large_allocations
+from ..checkpoints import CheckpointError, load_checkpoint
+from ..cpu_memory import flush_denormals, keep_large_allocations
 from ..errors import UsageError, first_line
 from ..precision import native_bf16
-from ..training.checkpoint import CheckpointError, flush_denormals, load_checkpoint
 from .dynamics import Step, as_uint8_tensor, to_uint8, to_unit
 from .multiscale import GeneratorConfig, MultiScaleGenerator
 

@@ -9,7 +9,7 @@ A model enters the tree through a small node-expansion interface, :class:`TreeMo
 ``root(frames, actions) -> Nodes`` and ``expand(nodes, actions) -> Expansion``. A node is the
 recent past along its path (frames and actions, what learned models and the Q-network see) plus,
 for the emulator oracle only, an emulator snapshot. :class:`DynamicsTreeModel` adapts any learned
-:class:`~gantree.models.dynamics.Dynamics`; :class:`~gantree.models.oracle.OracleDynamics` is the
+:class:`~gantree.models.dynamics.Dynamics`; :class:`~gantree.planning.oracle.OracleDynamics` is the
 emulator of a live env.
 
 Paths are numbered in base ``A`` with the first action most significant: path ``p`` at depth
@@ -54,9 +54,7 @@ def check_depth(depth) -> int:
 def decision_scores(root_q, root_values, blend: float, q_scale: float):
     """Scores of the first actions, ``blend * root_values + (1 - blend) * root_q / q_scale`` (numpy or
     torch, any leading batch shape; float64). ``q_scale`` is ``gamma**d`` in ``q`` value mode, else 1."""
-    if blend == 1.0:
-        return root_values * 1.0
-    return blend * root_values + (1.0 - blend) * (root_q * 1.0) / q_scale
+    return blend * root_values + (1.0 - blend) * root_q / q_scale
 
 
 def choose_actions(scores: np.ndarray, greedy: np.ndarray, tie_tolerance: float) -> np.ndarray:

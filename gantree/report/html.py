@@ -33,7 +33,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from .. import __version__
-from ..configs import ReportConfig as ReportConfig  # re-exported: the options of this module's command
+from ..configs import ReportConfig as _ReportOptions
 from ..errors import UsageError
 from ..evaluation import iqm_interval
 from ..files import atomic_write, atomic_write_text
@@ -848,3 +848,20 @@ def draw_plan(frames_per_action, leaf_values, chosen: int, action_meanings: list
         "chosen": action_meanings[chosen], "chosen_index": chosen, "action_meanings": list(action_meanings),
         "leaf_values": values, "info": info or {}}, indent=2) + "\n")
     return path
+
+
+def run_report(cfg: _ReportOptions) -> int:
+    """``gantree report``: refuse an existing ``cfg.out`` unless ``cfg.overwrite``, then build the page."""
+    out = Path(cfg.out)
+    if out.exists() and not cfg.overwrite:
+        raise UsageError(f"{out} already exists; pass --overwrite or choose another --out")
+    path = build_report(list(cfg.inputs), out, cfg.title)
+    print(f"wrote {path}")
+    return 0
+
+
+class ReportConfig(_ReportOptions):
+    __doc__ = _ReportOptions.__doc__
+
+    def run(self) -> int:
+        return run_report(self)

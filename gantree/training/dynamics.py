@@ -44,6 +44,7 @@ from .checkpoint import (
     StopSignals,
     check_device,
     check_run_folder,
+    checkpoint_file,
     flush_denormals,
     latest_checkpoint,
     load_checkpoint,
@@ -296,7 +297,7 @@ def load_value_qnet(cfg: TrainModelConfig, meta: dict[str, Any], device):
         return None
     from ..agents import qnet_from_state
 
-    path = Path(cfg.value_agent) / "model.pt" if Path(cfg.value_agent).is_dir() else Path(cfg.value_agent)
+    path = checkpoint_file(cfg.value_agent)
     state = load_checkpoint(path, kind="agent")
     qnet = qnet_from_state(state, path).to(device)
     frame_shape = tuple(meta["frame_shape"])

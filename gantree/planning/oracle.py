@@ -25,7 +25,7 @@ import torch
 
 from ..envs import AtariEnv
 from ..errors import UsageError
-from ..planning.tree import Expansion, Nodes, history_keys
+from .tree import Expansion, Nodes, history_keys
 
 
 class OracleDynamics:

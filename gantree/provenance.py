@@ -1,0 +1,18 @@
+"""Where a result came from: the git revision of the code that made it."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+
+def git_revision() -> str:
+    """The short commit of this checkout, ``-dirty`` when a tracked file differs, or ``unknown``."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                             cwd=Path(__file__).parent, timeout=5)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                               text=True, cwd=Path(__file__).parent, timeout=5).stdout.strip()
+        return out.stdout.strip() + ("-dirty" if dirty else "") if out.returncode == 0 else "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
