@@ -521,3 +521,72 @@ def test_return_mode_needs_rewards_and_models_must_fit():
         planner(CopyLastDynamics(), constant_q(0, 3), 3, value_mode="return").plan(blank_history())
     with pytest.raises(UsageError, match="neither a Dynamics"):
         as_tree_model(object())
+
+
+# ---------------------------------------------------------------------------------------------
+# A batch of roots
+# ---------------------------------------------------------------------------------------------
+
+
+def path_history(path, frames=4, size=8):
+    """A history whose last frame spells ``path`` (PathDynamics continues it)."""
+    history = blank_history(frames, size)
+    history[-1, 0, : len(path)] = np.asarray(path, np.uint8) + 1
+    return history
+
+
+ROOT_PATHS = [(), (2,), (0, 1), (1, 1, 2)]
+
+
+@pytest.mark.parametrize("outcomes", [None, RANDOM_OUTCOMES], ids=["q", "return"])
+@pytest.mark.parametrize("merge", [False, True])
+def test_a_batch_of_roots_plans_as_one_root_at_a_time(outcomes, merge):
+    dynamics = PathDynamics(same_as={1: 0}, outcomes=outcomes)
+    calls = []
+
+    class Counting(PathDynamics):
+        def step(self, frames, actions):
+            calls.append(len(frames))
+            return dynamics.step(frames, actions)
+
+    search = planner(Counting(), PathQ(3, default=hashed_value), 3, depth=2, gamma=0.9, merge_duplicates=merge,
+                     tie_tolerance=0.05, blend=0.7)
+    histories = np.stack([path_history(path) for path in ROOT_PATHS])
+    alone = [search.plan(history) for history in histories]
+    calls.clear()
+    batch = search.plan_batch(histories)
+    assert len(calls) == 2 and (merge or calls == [4 * 3, 4 * 9])  # one model call per depth for all roots
+    for one, many in zip(alone, batch, strict=True):
+        for name in ("leaf_values", "root_values", "scores", "root_q", "first_frames"):
+            assert torch.equal(getattr(one, name), getattr(many, name)), name
+        assert (one.action, one.greedy_action, one.value_mode) == (many.action, many.greedy_action, many.value_mode)
+        assert (one.nodes_expanded, one.leaves_evaluated) == (many.nodes_expanded, many.leaves_evaluated)
+    assert len({plan.action for plan in batch}) > 1  # the roots differ
+
+
+def test_merging_across_roots_counts_each_node_once():
+    search = planner(PathDynamics(), PathQ(3, default=hashed_value), 3, depth=2, merge_duplicates=True)
+    twins = search.plan_batch(np.stack([path_history((1,))] * 2))
+    assert torch.equal(twins[0].leaf_values, twins[1].leaf_values)
+    assert twins[0].nodes_expanded == 3 + 9 and twins[1].nodes_expanded == 0  # the second root's tree is the first's
+    assert twins[0].leaves_evaluated == 9 and twins[1].leaves_evaluated == 0
+
+
+def test_batch_inputs():
+    search = planner(TwoActionPathDynamics(), PathQ(3), 3)
+    histories = np.stack([blank_history()] * 2)
+    plans = search.plan_batch(histories, actions=[[0], [2]])
+    assert len(plans) == 2 and all(plan.nodes_expanded == 3 for plan in plans)
+    with pytest.raises(UsageError, match=r"past actions must be \[B, J\] for 2 roots"):
+        search.plan_batch(histories, actions=[0, 2])
+    with pytest.raises(UsageError, match=r"frames must be a batch of histories \[B, T, H, W\]"):
+        search.plan_batch(blank_history())
+
+
+def test_the_oracle_plans_one_root_at_a_time():
+    env = replay("pong", [0] * 5)
+    history = np.stack([env.observation] * 4)
+    search = planner(OracleDynamics(env), constant_q(0, 6), 6)
+    assert search.plan_batch(history[None])[0].nodes_expanded == 6
+    with pytest.raises(UsageError, match=r"the oracle model plans at most 1 root\(s\) at a time, got 2"):
+        search.plan_batch(np.stack([history] * 2))

@@ -35,6 +35,8 @@ class OracleDynamics:
     history = 1
     """The emulator state holds all the past the game needs."""
     action_history = 0
+    max_roots = 1
+    """One live emulator is one root: planners plan one decision at a time over it."""
 
     def __init__(self, env: AtariEnv):
         if not isinstance(env, AtariEnv):

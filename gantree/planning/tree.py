@@ -20,59 +20,29 @@ from __future__ import annotations
 
 import hashlib
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal, Protocol, runtime_checkable
+from typing import Any, Literal, Protocol, runtime_checkable
 
 import numpy as np
 import torch
 
 from ..errors import UsageError
 from ..models.dynamics import Dynamics
+from .planner import Plan, PlannerRequest, QValues
+from .rule import (
+    DEFAULT_TIE_TOLERANCE,
+    MAX_DEPTH,
+    check_depth,
+    choose_actions,
+    decision_scores,
+    planning_settings,
+)
 
-DEFAULT_TIE_TOLERANCE = 0.02
-"""tau's default: root scores within 0.02 of the best are ties, and a tie goes to the DQN's action.
-
-Measured on Pong (pretrained/pong/dqn.pt, depth 1 over the oracle): the successors of one state
-differ by a paddle's pixel, their values by ~0.04 on average against ~0.10 between the DQN's own
-Q(s, a), and a strict argmax over them agreed with the DQN's choice in 20% of 600 decisions: mostly
-noise. Over 10 games it scored -14.9 against the DQN's -3.6, and +3.2 with 0.02 (results/pong/README.md).
-``gantree eval-planner`` fits tau (and the blend w) for a model on states of its own."""
-
-MAX_DEPTH = 64
-"""A sanity bound on d (the leaf count A**d is capped separately by ``max_leaves``)."""
-
-
-def check_depth(depth) -> int:
-    """``depth`` as the tree depth d, an integer in 1..MAX_DEPTH, or a one-line UsageError."""
-    if isinstance(depth, bool) or not isinstance(depth, int | np.integer) or not 1 <= depth <= MAX_DEPTH:
-        shown = repr(depth) if len(repr(depth)) <= 20 else repr(depth)[:17] + "..."
-        raise UsageError(f"tree depth must be an integer in 1..{MAX_DEPTH}, got {shown}")
-    return int(depth)
-
-
-def decision_scores(root_q, root_values, blend: float, q_scale: float):
-    """Scores of the first actions, ``blend * root_values + (1 - blend) * root_q / q_scale`` (numpy or
-    torch, any leading batch shape; float64). ``q_scale`` is ``gamma**d`` in ``q`` value mode, else 1."""
-    if blend == 1.0:
-        return root_values * 1.0
-    return blend * root_values + (1.0 - blend) * (root_q * 1.0) / q_scale
-
-
-def choose_actions(scores: np.ndarray, greedy: np.ndarray, tie_tolerance: float) -> np.ndarray:
-    """Algorithm 1's choice with a trust margin, batched: scores float [S, A], the DQN's actions int [S]
-    -> int64 [S]. Scores within ``tie_tolerance`` of the best are tied; a tie goes to the DQN's action,
-    else to the lowest tied index."""
-    scores = np.asarray(scores, dtype=np.float64)
-    greedy = np.asarray(greedy, dtype=np.int64)
-    rows = np.arange(len(scores))
-    tied = scores >= scores.max(axis=1, keepdims=True) - tie_tolerance
-    return np.where(tied[rows, greedy], greedy, tied.argmax(axis=1)).astype(np.int64)
-
-
-QValues = Callable[[torch.Tensor], torch.Tensor]
-"""A Q-network: frames uint8 [B, q_history, H, W] (or [B, q_history, C, H, W]) -> float [B, A]."""
-
+__all__ = [  # the decision rule and the Plan live beside; importing them from here keeps working
+    "DEFAULT_TIE_TOLERANCE", "MAX_DEPTH", "DynamicsTreeModel", "Expansion", "Nodes", "Plan", "QValues",
+    "SearchInputs", "TreeModel", "TreePlanner", "TreeSearchConfig", "as_tree_model", "build", "check_depth",
+    "choose_actions", "decision_scores", "history_keys",
+]
 
 # ---------------------------------------------------------------------------------------------
 # Nodes and the node-expansion interface
@@ -101,6 +71,12 @@ class Nodes:
         states = None if self.states is None else [self.states[i] for i in index.tolist()]
         device_index = index.to(self.frames.device)
         return Nodes(self.frames[device_index], self.actions[device_index], states)
+
+    @staticmethod
+    def cat(batches: list[Nodes]) -> Nodes:
+        """The nodes of several batches, in order, as one batch."""
+        states = None if batches[0].states is None else [state for nodes in batches for state in nodes.states]
+        return Nodes(torch.cat([n.frames for n in batches]), torch.cat([n.actions for n in batches]), states)
 
     def extend(self, next_frames: torch.Tensor, actions: torch.Tensor, states: list | None = None) -> Nodes:
         """The children reached by taking ``actions`` (int64 [B]) here and seeing ``next_frames``
@@ -261,53 +237,6 @@ class TreeSearchConfig:
             raise UsageError(f"blend must be in [0, 1], got {self.blend}")
 
 
-@dataclass
-class Plan:
-    """The result of one search: the action to take and what led to it."""
-
-    action: int
-    """First action of the best path."""
-    root_values: torch.Tensor
-    """float64 [A]: best leaf value reachable through each first action."""
-    greedy_action: int
-    """argmax_a Q(root, a): the DQN's own choice, which wins ties."""
-    root_q: torch.Tensor
-    """float32 [A]: Q(root, .)."""
-    leaf_values: torch.Tensor
-    """float64 [A**d]: value of every path (path numbering in the module docstring)."""
-    depth: int
-    """d: the tree's depth."""
-    model: str
-    """Name of the model that expanded the tree (``oracle`` for the emulator)."""
-    value_mode: str
-    """``q`` or ``return``: how leaves were scored (``auto`` resolved)."""
-    nodes_expanded: int
-    """Tree nodes the model produced (one prediction each); A + A^2 + ... + A^d unmerged."""
-    leaves_evaluated: int
-    """Leaves the Q-network scored; A**d unmerged."""
-    merged_nodes: int = 0
-    """Model predictions saved by merging identical nodes."""
-    merged_leaves: int = 0
-    """Q-network evaluations saved by merging leaves with identical Q-input."""
-    seconds: float = 0.0
-    """Wall-clock time of the search."""
-    model_calls: int = 0
-    """Batched ``expand`` calls made."""
-    first_frames: torch.Tensor | None = None
-    """uint8 [A, H, W] (or [A, C, H, W]), CPU: the model's next frame x_{t+1} for each first action (the
-    emulator's for the oracle); what a drawing of the decision shows. ``None`` from ``reference_plan``."""
-    q_calls: int = 0
-    """Q-network calls made (the root's greedy call included)."""
-    scores: torch.Tensor | None = None
-    """float64 [A]: what the choice maximised: the root values blended with Q(root, .) (``blend``);
-    equal to ``root_values`` with the tree alone."""
-
-    @property
-    def overrode(self) -> bool:
-        """The plan takes another action than the DQN's own greedy one."""
-        return self.action != self.greedy_action
-
-
 def _digest_frames(frames: torch.Tensor) -> list[bytes]:
     array = frames.cpu().numpy()
     return [hashlib.blake2b(array[b].tobytes(), digest_size=16).digest() for b in range(len(array))]
@@ -323,8 +252,136 @@ def _unique(keys: list[bytes]) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.tensor(first, dtype=torch.int64), torch.tensor(inverse, dtype=torch.int64)
 
 
+def _as_frames(frames) -> torch.Tensor:
+    if not isinstance(frames, torch.Tensor):
+        frames = torch.from_numpy(np.ascontiguousarray(np.asarray(frames)))
+    if frames.dtype != torch.uint8:
+        raise UsageError(f"frames must be uint8, got {frames.dtype}")
+    return frames
+
+
+class SearchInputs:
+    """What a search over a :class:`TreeModel` with a DQN at its nodes shares, whatever its order: the
+    checks of the root histories it is given, and the checked calls of the model and the Q-network.
+
+    Args:
+        model: a learned :class:`Dynamics` or any :class:`TreeModel` (e.g. the emulator oracle).
+        q_values: the Q-network, frames uint8 [B, q_history, ...] -> float [B, num_actions].
+        num_actions: A, the actions tried at every node.
+        q_history: frames the Q-network stacks.
+        device: where node histories live and the model and Q-network are called.
+    """
+
+    def __init__(self, model: TreeModel | Dynamics, q_values: QValues, num_actions: int, q_history: int,
+                 device: str | torch.device = "cpu"):
+        self.model = as_tree_model(model)
+        self.q_values = q_values
+        self.num_actions = int(num_actions)
+        self.q_history = int(q_history)
+        if self.num_actions < 1:
+            raise UsageError(f"num_actions must be >= 1, got {num_actions}")
+        model_actions = getattr(self.model, "num_actions", None)
+        if model_actions is not None and model_actions != self.num_actions:
+            raise UsageError(f"the {self.model.name} model has {model_actions} actions, the planner {self.num_actions}")
+        if self.model.history < 1 or self.model.action_history < 0:
+            raise UsageError(f"the {self.model.name} model needs history >= 1 and action_history >= 0")
+        # Nodes keep enough past for both the model and the Q-network.
+        self.frames_kept = max(self.model.history, self.q_history)
+        self.actions_kept = max(self.model.action_history - 1, 0)
+        self.device = torch.device(device)
+
+    def roots(self, frames, actions, batched: bool) -> Nodes:
+        """The root nodes of histories: one (``batched=False``: frames [T, ...], actions [J] or None) or B
+        (frames [B, T, ...], actions [B, J] or None), checked; a model with ``max_roots`` takes no more."""
+        frames = _as_frames(frames)
+        if not batched:
+            if frames.ndim not in (3, 4):
+                raise UsageError(f"frames must be a history [T, H, W] (gray) or [T, C, H, W] (RGB), got shape "
+                                 f"{tuple(frames.shape)}")
+            frames = frames[None]
+            actions = None if actions is None else np.asarray(actions).reshape(1, -1)
+        elif frames.ndim not in (4, 5):
+            raise UsageError(f"frames must be a batch of histories [B, T, H, W] (gray) or [B, T, C, H, W] (RGB), "
+                             f"got shape {tuple(frames.shape)}")
+        count, name = frames.shape[0], self.model.name
+        limit = getattr(self.model, "max_roots", None)
+        if limit is not None and count > limit:
+            raise UsageError(f"the {name} model plans at most {limit} root(s) at a time, got {count}")
+        if frames.shape[1] < self.frames_kept:
+            raise UsageError(f"the history has {frames.shape[1]} frames; the {name} model needs {self.model.history} "
+                             f"and the Q-network {self.q_history}")
+        model_shape = getattr(self.model, "frame_shape", None)
+        if model_shape is not None and tuple(model_shape) != tuple(frames.shape[2:]):
+            raise UsageError(f"the {name} model works on frames {tuple(model_shape)}, the history has frames "
+                             f"{tuple(frames.shape[2:])}")
+        kept = self._past_actions(actions, count)
+        frames = frames[:, frames.shape[1] - self.frames_kept:].to(self.device)
+        kept = kept.to(self.device)
+        return Nodes.cat([self.model.root(frames[b], kept[b]) for b in range(count)])
+
+    def _past_actions(self, actions, count: int) -> torch.Tensor:
+        """The last ``actions_kept`` past actions of each root, int64 [B, actions_kept], checked."""
+        actions = torch.as_tensor(np.zeros((count, 0)) if actions is None else np.asarray(actions), dtype=torch.int64)
+        if actions.ndim != 2 or actions.shape[0] != count:
+            raise UsageError(f"past actions must be [B, J] for {count} roots, got shape {tuple(actions.shape)}")
+        if actions.shape[1] < self.actions_kept:
+            raise UsageError(f"the {self.model.name} model sees {self.model.action_history} actions, so it needs the "
+                             f"last {self.actions_kept} past actions; got {actions.shape[1]}")
+        kept = actions[:, actions.shape[1] - self.actions_kept:]
+        if kept.numel() and not bool(((kept >= 0) & (kept < self.num_actions)).all()):
+            shown = kept[0].tolist() if count == 1 else kept.tolist()
+            raise UsageError(f"past actions {shown} are out of range 0..{self.num_actions - 1}")
+        return kept
+
+    def q(self, frames: torch.Tensor) -> torch.Tensor:
+        """Q-values float32 [B, A] (CPU) of nodes' frame histories uint8 [B, K, ...]."""
+        q = self.q_values(frames[:, -self.q_history:])
+        shape = (frames.shape[0], self.num_actions)
+        if not isinstance(q, torch.Tensor) or tuple(q.shape) != shape:
+            got = tuple(q.shape) if isinstance(q, torch.Tensor) else type(q).__name__
+            raise UsageError(f"the Q-network returned {got} for {shape[0]} histories; expected {list(shape)} "
+                             f"(num_actions={self.num_actions})")
+        return q.detach().float().cpu()
+
+    def expand(self, nodes: Nodes, actions: torch.Tensor) -> Expansion:
+        """The model's expansion of ``nodes`` by ``actions`` (int64 [B]), checked."""
+        expansion = self.model.expand(nodes, actions)
+        count = len(nodes)
+        if len(expansion.children) != count:
+            raise UsageError(f"the {self.model.name} model returned {len(expansion.children)} children for {count}")
+        for name in ("rewards", "dones"):
+            value = getattr(expansion, name)
+            if value is not None and tuple(value.shape) != (count,):
+                raise UsageError(f"the {self.model.name} model returned {name} {tuple(value.shape)}; "
+                                 f"expected ({count},)")
+        return expansion
+
+    def value_mode(self, expansion: Expansion, mode: str) -> str:
+        """``mode`` (auto, q or return) resolved for a model from its first expansion."""
+        if mode == "return" and expansion.rewards is None:
+            raise UsageError(f"value_mode='return' needs rewards, and the {self.model.name} model predicts none")
+        if mode == "auto":
+            mode = "q" if expansion.rewards is None else "return"
+        return mode
+
+    def step_rewards(self, expansion: Expansion, mode: str, clip: bool) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """(float64 [B] rewards, clipped to [-1, 1] with ``clip``; bool [B] dones) of a step, or None in ``q`` mode."""
+        if mode == "q":
+            return None
+        if expansion.rewards is None:
+            raise UsageError(f"the {self.model.name} model predicted rewards at one depth and not another")
+        rewards = expansion.rewards.detach().to("cpu", torch.float64)
+        if clip:
+            rewards = rewards.clamp(-1.0, 1.0)
+        count = len(expansion.children)
+        dones = torch.zeros(count, dtype=torch.bool) if expansion.dones is None else expansion.dones.detach().cpu()
+        return rewards, dones.bool()
+
+
 class TreePlanner:
-    """Depth-d breadth-first search over a model with a DQN at the leaves (see the module docstring).
+    """Depth-d breadth-first search over a model with a DQN at the leaves (see the module docstring), for a
+    batch of roots at once: the nodes of one depth of all B roots go through the model in ONE call, all
+    B * A**d leaves through the Q-network in one.
 
     Args:
         model: a learned :class:`Dynamics` or any :class:`TreeModel` (e.g. the emulator oracle).
@@ -333,22 +390,15 @@ class TreePlanner:
         config: search options.
     """
 
-    def __init__(
-        self,
-        model: TreeModel | Dynamics,
-        q_values: QValues,
-        num_actions: int,
-        config: TreeSearchConfig | None = None,
-    ):
-        self.model = as_tree_model(model)
-        self.q_values = q_values
+    name = "tree"
+
+    def __init__(self, model: TreeModel | Dynamics, q_values: QValues, num_actions: int,
+                 config: TreeSearchConfig | None = None):
         self.config = config = config or TreeSearchConfig()
-        self.num_actions = int(num_actions)
-        if self.num_actions < 1:
-            raise UsageError(f"num_actions must be >= 1, got {num_actions}")
-        model_actions = getattr(self.model, "num_actions", None)
-        if model_actions is not None and model_actions != self.num_actions:
-            raise UsageError(f"the {self.model.name} model has {model_actions} actions, the planner {self.num_actions}")
+        self.inputs = SearchInputs(model, q_values, num_actions, config.q_history, config.device)
+        self.model, self.q_values, self.num_actions = self.inputs.model, q_values, self.inputs.num_actions
+        self.frames_kept, self.actions_kept = self.inputs.frames_kept, self.inputs.actions_kept
+        self.device = self.inputs.device
         leaves = self.num_actions**config.depth
         if leaves > config.max_leaves:
             shown = f"{leaves:,}" if leaves < 10**12 else f"{self.num_actions}^{config.depth}"
@@ -356,90 +406,12 @@ class TreePlanner:
                 f"depth {config.depth} with {self.num_actions} actions makes {shown} leaves, "
                 f"over max_leaves={config.max_leaves:,}: lower the depth or raise the cap"
             )
-        if self.model.history < 1 or self.model.action_history < 0:
-            raise UsageError(f"the {self.model.name} model needs history >= 1 and action_history >= 0")
-        # Nodes keep enough past for both the model and the Q-network.
-        self.frames_kept = max(self.model.history, config.q_history)
-        self.actions_kept = max(self.model.action_history - 1, 0)
-        self.device = torch.device(config.device)
 
-    # Inputs ------------------------------------------------------------------------------------
-    def _root(self, frames, actions) -> Nodes:
-        if not isinstance(frames, torch.Tensor):
-            frames = torch.from_numpy(np.ascontiguousarray(np.asarray(frames)))
-        if frames.dtype != torch.uint8:
-            raise UsageError(f"frames must be uint8, got {frames.dtype}")
-        if frames.ndim not in (3, 4):
-            raise UsageError(
-                f"frames must be a history [T, H, W] (gray) or [T, C, H, W] (RGB), got shape {tuple(frames.shape)}"
-            )
-        if frames.shape[0] < self.frames_kept:
-            raise UsageError(
-                f"the history has {frames.shape[0]} frames; the {self.model.name} model needs {self.model.history} "
-                f"and the Q-network {self.config.q_history}"
-            )
-        model_shape = getattr(self.model, "frame_shape", None)
-        if model_shape is not None and tuple(model_shape) != tuple(frames.shape[1:]):
-            raise UsageError(
-                f"the {self.model.name} model works on frames {tuple(model_shape)}, "
-                f"the history has frames {tuple(frames.shape[1:])}"
-            )
-        actions = torch.as_tensor(np.asarray([] if actions is None else actions), dtype=torch.int64).reshape(-1)
-        if actions.shape[0] < self.actions_kept:
-            raise UsageError(
-                f"the {self.model.name} model sees {self.model.action_history} actions, so it needs the last "
-                f"{self.actions_kept} past actions; got {actions.shape[0]}"
-            )
-        kept = actions[actions.shape[0] - self.actions_kept :]
-        if kept.numel() and not bool(((kept >= 0) & (kept < self.num_actions)).all()):
-            raise UsageError(f"past actions {kept.tolist()} are out of range 0..{self.num_actions - 1}")
-        return self.model.root(frames[-self.frames_kept :].to(self.device), kept.to(self.device))
+    def settings(self) -> dict[str, Any]:
+        return {"depth": self.config.depth, "tie_tolerance": self.config.tie_tolerance, "blend": self.config.blend}
 
-    def _q(self, frames: torch.Tensor) -> torch.Tensor:
-        """Q-values float32 [B, A] (CPU) of nodes' frame histories uint8 [B, K, ...]."""
-        q = self.q_values(frames[:, -self.config.q_history :])
-        shape = (frames.shape[0], self.num_actions)
-        if not isinstance(q, torch.Tensor) or tuple(q.shape) != shape:
-            got = tuple(q.shape) if isinstance(q, torch.Tensor) else type(q).__name__
-            raise UsageError(
-                f"the Q-network returned {got} for {shape[0]} histories; expected {list(shape)} "
-                f"(num_actions={self.num_actions})"
-            )
-        return q.detach().float().cpu()
-
-    def _expand(self, nodes: Nodes, actions: torch.Tensor) -> Expansion:
-        expansion = self.model.expand(nodes, actions)
-        count = len(nodes)
-        if len(expansion.children) != count:
-            raise UsageError(f"the {self.model.name} model returned {len(expansion.children)} children for {count}")
-        for name in ("rewards", "dones"):
-            value = getattr(expansion, name)
-            if value is not None and tuple(value.shape) != (count,):
-                raise UsageError(
-                    f"the {self.model.name} model returned {name} {tuple(value.shape)}; expected ({count},)"
-                )
-        return expansion
-
-    def _value_mode(self, expansion: Expansion) -> str:
-        mode = self.config.value_mode
-        if mode == "return" and expansion.rewards is None:
-            raise UsageError(f"value_mode='return' needs rewards, and the {self.model.name} model predicts none")
-        if mode == "auto":
-            mode = "q" if expansion.rewards is None else "return"
-        return mode
-
-    def _step_rewards(self, expansion: Expansion, mode: str) -> tuple[torch.Tensor, torch.Tensor] | None:
-        """(float64 [B] rewards, bool [B] dones) of a step, or None in ``q`` mode."""
-        if mode == "q":
-            return None
-        if expansion.rewards is None:
-            raise UsageError(f"the {self.model.name} model predicted rewards at one depth and not another")
-        rewards = expansion.rewards.detach().to("cpu", torch.float64)
-        if self.config.clip_rewards:
-            rewards = rewards.clamp(-1.0, 1.0)
-        count = len(expansion.children)
-        dones = torch.zeros(count, dtype=torch.bool) if expansion.dones is None else expansion.dones.detach().cpu()
-        return rewards, dones.bool()
+    def describe(self) -> str:
+        return f"tree d={self.config.depth}"
 
     # The same arithmetic for the batched and the one-node-at-a-time search, so values match bit for bit.
     @staticmethod
@@ -457,24 +429,18 @@ class TreePlanner:
         """What Q(root, .) is divided by to share the root values' units (see ``blend``)."""
         return self.config.gamma**self.config.depth if mode == "q" else 1.0
 
-    def _plan(self, root_q, leaf_values, mode, started, **counts) -> Plan:
-        root_values = leaf_values.view(self.num_actions, -1).amax(dim=1)
-        greedy = int(root_q[0].argmax())
-        scores = decision_scores(root_q[0].double(), root_values, self.config.blend, self.q_scale(mode))
-        action = int(choose_actions(scores[None].numpy(), np.array([greedy]), self.config.tie_tolerance)[0])
-        return Plan(
-            action=action,
-            root_values=root_values,
-            scores=scores,
-            greedy_action=greedy,
-            root_q=root_q[0],
-            leaf_values=leaf_values,
-            depth=self.config.depth,
-            model=self.model.name,
-            value_mode=mode,
-            seconds=time.perf_counter() - started,
-            **counts,
-        )
+    def _plans(self, root_q, leaf_values, mode, seconds, counts: list[dict], first_frames=None) -> list[Plan]:
+        """One Plan per root: root_q float32 [B, A], leaf_values float64 [B, A**d], per-root counts."""
+        count = len(root_q)
+        root_values = leaf_values.view(count, self.num_actions, -1).amax(dim=2)
+        greedy = root_q.argmax(dim=1)
+        scores = decision_scores(root_q.double(), root_values, self.config.blend, self.q_scale(mode))
+        actions = choose_actions(scores.numpy(), greedy.numpy(), self.config.tie_tolerance)
+        return [Plan(action=int(actions[b]), root_values=root_values[b].clone(), scores=scores[b].clone(),
+                     greedy_action=int(greedy[b]), root_q=root_q[b].clone(), leaf_values=leaf_values[b].clone(),
+                     depth=self.config.depth, model=self.model.name, value_mode=mode, seconds=seconds,
+                     first_frames=None if first_frames is None else first_frames[b].clone(), **counts[b])
+                for b in range(count)]
 
     # The searches ------------------------------------------------------------------------------
     @torch.no_grad()
@@ -487,25 +453,39 @@ class TreePlanner:
             actions: int [T'] past actions, oldest first (the last produced the last frame);
                 at least ``action_history - 1`` of them; ``None`` when the model needs none.
         """
+        return self._search(self.inputs.roots(frames, actions, batched=False))[0]
+
+    @torch.no_grad()
+    def plan_batch(self, frames, actions=None) -> list[Plan]:
+        """Search from B histories at once (frames uint8 [B, T, ...], actions int [B, T'] or None; each as in
+        :meth:`plan`): one model call per depth and one Q call for all leaves; the plans are those of
+        ``plan`` one root at a time (up to the float rounding batch sizes may bring to a network)."""
+        return self._search(self.inputs.roots(frames, actions, batched=True))
+
+    def _search(self, nodes: Nodes) -> list[Plan]:
         started = time.perf_counter()
-        config, num_actions = self.config, self.num_actions
-        nodes = self._root(frames, actions)
-        root_q = self._q(nodes.frames)
-        node_of_path = torch.zeros(1, dtype=torch.int64)
-        returns = torch.zeros(1, dtype=torch.float64)
-        alive = torch.ones(1, dtype=torch.bool)
-        mode, expanded = None, 0
+        config, num_actions, roots = self.config, self.num_actions, len(nodes)
+        root_q = self.inputs.q(nodes.frames)
+        node_of_path = torch.arange(roots)  # root b's path p at depth k is b * A**k + p
+        owner = torch.arange(roots)  # the root of each node (after merging: of its first occurrence)
+        expanded = torch.zeros(roots, dtype=torch.int64)
+        returns = torch.zeros(roots, dtype=torch.float64)
+        alive = torch.ones(roots, dtype=torch.bool)
+        mode = None
         all_actions = torch.arange(num_actions)
+        if config.merge_duplicates and roots > 1:  # identical roots (envs in one state) expand once
+            first, inverse = _unique(self.model.keys(nodes))
+            nodes, node_of_path, owner = nodes.take(first), inverse[node_of_path], owner[first]
         for k in range(config.depth):
             parents = len(nodes)
-            expansion = self._expand(
-                nodes.take(torch.arange(parents).repeat_interleave(num_actions)), all_actions.repeat(parents)
-            )
-            expanded += parents * num_actions
-            mode = mode or self._value_mode(expansion)
+            expansion = self.inputs.expand(nodes.take(torch.arange(parents).repeat_interleave(num_actions)),
+                                           all_actions.repeat(parents))
+            expanded += torch.bincount(owner, minlength=roots) * num_actions
+            owner = owner.repeat_interleave(num_actions)
+            mode = mode or self.inputs.value_mode(expansion, config.value_mode)
             # Child of node u by action a is u * A + a; path p then a is path p * A + a.
             node_of_path = (node_of_path[:, None] * num_actions + all_actions).reshape(-1)
-            step = self._step_rewards(expansion, mode)
+            step = self.inputs.step_rewards(expansion, mode, config.clip_rewards)
             if step is not None:
                 step = step[0][node_of_path], step[1][node_of_path]
             returns, alive = self._accumulate(
@@ -513,38 +493,31 @@ class TreePlanner:
             )
             nodes = expansion.children
             if k == 0:
-                first_frames = nodes.frames[:, -1].cpu()
+                first_frames = nodes.frames[node_of_path.to(nodes.frames.device), -1].cpu()
+                first_frames = first_frames.reshape(roots, num_actions, *first_frames.shape[1:])
             if config.merge_duplicates and k < config.depth - 1:
                 first, inverse = _unique(self.model.keys(nodes))
-                nodes, node_of_path = nodes.take(first), inverse[node_of_path]
+                nodes, node_of_path, owner = nodes.take(first), inverse[node_of_path], owner[first]
         leaf_of_path = node_of_path
         if config.merge_duplicates:
-            first, inverse = _unique(_digest_frames(nodes.frames[:, -config.q_history :]))
-            nodes, leaf_of_path = nodes.take(first), inverse[node_of_path]
-        leaf_q = self._q(nodes.frames)
-        leaf_values = self._leaf_values(returns, alive, leaf_q[leaf_of_path], mode)
+            first, inverse = _unique(_digest_frames(nodes.frames[:, -config.q_history:]))
+            nodes, leaf_of_path, owner = nodes.take(first), inverse[node_of_path], owner[first]
+        leaf_q = self.inputs.q(nodes.frames)
+        leaf_values = self._leaf_values(returns, alive, leaf_q[leaf_of_path], mode).view(roots, -1)
         total = sum(num_actions**k for k in range(1, config.depth + 1))
-        return self._plan(
-            root_q,
-            leaf_values,
-            mode,
-            started,
-            nodes_expanded=expanded,
-            leaves_evaluated=len(nodes),
-            merged_nodes=total - expanded,
-            merged_leaves=num_actions**config.depth - len(nodes),
-            model_calls=config.depth,
-            q_calls=2,
-            first_frames=first_frames,
-        )
+        leaves = torch.bincount(owner, minlength=roots)
+        counts = [dict(nodes_expanded=int(expanded[b]), leaves_evaluated=int(leaves[b]),
+                       merged_nodes=total - int(expanded[b]), merged_leaves=num_actions**config.depth - int(leaves[b]),
+                       model_calls=config.depth, q_calls=2) for b in range(roots)]
+        return self._plans(root_q, leaf_values, mode, (time.perf_counter() - started) / roots, counts, first_frames)
 
     @torch.no_grad()
     def reference_plan(self, frames, actions=None) -> Plan:
         """The same search one node at a time (depth-first, batch 1): slow, for tests and benchmarks."""
         started = time.perf_counter()
         config = self.config
-        root = self._root(frames, actions)
-        root_q = self._q(root.frames)
+        root = self.inputs.roots(frames, actions, batched=False)
+        root_q = self.inputs.q(root.frames)
         leaf_values: list[torch.Tensor] = []
         mode = None
         counts = {"nodes_expanded": 0, "model_calls": 0, "q_calls": 1}
@@ -553,16 +526,27 @@ class TreePlanner:
             nonlocal mode
             if k == config.depth:
                 counts["q_calls"] += 1
-                leaf_values.append(self._leaf_values(returns, alive, self._q(node.frames), mode))
+                leaf_values.append(self._leaf_values(returns, alive, self.inputs.q(node.frames), mode))
                 return
             for action in range(self.num_actions):
-                expansion = self._expand(node, torch.tensor([action]))
+                expansion = self.inputs.expand(node, torch.tensor([action]))
                 counts["nodes_expanded"] += 1
                 counts["model_calls"] += 1
-                mode = mode or self._value_mode(expansion)
-                step = self._step_rewards(expansion, mode)
+                mode = mode or self.inputs.value_mode(expansion, config.value_mode)
+                step = self.inputs.step_rewards(expansion, mode, config.clip_rewards)
                 search(expansion.children, *self._accumulate(returns, alive, step, config.gamma**k), k + 1)
 
         search(root, torch.zeros(1, dtype=torch.float64), torch.ones(1, dtype=torch.bool), 0)
         leaves = torch.cat(leaf_values)
-        return self._plan(root_q, leaves, mode, started, leaves_evaluated=len(leaves), **counts)
+        counts["leaves_evaluated"] = len(leaves)
+        return self._plans(root_q, leaves[None], mode, time.perf_counter() - started, [counts])[0]
+
+
+def build(request: PlannerRequest) -> TreePlanner:
+    """The registry's builder: the tree over ``request.model``; depth, tie tolerance and blend left
+    ``None`` come from the model's checkpoint or the defaults (:func:`~gantree.planning.rule.planning_settings`)."""
+    if request.options:
+        raise UsageError(f"the tree planner takes no option {', '.join(sorted(request.options))}")
+    settings = planning_settings(request.model, request.depth, request.tie_tolerance, request.blend)
+    return TreePlanner(request.model, request.q_values, request.num_actions,
+                       TreeSearchConfig(gamma=request.gamma, q_history=request.q_history, **settings))

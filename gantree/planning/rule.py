@@ -1,0 +1,70 @@
+"""The decision rule every planner shares: blend w, trust margin tau, and the planning defaults.
+
+A planner scores each first action ``a`` at the root (the tree: its best leaf; MCTS: its mean
+backed-up value) and the agent takes ``choose_actions(decision_scores(Q(root, .), values, w, c),
+greedy, tau)``: the values blended with the DQN's own Q, ties within tau going to the DQN's action.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..errors import UsageError
+
+DEFAULT_TIE_TOLERANCE = 0.02
+"""tau's default: root scores within 0.02 of the best are ties, and a tie goes to the DQN's action.
+
+Measured on Pong (pretrained/pong/dqn.pt, depth 1 over the oracle): the successors of one state
+differ by a paddle's pixel, their values by ~0.04 on average against ~0.10 between the DQN's own
+Q(s, a), and a strict argmax over them agreed with the DQN's choice in 20% of 600 decisions: mostly
+noise. Over 10 games it scored -14.9 against the DQN's -3.6, and +3.2 with 0.02 (results/pong/README.md).
+``gantree eval-planner`` fits tau (and the blend w) for a model on states of its own."""
+
+MAX_DEPTH = 64
+"""A sanity bound on d (the leaf count A**d is capped separately by ``max_leaves``)."""
+
+PLANNING_DEFAULTS = {"depth": 1, "tie_tolerance": DEFAULT_TIE_TOLERANCE, "blend": 1.0}
+"""The decision-rule settings a planning agent uses when neither the caller nor the model gives them."""
+
+
+def check_depth(depth) -> int:
+    """``depth`` as the tree depth d, an integer in 1..MAX_DEPTH, or a one-line UsageError."""
+    if isinstance(depth, bool) or not isinstance(depth, int | np.integer) or not 1 <= depth <= MAX_DEPTH:
+        shown = repr(depth) if len(repr(depth)) <= 20 else repr(depth)[:17] + "..."
+        raise UsageError(f"tree depth must be an integer in 1..{MAX_DEPTH}, got {shown}")
+    return int(depth)
+
+
+def decision_scores(root_q, root_values, blend: float, q_scale: float):
+    """Scores of the first actions, ``blend * root_values + (1 - blend) * root_q / q_scale`` (numpy or
+    torch, any leading batch shape; float64). ``q_scale`` is ``gamma**d`` in the tree's ``q`` value mode,
+    else 1 (the planner's ``q_scale``)."""
+    if blend == 1.0:
+        return root_values * 1.0
+    return blend * root_values + (1.0 - blend) * (root_q * 1.0) / q_scale
+
+
+def choose_actions(scores: np.ndarray, greedy: np.ndarray, tie_tolerance: float) -> np.ndarray:
+    """Algorithm 1's choice with a trust margin, batched: scores float [S, A], the DQN's actions int [S]
+    -> int64 [S]. Scores within ``tie_tolerance`` of the best are tied; a tie goes to the DQN's action,
+    else to the lowest tied index."""
+    scores = np.asarray(scores, dtype=np.float64)
+    greedy = np.asarray(greedy, dtype=np.int64)
+    rows = np.arange(len(scores))
+    tied = scores >= scores.max(axis=1, keepdims=True) - tie_tolerance
+    return np.where(tied[rows, greedy], greedy, tied.argmax(axis=1)).astype(np.int64)
+
+
+def planning_settings(model, depth: int | None = None, tie_tolerance: float | None = None,
+                      blend: float | None = None) -> dict[str, Any]:
+    """depth, tie_tolerance and blend for planning over ``model``: each explicit argument, else the
+    model's own ``planning_defaults`` (a ``planning.pt`` checkpoint's, fitted by ``gantree eval-planner``),
+    else :data:`PLANNING_DEFAULTS`."""
+    stored = getattr(model, "planning_defaults", None) or {}
+    given = {"depth": depth, "tie_tolerance": tie_tolerance, "blend": blend}
+    settings = {key: given[key] if given[key] is not None else stored.get(key, default)
+                for key, default in PLANNING_DEFAULTS.items()}
+    settings["depth"] = check_depth(settings["depth"])
+    return settings
