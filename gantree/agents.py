@@ -1,6 +1,6 @@
-"""Agents: a trained Q-network, alone or with the tree planner over a dynamics model.
+"""Agents: a trained Q-network, alone or with a planner over a dynamics model.
 
-``load_agent(path, planner=None | "tree", depth=1, dynamics=...)`` gives an :class:`Agent` any
+``load_agent(path, planner=None | "tree" | "mcts", depth=1, dynamics=...)`` gives an :class:`Agent` any
 Gymnasium loop can drive::
 
     env = gantree.make_env("pong")
@@ -19,8 +19,13 @@ observation after it fills the whole frame history (the Q-network's stack repeat
 buffer's stacks do at an episode start) and the past actions are NOOP (action 0).
 
 Without a planner, ``plan`` returns the DQN's greedy action with ``root_values`` = the Q-values.
-With ``planner="tree"``, the :class:`~gantree.planning.tree.TreePlanner` expands every action to
-``depth`` with the dynamics model and scores leaves with the Q-network (Algorithm 1 of the paper).
+Planners come by name from :data:`gantree.planning.registry.PLANNERS`: with ``planner="tree"``, the
+:class:`~gantree.planning.tree.TreePlanner` expands every action to ``depth`` with the dynamics model and
+scores leaves with the Q-network (Algorithm 1 of the paper); with ``planner="mcts"``, the
+:class:`~gantree.planning.mcts.MCTSPlanner` runs ``simulations=N`` pUCT simulations to at most ``depth``
+steps (``load_agent(..., planner="mcts", dynamics="oracle", env=env, simulations=64)``). Options of a
+planner's own (``simulations``, ``c_puct``, ``temperature``, ...) are keyword arguments of
+:func:`load_agent` and :func:`build_planner`.
 """
 
 from __future__ import annotations
@@ -43,38 +48,43 @@ from .envs import AtariEnv, EnvSettings, resolve_protocol
 from .errors import UsageError
 from .models.dynamics import Dynamics
 from .models.qnet import QNetConfig, QNetwork
-from .planning.tree import DEFAULT_TIE_TOLERANCE, Plan, TreePlanner, TreeSearchConfig, check_depth
+from .planning.greedy import GreedyPlanner
+from .planning.planner import Plan, Planner, PlannerRequest
+from .planning.registry import PLANNERS, planner_entry
+from .planning.rule import DEFAULT_TIE_TOLERANCE, PLANNING_DEFAULTS, check_depth, planning_settings
 from .training.checkpoint import CheckpointError, load_checkpoint
 
-PLANNERS = ("none", "tree")
+__all__ = ["PLANNERS", "PLANNING_DEFAULTS", "Agent", "build_planner", "evaluate_agent", "load_agent",
+           "planning_settings", "resolve_dynamics"]
 
 
 class Agent:
-    """A Q-network agent, optionally planning with a :class:`TreePlanner` (see the module docstring).
+    """A Q-network agent, optionally planning (see the module docstring).
 
     Args:
         qnet: the Q-network.
-        planner: a tree planner whose ``q_values`` is this net's, or ``None`` for the greedy DQN.
+        planner: a :class:`~gantree.planning.planner.Planner` whose ``q_values`` is this net's, or ``None``
+            for the greedy DQN (then ``planner`` is the registry's ``none``, the DQN alone).
         epsilon: probability that ``act`` takes a uniformly random action instead (0 by default, so
             ``act(obs) == plan(obs).action``; evaluation protocols use ~0.001).
         rng: the generator of those random actions.
         settings: the env settings the net was trained on (for checks and records), if known.
     """
 
-    def __init__(self, qnet: QNetwork, planner: TreePlanner | None = None, epsilon: float = 0.0,
+    def __init__(self, qnet: QNetwork, planner: Planner | None = None, epsilon: float = 0.0,
                  rng: np.random.Generator | None = None, settings: EnvSettings | None = None):
         if not 0.0 <= epsilon <= 1.0:
             raise UsageError(f"epsilon must be in [0, 1], got {epsilon}")
         self.qnet = qnet
-        self.planner = planner
+        self.planner = planner or GreedyPlanner(qnet.q_values, qnet.cfg.num_actions, qnet.cfg.history)
         self.epsilon = float(epsilon)
         self.rng = rng if rng is not None else np.random.default_rng()
         self.settings = settings
         self.num_actions = qnet.cfg.num_actions
         self.frame_shape = qnet.cfg.frame_shape
         self.history = qnet.cfg.history
-        self.frames_kept = max(planner.frames_kept, self.history) if planner else self.history
-        self.actions_kept = planner.actions_kept if planner else 0
+        self.frames_kept = max(self.planner.frames_kept, self.history)
+        self.actions_kept = self.planner.actions_kept
         self._frames = np.zeros((self.frames_kept, *self.frame_shape), np.uint8)
         self._actions = np.zeros(self.actions_kept, np.int64)
         self._started = False
@@ -82,10 +92,10 @@ class Agent:
         """The plan behind the last action ``act`` or ``plan`` returned (``None`` after a random one)."""
 
     def __repr__(self) -> str:
-        if self.planner:
-            config = self.planner.config
-            what = (f"tree depth {config.depth} over {self.planner.model.name}, blend {config.blend:g}, "
-                    f"ties within {config.tie_tolerance:g}")
+        if self.planner.model is not None:
+            settings = self.planner.settings()
+            what = (f"{self.planner.describe()} over {self.planner.model.name}, blend {settings['blend']:g}, "
+                    f"ties within {settings['tie_tolerance']:g}")
         else:
             what = "greedy"
         game = f" {self.settings.game}" if self.settings else ""
@@ -94,7 +104,7 @@ class Agent:
     @property
     def model_name(self) -> str:
         """``none`` without a planner, else the planner model's name (``copy``, ``oracle``, ``gan``...)."""
-        return self.planner.model.name if self.planner else "none"
+        return self.planner.model.name if self.planner.model is not None else "none"
 
     # --- history ------------------------------------------------------------------------------
     def reset(self) -> None:
@@ -120,21 +130,10 @@ class Agent:
             self._actions[-1] = action
 
     # --- deciding -----------------------------------------------------------------------------
-    def _decide(self) -> Plan:
-        if self.planner is not None:
-            return self.planner.plan(self._frames, self._actions)
-        started = time.perf_counter()
-        q = self.qnet.q_values(self._frames[None, -self.history:])[0]
-        action = int(q.argmax())
-        values = q.double()
-        return Plan(action=action, root_values=values, greedy_action=action, root_q=q, leaf_values=values,
-                    depth=0, model="none", value_mode="q", nodes_expanded=0, leaves_evaluated=1,
-                    seconds=time.perf_counter() - started, q_calls=1)
-
     def plan(self, observation) -> Plan:
         """Append ``observation``, search (or take the greedy action), record the plan's action."""
         self._observe(observation)
-        plan = self._decide()
+        plan = self.planner.plan(self._frames, self._actions)
         self._taken(plan.action)
         self.last_plan = plan
         return plan
@@ -177,13 +176,14 @@ def _check_env(env, qnet_cfg: QNetConfig, game: str | None, what: str) -> None:
         raise UsageError(f"{what}: the env plays {s.game}, the agent was trained on {game}")
 
 
-def resolve_dynamics(dynamics, env=None, qnet_cfg: QNetConfig | None = None, game: str | None = None):
+def resolve_dynamics(dynamics, env=None, qnet_cfg: QNetConfig | None = None, game: str | None = None,
+                     planner: str = "tree"):
     """``"copy"``, ``"oracle"`` (on ``env``), a checkpoint path, or a Dynamics / TreeModel object ->
-    the planner's model, checked against the agent's frames, actions and game."""
+    the model of planner ``planner``, checked against the agent's frames, actions and game."""
     from .models.dynamics import copy_dynamics
 
     if dynamics is None:
-        raise UsageError("planner 'tree' needs dynamics: 'copy', 'oracle' (with env=), a dynamics checkpoint "
+        raise UsageError(f"planner {planner!r} needs dynamics: 'copy', 'oracle' (with env=), a dynamics checkpoint "
                          "path, or a Dynamics object")
     if isinstance(dynamics, str | Path):
         name = str(dynamics)
@@ -226,46 +226,27 @@ def resolve_dynamics(dynamics, env=None, qnet_cfg: QNetConfig | None = None, gam
 
 AGENT_TIE_TOLERANCE = DEFAULT_TIE_TOLERANCE
 """The tie tolerance (trust margin tau) a planning agent uses when neither the caller nor the
-planning model's checkpoint gives one (:data:`gantree.planning.tree.DEFAULT_TIE_TOLERANCE`)."""
-
-PLANNING_DEFAULTS = {"depth": 1, "tie_tolerance": DEFAULT_TIE_TOLERANCE, "blend": 1.0}
-"""The decision-rule settings a planning agent uses when neither the caller nor the model gives them."""
-
-
-def planning_settings(model, depth: int | None = None, tie_tolerance: float | None = None,
-                      blend: float | None = None) -> dict[str, Any]:
-    """depth, tie_tolerance and blend for planning over ``model``: each explicit argument, else the
-    model's own ``planning_defaults`` (a ``planning.pt`` checkpoint's, fitted by ``gantree eval-planner``;
-    with another depth than its default, the rule fitted at that depth, or none), else
-    :data:`PLANNING_DEFAULTS`."""
-    stored = dict(getattr(model, "planning_defaults", None) or {})
-    if depth is not None and depth != stored.get("depth"):  # the rule fitted at that depth, if there is one
-        stored = {"depth": depth, **stored.get("by_depth", {}).get(depth, {})}
-    given = {"depth": depth, "tie_tolerance": tie_tolerance, "blend": blend}
-    settings = {key: given[key] if given[key] is not None else stored.get(key, default)
-                for key, default in PLANNING_DEFAULTS.items()}
-    settings["depth"] = check_depth(settings["depth"])
-    return settings
+planning model's checkpoint gives one (:data:`gantree.planning.rule.DEFAULT_TIE_TOLERANCE`)."""
 
 
 def build_planner(qnet: QNetwork, planner: str | None, depth: int | None = None, dynamics=None, env=None,
                   game: str | None = None, gamma: float = 0.99, tie_tolerance: float | None = None,
-                  blend: float | None = None) -> TreePlanner | None:
-    """The planner ``planner`` (``None``/``"none"`` or ``"tree"``) over ``dynamics`` for ``qnet``; depth,
-    tie tolerance and blend left ``None`` come from the model's checkpoint or :data:`PLANNING_DEFAULTS`."""
+                  blend: float | None = None, **options) -> Planner:
+    """The planner named ``planner`` (``None``/``"none"``: the DQN alone; a name of
+    :data:`~gantree.planning.registry.PLANNERS`) over ``dynamics`` for ``qnet``. Depth, tie tolerance and
+    blend left ``None`` come from the model's checkpoint or :data:`PLANNING_DEFAULTS` (MCTS: depth from
+    its own default); ``options`` are the planner's own (``simulations=64``), ``None`` ones left out."""
+    entry = planner_entry(planner)
     if depth is not None:
         check_depth(depth)
-    planner = "none" if planner is None else planner
-    if planner not in PLANNERS:
-        raise UsageError(f"unknown planner {planner!r}; choose one of None, 'tree'")
-    if planner == "none":
-        if dynamics is not None:
-            raise UsageError(f"dynamics {dynamics!r} given without a planner: pass planner='tree'")
-        return None
-    model = resolve_dynamics(dynamics, env, qnet.cfg, game)
-    settings = planning_settings(model, depth, tie_tolerance, blend)
-    return TreePlanner(model, qnet.q_values, qnet.cfg.num_actions,
-                       TreeSearchConfig(gamma=gamma, q_history=qnet.cfg.history, **settings))
+    model = None
+    if entry.needs_model:
+        model = resolve_dynamics(dynamics, env, qnet.cfg, game, planner)
+    elif dynamics is not None:
+        raise UsageError(f"dynamics {dynamics!r} given without a planner: pass planner='tree' or 'mcts'")
+    request = PlannerRequest(qnet.q_values, qnet.cfg.num_actions, qnet.cfg.history, model, depth, tie_tolerance,
+                             blend, gamma, {k: v for k, v in options.items() if v is not None})
+    return entry.build(request)
 
 
 def qnet_from_state(state: dict[str, Any], path: Path | str = "checkpoint") -> QNetwork:
@@ -280,13 +261,14 @@ def qnet_from_state(state: dict[str, Any], path: Path | str = "checkpoint") -> Q
 
 def load_agent(path: str | Path, planner: str | None = None, depth: int | None = None, dynamics=None, env=None,
                epsilon: float = 0.0, seed: int | None = None, tie_tolerance: float | None = None,
-               blend: float | None = None) -> Agent:
+               blend: float | None = None, **options) -> Agent:
     """An :class:`Agent` from an agent checkpoint (a run folder, its ``model.pt`` or a ``ckpt-*.pt``).
 
     Args:
-        planner: ``None`` (greedy DQN) or ``"tree"``.
-        depth: tree depth d >= 1 (default: the dynamics checkpoint's planning default, else 1).
-        dynamics: with ``planner="tree"``: ``"copy"`` (copy-last-frame), ``"oracle"`` (the live
+        planner: ``None`` (greedy DQN), ``"tree"``, ``"mcts"`` (any name of ``gantree.planning.PLANNERS``).
+        depth: tree depth d >= 1 (default: the dynamics checkpoint's planning default, else 1); MCTS's
+            maximum depth (default: ``MCTSConfig.max_depth``).
+        dynamics: with a planner: ``"copy"`` (copy-last-frame), ``"oracle"`` (the live
             emulator of ``env``), a dynamics checkpoint path, or any Dynamics / TreeModel object.
         env: the env the agent will play in; required for the oracle, and checked against the
             agent (game, frame shape, actions) whenever given.
@@ -296,6 +278,7 @@ def load_agent(path: str | Path, planner: str | None = None, depth: int | None =
             action (default: the checkpoint's, else :data:`AGENT_TIE_TOLERANCE`; 0 is the paper's strict argmax).
         blend: w, the weight of the tree's values against the DQN's own Q in each first action's score
             (default: the checkpoint's, else 1, the tree alone; see ``TreeSearchConfig.blend``).
+        options: the planner's own, e.g. ``simulations=64`` for MCTS (see ``MCTSConfig``).
     """
     path = Path(path)
     if path.is_dir():
@@ -310,7 +293,8 @@ def load_agent(path: str | Path, planner: str | None = None, depth: int | None =
     game = settings.game if settings else None
     if env is not None:
         _check_env(env, qnet.cfg, game, "load_agent")
-    search = build_planner(qnet, planner, depth, dynamics, env, game, tie_tolerance=tie_tolerance, blend=blend)
+    search = build_planner(qnet, planner, depth, dynamics, env, game, tie_tolerance=tie_tolerance, blend=blend,
+                           **options)
     return Agent(qnet, search, epsilon=epsilon, rng=np.random.default_rng(seed), settings=settings)
 
 
@@ -382,7 +366,7 @@ def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 
     """
     if episodes < 1:
         raise UsageError(f"episodes must be >= 1, got {episodes}")
-    model = agent.planner.model if agent.planner else None
+    model = agent.planner.model
     if model is not None and getattr(model, "name", None) == "oracle" and getattr(model, "env", None) is not env:
         raise UsageError("the agent's oracle plans on another env than the one being evaluated: load the agent "
                          "with env= this env")
@@ -417,20 +401,24 @@ def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 
     ms = np.concatenate([np.asarray(r["latency_ms"], dtype=np.float64) for r in records])
     planned = sum(r.get("planned_decisions", 0) for r in records)
     overrides = sum(r.get("overrides", 0) for r in records)
-    config = agent.planner.config if agent.planner else None
+    settings = agent.planner.settings()
+    options = {k: v for k, v in settings.items() if k not in ("depth", "tie_tolerance", "blend")}
     return {
         "episodes": episodes,
         "seed": seed,
         "epsilon": agent.epsilon if epsilon is None else float(epsilon),
-        "planner": agent.model_name if agent.planner else "none",
-        "depth": agent.planner.config.depth if agent.planner else 0,
+        "planner": agent.model_name,
+        "search": agent.planner.name,
+        "search_label": agent.planner.describe(),
+        **({"planner_options": options} if options else {}),
+        "depth": settings["depth"],
         "scores": scores,
         "lengths": [r["length"] for r in records],
         "score_mean": float(np.mean(scores)),
         "score_std": float(np.std(scores)),
         "score_sem": float(np.std(scores, ddof=1) / np.sqrt(len(scores))) if len(scores) > 1 else None,
-        "tie_tolerance": config.tie_tolerance if config else None,
-        "blend": config.blend if config else None,
+        "tie_tolerance": settings["tie_tolerance"],
+        "blend": settings["blend"],
         "override_rate": overrides / planned if planned else None,
         "truncated_episodes": sum(r["truncated"] for r in records),
         "distinct_games": distinct,
@@ -465,15 +453,17 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
                        command: str | None = None, video: bool = False,
                        tie_tolerance: float | None = None,
                        max_episode_steps: int | None = None, resume: bool = False,
-                       workers: int = 1, blend: float | None = None) -> tuple[dict[str, Any], str]:
+                       workers: int = 1, blend: float | None = None,
+                       planner_options: dict[str, Any] | None = None) -> tuple[dict[str, Any], str]:
     """``gantree evaluate``: play ``episodes`` full games, write ``out``/evaluation.json and evaluation.md.
 
     Args:
         agent_path: an agent run folder, its model.pt, or a checkpoint.
-        planner: ``"none"`` (the DQN alone) or ``"tree"`` over ``dynamics`` (``copy``, ``oracle`` or a
-            dynamics checkpoint path) to ``depth``.
-        depth, tie_tolerance, blend: the tree's decision rule (see :func:`load_agent`); ``None``: the
+        planner: ``"none"`` (the DQN alone) or a planner of :data:`PLANNERS` (``"tree"``, ``"mcts"``) over
+            ``dynamics`` (``copy``, ``oracle`` or a dynamics checkpoint path) to ``depth``.
+        depth, tie_tolerance, blend: the planner's decision rule (see :func:`load_agent`); ``None``: the
             dynamics checkpoint's planning defaults, else :data:`PLANNING_DEFAULTS`.
+        planner_options: the planner's own options (``{"simulations": 64}``); ``None`` values left out.
         protocol: ``"agent"`` (the one the agent was trained under), ``"paper"`` or ``"machado"``.
         noop_max: up to this many random no-op frames at each reset.
         epsilon: probability of a random action at each decision.
@@ -513,16 +503,18 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
     if not 0 <= noop_max <= 1000:
         raise UsageError(f"--noop-max must be in 0..1000, got {noop_max}")
     env = AtariEnv(replace(settings, noop_max=noop_max))
-    tree = None if planner == "none" else "tree"
-    agent = load_agent(agent_path, planner=tree, depth=depth, dynamics=dynamics if tree else None, env=env,
-                       tie_tolerance=tie_tolerance, blend=blend)
+    tree = planner_entry(planner).needs_model  # it plans over --dynamics
+    options = {k: v for k, v in (planner_options or {}).items() if v is not None}
+    agent = load_agent(agent_path, planner=planner, depth=depth, dynamics=dynamics if tree else None, env=env,
+                       tie_tolerance=tie_tolerance, blend=blend, **options)
     if tree:  # the settings as resolved from the arguments and the model's planning defaults
-        depth, tie_tolerance, blend = (agent.planner.config.depth, agent.planner.config.tie_tolerance,
-                                       agent.planner.config.blend)
+        resolved = agent.planner.settings()
+        depth, tie_tolerance, blend = resolved["depth"], resolved["tie_tolerance"], resolved["blend"]
     recorded = {"agent_path": str(agent_path), "planner": planner, "depth": depth if tree else 0,
                 "dynamics": dynamics if tree else None, "tie_tolerance": tie_tolerance if tree else None,
                 "blend": blend if tree else None,
-                "settings": settings.to_dict(), "noop_max": noop_max, "epsilon": float(epsilon), "seed": seed}
+                "settings": settings.to_dict(), "noop_max": noop_max, "epsilon": float(epsilon), "seed": seed,
+                **({"planner_options": options} if options else {})}
     played = _played_games(games_file, recorded) if resume and games_file.exists() else {}
     played = {k: v for k, v in played.items() if k < episodes}
     out.mkdir(parents=True, exist_ok=True)
@@ -541,8 +533,9 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
     if workers > 1 and len(missing) > 1:
         game = functools.partial(_worker_game, seed=seed, video=video_path)
         context = multiprocessing.get_context("spawn")  # safe whatever the parent has imported
-        loader = dict(path=agent_path, planner=tree, depth=depth, dynamics=dynamics if tree else None,
-                      tie_tolerance=tie_tolerance, blend=blend, settings=replace(settings, noop_max=noop_max), epsilon=epsilon)
+        loader = dict(path=agent_path, planner=planner, depth=depth, dynamics=dynamics if tree else None,
+                      tie_tolerance=tie_tolerance, blend=blend, settings=replace(settings, noop_max=noop_max),
+                      epsilon=epsilon, options=options)
         with futures.ProcessPoolExecutor(min(workers, len(missing)), mp_context=context, initializer=_init_worker,
                                          initargs=(loader,)) as pool:
             for record in pool.map(game, missing):
@@ -573,7 +566,8 @@ def agent_table_row(result: dict[str, Any]) -> str:
     what = "DQN"
     if planned:
         rule = decision_rule(result.get("blend") or 1.0, result["tie_tolerance"])
-        what = f"DQN + tree d={result['depth']} over {result['dynamics']} ({rule})"
+        search = result.get("search_label") or f"tree d={result['depth']}"  # files before MCTS: the tree
+        what = f"DQN + {search} over {result['dynamics']} ({rule})"
     if result.get("protocol", "paper") != "paper":
         what += f", {result['protocol']} protocol"
     notes, episodes = [], result["episodes"]
@@ -593,7 +587,7 @@ def agent_table_row(result: dict[str, Any]) -> str:
 
 
 def decision_rule(blend: float, tie_tolerance: float) -> str:
-    """How a table names a tree's decision rule: ``ties within 0.02``, or ``w 0.5, ties within 0.02``."""
+    """How a table names a planner's decision rule: ``ties within 0.02``, or ``w 0.5, ties within 0.02``."""
     ties = f"ties within {tie_tolerance:g}"
     return ties if blend == 1.0 else f"w {blend:g}, {ties}"
 
@@ -631,7 +625,7 @@ def _init_worker(loader: dict[str, Any]) -> None:
     torch.set_num_threads(1)  # workers run side by side, one per core
     env = AtariEnv(loader["settings"])
     agent = load_agent(loader["path"], planner=loader["planner"], depth=loader["depth"], dynamics=loader["dynamics"],
-                       env=env, tie_tolerance=loader["tie_tolerance"], blend=loader["blend"])
+                       env=env, tie_tolerance=loader["tie_tolerance"], blend=loader["blend"], **loader["options"])
     agent.epsilon = float(loader["epsilon"])
     _WORKER.update(agent=agent, env=env)
 

@@ -20,6 +20,7 @@ from .errors import GantreeError, UsageError
 from .evaluation import EvalModelConfig as _EvalModelConfig
 from .experiment import Stage as _Stage
 from .planner_benchmark import EvalPlannerConfig as _EvalPlannerConfig
+from .planning.registry import PlannerName
 from .report.html import ReportConfig as _ReportConfig
 from .training.dqn import TrainAgentConfig as _TrainAgentConfig
 from .training.dynamics import TrainModelConfig as _TrainModelConfig
@@ -314,7 +315,7 @@ def check_decision_rule(depth: int | None, tie_tolerance: float | None, blend: f
 
 @dataclass
 class Evaluate:
-    """Play full games with an agent (DQN alone or with the tree planner) and report raw scores."""
+    """Play full games with an agent (DQN alone, or with the tree or MCTS over a model) and report raw scores."""
 
     agent: Path
     """Agent run folder, its model.pt, or a checkpoint."""
@@ -322,11 +323,16 @@ class Evaluate:
     """Folder for evaluation.json and evaluation.md (refuses to overwrite them unless --overwrite)."""
     episodes: int = 10
     """Full games to play."""
-    planner: Literal["none", "tree"] = "none"
+    planner: PlannerName = "none"
+    """none: the DQN alone; tree: breadth-first tree to --depth (Algorithm 1); mcts: pUCT Monte Carlo tree
+    search, --simulations per decision (gantree.planning.PLANNERS)."""
     depth: int | None = None
-    """Tree depth d (with --planner tree); default: the dynamics checkpoint's planning default, else 1."""
+    """Tree depth d (with --planner tree; default: the dynamics checkpoint's planning default, else 1), or
+    MCTS's maximum depth (default 8)."""
+    simulations: int | None = None
+    """With --planner mcts: simulations per decision, each one model prediction (default 64)."""
     dynamics: str = "copy"
-    """With --planner tree: copy, oracle (the real emulator: an upper bound), or a dynamics checkpoint
+    """With --planner tree or mcts: copy, oracle (the real emulator: an upper bound), or a dynamics checkpoint
     (a planning.pt carries its fitted depth, --blend and --tie-tolerance as defaults)."""
     protocol: Literal["agent", "paper", "machado"] = "agent"
     """Protocol of the evaluation games; agent = the one the agent was trained under."""
@@ -341,11 +347,11 @@ class Evaluate:
     video: bool = False
     """Also write the first game as OUT/episode0.gif (the emulator's RGB screen, every 2nd agent step)."""
     tie_tolerance: float | None = None
-    """With --planner tree: tau, root scores within this of the best are ties, which go to the DQN's
+    """With a planner: tau, root scores within this of the best are ties, which go to the DQN's
     greedy action (0: the paper's strict argmax); default: the checkpoint's, else 0.02."""
     blend: float | None = None
-    """With --planner tree: w, each first action is scored w * tree value + (1 - w) * the DQN's Q
-    (1: the tree alone, Algorithm 1); default: the checkpoint's, else 1."""
+    """With a planner: w, each first action is scored w * planner value + (1 - w) * the DQN's Q
+    (1: the planner alone, Algorithm 1); default: the checkpoint's, else 1."""
     max_episode_steps: int | None = None
     """Cap each game at this many agent steps (default: the protocol's 27,000 = 108k frames); capped
     games are counted and marked in the table."""
@@ -365,7 +371,8 @@ class Evaluate:
                                      self.protocol, self.noop_max, self.epsilon, self.seed, self.overwrite,
                                      command="gantree " + " ".join(sys.argv[1:]), video=self.video,
                                      tie_tolerance=self.tie_tolerance, max_episode_steps=self.max_episode_steps,
-                                     resume=self.resume, workers=self.workers, blend=self.blend)
+                                     resume=self.resume, workers=self.workers, blend=self.blend,
+                                     planner_options={"simulations": self.simulations})
         print(line)
         return 0
 

@@ -46,6 +46,7 @@ from pathlib import Path
 from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
 from .errors import GantreeError, UsageError
+from .planning.registry import PlannerName, planner_entry
 from .training.dqn import RESUME_MUST_MATCH, TrainAgentConfig
 from .training.dynamics import TrainModelConfig
 
@@ -133,12 +134,20 @@ class PlannerSpec:
     dynamics: str
     """none (the DQN alone), copy (copy-last-frame), oracle (the real emulator), or a model of [models] train."""
     depth: int = 1
-    """Tree depth d (not given with dynamics = "none")."""
+    """Tree depth d, MCTS's maximum depth (not given with dynamics = "none")."""
+    planner: PlannerName = "tree"
+    """The planner over the dynamics (gantree.planning.PLANNERS): tree or mcts."""
+    simulations: int | None = None
+    """With planner = "mcts": simulations per decision (default 64)."""
 
     @property
     def label(self) -> str:
-        """The folder name under OUT/evaluation: ``dqn`` or ``tree-<dynamics>-d<depth>``."""
-        return "dqn" if self.dynamics == "none" else f"tree-{self.dynamics}-d{self.depth}"
+        """The folder name under OUT/evaluation: ``dqn``, ``tree-<dynamics>-d<depth>`` or
+        ``mcts-<dynamics>-d<depth>[-s<simulations>]``."""
+        if self.dynamics == "none":
+            return "dqn"
+        budget = f"-s{self.simulations}" if self.simulations is not None else ""
+        return f"{self.planner}-{self.dynamics}-d{self.depth}{budget}"
 
 
 def _default_planners() -> list[PlannerSpec]:
@@ -397,6 +406,8 @@ def load_config(path: str | Path) -> Experiment:
                                  f"{', '.join(choices)} (the models are those of [models] train)")
             if not 1 <= planner.depth <= 10:
                 raise UsageError(f"[evaluate] planners[{k}] depth must be in 1..10, got {planner.depth}")
+            if planner.dynamics != "none" and not planner_entry(planner.planner).needs_model:
+                raise UsageError(f"[evaluate] planners[{k}] planner {planner.planner!r} plans over no dynamics")
         labels = [p.label for p in evaluate.planners]
         if len(set(labels)) != len(labels):
             raise UsageError(f"[evaluate] planners lists one planner twice: {labels}")
@@ -690,9 +701,10 @@ def evaluate_step(exp: Experiment, planner: PlannerSpec) -> Step:
         from .agents import evaluate_to_folder
 
         partial = (out / "episodes.jsonl").exists() and not (out / "evaluation.json").exists()
-        _, line = evaluate_to_folder(agent, out, exp.config.evaluate.episodes, "tree" if tree else "none",
+        _, line = evaluate_to_folder(agent, out, exp.config.evaluate.episodes, planner.planner if tree else "none",
                                      planner.depth, dynamics, seed=exp.config.seed, overwrite=not partial,
-                                     resume=partial, command=exp.command("evaluate"))
+                                     resume=partial, command=exp.command("evaluate"),
+                                     planner_options={"simulations": planner.simulations})
         print(line)
 
     return Step("evaluate", f"evaluate {planner.label}", inputs, [out / "evaluation.json"], status, run,

@@ -114,6 +114,16 @@ def test_train_agent_and_evaluate_commands(tmp_path):
     assert "(2 cut at 25 steps; 1 distinct)" in result.stdout and capped["distinct_games"] == 1
     one_line_error(gantree("evaluate", "--agent", run, "--max-episode-steps", "0", "--out", tmp_path / "c0"), 2,
                    "--max-episode-steps")
+    # MCTS over the emulator: a budget, a maximum depth, and the row says so.
+    result = gantree("evaluate", "--agent", run, "--episodes", "1", "--planner", "mcts", "--dynamics", "oracle",
+                     "--simulations", "6", "--depth", "3", "--max-episode-steps", "30", "--out", tmp_path / "mcts")
+    assert result.returncode == 0, result.stderr[-1500:]
+    mcts = json.loads((tmp_path / "mcts" / "evaluation.json").read_text())
+    assert (mcts["search"], mcts["depth"], mcts["planner_options"]["simulations"]) == ("mcts", 3, 6)
+    assert "| DQN + MCTS 6 simulations, depth <= 3 over oracle (ties within 0.02) |" in result.stdout
+    assert mcts["override_rate"] is not None
+    one_line_error(gantree("evaluate", "--agent", run, "--planner", "tree", "--simulations", "6", "--out",
+                           tmp_path / "e1"), 2, "the tree planner takes no option simulations")
     one_line_error(gantree("evaluate", "--agent", run, "--depth", "0", "--out", tmp_path / "e2"), 2, "--depth")
     one_line_error(gantree("evaluate", "--agent", run, "--planner", "tree", "--dynamics", "nonsense",
                            "--out", tmp_path / "e3"), 2, "nonsense")

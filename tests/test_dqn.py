@@ -307,10 +307,11 @@ def test_model_round_trip(pong_run):
 # ---------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("planner,dynamics", [(None, None), ("tree", "copy"), ("tree", "oracle")])
+@pytest.mark.parametrize("planner,dynamics", [(None, None), ("tree", "copy"), ("tree", "oracle"), ("mcts", "oracle")])
 def test_agent_in_a_gymnasium_loop(pong_run, planner, dynamics):
     env = make_env("pong", seed=5)
-    agent = load_agent(pong_run / "model.pt", planner=planner, dynamics=dynamics, env=env)
+    options = {"simulations": 6, "depth": 2} if planner == "mcts" else {}
+    agent = load_agent(pong_run / "model.pt", planner=planner, dynamics=dynamics, env=env, **options)
     for episode in range(2):
         observation, _ = env.reset(seed=episode)
         agent.reset()
@@ -326,6 +327,7 @@ def test_agent_in_a_gymnasium_loop(pong_run, planner, dynamics):
             assert plan.action == int(agent.qnet.q_values(agent._frames[None])[0].argmax())
         else:
             assert plan.nodes_expanded == 6 and plan.model == dynamics
+            assert agent.planner.name == planner
         # The history repeats the episode's first observation after reset.
         agent.reset()
         agent.plan(observation)
@@ -474,7 +476,11 @@ class FakeDynamics:
         (dict(planner="tree", dynamics="nonsense"), "unknown dynamics 'nonsense'"),
         (dict(planner="tree", dynamics="oracle"), "pass the env the agent plays in"),
         (dict(planner="tree"), "planner 'tree' needs dynamics"),
-        (dict(planner="mcts", dynamics="copy"), "unknown planner 'mcts'"),
+        (dict(planner="beam", dynamics="copy"), "unknown planner 'beam'; choose one of None, 'none', 'tree', 'mcts'"),
+        (dict(planner="mcts"), "planner 'mcts' needs dynamics"),
+        (dict(planner="tree", dynamics="copy", simulations=8), "the tree planner takes no option simulations"),
+        (dict(simulations=8), "the DQN alone takes no option simulations"),
+        (dict(planner="mcts", dynamics="copy", simulations=0), "simulations must be an integer >= 1"),
         (dict(dynamics="copy"), "without a planner"),
         (dict(planner="tree", dynamics=FakeDynamics(frame_shape=(64, 64))), r"frames \(64, 64\), the agent on frames \(84, 84\)"),
         (dict(planner="tree", dynamics=FakeDynamics(num_actions=4)), "has 4 actions, the agent 6"),

@@ -160,7 +160,7 @@ class Evaluation:
     @property
     def label(self) -> str:
         planner = str(self.data.get("planner", "none"))
-        label = agent_label(planner != "none", self.data.get("depth", 1), planner)
+        label = agent_label(planner != "none", self.data.get("depth", 1), planner, self.data.get("search_label"))
         if planner == "none":
             return label
         # Files written before the option existed used 1e-6: the paper's strict argmax.
@@ -223,11 +223,13 @@ def model_key(model: str) -> tuple[int, str]:
     return (MODEL_ORDER.index(base), model) if base in MODEL_ORDER else (len(MODEL_ORDER), model)
 
 
-def agent_label(tree: bool, depth: Any, model: str) -> str:
-    """``DQN`` or ``DQN + tree d=D over X``; the oracle is named as the real emulator, an upper bound."""
+def agent_label(tree: bool, depth: Any, model: str, search: str | None = None) -> str:
+    """``DQN`` or ``DQN + tree d=D over X`` (``search``: how the planner names itself, e.g. ``MCTS 64
+    simulations, depth <= 8``; the tree's before planners named themselves); the oracle is named as the
+    real emulator, an upper bound."""
     if not tree:
         return "DQN"
-    return f"DQN + tree d={depth} over {ORACLE if model == 'oracle' else model}"
+    return f"DQN + {search or f'tree d={depth}'} over {ORACLE if model == 'oracle' else model}"
 
 
 def label_key(label: str) -> tuple[int, str]:
@@ -369,8 +371,10 @@ def _agent_run(found: Found, path: Path) -> None:
         raise SkipFile("agent run with no evaluation record yet")
     evals.sort(key=lambda r: r["agent_steps"])
     game = str((config.get("env_settings") or {}).get("game") or config.get("game", "?"))
-    tree = config.get("planner") == "tree"
-    label = agent_label(tree, config.get("depth", 1), dynamics_name(config.get("dynamics"), path.parent))
+    planner = str(config.get("planner", "none"))
+    search = None if planner == "tree" else f"{planner.upper()} depth <= {config.get('depth', 1)}"
+    label = agent_label(planner != "none", config.get("depth", 1), dynamics_name(config.get("dynamics"), path.parent),
+                        search)
     found.runs.append(AgentRun(folder=path.parent, config=config, evals=evals,
                                finished=(path.parent / "summary.json").exists(), game=game, label=label))
 

@@ -11,7 +11,7 @@ What the learner sees differs from what is reported, on purpose and only for tra
 rewards are clipped to their sign and (by default) a lost life counts as terminal. Episodes,
 returns and evaluation scores are always raw full games (all lives, unclipped rewards).
 
-With ``--planner tree`` the tree planner over ``--dynamics`` picks the greedy action of every
+With ``--planner tree`` (or ``mcts``) the planner over ``--dynamics`` picks the greedy action of every
 training step (epsilon exploration stays), as in the paper's "DQN + tree search" runs; evaluation
 uses the same planner.
 
@@ -49,7 +49,8 @@ from ..cpu_memory import keep_large_allocations
 from ..envs import AtariEnv, EnvSettings, env_settings, parse_frame_size
 from ..errors import GantreeError, UsageError, require
 from ..models.qnet import QNetConfig, QNetwork
-from ..planning.tree import MAX_DEPTH
+from ..planning.registry import PLANNERS, PlannerName, planner_entry
+from ..planning.rule import MAX_DEPTH
 from .checkpoint import (
     CheckpointError,
     StopSignals,
@@ -69,7 +70,7 @@ RESUME_MUST_MATCH = (
     "game", "protocol", "seed", "frame_size", "noop_max", "buffer_agent_steps", "learning_starts_agent_steps",
     "train_every_agent_steps", "target_update_every_agent_steps", "batch_size", "lr", "gamma", "epsilon_start",
     "epsilon_end", "epsilon_fraction", "double_dqn", "n_step", "loss", "max_grad_norm", "clip_rewards",
-    "end_of_life_terminal", "planner", "depth", "dynamics", "tie_tolerance", "bf16", "init_agent",
+    "end_of_life_terminal", "planner", "depth", "dynamics", "tie_tolerance", "simulations", "bf16", "init_agent",
 )
 
 
@@ -132,13 +133,16 @@ class TrainAgentConfig:
     """Full games per evaluation (raw scores); 0 disables evaluation."""
     eval_epsilon: float = 0.001
     """Epsilon of evaluation games."""
-    planner: Literal["none", "tree"] = "none"
-    """tree: the tree planner picks the greedy actions (training and evaluation), as in the paper."""
+    planner: PlannerName = "none"
+    """tree: the tree planner picks the greedy actions (training and evaluation), as in the paper; mcts:
+    MCTS does, with --simulations per decision and --depth its maximum depth."""
     depth: int = 1
     """Tree depth with --planner tree (the paper used 1)."""
     dynamics: str = "copy"
     """The tree's model with --planner tree: copy (copy-last-frame), oracle (the emulator), or a
     dynamics checkpoint (model.pt of gantree train-model)."""
+    simulations: int | None = None
+    """With --planner mcts: simulations per decision (default 64)."""
     tie_tolerance: float = AGENT_TIE_TOLERANCE
     """With --planner tree: root values within this of the best are ties, and ties go to the DQN's
     greedy action (0: the paper's strict argmax; see gantree.agents.AGENT_TIE_TOLERANCE)."""
@@ -189,7 +193,7 @@ def resolve_config(cfg: TrainAgentConfig) -> TrainAgentConfig:
         (cfg.loss in ("huber", "mse"), f"--loss must be huber or mse, got {cfg.loss!r}"),
         (cfg.eval_every_agent_steps >= 0 and cfg.eval_episodes >= 0,
          "--eval-every-agent-steps and --eval-episodes must be >= 0"),
-        (cfg.planner in ("none", "tree"), f"--planner must be none or tree, got {cfg.planner!r}"),
+        (cfg.planner in PLANNERS, f"--planner must be one of {', '.join(PLANNERS)}, got {cfg.planner!r}"),
         (isinstance(cfg.depth, int) and not isinstance(cfg.depth, bool) and 1 <= cfg.depth <= MAX_DEPTH,
          f"--depth must be an integer in 1..{MAX_DEPTH}, got {str(cfg.depth)[:20]} (no planning is --planner none)"),
         (cfg.checkpoint_minutes > 0 and cfg.keep_checkpoints >= 1, "checkpoint options must be positive"),
@@ -197,7 +201,7 @@ def resolve_config(cfg: TrainAgentConfig) -> TrainAgentConfig:
     ]
     require(checks)
     check_device(cfg.device)
-    if cfg.planner == "tree" and cfg.dynamics not in ("copy", "oracle") and not Path(cfg.dynamics).exists():
+    if planner_entry(cfg.planner).needs_model and cfg.dynamics not in ("copy", "oracle") and not Path(cfg.dynamics).exists():
         raise UsageError(f"--dynamics {cfg.dynamics!r}: not copy, oracle or an existing dynamics checkpoint")
     parse_frame_size(cfg.frame_size)
     return replace(cfg, out=Path(cfg.out))
@@ -318,17 +322,19 @@ class DQNTrainer:
         self.env = AtariEnv(self.settings)
         self.eval_env = AtariEnv(self.settings) if cfg.eval_episodes else None
         game = self.settings.game
-        if cfg.planner == "tree" and cfg.dynamics != "oracle":
-            shared = resolve_dynamics(cfg.dynamics, None, self.qnet_cfg, game)  # load a checkpoint once
+        planning = planner_entry(cfg.planner).needs_model
+        if planning and cfg.dynamics != "oracle":
+            shared = resolve_dynamics(cfg.dynamics, None, self.qnet_cfg, game, cfg.planner)  # load a checkpoint once
             train_model = eval_model = shared
         else:
-            train_model = eval_model = cfg.dynamics if cfg.planner == "tree" else None
+            train_model = eval_model = cfg.dynamics if planning else None
         self.agent = Agent(self.qnet, build_planner(self.qnet, cfg.planner, cfg.depth, train_model, self.env, game,
-                                                    cfg.gamma, cfg.tie_tolerance), rng=self.rng, settings=self.settings)
+                                                    cfg.gamma, cfg.tie_tolerance, simulations=cfg.simulations),
+                           rng=self.rng, settings=self.settings)
         self.eval_agent = None
         if self.eval_env is not None:
             planner = build_planner(self.qnet, cfg.planner, cfg.depth, eval_model, self.eval_env, game, cfg.gamma,
-                                    cfg.tie_tolerance)
+                                    cfg.tie_tolerance, simulations=cfg.simulations)
             self.eval_agent = Agent(self.qnet, planner, epsilon=cfg.eval_epsilon, settings=self.settings)
         self.eval_seed = 1_000_003 * (cfg.seed + 1)  # the same evaluation games at every evaluation
         # Counters.
@@ -538,8 +544,8 @@ def _drop_records_after(path: Path, agent_steps: int) -> None:
 
 
 def _mismatched_options(saved: dict[str, Any], cfg: TrainAgentConfig) -> list[str]:
-    defaults = {"n_step": 1, "tie_tolerance": 1e-6}  # options added after runs were saved without them
-    ignored = () if cfg.planner == "tree" else ("tie_tolerance",)  # no planner: it changes nothing
+    defaults = {"n_step": 1, "tie_tolerance": 1e-6, "simulations": None}  # options added after runs were saved
+    ignored = () if planner_entry(cfg.planner).needs_model else ("tie_tolerance",)  # no planner: no change
     return [key for key in RESUME_MUST_MATCH
             if key not in ignored and str(saved.get(key, defaults.get(key))) != str(getattr(cfg, key))]
 
@@ -661,8 +667,8 @@ def train_agent(cfg: TrainAgentConfig) -> dict[str, Any]:
     export_agent(trainer, out / "model.pt", final)
     summary = {
         "game": trainer.settings.game, "protocol": trainer.settings.protocol, "planner": cfg.planner,
-        "depth": cfg.depth if cfg.planner == "tree" else 0,
-        "dynamics": cfg.dynamics if cfg.planner == "tree" else None,
+        "depth": cfg.depth if planner_entry(cfg.planner).needs_model else 0,
+        "dynamics": cfg.dynamics if planner_entry(cfg.planner).needs_model else None,
         "agent_steps": trainer.agent_steps, "frames": trainer.agent_steps * frameskip,
         "gradient_steps": trainer.gradient_steps, "episodes": trainer.episodes,
         "seconds_this_session": seconds,
