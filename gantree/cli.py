@@ -315,7 +315,7 @@ def check_decision_rule(depth: int | None, tie_tolerance: float | None, blend: f
 
 @dataclass
 class Evaluate:
-    """Play full games with an agent (DQN alone, or with the tree or MCTS over a model) and report raw scores."""
+    """Play full games with an agent (the DQN alone, or a planner over a model) and report raw scores."""
 
     agent: Path
     """Agent run folder, its model.pt, or a checkpoint."""
