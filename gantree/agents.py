@@ -1,6 +1,6 @@
-"""Agents: a trained Q-network, alone or with the tree planner over a dynamics model.
+"""Agents: a trained Q-network, alone or with a planner over a dynamics model.
 
-``load_agent(path, planner=None | "tree", depth=1, dynamics=...)`` gives an :class:`Agent` any
+``load_agent(path, planner=None | "tree" | "mcts", depth=1, dynamics=...)`` gives an :class:`Agent` any
 Gymnasium loop can drive::
 
     env = gantree.make_env("pong")
@@ -19,8 +19,13 @@ observation after it fills the whole frame history (the Q-network's stack repeat
 buffer's stacks do at an episode start) and the past actions are NOOP (action 0).
 
 Without a planner, ``plan`` returns the DQN's greedy action with ``root_values`` = the Q-values.
-With ``planner="tree"``, the :class:`~gantree.planning.tree.TreePlanner` expands every action to
-``depth`` with the dynamics model and scores leaves with the Q-network (Algorithm 1 of the paper).
+Planners come by name from :data:`gantree.planning.registry.PLANNERS`: with ``planner="tree"``, the
+:class:`~gantree.planning.tree.TreePlanner` expands every action to ``depth`` with the dynamics model and
+scores leaves with the Q-network (Algorithm 1 of the paper); with ``planner="mcts"``, the
+:class:`~gantree.planning.mcts.MCTSPlanner` runs ``simulations=N`` pUCT simulations to at most ``depth``
+steps (``load_agent(..., planner="mcts", dynamics="oracle", env=env, simulations=64)``). Options of a
+planner's own (``simulations``, ``c_puct``, ``temperature``, ...) are keyword arguments of
+:func:`load_agent` and :func:`build_planner`.
 """
 
 from __future__ import annotations
@@ -40,43 +45,52 @@ import numpy as np
 import torch
 
 from .checkpoints import CheckpointError, load_checkpoint
+from .configs import EvaluateConfig
+from .devices import resolve_device
 from .envs import AtariEnv, EnvSettings, resolve_protocol
 from .errors import UsageError
 from .files import atomic_write_json, atomic_write_text
 from .models.dynamics import Dynamics
 from .models.qnet import QNetConfig, QNetwork
-from .planning.tree import DEFAULT_TIE_TOLERANCE, Plan, TreePlanner, TreeSearchConfig, check_depth
+from .planning.greedy import GreedyPlanner
+from .planning.planner import Plan, Planner, PlannerRequest
+from .planning.registry import PLANNERS, planner_entry
+from .planning.rule import DEFAULT_TIE_TOLERANCE, PLANNING_DEFAULTS, check_depth, planning_settings
 from .processes import die_with_parent
+from .progress import GameProgress
+from .shipped import resolve_model_path, shipped_path
 
-PLANNERS = ("none", "tree")
+__all__ = ["PLANNERS", "PLANNING_DEFAULTS", "Agent", "build_planner", "evaluate_agent", "load_agent",
+           "planning_settings", "resolve_dynamics"]
 
 
 class Agent:
-    """A Q-network agent, optionally planning with a :class:`TreePlanner` (see the module docstring).
+    """A Q-network agent, optionally planning (see the module docstring).
 
     Args:
         qnet: the Q-network.
-        planner: a tree planner whose ``q_values`` is this net's, or ``None`` for the greedy DQN.
+        planner: a :class:`~gantree.planning.planner.Planner` whose ``q_values`` is this net's, or ``None``
+            for the greedy DQN (then ``planner`` is the registry's ``none``, the DQN alone).
         epsilon: probability that ``act`` takes a uniformly random action instead (0 by default, so
             ``act(obs) == plan(obs).action``; evaluation protocols use ~0.001).
         rng: the generator of those random actions.
         settings: the env settings the net was trained on (for checks and records), if known.
     """
 
-    def __init__(self, qnet: QNetwork, planner: TreePlanner | None = None, epsilon: float = 0.0,
+    def __init__(self, qnet: QNetwork, planner: Planner | None = None, epsilon: float = 0.0,
                  rng: np.random.Generator | None = None, settings: EnvSettings | None = None):
         if not 0.0 <= epsilon <= 1.0:
             raise UsageError(f"epsilon must be in [0, 1], got {epsilon}")
         self.qnet = qnet
-        self.planner = planner
+        self.planner = planner or GreedyPlanner(qnet.q_values, qnet.cfg.num_actions, qnet.cfg.history)
         self.epsilon = float(epsilon)
         self.rng = rng if rng is not None else np.random.default_rng()
         self.settings = settings
         self.num_actions = qnet.cfg.num_actions
         self.frame_shape = qnet.cfg.frame_shape
         self.history = qnet.cfg.history
-        self.frames_kept = max(planner.frames_kept, self.history) if planner else self.history
-        self.actions_kept = planner.actions_kept if planner else 0
+        self.frames_kept = max(self.planner.frames_kept, self.history)
+        self.actions_kept = self.planner.actions_kept
         self._frames = np.zeros((self.frames_kept, *self.frame_shape), np.uint8)
         self._actions = np.zeros(self.actions_kept, np.int64)
         self._started = False
@@ -84,10 +98,10 @@ class Agent:
         """The plan behind the last action ``act`` or ``plan`` returned (``None`` after a random one)."""
 
     def __repr__(self) -> str:
-        if self.planner:
-            config = self.planner.config
-            what = (f"tree depth {config.depth} over {self.planner.model.name}, blend {config.blend:g}, "
-                    f"ties within {config.tie_tolerance:g}")
+        if self.planner.model is not None:
+            settings = self.planner.settings()
+            what = (f"{self.planner.describe()} over {self.planner.model.name}, blend {settings['blend']:g}, "
+                    f"ties within {settings['tie_tolerance']:g}")
         else:
             what = "greedy"
         game = f" {self.settings.game}" if self.settings else ""
@@ -96,7 +110,7 @@ class Agent:
     @property
     def model_name(self) -> str:
         """``none`` without a planner, else the planner model's name (``copy``, ``oracle``, ``gan``...)."""
-        return self.planner.model.name if self.planner else "none"
+        return self.planner.model.name if self.planner.model is not None else "none"
 
     # --- history ------------------------------------------------------------------------------
     def reset(self) -> None:
@@ -122,21 +136,10 @@ class Agent:
             self._actions[-1] = action
 
     # --- deciding -----------------------------------------------------------------------------
-    def _decide(self) -> Plan:
-        if self.planner is not None:
-            return self.planner.plan(self._frames, self._actions)
-        started = time.perf_counter()
-        q = self.qnet.q_values(self._frames[None, -self.history:])[0]
-        action = int(q.argmax())
-        values = q.double()
-        return Plan(action=action, root_values=values, greedy_action=action, root_q=q, leaf_values=values,
-                    depth=0, model="none", value_mode="q", nodes_expanded=0, leaves_evaluated=1,
-                    seconds=time.perf_counter() - started, q_calls=1)
-
     def plan(self, observation) -> Plan:
         """Append ``observation``, search (or take the greedy action), record the plan's action."""
         self._observe(observation)
-        plan = self._decide()
+        plan = self.planner.plan(self._frames, self._actions)
         self._taken(plan.action)
         self.last_plan = plan
         return plan
@@ -179,13 +182,14 @@ def _check_env(env, qnet_cfg: QNetConfig, game: str | None, what: str) -> None:
         raise UsageError(f"{what}: the env plays {s.game}, the agent was trained on {game}")
 
 
-def resolve_dynamics(dynamics, env=None, qnet_cfg: QNetConfig | None = None, game: str | None = None):
+def resolve_dynamics(dynamics, env=None, qnet_cfg: QNetConfig | None = None, game: str | None = None,
+                     planner: str = "tree"):
     """``"copy"``, ``"oracle"`` (on ``env``), a checkpoint path, or a Dynamics / TreeModel object ->
-    the planner's model, checked against the agent's frames, actions and game."""
+    the model of planner ``planner``, checked against the agent's frames, actions and game."""
     from .models.dynamics import copy_dynamics
 
     if dynamics is None:
-        raise UsageError("planner 'tree' needs dynamics: 'copy', 'oracle' (with env=), a dynamics checkpoint "
+        raise UsageError(f"planner {planner!r} needs dynamics: 'copy', 'oracle' (with env=), a dynamics checkpoint "
                          "path, or a Dynamics object")
     if isinstance(dynamics, str | Path):
         name = str(dynamics)
@@ -200,12 +204,13 @@ def resolve_dynamics(dynamics, env=None, qnet_cfg: QNetConfig | None = None, gam
             if qnet_cfg is not None:
                 _check_env(env, qnet_cfg, game, "dynamics 'oracle'")
             model = oracle_dynamics(env)
-        elif Path(name).exists():
+        elif Path(name).exists() or shipped_path(name, "dynamics") is not None:
             from .models.learned import load_dynamics
 
             model = load_dynamics(name)
         else:
-            raise UsageError(f"unknown dynamics {name!r}: not 'copy', 'oracle' or an existing checkpoint path")
+            raise UsageError(f"unknown dynamics {name!r}: not 'copy', 'oracle', an existing checkpoint path or a "
+                             "shipped model (pong/gan, breakout/planning, ...)")
     else:
         model = dynamics
         if not (isinstance(model, Dynamics) or all(hasattr(model, n) for n in ("root", "expand", "keys"))):
@@ -228,46 +233,27 @@ def resolve_dynamics(dynamics, env=None, qnet_cfg: QNetConfig | None = None, gam
 
 AGENT_TIE_TOLERANCE = DEFAULT_TIE_TOLERANCE
 """The tie tolerance (trust margin tau) a planning agent uses when neither the caller nor the
-planning model's checkpoint gives one (:data:`gantree.planning.tree.DEFAULT_TIE_TOLERANCE`)."""
-
-PLANNING_DEFAULTS = {"depth": 1, "tie_tolerance": DEFAULT_TIE_TOLERANCE, "blend": 1.0}
-"""The decision-rule settings a planning agent uses when neither the caller nor the model gives them."""
-
-
-def planning_settings(model, depth: int | None = None, tie_tolerance: float | None = None,
-                      blend: float | None = None) -> dict[str, Any]:
-    """depth, tie_tolerance and blend for planning over ``model``: each explicit argument, else the
-    model's own ``planning_defaults`` (a ``planning.pt`` checkpoint's, fitted by ``gantree eval-planner``;
-    with another depth than its default, the rule fitted at that depth, or none), else
-    :data:`PLANNING_DEFAULTS`."""
-    stored = dict(getattr(model, "planning_defaults", None) or {})
-    if depth is not None and depth != stored.get("depth"):  # the rule fitted at that depth, if there is one
-        stored = {"depth": depth, **stored.get("by_depth", {}).get(depth, {})}
-    given = {"depth": depth, "tie_tolerance": tie_tolerance, "blend": blend}
-    settings = {key: given[key] if given[key] is not None else stored.get(key, default)
-                for key, default in PLANNING_DEFAULTS.items()}
-    settings["depth"] = check_depth(settings["depth"])
-    return settings
+planning model's checkpoint gives one (:data:`gantree.planning.rule.DEFAULT_TIE_TOLERANCE`)."""
 
 
 def build_planner(qnet: QNetwork, planner: str | None, depth: int | None = None, dynamics=None, env=None,
                   game: str | None = None, gamma: float = 0.99, tie_tolerance: float | None = None,
-                  blend: float | None = None) -> TreePlanner | None:
-    """The planner ``planner`` (``None``/``"none"`` or ``"tree"``) over ``dynamics`` for ``qnet``; depth,
-    tie tolerance and blend left ``None`` come from the model's checkpoint or :data:`PLANNING_DEFAULTS`."""
+                  blend: float | None = None, **options) -> Planner:
+    """The planner named ``planner`` (``None``/``"none"``: the DQN alone; a name of
+    :data:`~gantree.planning.registry.PLANNERS`) over ``dynamics`` for ``qnet``. Depth, tie tolerance and
+    blend left ``None`` come from the model's checkpoint or :data:`PLANNING_DEFAULTS` (MCTS: depth from
+    its own default); ``options`` are the planner's own (``simulations=64``), ``None`` ones left out."""
+    entry = planner_entry(planner)
     if depth is not None:
         check_depth(depth)
-    planner = "none" if planner is None else planner
-    if planner not in PLANNERS:
-        raise UsageError(f"unknown planner {planner!r}; choose one of None, 'tree'")
-    if planner == "none":
-        if dynamics is not None:
-            raise UsageError(f"dynamics {dynamics!r} given without a planner: pass planner='tree'")
-        return None
-    model = resolve_dynamics(dynamics, env, qnet.cfg, game)
-    settings = planning_settings(model, depth, tie_tolerance, blend)
-    return TreePlanner(model, qnet.q_values, qnet.cfg.num_actions,
-                       TreeSearchConfig(gamma=gamma, q_history=qnet.cfg.history, **settings))
+    model = None
+    if entry.needs_model:
+        model = resolve_dynamics(dynamics, env, qnet.cfg, game, planner)
+    elif dynamics is not None:
+        raise UsageError(f"dynamics {dynamics!r} given without a planner: pass planner='tree' or 'mcts'")
+    request = PlannerRequest(qnet.q_values, qnet.cfg.num_actions, qnet.cfg.history, model, depth, tie_tolerance,
+                             blend, gamma, {k: v for k, v in options.items() if v is not None})
+    return entry.build(request)
 
 
 def qnet_from_state(state: dict[str, Any], path: Path | str = "checkpoint") -> QNetwork:
@@ -282,13 +268,14 @@ def qnet_from_state(state: dict[str, Any], path: Path | str = "checkpoint") -> Q
 
 def load_agent(path: str | Path, planner: str | None = None, depth: int | None = None, dynamics=None, env=None,
                epsilon: float = 0.0, seed: int | None = None, tie_tolerance: float | None = None,
-               blend: float | None = None) -> Agent:
+               blend: float | None = None, device: str | torch.device = "auto", **options) -> Agent:
     """An :class:`Agent` from an agent checkpoint (a run folder, its ``model.pt`` or a ``ckpt-*.pt``).
 
     Args:
-        planner: ``None`` (greedy DQN) or ``"tree"``.
-        depth: tree depth d >= 1 (default: the dynamics checkpoint's planning default, else 1).
-        dynamics: with ``planner="tree"``: ``"copy"`` (copy-last-frame), ``"oracle"`` (the live
+        planner: ``None`` (greedy DQN), ``"tree"``, ``"mcts"`` (any name of ``gantree.planning.PLANNERS``).
+        depth: tree depth d >= 1 (default: the dynamics checkpoint's planning default, else 1); MCTS's
+            maximum depth (default: ``MCTSConfig.max_depth``).
+        dynamics: with a planner: ``"copy"`` (copy-last-frame), ``"oracle"`` (the live
             emulator of ``env``), a dynamics checkpoint path, or any Dynamics / TreeModel object.
         env: the env the agent will play in; required for the oracle, and checked against the
             agent (game, frame shape, actions) whenever given.
@@ -298,12 +285,16 @@ def load_agent(path: str | Path, planner: str | None = None, depth: int | None =
             action (default: the checkpoint's, else :data:`AGENT_TIE_TOLERANCE`; 0 is the paper's strict argmax).
         blend: w, the weight of the tree's values against the DQN's own Q in each first action's score
             (default: the checkpoint's, else 1, the tree alone; see ``TreeSearchConfig.blend``).
+        device: where the Q-network and a learned model loaded from a path run: ``auto`` (a CUDA GPU when
+            present, else the CPU), ``cpu`` or ``cuda``.
+        options: the planner's own, e.g. ``simulations=64`` for MCTS (see ``MCTSConfig``).
     """
-    path = Path(path)
+    device = resolve_device(device)
+    path = resolve_model_path(path, "agent")
     if path.is_dir():
         path = path / "model.pt"
     state = load_checkpoint(path, kind="agent")
-    qnet = qnet_from_state(state, path)
+    qnet = qnet_from_state(state, path).to(device)
     settings = None
     if "env" in state:
         env_state = dict(state["env"])
@@ -312,7 +303,13 @@ def load_agent(path: str | Path, planner: str | None = None, depth: int | None =
     game = settings.game if settings else None
     if env is not None:
         _check_env(env, qnet.cfg, game, "load_agent")
-    search = build_planner(qnet, planner, depth, dynamics, env, game, tie_tolerance=tie_tolerance, blend=blend)
+    if (planner_entry(planner).needs_model and isinstance(dynamics, str | Path) and str(dynamics) not in ("copy", "oracle")
+            and (Path(dynamics).exists() or shipped_path(dynamics, "dynamics") is not None)):
+        from .models.learned import load_dynamics
+
+        dynamics = load_dynamics(dynamics, device=device)
+    search = build_planner(qnet, planner, depth, dynamics, env, game, tie_tolerance=tie_tolerance, blend=blend,
+                           **options)
     return Agent(qnet, search, epsilon=epsilon, rng=np.random.default_rng(seed), settings=settings)
 
 
@@ -336,13 +333,14 @@ def write_gif(frames: list[np.ndarray], path: str | Path, fps: float = 15.0) -> 
 
 
 def play_episode(agent: Agent, env: AtariEnv, seed: int, episode: int, screens: list | None = None,
-                 video_every: int = 2) -> dict[str, Any]:
+                 video_every: int = 2, progress: GameProgress | None = None) -> dict[str, Any]:
     """Play game ``episode`` of an evaluation with ``seed``: ``env.reset(seed=seed + episode)`` and the
     agent's random actions from a generator seeded by ``(seed, episode)``, so each game is a function
     of the agent, the env settings, ``seed`` and ``episode`` alone (games can be resumed or split).
     Returns its raw score, length (agent steps), whether the env cut it, a fingerprint of its frames
     and actions (``game_sha1``: equal for games played alike) and each decision's wall time in ms.
-    ``screens``: append the emulator's RGB screen every ``video_every``-th agent step."""
+    ``screens``: append the emulator's RGB screen every ``video_every``-th agent step. ``progress``: told the
+    agent steps and score after every step."""
     agent.rng = np.random.default_rng([seed, episode])
     observation, _ = env.reset(seed=seed + episode)
     agent.reset()
@@ -362,6 +360,8 @@ def play_episode(agent: Agent, env: AtariEnv, seed: int, episode: int, screens: 
         observation, reward, terminated, truncated, _ = env.step(action)
         score += reward
         length += 1
+        if progress is not None:
+            progress.step(episode, length, score)
         if terminated or truncated:
             return {"episode": episode, "score": score, "length": length, "truncated": bool(truncated),
                     "game_sha1": game.hexdigest()[:16], "planned_decisions": planned, "overrides": overrides,
@@ -371,7 +371,8 @@ def play_episode(agent: Agent, env: AtariEnv, seed: int, episode: int, screens: 
 def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 0,
                    epsilon: float | None = None, video: str | Path | None = None,
                    video_every: int = 2, played: dict[int, dict[str, Any]] | None = None,
-                   on_episode: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+                   on_episode: Callable[[dict[str, Any]], None] | None = None,
+                   progress: GameProgress | None = None) -> dict[str, Any]:
     """Play ``episodes`` full games; raw scores (unclipped, whole games, not per life).
 
     Game ``k`` is :func:`play_episode` ``(seed, k)``, so the result is a function of the agent, the env
@@ -380,11 +381,12 @@ def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 
     latency (wall time of each ``act``) in ms: mean, p50, p95. ``video``: write the first game as an
     animated GIF of the emulator's RGB screen, every ``video_every``-th agent step. ``played``: games
     already played (by number, as :func:`play_episode` returned them), not played again;
-    ``on_episode`` is called with each new game's record (``gantree evaluate --resume`` keeps them).
+    ``on_episode`` is called with each new game's record (``gantree evaluate --resume`` keeps them);
+    ``progress`` shows each step and game (:class:`~gantree.progress.GameProgress`).
     """
     if episodes < 1:
         raise UsageError(f"episodes must be >= 1, got {episodes}")
-    model = agent.planner.model if agent.planner else None
+    model = agent.planner.model
     if model is not None and getattr(model, "name", None) == "oracle" and getattr(model, "env", None) is not env:
         raise UsageError("the agent's oracle plans on another env than the one being evaluated: load the agent "
                          "with env= this env")
@@ -402,8 +404,10 @@ def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 
             if episode in games:
                 continue
             record = play_episode(agent, env, seed, episode, screens if video is not None and episode == 0 else None,
-                                  video_every)
+                                  video_every, progress)
             games[episode] = record
+            if progress is not None:
+                progress.game_done(record)
             if on_episode is not None:
                 on_episode(record)
     finally:
@@ -419,20 +423,24 @@ def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 
     ms = np.concatenate([np.asarray(r["latency_ms"], dtype=np.float64) for r in records])
     planned = sum(r.get("planned_decisions", 0) for r in records)
     overrides = sum(r.get("overrides", 0) for r in records)
-    config = agent.planner.config if agent.planner else None
+    settings = agent.planner.settings()
+    options = {k: v for k, v in settings.items() if k not in ("depth", "tie_tolerance", "blend")}
     return {
         "episodes": episodes,
         "seed": seed,
         "epsilon": agent.epsilon if epsilon is None else float(epsilon),
-        "planner": agent.model_name if agent.planner else "none",
-        "depth": agent.planner.config.depth if agent.planner else 0,
+        "planner": agent.model_name,
+        "search": agent.planner.name,
+        "search_label": agent.planner.describe(),
+        **({"planner_options": options} if options else {}),
+        "depth": settings["depth"],
         "scores": scores,
         "lengths": [r["length"] for r in records],
         "score_mean": float(np.mean(scores)),
         "score_std": float(np.std(scores)),
         "score_sem": float(np.std(scores, ddof=1) / np.sqrt(len(scores))) if len(scores) > 1 else None,
-        "tie_tolerance": config.tie_tolerance if config else None,
-        "blend": config.blend if config else None,
+        "tie_tolerance": settings["tie_tolerance"],
+        "blend": settings["blend"],
         "override_rate": overrides / planned if planned else None,
         "truncated_episodes": sum(r["truncated"] for r in records),
         "distinct_games": distinct,
@@ -461,106 +469,108 @@ def evaluation_settings(settings: EnvSettings, protocol: str = "agent", max_epis
     return settings
 
 
-def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 10, planner: str = "none",
-                       depth: int | None = None, dynamics: str = "copy", protocol: str = "agent", noop_max: int = 30,
-                       epsilon: float = 0.0, seed: int = 0, overwrite: bool = False,
-                       command: str | None = None, video: bool = False,
-                       tie_tolerance: float | None = None,
-                       max_episode_steps: int | None = None, resume: bool = False,
-                       workers: int = 1, blend: float | None = None) -> tuple[dict[str, Any], str]:
-    """``gantree evaluate``: play ``episodes`` full games, write ``out``/evaluation.json and evaluation.md.
+def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple[dict[str, Any], str]:
+    """``gantree evaluate``: play ``cfg.episodes`` full games, write ``cfg.out``/evaluation.json and
+    evaluation.md (the options are :class:`~gantree.configs.EvaluateConfig`'s; ``command``: the command
+    line recorded as provenance).
 
-    Args:
-        agent_path: an agent run folder, its model.pt, or a checkpoint.
-        planner: ``"none"`` (the DQN alone) or ``"tree"`` over ``dynamics`` (``copy``, ``oracle`` or a
-            dynamics checkpoint path) to ``depth``.
-        depth, tie_tolerance, blend: the tree's decision rule (see :func:`load_agent`); ``None``: the
-            dynamics checkpoint's planning defaults, else :data:`PLANNING_DEFAULTS`.
-        protocol: ``"agent"`` (the one the agent was trained under), ``"paper"`` or ``"machado"``.
-        noop_max: up to this many random no-op frames at each reset.
-        epsilon: probability of a random action at each decision.
-        seed: episode k starts from ``env.reset(seed=seed + k)``.
-        overwrite: replace an existing evaluation.json (otherwise refused).
-        command: the command line recorded as provenance.
-        video: also write the first game as ``out``/episode0.gif.
-        max_episode_steps: cap each game at this many agent steps (default: the protocol's, 27,000
-            = 108k frames); a capped game is counted in ``truncated_episodes`` and the table says so.
-        resume: each finished game is appended to ``out``/episodes.jsonl as it ends; with ``resume`` an
-            evaluation stopped part way plays only the games it is missing (same settings required).
-        workers: play the games in this many processes at once (one thread each); the same games as
-            one process up to floating-point near-ties, which can differ between thread counts.
-
-    Returns the result (what evaluation.json holds) and its markdown table row.
+    Each finished game is appended to ``out``/episodes.jsonl as it ends, so with ``resume`` an evaluation
+    stopped part way plays only the games it is missing (same settings required). With ``workers`` > 1
+    the games are played in that many processes (one thread each): the same games as one process up to
+    floating-point near-ties, which can differ between thread counts. Returns the result (what
+    evaluation.json holds) and its markdown table row.
     """
     from .provenance import git_revision
 
-    if episodes < 1:
-        raise UsageError(f"--episodes must be >= 1, got {episodes}")
-    if not isinstance(workers, int) or workers < 1:
-        raise UsageError(f"--workers must be an integer >= 1, got {workers!r}")
-    out = Path(out)
-    if overwrite and resume:
-        raise UsageError("--overwrite and --resume contradict each other: choose one")
-    if not overwrite and (out / "evaluation.json").exists():
-        what = "a finished evaluation (evaluation.json)" if resume else "evaluation.json"
-        raise UsageError(f"{out} already holds {what}; pass --overwrite or choose another --out")
-    games_file = out / "episodes.jsonl"
-    if games_file.exists() and not (resume or overwrite):
-        raise UsageError(f"{out} holds a partial evaluation ({games_file.name}); pass --resume to finish it or "
-                         f"--overwrite to start again")
-    settings = load_agent(agent_path).settings
+    out, games_file = _check_evaluation_folder(cfg)
+    settings = load_agent(cfg.agent).settings
     if settings is None:
-        raise UsageError(f"{agent_path}: the agent checkpoint records no env settings")
-    settings = evaluation_settings(settings, protocol, max_episode_steps)
-    if not 0 <= noop_max <= 1000:
-        raise UsageError(f"--noop-max must be in 0..1000, got {noop_max}")
-    env = AtariEnv(replace(settings, noop_max=noop_max))
-    tree = None if planner == "none" else "tree"
-    agent = load_agent(agent_path, planner=tree, depth=depth, dynamics=dynamics if tree else None, env=env,
-                       tie_tolerance=tie_tolerance, blend=blend)
-    if tree:  # the settings as resolved from the arguments and the model's planning defaults
-        depth, tie_tolerance, blend = (agent.planner.config.depth, agent.planner.config.tie_tolerance,
-                                       agent.planner.config.blend)
-    recorded = {"agent_path": str(agent_path), "planner": planner, "depth": depth if tree else 0,
-                "dynamics": dynamics if tree else None, "tie_tolerance": tie_tolerance if tree else None,
-                "blend": blend if tree else None,
-                "settings": settings.to_dict(), "noop_max": noop_max, "epsilon": float(epsilon), "seed": seed}
-    played = _played_games(games_file, recorded) if resume and games_file.exists() else {}
-    played = {k: v for k, v in played.items() if k < episodes}
+        raise UsageError(f"{cfg.agent}: the agent checkpoint records no env settings")
+    settings = evaluation_settings(settings, cfg.protocol, cfg.max_episode_steps)  # recorded as the agent's noop_max
+    played_settings = replace(settings, noop_max=cfg.noop_max)
+    env = AtariEnv(played_settings)
+    tree = planner_entry(cfg.planner).needs_model  # it plans over --dynamics
+    options = {"simulations": cfg.simulations} if cfg.simulations is not None else {}
+    loader = dict(path=cfg.agent, planner=cfg.planner, depth=cfg.depth, dynamics=cfg.dynamics if tree else None,
+                  tie_tolerance=cfg.tie_tolerance, blend=cfg.blend, device=cfg.device, options=options)
+    agent = _load_evaluated_agent(loader, env)
+    rule = agent.planner.settings() if tree else {}  # as resolved from the options and the model's defaults
+    recorded = {"agent_path": str(cfg.agent), "planner": cfg.planner, "depth": rule.get("depth", 0),
+                "dynamics": cfg.dynamics if tree else None, "tie_tolerance": rule.get("tie_tolerance"),
+                "blend": rule.get("blend"), "settings": settings.to_dict(), "noop_max": cfg.noop_max,
+                "epsilon": float(cfg.epsilon), "seed": cfg.seed, **({"planner_options": options} if options else {})}
+    played = _played_games(games_file, recorded) if cfg.resume and games_file.exists() else {}
+    played = {k: v for k, v in played.items() if k < cfg.episodes}
     out.mkdir(parents=True, exist_ok=True)
     # (Re)write the log: the settings, then the games kept (a line cut short by a kill is dropped).
-    games_file.write_text("".join(json.dumps(line) + "\n" for line in
-                                  [{"settings": recorded}, *(played[k] for k in sorted(played))]))
-    if 0 < len(played) < episodes:
-        print(f"{out}: resuming, {len(played)} of {episodes} games already played")
+    atomic_write_text(games_file, "".join(json.dumps(line) + "\n" for line in
+                                          [{"settings": recorded}, *(played[k] for k in sorted(played))]))
+    if 0 < len(played) < cfg.episodes:
+        print(f"{out}: resuming, {len(played)} of {cfg.episodes} games already played")
 
     def keep(record: dict[str, Any]) -> None:
         with games_file.open("a") as handle:
             handle.write(json.dumps(record) + "\n")
 
-    video_path = out / "episode0.gif" if video and 0 not in played else None
-    missing = [k for k in range(episodes) if k not in played]
-    if workers > 1 and len(missing) > 1:
-        game = functools.partial(_worker_game, seed=seed, video=video_path)
-        context = multiprocessing.get_context("spawn")  # safe whatever the parent has imported
-        loader = dict(path=agent_path, planner=tree, depth=depth, dynamics=dynamics if tree else None,
-                      tie_tolerance=tie_tolerance, blend=blend, settings=replace(settings, noop_max=noop_max), epsilon=epsilon)
-        with futures.ProcessPoolExecutor(min(workers, len(missing)), mp_context=context, initializer=_init_worker,
-                                         initargs=(loader,)) as pool:
-            for record in pool.map(game, missing):
-                played[record["episode"]] = record
-                keep(record)
-        video_path = None
-    result = evaluate_agent(agent, env, episodes, seed, epsilon=epsilon, video=video_path, played=played,
-                            on_episode=keep)
-    result.update(game=settings.game, protocol=settings.protocol, noop_max=noop_max,
-                  max_episode_steps=settings.max_episode_steps,
-                  dynamics=dynamics if tree else None, agent_path=str(agent_path), command=command,
-                  git_revision=git_revision())
+    video_path = out / "episode0.gif" if cfg.video and 0 not in played else None
+    with GameProgress(cfg.episodes, len(played), enabled=not cfg.quiet) as progress:
+        if cfg.workers > 1 and cfg.episodes - len(played) > 1:
+            loader.update(settings=played_settings, epsilon=cfg.epsilon)
+            _play_in_workers(loader, cfg, played, video_path, keep, progress)
+            video_path = None
+        result = evaluate_agent(agent, env, cfg.episodes, cfg.seed, epsilon=cfg.epsilon, video=video_path,
+                                played=played, on_episode=keep, progress=progress)
+    result.update(game=settings.game, protocol=settings.protocol, noop_max=cfg.noop_max,
+                  max_episode_steps=settings.max_episode_steps, dynamics=cfg.dynamics if tree else None,
+                  agent_path=str(cfg.agent), command=command, git_revision=git_revision())
     atomic_write_json(out / "evaluation.json", result)
     line = agent_table_row(result)
     atomic_write_text(out / "evaluation.md", AGENT_TABLE_HEADER + line + "\n")
     return result, line
+
+
+def _check_evaluation_folder(cfg: EvaluateConfig) -> tuple[Path, Path]:
+    """The evaluation's options that need no model, and its folder: refused where it would overwrite a
+    finished or partial evaluation without --overwrite / --resume. Returns the folder and its game log."""
+    if not isinstance(cfg.episodes, int) or cfg.episodes < 1:
+        raise UsageError(f"--episodes must be >= 1, got {cfg.episodes}")
+    if not isinstance(cfg.workers, int) or cfg.workers < 1:
+        raise UsageError(f"--workers must be an integer >= 1, got {cfg.workers!r}")
+    if not 0 <= cfg.noop_max <= 1000:
+        raise UsageError(f"--noop-max must be in 0..1000, got {cfg.noop_max}")
+    resolve_device(cfg.device)
+    out = Path(cfg.out)
+    if cfg.overwrite and cfg.resume:
+        raise UsageError("--overwrite and --resume contradict each other: choose one")
+    if not cfg.overwrite and (out / "evaluation.json").exists():
+        what = "a finished evaluation (evaluation.json)" if cfg.resume else "evaluation.json"
+        raise UsageError(f"{out} already holds {what}; pass --overwrite or choose another --out")
+    games_file = out / "episodes.jsonl"
+    if games_file.exists() and not (cfg.resume or cfg.overwrite):
+        raise UsageError(f"{out} holds a partial evaluation ({games_file.name}); pass --resume to finish it or "
+                         f"--overwrite to start again")
+    return out, games_file
+
+
+def _load_evaluated_agent(loader: dict[str, Any], env: AtariEnv) -> Agent:
+    """The agent of an evaluation from its loader (the options a worker process loads it with too)."""
+    return load_agent(loader["path"], planner=loader["planner"], depth=loader["depth"], dynamics=loader["dynamics"],
+                      env=env, tie_tolerance=loader["tie_tolerance"], blend=loader["blend"], device=loader["device"],
+                      **loader["options"])
+
+
+def _play_in_workers(loader: dict[str, Any], cfg: EvaluateConfig, played: dict[int, dict[str, Any]],
+                     video_path: Path | None, keep: Callable[[dict[str, Any]], None], progress: GameProgress) -> None:
+    """Play the games missing from ``played`` in ``cfg.workers`` processes, adding each in game order (so the
+    game log stays in order)."""
+    missing = [k for k in range(cfg.episodes) if k not in played]
+    context = multiprocessing.get_context("spawn")  # safe whatever the parent has imported
+    with futures.ProcessPoolExecutor(min(cfg.workers, len(missing)), mp_context=context, initializer=_init_worker,
+                                     initargs=(loader,)) as pool:
+        for record in pool.map(functools.partial(_worker_game, seed=cfg.seed, video=video_path), missing):
+            played[record["episode"]] = record
+            keep(record)
+            progress.game_done(record)
 
 
 AGENT_TABLE_HEADER = ("| game | agent | raw score (mean ± std) | s.e. | episodes | overrides | ms per decision |\n"
@@ -575,7 +585,8 @@ def agent_table_row(result: dict[str, Any]) -> str:
     what = "DQN"
     if planned:
         rule = decision_rule(result.get("blend") or 1.0, result["tie_tolerance"])
-        what = f"DQN + tree d={result['depth']} over {result['dynamics']} ({rule})"
+        search = result.get("search_label") or f"tree d={result['depth']}"  # files before MCTS: the tree
+        what = f"DQN + {search} over {result['dynamics']} ({rule})"
     if result.get("protocol", "paper") != "paper":
         what += f", {result['protocol']} protocol"
     notes, episodes = [], result["episodes"]
@@ -595,7 +606,7 @@ def agent_table_row(result: dict[str, Any]) -> str:
 
 
 def decision_rule(blend: float, tie_tolerance: float) -> str:
-    """How a table names a tree's decision rule: ``ties within 0.02``, or ``w 0.5, ties within 0.02``."""
+    """How a table names a planner's decision rule: ``ties within 0.02``, or ``w 0.5, ties within 0.02``."""
     ties = f"ties within {tie_tolerance:g}"
     return ties if blend == 1.0 else f"w {blend:g}, {ties}"
 
@@ -633,8 +644,7 @@ def _init_worker(loader: dict[str, Any]) -> None:
     die_with_parent()  # a killed evaluate leaves no worker playing on
     torch.set_num_threads(1)  # workers run side by side, one per core
     env = AtariEnv(loader["settings"])
-    agent = load_agent(loader["path"], planner=loader["planner"], depth=loader["depth"], dynamics=loader["dynamics"],
-                       env=env, tie_tolerance=loader["tie_tolerance"], blend=loader["blend"])
+    agent = _load_evaluated_agent(loader, env)
     agent.epsilon = float(loader["epsilon"])
     _WORKER.update(agent=agent, env=env)
 

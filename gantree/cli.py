@@ -19,6 +19,7 @@ import tyro
 # (tests/test_cli.py checks); each command imports what it runs inside its run().
 from .configs import EvalModelConfig as _EvalModelConfig
 from .configs import EvalPlannerConfig as _EvalPlannerConfig
+from .configs import EvaluateConfig as _EvaluateConfig
 from .configs import ReportConfig as _ReportConfig
 from .configs import TrainAgentConfig as _TrainAgentConfig
 from .configs import TrainModelConfig as _TrainModelConfig
@@ -204,8 +205,9 @@ class Demo:
             tree_model = self.pretrained if self.pretrained.exists() else gan / "model.pt"
             for label, planner, dynamics in (("dqn", "none", "copy"), ("tree-gan-d1", "tree", str(tree_model)),
                                              ("tree-oracle-d1", "tree", "oracle")):
-                played, _ = evaluate_to_folder(agent, self.out / "agents" / label, self.episodes, planner, 1, dynamics,
-                                               seed=self.seed, overwrite=True, command="gantree demo")
+                played, _ = evaluate_to_folder(
+                    _EvaluateConfig(agent, self.out / "agents" / label, self.episodes, planner, depth=1,
+                                    dynamics=dynamics, seed=self.seed, overwrite=True), command="gantree demo")
                 what = "DQN" if planner == "none" else f"DQN + tree d=1 over {dynamics}"
                 print(f"{what:50s} score {played['score_mean']:+.1f} ({self.episodes} game(s)), "
                       f"{played['latency_ms']['mean']:.1f} ms per decision")
@@ -313,50 +315,8 @@ def check_decision_rule(depth: int | None, tie_tolerance: float | None, blend: f
         raise UsageError(f"--blend must be in [0, 1], got {blend}")
 
 
-@dataclass
-class Evaluate:
-    """Play full games with an agent (DQN alone or with the tree planner) and report raw scores."""
-
-    agent: Path
-    """Agent run folder, its model.pt, or a checkpoint."""
-    out: Path
-    """Folder for evaluation.json and evaluation.md (refuses to overwrite them unless --overwrite)."""
-    episodes: int = 10
-    """Full games to play."""
-    planner: Literal["none", "tree"] = "none"
-    depth: int | None = None
-    """Tree depth d (with --planner tree); default: the dynamics checkpoint's planning default, else 1."""
-    dynamics: str = "copy"
-    """With --planner tree: copy, oracle (the real emulator: an upper bound), or a dynamics checkpoint
-    (a planning.pt carries its fitted depth, --blend and --tie-tolerance as defaults)."""
-    protocol: Literal["agent", "paper", "machado"] = "agent"
-    """Protocol of the evaluation games; agent = the one the agent was trained under."""
-    noop_max: int = 30
-    """Up to this many random no-op frames at each reset (varies the games of the deterministic paper protocol)."""
-    epsilon: float = 0.0
-    """Probability of a random action at each decision."""
-    seed: int = 0
-    """Episode k starts from env.reset(seed=seed + k)."""
-    overwrite: bool = False
-    """Replace an existing evaluation.json in --out."""
-    video: bool = False
-    """Also write the first game as OUT/episode0.gif (the emulator's RGB screen, every 2nd agent step)."""
-    tie_tolerance: float | None = None
-    """With --planner tree: tau, root scores within this of the best are ties, which go to the DQN's
-    greedy action (0: the paper's strict argmax); default: the checkpoint's, else 0.02."""
-    blend: float | None = None
-    """With --planner tree: w, each first action is scored w * tree value + (1 - w) * the DQN's Q
-    (1: the tree alone, Algorithm 1); default: the checkpoint's, else 1."""
-    max_episode_steps: int | None = None
-    """Cap each game at this many agent steps (default: the protocol's 27,000 = 108k frames); capped
-    games are counted and marked in the table."""
-    resume: bool = False
-    """Finish an evaluation stopped part way: every finished game is kept in OUT/episodes.jsonl, and
-    only the missing ones are played (same options required; each game depends only on --seed and
-    its number)."""
-    workers: int = 1
-    """Play the games in this many processes at once (one thread each; e.g. one per core). Games are
-    the same as with one process up to floating-point near-ties, which can differ with thread counts."""
+class Evaluate(_EvaluateConfig):
+    """Play full games with an agent (the DQN alone, or a planner over a model) and report raw scores."""
 
     def run(self) -> int:
         from .agents import evaluate_to_folder
@@ -364,11 +324,7 @@ class Evaluate:
 
         check_decision_rule(self.depth, self.tie_tolerance, self.blend)
         with writer_lock(self.out, "evaluate"):
-            _, line = evaluate_to_folder(self.agent, self.out, self.episodes, self.planner, self.depth, self.dynamics,
-                                         self.protocol, self.noop_max, self.epsilon, self.seed, self.overwrite,
-                                         command="gantree " + " ".join(sys.argv[1:]), video=self.video,
-                                         tie_tolerance=self.tie_tolerance, max_episode_steps=self.max_episode_steps,
-                                         resume=self.resume, workers=self.workers, blend=self.blend)
+            _, line = evaluate_to_folder(self, command="gantree " + " ".join(sys.argv[1:]))
         print(line)
         return 0
 
@@ -427,6 +383,10 @@ class Plan:
     default: the checkpoint's, else 0.02."""
     blend: float | None = None
     """w: the tree's weight against the DQN's Q in each first action's score; default: the checkpoint's, else 1."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    """Where the Q-network and a learned model run: auto takes a CUDA GPU when present, else the CPU."""
+    quiet: bool = False
+    """No progress bar over the decisions played."""
 
     def run(self) -> int:
         from .provenance import git_revision
@@ -434,7 +394,8 @@ class Plan:
 
         check_decision_rule(self.depth, self.tie_tolerance, self.blend)
         path = draw_decision(self.agent, self.out, self.dynamics, self.depth, self.decisions, self.seed,
-                             tie_tolerance=self.tie_tolerance, blend=self.blend, info={"command": "gantree " + " ".join(sys.argv[1:]), "git_revision": git_revision()})
+                             tie_tolerance=self.tie_tolerance, blend=self.blend, device=self.device,
+                             progress=not self.quiet, info={"command": "gantree " + " ".join(sys.argv[1:]), "git_revision": git_revision()})
         print(f"plan          {path}\nplan data     {path.with_suffix('.json')}")
         return 0
 

@@ -14,6 +14,8 @@ from typing import Literal
 
 import tyro
 
+from .planning.registry import PlannerName
+
 AGENT_TIE_TOLERANCE = 0.02
 """The default tie tolerance of the tree planner's root values: gantree.agents.AGENT_TIE_TOLERANCE
 (documented there), repeated here because gantree.agents imports torch; tests/test_cli.py checks
@@ -26,7 +28,7 @@ RESUME_MUST_MATCH = (
     "game", "protocol", "seed", "frame_size", "noop_max", "buffer_agent_steps", "learning_starts_agent_steps",
     "train_every_agent_steps", "target_update_every_agent_steps", "batch_size", "lr", "gamma", "epsilon_start",
     "epsilon_end", "epsilon_fraction", "double_dqn", "n_step", "loss", "max_grad_norm", "clip_rewards",
-    "end_of_life_terminal", "planner", "depth", "dynamics", "tie_tolerance", "bf16", "init_agent",
+    "end_of_life_terminal", "planner", "depth", "dynamics", "tie_tolerance", "simulations", "bf16", "init_agent",
 )
 
 
@@ -89,18 +91,22 @@ class TrainAgentConfig:
     """Full games per evaluation (raw scores); 0 disables evaluation."""
     eval_epsilon: float = 0.001
     """Epsilon of evaluation games."""
-    planner: Literal["none", "tree"] = "none"
-    """tree: the tree planner picks the greedy actions (training and evaluation), as in the paper."""
+    planner: PlannerName = "none"
+    """tree: the tree planner picks the greedy actions (training and evaluation), as in the paper; mcts:
+    MCTS does, with --simulations per decision and --depth its maximum depth."""
     depth: int = 1
     """Tree depth with --planner tree (the paper used 1)."""
     dynamics: str = "copy"
     """The tree's model with --planner tree: copy (copy-last-frame), oracle (the emulator), or a
     dynamics checkpoint (model.pt of gantree train-model)."""
+    simulations: int | None = None
+    """With --planner mcts: simulations per decision (default 64)."""
     tie_tolerance: float = AGENT_TIE_TOLERANCE
     """With --planner tree: root values within this of the best are ties, and ties go to the DQN's
     greedy action (0: the paper's strict argmax; see gantree.agents.AGENT_TIE_TOLERANCE)."""
-    bf16: bool = True
-    """bf16 autocast for the gradient steps (AMX on CPU, tensor cores on GPU); acting stays fp32."""
+    bf16: bool | None = None
+    """bf16 autocast for the gradient steps; default: where the device computes bf16 natively (AMX or
+    AVX512-BF16 on CPU, compute capability >= 8 on GPU), else fp32. Acting stays fp32."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """Where the Q-networks run."""
     checkpoint_minutes: float = 10.0
@@ -251,8 +257,67 @@ class EvalModelConfig:
     seed: int = 0
     bf16: bool = True
     """bf16 autocast for the models (as they were trained)."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    """Where the models run: auto takes a CUDA GPU when present, else the CPU."""
     overwrite: bool = False
     progress: bool = True
+
+
+# --- gantree evaluate (gantree.agents.evaluate_to_folder) ----------------------------------------
+@dataclass
+class EvaluateConfig:
+    """``gantree evaluate``: play full games with an agent (the DQN alone, or a planner over a model) and
+    report raw scores."""
+
+    agent: Path
+    """Agent run folder, its model.pt, or a checkpoint."""
+    out: Path
+    """Folder for evaluation.json and evaluation.md (refuses to overwrite them unless --overwrite)."""
+    episodes: int = 10
+    """Full games to play."""
+    planner: PlannerName = "none"
+    """none: the DQN alone; tree: breadth-first tree to --depth (Algorithm 1); mcts: pUCT Monte Carlo tree
+    search, --simulations per decision (gantree.planning.PLANNERS)."""
+    depth: int | None = None
+    """Tree depth d (with --planner tree; default: the dynamics checkpoint's planning default, else 1), or
+    MCTS's maximum depth (default 8)."""
+    simulations: int | None = None
+    """With --planner mcts: simulations per decision, each one model prediction (default 64)."""
+    dynamics: str = "copy"
+    """With --planner tree or mcts: copy, oracle (the real emulator: an upper bound), or a dynamics checkpoint
+    (a planning.pt carries its fitted depth, --blend and --tie-tolerance as defaults)."""
+    protocol: Literal["agent", "paper", "machado"] = "agent"
+    """Protocol of the evaluation games; agent = the one the agent was trained under."""
+    noop_max: int = 30
+    """Up to this many random no-op frames at each reset (varies the games of the deterministic paper protocol)."""
+    epsilon: float = 0.0
+    """Probability of a random action at each decision."""
+    seed: int = 0
+    """Episode k starts from env.reset(seed=seed + k)."""
+    overwrite: bool = False
+    """Replace an existing evaluation.json in --out."""
+    video: bool = False
+    """Also write the first game as OUT/episode0.gif (the emulator's RGB screen, every 2nd agent step)."""
+    tie_tolerance: float | None = None
+    """With a planner: tau, root scores within this of the best are ties, which go to the DQN's
+    greedy action (0: the paper's strict argmax); default: the checkpoint's, else 0.02."""
+    blend: float | None = None
+    """With a planner: w, each first action is scored w * planner value + (1 - w) * the DQN's Q
+    (1: the planner alone, Algorithm 1); default: the checkpoint's, else 1."""
+    max_episode_steps: int | None = None
+    """Cap each game at this many agent steps (default: the protocol's 27,000 = 108k frames); capped
+    games are counted and marked in the table."""
+    resume: bool = False
+    """Finish an evaluation stopped part way: every finished game is kept in OUT/episodes.jsonl, and
+    only the missing ones are played (same options required; each game depends only on --seed and
+    its number)."""
+    workers: int = 1
+    """Play the games in this many processes at once (one thread each; e.g. one per core). Games are
+    the same as with one process up to floating-point near-ties, which can differ with thread counts."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    """Where the Q-network and a learned model run: auto takes a CUDA GPU when present, else the CPU."""
+    quiet: bool = False
+    """No progress bar (games done, the current game's agent steps and score, time left) on stderr."""
 
 
 # --- gantree eval-planner (gantree.planner_benchmark) -------------------------------------------

@@ -161,7 +161,7 @@ def run_eval_model(cfg: EvalModelConfig) -> PredictionReport:
         raise UsageError(f"--names needs {len(cfg.checkpoint)} distinct names, one per --checkpoint")
     models = {}
     for index, path in enumerate(cfg.checkpoint):
-        model = load_dynamics(path, bf16=cfg.bf16)
+        model = load_dynamics(path, bf16=cfg.bf16, device=cfg.device)
         name = cfg.names[index] if cfg.names else model.name
         while name in models or name == "copy_last":
             name += "'"

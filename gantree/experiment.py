@@ -41,12 +41,14 @@ import time
 import tomllib
 import types
 from collections.abc import Callable
-from dataclasses import MISSING, asdict, dataclass, field, fields, is_dataclass
+from dataclasses import MISSING, asdict, dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
-from .configs import RESUME_MUST_MATCH, TrainAgentConfig, TrainModelConfig
+from .configs import RESUME_MUST_MATCH, EvaluateConfig, TrainAgentConfig, TrainModelConfig
 from .errors import GantreeError, UsageError
+from .planning.registry import PlannerName, planner_entry
+from .precision import resolve_bf16
 
 Stage = Literal["collect", "train-model", "eval-model", "figures", "train-agent", "evaluate", "report"]
 STAGES: tuple[str, ...] = get_args(Stage)
@@ -132,12 +134,20 @@ class PlannerSpec:
     dynamics: str
     """none (the DQN alone), copy (copy-last-frame), oracle (the real emulator), or a model of [models] train."""
     depth: int = 1
-    """Tree depth d (not given with dynamics = "none")."""
+    """Tree depth d, MCTS's maximum depth (not given with dynamics = "none")."""
+    planner: PlannerName = "tree"
+    """The planner over the dynamics (gantree.planning.PLANNERS): tree or mcts."""
+    simulations: int | None = None
+    """With planner = "mcts": simulations per decision (default 64)."""
 
     @property
     def label(self) -> str:
-        """The folder name under OUT/evaluation: ``dqn`` or ``tree-<dynamics>-d<depth>``."""
-        return "dqn" if self.dynamics == "none" else f"tree-{self.dynamics}-d{self.depth}"
+        """The folder name under OUT/evaluation: ``dqn``, ``tree-<dynamics>-d<depth>`` or
+        ``mcts-<dynamics>-d<depth>[-s<simulations>]``."""
+        if self.dynamics == "none":
+            return "dqn"
+        budget = f"-s{self.simulations}" if self.simulations is not None else ""
+        return f"{self.planner}-{self.dynamics}-d{self.depth}{budget}"
 
 
 def _default_planners() -> list[PlannerSpec]:
@@ -396,6 +406,8 @@ def load_config(path: str | Path) -> Experiment:
                                  f"{', '.join(choices)} (the models are those of [models] train)")
             if not 1 <= planner.depth <= 10:
                 raise UsageError(f"[evaluate] planners[{k}] depth must be in 1..10, got {planner.depth}")
+            if planner.dynamics != "none" and not planner_entry(planner.planner).needs_model:
+                raise UsageError(f"[evaluate] planners[{k}] planner {planner.planner!r} plans over no dynamics")
         labels = [p.label for p in evaluate.planners]
         if len(set(labels)) != len(labels):
             raise UsageError(f"[evaluate] planners lists one planner twice: {labels}")
@@ -569,6 +581,7 @@ def train_model_step(exp: Experiment, name: str, progress: bool) -> Step:
 
     def status() -> Status:
         expected = config()
+        expected = replace(expected, bf16=resolve_bf16(expected.bf16, expected.device))  # as the run resolved it
         return _run_folder_status(
             folder, done=lambda summary: summary.get("iterations", 0) >= target,
             saved_differ=lambda saved: [k for k in ("data", "model", "preset", "seed")
@@ -657,6 +670,7 @@ def train_agent_step(exp: Experiment, variant: str, seed: int, progress: bool) -
 
     def status() -> Status:
         expected = config()
+        expected = replace(expected, bf16=resolve_bf16(expected.bf16, expected.device))  # as the run resolved it
         return _run_folder_status(
             folder, done=lambda summary: summary.get("agent_steps", 0) >= expected.agent_steps,
             saved_differ=lambda saved: [k for k in RESUME_MUST_MATCH if str(saved.get(k)) != str(getattr(expected, k))],
@@ -693,9 +707,10 @@ def evaluate_step(exp: Experiment, planner: PlannerSpec) -> Step:
 
         with writer_lock(out, "evaluate"):
             partial = (out / "episodes.jsonl").exists() and not (out / "evaluation.json").exists()
-            _, line = evaluate_to_folder(agent, out, exp.config.evaluate.episodes, "tree" if tree else "none",
-                                         planner.depth, dynamics, seed=exp.config.seed, overwrite=not partial,
-                                         resume=partial, command=exp.command("evaluate"))
+            cfg = EvaluateConfig(agent, out, exp.config.evaluate.episodes, planner.planner if tree else "none",
+                                 planner.depth, planner.simulations, dynamics, seed=exp.config.seed,
+                                 overwrite=not partial, resume=partial)
+            _, line = evaluate_to_folder(cfg, command=exp.command("evaluate"))
         print(line)
 
     return Step("evaluate", f"evaluate {planner.label}", inputs, [out / "evaluation.json"], status, run,

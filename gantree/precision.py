@@ -40,3 +40,15 @@ def native_bf16(device) -> bool:
     if device.type == "cuda":
         return torch.cuda.is_available() and torch.cuda.get_device_capability(device)[0] >= 8
     return device.type == "cpu" and cpu_has_native_bf16()
+
+
+def resolve_bf16(bf16: bool | None, device="auto") -> bool:
+    """``bf16`` as given, or for ``None`` whether ``device`` (``auto``: a CUDA GPU when present, else the
+    CPU) computes bf16 natively: the default of the trainers' ``--bf16``."""
+    if bf16 is not None:
+        return bool(bf16)
+    import torch
+
+    if str(device) == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    return native_bf16(device)

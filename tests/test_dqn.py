@@ -217,8 +217,9 @@ def test_init_agent_starts_from_its_weights(pong_run, tmp_path):
 
     trainer = DQNTrainer(TrainAgentConfig(out=tmp_path / "ft", game="pong", init_agent=str(pong_run / "model.pt"), **FAST))
     assert_same_tensors(trainer.qnet.state_dict(), weights(pong_run / "model.pt"))
+    cast = (lambda v: v.bfloat16().float()) if trainer.cfg.bf16 else (lambda v: v)  # the target runs in bf16 where on
     assert_same_tensors({k: v.float() for k, v in trainer.target.state_dict().items()},
-                        {k: v.bfloat16().float() for k, v in weights(pong_run / "model.pt").items()})
+                        {k: cast(v) for k, v in weights(pong_run / "model.pt").items()})
     short_run(tmp_path / "ft2", game="pong", seed=3, init_agent=str(pong_run / "model.pt"), agent_steps=120)
     assert json.loads((tmp_path / "ft2" / "config.json").read_text())["init_agent"] == str(pong_run / "model.pt")
     with pytest.raises(UsageError, match="does not match this run's"):
@@ -308,10 +309,11 @@ def test_model_round_trip(pong_run):
 # ---------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("planner,dynamics", [(None, None), ("tree", "copy"), ("tree", "oracle")])
+@pytest.mark.parametrize("planner,dynamics", [(None, None), ("tree", "copy"), ("tree", "oracle"), ("mcts", "oracle")])
 def test_agent_in_a_gymnasium_loop(pong_run, planner, dynamics):
     env = make_env("pong", seed=5)
-    agent = load_agent(pong_run / "model.pt", planner=planner, dynamics=dynamics, env=env)
+    options = {"simulations": 6, "depth": 2} if planner == "mcts" else {}
+    agent = load_agent(pong_run / "model.pt", planner=planner, dynamics=dynamics, env=env, **options)
     for episode in range(2):
         observation, _ = env.reset(seed=episode)
         agent.reset()
@@ -327,6 +329,7 @@ def test_agent_in_a_gymnasium_loop(pong_run, planner, dynamics):
             assert plan.action == int(agent.qnet.q_values(agent._frames[None])[0].argmax())
         else:
             assert plan.nodes_expanded == 6 and plan.model == dynamics
+            assert agent.planner.name == planner
         # The history repeats the episode's first observation after reset.
         agent.reset()
         agent.plan(observation)
@@ -384,64 +387,66 @@ def test_evaluate_agent(pong_run):
     assert result == {**evaluate_agent(agent, env, episodes=1, seed=0, epsilon=0.01), "latency_ms": result["latency_ms"]}
 
 
+def evaluate_in(agent, out, **options):
+    """``gantree evaluate --quiet`` with these options."""
+    from gantree.agents import evaluate_to_folder
+    from gantree.configs import EvaluateConfig
+
+    return evaluate_to_folder(EvaluateConfig(agent, out, quiet=True, **options))
+
+
 def test_evaluation_counts_the_distinct_games(pong_run, tmp_path):
     """Under the deterministic paper protocol seeds 2, 3 and 4 draw 7, 19 and 7 no-op frames, so a
     greedy agent plays games 0 and 2 frame for frame alike, and the table says so; a row played under
     another protocol than the paper's says which."""
-    from gantree.agents import evaluate_to_folder
-
     options = dict(episodes=3, seed=2, max_episode_steps=300)
-    paper, line = evaluate_to_folder(pong_run, tmp_path / "paper", **options)
+    paper, line = evaluate_in(pong_run, tmp_path / "paper", **options)
     games = [json.loads(g) for g in (tmp_path / "paper" / "episodes.jsonl").read_text().splitlines()[1:]]
     assert paper["distinct_games"] == 2 and games[0]["game_sha1"] == games[2]["game_sha1"] != games[1]["game_sha1"]
     assert "(3 cut at 300 steps; 2 distinct)" in line
-    _, line = evaluate_to_folder(pong_run, tmp_path / "machado", protocol="machado", **options)
+    _, line = evaluate_in(pong_run, tmp_path / "machado", protocol="machado", **options)
     assert "| DQN, machado protocol |" in line
 
 
 def test_evaluation_resumes_a_stopped_one_and_refuses_other_settings(pong_run, tmp_path):
     """Each finished game goes to episodes.jsonl; --resume after a kill plays only the missing games and
     gives the uninterrupted result (epsilon > 0: each game's random actions depend on its number only)."""
-    from gantree.agents import evaluate_to_folder
-
     options = dict(episodes=3, epsilon=0.05, seed=4)
-    straight, _ = evaluate_to_folder(pong_run, tmp_path / "straight", **options)
+    straight, _ = evaluate_in(pong_run, tmp_path / "straight", **options)
     stopped = tmp_path / "stopped"
-    evaluate_to_folder(pong_run, stopped, **options)
+    evaluate_in(pong_run, stopped, **options)
     lines = (stopped / "episodes.jsonl").read_text().splitlines()
     assert len(lines) == 4  # the settings, then one line per game
     (stopped / "evaluation.json").unlink()  # killed during game 3, half-way through writing game 2's line
     (stopped / "episodes.jsonl").write_text("\n".join(lines[:2]) + "\n" + lines[2][:40])
     with pytest.raises(UsageError, match="partial evaluation.*--resume"):
-        evaluate_to_folder(pong_run, stopped, **options)
+        evaluate_in(pong_run, stopped, **options)
     with pytest.raises(UsageError, match=r"other settings \(epsilon\)"):
-        evaluate_to_folder(pong_run, stopped, **{**options, "epsilon": 0.1}, resume=True)
+        evaluate_in(pong_run, stopped, **{**options, "epsilon": 0.1}, resume=True)
     with pytest.raises(UsageError, match="contradict"):
-        evaluate_to_folder(pong_run, stopped, **options, resume=True, overwrite=True)
-    resumed, _ = evaluate_to_folder(pong_run, stopped, **options, resume=True)
+        evaluate_in(pong_run, stopped, **options, resume=True, overwrite=True)
+    resumed, _ = evaluate_in(pong_run, stopped, **options, resume=True)
     for key in ("scores", "lengths", "decisions", "score_mean"):
         assert resumed[key] == straight[key], key
     games = [json.loads(line) for line in (stopped / "episodes.jsonl").read_text().splitlines()[1:]]
     assert [game["episode"] for game in games] == [0, 1, 2]
     with pytest.raises(UsageError, match="finished evaluation"):
-        evaluate_to_folder(pong_run, stopped, **options, resume=True)
+        evaluate_in(pong_run, stopped, **options, resume=True)
 
 
 def test_evaluation_in_worker_processes(pong_run, tmp_path):
     """--workers 2: every game played once, in order in episodes.jsonl, the scores of one process
     (this tiny agent's Q-values are far from near-ties), and the oracle tree works in a worker."""
-    from gantree.agents import evaluate_to_folder
-
-    one, _ = evaluate_to_folder(pong_run, tmp_path / "one", episodes=3, epsilon=0.05, seed=2)
-    two, _ = evaluate_to_folder(pong_run, tmp_path / "two", episodes=3, epsilon=0.05, seed=2, workers=2)
+    one, _ = evaluate_in(pong_run, tmp_path / "one", episodes=3, epsilon=0.05, seed=2)
+    two, _ = evaluate_in(pong_run, tmp_path / "two", episodes=3, epsilon=0.05, seed=2, workers=2)
     assert two["scores"] == one["scores"] and two["lengths"] == one["lengths"]
     games = [json.loads(line) for line in (tmp_path / "two" / "episodes.jsonl").read_text().splitlines()[1:]]
     assert [game["episode"] for game in games] == [0, 1, 2]
-    oracle, _ = evaluate_to_folder(pong_run, tmp_path / "oracle", episodes=2, planner="tree", dynamics="oracle",
+    oracle, _ = evaluate_in(pong_run, tmp_path / "oracle", episodes=2, planner="tree", dynamics="oracle",
                                    seed=2, workers=2, max_episode_steps=300)
     assert len(oracle["scores"]) == 2 and oracle["decisions"] == sum(oracle["lengths"])
     with pytest.raises(UsageError, match="--workers"):
-        evaluate_to_folder(pong_run, tmp_path / "bad", episodes=2, workers=0)
+        evaluate_in(pong_run, tmp_path / "bad", episodes=2, workers=0)
 
 
 def test_training_with_the_tree_planner(tmp_path):
@@ -475,7 +480,11 @@ class FakeDynamics:
         (dict(planner="tree", dynamics="nonsense"), "unknown dynamics 'nonsense'"),
         (dict(planner="tree", dynamics="oracle"), "pass the env the agent plays in"),
         (dict(planner="tree"), "planner 'tree' needs dynamics"),
-        (dict(planner="mcts", dynamics="copy"), "unknown planner 'mcts'"),
+        (dict(planner="beam", dynamics="copy"), "unknown planner 'beam'; choose one of None, 'none', 'tree', 'mcts'"),
+        (dict(planner="mcts"), "planner 'mcts' needs dynamics"),
+        (dict(planner="tree", dynamics="copy", simulations=8), "the tree planner takes no option simulations"),
+        (dict(simulations=8), "the DQN alone takes no option simulations"),
+        (dict(planner="mcts", dynamics="copy", simulations=0), "simulations must be an integer >= 1"),
         (dict(dynamics="copy"), "without a planner"),
         (dict(planner="tree", dynamics=FakeDynamics(frame_shape=(64, 64))), r"frames \(64, 64\), the agent on frames \(84, 84\)"),
         (dict(planner="tree", dynamics=FakeDynamics(num_actions=4)), "has 4 actions, the agent 6"),

@@ -36,3 +36,27 @@ def test_every_module_gantree_imports_is_a_declared_dependency():
             undeclared[module] = sorted(names)
     assert not undeclared, f"imported by gantree but not in pyproject's dependencies: {undeclared}"
     assert "rliable" not in declared and "pandas" not in declared  # one trimmed mean needs scipy only
+
+
+def test_the_shipped_models_are_package_data_and_load_by_name_from_anywhere(tmp_path, monkeypatch):
+    """Every file under gantree/pretrained is in the wheel's package data, and the shipped names resolve
+    whatever the working directory; an unknown name is refused with the names there are."""
+    import fnmatch
+
+    import pytest
+
+    import gantree
+    from gantree.checkpoints import CheckpointError
+    from gantree.shipped import SHIPPED, shipped_models
+
+    patterns = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["gantree"]
+    files = [path.relative_to(SHIPPED.parent).as_posix() for path in SHIPPED.rglob("*") if path.is_file()]
+    assert len(files) >= 10
+    assert [f for f in files if not any(fnmatch.fnmatch(f, p) for p in patterns)] == []
+    assert {"pong/dqn", "pong/gan", "breakout/dqn", "breakout/planning"} <= set(shipped_models())
+    monkeypatch.chdir(tmp_path)
+    agent = gantree.load_agent("breakout", planner="tree", dynamics="breakout/planning")
+    assert agent.settings.game == "breakout" and agent.planner.settings()["blend"] == 0.7
+    assert gantree.load_dynamics("pong/gan").game == "pong"
+    with pytest.raises(CheckpointError, match="tetris: no such checkpoint, nor a shipped agent .*pong/dqn"):
+        gantree.load_agent("tetris")

@@ -8,8 +8,10 @@ import torch
 
 from ..checkpoints import CheckpointError, load_checkpoint
 from ..cpu_memory import flush_denormals, keep_large_allocations
+from ..devices import resolve_device
 from ..errors import UsageError, first_line
 from ..precision import native_bf16
+from ..shipped import resolve_model_path
 from .dynamics import Step, as_uint8_tensor, to_uint8, to_unit
 from .multiscale import GeneratorConfig, MultiScaleGenerator
 
@@ -88,14 +90,16 @@ class GeneratorDynamics:
         return step
 
 
-def load_dynamics(path: str | Path, bf16: bool | None = None, device: str = "cpu") -> GeneratorDynamics:
+def load_dynamics(path: str | Path, bf16: bool | None = None, device: str | torch.device = "auto") -> GeneratorDynamics:
     """Any learned dynamics from a checkpoint (a run's ``model.pt`` or ``checkpoints/ckpt-*.pt``).
 
-    ``bf16``: predict under bf16 autocast; ``None`` (default): where the device does bf16 natively
-    (:func:`gantree.precision.native_bf16`), else fp32."""
+    ``device``: where the generator runs (``auto``: a CUDA GPU when present, else the CPU; frames go in
+    and come out on the CPU). ``bf16``: predict under bf16 autocast; ``None`` (default): where the
+    device does bf16 natively (:func:`gantree.precision.native_bf16`), else fp32."""
+    device = resolve_device(device)
     if bf16 is None:
         bf16 = native_bf16(device)
-    path = Path(path)
+    path = resolve_model_path(path, "dynamics")
     if path.is_dir():
         path = path / "model.pt"
     state = load_checkpoint(path, kind="dynamics")

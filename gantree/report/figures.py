@@ -446,13 +446,17 @@ def make_prediction_figures(model, data_path, out_dir, split: str = "test", seed
 
 def draw_decision(agent_path: str | Path, out: str | Path, dynamics: str = "copy", depth: int | None = None,
                   decisions: int = 300, seed: int = 0, info: dict | None = None,
-                  tie_tolerance: float | None = None, blend: float | None = None) -> Path:
+                  tie_tolerance: float | None = None, blend: float | None = None, device: str = "auto",
+                  progress: bool = True) -> Path:
     """Draw one decision of an agent's tree search: ``out/plan.png`` and ``out/plan.json``.
 
     Plays one game (``env.reset(seed=seed)``) with the agent planning over ``dynamics`` (copy, oracle or
     a dynamics checkpoint) at ``depth``, for up to ``decisions`` agent steps, and draws the decision
     whose root values (best leaf value per first action) differ most: one where the choice mattered.
-    Returns the PNG's path."""
+    ``device``: where the Q-network and a learned model run; ``progress``: a bar over the decisions on
+    stderr. Returns the PNG's path."""
+    from tqdm import tqdm
+
     from ..agents import load_agent
     from ..envs import AtariEnv
     from ..errors import UsageError
@@ -465,12 +469,12 @@ def draw_decision(agent_path: str | Path, out: str | Path, dynamics: str = "copy
         raise UsageError(f"{agent_path}: the agent checkpoint records no env settings")
     env = AtariEnv(settings)
     agent = load_agent(agent_path, planner="tree", depth=depth, dynamics=dynamics, env=env,
-                       tie_tolerance=tie_tolerance, blend=blend)
+                       tie_tolerance=tie_tolerance, blend=blend, device=device)
     depth = agent.planner.config.depth
     observation, _ = env.reset(seed=seed)
     agent.reset()
     best = None
-    for step in range(decisions):
+    for step in tqdm(range(decisions), desc="plan", unit="decision", disable=not progress, dynamic_ncols=True):
         plan = agent.plan(observation)
         spread = float(plan.root_values.max() - plan.root_values.min())
         if best is None or spread > best[0]:

@@ -22,6 +22,7 @@ from ..checkpoints import (  # noqa: F401  (re-exported: the trainers' one impor
     save_checkpoint,
 )
 from ..cpu_memory import flush_denormals  # noqa: F401  (re-exported)
+from ..devices import check_device  # noqa: F401  (re-exported)
 from ..errors import UsageError
 
 
@@ -72,14 +73,6 @@ def tensorboard_writer(out: Path):
     from torch.utils.tensorboard import SummaryWriter  # here: a second of imports, paid only by runs that log
 
     return SummaryWriter(str(Path(out) / "tensorboard"))
-
-
-def check_device(device: str) -> None:
-    """``--device`` must be auto, cpu or cuda, and cuda must be there when asked for."""
-    if device not in ("auto", "cpu", "cuda"):
-        raise UsageError(f"--device must be auto, cpu or cuda, got {device}")
-    if device == "cuda" and not torch.cuda.is_available():
-        raise UsageError("--device cuda but no CUDA device is available")
 
 
 class StopSignals:

@@ -11,7 +11,7 @@ What the learner sees differs from what is reported, on purpose and only for tra
 rewards are clipped to their sign and (by default) a lost life counts as terminal. Episodes,
 returns and evaluation scores are always raw full games (all lives, unclipped rewards).
 
-With ``--planner tree`` the tree planner over ``--dynamics`` picks the greedy action of every
+With ``--planner tree`` (or ``mcts``) the planner over ``--dynamics`` picks the greedy action of every
 training step (epsilon exploration stays), as in the paper's "DQN + tree search" runs; evaluation
 uses the same planner.
 
@@ -47,12 +47,15 @@ from .. import __version__
 from ..agents import Agent, build_planner, evaluate_agent, resolve_dynamics
 from ..configs import RESUME_MUST_MATCH, TrainAgentConfig
 from ..cpu_memory import keep_large_allocations
+from ..devices import resolve_device
 from ..envs import AtariEnv, EnvSettings, env_settings, parse_frame_size
 from ..errors import GantreeError, UsageError, first_line, require
 from ..files import LineLog, atomic_write_json, drop_records_after
 from ..locks import run_lock
 from ..models.qnet import QNetConfig, QNetwork
-from ..planning.tree import MAX_DEPTH
+from ..planning.registry import PLANNERS, planner_entry
+from ..planning.rule import MAX_DEPTH
+from ..precision import resolve_bf16
 from .checkpoint import (
     CheckpointError,
     StopSignals,
@@ -91,7 +94,7 @@ def resolve_config(cfg: TrainAgentConfig) -> TrainAgentConfig:
         (cfg.loss in ("huber", "mse"), f"--loss must be huber or mse, got {cfg.loss!r}"),
         (cfg.eval_every_agent_steps >= 0 and cfg.eval_episodes >= 0,
          "--eval-every-agent-steps and --eval-episodes must be >= 0"),
-        (cfg.planner in ("none", "tree"), f"--planner must be none or tree, got {cfg.planner!r}"),
+        (cfg.planner in PLANNERS, f"--planner must be one of {', '.join(PLANNERS)}, got {cfg.planner!r}"),
         (isinstance(cfg.depth, int) and not isinstance(cfg.depth, bool) and 1 <= cfg.depth <= MAX_DEPTH,
          f"--depth must be an integer in 1..{MAX_DEPTH}, got {str(cfg.depth)[:20]} (no planning is --planner none)"),
         (cfg.checkpoint_minutes > 0 and cfg.keep_checkpoints >= 1, "checkpoint options must be positive"),
@@ -99,10 +102,10 @@ def resolve_config(cfg: TrainAgentConfig) -> TrainAgentConfig:
     ]
     require(checks)
     check_device(cfg.device)
-    if cfg.planner == "tree" and cfg.dynamics not in ("copy", "oracle") and not Path(cfg.dynamics).exists():
+    if planner_entry(cfg.planner).needs_model and cfg.dynamics not in ("copy", "oracle") and not Path(cfg.dynamics).exists():
         raise UsageError(f"--dynamics {cfg.dynamics!r}: not copy, oracle or an existing dynamics checkpoint")
     parse_frame_size(cfg.frame_size)
-    return replace(cfg, out=Path(cfg.out))
+    return replace(cfg, out=Path(cfg.out), bf16=resolve_bf16(cfg.bf16, cfg.device))
 
 
 # --------------------------------------------------------------------------------------------
@@ -197,8 +200,7 @@ class DQNTrainer:
 
     def __init__(self, cfg: TrainAgentConfig):
         self.cfg = cfg = resolve_config(cfg)
-        self.device = torch.device("cuda" if cfg.device == "auto" and torch.cuda.is_available() else
-                                   (cfg.device if cfg.device != "auto" else "cpu"))
+        self.device = resolve_device(cfg.device)
         self.settings: EnvSettings = env_settings(cfg.game, cfg.protocol, parse_frame_size(cfg.frame_size),
                                                   noop_max=cfg.noop_max)
         flush_denormals()
@@ -220,17 +222,19 @@ class DQNTrainer:
         self.env = AtariEnv(self.settings)
         self.eval_env = AtariEnv(self.settings) if cfg.eval_episodes else None
         game = self.settings.game
-        if cfg.planner == "tree" and cfg.dynamics != "oracle":
-            shared = resolve_dynamics(cfg.dynamics, None, self.qnet_cfg, game)  # load a checkpoint once
+        planning = planner_entry(cfg.planner).needs_model
+        if planning and cfg.dynamics != "oracle":
+            shared = resolve_dynamics(cfg.dynamics, None, self.qnet_cfg, game, cfg.planner)  # load a checkpoint once
             train_model = eval_model = shared
         else:
-            train_model = eval_model = cfg.dynamics if cfg.planner == "tree" else None
+            train_model = eval_model = cfg.dynamics if planning else None
         self.agent = Agent(self.qnet, build_planner(self.qnet, cfg.planner, cfg.depth, train_model, self.env, game,
-                                                    cfg.gamma, cfg.tie_tolerance), rng=self.rng, settings=self.settings)
+                                                    cfg.gamma, cfg.tie_tolerance, simulations=cfg.simulations),
+                           rng=self.rng, settings=self.settings)
         self.eval_agent = None
         if self.eval_env is not None:
             planner = build_planner(self.qnet, cfg.planner, cfg.depth, eval_model, self.eval_env, game, cfg.gamma,
-                                    cfg.tie_tolerance)
+                                    cfg.tie_tolerance, simulations=cfg.simulations)
             self.eval_agent = Agent(self.qnet, planner, epsilon=cfg.eval_epsilon, settings=self.settings)
         self.eval_seed = 1_000_003 * (cfg.seed + 1)  # the same evaluation games at every evaluation
         # Counters.
@@ -416,8 +420,8 @@ def prepare_run_folder(cfg: TrainAgentConfig) -> Path | None:
 
 
 def _mismatched_options(saved: dict[str, Any], cfg: TrainAgentConfig) -> list[str]:
-    defaults = {"n_step": 1, "tie_tolerance": 1e-6}  # options added after runs were saved without them
-    ignored = () if cfg.planner == "tree" else ("tie_tolerance",)  # no planner: it changes nothing
+    defaults = {"n_step": 1, "tie_tolerance": 1e-6, "simulations": None}  # options added after runs were saved
+    ignored = () if planner_entry(cfg.planner).needs_model else ("tie_tolerance",)  # no planner: no change
     return [key for key in RESUME_MUST_MATCH
             if key not in ignored and str(saved.get(key, defaults.get(key))) != str(getattr(cfg, key))]
 
@@ -547,8 +551,8 @@ def _train_agent(cfg: TrainAgentConfig) -> dict[str, Any]:
     export_agent(trainer, out / "model.pt", final)
     summary = {
         "game": trainer.settings.game, "protocol": trainer.settings.protocol, "planner": cfg.planner,
-        "depth": cfg.depth if cfg.planner == "tree" else 0,
-        "dynamics": cfg.dynamics if cfg.planner == "tree" else None,
+        "depth": cfg.depth if planner_entry(cfg.planner).needs_model else 0,
+        "dynamics": cfg.dynamics if planner_entry(cfg.planner).needs_model else None,
         "agent_steps": trainer.agent_steps, "frames": trainer.agent_steps * frameskip,
         "gradient_steps": trainer.gradient_steps, "episodes": trainer.episodes,
         "seconds_this_run": seconds,
