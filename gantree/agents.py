@@ -47,6 +47,7 @@ from .models.dynamics import Dynamics
 from .models.qnet import QNetConfig, QNetwork
 from .planning.tree import DEFAULT_TIE_TOLERANCE, Plan, TreePlanner, TreeSearchConfig, check_depth
 from .processes import die_with_parent
+from .video import VideoWriter
 
 PLANNERS = ("none", "tree")
 
@@ -321,28 +322,15 @@ def load_agent(path: str | Path, planner: str | None = None, depth: int | None =
 # ---------------------------------------------------------------------------------------------
 
 
-def write_gif(frames: list[np.ndarray], path: str | Path, fps: float = 15.0) -> Path:
-    """uint8 RGB [H, W, 3] frames -> an animated GIF (one shared palette: Atari screens have few colours)."""
-    from PIL import Image
-
-    if not frames:
-        raise UsageError("no frames to write")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    first = Image.fromarray(frames[0]).quantize(colors=64)
-    rest = [Image.fromarray(frame).quantize(palette=first) for frame in frames[1:]]
-    first.save(path, save_all=True, append_images=rest, duration=max(20, round(1000 / fps)), loop=0, optimize=False)
-    return path
-
-
 def play_episode(agent: Agent, env: AtariEnv, seed: int, episode: int, screens: list | None = None,
-                 video_every: int = 2) -> dict[str, Any]:
+                 video_every: int = 1) -> dict[str, Any]:
     """Play game ``episode`` of an evaluation with ``seed``: ``env.reset(seed=seed + episode)`` and the
     agent's random actions from a generator seeded by ``(seed, episode)``, so each game is a function
     of the agent, the env settings, ``seed`` and ``episode`` alone (games can be resumed or split).
     Returns its raw score, length (agent steps), whether the env cut it, a fingerprint of its frames
     and actions (``game_sha1``: equal for games played alike) and each decision's wall time in ms.
-    ``screens``: append the emulator's RGB screen every ``video_every``-th agent step."""
+    ``screens``: append the emulator's RGB screen every ``video_every``-th agent step (to a list, or to a
+    :class:`~gantree.video.VideoWriter`, which encodes it at once)."""
     agent.rng = np.random.default_rng([seed, episode])
     observation, _ = env.reset(seed=seed + episode)
     agent.reset()
@@ -370,15 +358,16 @@ def play_episode(agent: Agent, env: AtariEnv, seed: int, episode: int, screens: 
 
 def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 0,
                    epsilon: float | None = None, video: str | Path | None = None,
-                   video_every: int = 2, played: dict[int, dict[str, Any]] | None = None,
+                   video_every: int = 1, played: dict[int, dict[str, Any]] | None = None,
                    on_episode: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Play ``episodes`` full games; raw scores (unclipped, whole games, not per life).
 
     Game ``k`` is :func:`play_episode` ``(seed, k)``, so the result is a function of the agent, the env
     settings and ``seed`` (the agent's own generator is left as it was). ``epsilon`` overrides the
     agent's for the evaluation. Returns scores, lengths (agent steps), their mean/std, and decision
-    latency (wall time of each ``act``) in ms: mean, p50, p95. ``video``: write the first game as an
-    animated GIF of the emulator's RGB screen, every ``video_every``-th agent step. ``played``: games
+    latency (wall time of each ``act``) in ms: mean, p50, p95. ``video``: write the first game as a video
+    (``.mp4`` or ``.gif``, encoded as it plays) of the emulator's RGB screen, every ``video_every``-th agent
+    step, in real time (60 emulator frames/s). ``played``: games
     already played (by number, as :func:`play_episode` returned them), not played again;
     ``on_episode`` is called with each new game's record (``gantree evaluate --resume`` keeps them).
     """
@@ -396,20 +385,20 @@ def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 
     if video is not None and video_every < 1:
         raise UsageError(f"video_every must be >= 1, got {video_every}")
     games = dict(played or {})
-    screens: list = []
     try:
         for episode in range(episodes):
             if episode in games:
                 continue
-            record = play_episode(agent, env, seed, episode, screens if video is not None and episode == 0 else None,
-                                  video_every)
+            if video is not None and episode == 0:
+                with VideoWriter(video, fps=60 / (env.settings.frameskip * video_every)) as screens:
+                    record = play_episode(agent, env, seed, episode, screens, video_every)
+            else:
+                record = play_episode(agent, env, seed, episode, None, video_every)
             games[episode] = record
             if on_episode is not None:
                 on_episode(record)
     finally:
         agent.rng, agent.epsilon = saved_rng, saved_epsilon
-    if video is not None and screens:
-        write_gif(screens, video, fps=60 / (4 * video_every))  # real time at 60 emulator frames/s
     records = [games[k] for k in range(episodes)]
     scores = [r["score"] for r in records]
     # Under a deterministic protocol two seeds that draw the same no-op count replay the same game
@@ -482,7 +471,7 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
         seed: episode k starts from ``env.reset(seed=seed + k)``.
         overwrite: replace an existing evaluation.json (otherwise refused).
         command: the command line recorded as provenance.
-        video: also write the first game as ``out``/episode0.gif.
+        video: also write the first game as ``out``/episode0.mp4 (every agent step, in real time).
         max_episode_steps: cap each game at this many agent steps (default: the protocol's, 27,000
             = 108k frames); a capped game is counted in ``truncated_episodes`` and the table says so.
         resume: each finished game is appended to ``out``/episodes.jsonl as it ends; with ``resume`` an
@@ -538,7 +527,7 @@ def evaluate_to_folder(agent_path: str | Path, out: str | Path, episodes: int = 
         with games_file.open("a") as handle:
             handle.write(json.dumps(record) + "\n")
 
-    video_path = out / "episode0.gif" if video and 0 not in played else None
+    video_path = out / "episode0.mp4" if video and 0 not in played else None
     missing = [k for k in range(episodes) if k not in played]
     if workers > 1 and len(missing) > 1:
         game = functools.partial(_worker_game, seed=seed, video=video_path)
@@ -640,9 +629,9 @@ def _init_worker(loader: dict[str, Any]) -> None:
 
 
 def _worker_game(episode: int, seed: int, video: Path | None) -> dict[str, Any]:
-    screens = [] if video is not None and episode == 0 else None
-    record = play_episode(_WORKER["agent"], _WORKER["env"], seed, episode, screens)
-    if screens:
-        write_gif(screens, video, fps=60 / (4 * 2))
-    return record
+    env = _WORKER["env"]
+    if video is None or episode != 0:
+        return play_episode(_WORKER["agent"], env, seed, episode)
+    with VideoWriter(video, fps=60 / env.settings.frameskip) as screens:
+        return play_episode(_WORKER["agent"], env, seed, episode, screens, video_every=1)
 

@@ -340,7 +340,8 @@ class Evaluate:
     overwrite: bool = False
     """Replace an existing evaluation.json in --out."""
     video: bool = False
-    """Also write the first game as OUT/episode0.gif (the emulator's RGB screen, every 2nd agent step)."""
+    """Also write the first game as OUT/episode0.mp4 (the emulator's RGB screen, every agent step, in real
+    time: 15 frames/s), encoded as it plays."""
     tie_tolerance: float | None = None
     """With --planner tree: tau, root scores within this of the best are ties, which go to the DQN's
     greedy action (0: the paper's strict argmax); default: the checkpoint's, else 0.02."""
@@ -427,15 +428,20 @@ class Plan:
     default: the checkpoint's, else 0.02."""
     blend: float | None = None
     """w: the tree's weight against the DQN's Q in each first action's score; default: the checkpoint's, else 1."""
+    video: bool = False
+    """Also write the game played as OUT/plan.mp4 (the emulator's RGB screen, every agent step, in real time:
+    15 frames/s), encoded as it plays."""
 
     def run(self) -> int:
         from .provenance import git_revision
         from .report.figures import draw_decision
 
         check_decision_rule(self.depth, self.tie_tolerance, self.blend)
+        video = self.out / "plan.mp4" if self.video else None
         path = draw_decision(self.agent, self.out, self.dynamics, self.depth, self.decisions, self.seed,
-                             tie_tolerance=self.tie_tolerance, blend=self.blend, info={"command": "gantree " + " ".join(sys.argv[1:]), "git_revision": git_revision()})
-        print(f"plan          {path}\nplan data     {path.with_suffix('.json')}")
+                             tie_tolerance=self.tie_tolerance, blend=self.blend, info={"command": "gantree " + " ".join(sys.argv[1:]), "git_revision": git_revision()},
+                             video=video)
+        print(f"plan          {path}\nplan data     {path.with_suffix('.json')}" + (f"\nvideo         {video}" if video else ""))
         return 0
 
 

@@ -125,11 +125,12 @@ def test_train_agent_and_evaluate_commands(tmp_path):
     saved = json.loads((out / "evaluation.json").read_text())
     assert saved["planner"] == "oracle" and saved["depth"] == 1 and len(saved["scores"]) == 1
     assert saved["game"] == "breakout" and saved["decisions"] == saved["lengths"][0]
-    from PIL import Image
+    import imageio.v2 as imageio
 
-    with Image.open(out / "episode0.gif") as gif:  # the first game, every 2nd agent step, RGB screen size
-        # (Pillow merges identical consecutive frames into one longer frame)
-        assert 10 < gif.n_frames <= (saved["lengths"][0] + 1) // 2 and gif.size == (160, 210)
+    with imageio.get_reader(out / "episode0.mp4", format="FFMPEG") as video:  # the first game: every agent
+        frames = sum(1 for _ in video.iter_data())  # step's RGB screen (the last, game over, is not shown)
+        assert frames == saved["lengths"][0] and video.get_meta_data()["size"] == (160, 210)
+        assert video.get_meta_data()["fps"] == 15
     one_line_error(gantree("evaluate", "--agent", run, "--out", out), 2, "--overwrite")
     # A game cap: games cut there are counted and marked.
     result = gantree("evaluate", "--agent", run, "--episodes", "2", "--max-episode-steps", "25", "--out", tmp_path / "cap")
@@ -144,8 +145,11 @@ def test_train_agent_and_evaluate_commands(tmp_path):
     one_line_error(gantree("evaluate", "--agent", run, "--planner", "tree", "--dynamics", "nonsense",
                            "--out", tmp_path / "e3"), 2, "nonsense")
     # One decision drawn, with the oracle: its first frames are the emulator's, per action.
-    result = gantree("plan", "--agent", run, "--dynamics", "oracle", "--decisions", "40", "--out", tmp_path / "plan")
+    result = gantree("plan", "--agent", run, "--dynamics", "oracle", "--decisions", "40", "--out", tmp_path / "plan",
+                     "--video")
     assert result.returncode == 0, result.stderr[-1500:]
+    with imageio.get_reader(tmp_path / "plan" / "plan.mp4", format="FFMPEG") as video:  # the game played: 40
+        assert sum(1 for _ in video.iter_data()) == 40  # agent steps (no Breakout game ends sooner)
     plan = json.loads((tmp_path / "plan" / "plan.json").read_text())
     assert plan["action_meanings"] == ["NOOP", "FIRE", "RIGHT", "LEFT"] and len(plan["leaf_values"]) == 4
     assert plan["chosen"] in plan["action_meanings"] and plan["info"]["model"] == "oracle"

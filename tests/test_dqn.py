@@ -429,12 +429,17 @@ def test_evaluation_resumes_a_stopped_one_and_refuses_other_settings(pong_run, t
 
 def test_evaluation_in_worker_processes(pong_run, tmp_path):
     """--workers 2: every game played once, in order in episodes.jsonl, the scores of one process
-    (this tiny agent's Q-values are far from near-ties), and the oracle tree works in a worker."""
+    (this tiny agent's Q-values are far from near-ties), the first game's video, and the oracle tree
+    works in a worker."""
     from gantree.agents import evaluate_to_folder
 
     one, _ = evaluate_to_folder(pong_run, tmp_path / "one", episodes=3, epsilon=0.05, seed=2)
-    two, _ = evaluate_to_folder(pong_run, tmp_path / "two", episodes=3, epsilon=0.05, seed=2, workers=2)
+    two, _ = evaluate_to_folder(pong_run, tmp_path / "two", episodes=3, epsilon=0.05, seed=2, workers=2, video=True)
     assert two["scores"] == one["scores"] and two["lengths"] == one["lengths"]
+    import imageio.v2 as imageio
+
+    with imageio.get_reader(tmp_path / "two" / "episode0.mp4", format="FFMPEG") as video:  # written by a worker
+        assert sum(1 for _ in video.iter_data()) == two["lengths"][0]
     games = [json.loads(line) for line in (tmp_path / "two" / "episodes.jsonl").read_text().splitlines()[1:]]
     assert [game["episode"] for game in games] == [0, 1, 2]
     oracle, _ = evaluate_to_folder(pong_run, tmp_path / "oracle", episodes=2, planner="tree", dynamics="oracle",

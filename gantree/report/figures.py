@@ -21,6 +21,7 @@ size of a PNG depends only on its layout; small frames are shown with nearest-ne
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from dataclasses import dataclass
@@ -34,6 +35,7 @@ from PIL import Image, ImageDraw, ImageFont
 
 from ..files import atomic_write, atomic_write_text
 from ..models.dynamics import Dynamics, to_uint8
+from ..video import VideoWriter
 
 DPI = 100
 PANEL_INCHES = 2.0
@@ -444,15 +446,36 @@ def make_prediction_figures(model, data_path, out_dir, split: str = "test", seed
     return {"figure3": figure3, "figure4": figure4.png, "figure4_json": figure4.json, "rollout": gif}
 
 
+def _widest_decision(agent, env, seed: int, decisions: int, screens=None) -> tuple[float, int, object]:
+    """Play up to ``decisions`` agent steps of game ``seed``; the (spread, agent step, plan) of the decision
+    whose root values differ most. ``screens``: a VideoWriter given the RGB screen of every agent step."""
+    observation, _ = env.reset(seed=seed)
+    agent.reset()
+    best = None
+    for step in range(decisions):
+        if screens is not None:
+            screens.append(env.render())
+        plan = agent.plan(observation)
+        spread = float(plan.root_values.max() - plan.root_values.min())
+        if best is None or spread > best[0]:
+            best = (spread, step, plan)
+        observation, _, terminated, truncated, _ = env.step(plan.action)
+        if terminated or truncated:
+            break
+    return best
+
+
 def draw_decision(agent_path: str | Path, out: str | Path, dynamics: str = "copy", depth: int | None = None,
                   decisions: int = 300, seed: int = 0, info: dict | None = None,
-                  tie_tolerance: float | None = None, blend: float | None = None) -> Path:
+                  tie_tolerance: float | None = None, blend: float | None = None,
+                  video: str | Path | None = None) -> Path:
     """Draw one decision of an agent's tree search: ``out/plan.png`` and ``out/plan.json``.
 
     Plays one game (``env.reset(seed=seed)``) with the agent planning over ``dynamics`` (copy, oracle or
     a dynamics checkpoint) at ``depth``, for up to ``decisions`` agent steps, and draws the decision
     whose root values (best leaf value per first action) differ most: one where the choice mattered.
-    Returns the PNG's path."""
+    ``video``: also write the game played as this video (``.mp4`` or ``.gif``; the emulator's RGB screen
+    at every agent step, encoded as it plays). Returns the PNG's path."""
     from ..agents import load_agent
     from ..envs import AtariEnv
     from ..errors import UsageError
@@ -467,18 +490,9 @@ def draw_decision(agent_path: str | Path, out: str | Path, dynamics: str = "copy
     agent = load_agent(agent_path, planner="tree", depth=depth, dynamics=dynamics, env=env,
                        tie_tolerance=tie_tolerance, blend=blend)
     depth = agent.planner.config.depth
-    observation, _ = env.reset(seed=seed)
-    agent.reset()
-    best = None
-    for step in range(decisions):
-        plan = agent.plan(observation)
-        spread = float(plan.root_values.max() - plan.root_values.min())
-        if best is None or spread > best[0]:
-            best = (spread, step, plan)
-        observation, _, terminated, truncated, _ = env.step(plan.action)
-        if terminated or truncated:
-            break
-    spread, step, plan = best
+    with contextlib.ExitStack() as stack:
+        screens = None if video is None else stack.enter_context(VideoWriter(video, fps=60 / settings.frameskip))
+        spread, step, plan = _widest_decision(agent, env, seed, decisions, screens)
     details = {"game": settings.game, "agent": str(agent_path), "dynamics": str(dynamics), "model": plan.model,
                "depth": depth, "tie_tolerance": agent.planner.config.tie_tolerance,
                "blend": agent.planner.config.blend, "agent_step": step, "seed": seed, "value_mode": plan.value_mode,
