@@ -26,6 +26,8 @@ _API = {
     "load_dynamics": ("gantree.models.learned", "load_dynamics"),
     "copy_dynamics": ("gantree.models.dynamics", "copy_dynamics"),
     "oracle_dynamics": ("gantree.planning.oracle", "oracle_dynamics"),
+    "dream_env": ("gantree.dream.env", "dream_env"),
+    "DreamStart": ("gantree.dream.env", "DreamStart"),
     "load_agent": ("gantree.agents", "load_agent"),
     "evaluate_agent": ("gantree.agents", "evaluate_agent"),
     "TreePlanner": ("gantree.planning.tree", "TreePlanner"),

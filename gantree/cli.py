@@ -17,6 +17,7 @@ import tyro
 
 # Start-up stays fast (benchmarks/startup.py): nothing imported here imports torch or matplotlib
 # (tests/test_cli.py checks); each command imports what it runs inside its run().
+from .configs import DreamConfig as _DreamConfig
 from .configs import EvalModelConfig as _EvalModelConfig
 from .configs import EvalPlannerConfig as _EvalPlannerConfig
 from .configs import ReportConfig as _ReportConfig
@@ -454,6 +455,15 @@ class Report(_ReportConfig):
         return run_report(self)
 
 
+class Dream(_DreamConfig):
+    __doc__ = _DreamConfig.__doc__
+
+    def run(self) -> int:
+        from .dream.compare import run_dream  # here: it imports torch
+
+        return run_dream(self)
+
+
 @dataclass
 class Experiment:
     """The whole pipeline for one game from a TOML config (configs/README.md): collect, train-model,
@@ -496,7 +506,7 @@ def print_summary(summary: dict) -> None:
 SUBCOMMANDS: dict[str, type] = {
     "games": Games, "collect": Collect, "info": Info, "train-model": TrainModel, "train-reward": TrainReward,
     "eval-model": EvalModel,
-    "figures": Figures, "train-agent": TrainAgent, "evaluate": Evaluate, "eval-planner": EvalPlanner, "plan": Plan, "report": Report,
+    "figures": Figures, "train-agent": TrainAgent, "evaluate": Evaluate, "eval-planner": EvalPlanner, "plan": Plan, "dream": Dream, "report": Report,
     "experiment": Experiment, "demo": Demo,
 }
 Command = tyro.conf.OmitSubcommandPrefixes[

@@ -308,3 +308,40 @@ class ReportConfig:
     """Page title; by default 'gantree report' and the games found."""
     overwrite: bool = False
     """Replace --out if it exists (otherwise an existing file is refused)."""
+
+
+# --- gantree dream (gantree.dream.compare) -------------------------------------------------------
+@dataclass
+class DreamConfig:
+    """The real game and a model's dream of it side by side in a video, from the same start under the same
+    actions, with the agent step where they part marked (docs/dream.md)."""
+
+    dynamics: str
+    """The model to dream in: a dynamics checkpoint (a train-model run's model.pt, e.g.
+    pretrained/pong/gan.pt), or copy (copy-last-frame, with --game)."""
+    out: Path = Path("dream.mp4")
+    """The video, .mp4 (or .gif); the per-step PSNR and the parting step go beside it as OUT with .json.
+    Refuses existing files unless --overwrite."""
+    agent: Path | None = None
+    """The agent that plays, on the real frames (a DQN checkpoint, e.g. pretrained/pong/dqn.pt); default:
+    uniformly random actions seeded by --seed."""
+    game: str | None = None
+    """The game; default: the model's (or the agent's)."""
+    agent_steps: int = 300
+    """Agent steps to play after the start (1 agent step = 4 frames); fewer when the real game ends or the
+    model predicts a game over."""
+    seed: int = 0
+    """The real game is env.reset(seed=seed); it seeds the random actions and the agent's epsilon too."""
+    epsilon: float = 0.0
+    """With --agent: probability of a random action at each agent step."""
+    protocol: Literal["paper", "machado"] = "paper"
+    """Protocol of the real game."""
+    noop_max: int = 0
+    """Up to this many random no-op frames at the real game's reset (with --seed, varies the start)."""
+    part_psnr: float = 40.0
+    """The two part at the first agent step whose PSNR of the dreamt frame against the real one (uint8,
+    the model's frame size) is below this, in dB (one-step predictions of the shipped GANs: ~48 dB)."""
+    scale: int = 3
+    """Each frame pixel is drawn as a scale x scale square in the video."""
+    overwrite: bool = False
+    """Replace an existing --out video and its .json."""

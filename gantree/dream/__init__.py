@@ -1,0 +1,5 @@
+"""Dreaming: playing inside a learned model.
+
+:mod:`gantree.dream.env` is the model as a Gymnasium env (``gantree.dream_env``);
+:mod:`gantree.dream.compare` renders the real game and the dream side by side (``gantree dream``).
+"""

@@ -1,0 +1,234 @@
+"""Dream mode: a learned model as a Gymnasium env, and `gantree dream` (the real game beside the dream)."""
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env
+
+import gantree
+from gantree.dream.compare import compose, psnr
+from gantree.dream.env import DreamEnv, DreamStart, start_from_dataset, start_from_env
+from gantree.envs import make_env
+from gantree.errors import UsageError
+from gantree.models.dynamics import Step
+
+from .test_cli import gantree as run_gantree
+from .test_cli import one_line_error
+
+# check_env cannot try other render modes of an env not made by gymnasium.make: a dream has one.
+pytestmark = pytest.mark.filterwarnings("ignore:.*not having a spec")
+
+ROOT = Path(__file__).resolve().parents[1]
+PONG_GAN = ROOT / "pretrained" / "pong" / "gan.pt"
+PONG_REWARD_GAN = ROOT / "pretrained" / "pong" / "gan-reward.pt"
+PONG_DQN = ROOT / "pretrained" / "pong" / "dqn.pt"
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+class ShiftDynamics:
+    """A cheap model that depends on its whole input: the last frame rolled right by the action, plus the
+    number of frames; reward 1 and game over when the action is 5."""
+
+    history, action_history, num_actions, frame_shape, name = 3, 2, 6, (84, 84), "shift"
+
+    def step(self, frames, actions):
+        assert frames.dtype == torch.uint8 and frames.shape[1:] == (3, 84, 84) and actions.shape[1:] == (2,)
+        nxt = torch.roll(frames[:, -1], shifts=int(actions[0, -1]), dims=-1)
+        nxt = (nxt.int() + int(actions[0, 0]) + 1).clamp(0, 255).to(torch.uint8)
+        return Step(next_frame=nxt, reward=(actions[:, -1] == 5).float(), done=actions[:, -1] == 5)
+
+
+def real_history(game="pong", history=4, seed=0):
+    env = make_env(game)
+    env.reset(seed=seed)
+    return start_from_env(env, history)
+
+
+def test_default_start_is_a_real_reset_then_noops_and_passes_check_env():
+    env = gantree.dream_env(gantree.copy_dynamics(), game="pong")
+    check_env(env, skip_render_check=False)
+    observation, info = env.reset(seed=0)
+    expected = real_history("pong", history=1)  # copy: history 1, the reset's own frame
+    assert observation.dtype == np.uint8 and observation.shape == (84, 84) and info == {"agent_steps": 0}
+    assert np.array_equal(observation, expected.frames[-1]) and observation.std() > 10  # a real Pong screen
+    for _ in range(3):  # the copy model: the frame stays; no reward, never ends by itself
+        frame, reward, terminated, truncated, _ = env.step(2)
+        assert np.array_equal(frame, observation) and reward == 0.0 and not terminated and not truncated
+    rgb = env.render()
+    assert rgb.shape == (84, 84, 3) and np.array_equal(rgb[..., 1], observation)
+
+
+def test_a_model_history_starts_from_real_frames_and_steps_feed_it():
+    env = gantree.dream_env(ShiftDynamics(), game="pong", max_episode_steps=3)
+    check_env(env)
+    observation, _ = env.reset(seed=0)
+    start = real_history("pong", history=3)
+    assert np.array_equal(observation, start.frames[-1]) and len(start.actions) == 2 and not start.actions.any()
+    assert not np.array_equal(start.frames[0], start.frames[-1])  # the ball moved: three real frames
+    frame, reward, terminated, truncated, _ = env.step(2)  # roll 2, + the past action NOOP + 1
+    assert np.array_equal(frame, np.clip(np.roll(observation, 2, axis=-1).astype(int) + 1, 0, 255))
+    assert (reward, terminated, truncated) == (0.0, False, False)
+    frame2, _, _, truncated, info = env.step(1)  # roll 1, + the past action 2 + 1
+    assert np.array_equal(frame2, np.clip(np.roll(frame, 1, axis=-1).astype(int) + 3, 0, 255))
+    assert not truncated and info["agent_steps"] == 2
+    _, _, _, truncated, _ = env.step(0)
+    assert truncated  # max_episode_steps 3
+    env.reset(seed=0)
+    _, reward, terminated, truncated, _ = env.step(5)  # the model's game over
+    assert reward == 1.0 and terminated and not truncated
+
+
+def test_the_gan_dream_is_deterministic_given_a_seed_and_passes_check_env():
+    model = gantree.load_dynamics(PONG_GAN)
+    first, second = gantree.dream_env(model), gantree.dream_env(PONG_GAN)  # a model or its checkpoint
+    check_env(first)
+    actions = [0, 2, 3, 2, 5]
+    runs = []
+    for env in (first, second, first):
+        observation, _ = env.reset(seed=3)
+        runs.append([observation] + [env.step(a)[0] for a in actions])
+    assert all(np.array_equal(a, b) for a, b in zip(runs[0], runs[1])) and all(
+        np.array_equal(a, b) for a, b in zip(runs[0], runs[2]))
+    real = make_env("pong")
+    real.reset(seed=3)
+    start = start_from_env(real, model.history)
+    assert np.array_equal(runs[0][0], start.frames[-1])
+    for k, action in enumerate(actions[:2]):  # the first predictions are close to the real game
+        observation = real.step(action)[0]
+        assert psnr(runs[0][k + 1], observation) > 40, k
+    assert not np.array_equal(runs[0][1], runs[0][0])  # and they are predictions, not copies
+
+
+def test_a_reward_head_gives_the_dream_rewards_and_game_overs():
+    env = gantree.dream_env(PONG_REWARD_GAN, max_episode_steps=2)
+    assert env.model.reward_head is not None
+    env.reset(seed=0)
+    _, reward, terminated, truncated, _ = env.step(0)
+    assert reward in (-1.0, 0.0, 1.0) and isinstance(terminated, bool) and not truncated
+
+
+def test_starts_from_a_dataset_a_snapshot_and_a_history(pong_dataset):
+    dataset = gantree.open_dataset(pong_dataset)
+    episode = dataset.episode(dataset.episode_indices("test")[0])
+    env = gantree.dream_env(ShiftDynamics(), start=dataset)
+    check_env(env)
+    observation, _ = env.reset(seed=1)
+    assert np.array_equal(observation, episode.frames[2])  # history 3: the first full history
+    start = start_from_dataset(pong_dataset, history=3, episode=0, agent_step=10)
+    recorded = dataset.episode(0)
+    assert np.array_equal(start.frames, recorded.frames[8:11]) and np.array_equal(start.actions, recorded.actions[8:10])
+    # A live env's snapshot: the dream starts there, and the env is left as it was.
+    live = make_env("pong", seed=0)
+    for _ in range(30):
+        live.step(3)
+    before = live.clone_state()
+    env = gantree.dream_env(ShiftDynamics(), start=live)
+    observation, _ = env.reset()
+    assert np.array_equal(live.observation, before[2]) and live.clone_state()[1] == before[1]
+    live.step(0)
+    live.step(0)
+    assert np.array_equal(observation, live.observation)  # two NOOPs on from the snapshot
+    # Any history: a short one is padded as an agent's episode start is.
+    frame = np.full((84, 84), 7, np.uint8)
+    env = gantree.dream_env(ShiftDynamics(), start=DreamStart(frame[None], np.zeros(0, np.int64)))
+    observation, _ = env.reset()
+    assert np.array_equal(observation, frame) and np.array_equal(env._frames, np.stack([frame] * 3))
+
+
+@pytest.mark.parametrize("make,needle", [
+    (lambda: gantree.dream_env(gantree.copy_dynamics()), "pass game="),
+    (lambda: gantree.dream_env(gantree.load_dynamics(PONG_GAN), game="breakout"), "dreams pong, not breakout"),
+    (lambda: gantree.dream_env(gantree.load_dynamics(PONG_GAN), start=make_env("breakout", seed=0)),
+     "dreams pong, the start is from breakout"),
+    (lambda: gantree.dream_env(gantree.load_dynamics(PONG_GAN), start=DreamStart(np.zeros((4, 42, 42), np.uint8),
+                                                                                   np.zeros(1, np.int64))),
+     "the model's (84, 84)"),
+    (lambda: gantree.dream_env(object(), game="pong"), "needs a Dynamics model"),
+    (lambda: gantree.dream_env(ShiftDynamics(), start=42), "got int"),
+    (lambda: gantree.dream_env(ShiftDynamics(), start=make_env("pong")), "has been reset"),
+    (lambda: DreamStart(np.zeros((2, 84, 84), np.float32), np.zeros(1, np.int64)), "uint8"),
+    (lambda: gantree.dream_env(ShiftDynamics(), game="pong", max_episode_steps=0), "max_episode_steps"),
+    (lambda: DreamEnv(ShiftDynamics()), "one of them"),
+])
+def test_bad_dreams_are_one_line_usage_errors(make, needle):
+    with pytest.raises(UsageError, match=re.escape(needle)) as error:
+        make()
+    assert "\n" not in str(error.value)
+
+
+def test_bad_actions_are_usage_errors():
+    env = gantree.dream_env(ShiftDynamics(), game="pong")
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(0)
+    env.reset(seed=0)
+    for action, needle in ((6, "out of range 0..5"), (-1, "out of range"), (1.5, "must be an integer")):
+        with pytest.raises(UsageError, match=needle):
+            env.step(action)
+
+
+def test_compose_puts_real_dream_and_difference_side_by_side():
+    real, dream = np.zeros((84, 84), np.uint8), np.full((84, 84), 100, np.uint8)
+    frame = compose(real, dream, ("real", "dream", "diff"), "agent step 3", parted=False, scale=2)
+    assert frame.shape == (22 + 168 + 22, 3 * 168 + 2 * 6, 3) and frame.dtype == np.uint8
+    assert (frame[22 + 84, 84] == 0).all() and (frame[22 + 84, 174 + 84] == 100).all()  # real, dream
+    assert (frame[22 + 84, 2 * 174 + 84] == 100).all()  # |difference|
+    marked = compose(real, dream, ("real", "dream", "diff"), "parted", parted=True, scale=2)
+    assert tuple(marked[22 + 1, 174 + 84]) == (230, 40, 40) and tuple(frame[22 + 1, 174 + 84]) == (100,) * 3
+    assert psnr(real, real) == float("inf") and abs(psnr(real, dream) - 10 * np.log10(255 ** 2 / 100 ** 2)) < 1e-9
+
+
+def test_dream_command_writes_the_video_and_where_they_part(tmp_path):
+    out = tmp_path / "dream.mp4"
+    result = run_gantree("dream", "--dynamics", PONG_GAN, "--agent", PONG_DQN, "--agent-steps", "24", "--out", out)
+    assert result.returncode == 0, result.stderr[-1500:]
+    record = json.loads(out.with_suffix(".json").read_text())
+    assert record["agent_steps"] == len(record["actions"]) == 24 and record["frames"] == 25
+    assert record["psnr_db"][0] is None  # the same start: equal frames
+    parted = record["parted_at_agent_step"]  # (the shipped GAN loses Pong's ball within 24 steps)
+    assert parted is not None and record["psnr_db"][parted] < 40 and all(p >= 40 for p in record["psnr_db"][1:parted])
+    assert f"parted        at agent step {parted} (PSNR < 40 dB)" in result.stdout
+    import imageio.v2 as imageio
+
+    with imageio.get_reader(out, format="FFMPEG") as video:
+        frames = np.stack(list(video.iter_data())).astype(int)
+    assert frames.shape == (25, 22 + 252 + 22, 3 * 252 + 12, 3)
+    assert np.abs(frames[0, 22:274, :252] - frames[0, 22:274, 258:510]).mean() < 3  # the same start
+    red = frames[:, 22 + 1, 258 + 126] - [230, 40, 40]  # the top edge of the dream's panel
+    assert (np.abs(red[parted:]).max(axis=1) < 40).all() and (np.abs(red[:parted]).max(axis=1) > 80).all()
+    one_line_error(run_gantree("dream", "--dynamics", PONG_GAN, "--out", out), 2, "--overwrite")
+    result = run_gantree("dream", "--dynamics", "copy", "--game", "pong", "--agent-steps", "3", "--out", out,
+                         "--overwrite")  # random actions; copy-last loses the moving ball at once
+    assert result.returncode == 0, result.stderr[-1500:]
+    assert json.loads(out.with_suffix(".json").read_text())["parted_at_agent_step"] == 1
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--dynamics", "copy"], "pass --game"),
+    (["--dynamics", "nonsense.pt"], "not 'copy' or an existing"),
+    (["--dynamics", str(PONG_GAN), "--game", "breakout"], "the model dreams pong, not breakout"),
+    (["--dynamics", "copy", "--game", "breakout", "--agent", str(PONG_DQN)], "the agent plays pong, not breakout"),
+    (["--dynamics", "copy", "--game", "pong", "--agent-steps", "0"], "--agent-steps"),
+    (["--dynamics", "copy", "--game", "pong", "--part-psnr", "0"], "--part-psnr"),
+    (["--dynamics", "copy", "--game", "pong", "--scale", "0"], "scale"),
+    (["--dynamics", "copy", "--game", "pongg"], "unknown game"),
+])
+def test_dream_command_bad_input_exit_2(tmp_path, args, needle):
+    out = tmp_path / "d.mp4"
+    one_line_error(run_gantree("dream", *args, "--out", out), 2, needle)
+    assert not out.exists() and not out.with_suffix(".json").exists()
+
+
+def test_dream_command_refuses_other_video_formats(tmp_path):
+    one_line_error(run_gantree("dream", "--dynamics", "copy", "--game", "pong", "--out", tmp_path / "d.avi"), 2,
+                   ".mp4 or .gif")
