@@ -117,6 +117,12 @@ def test_train_export_and_load(breakout_dataset, tmp_path):
 
     records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in records if "val/psnr" in r] == [10, 20]
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(tmp_path / "run" / "tensorboard"), size_guidance={"images": 0})
+    events.Reload()
+    images = events.Images("rollout/real_above_predicted")  # at each evaluation: 8 real frames above 8 predicted
+    assert [image.step for image in images] == [10, 20] and (images[0].width, images[0].height) == (8 * 84, 2 * 84)
     dynamics = load_dynamics(tmp_path / "run" / "model.pt")
     assert dynamics.name == "gan" and dynamics.history == 4 and dynamics.action_history == 2
     frames = torch.zeros(5, 4, 84, 84, dtype=torch.uint8)
@@ -126,6 +132,17 @@ def test_train_export_and_load(breakout_dataset, tmp_path):
         dynamics.step(frames[:, :3], torch.zeros(5, 2, dtype=torch.int64))
     with pytest.raises(ValueError, match="actions must be in"):
         dynamics.step(frames, torch.full((5, 2), 9))
+
+
+def test_rollout_image_shows_real_frames_above_open_loop_predictions(breakout_dataset, tmp_path):
+    trainer = Trainer(tiny_config(breakout_dataset, tmp_path / "run"))
+    image = trainer.rollout_image(agent_steps=5)
+    episode = trainer.dataset.episode(trainer.dataset.episode_indices("val")[0])
+    assert image.shape == (2 * 84, 5 * 84) and image.dtype == np.uint8
+    assert np.array_equal(image[:84], np.concatenate(list(episode.frames[4:9]), axis=-1))  # after history 4
+    # The untrained change generator copies the last frame: its predictions are the last real frame, held.
+    assert np.abs(image[84:, 4 * 84:].astype(int) - episode.frames[3]).max() <= 2
+    assert trainer.generator.training  # back in training mode
 
 
 def test_exact_resume(breakout_dataset, tmp_path):

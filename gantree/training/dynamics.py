@@ -29,7 +29,7 @@ from ..data.episodes import open_dataset
 from ..errors import GantreeError, UsageError, first_line, require
 from ..files import LineLog, atomic_write_json, drop_records_after
 from ..locks import run_lock
-from ..models.dynamics import to_unit
+from ..models.dynamics import to_uint8, to_unit
 from ..models.multiscale import (
     DiscriminatorConfig,
     GeneratorConfig,
@@ -325,6 +325,10 @@ def unit_frame(frame: torch.Tensor, device) -> torch.Tensor:
     return to_unit(frame.reshape(frame.shape[0], -1, *frame.shape[-2:]))
 
 
+ROLLOUT_AGENT_STEPS = 8
+"""Open-loop steps of the rollout image train-model logs to TensorBoard at each evaluation."""
+
+
 class Trainer:
     """Holds the nets, optimisers, RNG and counters of one run; ``run()`` trains to the end."""
 
@@ -510,6 +514,36 @@ class Trainer:
         return out
 
 
+    @torch.no_grad()
+    def rollout_image(self, agent_steps: int = ROLLOUT_AGENT_STEPS) -> np.ndarray | None:
+        """The first val episode's real frames above the model's open-loop predictions of them, for
+        ``agent_steps`` steps under the recorded actions from its first full history: uint8 [2H, n*W] gray
+        or [C, 2H, n*W] (TensorBoard's rollout image); ``None`` without a val episode long enough."""
+        indices = self.dataset.episode_indices("val")
+        if not indices:
+            return None
+        episode = self.dataset.episode(indices[0])
+        i, j, channels = self.cfg.history, self.cfg.action_history, self.generator_cfg.channels
+        first = max(i, j, 1) - 1
+        agent_steps = min(agent_steps, episode.steps - first)
+        if agent_steps < 1:
+            return None
+        shape = episode.frames.shape[1:]
+        frames = unit_frame(torch.from_numpy(episode.frames[first - i + 1:first + 1]), self.device)
+        frames = frames.reshape(1, -1, *shape[-2:])
+        predicted = []
+        self.generator.eval()
+        for t in range(first, first + agent_steps):
+            actions = torch.from_numpy(episode.actions[t - j + 1:t + 1][None]).to(self.device)
+            with self.autocast():
+                prediction = self.generator(frames, actions)[-1].float().clamp(-1, 1)
+            predicted.append(to_uint8(prediction.cpu()).reshape(shape).numpy())
+            frames = torch.cat([frames[:, channels:], prediction], dim=1)
+        self.generator.train()
+        real = episode.frames[first + 1:first + 1 + agent_steps]
+        return np.concatenate([np.concatenate(list(real), axis=-1), np.concatenate(predicted, axis=-1)], axis=-2)
+
+
 def to_uint8_like(prediction: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
     """Float [B, C, H, W] in [-1, 1] -> uint8 with the shape of ``like`` ([B, H, W] or [B, C, H, W])."""
     from ..models.dynamics import to_uint8
@@ -667,6 +701,7 @@ def _train_model(cfg: TrainModelConfig) -> dict[str, Any]:
                     if main:
                         record.update(trainer.evaluate())
                         record["seconds"] = time.perf_counter() - started
+                        log_rollout(writer, trainer)
                     checkpoint()
                 elif due:
                     checkpoint()
@@ -703,6 +738,15 @@ def _train_model(cfg: TrainModelConfig) -> dict[str, Any]:
                "world_size": trainer.world_size}
     atomic_write_json(out / "summary.json", summary)
     return summary
+
+
+def log_rollout(writer, trainer: Trainer) -> None:
+    """Real frames above predicted ones (:meth:`Trainer.rollout_image`) as TensorBoard's
+    ``rollout/real_above_predicted`` image at this iteration."""
+    image = trainer.rollout_image() if writer is not None else None
+    if image is not None:
+        writer.add_image("rollout/real_above_predicted", image, trainer.iteration,
+                         dataformats="HW" if image.ndim == 2 else "CHW")
 
 
 def export_generator(trainer: Trainer, path: Path) -> Path:
