@@ -345,3 +345,8 @@ class DreamConfig:
     """Each frame pixel is drawn as a scale x scale square in the video."""
     overwrite: bool = False
     """Replace an existing --out video and its .json."""
+    serve: bool = False
+    """Instead of a video: serve a local web page (http://127.0.0.1:PORT/) where a person plays inside the
+    model with the keyboard, and can switch to the real emulator (key M); until Ctrl-C."""
+    port: int = 8000
+    """With --serve: the local port (0: any free one)."""

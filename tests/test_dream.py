@@ -232,3 +232,87 @@ def test_dream_command_bad_input_exit_2(tmp_path, args, needle):
 def test_dream_command_refuses_other_video_formats(tmp_path):
     one_line_error(run_gantree("dream", "--dynamics", "copy", "--game", "pong", "--out", tmp_path / "d.avi"), 2,
                    ".mp4 or .gif")
+
+
+CHROMIUM = Path("/usr/bin/chromium")
+
+
+def post(url: str) -> tuple[int, dict]:
+    import urllib.error
+    import urllib.request
+
+    try:
+        with urllib.request.urlopen(urllib.request.Request(url, method="POST"), timeout=30) as answer:
+            return answer.status, json.loads(answer.read())
+    except urllib.error.HTTPError as error:
+        return error.code, json.loads(error.read())
+
+
+@pytest.fixture
+def play_server():
+    import threading
+
+    from gantree.dream.serve import PlaySession, make_server
+
+    session = PlaySession(gantree.load_dynamics(PONG_GAN), "pong", seed=0)
+    server = make_server(session)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    yield f"http://127.0.0.1:{server.server_address[1]}"
+    server.shutdown()
+    server.server_close()
+
+
+def dreamt_digests(actions):
+    """The frame digests of gantree.dream_env over the shipped Pong GAN from reset(seed=0) under ``actions``."""
+    from gantree.dream.serve import _digest
+
+    env = gantree.dream_env(PONG_GAN)
+    observation, _ = env.reset(seed=0)
+    return [_digest(observation)] + [_digest(env.step(action)[0]) for action in actions]
+
+
+@pytest.mark.skipif(not CHROMIUM.exists(), reason="/usr/bin/chromium missing (Debian package chromium)")
+def test_the_play_page_follows_the_keys_in_chromium(play_server, tmp_path):
+    """Keys pressed on the page (one agent step each) drive the dream: the frames change, and they are the
+    dream's frames under the actions of those keys, not of others."""
+    import html
+    import subprocess
+
+    url = play_server + "/?keys=Right,Right,Space,Left,Left,none"
+    loaded = subprocess.run([str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+                             "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                             f"--user-data-dir={tmp_path / 'profile'}", "--virtual-time-budget=30000", "--dump-dom",
+                             url], capture_output=True, text=True, timeout=120)
+    assert loaded.returncode == 0, loaded.stderr[-2000:]
+    found = re.search(r'<pre id="log">(.+?)</pre>', loaded.stdout, re.S)
+    assert found, loaded.stdout[-2000:]
+    log = json.loads(html.unescape(found.group(1)))
+    assert [step["action_name"] for step in log] == [None, "RIGHT", "RIGHT", "FIRE", "LEFT", "LEFT", "NOOP"]
+    assert [step["agent_steps"] for step in log] == list(range(7)) and {step["world"] for step in log} == {"dream"}
+    digests = [step["frame_sha"] for step in log]
+    assert len(set(digests)) == 7  # every step a new frame
+    assert digests == dreamt_digests([2, 2, 1, 3, 3, 0])
+    assert digests[1:] != dreamt_digests([3, 3, 0, 2, 2, 1])[1:]  # other keys, other dreams
+
+
+def test_the_play_server_switches_to_the_real_emulator(play_server):
+    status, state = post(play_server + "/world?name=real")
+    assert status == 200 and state["world"] == "real" and state["agent_steps"] == 0
+    assert state["frame"].startswith("data:image/png;base64,")
+    status, state = post(play_server + "/act?action=2")
+    real = make_env("pong")
+    real.reset(seed=0)
+    start_from_env(real, 4)
+    from gantree.dream.serve import _digest
+
+    assert status == 200 and state["frame_sha"] == _digest(real.step(2)[0]) and state["action_name"] == "RIGHT"
+    status, state = post(play_server + "/act?action=9")
+    assert status == 400 and "out of range 0..5" in state["error"]
+    status, state = post(play_server + "/world?name=moon")
+    assert status == 400 and "dream or real" in state["error"]
+
+
+def test_dream_serve_bad_options_exit_2(tmp_path):
+    one_line_error(run_gantree("dream", "--dynamics", PONG_GAN, "--serve", "--agent", PONG_DQN), 2, "keyboard")
+    one_line_error(run_gantree("dream", "--dynamics", PONG_GAN, "--serve", "--port", "70000"), 2, "--port")

@@ -148,6 +148,8 @@ def run_dream(config) -> int:
 
     from ..provenance import git_revision
 
+    if config.serve:
+        return _serve(config)
     out, summary = Path(config.out), summary_path(config.out)
     if out.suffix.lower() not in (".mp4", ".gif"):
         raise UsageError(f"--out {out}: the video must end in .mp4 or .gif")
@@ -165,6 +167,19 @@ def run_dream(config) -> int:
           f"{record['ended']})\nparted        "
           + (f"at agent step {parted} (PSNR < {config.part_psnr:g} dB)" if parted is not None else "never")
           + f"\nnumbers       {summary}")
+    return 0
+
+
+def _serve(config) -> int:
+    """``gantree dream --serve``: the play page (:mod:`gantree.dream.serve`) until Ctrl-C."""
+    from .serve import serve
+
+    if config.agent is not None:
+        raise UsageError("--serve is played with the keyboard: --agent is for the video")
+    if not 0 <= config.port <= 65535:
+        raise UsageError(f"--port must be in 0..65535, got {config.port}")
+    model, game, _ = _model_and_policy(config)
+    serve(model, game, config.seed, config.port)
     return 0
 
 
