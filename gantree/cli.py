@@ -17,6 +17,7 @@ import tyro
 
 # Start-up stays fast (benchmarks/startup.py): nothing imported here imports torch or matplotlib
 # (tests/test_cli.py checks); each command imports what it runs inside its run().
+from .configs import DreamConfig as _DreamConfig
 from .configs import EvalModelConfig as _EvalModelConfig
 from .configs import EvalPlannerConfig as _EvalPlannerConfig
 from .configs import EvaluateConfig as _EvaluateConfig
@@ -387,16 +388,21 @@ class Plan:
     """Where the Q-network and a learned model run: auto takes a CUDA GPU when present, else the CPU."""
     quiet: bool = False
     """No progress bar over the decisions played."""
+    video: bool = False
+    """Also write the game played as OUT/plan.mp4 (the emulator's RGB screen, every agent step, in real time:
+    15 frames/s), encoded as it plays."""
 
     def run(self) -> int:
         from .provenance import git_revision
         from .report.figures import draw_decision
 
         check_decision_rule(self.depth, self.tie_tolerance, self.blend)
+        video = self.out / "plan.mp4" if self.video else None
         path = draw_decision(self.agent, self.out, self.dynamics, self.depth, self.decisions, self.seed,
                              tie_tolerance=self.tie_tolerance, blend=self.blend, device=self.device,
-                             progress=not self.quiet, info={"command": "gantree " + " ".join(sys.argv[1:]), "git_revision": git_revision()})
-        print(f"plan          {path}\nplan data     {path.with_suffix('.json')}")
+                             progress=not self.quiet, video=video,
+                             info={"command": "gantree " + " ".join(sys.argv[1:]), "git_revision": git_revision()})
+        print(f"plan          {path}\nplan data     {path.with_suffix('.json')}" + (f"\nvideo         {video}" if video else ""))
         return 0
 
 
@@ -407,6 +413,15 @@ class Report(_ReportConfig):
         from .report.html import run_report  # here: it imports matplotlib
 
         return run_report(self)
+
+
+class Dream(_DreamConfig):
+    __doc__ = _DreamConfig.__doc__
+
+    def run(self) -> int:
+        from .dream.compare import run_dream  # here: it imports torch
+
+        return run_dream(self)
 
 
 @dataclass
@@ -451,7 +466,7 @@ def print_summary(summary: dict) -> None:
 SUBCOMMANDS: dict[str, type] = {
     "games": Games, "collect": Collect, "info": Info, "train-model": TrainModel, "train-reward": TrainReward,
     "eval-model": EvalModel,
-    "figures": Figures, "train-agent": TrainAgent, "evaluate": Evaluate, "eval-planner": EvalPlanner, "plan": Plan, "report": Report,
+    "figures": Figures, "train-agent": TrainAgent, "evaluate": Evaluate, "eval-planner": EvalPlanner, "plan": Plan, "dream": Dream, "report": Report,
     "experiment": Experiment, "demo": Demo,
 }
 Command = tyro.conf.OmitSubcommandPrefixes[
