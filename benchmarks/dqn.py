@@ -51,10 +51,10 @@ def gantree_parts(bf16: bool, steps: int = 2000, gradient_steps: int = 300) -> t
         trainer = DQNTrainer(cfg)
         trainer.start()
         for _ in range(100):  # warm-up
-            trainer.step()
+            trainer.agent_step()
         started = time.perf_counter()
         for _ in range(steps):
-            trainer.step()
+            trainer.agent_step()
         act_ms = (time.perf_counter() - started) / steps * 1e3
         for _ in range(10):
             trainer.train_step()

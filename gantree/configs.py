@@ -31,6 +31,16 @@ RESUME_MUST_MATCH = (
     "end_of_life_terminal", "planner", "depth", "dynamics", "tie_tolerance", "simulations", "bf16", "init_agent",
 )
 
+RESUME_DEFAULTS = {"n_step": 1, "tie_tolerance": 1e-6, "simulations": None}
+"""The value of a RESUME_MUST_MATCH option in runs saved before the option existed."""
+
+
+def mismatched_options(saved: dict, config, keys: tuple[str, ...], defaults: dict | None = None) -> list[str]:
+    """The options of ``keys`` whose value in ``config`` differs from the saved run's config (``defaults``:
+    the value in runs saved before an option existed)."""
+    defaults = defaults or {}
+    return [key for key in keys if str(saved.get(key, defaults.get(key))) != str(getattr(config, key))]
+
 
 @dataclass
 class TrainAgentConfig:
@@ -130,6 +140,13 @@ class TrainAgentConfig:
 
 
 # --- gantree train-model (gantree.training.dynamics) ----------------------------------------------
+MODEL_RESUME_MUST_MATCH = ("data", "model", "preset", "history", "action_history", "horizon", "seed", "batch_size",
+                           "value_weight", "value_agent")
+"""train-model's options that change what a run computes: a resumed run must have the same ones."""
+MODEL_RESUME_DEFAULTS = {"value_weight": 0.0, "value_agent": None}
+"""The value of a MODEL_RESUME_MUST_MATCH option in runs saved before the option existed."""
+
+
 @dataclass
 class TrainModelConfig:
     """``gantree train-model``: train a dynamics model on a dataset."""
@@ -228,10 +245,19 @@ class TrainRewardConfig:
     """Iterations between validation metrics (and at the end)."""
     seed: int = 0
     """Seeds the head's weights and the batches."""
-    bf16: bool = True
-    """bf16 autocast (AMX on CPU)."""
+    bf16: bool | None = None
+    """bf16 autocast; default: where the device computes bf16 natively (AMX or AVX512-BF16 on CPU, compute
+    capability >= 8 on GPU), else fp32."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    """Where the head trains: auto takes a CUDA GPU when present, else the CPU."""
+    checkpoint_minutes: float = 10.0
+    """Minutes between checkpoints (also written at each validation and at the end)."""
+    resume: bool = False
+    """Continue the run in --out from its latest checkpoint (a larger --iterations trains on)."""
     progress: bool = True
     """Show a progress bar."""
+    tensorboard: bool = True
+    """Write TensorBoard events."""
 
 
 # --- gantree eval-model (gantree.evaluation) -----------------------------------------------------

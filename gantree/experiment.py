@@ -45,7 +45,16 @@ from dataclasses import MISSING, asdict, dataclass, field, fields, is_dataclass,
 from pathlib import Path
 from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
-from .configs import RESUME_MUST_MATCH, EvaluateConfig, TrainAgentConfig, TrainModelConfig
+from .configs import (
+    MODEL_RESUME_DEFAULTS,
+    MODEL_RESUME_MUST_MATCH,
+    RESUME_DEFAULTS,
+    RESUME_MUST_MATCH,
+    EvaluateConfig,
+    TrainAgentConfig,
+    TrainModelConfig,
+    mismatched_options,
+)
 from .errors import GantreeError, UsageError
 from .planning.registry import PlannerName, planner_entry
 from .precision import resolve_bf16
@@ -577,15 +586,13 @@ def train_model_step(exp: Experiment, name: str, progress: bool) -> Step:
                                 iterations=exp.config.models.iterations, seed=exp.config.seed, resume=resume,
                                 progress=progress)
 
-    target = resolve_config(config()).iterations
+    resolved = resolve_config(config())  # the options as the run records them (the preset's filled in)
 
     def status() -> Status:
-        expected = config()
-        expected = replace(expected, bf16=resolve_bf16(expected.bf16, expected.device))  # as the run resolved it
         return _run_folder_status(
-            folder, done=lambda summary: summary.get("iterations", 0) >= target,
-            saved_differ=lambda saved: [k for k in ("data", "model", "preset", "seed")
-                                        if str(saved.get(k)) != str(getattr(expected, k))],
+            folder, done=lambda summary: summary.get("iterations", 0) >= resolved.iterations,
+            saved_differ=lambda saved: mismatched_options(saved, resolved, MODEL_RESUME_MUST_MATCH,
+                                                          MODEL_RESUME_DEFAULTS),
             source=exp.source)
 
     def run(st: Status) -> None:
@@ -673,7 +680,7 @@ def train_agent_step(exp: Experiment, variant: str, seed: int, progress: bool) -
         expected = replace(expected, bf16=resolve_bf16(expected.bf16, expected.device))  # as the run resolved it
         return _run_folder_status(
             folder, done=lambda summary: summary.get("agent_steps", 0) >= expected.agent_steps,
-            saved_differ=lambda saved: [k for k in RESUME_MUST_MATCH if str(saved.get(k)) != str(getattr(expected, k))],
+            saved_differ=lambda saved: mismatched_options(saved, expected, RESUME_MUST_MATCH, RESUME_DEFAULTS),
             source=exp.source)
 
     def run(st: Status) -> None:

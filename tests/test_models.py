@@ -450,7 +450,7 @@ def test_sigterm_stops_training_at_a_checkpoint_and_resumes(breakout_dataset, tm
     process.send_signal(signal.SIGTERM)
     stdout, stderr = process.communicate(timeout=120)
     assert process.returncode == 130, stderr
-    assert "stopped by a signal at iteration" in stdout and "--resume" in stdout
+    assert "stopped by SIGTERM at iteration" in stdout and "--resume" in stdout
     checkpoints = sorted((out / "checkpoints").glob("ckpt-*.pt"))
     assert len(checkpoints) == 1
     stopped_at = int(checkpoints[0].stem.split("-")[1])

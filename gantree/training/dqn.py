@@ -34,7 +34,6 @@ from __future__ import annotations
 import copy
 import json
 import math
-import time
 from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
@@ -45,30 +44,26 @@ import torch.nn.functional as F
 
 from .. import __version__
 from ..agents import Agent, build_planner, evaluate_agent, resolve_dynamics
-from ..configs import RESUME_MUST_MATCH, TrainAgentConfig
+from ..configs import RESUME_DEFAULTS, RESUME_MUST_MATCH, TrainAgentConfig
 from ..cpu_memory import keep_large_allocations
 from ..devices import resolve_device
 from ..envs import AtariEnv, EnvSettings, env_settings, parse_frame_size
-from ..errors import GantreeError, UsageError, first_line, require
-from ..files import LineLog, atomic_write_json, drop_records_after
-from ..locks import run_lock
+from ..errors import GantreeError, UsageError, require
 from ..models.qnet import QNetConfig, QNetwork
 from ..planning.registry import PLANNERS, planner_entry
 from ..planning.rule import MAX_DEPTH
 from ..precision import resolve_bf16
 from .checkpoint import (
     CheckpointError,
-    StopSignals,
     check_device,
-    check_run_folder,
     flush_denormals,
     load_checkpoint,
     rng_state,
     save_checkpoint,
     set_rng_state,
-    tensorboard_writer,
 )
 from .replay import ReplayBuffer, replay_bytes_per_step
+from .run import RunLog, RunSpec, StepReport, run_folder, run_training
 
 
 def resolve_config(cfg: TrainAgentConfig) -> TrainAgentConfig:
@@ -251,6 +246,7 @@ class DQNTrainer:
         self._loss_sum = 0.0
         self._q_sum = 0.0
         self._losses = 0
+        self.last_eval: dict[str, Any] = {}
 
     # --- episodes ---------------------------------------------------------------------------
     def start(self) -> None:
@@ -271,7 +267,7 @@ class DQNTrainer:
         return cfg.epsilon_start + progress * (cfg.epsilon_end - cfg.epsilon_start)
 
     # --- one agent step ---------------------------------------------------------------------
-    def step(self) -> dict[str, Any] | None:
+    def agent_step(self) -> dict[str, Any] | None:
         """One agent step (and the gradient step / target update it is due); returns the finished
         episode's record when the step ended one."""
         cfg, agent = self.cfg, self.agent
@@ -409,159 +405,92 @@ class DQNTrainer:
             self.train_from = max(self.train_from, self.agent_steps + self.cfg.learning_starts_agent_steps)
 
 
+    # --- the run loop's side (gantree.training.run) ------------------------------------------
+    writes = True
+
+    @property
+    def done(self) -> int:
+        return self.agent_steps
+
+    def run_spec(self) -> RunSpec:
+        cfg = self.cfg
+        ignored = () if planner_entry(cfg.planner).needs_model else ("tie_tolerance",)  # no planner: no change
+        return RunSpec(
+            out=Path(cfg.out), command="train-agent", kind="agent", config=cfg, unit="agent_steps",
+            unit_name="agent step", total=cfg.agent_steps, resume=cfg.resume,
+            resume_keys=tuple(k for k in RESUME_MUST_MATCH if k not in ignored),
+            resume_defaults=RESUME_DEFAULTS,
+            checkpoint_minutes=cfg.checkpoint_minutes, keep_checkpoints=cfg.keep_checkpoints, checkpoint_digits=10,
+            progress=cfg.progress, tensorboard=cfg.tensorboard, description=f"train dqn {cfg.game}",
+            extra_config={"env_settings": self.settings.to_dict(), "qnet": self.qnet_cfg.to_dict(),
+                          "gantree_version": __version__},
+            finish_hint="pass a larger --agent-steps to train on",
+            stop_note="" if cfg.save_replay else " (without --save-replay the replay buffer is refilled)")
+
+    def resumed(self, checkpoint: Path) -> str:
+        replay = "with its replay buffer" if self.buffer.transitions else (
+            f"without a saved replay buffer: refilling it until agent step {self.train_from}")
+        return f"resuming {self.cfg.out} from agent step {self.agent_steps} ({checkpoint.name}), {replay}"
+
+    def _stamp(self, event: str, run: RunLog) -> dict[str, Any]:
+        return {"event": event, "agent_steps": self.agent_steps, "frames": self.agent_steps * self.settings.frameskip,
+                "gradient_steps": self.gradient_steps, "seconds": round(run.seconds(), 3)}
+
+    def step(self, run: RunLog) -> StepReport:
+        """One agent step for the run loop: its records, and an evaluation when one is due."""
+        cfg = self.cfg
+        finished = self.agent_step()
+        steps = self.agent_steps
+        report = StepReport()
+        if finished is not None:
+            run.log({**self._stamp("episode", run), **finished, "epsilon": round(self.epsilon(), 5)})
+            last = f"{self.last_eval['score_mean']:.1f}" if self.last_eval else "-"
+            report.postfix = {"ret": f"{finished['return']:.0f}", "eval": last}
+        if steps % cfg.log_every_agent_steps == 0:
+            rate = (steps - run.units_at_start) / max(run.seconds(), 1e-9)
+            run.log({**self._stamp("train", run), **self.training_logs(), "epsilon": round(self.epsilon(), 5),
+                     "agent_steps_per_second": rate})
+        if cfg.eval_every_agent_steps and steps % cfg.eval_every_agent_steps == 0 and steps < cfg.agent_steps:
+            self.evaluate_and_log(run)
+            report.checkpoint = True
+        return report
+
+    def evaluate_and_log(self, run: RunLog) -> dict[str, Any]:
+        result = self.evaluate()
+        if result:
+            run.log({**self._stamp("eval", run), "score_mean": result["score_mean"], "score_std": result["score_std"],
+                     "scores": result["scores"], "lengths": result["lengths"],
+                     "latency_ms_mean": result["latency_ms"]["mean"], "latency_ms_p95": result["latency_ms"]["p95"]})
+            self.last_eval = result
+        return result
+
+    def finish(self, run: RunLog, out: Path, seconds: float) -> dict[str, Any]:
+        """The final evaluation, model.pt and the summary."""
+        final = self.evaluate_and_log(run)
+        export_agent(self, out / "model.pt", final)
+        planning = planner_entry(self.cfg.planner).needs_model
+        return {
+            "game": self.settings.game, "protocol": self.settings.protocol, "planner": self.cfg.planner,
+            "depth": self.cfg.depth if planning else 0, "dynamics": self.cfg.dynamics if planning else None,
+            "agent_steps": self.agent_steps, "frames": self.agent_steps * self.settings.frameskip,
+            "gradient_steps": self.gradient_steps, "episodes": self.episodes,
+            "seconds_this_run": seconds,
+            "agent_steps_per_second_this_run": (self.agent_steps - run.units_at_start) / max(seconds, 1e-9),
+            "final_eval": {k: final[k] for k in ("score_mean", "score_std", "scores", "lengths", "episodes", "epsilon")}
+            if final else None,
+        }
+
+
 # --------------------------------------------------------------------------------------------
 # The run
 # --------------------------------------------------------------------------------------------
 
 
-def prepare_run_folder(cfg: TrainAgentConfig) -> Path | None:
-    """Refuse to touch an existing run unless resuming; returns the checkpoint to resume from."""
-    return check_run_folder(cfg.out, cfg.resume)
-
-
-def _mismatched_options(saved: dict[str, Any], cfg: TrainAgentConfig) -> list[str]:
-    defaults = {"n_step": 1, "tie_tolerance": 1e-6, "simulations": None}  # options added after runs were saved
-    ignored = () if planner_entry(cfg.planner).needs_model else ("tie_tolerance",)  # no planner: no change
-    return [key for key in RESUME_MUST_MATCH
-            if key not in ignored and str(saved.get(key, defaults.get(key))) != str(getattr(cfg, key))]
-
-
 def train_agent(cfg: TrainAgentConfig) -> dict[str, Any]:
     """Train to ``cfg.agent_steps``; returns the final summary (also written to summary.json)."""
-    prepare_run_folder(cfg)  # a refusal touches nothing, not even a lock file
-    with run_lock(cfg.out, "train-agent"):
-        return _train_agent(cfg)
-
-
-def _train_agent(cfg: TrainAgentConfig) -> dict[str, Any]:
-    checkpoint_path = prepare_run_folder(cfg)  # again, under the lock
-    trainer = DQNTrainer(cfg)
-    cfg = trainer.cfg
-    out = Path(cfg.out)
-    if checkpoint_path is not None:
-        state = load_checkpoint(checkpoint_path, kind="agent")
-        saved = json.loads(state["train_config"])
-        differ = _mismatched_options(saved, cfg)
-        if differ:
-            raise UsageError(f"cannot resume {out}: options differ from the run's ({', '.join(differ)})")
-        done = state["counters"]["agent_steps"]
-        if done >= cfg.agent_steps and (out / "summary.json").exists():
-            print(f"{out}: run already finished at agent step {done}; nothing to do "
-                  f"(pass a larger --agent-steps to train on)")
-            return json.loads((out / "summary.json").read_text())
-        try:
-            trainer.load_state(state)
-        except (KeyError, TypeError, ValueError, RuntimeError) as error:
-            raise CheckpointError(f"{checkpoint_path}: mismatched or incomplete training checkpoint "
-                                  f"({first_line(error)})") from None
-        del state
-        drop_records_after(out / "metrics.jsonl", "agent_steps", trainer.agent_steps)
-        replay = "with its replay buffer" if trainer.buffer.transitions else (
-            f"without a saved replay buffer: refilling it until agent step {trainer.train_from}")
-        print(f"resuming {out} from agent step {trainer.agent_steps} ({checkpoint_path.name}), {replay}")
-    else:
-        trainer.start()
-    config = {**asdict(cfg), "env_settings": trainer.settings.to_dict(), "qnet": trainer.qnet_cfg.to_dict(),
-              "gantree_version": __version__}
-    atomic_write_json(out / "config.json", config, default=str)
-    writer = tensorboard_writer(out) if cfg.tensorboard else None
-    metrics_file = LineLog(out / "metrics.jsonl")
-    frameskip = trainer.settings.frameskip
-    started = time.perf_counter()
-    steps_at_start = trainer.agent_steps
-    last_checkpoint = time.monotonic()
-    last_eval: dict[str, Any] = {}
-    bar = None
-    if cfg.progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=cfg.agent_steps, initial=trainer.agent_steps, unit="step", desc=f"train dqn {cfg.game}",
-                   dynamic_ncols=True, smoothing=0.05)
-
-    def write(record: dict[str, Any]) -> None:
-        steps = record["agent_steps"]
-        metrics_file.write(record)
-        if writer is not None:
-            for key, value in record.items():
-                if isinstance(value, int | float) and key not in ("agent_steps", "frames", "event"):
-                    writer.add_scalar(f"{record['event']}/{key}", value, steps)
-
-    def stamp(event: str) -> dict[str, Any]:
-        return {"event": event, "agent_steps": trainer.agent_steps, "frames": trainer.agent_steps * frameskip,
-                "gradient_steps": trainer.gradient_steps, "seconds": round(time.perf_counter() - started, 3)}
-
-    def evaluate() -> dict[str, Any]:
-        result = trainer.evaluate()
-        if result:
-            write({**stamp("eval"), "score_mean": result["score_mean"], "score_std": result["score_std"],
-                   "scores": result["scores"], "lengths": result["lengths"],
-                   "latency_ms_mean": result["latency_ms"]["mean"], "latency_ms_p95": result["latency_ms"]["p95"]})
-        return result
-
-    def checkpoint() -> None:
-        nonlocal last_checkpoint
-        save_checkpoint(trainer.state(), out / "checkpoints" / f"ckpt-{trainer.agent_steps:010d}.pt",
-                        keep=cfg.keep_checkpoints)
-        last_checkpoint = time.monotonic()
-
-    stop = StopSignals()
-    try:
-        with stop:
-            while trainer.agent_steps < cfg.agent_steps:
-                if stop.requested:
-                    checkpoint()
-                    print(f"{out}: stopped by {stop.name} at agent step {trainer.agent_steps:,}; checkpoint written, "
-                          f"continue with the same command plus --resume"
-                          + ("" if cfg.save_replay else " (without --save-replay the replay buffer is refilled)"),
-                          flush=True)
-                    raise KeyboardInterrupt
-                finished = trainer.step()
-                steps = trainer.agent_steps
-                if finished is not None:
-                    write({**stamp("episode"), **finished, "epsilon": round(trainer.epsilon(), 5)})
-                    if bar is not None:
-                        bar.set_postfix(ret=f"{finished['return']:.0f}",
-                                        eval=f"{last_eval['score_mean']:.1f}" if last_eval else "-", refresh=False)
-                if steps % cfg.log_every_agent_steps == 0:
-                    logs = trainer.training_logs()
-                    elapsed = time.perf_counter() - started
-                    write({**stamp("train"), **logs, "epsilon": round(trainer.epsilon(), 5),
-                           "agent_steps_per_second": (steps - steps_at_start) / max(elapsed, 1e-9)})
-                if cfg.eval_every_agent_steps and steps % cfg.eval_every_agent_steps == 0 and steps < cfg.agent_steps:
-                    last_eval = evaluate() or last_eval
-                    checkpoint()
-                if steps % 256 == 0:
-                    if bar is not None:
-                        bar.update(steps - bar.n)
-                    if time.monotonic() - last_checkpoint > cfg.checkpoint_minutes * 60:
-                        checkpoint()
-        if bar is not None:
-            bar.update(trainer.agent_steps - bar.n)
-            bar.close()
-            bar = None
-        seconds = time.perf_counter() - started
-        checkpoint()
-        final = evaluate()
-    finally:
-        if bar is not None:
-            bar.close()
-        metrics_file.close()
-        if writer is not None:
-            writer.close()
-    export_agent(trainer, out / "model.pt", final)
-    summary = {
-        "game": trainer.settings.game, "protocol": trainer.settings.protocol, "planner": cfg.planner,
-        "depth": cfg.depth if planner_entry(cfg.planner).needs_model else 0,
-        "dynamics": cfg.dynamics if planner_entry(cfg.planner).needs_model else None,
-        "agent_steps": trainer.agent_steps, "frames": trainer.agent_steps * frameskip,
-        "gradient_steps": trainer.gradient_steps, "episodes": trainer.episodes,
-        "seconds_this_run": seconds,
-        "agent_steps_per_second_this_run": (trainer.agent_steps - steps_at_start) / max(seconds, 1e-9),
-        "final_eval": {k: final[k] for k in ("score_mean", "score_std", "scores", "lengths", "episodes", "epsilon")}
-        if final else None,
-    }
-    atomic_write_json(out / "summary.json", summary)
-    return summary
+    with run_folder(cfg.out, "train-agent", cfg.resume) as checkpoint:
+        trainer = DQNTrainer(cfg)
+        return run_training(trainer, trainer.run_spec(), checkpoint)
 
 
 def export_agent(trainer: DQNTrainer, path: Path, final_eval: dict[str, Any] | None = None) -> Path:

@@ -13,7 +13,6 @@ import copy
 import json
 import math
 import os
-import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -23,12 +22,10 @@ import torch
 import torch.nn.functional as F
 
 from .. import __version__
-from ..configs import TrainModelConfig
+from ..configs import MODEL_RESUME_DEFAULTS, MODEL_RESUME_MUST_MATCH, TrainModelConfig
 from ..cpu_memory import keep_large_allocations
 from ..data.episodes import open_dataset
-from ..errors import GantreeError, UsageError, first_line, require
-from ..files import LineLog, atomic_write_json, drop_records_after
-from ..locks import run_lock
+from ..errors import GantreeError, UsageError, require
 from ..models.dynamics import to_uint8, to_unit
 from ..models.multiscale import (
     DiscriminatorConfig,
@@ -40,10 +37,7 @@ from ..models.multiscale import (
 )
 from ..models.oh2015 import OhConfig, OhModel
 from .checkpoint import (
-    CheckpointError,
-    StopSignals,
     check_device,
-    check_run_folder,
     checkpoint_file,
     flush_denormals,
     latest_checkpoint,
@@ -51,8 +45,8 @@ from .checkpoint import (
     rng_state,
     save_checkpoint,
     set_rng_state,
-    tensorboard_writer,
 )
+from .run import RunLog, RunSpec, StepReport, run_folder, run_training
 
 MODEL_KINDS = ("gan", "mathieu", "l2", "oh")
 CHANNELS_LAST = torch.channels_last
@@ -363,6 +357,8 @@ class Trainer:
                             if self.discriminator else None)
         self.iteration = 0
         self.rollbacks = 0
+        self.good_state: dict[str, Any] | None = None  # the last checkpoint's state, for rollbacks
+        self.recent_l2: list[float] = []
         self.train_windows = self.dataset.windows("train", history=cfg.history,
                                                   action_history=cfg.action_history, horizon=cfg.horizon)
         if len(self.train_windows) == 0:
@@ -433,6 +429,98 @@ class Trainer:
             self.rng = np.random.default_rng([self.cfg.seed, self.rank, self.iteration])
 
     # --- one iteration -----------------------------------------------------------------------
+    # --- the run loop's side (gantree.training.run) ------------------------------------------
+    @property
+    def writes(self) -> bool:
+        return self.rank == 0
+
+    @property
+    def done(self) -> int:
+        return self.iteration
+
+    def run_spec(self) -> RunSpec:
+        cfg = self.cfg
+        return RunSpec(
+            out=Path(cfg.out), command="train-model", kind="dynamics", config=cfg, unit="iteration",
+            unit_name="iteration", total=cfg.iterations, resume=cfg.resume, resume_keys=MODEL_RESUME_MUST_MATCH,
+            resume_defaults=MODEL_RESUME_DEFAULTS,
+            checkpoint_minutes=cfg.checkpoint_minutes, keep_checkpoints=cfg.keep_checkpoints, checkpoint_digits=8,
+            progress=cfg.progress, description=f"train {cfg.model}", extra_config={"world_size": self.world_size},
+            finish_hint="pass a larger --iterations to train on")
+
+    def start(self) -> None:
+        if self.cfg.init_from is not None:
+            loaded = self.init_from(self.cfg.init_from)
+            if self.writes:
+                print(f"initialised the {loaded}")
+
+    def resumed(self, checkpoint: Path) -> str:
+        if self.iteration >= self.cfg.iterations:  # stopped at its last checkpoint before exporting
+            return f"{self.cfg.out}: at iteration {self.iteration} >= --iterations {self.cfg.iterations}; exporting the model"
+        return f"resuming {self.cfg.out} from iteration {self.iteration} ({checkpoint.name})"
+
+    def agree(self, *flags: bool) -> list[bool]:
+        return _agree(self, *flags)
+
+    def checkpointed(self, state: dict[str, Any]) -> None:
+        self.good_state = copy.deepcopy(state)  # what a rollback returns to
+
+    def step(self, run: RunLog) -> StepReport:
+        """One iteration for the run loop (or, on a diverging loss, a rollback to the last checkpoint with
+        halved learning rates); its record every 50 iterations, and an evaluation when one is due."""
+        cfg = self.cfg
+        if self.good_state is None:
+            self.good_state = copy.deepcopy(self.state())
+        logs = self.train_step()
+        l2 = logs["loss/l2"]
+        exploding = len(self.recent_l2) >= 50 and l2 > 50 * float(np.median(self.recent_l2))
+        non_finite = not all(math.isfinite(v) for v in logs.values())
+        non_finite, exploding = self.agree(non_finite, exploding)
+        if non_finite or exploding:
+            self.roll_back("non-finite loss" if non_finite else f"L2 loss {l2:.3g} exploded")
+            return StepReport()
+        self.recent_l2 = (self.recent_l2 + [l2])[-200:]
+        self.iteration += 1
+        record = {"iteration": self.iteration, **logs}
+        report = StepReport()
+        if self.iteration % cfg.eval_every == 0 or self.iteration == cfg.iterations:
+            if self.writes:
+                record.update(self.evaluate())
+                record["seconds"] = run.seconds()
+                if run.writer is not None:
+                    run.image("rollout/real_above_predicted", self.rollout_image(), self.iteration)
+                report.postfix = {"psnr": f"{record['val/psnr']:.2f}", "changed": f"{record['val/psnr_changed']:.2f}"}
+            report.checkpoint = True
+        if self.iteration % 50 == 0 or report.checkpoint:
+            run.log(record)
+        return report
+
+    def roll_back(self, reason: str) -> None:
+        """Back to the last checkpoint's state with halved learning rates (after 3 rollbacks: give up)."""
+        self.rollbacks += 1
+        if self.rollbacks > 3:
+            raise GantreeError(f"training diverged ({reason}) at iteration {self.iteration + 1} after 3 "
+                               f"rollbacks; try lower learning rates or --no-bf16")
+        if self.writes:
+            print(f"{reason} at iteration {self.iteration + 1}: rolling back to iteration "
+                  f"{self.good_state['iteration']} and halving the learning rates")
+        rollbacks = self.rollbacks
+        self.load_state(self.good_state)
+        self.rollbacks = rollbacks
+        for optimizer in (self.g_optimizer, self.d_optimizer):
+            for group in (optimizer.param_groups if optimizer else []):
+                group["lr"] *= 0.5
+        self.recent_l2.clear()
+
+    def finish(self, run: RunLog, out: Path, seconds: float) -> dict[str, Any]:
+        """model.pt and the final validation metrics (the writing rank)."""
+        if not self.writes:
+            return {}
+        export_generator(self, out / "model.pt")
+        final = self.evaluate()
+        return {"iterations": self.iteration, "seconds_this_run": seconds, **final, "model": self.cfg.model,
+                "game": self.dataset.game, "rollbacks": self.rollbacks, "world_size": self.world_size}
+
     def autocast(self):
         return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=bool(self.cfg.bf16))
 
@@ -551,11 +639,6 @@ def to_uint8_like(prediction: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
     return to_uint8(prediction.cpu()).reshape(like.shape)
 
 
-def prepare_run_folder(cfg: TrainModelConfig) -> Path | None:
-    """Refuse to touch an existing run unless resuming; returns the checkpoint to resume from."""
-    return check_run_folder(cfg.out, cfg.resume)
-
-
 def distributed_setup(device: str) -> tuple[int, int]:
     """(rank, world size): joins the process group when launched by ``torchrun`` (gloo on CPU, NCCL on GPU)."""
     world_size = int(os.environ.get("WORLD_SIZE", "1"))
@@ -592,152 +675,17 @@ def train_model(cfg: TrainModelConfig) -> dict[str, Any]:
 
     joins_here = int(os.environ.get("WORLD_SIZE", "1")) > 1 and not (dist.is_available() and dist.is_initialized())
     try:
-        prepare_run_folder(cfg)  # a refusal touches nothing, not even a lock file
-        with run_lock(cfg.out, "train-model"):
-            return _train_model(cfg)
+        # Every rank checks the folder before any rank writes; only rank 0 locks it.
+        with run_folder(cfg.out, "train-model", cfg.resume) as checkpoint:
+            trainer = Trainer(cfg)
+            if trainer.world_size > 1:
+                dist.barrier()
+            return run_training(trainer, trainer.run_spec(), checkpoint)
     finally:
         # A gloo process group left for interpreter shutdown can abort the process (SIGABRT) while its
         # worker threads still hold tensors: leave the group we joined before returning.
         if joins_here and dist.is_initialized():
             dist.destroy_process_group()
-
-
-def _train_model(cfg: TrainModelConfig) -> dict[str, Any]:
-    checkpoint_path = prepare_run_folder(cfg)  # every rank checks before any rank writes (again, under the lock)
-    trainer = Trainer(cfg)
-    cfg = trainer.cfg
-    main = trainer.rank == 0
-    if trainer.world_size > 1:
-        import torch.distributed as dist
-
-        dist.barrier()
-    out = Path(cfg.out)
-    if checkpoint_path is not None:
-        state = load_checkpoint(checkpoint_path, kind="dynamics")
-        saved = json.loads(state["train_config"])
-        added_later = {"value_weight": 0.0, "value_agent": None}  # runs saved before these options lack them
-        differ = [k for k in ("data", "model", "preset", "history", "action_history", "horizon", "seed", "batch_size",
-                              *added_later) if str(saved.get(k, added_later.get(k))) != str(getattr(cfg, k))]
-        if differ:
-            raise UsageError(f"cannot resume {out}: options differ from the run's ({', '.join(differ)})")
-        try:
-            trainer.load_state(state)
-        except (KeyError, TypeError, ValueError, RuntimeError) as error:
-            raise CheckpointError(f"{checkpoint_path}: mismatched or incomplete training checkpoint "
-                                  f"({first_line(error)})") from None
-        finished = trainer.iteration >= cfg.iterations
-        if finished and (out / "summary.json").exists() and (out / "model.pt").exists():
-            if main:
-                print(f"{out}: run already finished at iteration {trainer.iteration}; nothing to do "
-                      f"(pass a larger --iterations to train on)")
-            return json.loads((out / "summary.json").read_text())
-        if finished and main:  # stopped at its last checkpoint before exporting: export now
-            print(f"{out}: at iteration {trainer.iteration} >= --iterations {cfg.iterations}; exporting the model")
-        elif main:
-            print(f"resuming {out} from iteration {trainer.iteration} ({checkpoint_path.name})")
-        if main:
-            drop_records_after(out / "metrics.jsonl", "iteration", trainer.iteration)
-    elif cfg.init_from is not None:
-        loaded = trainer.init_from(cfg.init_from)
-        if main:
-            print(f"initialised the {loaded}")
-    writer = metrics_file = bar = None
-    if main:
-        resolved = {**asdict(cfg), "world_size": trainer.world_size}
-        atomic_write_json(out / "config.json", resolved, default=str)
-        writer = tensorboard_writer(out)
-        metrics_file = LineLog(out / "metrics.jsonl")
-        if cfg.progress:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(total=cfg.iterations, initial=trainer.iteration, unit="it", desc=f"train {cfg.model}",
-                       dynamic_ncols=True)
-    good_state = copy.deepcopy(trainer.state())
-    last_checkpoint = time.monotonic()
-    recent_l2: list[float] = []
-    started = time.perf_counter()
-
-    def checkpoint():
-        nonlocal good_state, last_checkpoint
-        state = trainer.state()
-        if main:
-            save_checkpoint(state, out / "checkpoints" / f"ckpt-{trainer.iteration:08d}.pt",
-                            keep=cfg.keep_checkpoints)
-        good_state = copy.deepcopy(state)
-        last_checkpoint = time.monotonic()
-
-    stop = StopSignals()
-    try:
-        with stop:
-            while trainer.iteration < cfg.iterations:
-                logs = trainer.train_step()
-                l2 = logs["loss/l2"]
-                exploding = len(recent_l2) >= 50 and l2 > 50 * float(np.median(recent_l2))
-                non_finite = not all(math.isfinite(v) for v in logs.values())
-                due = time.monotonic() - last_checkpoint > cfg.checkpoint_minutes * 60
-                non_finite, exploding, due, stopping = _agree(trainer, non_finite, exploding, due, stop.requested)
-                if non_finite or exploding:
-                    trainer.rollbacks += 1
-                    reason = "non-finite loss" if non_finite else f"L2 loss {l2:.3g} exploded"
-                    if trainer.rollbacks > 3:
-                        raise GantreeError(f"training diverged ({reason}) at iteration {trainer.iteration + 1} after 3 "
-                                           f"rollbacks; try lower learning rates or --no-bf16")
-                    if main:
-                        print(f"{reason} at iteration {trainer.iteration + 1}: rolling back to iteration "
-                              f"{good_state['iteration']} and halving the learning rates")
-                    rollbacks = trainer.rollbacks
-                    trainer.load_state(good_state)
-                    trainer.rollbacks = rollbacks
-                    for optimizer in (trainer.g_optimizer, trainer.d_optimizer):
-                        for group in (optimizer.param_groups if optimizer else []):
-                            group["lr"] *= 0.5
-                    recent_l2.clear()
-                    continue
-                recent_l2 = (recent_l2 + [l2])[-200:]
-                trainer.iteration += 1
-                record = {"iteration": trainer.iteration, **logs}
-                evaluating = trainer.iteration % cfg.eval_every == 0 or trainer.iteration == cfg.iterations
-                if evaluating:
-                    if main:
-                        record.update(trainer.evaluate())
-                        record["seconds"] = time.perf_counter() - started
-                        log_rollout(writer, trainer)
-                    checkpoint()
-                elif due:
-                    checkpoint()
-                if main:
-                    if bar is not None:
-                        bar.update(1)
-                        if "val/psnr" in record:
-                            bar.set_postfix(psnr=f"{record['val/psnr']:.2f}",
-                                            changed=f"{record['val/psnr_changed']:.2f}", refresh=False)
-                    if trainer.iteration % 50 == 0 or evaluating:
-                        metrics_file.write(record)
-                        if writer is not None:
-                            for key, value in record.items():
-                                if key != "iteration":
-                                    writer.add_scalar(key, value, trainer.iteration)
-                if stopping:  # every rank agreed (DDP), after this iteration's records
-                    if not (evaluating or due):
-                        checkpoint()
-                    if main:
-                        print(f"{out}: stopped by a signal at iteration {trainer.iteration:,}; checkpoint written, "
-                              f"continue with the same command plus --resume", flush=True)
-                    raise KeyboardInterrupt
-    finally:
-        for handle in (bar, metrics_file, writer):
-            if handle is not None:
-                handle.close()
-    checkpoint()
-    if not main:
-        return {}
-    export_generator(trainer, out / "model.pt")
-    final = trainer.evaluate()
-    summary = {"iterations": trainer.iteration, "seconds_this_run": time.perf_counter() - started, **final,
-               "model": cfg.model, "game": trainer.dataset.game, "rollbacks": trainer.rollbacks,
-               "world_size": trainer.world_size}
-    atomic_write_json(out / "summary.json", summary)
-    return summary
 
 
 def log_rollout(writer, trainer: Trainer) -> None:

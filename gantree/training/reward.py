@@ -9,15 +9,14 @@ The head sees what the generator sees (its i frames and j actions), so it is tra
 the same shape. Reward and game-over steps are rare, so a quarter of every batch is drawn from them;
 the head's ``prior_shift`` undoes that over-sampling at prediction time (module docstring of
 :mod:`gantree.models.reward`). Units: an *iteration* is one Adam step on one batch of windows. A run
-takes ~15 minutes on one CPU core (no resume: rerun it into a new folder).
+takes ~15 minutes on one CPU core; it is a run like train-model's (checkpoints, ``--resume``).
 """
 
 from __future__ import annotations
 
 import json
 import math
-import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -29,12 +28,13 @@ from .. import __version__
 from ..configs import TrainRewardConfig
 from ..cpu_memory import keep_large_allocations
 from ..data.episodes import open_dataset
-from ..errors import UsageError, require
-from ..files import LineLog, atomic_write_json
-from ..locks import writer_lock
+from ..devices import resolve_device
+from ..errors import GantreeError, UsageError, require
 from ..models.dynamics import to_unit
 from ..models.reward import REWARD_CLASSES, RewardHead, RewardHeadConfig, reward_class
-from .checkpoint import flush_denormals, load_checkpoint, save_checkpoint
+from ..precision import resolve_bf16
+from .checkpoint import flush_denormals, load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from .run import RunLog, RunSpec, StepReport, run_folder, run_training
 
 EVENT_FRACTION = 0.25
 """Share of each batch drawn from steps with a reward or a game over."""
@@ -91,107 +91,142 @@ def head_metrics(head: RewardHead, windows, indices: np.ndarray, device, bf16: b
     }
 
 
+RESUME_MUST_MATCH = ("data", "dynamics", "batch_size", "lr", "seed", "bf16")
+"""train-reward's options that change what a run computes: a resumed run must have the same ones."""
+
+
 def train_reward(cfg: TrainRewardConfig) -> dict[str, Any]:
-    """Train the head; writes ``cfg.out/model.pt`` and returns the summary (also summary.json)."""
-    _check_out(Path(cfg.out))  # a refusal touches nothing, not even a lock file
-    with writer_lock(cfg.out, "train-reward"):
-        return _train_reward(cfg)
+    """Train the head to ``cfg.iterations``; writes ``cfg.out/model.pt`` (the dynamics checkpoint plus the
+    head) and returns the summary (also summary.json)."""
+    with run_folder(cfg.out, "train-reward", cfg.resume) as checkpoint:
+        trainer = RewardTrainer(cfg)
+        return run_training(trainer, trainer.run_spec(), checkpoint)
 
 
-def _check_out(out: Path) -> None:
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out} is a file, not a folder")
-    if (out / "model.pt").exists():
-        raise UsageError(f"{out} already holds a model.pt; choose another --out")
+class RewardTrainer:
+    """The head, its optimiser, the windows and the RNG of one train-reward run (driven by the run loop)."""
 
+    writes = True
 
-def _train_reward(cfg: TrainRewardConfig) -> dict[str, Any]:
-    require([
-        (cfg.iterations >= 1, f"--iterations must be >= 1, got {cfg.iterations}"),
-        (cfg.batch_size >= 4, f"--batch-size must be >= 4, got {cfg.batch_size}"),
-        (cfg.lr > 0 and math.isfinite(cfg.lr), f"--lr must be positive, got {cfg.lr}"),
-        (cfg.eval_every >= 1, f"--eval-every must be >= 1, got {cfg.eval_every}"),
-    ])
-    out = Path(cfg.out)
-    _check_out(out)  # again, under the lock
-    source = Path(cfg.dynamics) / "model.pt" if Path(cfg.dynamics).is_dir() else Path(cfg.dynamics)
-    state = load_checkpoint(source, kind="dynamics")
-    generator = state["model"]["generator"]
-    dataset = open_dataset(cfg.data)
-    frame_shape = tuple(dataset.frame_shape)
-    model_shape = (generator["frame_height"], generator["frame_width"])
-    if frame_shape[-2:] != model_shape or (len(frame_shape) == 3) != (generator.get("channels", 1) > 1):
-        raise UsageError(f"{cfg.data} holds frames {frame_shape}, the model {source} takes {model_shape} "
-                         f"with {generator.get('channels', 1)} channel(s)")
-    if dataset.num_actions != generator["num_actions"]:
-        raise UsageError(f"{cfg.data} has {dataset.num_actions} actions, the model {source} {generator['num_actions']}")
-    flush_denormals()
-    keep_large_allocations()
-    torch.manual_seed(cfg.seed)
-    rng = np.random.default_rng(cfg.seed)
-    device = torch.device("cpu")
-    head_cfg = RewardHeadConfig(num_actions=generator["num_actions"], frame_height=model_shape[0],
-                                frame_width=model_shape[1], channels=generator.get("channels", 1),
-                                history=generator["history"], action_history=generator["action_history"])
-    head = RewardHead(head_cfg).to(device)
-    options = dict(history=head_cfg.history, action_history=max(head_cfg.action_history, 1))
-    train, val = dataset.windows("train", **options), dataset.windows("val", **options)
-    if len(train) == 0:
-        raise UsageError(f"{cfg.data} has no training windows")
-    rewards = train.rewards[train.positions]
-    dones = train.dones[train.positions]
-    events = np.flatnonzero((rewards != 0) | dones)
-    if len(events) == 0:
-        raise UsageError(f"{cfg.data}: the training episodes hold no reward and no game over to learn from")
-    head.prior_shift.copy_(prior_shift(rewards, dones, events))
-    optimizer = torch.optim.Adam(head.parameters(), cfg.lr)
-    val_indices = np.arange(len(val))
-    metrics_file = LineLog(out / "metrics.jsonl", mode="w")
-    events_per_batch = max(1, round(EVENT_FRACTION * cfg.batch_size))
-    started = time.perf_counter()
-    bar = None
-    if cfg.progress:
-        from tqdm.auto import tqdm
+    def __init__(self, cfg: TrainRewardConfig):
+        require([
+            (cfg.iterations >= 1, f"--iterations must be >= 1, got {cfg.iterations}"),
+            (cfg.batch_size >= 4, f"--batch-size must be >= 4, got {cfg.batch_size}"),
+            (cfg.lr > 0 and math.isfinite(cfg.lr), f"--lr must be positive, got {cfg.lr}"),
+            (cfg.eval_every >= 1, f"--eval-every must be >= 1, got {cfg.eval_every}"),
+        ])
+        self.cfg = cfg = replace(cfg, out=Path(cfg.out), bf16=resolve_bf16(cfg.bf16, cfg.device))
+        self.device = resolve_device(cfg.device)
+        self.source = Path(cfg.dynamics) / "model.pt" if Path(cfg.dynamics).is_dir() else Path(cfg.dynamics)
+        self.dynamics_state = load_checkpoint(self.source, kind="dynamics")
+        generator = self.dynamics_state["model"]["generator"]
+        dataset = open_dataset(cfg.data)
+        frame_shape = tuple(dataset.frame_shape)
+        model_shape = (generator["frame_height"], generator["frame_width"])
+        if frame_shape[-2:] != model_shape or (len(frame_shape) == 3) != (generator.get("channels", 1) > 1):
+            raise UsageError(f"{cfg.data} holds frames {frame_shape}, the model {self.source} takes {model_shape} "
+                             f"with {generator.get('channels', 1)} channel(s)")
+        if dataset.num_actions != generator["num_actions"]:
+            raise UsageError(f"{cfg.data} has {dataset.num_actions} actions, the model {self.source} "
+                             f"{generator['num_actions']}")
+        flush_denormals()
+        keep_large_allocations()
+        torch.manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.head_cfg = RewardHeadConfig(num_actions=generator["num_actions"], frame_height=model_shape[0],
+                                         frame_width=model_shape[1], channels=generator.get("channels", 1),
+                                         history=generator["history"], action_history=generator["action_history"])
+        self.head = RewardHead(self.head_cfg).to(self.device)
+        options = dict(history=self.head_cfg.history, action_history=max(self.head_cfg.action_history, 1))
+        self.train, self.val = dataset.windows("train", **options), dataset.windows("val", **options)
+        if len(self.train) == 0:
+            raise UsageError(f"{cfg.data} has no training windows")
+        self.rewards = self.train.rewards[self.train.positions]
+        self.dones = self.train.dones[self.train.positions]
+        self.events = np.flatnonzero((self.rewards != 0) | self.dones)
+        if len(self.events) == 0:
+            raise UsageError(f"{cfg.data}: the training episodes hold no reward and no game over to learn from")
+        self.head.prior_shift.copy_(prior_shift(self.rewards, self.dones, self.events))
+        self.optimizer = torch.optim.Adam(self.head.parameters(), cfg.lr)
+        self.events_per_batch = max(1, round(EVENT_FRACTION * cfg.batch_size))
+        self.iteration = 0
+        self.last: dict[str, Any] = {}
 
-        bar = tqdm(total=cfg.iterations, unit="it", desc="train reward head", dynamic_ncols=True)
-    last: dict[str, Any] = {}
-    try:
-        for iteration in range(1, cfg.iterations + 1):
-            indices = np.concatenate([rng.choice(events, events_per_batch),
-                                      rng.integers(0, len(train), cfg.batch_size - events_per_batch)])
-            batch = train.batch(indices)
-            frames = to_unit(batch["frames"].reshape(len(indices), -1, *batch["frames"].shape[-2:]))
-            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
-                reward_logits, done_logit = head(frames, batch["actions"])
-            shift = head.prior_shift  # the loss is on the sampled distribution: undo the shift
-            loss = (F.cross_entropy(reward_logits - shift[:3], reward_class(batch["reward"]))
-                    + F.binary_cross_entropy_with_logits(done_logit - (shift[4] - shift[3]), batch["done"].float()))
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            if not math.isfinite(loss.item()):
-                raise UsageError(f"reward head training diverged at iteration {iteration}; try a lower --lr")
-            record: dict[str, Any] = {"iteration": iteration, "loss": loss.item()}
-            if iteration % cfg.eval_every == 0 or iteration == cfg.iterations:
-                if len(val_indices):
-                    record.update({f"val/{k}": v for k, v in head_metrics(head, val, val_indices, device, cfg.bf16).items()})
-                last = record
-            if iteration % 50 == 0 or "val/windows" in record:
-                metrics_file.write(record)
-            if bar is not None:
-                bar.update(1)
-    finally:
-        metrics_file.close()
-        if bar is not None:
-            bar.close()
-    state = dict(state)
-    state["reward_head"] = {"config": head_cfg.to_dict(),
-                            "weights": {k: v.detach().cpu() for k, v in head.state_dict().items()},
-                            "train_config": json.dumps(asdict(cfg), default=str), "source": str(source)}
-    save_checkpoint(state, out / "model.pt")
-    summary = {"iterations": cfg.iterations, "seconds": round(time.perf_counter() - started, 1),
-               "train_windows": len(train), "train_reward_steps": int((rewards != 0).sum()),
-               "train_game_overs": int(dones.sum()), "source": str(source), "gantree_version": __version__,
-               **{k: v for k, v in last.items() if k.startswith("val/")}}
-    atomic_write_json(out / "summary.json", summary)
-    return summary
+    @property
+    def done(self) -> int:
+        return self.iteration
+
+    def run_spec(self) -> RunSpec:
+        cfg = self.cfg
+        return RunSpec(out=cfg.out, command="train-reward", kind="reward-training", config=cfg, unit="iteration",
+                       unit_name="iteration", total=cfg.iterations, resume=cfg.resume, resume_keys=RESUME_MUST_MATCH,
+                       checkpoint_minutes=cfg.checkpoint_minutes, keep_checkpoints=2, checkpoint_digits=8,
+                       progress=cfg.progress, tensorboard=cfg.tensorboard, description="train reward head",
+                       extra_config={"head": self.head_cfg.to_dict(), "source": str(self.source),
+                                     "gantree_version": __version__},
+                       finish_hint="pass a larger --iterations to train on")
+
+    def start(self) -> None:
+        pass
+
+    def resumed(self, checkpoint: Path) -> str:
+        return f"resuming {self.cfg.out} from iteration {self.iteration} ({checkpoint.name})"
+
+    def step(self, run: RunLog) -> StepReport:
+        """One Adam step on a batch a quarter of which has a reward or a game over."""
+        cfg, device, head = self.cfg, self.device, self.head
+        indices = np.concatenate([self.rng.choice(self.events, self.events_per_batch),
+                                  self.rng.integers(0, len(self.train), cfg.batch_size - self.events_per_batch)])
+        batch = self.train.batch(indices)
+        frames = to_unit(batch["frames"].reshape(len(indices), -1, *batch["frames"].shape[-2:])).to(device)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
+            reward_logits, done_logit = head(frames, batch["actions"].to(device))
+        shift = head.prior_shift  # the loss is on the sampled distribution: undo the shift
+        loss = (F.cross_entropy(reward_logits - shift[:3], reward_class(batch["reward"]).to(device))
+                + F.binary_cross_entropy_with_logits(done_logit - (shift[4] - shift[3]), batch["done"].float().to(device)))
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        if not math.isfinite(loss.item()):
+            raise GantreeError(f"training diverged: non-finite loss at iteration {self.iteration + 1}; "
+                               "try a lower --lr")
+        self.iteration += 1
+        record: dict[str, Any] = {"iteration": self.iteration, "loss": loss.item()}
+        report = StepReport()
+        if self.iteration % cfg.eval_every == 0 or self.iteration == cfg.iterations:
+            record.update({f"val/{k}": v for k, v in self.validate().items()})
+            self.last = record
+            report.checkpoint = True
+        if self.iteration % 50 == 0 or report.checkpoint:
+            run.log(record)
+        return report
+
+    def validate(self) -> dict[str, float]:
+        if len(self.val) == 0:
+            return {}
+        return head_metrics(self.head, self.val, np.arange(len(self.val)), self.device, self.cfg.bf16)
+
+    def state(self) -> dict[str, Any]:
+        return {"kind": "reward-training", "train_config": json.dumps(asdict(self.cfg), default=str),
+                "head": {k: v.detach().cpu() for k, v in self.head.state_dict().items()},
+                "optimizer": self.optimizer.state_dict(), "iteration": self.iteration,
+                "rng": rng_state(self.rng), "last": json.dumps(self.last), "gantree_version": __version__}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        self.head.load_state_dict(state["head"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.iteration = int(state["iteration"])
+        set_rng_state(state["rng"], self.rng)
+        self.last = json.loads(state["last"])
+
+    def finish(self, run: RunLog, out: Path, seconds: float) -> dict[str, Any]:
+        """model.pt: the dynamics checkpoint with the head added; the summary."""
+        state = dict(self.dynamics_state)
+        state["reward_head"] = {"config": self.head_cfg.to_dict(),
+                                "weights": {k: v.detach().cpu() for k, v in self.head.state_dict().items()},
+                                "train_config": json.dumps(asdict(self.cfg), default=str), "source": str(self.source)}
+        save_checkpoint(state, out / "model.pt")
+        return {"iterations": self.iteration, "seconds_this_run": round(seconds, 1), "train_windows": len(self.train),
+                "train_reward_steps": int((self.rewards != 0).sum()), "train_game_overs": int(self.dones.sum()),
+                "source": str(self.source), "gantree_version": __version__,
+                **{k: v for k, v in self.last.items() if k.startswith("val/")}}

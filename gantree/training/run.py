@@ -1,0 +1,282 @@
+"""One run loop for every trainer: ``train-model``, ``train-agent`` and ``train-reward`` supply their state,
+their step and their evaluation; the loop owns the rest, once.
+
+The run folder (refused unless resuming, locked against a second writer), the resume-match check (one
+error type, :class:`~gantree.errors.UsageError`, naming the options that differ), config.json, the metrics
+log (metrics.jsonl and TensorBoard), the progress bar, SIGINT/SIGTERM (a checkpoint at a step boundary,
+then a clean stop), checkpoints every few minutes and when a trainer asks, the final checkpoint, the
+export and summary.json. Under ``torchrun`` every rank runs the loop and only rank 0 writes.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+from ..configs import mismatched_options
+from ..errors import UsageError, first_line
+from ..files import LineLog, atomic_write_json, drop_records_after
+from ..locks import run_lock
+from .checkpoint import CheckpointError, StopSignals, check_run_folder, load_checkpoint, save_checkpoint
+
+
+@dataclass
+class RunSpec:
+    """What the loop needs to know about a run besides its trainer."""
+
+    out: Path
+    """The run folder."""
+    command: str
+    """The command that owns it (``train-agent``): names its lock."""
+    kind: str
+    """The checkpoint kind (``agent``, ``dynamics``, ``reward``): a checkpoint of another kind is refused."""
+    config: Any
+    """The resolved options (a dataclass): config.json, and what a resumed run must match."""
+    unit: str
+    """The records' key of training progress: ``agent_steps`` or ``iteration``."""
+    unit_name: str
+    """The unit in messages: ``agent step``, ``iteration``."""
+    total: int
+    """Train until the trainer has done this many units."""
+    resume: bool = False
+    """Continue from the latest checkpoint (else a new run; an existing run is refused)."""
+    resume_keys: tuple[str, ...] = ()
+    """Options that change what the run computes: a resumed run must have the same ones."""
+    resume_defaults: dict[str, Any] = field(default_factory=dict)
+    """The value of a resume key in runs saved before the option existed."""
+    checkpoint_minutes: float = 10.0
+    """Minutes between checkpoints (a trainer can ask for one at any step, e.g. after evaluating)."""
+    keep_checkpoints: int = 2
+    """Checkpoints kept in checkpoints/ (the newest)."""
+    checkpoint_digits: int = 10
+    """Digits of the unit count in checkpoint names (``ckpt-0000001000.pt``)."""
+    progress: bool = True
+    """Show a progress bar (on the writing rank)."""
+    tensorboard: bool = True
+    """Write TensorBoard events under tensorboard/."""
+    description: str = "train"
+    """The progress bar's label."""
+    extra_config: dict[str, Any] = field(default_factory=dict)
+    """More entries of config.json (env settings, network configs, world size, ...)."""
+    finish_hint: str = "pass a larger total to train on"
+    """What the message for an already finished run suggests."""
+    stop_note: str = ""
+    """Appended to the message of a run stopped by a signal."""
+
+
+@dataclass
+class StepReport:
+    """What one trainer step tells the loop."""
+
+    checkpoint: bool = False
+    """Write a checkpoint now (e.g. the step evaluated)."""
+    postfix: dict[str, str] | None = None
+    """New values to show beside the progress bar."""
+
+
+class Trainable(Protocol):
+    """A trainer as the run loop drives it."""
+
+    writes: bool
+    """This process writes the run's files (rank 0 under torchrun; always, alone)."""
+
+    @property
+    def done(self) -> int:
+        """Units of training done (agent steps, iterations)."""
+        ...
+
+    def start(self) -> None:
+        """A new run's first state (reset envs, initialise from another model, ...)."""
+
+    def resumed(self, checkpoint: Path) -> str:
+        """After ``load_state``: the line that says what a resumed run continues from."""
+        ...
+
+    def step(self, run: RunLog) -> StepReport:
+        """One unit of training (records go to ``run.log``)."""
+        ...
+
+    def state(self) -> dict[str, Any]:
+        """A checkpoint's contents."""
+        ...
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        ...
+
+    def finish(self, run: RunLog, out: Path, seconds: float) -> dict[str, Any]:
+        """After the last checkpoint (``seconds`` of training in this process): evaluate, export
+        ``out``/model.pt; returns the summary (``{}`` on a rank that does not write)."""
+        ...
+
+
+class RunLog:
+    """The records of a run: metrics.jsonl and TensorBoard scalars (on the writing rank; elsewhere
+    nothing), and the time since this process started training."""
+
+    def __init__(self, out: Path | None, spec: RunSpec, units_at_start: int):
+        self.spec = spec
+        self.units_at_start = units_at_start
+        self.started = time.perf_counter()
+        self.metrics = LineLog(out / "metrics.jsonl") if out is not None else None
+        self.writer = None
+        if out is not None and spec.tensorboard:
+            from .checkpoint import tensorboard_writer
+
+            self.writer = tensorboard_writer(out)
+
+    def seconds(self) -> float:
+        """Seconds since this process started training."""
+        return time.perf_counter() - self.started
+
+    def log(self, record: dict[str, Any]) -> None:
+        """Append ``record`` (it holds the unit key) to metrics.jsonl; its numbers also go to TensorBoard,
+        as ``event/key`` when it names an event, else ``key``."""
+        if self.metrics is None:
+            return
+        self.metrics.write(record)
+        if self.writer is not None:
+            step = record[self.spec.unit]
+            prefix = f"{record['event']}/" if "event" in record else ""
+            for key, value in record.items():
+                if isinstance(value, int | float) and not isinstance(value, bool) and key not in (
+                        self.spec.unit, "event", "frames"):
+                    self.writer.add_scalar(prefix + key, value, step)
+
+    def image(self, tag: str, image, step: int) -> None:
+        """A TensorBoard image (uint8 [H, W] or [C, H, W])."""
+        if self.writer is not None and image is not None:
+            self.writer.add_image(tag, image, step, dataformats="HW" if image.ndim == 2 else "CHW")
+
+    def close(self) -> None:
+        for handle in (self.metrics, self.writer):
+            if handle is not None:
+                handle.close()
+
+
+@contextmanager
+def run_folder(out: str | Path, command: str, resume: bool) -> Iterator[Path | None]:
+    """Hold the run folder ``out`` for ``command`` (refused unless resuming, and locked); yields the
+    checkpoint to resume from (``None``: a new run). A refusal touches nothing, not even a lock file."""
+    check_run_folder(out, resume)
+    with run_lock(out, command):
+        yield check_run_folder(out, resume)  # again, under the lock
+
+
+def run_training(trainer: Trainable, spec: RunSpec, checkpoint: Path | None) -> dict[str, Any]:
+    """Train ``trainer`` to ``spec.total`` from ``checkpoint`` (or from the start); returns the summary
+    (also written to summary.json by the writing rank)."""
+    out = Path(spec.out)
+    if checkpoint is not None:
+        finished = _resume(trainer, spec, checkpoint)
+        if finished is not None:
+            return finished
+    else:
+        trainer.start()
+    writes = trainer.writes
+    if writes:
+        config = {**asdict(spec.config), **spec.extra_config}
+        atomic_write_json(out / "config.json", config, default=str)
+    run = RunLog(out if writes else None, spec, trainer.done)
+    bar = _progress_bar(spec, trainer.done) if writes and spec.progress else None
+    saver = _Checkpoints(trainer, spec, out)
+    try:
+        with StopSignals() as stop:
+            while trainer.done < spec.total:
+                report = trainer.step(run)
+                due, stopping = _agree(trainer, saver.due(), stop.requested)
+                if report.checkpoint or due or stopping:
+                    saver.save()
+                if bar is not None:
+                    bar.update(trainer.done - bar.n)
+                    if report.postfix:
+                        bar.set_postfix(report.postfix, refresh=False)
+                if stopping:
+                    if writes:
+                        print(f"{out}: stopped by {stop.name or 'a signal'} at {spec.unit_name} {trainer.done:,}; "
+                              f"checkpoint written, continue with the same command plus --resume{spec.stop_note}",
+                              flush=True)
+                    raise KeyboardInterrupt
+        if bar is not None:
+            bar.close()
+            bar = None
+        seconds = run.seconds()
+        saver.save()
+        summary = trainer.finish(run, out, seconds)
+    finally:
+        if bar is not None:
+            bar.close()
+        run.close()
+    if writes:
+        atomic_write_json(out / "summary.json", summary)
+    return summary
+
+
+def _resume(trainer: Trainable, spec: RunSpec, checkpoint: Path) -> dict[str, Any] | None:
+    """Load ``checkpoint`` into ``trainer`` after checking its options match; the saved summary when the
+    run had already finished (nothing to do), else ``None``."""
+    out = Path(spec.out)
+    state = load_checkpoint(checkpoint, kind=spec.kind)
+    saved = json.loads(state["train_config"])
+    differ = mismatched_options(saved, spec.config, spec.resume_keys, spec.resume_defaults)
+    if differ:
+        raise UsageError(f"cannot resume {out}: options differ from the run's ({', '.join(differ)})")
+    try:
+        trainer.load_state(state)
+    except (KeyError, TypeError, ValueError, RuntimeError) as error:
+        raise CheckpointError(f"{checkpoint}: mismatched or incomplete training checkpoint "
+                              f"({first_line(error)})") from None
+    del state
+    unit = spec.unit_name
+    if trainer.done >= spec.total and (out / "summary.json").exists() and (out / "model.pt").exists():
+        if trainer.writes:
+            print(f"{out}: run already finished at {unit} {trainer.done:,}; nothing to do ({spec.finish_hint})")
+        return json.loads((out / "summary.json").read_text())
+    if trainer.writes:
+        drop_records_after(out / "metrics.jsonl", spec.unit, trainer.done)
+        print(trainer.resumed(checkpoint))
+    return None
+
+
+class _Checkpoints:
+    """Checkpoint files of a run: written by the writing rank, every ``checkpoint_minutes`` or on demand."""
+
+    def __init__(self, trainer: Trainable, spec: RunSpec, out: Path):
+        self.trainer, self.spec, self.out = trainer, spec, out
+        self.last = time.monotonic()
+        self.saved_at: int | None = None
+
+    def due(self) -> bool:
+        return time.monotonic() - self.last > self.spec.checkpoint_minutes * 60
+
+    def save(self) -> None:
+        if self.saved_at == self.trainer.done:  # this state is on disk already
+            self.last = time.monotonic()
+            return
+        state = self.trainer.state()
+        if self.trainer.writes:
+            name = f"ckpt-{self.trainer.done:0{self.spec.checkpoint_digits}d}.pt"
+            save_checkpoint(state, self.out / "checkpoints" / name, keep=self.spec.keep_checkpoints)
+        checkpointed: Callable[[dict[str, Any]], None] | None = getattr(self.trainer, "checkpointed", None)
+        if checkpointed is not None:
+            checkpointed(state)
+        self.saved_at = self.trainer.done
+        self.last = time.monotonic()
+
+
+def _agree(trainer: Trainable, *flags: bool) -> list[bool]:
+    """Under torchrun every rank checkpoints and stops together: a flag is set if any rank sets it."""
+    agree = getattr(trainer, "agree", None)
+    return list(flags) if agree is None else agree(*flags)
+
+
+def _progress_bar(spec: RunSpec, initial: int):
+    from tqdm.auto import tqdm
+
+    unit = "step" if spec.unit == "agent_steps" else "it"
+    return tqdm(total=spec.total, initial=initial, unit=unit, desc=spec.description, dynamic_ncols=True,
+                smoothing=0.05)
