@@ -14,6 +14,7 @@ from typing import Literal
 
 import tyro
 
+from .models.kinds import ModelKindName
 from .planning.registry import PlannerName
 
 AGENT_TIE_TOLERANCE = 0.02
@@ -138,7 +139,7 @@ class TrainModelConfig:
     """Dataset folder (from ``gantree collect``)."""
     out: Path
     """Run folder: config.json, metrics.jsonl, TensorBoard events, checkpoints/, model.pt."""
-    model: Literal["gan", "mathieu", "l2", "oh"] = "gan"
+    model: ModelKindName = "gan"
     """gan: action-conditional GAN; mathieu: the same GAN without action planes; l2: G with L2 (+GDL) only;
     oh: Oh et al. 2015's encoder / multiplicative action transform / decoder, L2 (+GDL) only."""
     preset: Literal["cpu", "fast", "paper", "tiny"] = "cpu"

@@ -47,12 +47,12 @@ from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
 from .configs import RESUME_MUST_MATCH, EvaluateConfig, TrainAgentConfig, TrainModelConfig
 from .errors import GantreeError, UsageError
+from .models.kinds import ModelKindName
 from .planning.registry import PlannerName, planner_entry
 from .precision import resolve_bf16
 
 Stage = Literal["collect", "train-model", "eval-model", "figures", "train-agent", "evaluate", "report"]
 STAGES: tuple[str, ...] = get_args(Stage)
-VARIANTS = ("dqn", "dqn+tree", "dqn+oracle-tree")
 
 
 def _agent_default(name: str) -> Any:
@@ -85,7 +85,7 @@ class CollectSection:
 class ModelsSection:
     """``[models]``: dynamics models trained on OUT/data into OUT/models/<name>, then scored by eval-model."""
 
-    train: list[Literal["gan", "mathieu", "l2", "oh"]] = field(default_factory=lambda: ["gan", "l2"])
+    train: list[ModelKindName] = field(default_factory=lambda: ["gan", "l2"])
     """Models to train: gan (the action-conditional GAN), mathieu (the same without actions), l2 (G with
     L2 + GDL only), oh (Oh et al. 2015). The GAN is the one the figures and the dqn+tree agents use."""
     preset: Literal["cpu", "fast", "paper", "tiny"] | None = None

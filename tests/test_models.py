@@ -99,7 +99,7 @@ def test_tiny_gan_overfits_a_tiny_dataset(breakout_dataset, tmp_path):
         logs = trainer.train_step()
     assert logs["loss/l2"] < 0.8 * first["loss/l2"]
     assert "loss/discriminator" in logs and "loss/adversarial" in logs
-    frames, actions = prepare(fixed, 1, "cpu")
+    frames, actions = prepare(fixed, "cpu")
     with torch.no_grad():
         predicted = to_uint8_like(trainer.generator(frames, actions)[-1], fixed["next_frame"])
     last = fixed["frames"][:, -1]
@@ -283,7 +283,7 @@ def test_shuffled_actions_lose_to_true_actions(tmp_path):
             trainer.train_step()
         windows = trainer.val_windows
         batch = windows.batch(np.arange(len(windows)))
-        frames, actions = prepare(batch, 1, "cpu")
+        frames, actions = prepare(batch, "cpu")
         with torch.no_grad():
             predicted = to_uint8_like(trainer.generator(frames, actions)[-1], batch["next_frame"])
         errors[shuffle] = float(((predicted.float() - batch["next_frame"].float())[..., paddle] ** 2).mean())

@@ -13,7 +13,7 @@ from ..errors import UsageError, first_line
 from ..precision import native_bf16
 from ..shipped import resolve_model_path
 from .dynamics import Step, as_uint8_tensor, to_uint8, to_unit
-from .multiscale import GeneratorConfig, MultiScaleGenerator
+from .kinds import MODEL_KINDS, model_kind
 
 
 class GeneratorDynamics:
@@ -105,12 +105,9 @@ def load_dynamics(path: str | Path, bf16: bool | None = None, device: str | torc
     state = load_checkpoint(path, kind="dynamics")
     try:
         kind = state["model"]["kind"]
-        if kind == "oh":
-            from .oh2015 import OhConfig, OhModel
-
-            generator = OhModel(OhConfig(**state["model"]["generator"]))
-        else:
-            generator = MultiScaleGenerator(GeneratorConfig(**state["model"]["generator"]))
+        if kind not in MODEL_KINDS:
+            raise CheckpointError(f"{path}: a dynamics model of unknown kind {kind!r} (known: {', '.join(MODEL_KINDS)})")
+        generator = model_kind(kind).build(state["model"]["generator"])
         generator.load_state_dict(state["generator"])
         reward_head = None
         if state.get("reward_head") is not None:

@@ -19,7 +19,7 @@ preset) Y_1 = G'_1(...) and each output passes through tanh, as in Mathieu et al
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, replace
 
 import torch
 import torch.nn.functional as F
@@ -397,11 +397,33 @@ def targets_at_scales(next_frame: torch.Tensor, sizes: list[tuple[int, int]]) ->
     return [downscale(next_frame, size) for size in sizes]
 
 
-@dataclass
-class ModelConfig:
-    """A dynamics model: which kind, its generator and (for GANs) its discriminator."""
+# --- the registry's interface (gantree.models.kinds: gan, mathieu, l2) --------------------------------
 
-    kind: str = "gan"
-    """gan (action-conditional GAN), mathieu (GAN without actions), l2 (G trained with L2 only), oh."""
-    generator: GeneratorConfig = field(default_factory=GeneratorConfig)
-    discriminator: DiscriminatorConfig | None = field(default_factory=DiscriminatorConfig)
+GENERATOR_PRESETS: dict[str, GeneratorConfig] = {
+    # Measured on the 2-core AMX machine: ~0.35 s per GAN iteration at batch 32, 84x84, bf16.
+    "cpu": GeneratorConfig(scales=(4, 2, 1), feature_maps=((64, 128, 64), (64, 128, 64), (32, 64, 32)),
+                           kernel_sizes=((3, 3, 3, 3), (5, 3, 3, 5), (5, 3, 3, 5)), predict_change=True),
+    # cpu with the two finer scales narrowed (the fine scale refines the upscaled guess with one 16-map
+    # 3x3 layer): what the tree search can afford per node on 2 cores (benchmarks/planner.py).
+    "fast": GeneratorConfig(scales=(4, 2, 1), feature_maps=((64, 128, 64), (32, 64, 32), (16,)),
+                            kernel_sizes=((3, 3, 3, 3), (5, 3, 3, 5), (3, 3)), predict_change=True),
+    # Mathieu, Couprie & LeCun 2016's sizes (https://arxiv.org/abs/1511.05440).
+    "paper": GeneratorConfig(
+        scales=(8, 4, 2, 1),
+        feature_maps=((128, 256, 128), (128, 256, 128), (128, 256, 512, 256, 128), (128, 256, 512, 256, 128)),
+        kernel_sizes=((3, 3, 3, 3), (5, 3, 3, 5), (5, 3, 3, 3, 3, 5), (7, 5, 5, 5, 5, 7)), predict_change=False),
+    # A few thousand parameters: for tests and for seeing the pipeline run in seconds.
+    "tiny": GeneratorConfig(scales=(2, 1), feature_maps=((16, 16), (16, 16)), kernel_sizes=((3, 3, 3), (3, 3, 3)),
+                            predict_change=True),
+}
+"""The generator's sizes per ``train-model --preset`` (their frame and action fields are replaced by the data's)."""
+
+
+def config_for(preset: str, **shape: int) -> GeneratorConfig:
+    """The generator config of ``preset`` for frames and histories ``shape``; ``ValueError`` if they do not fit."""
+    return replace(GENERATOR_PRESETS[preset], **shape)
+
+
+def build(cfg: GeneratorConfig) -> MultiScaleGenerator:
+    """The untrained generator of ``cfg``."""
+    return MultiScaleGenerator(cfg)

@@ -215,3 +215,16 @@ class OhModel(nn.Module):
         if cfg.predict_change:
             return [frames[:, -cfg.channels:] + out]
         return [torch.tanh(out)]
+
+
+# --- the registry's interface (gantree.models.kinds: oh) ---------------------------------------------
+
+
+def config_for(preset: str, **shape: int) -> OhConfig:
+    """Oh et al.'s sizes for the ``paper`` preset, :meth:`OhConfig.cpu`'s (a quarter of them) for the others."""
+    return OhConfig(**shape) if preset == "paper" else OhConfig.cpu(**shape)
+
+
+def build(cfg: OhConfig) -> OhModel:
+    """The untrained model of ``cfg``."""
+    return OhModel(cfg)

@@ -37,19 +37,14 @@ from ..configs import ReportConfig as _ReportOptions
 from ..errors import UsageError
 from ..evaluation import iqm_interval
 from ..files import atomic_write, atomic_write_text
+from ..models.kinds import MODEL_KINDS
 
 GAME_ORDER = ("pong", "breakout", "ms_pacman", "beam_rider")
 """The paper's games, in its order; other games follow alphabetically."""
 GAME_NAMES = {"pong": "Pong", "breakout": "Breakout", "ms_pacman": "Ms.Pacman", "beam_rider": "BeamRider"}
-MODEL_ORDER = ("gan", "mathieu", "l2", "oh", "copy_last")
-MODEL_NOTES = {
-    "gan": "action-conditional multi-scale GAN (the paper's \u201caction\u201d network)",
-    "mathieu": "the same generator without action input, after Mathieu et al. 2016 "
-               "(the paper's \u201cnon-action\u201d)",
-    "l2": "the GAN's generator trained with the L2 loss only",
-    "oh": "Oh et al. 2015 encoder, multiplicative action transform, decoder (L2)",
-    "copy_last": "copy the last input frame (the null model)",
-}
+MODEL_ORDER = (*MODEL_KINDS, "copy_last")
+MODEL_NOTES = {**{name: kind.description for name, kind in MODEL_KINDS.items()},
+               "copy_last": "copy the last input frame (the null model)"}
 PAPER_TABLE1 = {
     ("pong", "gan"): (13.7, 15.0), ("pong", "mathieu"): (22.5, 17.2),
     ("breakout", "gan"): (14.5, 12.8), ("breakout", "mathieu"): (22.9, 13.3),

@@ -30,7 +30,9 @@ from ..errors import GantreeError, UsageError, first_line, require
 from ..files import LineLog, atomic_write_json, drop_records_after
 from ..locks import run_lock
 from ..models.dynamics import to_uint8, to_unit
+from ..models.kinds import MODEL_KINDS, model_kind
 from ..models.multiscale import (
+    GENERATOR_PRESETS,
     DiscriminatorConfig,
     GeneratorConfig,
     MultiScaleDiscriminator,
@@ -38,7 +40,6 @@ from ..models.multiscale import (
     frame_pyramid,
     targets_at_scales,
 )
-from ..models.oh2015 import OhConfig, OhModel
 from .checkpoint import (
     CheckpointError,
     StopSignals,
@@ -54,12 +55,14 @@ from .checkpoint import (
     tensorboard_writer,
 )
 
-MODEL_KINDS = ("gan", "mathieu", "l2", "oh")
 CHANNELS_LAST = torch.channels_last
 
 
 @dataclass
 class Preset:
+    """A ``--preset``: the multi-scale generator's and discriminator's sizes and the training defaults
+    (other model kinds size themselves by the preset's name: :meth:`ModelKind.config_for`)."""
+
     generator: GeneratorConfig
     discriminator: DiscriminatorConfig
     iterations: int
@@ -75,12 +78,7 @@ class Preset:
 PRESETS: dict[str, Preset] = {
     # Measured on the 2-core AMX machine: ~0.35 s per iteration at batch 32, 84x84, bf16.
     "cpu": Preset(
-        generator=GeneratorConfig(
-            scales=(4, 2, 1),
-            feature_maps=((64, 128, 64), (64, 128, 64), (32, 64, 32)),
-            kernel_sizes=((3, 3, 3, 3), (5, 3, 3, 5), (5, 3, 3, 5)),
-            predict_change=True,
-        ),
+        generator=GENERATOR_PRESETS["cpu"],
         discriminator=DiscriminatorConfig(),
         iterations=10_000,
         batch_size=32,
@@ -93,12 +91,7 @@ PRESETS: dict[str, Preset] = {
     ),
     # A few thousand parameters: for tests and for seeing the pipeline run in seconds.
     "tiny": Preset(
-        generator=GeneratorConfig(
-            scales=(2, 1),
-            feature_maps=((16, 16), (16, 16)),
-            kernel_sizes=((3, 3, 3), (3, 3, 3)),
-            predict_change=True,
-        ),
+        generator=GENERATOR_PRESETS["tiny"],
         discriminator=DiscriminatorConfig(feature_maps=((8,), (8,)), kernel_sizes=((3,), (3,)),
                                           fully_connected=((16,), (16,)), pooled_size=2),
         iterations=200,
@@ -114,12 +107,7 @@ PRESETS: dict[str, Preset] = {
     # https://arxiv.org/abs/1511.05440; their code: github.com/dyelax/Adversarial_Video_Generation):
     # 32x32 crops for training, full frames for testing.
     "paper": Preset(
-        generator=GeneratorConfig(
-            scales=(8, 4, 2, 1),
-            feature_maps=((128, 256, 128), (128, 256, 128), (128, 256, 512, 256, 128), (128, 256, 512, 256, 128)),
-            kernel_sizes=((3, 3, 3, 3), (5, 3, 3, 5), (5, 3, 3, 3, 3, 5), (7, 5, 5, 5, 5, 7)),
-            predict_change=False,
-        ),
+        generator=GENERATOR_PRESETS["paper"],
         discriminator=DiscriminatorConfig(
             feature_maps=((64,), (128, 256, 256), (128, 256, 512, 128), (128, 256, 512, 128)),
             kernel_sizes=((3,), (3, 3, 3), (5, 5, 5, 5), (7, 7, 5, 5)),
@@ -134,16 +122,13 @@ PRESETS: dict[str, Preset] = {
         bf16=True,
     ),
 }
-# cpu with the two finer scales of G narrowed (the fine scale refines the upscaled guess with one
-# 16-map 3x3 layer): what the tree search can afford per node on 2 cores (benchmarks/planner.py).
-PRESETS["fast"] = replace(PRESETS["cpu"], generator=replace(
-    PRESETS["cpu"].generator, feature_maps=((64, 128, 64), (32, 64, 32), (16,)),
-    kernel_sizes=((3, 3, 3, 3), (5, 3, 3, 5), (3, 3))))
+# cpu with the fast generator (GENERATOR_PRESETS: the finer scales narrowed for the tree's latency).
+PRESETS["fast"] = replace(PRESETS["cpu"], generator=GENERATOR_PRESETS["fast"])
 
 
 def resolve_config(cfg: TrainModelConfig) -> TrainModelConfig:
     """Fill the preset's defaults in and check the options; raises ``UsageError``."""
-    preset = PRESETS[cfg.preset]
+    preset, kind = PRESETS[cfg.preset], model_kind(cfg.model)
     cfg = replace(
         cfg,
         iterations=cfg.iterations if cfg.iterations is not None else preset.iterations,
@@ -154,14 +139,15 @@ def resolve_config(cfg: TrainModelConfig) -> TrainModelConfig:
         lr_discriminator=cfg.lr_discriminator if cfg.lr_discriminator is not None else preset.lr_discriminator,
         bf16=cfg.bf16 if cfg.bf16 is not None else preset.bf16,
         gdl_start=cfg.gdl_start if cfg.gdl_start is not None else preset.gdl_start,
-        action_history=0 if cfg.model == "mathieu" else cfg.action_history,
+        action_history=cfg.action_history if kind.takes_actions else 0,
     )
     checks = [
         (cfg.iterations >= 1, f"--iterations must be positive, got {cfg.iterations}"),
         (1 <= cfg.batch_size <= 4096, f"--batch-size must be in 1..4096, got {cfg.batch_size}"),
         (1 <= cfg.history <= 32, f"--history must be in 1..32, got {cfg.history}"),
         (0 <= cfg.action_history <= 32, f"--action-history must be in 0..32, got {cfg.action_history}"),
-        (cfg.model == "mathieu" or cfg.action_history >= 1, "--action-history 0 is the mathieu model: use --model mathieu"),
+        (not kind.takes_actions or cfg.action_history >= 1, "--action-history 0 is a model without actions: use "
+         f"--model {' or '.join(n for n, k in MODEL_KINDS.items() if not k.takes_actions)}"),
         (1 <= cfg.horizon <= 50, f"--horizon must be in 1..50, got {cfg.horizon}"),
         (cfg.lr_generator > 0 and cfg.lr_discriminator > 0, "learning rates must be positive"),
         (min(cfg.adversarial_weight, cfg.l2_weight, cfg.gdl_weight, cfg.value_weight) >= 0,
@@ -178,32 +164,28 @@ def resolve_config(cfg: TrainModelConfig) -> TrainModelConfig:
     return cfg
 
 
-def model_configs(cfg: TrainModelConfig, meta: dict[str, Any]) -> tuple[GeneratorConfig | OhConfig,
-                                                                       DiscriminatorConfig | None]:
-    """The generator's (or Oh model's) and the discriminator's configs for this dataset."""
-    preset = PRESETS[cfg.preset]
+def model_configs(cfg: TrainModelConfig, meta: dict[str, Any]) -> tuple[Any, DiscriminatorConfig | None]:
+    """The generator's config (the kind's config class) and the discriminator's (or None) for this dataset."""
+    kind = model_kind(cfg.model)
     frame_shape = meta["frame_shape"]
     shape = dict(frame_height=frame_shape[-2], frame_width=frame_shape[-1],
                  channels=1 if len(frame_shape) == 2 else frame_shape[0], history=cfg.history,
                  action_history=cfg.action_history, num_actions=len(meta["action_meanings"]))
     try:
-        if cfg.model == "oh":  # Oh et al.'s sizes for the paper preset, a quarter of them on CPU
-            generator = OhConfig(**shape) if cfg.preset == "paper" else OhConfig.cpu(**shape)
-        else:
-            generator = replace(preset.generator, **shape)
+        generator = kind.config_for(cfg.preset, **shape)
     except ValueError as error:
         raise UsageError(f"preset {cfg.preset} does not fit frames {frame_shape}: {error}") from None
-    if cfg.crop is not None and cfg.model == "oh":
-        raise UsageError("--crop does not work with --model oh (its fully connected layers fix the frame size)")
+    if cfg.crop is not None and not kind.crops:
+        raise UsageError(f"--crop does not work with --model {cfg.model} (its fully connected layers fix the frame size)")
     if cfg.crop is not None and cfg.crop > min(frame_shape[-2:]):
         raise UsageError(f"--crop {cfg.crop} is larger than the frames {frame_shape}")
-    discriminator = None if cfg.model in ("l2", "oh") else copy.deepcopy(preset.discriminator)
+    discriminator = copy.deepcopy(PRESETS[cfg.preset].discriminator) if kind.adversarial else None
     return generator, discriminator
 
 
-def build_generator(kind: str, cfg: GeneratorConfig | OhConfig):
+def build_generator(kind: str, cfg: Any):
     """The network that predicts x_{t+1}: ``forward(frames, actions) -> [Y_1..Y_N]``, ``sizes_for(h, w)``."""
-    return OhModel(cfg) if kind == "oh" else MultiScaleGenerator(cfg)
+    return model_kind(kind).build(cfg)
 
 
 # --------------------------------------------------------------------------------------------
@@ -312,7 +294,7 @@ def load_value_qnet(cfg: TrainModelConfig, meta: dict[str, Any], device):
     return qnet
 
 
-def prepare(batch: dict[str, torch.Tensor], channels: int, device) -> tuple[torch.Tensor, torch.Tensor]:
+def prepare(batch: dict[str, torch.Tensor], device) -> tuple[torch.Tensor, torch.Tensor]:
     """Window frames uint8 [B, i, (C), H, W] -> float [B, i*C, H, W] in [-1, 1]; actions to device."""
     frames = batch["frames"].to(device)
     frames = to_unit(frames.reshape(frames.shape[0], -1, *frames.shape[-2:]))
@@ -440,7 +422,7 @@ class Trainer:
         cfg, channels = self.cfg, self.generator_cfg.channels
         batch = self.train_windows.sample(cfg.batch_size, self.rng, crop=cfg.crop, movement=cfg.movement,
                                           movement_threshold=cfg.movement_threshold)
-        frames, actions = prepare(batch, channels, self.device)
+        frames, actions = prepare(batch, self.device)
         sizes = self.generator.sizes_for(*frames.shape[-2:])
         target = targets_at_scales(unit_frame(batch["next_frame"], self.device), sizes)
         logs: dict[str, float] = {}
@@ -496,7 +478,7 @@ class Trainer:
         predicted, truth, last = [], [], []
         for start in range(0, len(self.val_indices), 128):
             batch = self.val_windows.batch(self.val_indices[start : start + 128])
-            frames, actions = prepare(batch, self.generator_cfg.channels, self.device)
+            frames, actions = prepare(batch, self.device)
             with self.autocast():
                 prediction = self.generator(frames, actions)[-1]
             predicted.append(to_uint8_like(prediction, batch["next_frame"]))
