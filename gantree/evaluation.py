@@ -66,9 +66,6 @@ class PredictionReport:
     info: dict[str, Any] = field(default_factory=dict)
 
 
-METRICS_TABLE = ("psnr", "psnr_changed", "sharp_diff", "ssim", "psnr_paper", "sharp_diff_paper")
-
-
 def evaluate_models(models: dict[str, Any], data: Path, split: str = "test", horizon: int = 10, windows: int = 1000,
                     batch_size: int = 100, seed: int = 0, progress: bool = False) -> PredictionReport:
     """Score ``models`` (name -> Dynamics) and copy-last on the same windows of ``split``."""

@@ -177,7 +177,3 @@ class QNetwork(nn.Module):
             frames = torch.from_numpy(np.ascontiguousarray(frames))
         self.check_input(frames)
         return self(frames).cpu()
-
-
-def count_parameters(net: nn.Module) -> int:
-    return sum(p.numel() for p in net.parameters())
