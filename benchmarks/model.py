@@ -15,9 +15,9 @@ import time
 from dataclasses import replace
 
 import torch
-from torch.utils.flop_counter import FlopCounterMode
 
 from gantree.cpu_memory import keep_large_allocations
+from gantree.models.fused_conv import flop_counter
 from gantree.models.multiscale import MultiScaleDiscriminator, MultiScaleGenerator, frame_pyramid, targets_at_scales
 from gantree.training.dynamics import PRESETS, adversarial_logits, bce, real_and_fake_logits, reconstruction_losses
 
@@ -33,7 +33,7 @@ def best_seconds(fn, repeats: int) -> float:
 
 
 def flops(fn) -> int:
-    counter = FlopCounterMode(display=False)
+    counter = flop_counter()
     with counter:
         fn()
     return counter.get_total_flops()

@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.flop_counter import FlopCounterMode
 
 from gantree.envs import make_env
+from gantree.models.fused_conv import flop_counter
 from gantree.models.learned import GeneratorDynamics, load_dynamics
 from gantree.models.multiscale import MultiScaleGenerator
 from gantree.models.qnet import QNetConfig, QNetwork
@@ -107,7 +107,7 @@ def main() -> None:
             gflop = ""
             rate = ""
             if name != "oracle":
-                counter = FlopCounterMode(display=False)
+                counter = flop_counter()
                 with counter:
                     planner.plan(frames, actions)
                 gflop = f"{counter.get_total_flops() / 1e9:.2f}"

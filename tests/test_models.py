@@ -326,7 +326,7 @@ def test_fused_conv_relu_matches_conv_then_relu(bf16, monkeypatch):
     """The generator and discriminator fuse each conv + ReLU into one oneDNN call on the CPU, take
     their first convolution's input as parts (input gradients only for the parts that need one) and
     pool before the ReLU: the same predictions, logits and gradients as the plain modules in order."""
-    import gantree.models.multiscale as multiscale
+    import gantree.models.fused_conv as kernel
 
     torch.manual_seed(0)
     cfg = GeneratorConfig(frame_height=32, frame_width=32, scales=(2, 1), feature_maps=((8, 16), (8, 16)),
@@ -348,12 +348,12 @@ def test_fused_conv_relu_matches_conv_then_relu(bf16, monkeypatch):
         return [p.detach().float() for p in predictions + logits], grads
 
     calls = []
-    apply = multiscale._FusedConv.apply
-    monkeypatch.setattr(multiscale._FusedConv, "apply", lambda *args: calls.append(1) or apply(*args))
+    apply = kernel._FusedConv.apply
+    monkeypatch.setattr(kernel._FusedConv, "apply", lambda *args: calls.append(1) or apply(*args))
     fused_values, fused_grads = run()
     assert len(calls) == 2 + 2 + 1 + 2  # every conv followed by a ReLU (G: 2 per scale; D: one per conv)
-    monkeypatch.setattr(multiscale.ConvSequential, "forward", lambda self, x: torch.nn.Sequential.forward(
-        self, multiscale.concat_inputs(x) if isinstance(x, list) else x))
+    monkeypatch.setattr(kernel.ConvSequential, "forward", lambda self, x: torch.nn.Sequential.forward(
+        self, kernel.concat_inputs(x) if isinstance(x, list) else x))
     plain_values, plain_grads = run()
     tolerance = dict(rtol=1e-2, atol=1e-3) if bf16 else dict(rtol=1e-5, atol=1e-6)
     for fused, plain in zip(fused_values + fused_grads, plain_values + plain_grads):
@@ -481,8 +481,7 @@ def test_fast_preset_is_the_shipped_fast_gan_and_cheaper(pong_dataset, tmp_path)
     quarter of the cpu preset's per prediction, and trains like any other preset."""
     from dataclasses import replace
 
-    from torch.utils.flop_counter import FlopCounterMode
-
+    from gantree.models.fused_conv import flop_counter
     from gantree.training.dynamics import PRESETS
 
     shipped = load_dynamics(Path(__file__).parents[1] / "pretrained" / "pong" / "gan-fast.pt")
@@ -490,7 +489,7 @@ def test_fast_preset_is_the_shipped_fast_gan_and_cheaper(pong_dataset, tmp_path)
     frames, actions = torch.zeros(1, 4, 84, 84), torch.zeros(1, 2, dtype=torch.int64)
     flops = {}
     for name in ("cpu", "fast"):
-        counter = FlopCounterMode(display=False)
+        counter = flop_counter()
         with counter, torch.no_grad():
             MultiScaleGenerator(replace(PRESETS[name].generator, num_actions=6))(frames, actions)
         flops[name] = counter.get_total_flops()

@@ -15,6 +15,8 @@ from the last input frame, R = Y - x_t: R_k = u_k(R_{k-1}) + G'_k(X_k, u_k(Y_{k-
 Y_k = x_{t,k} + R_k. The last layer of each G'_k starts at zero, so an untrained generator is
 exactly copy-last-frame and training only has to learn what moves. Without it (the ``paper``
 preset) Y_1 = G'_1(...) and each output passes through tanh, as in Mathieu et al.
+
+Each convolution followed by a ReLU runs as one call (:mod:`gantree.models.fused_conv`).
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ from dataclasses import asdict, dataclass, replace
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from .fused_conv import ConvSequential, input_dtype
 
 
 @dataclass
@@ -131,164 +135,11 @@ def action_planes(actions: torch.Tensor, num_actions: int, size: tuple[int, int]
     return one_hot[:, :, None, None].expand(-1, -1, *size)
 
 
-def input_dtype(frames: torch.Tensor) -> torch.dtype:
-    """The dtype a convolution on ``frames`` computes in (the autocast dtype where autocast is on)."""
-    device = frames.device.type
-    return torch.get_autocast_dtype(device) if torch.is_autocast_enabled(device) else frames.dtype
-
-
 def frame_pyramid(frames: torch.Tensor, sizes: list[tuple[int, int]]) -> list[torch.Tensor]:
     """X_k of every scale: ``frames`` downscaled to each size, in the dtype the convolutions compute
     in (the same values G and D compute from ``frames`` themselves). A training iteration feeds the
     same history to G and twice to D: made once, they are passed as ``pyramid``."""
     return [downscale(frames, size).to(input_dtype(frames)) for size in sizes]
-
-
-def concat_inputs(parts: list[torch.Tensor]) -> torch.Tensor:
-    """The channels of a scale's input, concatenated in the dtype its first convolution computes in:
-    under autocast each part is cast first (the same values as casting the concatenation, as
-    autocast would, but the small parts are cast instead of the wide input: measured at 4% of a
-    bf16 training iteration)."""
-    dtype = input_dtype(parts[0])
-    return torch.cat([part.to(dtype) for part in parts], dim=1)
-
-
-# --- convolution + ReLU in one oneDNN call on the CPU -------------------------------------------
-# A separate ReLU is a full extra pass over the largest activations: measured at 30% of a depth-2
-# tree's time and 12% of a GAN training iteration on the AMX CPU. oneDNN applies it inside the
-# convolution (the same values: max(conv, 0) either way). The first convolution of every scale
-# takes its input as the parts it is made of (history frames, the guess from the scale below, the
-# action planes, D's candidate frame): they are concatenated straight into the weight's memory
-# format, and the backward computes an input gradient only for the parts that need one (the guess,
-# D's candidate frame: 1 of 17 channels), not for the whole input.
-
-
-def _fusable(x: torch.Tensor, conv: nn.Conv2d) -> bool:
-    return (x.device.type == "cpu" and x.dtype in (torch.float32, torch.bfloat16)
-            and torch.backends.mkldnn.is_available() and conv.groups == 1
-            and conv.padding_mode == "zeros" and isinstance(conv.padding, tuple) and x.dim() == 4)
-
-
-def _compute_dtype(x: torch.Tensor) -> torch.dtype:
-    if torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16:
-        return torch.bfloat16
-    return x.dtype
-
-
-def _register_fused_flops() -> None:
-    """Let ``torch.utils.flop_counter`` count the fused op as the convolution it is (benchmarks)."""
-    try:
-        from torch.utils.flop_counter import conv_flop_count, register_flop_formula
-
-        op = torch.ops.mkldnn._convolution_pointwise
-    except (ImportError, AttributeError, RuntimeError):  # pragma: no cover - builds without oneDNN
-        return
-
-    @register_flop_formula(op)
-    def _flops(x_shape, w_shape, *args, out_shape=None, **kwargs) -> int:
-        return conv_flop_count(x_shape, w_shape, out_shape, transposed=False)
-
-
-_register_fused_flops()
-
-
-def _concat(parts: tuple[torch.Tensor, ...], dtype: torch.dtype, weight: torch.Tensor) -> torch.Tensor:
-    """The parts concatenated along channels, in ``dtype`` and in the weight's memory format (the
-    layout oneDNN computes in, so it need not reorder the input)."""
-    if len(parts) == 1 and parts[0].dtype == dtype:
-        return parts[0]
-    first = parts[0]
-    shape = (first.shape[0], sum(part.shape[1] for part in parts), *first.shape[2:])
-    layout = torch.channels_last if weight.is_contiguous(memory_format=torch.channels_last) else torch.contiguous_format
-    out = torch.empty(shape, dtype=dtype, device=first.device, memory_format=layout)
-    return torch.cat([part.to(dtype) for part in parts], dim=1, out=out)
-
-
-class _FusedConv(torch.autograd.Function):
-    """``[relu](conv2d(cat(parts, dim=1), w, b))`` in one oneDNN call; backward: the ReLU's mask on
-    the output, the weight and bias gradients, and the input gradient of each part that needs one
-    (the slice of the weight over its channels: the same values as slicing the full input gradient)."""
-
-    @staticmethod
-    def forward(ctx, weight, bias, stride, padding, dilation, dtype, relu, *parts):
-        wc, bc = weight.to(dtype), None if bias is None else bias.to(dtype)
-        x = _concat(parts, dtype, weight)
-        out = torch.ops.mkldnn._convolution_pointwise(x, wc, bc, list(padding), list(stride), list(dilation), 1,
-                                                      "relu" if relu else "none", [None], "")
-        ctx.save_for_backward(x, wc, out if relu else None)
-        ctx.meta = (stride, padding, dilation, relu, weight.dtype, bias is not None,
-                    [part.shape[1] for part in parts], [part.dtype for part in parts])
-        return out
-
-    @staticmethod
-    def backward(ctx, grad_out):
-        x, wc, out = ctx.saved_tensors
-        stride, padding, dilation, relu, w_dtype, has_bias, widths, part_dtypes = ctx.meta
-        grad = grad_out.to(wc.dtype)
-        if relu:
-            grad = torch.ops.aten.threshold_backward(grad, out, 0)
-        conv_args = (list(stride), list(padding), list(dilation), False, [0, 0], 1)
-        need_w, need_b = ctx.needs_input_grad[0], has_bias and ctx.needs_input_grad[1]
-        need_parts = ctx.needs_input_grad[7:]
-        grad_w = grad_b = None
-        if all(need_parts):  # one call for the whole input (and the weight), as autograd would
-            grad_x, grad_w, grad_b = torch.ops.aten.convolution_backward(
-                grad, x, wc, [wc.shape[0]] if has_bias else None, *conv_args, [True, need_w, need_b])
-            grad_parts = list(grad_x.split(widths, dim=1))
-        else:
-            if need_w or need_b:
-                _, grad_w, grad_b = torch.ops.aten.convolution_backward(
-                    grad, x, wc, [wc.shape[0]] if has_bias else None, *conv_args, [False, need_w, need_b])
-            grad_parts, start = [], 0
-            for width, need in zip(widths, need_parts):
-                grad_parts.append(None if not need else torch.ops.aten.convolution_backward(
-                    grad, x[:, start : start + width], wc[:, start : start + width], None, *conv_args,
-                    [True, False, False])[0])
-                start += width
-        grad_parts = [None if g is None else g.to(dtype) for g, dtype in zip(grad_parts, part_dtypes)]
-        return (None if grad_w is None else grad_w.to(w_dtype), None if grad_b is None else grad_b.to(w_dtype),
-                None, None, None, None, None, *grad_parts)
-
-
-def fused_conv(x: torch.Tensor | list[torch.Tensor], conv: nn.Conv2d, relu: bool = True) -> torch.Tensor:
-    """``relu(conv(x))`` (or ``conv(x)``), fused on the CPU (bf16 under CPU autocast, else x's dtype);
-    ``x`` may be a list of parts to concatenate along channels."""
-    parts = list(x) if isinstance(x, (list, tuple)) else [x]
-    if not _fusable(parts[0], conv):
-        out = conv(concat_inputs(parts))
-        return F.relu(out) if relu else out
-    return _FusedConv.apply(conv.weight, conv.bias, conv.stride, conv.padding, conv.dilation,
-                            _compute_dtype(parts[0]), relu, *parts)
-
-
-_MAX_POOLS = (nn.MaxPool2d, nn.AdaptiveMaxPool2d)
-
-
-class ConvSequential(nn.Sequential):
-    """``nn.Sequential`` that runs each Conv2d followed by a ReLU as one :func:`fused_conv`
-    (same modules and parameter names as the plain Sequential, so checkpoints are unchanged). A
-    Conv2d, ReLU, max-pool triple runs as conv, max-pool, ReLU: max-pooling and ReLU commute
-    (relu(max x) = max relu(x), and the gradient reaches the same input in every window), so the
-    ReLU and its backward work on the 4x smaller pooled tensor. The input may be a list of parts
-    (the channels of the first convolution, see :func:`fused_conv`)."""
-
-    def forward(self, x: torch.Tensor | list[torch.Tensor]) -> torch.Tensor:
-        layers = list(self)
-        index = 0
-        while index < len(layers):
-            layer = layers[index]
-            follows = layers[index + 1 : index + 3]
-            if isinstance(layer, nn.Conv2d) and follows and isinstance(follows[0], nn.ReLU):
-                if len(follows) == 2 and isinstance(follows[1], _MAX_POOLS):
-                    x = F.relu(follows[1](fused_conv(x, layer, relu=False)))
-                    index += 3
-                else:
-                    x = fused_conv(x, layer)
-                    index += 2
-            else:
-                x = layer(concat_inputs(x) if isinstance(x, (list, tuple)) else x)
-                index += 1
-        return x
 
 
 def conv_stack(in_channels: int, hidden: tuple[int, ...], kernels: tuple[int, ...], out_channels: int) -> nn.Sequential:
