@@ -363,7 +363,7 @@ class TrainReward:
 
 
 @dataclass
-class Plan:
+class PlanCommand:
     """Draw one tree-search decision of an agent: per first action the predicted next frame and the best
     leaf value (plan.png + plan.json, which `gantree report` embeds)."""
 
@@ -425,7 +425,7 @@ class Dream(_DreamConfig):
 
 
 @dataclass
-class Experiment:
+class ExperimentCommand:
     """The whole pipeline for one game from a TOML config (configs/README.md): collect, train-model,
     eval-model, figures, train-agent, evaluate, report. Re-running it skips what is complete and resumes
     what was stopped part way."""
@@ -466,8 +466,8 @@ def print_summary(summary: dict) -> None:
 SUBCOMMANDS: dict[str, type] = {
     "games": Games, "collect": Collect, "info": Info, "train-model": TrainModel, "train-reward": TrainReward,
     "eval-model": EvalModel,
-    "figures": Figures, "train-agent": TrainAgent, "evaluate": Evaluate, "eval-planner": EvalPlanner, "plan": Plan, "dream": Dream, "report": Report,
-    "experiment": Experiment, "demo": Demo,
+    "figures": Figures, "train-agent": TrainAgent, "evaluate": Evaluate, "eval-planner": EvalPlanner, "plan": PlanCommand, "dream": Dream, "report": Report,
+    "experiment": ExperimentCommand, "demo": Demo,
 }
 Command = tyro.conf.OmitSubcommandPrefixes[
     Union[tuple(Annotated[cls, tyro.conf.subcommand(name)] for name, cls in SUBCOMMANDS.items())]  # noqa: UP007

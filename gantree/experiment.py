@@ -455,7 +455,7 @@ class Status:
 
 
 @dataclass
-class Step:
+class PipelineStep:
     """One unit of the pipeline (a stage, or one model / agent / planner of a stage)."""
 
     stage: str
@@ -529,7 +529,7 @@ def _run_folder_status(folder: Path, done: Callable[[dict], bool], saved_differ:
     return Status("resume", f"partial: resuming from {checkpoint.name}")
 
 
-def collect_step(exp: Experiment, progress: bool) -> Step:
+def collect_step(exp: Experiment, progress: bool) -> PipelineStep:
     from .data.collect import IDENTITY_FIELDS, RandomPolicy, dataset_meta
     from .envs import env_settings
 
@@ -564,10 +564,10 @@ def collect_step(exp: Experiment, progress: bool) -> Step:
         print(f"wrote {result.episodes_written} episodes, {result.steps_written:,} agent steps "
               f"({result.total_steps:,} in all) in {result.seconds:.1f} s")
 
-    return Step("collect", "collect", [], [meta_path], status, run)
+    return PipelineStep("collect", "collect", [], [meta_path], status, run)
 
 
-def train_model_step(exp: Experiment, name: str, progress: bool) -> Step:
+def train_model_step(exp: Experiment, name: str, progress: bool) -> PipelineStep:
     from .training.dynamics import resolve_config
 
     folder = exp.model(name)
@@ -597,10 +597,10 @@ def train_model_step(exp: Experiment, name: str, progress: bool) -> Step:
                   f"(copy-last {summary['val/psnr_copy_last']:.2f}), changed pixels {summary['val/psnr_changed']:.2f} "
                   f"dB (copy-last {summary['val/psnr_changed_copy_last']:.2f})")
 
-    return Step("train-model", f"train-model {name}", [exp.data / "meta.json"], [folder / "model.pt"], status, run)
+    return PipelineStep("train-model", f"train-model {name}", [exp.data / "meta.json"], [folder / "model.pt"], status, run)
 
 
-def eval_model_step(exp: Experiment, progress: bool) -> Step:
+def eval_model_step(exp: Experiment, progress: bool) -> PipelineStep:
     from .configs import EvalModelConfig
 
     names = exp.config.models.train
@@ -627,7 +627,7 @@ def eval_model_step(exp: Experiment, progress: bool) -> Step:
         print(markdown_table(run_eval_model(config(overwrite=True))))
 
     inputs = [exp.data / "meta.json", *checkpoints]
-    return Step("eval-model", "eval-model", inputs, [metrics], status, run, depends=inputs)
+    return PipelineStep("eval-model", "eval-model", inputs, [metrics], status, run, depends=inputs)
 
 
 FIGURE_FILES = ("figure3.png", "figure4.png", "figure4.json", "rollout.gif", "figures.json")
@@ -635,7 +635,7 @@ FIGURE_STEPS = 30
 """Open-loop agent steps in the rollout GIF."""
 
 
-def figures_step(exp: Experiment) -> Step:
+def figures_step(exp: Experiment) -> PipelineStep:
     gan = exp.model("gan") / "model.pt"
     outputs = [exp.figures / name for name in FIGURE_FILES]
     expected = {"checkpoint": str(gan), "data": str(exp.data), "split": "test", "seed": exp.config.seed,
@@ -657,10 +657,10 @@ def figures_step(exp: Experiment) -> Step:
         print(" ".join(str(p) for p in paths.values()))
 
     inputs = [gan, exp.data / "meta.json"]
-    return Step("figures", "figures", inputs, outputs, status, run, depends=inputs)
+    return PipelineStep("figures", "figures", inputs, outputs, status, run, depends=inputs)
 
 
-def train_agent_step(exp: Experiment, variant: str, seed: int, progress: bool) -> Step:
+def train_agent_step(exp: Experiment, variant: str, seed: int, progress: bool) -> PipelineStep:
     folder = exp.agent(variant, seed)
     gan = exp.model("gan") / "model.pt"
     inputs = [gan] if variant == "dqn+tree" else []
@@ -685,10 +685,10 @@ def train_agent_step(exp: Experiment, variant: str, seed: int, progress: bool) -
             print(f"{folder.name}: {summary['agent_steps']:,} agent steps, final raw score "
                   f"{final['score_mean']:.1f} ± {final['score_std']:.1f} over {final['episodes']} games")
 
-    return Step("train-agent", f"train-agent {folder.name}", inputs, [folder / "model.pt"], status, run)
+    return PipelineStep("train-agent", f"train-agent {folder.name}", inputs, [folder / "model.pt"], status, run)
 
 
-def evaluate_step(exp: Experiment, planner: PlannerSpec) -> Step:
+def evaluate_step(exp: Experiment, planner: PlannerSpec) -> PipelineStep:
     agent = exp.agent("dqn", exp.config.agents.seeds[0]) / "model.pt"
     out = exp.evaluation(planner)
     tree = planner.dynamics != "none"
@@ -713,7 +713,7 @@ def evaluate_step(exp: Experiment, planner: PlannerSpec) -> Step:
             _, line = evaluate_to_folder(cfg, command=exp.command("evaluate"))
         print(line)
 
-    return Step("evaluate", f"evaluate {planner.label}", inputs, [out / "evaluation.json"], status, run,
+    return PipelineStep("evaluate", f"evaluate {planner.label}", inputs, [out / "evaluation.json"], status, run,
                 depends=inputs)
 
 
@@ -722,7 +722,7 @@ REPORT_INPUT_NAMES = {"metrics.json", "metrics.jsonl", "config.json", "summary.j
 """The files ``gantree report`` reads: a report older than any of them is stale."""
 
 
-def report_step(exp: Experiment, depends: list[Path]) -> Step:
+def report_step(exp: Experiment, depends: list[Path]) -> PipelineStep:
     folders = [exp.prediction, exp.figures, exp.root / "agents", exp.root / "evaluation"]
 
     def present() -> list[Path]:
@@ -741,10 +741,10 @@ def report_step(exp: Experiment, depends: list[Path]) -> Step:
         title = exp.config.report.title or f"gantree experiment: {exp.game} ({exp.config.scale})"
         print(f"wrote {build_report(present(), exp.report, title=title)}")
 
-    return Step("report", "report", [], [exp.report], status, run, depends=depends)
+    return PipelineStep("report", "report", [], [exp.report], status, run, depends=depends)
 
 
-def plan_steps(exp: Experiment, progress: bool = False) -> list[Step]:
+def plan_steps(exp: Experiment, progress: bool = False) -> list[PipelineStep]:
     """Every step of the config, in pipeline order."""
     config = exp.config
     steps = [collect_step(exp, progress)]
@@ -780,7 +780,7 @@ def run_experiment(config_path: str | Path, only: tuple[str, ...] | list[str] = 
     print(f"experiment {exp.source}: {exp.game}, scale {exp.config.scale}, preset {exp.preset}, out {exp.root}")
     total = len(steps)
 
-    def missing_input(step: Step, will_exist: set[Path]) -> str | None:
+    def missing_input(step: PipelineStep, will_exist: set[Path]) -> str | None:
         path = next((p for p in step.inputs if not p.exists() and p not in will_exist), None)
         if path is None:
             return None
