@@ -97,3 +97,20 @@ def test_the_shipped_models_load_unchanged(path):
     step = dynamics.step(frames, torch.zeros(2, max(dynamics.action_history, 1), dtype=torch.int64))
     assert step.next_frame.shape == (2, *dynamics.frame_shape)
     assert Path(path).parent.name == dynamics.game
+
+
+def test_a_new_kind_is_one_module_and_one_registry_line(breakout_dataset, tmp_path, monkeypatch):
+    """tests/kind_example.py plus one MODEL_KINDS entry: train-model trains it, load_dynamics loads it."""
+    from gantree.models.kinds import ModelKind
+    from gantree.training.dynamics import train_model
+
+    monkeypatch.setitem(MODEL_KINDS, "oneconv", ModelKind("tests.kind_example", "OneConvConfig", "one convolution",
+                                                         adversarial=False, takes_actions=True))
+    summary = train_model(TrainModelConfig(data=breakout_dataset, out=tmp_path / "run", model="oneconv", preset="tiny",
+                                           iterations=3, eval_every=3, eval_windows=8, progress=False))
+    assert summary["iterations"] == 3 and summary["model"] == "oneconv"
+    dynamics = load_dynamics(tmp_path / "run" / "model.pt", bf16=False, device="cpu")
+    assert dynamics.name == "oneconv" and type(dynamics.generator).__name__ == "OneConv"
+    assert dynamics.cfg.action_history == 2 and dynamics.cfg.kernel_size == 3
+    step = dynamics.step(torch.zeros(2, 4, 84, 84, dtype=torch.uint8), torch.zeros(2, 2, dtype=torch.int64))
+    assert step.next_frame.shape == (2, 84, 84)
