@@ -28,6 +28,7 @@ from .configs import TrainRewardConfig as _TrainRewardConfig
 from .cpu_memory import keep_large_allocations
 from .errors import GantreeError, UsageError
 from .experiment import Stage as _Stage
+from .files import atomic_write_json
 
 
 @dataclass
@@ -220,7 +221,7 @@ class Demo:
         from .report.html import build_report
 
         (self.out / "evaluation").mkdir(exist_ok=True)
-        (self.out / "evaluation" / "metrics.json").write_text(json.dumps(asdict(report), indent=2) + "\n")
+        atomic_write_json(self.out / "evaluation" / "metrics.json", asdict(report))
         inputs = [self.out / "evaluation"] + [p for p in (self.out / "agents", self.out / "plan", Path("results/pong"))
                                               if p.exists()]
         page = build_report(inputs, self.out / "report.html", title="gantree demo: Pong")
@@ -283,7 +284,7 @@ class Figures:
         provenance = {"command": "gantree " + " ".join(sys.argv[1:]), "git_revision": git_revision(),
                       "checkpoint": str(self.checkpoint), "data": str(self.data), "split": self.split,
                       "seed": self.seed, "steps": self.steps}
-        (Path(self.out) / "figures.json").write_text(json.dumps(provenance, indent=2) + "\n")
+        atomic_write_json(Path(self.out) / "figures.json", provenance)
         for name, path in paths.items():
             print(f"{name:13s} {path}")
         return 0

@@ -22,36 +22,8 @@ from .configs import EvalModelConfig
 from .data.episodes import open_dataset
 from .errors import UsageError
 from .files import atomic_write_json, atomic_write_text
-from .models.dynamics import CopyLastDynamics
+from .models.dynamics import CopyLastDynamics, open_loop_rollout
 from .provenance import git_revision  # noqa: F401  (re-exported)
-
-
-def open_loop_rollout(dynamics, frames: torch.Tensor, actions: torch.Tensor, horizon: int) -> torch.Tensor:
-    """Feed ``dynamics`` its own predictions for ``horizon`` steps with the given true actions.
-
-    Args:
-        frames: uint8 [B, i, (C,) H, W], the true history x_{t-i+1..t} (at least the model's i).
-        actions: int64 [B, j + horizon - 1], the true actions a_{t-j+1..t+horizon-1}, where j is the
-            model's action history (or more: the extra oldest ones are ignored).
-        horizon: steps to predict.
-
-    Returns:
-        uint8 [B, horizon, (C,) H, W]: the predictions of x_{t+1..t+horizon}.
-    """
-    i, j = dynamics.history, dynamics.action_history
-    if frames.shape[1] < i:
-        raise ValueError(f"the model needs {i} history frames, got {frames.shape[1]}")
-    extra = actions.shape[1] - (horizon - 1)
-    if extra < j:
-        raise ValueError(f"the model needs {j} past actions plus {horizon - 1} future ones, got {actions.shape[1]}")
-    actions = actions[:, extra - j :]
-    history = frames[:, frames.shape[1] - i :]
-    predictions = []
-    for step in range(horizon):
-        predicted = dynamics.step(history, actions[:, step : step + j]).next_frame
-        predictions.append(predicted)
-        history = torch.cat([history[:, 1:], predicted[:, None]], dim=1)
-    return torch.stack(predictions, dim=1)
 
 
 @dataclass

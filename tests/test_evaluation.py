@@ -10,8 +10,8 @@ import pytest
 import torch
 
 from gantree import open_dataset
-from gantree.evaluation import evaluate_models, markdown_table, open_loop_rollout
-from gantree.models.dynamics import CopyLastDynamics, Step
+from gantree.evaluation import evaluate_models, markdown_table
+from gantree.models.dynamics import CopyLastDynamics, Step, open_loop_rollout
 from gantree.training.dynamics import TrainModelConfig, train_model
 
 
@@ -29,13 +29,13 @@ class ShiftDynamics:
 def test_open_loop_rollout_feeds_back_predictions():
     frames = torch.zeros(2, 4, 8, 8, dtype=torch.uint8)
     actions = torch.tensor([[9, 9, 1, 2, 3], [9, 9, 0, 0, 1]])  # 2 extra old actions, then a_t, a_{t+1}, a_{t+2}
-    predicted = open_loop_rollout(ShiftDynamics(), frames, actions, horizon=3)
+    predicted = open_loop_rollout(ShiftDynamics(), frames, actions, 3)
     assert predicted.shape == (2, 3, 8, 8)
     assert predicted[0, :, 0, 0].tolist() == [1, 3, 6] and predicted[1, :, 0, 0].tolist() == [0, 0, 1]
-    copied = open_loop_rollout(CopyLastDynamics(), frames + 7, actions, horizon=3)
+    copied = open_loop_rollout(CopyLastDynamics(), frames + 7, actions, 3)
     assert (copied == 7).all()
     with pytest.raises(ValueError, match="past actions"):
-        open_loop_rollout(ShiftDynamics(), frames, actions[:, :2], horizon=3)
+        open_loop_rollout(ShiftDynamics(), frames, actions[:, :2], 3)
 
 
 def test_copy_last_scores_and_real_model(breakout_dataset, tmp_path):

@@ -10,7 +10,7 @@ import torch
 from PIL import Image
 
 from gantree.data.episodes import open_dataset
-from gantree.models.dynamics import CopyLastDynamics
+from gantree.models.dynamics import CopyLastDynamics, open_loop_rollout
 from gantree.models.learned import load_dynamics
 from gantree.report import figures
 from gantree.training.dynamics import TrainModelConfig, train_model
@@ -92,14 +92,14 @@ def test_rollout_feeds_the_model_its_own_predictions(gan, episode):
     np.testing.assert_array_equal(predicted[1], second.numpy())  # step 2: the prediction joins the history
 
 
-def test_rollout_batch_matches_single_rollouts_and_the_windows_time_convention(gan, data):
+def test_open_loop_rollout_matches_single_rollouts_and_the_windows_time_convention(gan, data):
     dynamics, steps = lively(gan), 5
     dataset = open_dataset(data)
     windows = dataset.windows("train", history=4, action_history=2, horizon=steps)
     picks = [0, 37, 150]
     batch = windows.batch(picks)
     actions = torch.cat([batch["actions"], batch["future_actions"]], dim=1)
-    predicted = figures.rollout_batch(dynamics, batch["frames"], actions, steps)
+    predicted = open_loop_rollout(dynamics, batch["frames"], actions, steps)
     assert predicted.dtype == torch.uint8 and predicted.shape == (3, steps, 84, 84)
     # The same windows found in their episodes: rollout's truth is the windows' next frames, its predictions
     # those of the batch.
@@ -123,7 +123,7 @@ def test_rollout_without_action_history_and_its_bounds(mathieu, episode):
     with pytest.raises(ValueError, match="start"):
         figures.rollout(dynamics, episode.frames, episode.actions, start=episode.steps - 3, steps=4)
     with pytest.raises(ValueError, match="steps"):
-        figures.rollout_batch(dynamics, torch.zeros(1, 4, 84, 84, dtype=torch.uint8), torch.zeros(1, 0), 0)
+        open_loop_rollout(dynamics, torch.zeros(1, 4, 84, 84, dtype=torch.uint8), torch.zeros(1, 0), 0)
 
 
 # --- figures --------------------------------------------------------------------------------------

@@ -75,3 +75,40 @@ class CopyLastDynamics:
 def copy_dynamics() -> CopyLastDynamics:
     """The null model (copy-last-frame)."""
     return CopyLastDynamics()
+
+
+@torch.no_grad()
+def open_loop_rollout(dynamics: Dynamics, frames, actions, steps: int) -> torch.Tensor:
+    """Open-loop rollouts of B histories: ``dynamics`` is fed its own predictions for ``steps`` steps
+    under the given true actions.
+
+    ``frames``: uint8 ``[B, n, H, W]`` or ``[B, n, C, H, W]`` ending at ``x_t`` (the last ``i`` are used);
+    ``actions``: ``[B, m]`` ending at ``a_{t+steps-1}``, i.e. ``a_{t-j+1..t}`` followed by the ``steps - 1``
+    true actions after ``a_t`` (the last ``j + steps - 1`` are used). Returns uint8 ``[B, steps, *frame]``:
+    the predictions of ``x_{t+1..t+steps}``. Bad shapes or types are a one-line UsageError (a ValueError).
+    """
+    if not isinstance(steps, int) or steps < 1:
+        raise UsageError(f"steps must be an integer >= 1, got {steps!r}")
+    frames = as_uint8_tensor(frames)
+    if frames.ndim not in (4, 5):
+        raise UsageError(f"frames must be [B, n, H, W] or [B, n, C, H, W], got shape {tuple(frames.shape)}")
+    i, j = dynamics.history, dynamics.action_history
+    if frames.shape[1] < i:
+        raise UsageError(f"frames holds histories of {frames.shape[1]} frames, the model needs {i}")
+    actions = actions if isinstance(actions, torch.Tensor) else torch.as_tensor(np.asarray(actions))
+    if actions.numel() == 0:  # an empty list arrives as float64; there is no value to misread
+        actions = actions.to(torch.int64)
+    if actions.dtype.is_floating_point or actions.dtype.is_complex or actions.dtype == torch.bool:
+        raise UsageError(f"actions must be integers, got {actions.dtype}")
+    needed = j + steps - 1
+    if actions.ndim != 2 or actions.shape[0] != frames.shape[0] or actions.shape[1] < needed:
+        raise UsageError(f"actions must be [B={frames.shape[0]}, >= j + steps - 1 = {needed}] (the model's {j} past "
+                         f"actions, then {steps - 1} future ones), got shape {tuple(actions.shape)}")
+    actions = actions[:, actions.shape[1] - needed:].to(torch.int64)
+    history = frames[:, frames.shape[1] - i:]
+    predictions = []
+    for step in range(steps):
+        next_frame = dynamics.step(history, actions[:, step:step + j]).next_frame.to(history.device)
+        predictions.append(next_frame)
+        history = torch.cat([history[:, 1:], next_frame[:, None]], dim=1)
+    return torch.stack(predictions, dim=1)

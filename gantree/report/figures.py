@@ -10,7 +10,7 @@ Here ``t`` is called the *start*: the last frame of the true history.
   and each prediction minus the prediction for action 0 (NOOP in every ALE game), which shows what the
   action changes (in Breakout and Pong: where the paddle goes). Its JSON gives the mean absolute pixel
   difference of each action's prediction to the NOOP one: 0 for every action means the model ignores actions.
-- :func:`rollout_batch` / :func:`rollout`: open-loop rollouts with the true actions (the model is fed its
+- :func:`rollout` (one episode; :func:`gantree.models.dynamics.open_loop_rollout` for a batch): open-loop rollouts with the true actions (the model is fed its
   own predictions); also meant for evaluation. :func:`rollout_gif` animates one: truth | prediction | |difference|.
 - :func:`make_prediction_figures`: all of them for a model and a dataset.
 
@@ -34,7 +34,7 @@ from matplotlib.figure import Figure
 from PIL import Image, ImageDraw, ImageFont
 
 from ..files import atomic_write, atomic_write_text
-from ..models.dynamics import Dynamics, to_uint8
+from ..models.dynamics import Dynamics, open_loop_rollout, to_uint8
 from ..video import VideoWriter
 
 DPI = 100
@@ -296,38 +296,6 @@ def figure_actions(dynamics: Dynamics, frames, past_actions, out_png, action_mea
 
 
 # --- rollouts -------------------------------------------------------------------------------------
-@torch.no_grad()
-def rollout_batch(dynamics: Dynamics, frames, actions, steps: int) -> torch.Tensor:
-    """Open-loop rollouts of B histories: the model is fed its own predictions for ``steps`` steps.
-
-    ``frames``: uint8 ``[B, n, H, W]`` or ``[B, n, C, H, W]`` ending at ``x_t`` (the last ``i`` are used);
-    ``actions``: ``[B, m]`` ending at ``a_{t+steps-1}``, i.e. ``a_{t-j+1..t}`` followed by the ``steps - 1``
-    true actions after ``a_t`` (the last ``j + steps - 1`` are used). Returns uint8 ``[B, steps, *frame]``:
-    the predictions of ``x_{t+1..t+steps}``.
-    """
-    if steps < 1:
-        raise ValueError(f"steps must be >= 1, got {steps}")
-    frames = _uint8_frames(frames, "frames")
-    if frames.ndim not in (4, 5):
-        raise ValueError(f"frames must be [B, n, H, W] or [B, n, C, H, W], got shape {tuple(frames.shape)}")
-    i, j = dynamics.history, dynamics.action_history
-    if frames.shape[1] < i:
-        raise ValueError(f"frames holds histories of {frames.shape[1]} frames, the model needs {i}")
-    actions = _int_actions(actions, "actions")
-    needed = j + steps - 1
-    if actions.ndim != 2 or actions.shape[0] != frames.shape[0] or actions.shape[1] < needed:
-        raise ValueError(f"actions must be [B={frames.shape[0]}, >= j + steps - 1 = {needed}], "
-                         f"got shape {tuple(actions.shape)}")
-    actions = _last(actions, needed)
-    history = frames[:, frames.shape[1] - i:]
-    predictions = []
-    for step in range(steps):
-        next_frame = dynamics.step(history, actions[:, step:step + j]).next_frame.to(history.device)
-        predictions.append(next_frame)
-        history = torch.cat([history[:, 1:], next_frame[:, None]], dim=1)
-    return torch.stack(predictions, dim=1)
-
-
 def rollout(dynamics: Dynamics, episode_frames, episode_actions, start: int, steps: int
             ) -> tuple[np.ndarray, np.ndarray]:
     """Open-loop rollout in one episode from the true history ending at ``frames[start]``, true actions.
@@ -348,7 +316,7 @@ def rollout(dynamics: Dynamics, episode_frames, episode_actions, start: int, ste
                          f"{len(actions)} steps needs {first} <= start <= {last}, got start {start}")
     history = frames[start - i + 1:start + 1]
     context = actions[start - j + 1:start + steps]  # a_(t-j+1..t) and the steps - 1 actions after a_t
-    predicted = rollout_batch(dynamics, history[None], context[None], steps)[0]
+    predicted = open_loop_rollout(dynamics, history[None], context[None], steps)[0]
     return predicted.numpy(), frames[start + 1:start + steps + 1].numpy()
 
 

@@ -670,15 +670,6 @@ def train_model(cfg: TrainModelConfig) -> dict[str, Any]:
             dist.destroy_process_group()
 
 
-def log_rollout(writer, trainer: Trainer) -> None:
-    """Real frames above predicted ones (:meth:`Trainer.rollout_image`) as TensorBoard's
-    ``rollout/real_above_predicted`` image at this iteration."""
-    image = trainer.rollout_image() if writer is not None else None
-    if image is not None:
-        writer.add_image("rollout/real_above_predicted", image, trainer.iteration,
-                         dataformats="HW" if image.ndim == 2 else "CHW")
-
-
 def export_generator(trainer: Trainer, path: Path) -> Path:
     """A small inference checkpoint: the generator's weights and config, loadable by ``load_dynamics``."""
     state = {key: value for key, value in trainer.state().items()
