@@ -222,8 +222,8 @@ class Demo:
 
         (self.out / "evaluation").mkdir(exist_ok=True)
         atomic_write_json(self.out / "evaluation" / "metrics.json", asdict(report))
-        inputs = [self.out / "evaluation"] + [p for p in (self.out / "agents", self.out / "plan", Path("results/pong"))
-                                              if p.exists()]
+        shipped = sorted(p for p in Path("results").glob("*") if p.is_dir() and p.name != "benchmarks")  # every game
+        inputs = [self.out / "evaluation"] + [p for p in (self.out / "agents", self.out / "plan", *shipped) if p.exists()]
         page = build_report(inputs, self.out / "report.html", title="gantree demo: Pong")
         print(f"\nreport: {page}\nprediction table: {self.out / 'prediction.md'}")
         return 0

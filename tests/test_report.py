@@ -326,3 +326,37 @@ def test_renders_in_chromium_without_console_errors(results, tmp_path):
     assert image.size == (1280, 2000)
     colours = image.getcolors(maxcolors=1 << 20)
     assert colours is not None and len(colours) > 50  # text, tables and plots, not a blank page
+
+
+def test_table1_shows_one_row_per_paper_row_and_the_legend_says_what_each_model_is(tmp_path):
+    """With several eval-model results for Pong's gan, the side-by-side row is the shipped model's (then the
+    result that scored the most models); the legend names each row's kind and where its weights came from."""
+    from gantree.report.html import Found, Prediction, model_description, table1_source
+
+    def prediction(name, models, checkpoints):
+        metrics = {m: {1: {"psnr_paper": 30.0 + k, "sharp_diff_paper": 20.0}} for k, m in enumerate(models)}
+        return Prediction(tmp_path / name / "metrics.json", "pong", "test", 10, models, metrics,
+                          {"checkpoints": checkpoints})
+
+    main = prediction("main", ["gan", "gan_2000", "mathieu", "copy_last"],
+                      {"gan": "runs/pong-gan/model.pt", "gan_2000": "runs/pong-gan/checkpoints/ckpt-00002000.pt",
+                       "mathieu": "pretrained/pong/mathieu.pt"})
+    shipped = prediction("fast", ["gan", "gan_fast", "copy_last"],
+                         {"gan": "pretrained/pong/gan.pt", "gan_fast": "pretrained/pong/gan-fast.pt"})
+    found = Found(predictions=[main, shipped])
+    assert table1_source(found, "pong", "gan") is shipped and table1_source(found, "pong", "mathieu") is main
+    assert table1_source(found, "breakout", "gan") is None
+    page = (tmp_path / "r.html")
+    from gantree.report.html import build_report
+
+    (tmp_path / "in").mkdir()
+    for p in (main, shipped):
+        p.path.parent.mkdir(parents=True)
+        p.path.write_text(json.dumps({"game": "pong", "split": "test", "windows": 10, "models": p.models,
+                                      "metrics": {m: {"1": v[1]} for m, v in p.metrics.items()}, "info": p.info}))
+    html = build_report([tmp_path / "main", tmp_path / "fast"], page).read_text()
+    assert sum(1 for r in rows(html) if "Pong action" in r) == 1
+    assert "the training checkpoint at iteration 2,000 of the run pong-gan" in model_description(
+        "gan_2000", "runs/pong-gan/checkpoints/ckpt-00002000.pt")
+    assert model_description("gan_fast", "pretrained/pong/gan-fast.pt").endswith("the shipped pong/gan-fast.pt")
+    assert "a dynamics model" not in html

@@ -460,27 +460,69 @@ def _section_table1(found: Found) -> str:
     return "\n".join(parts)
 
 
+def model_description(model: str, checkpoint: str | None) -> str:
+    """What a row of an eval-model table is: the kind's description, and where its weights came from
+    (a shipped file, a training checkpoint at some iteration, or a run)."""
+    kind = base_model(model)
+    if kind not in MODEL_NOTES and checkpoint:  # a row named by the user (gan_2000, demo_gan): its file's kind
+        stem = Path(checkpoint).stem
+        kind = next((k for k in MODEL_ORDER if stem == k or stem.startswith(f"{k}-") or model.startswith(k)), kind)
+    what = MODEL_NOTES.get(kind, "a dynamics model")
+    if not checkpoint:
+        return what
+    path = Path(checkpoint)
+    if "pretrained" in path.parts:
+        where = f"the shipped {'/'.join(path.parts[path.parts.index('pretrained') + 1:])}"
+    elif path.stem.startswith("ckpt-") and path.stem[5:].isdigit():
+        where = f"the training checkpoint at iteration {int(path.stem[5:]):,} of the run {path.parent.parent.name}"
+    elif path.name == "model.pt":
+        where = f"the run {path.parent.name}"
+    else:
+        where = str(path)
+    return f"{what}; {where}"
+
+
 def _models_legend(found: Found) -> str:
-    models = sorted({m for p in found.predictions for m in p.models}, key=model_key)
-    items = "".join(f"<li><code>{_e(m)}</code>: {_e(MODEL_NOTES.get(base_model(m), 'a dynamics model'))}</li>"
-                    for m in models)
+    described: dict[str, set[str]] = {}
+    for p in found.predictions:
+        checkpoints = p.info.get("checkpoints") or {}
+        for m in p.models:
+            described.setdefault(m, set()).add(model_description(m, checkpoints.get(m)))
+    # A name whose files differ between results (each game's gan) is described by its kind alone.
+    described = {m: next(iter(d)) if len(d) == 1 else model_description(m, None) for m, d in described.items()}
+    items = "".join(f"<li><code>{_e(m)}</code>: {_e(described[m])}</li>" for m in sorted(described, key=model_key))
     return f"<ul class='legend'>{items}</ul>"
 
 
+def _is_shipped(prediction: Prediction, model: str) -> bool:
+    checkpoint = str((prediction.info.get("checkpoints") or {}).get(model, ""))
+    return Path(checkpoint).name == f"{model}.pt" and "pretrained" in Path(checkpoint).parts
+
+
+def table1_source(found: Found, game: str, model: str) -> Prediction | None:
+    """The one eval-model result a Table 1 row shows: the shipped model of that kind where one was
+    measured, then the result that scored the most models (the main comparison), then the first."""
+    ours = [p for p in found.predictions if p.game == game and 1 in p.metrics.get(model, {})]
+    if not ours:
+        return None
+    return max(ours, key=lambda p: (_is_shipped(p, model), len(p.models), -ours.index(p)))
+
+
 def _table1_side_by_side(found: Found) -> str:
-    """The paper's eight Table 1 rows with ours beside each (1 step, paper convention)."""
+    """The paper's eight Table 1 rows with ours beside each (1 step, paper convention): one row each, from
+    :func:`table1_source` (every other result has its own table below)."""
     rows, sources = [], []
     for (game, model), (paper_psnr, paper_sharp) in sorted(PAPER_TABLE1.items(), key=lambda k: game_key(k[0][0])):
-        ours = [p for p in found.predictions if p.game == game and 1 in p.metrics.get(model, {})]
+        p = table1_source(found, game, model)
         name = f"{game_name(game)} {PAPER_ROW_NAMES[model]} (<code>{model}</code>)"
-        if not ours:
+        if p is None:
             rows.append([name, _num(paper_psnr, 1), "not measured", _num(paper_sharp, 1), "not measured", ""])
-        for p in ours:
-            m = p.metrics[model][1]
-            rows.append([name, _num(paper_psnr, 1), _num(m.get("psnr_paper")), _num(paper_sharp, 1),
-                         _num(m.get("sharp_diff_paper")), _e(p.path)])
-            if all(p is not s for s in sources):
-                sources.append(p)
+            continue
+        m = p.metrics[model][1]
+        rows.append([name, _num(paper_psnr, 1), _num(m.get("psnr_paper")), _num(paper_sharp, 1),
+                     _num(m.get("sharp_diff_paper")), _e(p.path)])
+        if all(p is not s for s in sources):
+            sources.append(p)
     table = _table(["network", "paper PSNR", "our PSNR", "paper Sharp.Diff.", "our Sharp.Diff.", "source"], rows,
                    caption="Table 1 side by side: 1-step PSNR / Sharp.Diff. in dB, paper convention",
                    classes={1: "paper", 3: "paper", 5: "t"})
