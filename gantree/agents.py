@@ -403,7 +403,13 @@ def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 
                 on_episode(record)
     finally:
         agent.rng, agent.epsilon = saved_rng, saved_epsilon
-    records = [games[k] for k in range(episodes)]
+    return summarise_games(agent, [games[k] for k in range(episodes)], seed,
+                           agent.epsilon if epsilon is None else float(epsilon))
+
+
+def summarise_games(agent: Agent, records: list[dict[str, Any]], seed: int, epsilon: float) -> dict[str, Any]:
+    """What :func:`evaluate_agent` returns, from the records of its games (as :func:`play_episode` gives them)."""
+    episodes = len(records)
     scores = [r["score"] for r in records]
     # Under a deterministic protocol two seeds that draw the same no-op count replay the same game
     # (frame for frame): count the games that differ.
@@ -417,7 +423,7 @@ def evaluate_agent(agent: Agent, env: AtariEnv, episodes: int = 10, seed: int = 
     return {
         "episodes": episodes,
         "seed": seed,
-        "epsilon": agent.epsilon if epsilon is None else float(epsilon),
+        "epsilon": epsilon,
         "planner": agent.model_name,
         "search": agent.planner.name,
         "search_label": agent.planner.describe(),
