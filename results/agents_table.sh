@@ -6,6 +6,6 @@ labels="dqn tree-copy-d1 tree-copy-d2 tree-oracle-d1-strict tree-oracle-d1 tree-
         tree-gan-d1-strict tree-gan-d1 tree-gan-agent-d1 tree-gan-d2 tree-gan-agent-d2
         tree-gan-fast-d1 tree-gan-fast-d2 dqn-30 tree-planning-d1 tree-planning-d2
         dqn-machado tree-oracle-d1-machado tree-oracle-d2-machado tree-gan-d1-machado
-        dqn-machado-30 tree-planning-d1-machado tree-planning-d2-machado"
+        dqn-machado-30 tree-planning-d1-machado tree-planning-d2-machado mcts10-oracle-machado mcts10-planning-machado"
 folders=$(for label in $labels; do echo results/$1/agents/$label; done)
 PYTHONPATH=$PWD ${PYTHON:-.venv/bin/python} scripts/agents_table.py $folders

@@ -1,6 +1,7 @@
 #!/bin/bash
 # Agent tables: full games (seed 0, up to 30 no-ops), with the shipped DQNs.
-# Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout, breakout2, machado, machado2
+# Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout, breakout2, machado, machado2,
+# planning, planning2, mcts
 # (run two at a time, one per core). Skips evaluations already written, so it can
 # be rerun after a stop (a stopped row resumes: its finished games are in LABEL/episodes.jsonl);
 # after shipping a new DQN delete results/GAME/agents first.
@@ -62,6 +63,9 @@ planning)  # the learned model shipped for planning: pretrained/breakout/plannin
 planning2)  # the same under sticky actions
   ev breakout dqn-machado-30 30 $sticky $cap
   ev breakout tree-planning-d1-machado 30 $sticky $cap --planner tree --depth 1 --dynamics pretrained/breakout/planning.pt ;;
-*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2"; exit 2 ;;
+mcts)  # MCTS (10 simulations: about the latency of the depth-2 tree over the emulator) under sticky actions
+  ev breakout mcts10-oracle-machado 10 $sticky $cap --planner mcts --simulations 10 --dynamics oracle
+  ev breakout mcts10-planning-machado 10 $sticky $cap --planner mcts --simulations 10 --dynamics pretrained/breakout/planning.pt ;;
+*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts"; exit 2 ;;
 esac
 echo "queue $1 done $(date)"
