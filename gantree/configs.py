@@ -202,7 +202,8 @@ class TrainModelConfig:
     200 iterations; with 0 it fell 16%), so the cpu preset switches it on once L2 has taught the
     net where things move."""
     bf16: bool | None = None
-    """bf16 autocast (AMX on CPU, tensor cores on GPU); default: the preset's."""
+    """bf16 autocast; default: the preset's where the device computes bf16 natively (AMX or AVX512-BF16 on
+    CPU, compute capability >= 8 on GPU), else fp32 (emulated bf16 is many times slower)."""
     device: str = "auto"
     """cpu, cuda, or auto."""
     seed: int = 0
@@ -282,8 +283,8 @@ class EvalModelConfig:
     """Windows to evaluate (a fixed random subset of the split, by --seed); 0 = all."""
     batch_size: int = 100
     seed: int = 0
-    bf16: bool = True
-    """bf16 autocast for the models (as they were trained)."""
+    bf16: bool | None = None
+    """bf16 autocast for the models; default: where the device computes bf16 natively, else fp32."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """Where the models run: auto takes a CUDA GPU when present, else the CPU."""
     overwrite: bool = False

@@ -235,3 +235,19 @@ def test_models_plan_in_bf16_only_where_it_is_native():
     assert cpu_has_native_bf16() == bool({"amx_bf16", "avx512_bf16"} & set(flags))
     assert load_dynamics(PONG_GAN).bf16 == native_bf16("cpu")
     assert load_dynamics(PONG_GAN, bf16=True).bf16 is True
+
+
+def test_trainers_default_to_bf16_only_where_it_is_native(pong_dataset, tmp_path):
+    """Emulated bf16 is many times slower than fp32: train-model (its preset's bf16), train-agent and
+    train-reward use it by default only where the device computes it natively; an explicit flag wins."""
+    from gantree.configs import TrainAgentConfig, TrainModelConfig
+    from gantree.precision import native_bf16
+    from gantree.training import dqn, dynamics
+
+    native = native_bf16("cpu")
+    model = dynamics.resolve_config(TrainModelConfig(data=pong_dataset, out=tmp_path / "m", preset="cpu", device="cpu"))
+    assert model.bf16 is native
+    assert dynamics.resolve_config(TrainModelConfig(data=pong_dataset, out=tmp_path / "m", preset="cpu",
+                                                    device="cpu", bf16=True)).bf16 is True
+    assert dqn.resolve_config(TrainAgentConfig(out=tmp_path / "a", device="cpu")).bf16 is native
+    assert dqn.resolve_config(TrainAgentConfig(out=tmp_path / "a", device="cpu", bf16=True)).bf16 is True

@@ -37,6 +37,7 @@ from ..models.multiscale import (
     frame_pyramid,
     targets_at_scales,
 )
+from ..precision import resolve_bf16
 from .checkpoint import (
     check_device,
     checkpoint_file,
@@ -131,7 +132,7 @@ def resolve_config(cfg: TrainModelConfig) -> TrainModelConfig:
         movement_threshold=cfg.movement_threshold if cfg.movement_threshold is not None else preset.movement_threshold,
         lr_generator=cfg.lr_generator if cfg.lr_generator is not None else preset.lr_generator,
         lr_discriminator=cfg.lr_discriminator if cfg.lr_discriminator is not None else preset.lr_discriminator,
-        bf16=cfg.bf16 if cfg.bf16 is not None else preset.bf16,
+        bf16=cfg.bf16 if cfg.bf16 is not None else preset.bf16 and resolve_bf16(None, cfg.device),
         gdl_start=cfg.gdl_start if cfg.gdl_start is not None else preset.gdl_start,
         action_history=cfg.action_history if kind.takes_actions else 0,
     )
