@@ -29,7 +29,7 @@ _API = {
     "dream_env": ("gantree.dream.env", "dream_env"),
     "DreamStart": ("gantree.dream.env", "DreamStart"),
     "load_agent": ("gantree.agents", "load_agent"),
-    "evaluate_agent": ("gantree.agents", "evaluate_agent"),
+    "evaluate_agent": ("gantree.playing", "evaluate_agent"),
     "TreePlanner": ("gantree.planning.tree", "TreePlanner"),
     "TreeSearchConfig": ("gantree.planning.tree", "TreeSearchConfig"),
     "GantreeError": ("gantree.errors", "GantreeError"),

@@ -201,7 +201,7 @@ class Demo:
         if not agent.exists():
             print(f"skipped: {agent} is missing (no Pong DQN has been trained and shipped yet)")
         else:
-            from .agents import evaluate_to_folder
+            from .agent_evaluation import evaluate_to_folder
             from .report.figures import draw_decision
 
             tree_model = self.pretrained if self.pretrained.exists() else gan / "model.pt"
@@ -321,7 +321,7 @@ class Evaluate(_EvaluateConfig):
     """Play full games with an agent (the DQN alone, or a planner over a model) and report raw scores."""
 
     def run(self) -> int:
-        from .agents import evaluate_to_folder
+        from .agent_evaluation import evaluate_to_folder
         from .locks import writer_lock
 
         check_decision_rule(self.depth, self.tie_tolerance, self.blend)

@@ -16,12 +16,7 @@ import tyro
 
 from .models.kinds import ModelKindName
 from .planning.registry import PlannerName
-
-AGENT_TIE_TOLERANCE = 0.02
-"""The default tie tolerance of the tree planner's root values: gantree.agents.AGENT_TIE_TOLERANCE
-(documented there), repeated here because gantree.agents imports torch; tests/test_cli.py checks
-that the two agree."""
-
+from .planning.rule import DEFAULT_TIE_TOLERANCE
 
 # --- gantree train-agent (gantree.training.dqn) --------------------------------------------------
 # Options that change what a run computes: a resumed run must have the same ones.
@@ -30,9 +25,10 @@ RESUME_MUST_MATCH = (
     "train_every_agent_steps", "target_update_every_agent_steps", "batch_size", "lr", "gamma", "epsilon_start",
     "epsilon_end", "epsilon_fraction", "double_dqn", "n_step", "loss", "max_grad_norm", "clip_rewards",
     "end_of_life_terminal", "planner", "depth", "dynamics", "tie_tolerance", "simulations", "bf16", "init_agent",
+    "envs",
 )
 
-RESUME_DEFAULTS = {"n_step": 1, "tie_tolerance": 1e-6, "simulations": None}
+RESUME_DEFAULTS = {"n_step": 1, "tie_tolerance": 1e-6, "simulations": None, "envs": 1}
 """The value of a RESUME_MUST_MATCH option in runs saved before the option existed."""
 
 
@@ -112,9 +108,14 @@ class TrainAgentConfig:
     dynamics checkpoint (model.pt of gantree train-model)."""
     simulations: int | None = None
     """With --planner mcts: simulations per decision (default 64)."""
-    tie_tolerance: float = AGENT_TIE_TOLERANCE
+    envs: int = 1
+    """Training environments stepped side by side (env i reset with --seed + i; the replay buffer split
+    between them): each agent step of all of them is one planner call over all their roots (a learned
+    model: one model call per depth for all N). Gradient steps and target updates stay per agent step
+    counted over all envs; evaluation plays min(N, --eval-episodes) games at a time."""
+    tie_tolerance: float = DEFAULT_TIE_TOLERANCE
     """With --planner tree: root values within this of the best are ties, and ties go to the DQN's
-    greedy action (0: the paper's strict argmax; see gantree.agents.AGENT_TIE_TOLERANCE)."""
+    greedy action (0: the paper's strict argmax; see gantree.planning.rule.DEFAULT_TIE_TOLERANCE)."""
     bf16: bool | None = None
     """bf16 autocast for the gradient steps; default: where the device computes bf16 natively (AMX or
     AVX512-BF16 on CPU, compute capability >= 8 on GPU), else fp32. Acting stays fp32."""
@@ -291,7 +292,7 @@ class EvalModelConfig:
     progress: bool = True
 
 
-# --- gantree evaluate (gantree.agents.evaluate_to_folder) ----------------------------------------
+# --- gantree evaluate (gantree.agent_evaluation.evaluate_to_folder) ----------------------------------------
 @dataclass
 class EvaluateConfig:
     """``gantree evaluate``: play full games with an agent (the DQN alone, or a planner over a model) and
@@ -343,6 +344,10 @@ class EvaluateConfig:
     workers: int = 1
     """Play the games in this many processes at once (one thread each; e.g. one per core). Games are
     the same as with one process up to floating-point near-ties, which can differ with thread counts."""
+    envs: int = 1
+    """Play this many games at a time in one process, the planner searching all their roots together (a
+    learned model: one model call per depth for all of them). Same games as --envs 1 up to float
+    near-ties; decision times are the batch's time shared by its games."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """Where the Q-network and a learned model run: auto takes a CUDA GPU when present, else the CPU."""
     quiet: bool = False

@@ -709,7 +709,7 @@ def evaluate_step(exp: Experiment, planner: PlannerSpec) -> PipelineStep:
         return _derived_status([out / "evaluation.json"], inputs, _read_json(out / "evaluation.json"), expected)
 
     def run(st: Status) -> None:
-        from .agents import evaluate_to_folder
+        from .agent_evaluation import evaluate_to_folder
         from .locks import writer_lock
 
         with writer_lock(out, "evaluate"):

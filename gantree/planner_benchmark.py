@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from .agents import evaluation_settings, load_agent, qnet_from_state, resolve_dynamics
+from .agents import load_agent, qnet_from_state, resolve_dynamics
 from .checkpoints import checkpoint_file, load_checkpoint, save_checkpoint
 from .configs import EvalPlannerConfig
 from .envs import AtariEnv
@@ -45,6 +45,7 @@ from .errors import UsageError
 from .files import atomic_write, atomic_write_json, atomic_write_text, make_folder
 from .locks import writer_lock
 from .planning.tree import TreePlanner, TreeSearchConfig, check_depth, choose_actions, decision_scores
+from .playing import evaluation_settings
 from .provenance import git_revision
 
 STATES_FORMAT = 1

@@ -13,7 +13,7 @@ import json
 import sys
 from pathlib import Path
 
-from gantree.agents import AGENT_TABLE_HEADER, agent_table_row
+from gantree.agent_evaluation import AGENT_TABLE_HEADER, agent_table_row
 
 
 def main(folders: list[str]) -> int:

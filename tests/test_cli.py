@@ -240,8 +240,8 @@ def test_parse_errors_keep_tyros_hints_on_one_line(args, hint):
     assert len(gantree(*args).stderr.strip().splitlines()) == 1
 
 
-def test_the_cli_default_tie_tolerance_is_the_agents():
-    from gantree.agents import AGENT_TIE_TOLERANCE
-    from gantree.configs import AGENT_TIE_TOLERANCE as CLI_DEFAULT
+def test_the_cli_default_tie_tolerance_is_the_planners():
+    from gantree.configs import TrainAgentConfig
+    from gantree.planning.rule import DEFAULT_TIE_TOLERANCE, PLANNING_DEFAULTS
 
-    assert CLI_DEFAULT == AGENT_TIE_TOLERANCE
+    assert TrainAgentConfig.tie_tolerance == DEFAULT_TIE_TOLERANCE == PLANNING_DEFAULTS["tie_tolerance"]

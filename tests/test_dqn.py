@@ -7,11 +7,12 @@ import pytest
 import torch
 from torch import nn
 
-from gantree.agents import Agent, evaluate_agent, load_agent
+from gantree.agents import Agent, load_agent
 from gantree.envs import make_env
 from gantree.errors import UsageError
 from gantree.models.dynamics import Step
 from gantree.models.qnet import QNetConfig, QNetwork
+from gantree.playing import evaluate_agent
 from gantree.training.checkpoint import load_checkpoint
 from gantree.training.dqn import TrainAgentConfig, train_agent
 from gantree.training.replay import ReplayBuffer, replay_bytes_per_step
@@ -93,7 +94,7 @@ def test_gradient_step_fits_a_fixed_batch(tmp_path):
     pong.reset(seed=0)
     breakout.reset(seed=0)
     rng = np.random.default_rng(0)
-    buffer = trainer.buffer
+    buffer = trainer.buffer[0]
     for step in range(48):  # one-step episodes: each stack is one game's frame
         env = pong if step % 2 == 0 else breakout
         for _ in range(5):
@@ -263,7 +264,7 @@ def test_exact_resume_with_replay(tmp_path, capsys):
         assert other["counters"] == straight["counters"]
         for key in ("weights", "target"):
             assert_same_tensors(straight[key], other[key])
-        assert torch.equal(straight["env_state"]["ale"], other["env_state"]["ale"])
+        assert torch.equal(straight["env_state"][0]["ale"], other["env_state"][0]["ale"])
         assert_same_tensors({k: v for k, v in straight["replay"].items() if isinstance(v, torch.Tensor)},
                             {k: v for k, v in other["replay"].items() if isinstance(v, torch.Tensor)})
     # metrics.jsonl of the resumed run holds each record once.
@@ -326,14 +327,14 @@ def test_agent_in_a_gymnasium_loop(pong_run, planner, dynamics):
             observation, *_ = env.step(action)
         if planner is None:
             assert plan.nodes_expanded == 0 and torch.allclose(plan.root_values.float(), plan.root_q)
-            assert plan.action == int(agent.qnet.q_values(agent._frames[None])[0].argmax())
+            assert plan.action == int(agent.qnet.q_values(agent.history.frames[None])[0].argmax())
         else:
             assert plan.nodes_expanded == 6 and plan.model == dynamics
             assert agent.planner.name == planner
         # The history repeats the episode's first observation after reset.
         agent.reset()
         agent.plan(observation)
-        assert all((frame == observation).all() for frame in agent._frames)
+        assert all((frame == observation).all() for frame in agent.history.frames)
 
 
 def tiny_dynamics_checkpoint(path, game="pong", size=84, num_actions=6):
@@ -357,7 +358,7 @@ def test_tree_over_a_learned_dynamics_checkpoint(pong_run, tmp_path):
         plan = agent.plan(observation)
         assert plan.model == "gan" and plan.nodes_expanded == 6
         observation, *_ = env.step(plan.action)
-    assert agent._actions.shape == (1,) and agent._actions[-1] == plan.action  # j = 2: one past action kept
+    assert agent.history.actions.shape == (1,) and agent.history.actions[-1] == plan.action  # j = 2: one past action kept
     for options, message in [(dict(size=64), r"works on frames \(64, 64\)"),
                              (dict(num_actions=4), "has 4 actions, the agent 6"),
                              (dict(game="breakout"), "trained on breakout, the agent on pong")]:
@@ -389,7 +390,7 @@ def test_evaluate_agent(pong_run):
 
 def evaluate_in(agent, out, **options):
     """``gantree evaluate --quiet`` with these options."""
-    from gantree.agents import evaluate_to_folder
+    from gantree.agent_evaluation import evaluate_to_folder
     from gantree.configs import EvaluateConfig
 
     return evaluate_to_folder(EvaluateConfig(agent, out, quiet=True, **options))

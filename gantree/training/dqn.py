@@ -43,7 +43,7 @@ import torch
 import torch.nn.functional as F
 
 from .. import __version__
-from ..agents import Agent, build_planner, evaluate_agent, resolve_dynamics
+from ..agents import Agent, AgentBatch, build_planner, resolve_dynamics
 from ..configs import RESUME_DEFAULTS, RESUME_MUST_MATCH, TrainAgentConfig
 from ..cpu_memory import keep_large_allocations
 from ..devices import resolve_device
@@ -52,6 +52,7 @@ from ..errors import GantreeError, UsageError, require
 from ..models.qnet import QNetConfig, QNetwork
 from ..planning.registry import PLANNERS, planner_entry
 from ..planning.rule import MAX_DEPTH
+from ..playing import evaluate_agent
 from ..precision import resolve_bf16
 from .checkpoint import (
     CheckpointError,
@@ -62,7 +63,7 @@ from .checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from .replay import ReplayBuffer, replay_bytes_per_step
+from .replay import ReplayBuffers, replay_bytes_per_step
 from .run import RunLog, RunSpec, StepReport, run_folder, run_training
 
 
@@ -94,6 +95,9 @@ def resolve_config(cfg: TrainAgentConfig) -> TrainAgentConfig:
          f"--depth must be an integer in 1..{MAX_DEPTH}, got {str(cfg.depth)[:20]} (no planning is --planner none)"),
         (cfg.checkpoint_minutes > 0 and cfg.keep_checkpoints >= 1, "checkpoint options must be positive"),
         (cfg.log_every_agent_steps >= 1, f"--log-every-agent-steps must be >= 1, got {cfg.log_every_agent_steps}"),
+        (isinstance(cfg.envs, int) and 1 <= cfg.envs <= 256, f"--envs must be an integer in 1..256, got {cfg.envs!r}"),
+        (cfg.buffer_agent_steps // max(cfg.envs, 1) >= 16,
+         f"--buffer-agent-steps {cfg.buffer_agent_steps} split over --envs {cfg.envs} leaves under 16 per env"),
     ]
     require(checks)
     check_device(cfg.device)
@@ -212,25 +216,17 @@ class DQNTrainer:
             self.target.to(torch.bfloat16)
         self.optimizer = _adam(self.qnet.parameters(), cfg.lr)
         check_replay_memory(cfg.buffer_agent_steps, self.settings.frame_shape)
-        self.buffer = ReplayBuffer(cfg.buffer_agent_steps, self.settings.frame_shape, self.qnet_cfg.history,
-                                   self.settings.num_actions)
-        self.env = AtariEnv(self.settings)
-        self.eval_env = AtariEnv(self.settings) if cfg.eval_episodes else None
-        game = self.settings.game
-        planning = planner_entry(cfg.planner).needs_model
-        if planning and cfg.dynamics != "oracle":
-            shared = resolve_dynamics(cfg.dynamics, None, self.qnet_cfg, game, cfg.planner)  # load a checkpoint once
-            train_model = eval_model = shared
-        else:
-            train_model = eval_model = cfg.dynamics if planning else None
-        self.agent = Agent(self.qnet, build_planner(self.qnet, cfg.planner, cfg.depth, train_model, self.env, game,
-                                                    cfg.gamma, cfg.tie_tolerance, simulations=cfg.simulations),
-                           rng=self.rng, settings=self.settings)
-        self.eval_agent = None
-        if self.eval_env is not None:
-            planner = build_planner(self.qnet, cfg.planner, cfg.depth, eval_model, self.eval_env, game, cfg.gamma,
-                                    cfg.tie_tolerance, simulations=cfg.simulations)
-            self.eval_agent = Agent(self.qnet, planner, epsilon=cfg.eval_epsilon, settings=self.settings)
+        self.buffer = ReplayBuffers(cfg.envs, cfg.buffer_agent_steps, self.settings.frame_shape,
+                                    self.qnet_cfg.history, self.settings.num_actions)
+        self.envs = [AtariEnv(self.settings) for _ in range(cfg.envs)]
+        self.env = self.envs[0]
+        eval_count = min(cfg.envs, cfg.eval_episodes)
+        self.eval_envs = [AtariEnv(self.settings) for _ in range(eval_count)]
+        # One generator with one env, so a run plays as before --envs existed; one per env with more.
+        rngs = [self.rng] if cfg.envs == 1 else [np.random.default_rng([cfg.seed, 1, i]) for i in range(cfg.envs)]
+        self.batch = self._agents(self.envs, rngs)
+        self.agent = self.batch.agent
+        self.eval_batch = self._agents(self.eval_envs, None, cfg.eval_epsilon) if eval_count else None
         self.eval_seed = 1_000_003 * (cfg.seed + 1)  # the same evaluation games at every evaluation
         # Counters.
         self.agent_steps = 0
@@ -238,62 +234,88 @@ class DQNTrainer:
         self.episodes = 0
         self.evaluations = 0
         self.train_from = cfg.learning_starts_agent_steps
-        self.episode_return = 0.0
-        self.episode_length = 0
-        self.lives = 0
-        self.observation: np.ndarray | None = None
+        self.episode_returns = [0.0] * cfg.envs
+        self.episode_lengths = [0] * cfg.envs
+        self.lives = [0] * cfg.envs
+        self.observations: list[np.ndarray | None] = [None] * cfg.envs
         self.epsilon_decay_agent_steps = max(1.0, cfg.epsilon_fraction * cfg.agent_steps)
         self._loss_sum = 0.0
         self._q_sum = 0.0
         self._losses = 0
         self.last_eval: dict[str, Any] = {}
 
+    def _agents(self, envs: list[AtariEnv], rngs, epsilon: float = 0.0) -> AgentBatch:
+        """The agents acting in ``envs``: one planner for all (a learned model plans every root in one call),
+        or one per env where it plans over that env's emulator (the oracle)."""
+        cfg, game = self.cfg, self.settings.game
+        planning = planner_entry(cfg.planner).needs_model
+        dynamics = cfg.dynamics if planning else None
+        if planning and cfg.dynamics != "oracle":
+            if not hasattr(self, "_model"):  # load a checkpoint once, for training and evaluation
+                self._model = resolve_dynamics(cfg.dynamics, None, self.qnet_cfg, game, cfg.planner)
+            dynamics = self._model
+
+        def planner(env: AtariEnv):
+            return build_planner(self.qnet, cfg.planner, cfg.depth, dynamics, env, game, cfg.gamma, cfg.tie_tolerance,
+                                 simulations=cfg.simulations)
+
+        first = planner(envs[0])
+        per_env = len(envs) > 1 and getattr(first.model, "max_roots", None) == 1
+        agent = Agent(self.qnet, first, epsilon=epsilon, rng=self.rng, settings=self.settings)
+        planners = [first] + [planner(env) for env in envs[1:]] if per_env else None
+        return AgentBatch(agent, len(envs), planners, rngs=rngs or [self.rng] * len(envs))
+
     # --- episodes ---------------------------------------------------------------------------
     def start(self) -> None:
-        """A fresh run: reset the training env with the run's seed."""
-        self._new_episode(seed=self.cfg.seed)
+        """A fresh run: reset training env i with the run's seed + i."""
+        for index in range(self.cfg.envs):
+            self._new_episode(index, seed=self.cfg.seed + index)
 
-    def _new_episode(self, seed: int | None = None) -> None:
-        observation, info = self.env.reset(seed=seed)
-        self.observation = observation
-        self.lives = info["lives"]
-        self.episode_return, self.episode_length = 0.0, 0
-        self.buffer.start_episode(observation)
-        self.agent.reset()
+    def _new_episode(self, index: int, seed: int | None = None) -> None:
+        observation, info = self.envs[index].reset(seed=seed)
+        self.observations[index] = observation
+        self.lives[index] = info["lives"]
+        self.episode_returns[index], self.episode_lengths[index] = 0.0, 0
+        self.buffer[index].start_episode(observation)
+        self.batch.reset(index)
 
     def epsilon(self) -> float:
         cfg = self.cfg
         progress = min(1.0, self.agent_steps / self.epsilon_decay_agent_steps)
         return cfg.epsilon_start + progress * (cfg.epsilon_end - cfg.epsilon_start)
 
-    # --- one agent step ---------------------------------------------------------------------
-    def agent_step(self) -> dict[str, Any] | None:
-        """One agent step (and the gradient step / target update it is due); returns the finished
-        episode's record when the step ended one."""
-        cfg, agent = self.cfg, self.agent
-        agent.epsilon = self.epsilon()
-        action = agent.act(self.observation)
-        observation, reward, terminated, truncated, info = self.env.step(action)
-        lives = info["lives"]
-        done = terminated or (cfg.end_of_life_terminal and lives < self.lives)
-        self.lives = lives
-        ended = terminated or truncated
-        self.buffer.add(action, reward, done, observation, episode_end=ended)
-        self.agent_steps += 1
-        self.episode_return += reward
-        self.episode_length += 1
-        self.observation = observation
-        finished = None
-        if ended:
-            self.episodes += 1
-            finished = {"episode": self.episodes, "return": self.episode_return, "length": self.episode_length,
-                        "truncated": bool(truncated)}
-            self._new_episode()
-        if self.agent_steps >= self.train_from:
-            if self.agent_steps % cfg.train_every_agent_steps == 0:
-                self.train_step()
-            if self.agent_steps % cfg.target_update_every_agent_steps == 0:
-                self.update_target()
+    # --- one agent step in every env ---------------------------------------------------------
+    def agent_step(self) -> list[dict[str, Any]]:
+        """One agent step in each env (in the first ones only where fewer are left to train): the agents
+        decide together, then each env steps in order, each agent step followed by the gradient step /
+        target update it is due. Returns the records of the episodes that ended."""
+        cfg = self.cfg
+        active = list(range(max(1, min(cfg.envs, cfg.agent_steps - self.agent_steps))))
+        self.batch.epsilon = self.epsilon()
+        actions = self.batch.act([self.observations[i] for i in active], active)
+        finished = []
+        for index, action in zip(active, actions, strict=True):
+            observation, reward, terminated, truncated, info = self.envs[index].step(action)
+            lives = info["lives"]
+            done = terminated or (cfg.end_of_life_terminal and lives < self.lives[index])
+            self.lives[index] = lives
+            ended = terminated or truncated
+            self.buffer[index].add(action, reward, done, observation, episode_end=ended)
+            self.agent_steps += 1
+            self.episode_returns[index] += reward
+            self.episode_lengths[index] += 1
+            self.observations[index] = observation
+            if ended:
+                self.episodes += 1
+                finished.append({"episode": self.episodes, "return": self.episode_returns[index],
+                                 "length": self.episode_lengths[index], "truncated": bool(truncated),
+                                 **({"env": index} if cfg.envs > 1 else {})})
+                self._new_episode(index)
+            if self.agent_steps >= self.train_from:
+                if self.agent_steps % cfg.train_every_agent_steps == 0:
+                    self.train_step()
+                if self.agent_steps % cfg.target_update_every_agent_steps == 0:
+                    self.update_target()
         return finished
 
     # --- one gradient step ------------------------------------------------------------------
@@ -354,10 +376,10 @@ class DQNTrainer:
     # --- evaluation -------------------------------------------------------------------------
     def evaluate(self) -> dict[str, Any]:
         """Full games at ``eval_epsilon`` with raw scores; the same games (seeds) every time."""
-        if self.eval_agent is None:
+        if self.eval_batch is None:
             return {}
         self.evaluations += 1
-        return evaluate_agent(self.eval_agent, self.eval_env, self.cfg.eval_episodes, seed=self.eval_seed)
+        return evaluate_agent(self.eval_batch, self.eval_envs, self.cfg.eval_episodes, seed=self.eval_seed)
 
     # --- state ------------------------------------------------------------------------------
     def state(self, with_replay: bool | None = None) -> dict[str, Any]:
@@ -372,10 +394,12 @@ class DQNTrainer:
             "optimizer": self.optimizer.state_dict(),
             "counters": {"agent_steps": self.agent_steps, "gradient_steps": self.gradient_steps,
                          "episodes": self.episodes, "evaluations": self.evaluations, "train_from": self.train_from},
-            "episode": {"return": self.episode_return, "length": self.episode_length, "lives": self.lives},
+            "episode": [{"return": r, "length": n, "lives": lives} for r, n, lives in
+                        zip(self.episode_returns, self.episode_lengths, self.lives, strict=True)],
             "rng": rng_state(self.rng),
-            "env_state": env_state(self.env),
-            "agent_state": self.agent.state(),
+            "env_rngs": [rng_state(rng) for rng in self.batch.rngs] if self.cfg.envs > 1 else [],
+            "env_state": [env_state(env) for env in self.envs],
+            "agent_state": self.batch.state(),
             "replay": self.buffer.state_dict() if with_replay else None,
             "gantree_version": __version__,
         }
@@ -390,18 +414,25 @@ class DQNTrainer:
         self.episodes = counters["episodes"]
         self.evaluations = counters["evaluations"]
         self.train_from = counters["train_from"]
-        episode = state["episode"]
-        self.episode_return, self.episode_length, self.lives = episode["return"], episode["length"], episode["lives"]
         set_rng_state(state["rng"], self.rng)
-        restore_env_state(self.env, state["env_state"])
-        self.observation = self.env.observation
-        self.agent.load_state(state["agent_state"])
+        for rng, saved in zip(self.batch.rngs if self.cfg.envs > 1 else [], state.get("env_rngs", []), strict=True):
+            set_rng_state(saved, rng)
+        episodes, envs, agents = (_as_list(state[key]) for key in ("episode", "env_state", "agent_state"))
+        if len(envs) != self.cfg.envs:
+            raise UsageError(f"the checkpoint holds {len(envs)} training envs, this run has --envs {self.cfg.envs}")
+        for index, (episode, saved_env) in enumerate(zip(episodes, envs, strict=True)):
+            self.episode_returns[index], self.episode_lengths[index] = episode["return"], episode["length"]
+            self.lives[index] = episode["lives"]
+            restore_env_state(self.envs[index], saved_env)
+            self.observations[index] = self.envs[index].observation
+        self.batch.load_state(agents)
         if state.get("replay") is not None:
             self.buffer.load_state_dict(state["replay"])
         else:
-            # No saved experience: the current frame opens the buffer, and learning waits until it
-            # holds learning-starts agent steps again.
-            self.buffer.start_episode(self.observation)
+            # No saved experience: the current frames open the buffers, and learning waits until they
+            # hold learning-starts agent steps again.
+            for index, observation in enumerate(self.observations):
+                self.buffer[index].start_episode(observation)
             self.train_from = max(self.train_from, self.agent_steps + self.cfg.learning_starts_agent_steps)
 
 
@@ -437,20 +468,26 @@ class DQNTrainer:
                 "gradient_steps": self.gradient_steps, "seconds": round(run.seconds(), 3)}
 
     def step(self, run: RunLog) -> StepReport:
-        """One agent step for the run loop: its records, and an evaluation when one is due."""
+        """One agent step in every env for the run loop: its records, and an evaluation when one is due
+        (when the agent steps pass a multiple of the interval)."""
         cfg = self.cfg
+        before = self.agent_steps
         finished = self.agent_step()
         steps = self.agent_steps
         report = StepReport()
-        if finished is not None:
-            run.log({**self._stamp("episode", run), **finished, "epsilon": round(self.epsilon(), 5)})
+        for episode in finished:
+            run.log({**self._stamp("episode", run), **episode, "epsilon": round(self.epsilon(), 5)})
             last = f"{self.last_eval['score_mean']:.1f}" if self.last_eval else "-"
-            report.postfix = {"ret": f"{finished['return']:.0f}", "eval": last}
-        if steps % cfg.log_every_agent_steps == 0:
+            report.postfix = {"ret": f"{episode['return']:.0f}", "eval": last}
+
+        def due(every: int) -> bool:
+            return every > 0 and steps // every > before // every
+
+        if due(cfg.log_every_agent_steps):
             rate = (steps - run.units_at_start) / max(run.seconds(), 1e-9)
             run.log({**self._stamp("train", run), **self.training_logs(), "epsilon": round(self.epsilon(), 5),
                      "agent_steps_per_second": rate})
-        if cfg.eval_every_agent_steps and steps % cfg.eval_every_agent_steps == 0 and steps < cfg.agent_steps:
+        if due(cfg.eval_every_agent_steps) and steps < cfg.agent_steps:
             self.evaluate_and_log(run)
             report.checkpoint = True
         return report
@@ -479,6 +516,11 @@ class DQNTrainer:
             "final_eval": {k: final[k] for k in ("score_mean", "score_std", "scores", "lengths", "episodes", "epsilon")}
             if final else None,
         }
+
+
+def _as_list(saved) -> list:
+    """A checkpoint's per-env entry as a list (checkpoints from before --envs hold one dict)."""
+    return saved if isinstance(saved, list) else [saved]
 
 
 # --------------------------------------------------------------------------------------------

@@ -276,3 +276,53 @@ class ReplayBuffer:
             array[held:] = 0
         self.written = int(state["written"])
         self._open = bool(state["open"])
+
+
+class ReplayBuffers:
+    """One :class:`ReplayBuffer` per training environment (``train-agent --envs N``), sampled as one.
+
+    Each environment's episodes go to its own ring of ``capacity // N`` slots, so stacks and n-step
+    paths never cross environments. A batch takes from ring ``i`` a share drawn multinomially in
+    proportion to the valid transitions it holds, i.e. uniformly over all of them; with one ring it is
+    exactly that ring's :meth:`ReplayBuffer.sample_n_step` (the same draws).
+    """
+
+    def __init__(self, count: int, capacity: int, frame_shape: tuple[int, ...], history: int = 4,
+                 num_actions: int = 255):
+        if count < 1:
+            raise UsageError(f"replay needs at least one environment, got {count}")
+        self.rings = [ReplayBuffer(capacity // count, frame_shape, history, num_actions) for _ in range(count)]
+
+    def __len__(self) -> int:
+        return sum(len(ring) for ring in self.rings)
+
+    def __getitem__(self, index: int) -> ReplayBuffer:
+        return self.rings[index]
+
+    @property
+    def transitions(self) -> int:
+        return sum(ring.transitions for ring in self.rings)
+
+    def sample_n_step(self, batch_size: int, n_step: int, rng: np.random.Generator):
+        """``batch_size`` n-step transitions from all rings (see :meth:`ReplayBuffer.sample_n_step`)."""
+        if len(self.rings) == 1:
+            return self.rings[0].sample_n_step(batch_size, n_step, rng)
+        held = np.array([ring.transitions for ring in self.rings], dtype=np.float64)
+        if held.sum() == 0:
+            raise UsageError("the replay buffer holds no complete transition yet")
+        counts = rng.multinomial(batch_size, held / held.sum())
+        parts = [ring.sample_n_step(int(count), n_step, rng) for ring, count in zip(self.rings, counts, strict=True)
+                 if count]
+        return tuple(torch.cat(tensors) for tensors in zip(*parts, strict=True))
+
+    def state_dict(self) -> dict[str, Any] | list[dict[str, Any]]:
+        """One ring's state as :meth:`ReplayBuffer.state_dict` gives it; several rings' as a list."""
+        states = [ring.state_dict() for ring in self.rings]
+        return states[0] if len(states) == 1 else states
+
+    def load_state_dict(self, state: dict[str, Any] | list[dict[str, Any]]) -> None:
+        states = [state] if isinstance(state, dict) else list(state)
+        if len(states) != len(self.rings):
+            raise UsageError(f"the saved replay has {len(states)} rings (--envs), this run {len(self.rings)}")
+        for ring, saved in zip(self.rings, states, strict=True):
+            ring.load_state_dict(saved)

@@ -1,0 +1,237 @@
+"""``gantree evaluate``: an evaluation folder (evaluation.json, evaluation.md, and the game log that makes
+it resumable), its games played in one process, N at a time in one process (``--envs``), or in worker
+processes (``--workers``); and the agent tables' rows.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import multiprocessing
+from collections.abc import Callable
+from concurrent import futures
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .agents import Agent, AgentBatch, load_agent
+from .configs import EvaluateConfig
+from .devices import resolve_device
+from .envs import AtariEnv
+from .errors import UsageError
+from .files import atomic_write_json, atomic_write_text
+from .planning.registry import planner_entry
+from .playing import evaluate_agent, evaluation_settings, play_games
+from .processes import die_with_parent
+from .progress import GameProgress
+from .video import VideoWriter
+
+__all__ = ["AGENT_TABLE_HEADER", "agent_table_row", "decision_rule", "evaluate_to_folder"]
+
+
+def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple[dict[str, Any], str]:
+    """``gantree evaluate``: play ``cfg.episodes`` full games, write ``cfg.out``/evaluation.json and
+    evaluation.md (the options are :class:`~gantree.configs.EvaluateConfig`'s; ``command``: the command
+    line recorded as provenance).
+
+    Each finished game is appended to ``out``/episodes.jsonl as it ends, so with ``resume`` an evaluation
+    stopped part way plays only the games it is missing (same settings required). With ``workers`` > 1
+    the games are played in that many processes (one thread each): the same games as one process up to
+    floating-point near-ties, which can differ between thread counts. Returns the result (what
+    evaluation.json holds) and its markdown table row.
+    """
+    from .provenance import git_revision
+
+    out, games_file = _check_evaluation_folder(cfg)
+    settings = load_agent(cfg.agent).settings
+    if settings is None:
+        raise UsageError(f"{cfg.agent}: the agent checkpoint records no env settings")
+    settings = evaluation_settings(settings, cfg.protocol, cfg.max_episode_steps)  # recorded as the agent's noop_max
+    played_settings = replace(settings, noop_max=cfg.noop_max)
+    env = AtariEnv(played_settings)
+    tree = planner_entry(cfg.planner).needs_model  # it plans over --dynamics
+    options = {"simulations": cfg.simulations} if cfg.simulations is not None else {}
+    loader = dict(path=cfg.agent, planner=cfg.planner, depth=cfg.depth, dynamics=cfg.dynamics if tree else None,
+                  tie_tolerance=cfg.tie_tolerance, blend=cfg.blend, device=cfg.device, options=options)
+    agent = _load_evaluated_agent(loader, env)
+    rule = agent.planner.settings() if tree else {}  # as resolved from the options and the model's defaults
+    recorded = {"agent_path": str(cfg.agent), "planner": cfg.planner, "depth": rule.get("depth", 0),
+                "dynamics": cfg.dynamics if tree else None, "tie_tolerance": rule.get("tie_tolerance"),
+                "blend": rule.get("blend"), "settings": settings.to_dict(), "noop_max": cfg.noop_max,
+                "epsilon": float(cfg.epsilon), "seed": cfg.seed, **({"planner_options": options} if options else {})}
+    played = _played_games(games_file, recorded) if cfg.resume and games_file.exists() else {}
+    played = {k: v for k, v in played.items() if k < cfg.episodes}
+    out.mkdir(parents=True, exist_ok=True)
+    # (Re)write the log: the settings, then the games kept (a line cut short by a kill is dropped).
+    atomic_write_text(games_file, "".join(json.dumps(line) + "\n" for line in
+                                          [{"settings": recorded}, *(played[k] for k in sorted(played))]))
+    if 0 < len(played) < cfg.episodes:
+        print(f"{out}: resuming, {len(played)} of {cfg.episodes} games already played")
+
+    def keep(record: dict[str, Any]) -> None:
+        with games_file.open("a") as handle:
+            handle.write(json.dumps(record) + "\n")
+
+    video_path = out / "episode0.mp4" if cfg.video and 0 not in played else None
+    with GameProgress(cfg.episodes, len(played), enabled=not cfg.quiet) as progress:
+        if cfg.workers > 1 and cfg.episodes - len(played) > 1:
+            loader.update(settings=played_settings, epsilon=cfg.epsilon)
+            _play_in_workers(loader, cfg, played, video_path, keep, progress)
+            video_path = None
+        batch, envs = _batch_of(agent, env, loader, cfg.envs)
+        result = evaluate_agent(batch, envs, cfg.episodes, cfg.seed, epsilon=cfg.epsilon, video=video_path,
+                                played=played, on_episode=keep, progress=progress)
+    result.update(game=settings.game, protocol=settings.protocol, noop_max=cfg.noop_max,
+                  max_episode_steps=settings.max_episode_steps, dynamics=cfg.dynamics if tree else None,
+                  agent_path=str(cfg.agent), command=command, git_revision=git_revision())
+    atomic_write_json(out / "evaluation.json", result)
+    line = agent_table_row(result)
+    atomic_write_text(out / "evaluation.md", AGENT_TABLE_HEADER + line + "\n")
+    return result, line
+
+
+def _check_evaluation_folder(cfg: EvaluateConfig) -> tuple[Path, Path]:
+    """The evaluation's options that need no model, and its folder: refused where it would overwrite a
+    finished or partial evaluation without --overwrite / --resume. Returns the folder and its game log."""
+    if not isinstance(cfg.episodes, int) or cfg.episodes < 1:
+        raise UsageError(f"--episodes must be >= 1, got {cfg.episodes}")
+    if not isinstance(cfg.workers, int) or cfg.workers < 1:
+        raise UsageError(f"--workers must be an integer >= 1, got {cfg.workers!r}")
+    if not isinstance(cfg.envs, int) or not 1 <= cfg.envs <= 256:
+        raise UsageError(f"--envs must be an integer in 1..256, got {cfg.envs!r}")
+    if cfg.envs > 1 and cfg.workers > 1:
+        raise UsageError("--envs and --workers both above 1: choose one (--envs N plays N games in one process, "
+                         "--workers N in N processes)")
+    if not 0 <= cfg.noop_max <= 1000:
+        raise UsageError(f"--noop-max must be in 0..1000, got {cfg.noop_max}")
+    resolve_device(cfg.device)
+    out = Path(cfg.out)
+    if cfg.overwrite and cfg.resume:
+        raise UsageError("--overwrite and --resume contradict each other: choose one")
+    if not cfg.overwrite and (out / "evaluation.json").exists():
+        what = "a finished evaluation (evaluation.json)" if cfg.resume else "evaluation.json"
+        raise UsageError(f"{out} already holds {what}; pass --overwrite or choose another --out")
+    games_file = out / "episodes.jsonl"
+    if games_file.exists() and not (cfg.resume or cfg.overwrite):
+        raise UsageError(f"{out} holds a partial evaluation ({games_file.name}); pass --resume to finish it or "
+                         f"--overwrite to start again")
+    return out, games_file
+
+
+def _batch_of(agent: Agent, env: AtariEnv, loader: dict[str, Any], count: int) -> tuple[AgentBatch, list[AtariEnv]]:
+    """``count`` agents and envs playing side by side: ``agent`` shared where its planner plans many roots at
+    once, else (a live emulator) one agent of ``loader``'s per env."""
+    envs = [env] + [AtariEnv(env.settings) for _ in range(count - 1)]
+    if count > 1 and getattr(agent.planner.model, "max_roots", None) == 1:
+        planners = [agent.planner] + [_load_evaluated_agent(loader, e).planner for e in envs[1:]]
+        return AgentBatch(agent, count, planners, rngs=[agent.rng] * count), envs
+    return AgentBatch(agent, count, rngs=[agent.rng] * count), envs
+
+
+def _load_evaluated_agent(loader: dict[str, Any], env: AtariEnv) -> Agent:
+    """The agent of an evaluation from its loader (the options a worker process loads it with too)."""
+    return load_agent(loader["path"], planner=loader["planner"], depth=loader["depth"], dynamics=loader["dynamics"],
+                      env=env, tie_tolerance=loader["tie_tolerance"], blend=loader["blend"], device=loader["device"],
+                      **loader["options"])
+
+
+def _play_in_workers(loader: dict[str, Any], cfg: EvaluateConfig, played: dict[int, dict[str, Any]],
+                     video_path: Path | None, keep: Callable[[dict[str, Any]], None], progress: GameProgress) -> None:
+    """Play the games missing from ``played`` in ``cfg.workers`` processes, adding each in game order (so the
+    game log stays in order)."""
+    missing = [k for k in range(cfg.episodes) if k not in played]
+    context = multiprocessing.get_context("spawn")  # safe whatever the parent has imported
+    with futures.ProcessPoolExecutor(min(cfg.workers, len(missing)), mp_context=context, initializer=_init_worker,
+                                     initargs=(loader,)) as pool:
+        for record in pool.map(functools.partial(_worker_game, seed=cfg.seed, video=video_path), missing):
+            played[record["episode"]] = record
+            keep(record)
+            progress.game_done(record)
+
+
+AGENT_TABLE_HEADER = ("| game | agent | raw score (mean ± std) | s.e. | episodes | overrides | ms per decision |\n"
+                      "|---|---|---|---|---|---|---|\n")
+"""The header of the agent tables: one row per ``gantree evaluate`` (:func:`agent_table_row`)."""
+
+
+def agent_table_row(result: dict[str, Any]) -> str:
+    """The agent-table row of an evaluation (what evaluation.json holds; older files lack the blend, the
+    standard error and the override rate: the blend is then 1, the others are computed or shown as -)."""
+    planned = result.get("depth", 0) > 0
+    what = "DQN"
+    if planned:
+        rule = decision_rule(result.get("blend") or 1.0, result["tie_tolerance"])
+        search = result.get("search_label") or f"tree d={result['depth']}"  # files before MCTS: the tree
+        what = f"DQN + {search} over {result['dynamics']} ({rule})"
+    if result.get("protocol", "paper") != "paper":
+        what += f", {result['protocol']} protocol"
+    notes, episodes = [], result["episodes"]
+    if result["truncated_episodes"]:
+        notes.append(f"{result['truncated_episodes']} cut at {result['max_episode_steps']:,} steps")
+    if result.get("distinct_games") is not None and result["distinct_games"] < episodes:
+        notes.append(f"{result['distinct_games']} distinct")
+    games = f"{episodes} ({'; '.join(notes)})" if notes else str(episodes)
+    scores = np.asarray(result["scores"], dtype=np.float64)
+    sem = result.get("score_sem")
+    if sem is None and len(scores) > 1:
+        sem = float(scores.std(ddof=1) / np.sqrt(len(scores)))
+    rate = result.get("override_rate")
+    overrides = "-" if not planned or rate is None else f"{100 * rate:.1f}%"
+    return (f"| {result['game']} | {what} | {result['score_mean']:.1f} ± {result['score_std']:.1f} | "
+            f"{'-' if sem is None else f'{sem:.1f}'} | {games} | {overrides} | {result['latency_ms']['mean']:.1f} ms |")
+
+
+def decision_rule(blend: float, tie_tolerance: float) -> str:
+    """How a table names a planner's decision rule: ``ties within 0.02``, or ``w 0.5, ties within 0.02``."""
+    ties = f"ties within {tie_tolerance:g}"
+    return ties if blend == 1.0 else f"w {blend:g}, {ties}"
+
+
+def _played_games(path: Path, recorded: dict[str, Any]) -> dict[int, dict[str, Any]]:
+    """The finished games of a partial evaluation, after checking it was made with ``recorded``'s
+    settings (a line cut short by a kill is dropped: that game is played again)."""
+    lines = path.read_text().splitlines()
+    try:
+        header = json.loads(lines[0])["settings"] if lines else None
+    except (ValueError, KeyError, TypeError):
+        header = None
+    if not isinstance(header, dict):
+        raise UsageError(f"{path} is not a gantree evaluation's game log; remove it or pass --overwrite")
+    header.setdefault("blend", 1.0 if header.get("planner") == "tree" else None)  # logs from before the blend
+    differ = sorted(k for k in set(header) | set(recorded) if header.get(k) != recorded.get(k))
+    if differ:
+        raise UsageError(f"cannot resume {path.parent}: its games were played with other settings "
+                         f"({', '.join(differ)}); pass --overwrite to start again")
+    games: dict[int, dict[str, Any]] = {}
+    for line in lines[1:]:
+        try:
+            record = json.loads(line)
+            games[int(record["episode"])] = record
+        except (ValueError, KeyError, TypeError):
+            continue
+    return games
+
+
+_WORKER: dict[str, Any] = {}
+"""A worker process's agent and env (``evaluate --workers``)."""
+
+
+def _init_worker(loader: dict[str, Any]) -> None:
+    die_with_parent()  # a killed evaluate leaves no worker playing on
+    torch.set_num_threads(1)  # workers run side by side, one per core
+    env = AtariEnv(loader["settings"])
+    agent = _load_evaluated_agent(loader, env)
+    agent.epsilon = float(loader["epsilon"])
+    _WORKER.update(batch=AgentBatch(agent, 1, rngs=[agent.rng]), env=env)
+
+
+def _worker_game(episode: int, seed: int, video: Path | None) -> dict[str, Any]:
+    env, batch = _WORKER["env"], _WORKER["batch"]
+    if video is None or episode != 0:
+        return play_games(batch, [env], [episode], seed)[episode]
+    with VideoWriter(video, fps=60 / env.settings.frameskip) as screens:
+        return play_games(batch, [env], [episode], seed, screens=screens)[episode]
+
