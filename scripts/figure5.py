@@ -17,7 +17,8 @@ import json
 import shutil
 from pathlib import Path
 
-from gantree.report.html import PLOT_DPI, curve_figure, game_key, scan
+from gantree.report.plots import PLOT_DPI, curve_figure
+from gantree.report.scan import game_key, scan
 
 
 def mean_of_evaluations(record: dict) -> float:

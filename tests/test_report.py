@@ -25,7 +25,9 @@ from gantree.envs import env_settings
 from gantree.errors import UsageError
 from gantree.evaluation import EvalModelConfig, PredictionReport
 from gantree.metrics import frame_metrics, psnr, sharpness_difference, summarise
-from gantree.report.html import ORACLE, ReportConfig, build_report, draw_plan
+from gantree.report.html import ReportConfig, build_report
+from gantree.report.plots import draw_plan
+from gantree.report.scan import ORACLE
 from gantree.training.dqn import TrainAgentConfig
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -331,7 +333,8 @@ def test_renders_in_chromium_without_console_errors(results, tmp_path):
 def test_table1_shows_one_row_per_paper_row_and_the_legend_says_what_each_model_is(tmp_path):
     """With several eval-model results for Pong's gan, the side-by-side row is the shipped model's (then the
     result that scored the most models); the legend names each row's kind and where its weights came from."""
-    from gantree.report.html import Found, Prediction, model_description, table1_source
+    from gantree.report.html import model_description, table1_source
+    from gantree.report.scan import Found, Prediction
 
     def prediction(name, models, checkpoints):
         metrics = {m: {1: {"psnr_paper": 30.0 + k, "sharp_diff_paper": 20.0}} for k, m in enumerate(models)}

@@ -36,6 +36,7 @@ from PIL import Image, ImageDraw, ImageFont
 from ..files import atomic_write, atomic_write_text
 from ..models.dynamics import Dynamics, open_loop_rollout, to_uint8
 from ..video import VideoWriter
+from .plots import draw_plan
 
 DPI = 100
 PANEL_INCHES = 2.0
@@ -452,7 +453,6 @@ def draw_decision(agent_path: str | Path, out: str | Path, dynamics: str = "copy
     from ..agents import load_agent
     from ..envs import AtariEnv
     from ..errors import UsageError
-    from .html import draw_plan
 
     if decisions < 1:
         raise UsageError(f"--decisions must be >= 1, got {decisions}")

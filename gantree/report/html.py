@@ -9,8 +9,9 @@ section; a part that is missing is left out with a one-line note saying which co
 - ``evaluation.json`` (``gantree evaluate``): raw scores of DQN alone and DQN + tree search.
 - agent run folders, ``config.json`` + ``metrics.jsonl`` (``gantree train-agent``): Figure 5, the raw
   evaluation score against agent steps, IQM over seeds with a 95% stratified-bootstrap band (as rliable computes it), and the final scores.
-- ``plan.json`` + ``plan.png`` (:func:`draw_plan`): one planning decision drawn.
+- ``plan.json`` + ``plan.png`` (:func:`gantree.report.plots.draw_plan`): one planning decision drawn.
 
+What is found is read by :mod:`gantree.report.scan`, the plots are drawn by :mod:`gantree.report.plots`.
 Each table carries the command, config and git revision behind it in a ``<details>`` block. Images are
 embedded as base64 data URIs and the page has no script, so the one file is the whole report, readable
 offline. Nothing here imports torch: a report is built from JSON, JSONL and images alone.
@@ -23,8 +24,6 @@ import html
 import io
 import json
 import math
-import os
-from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -36,31 +35,30 @@ from .. import __version__
 from ..configs import ReportConfig as _ReportOptions
 from ..errors import UsageError
 from ..evaluation import iqm_interval
-from ..files import atomic_write, atomic_write_text
-from ..models.kinds import MODEL_KINDS
+from ..files import atomic_write_text
+from .plots import PLOT_DPI, agent_groups, curve_figure, draw_plan, finish_axes
+from .scan import (
+    MODEL_NOTES,
+    MODEL_ORDER,
+    ORACLE,
+    PAPER_ROW_NAMES,
+    PAPER_TABLE1,
+    TABLE_HORIZONS,
+    AgentRun,
+    FigureSet,
+    Found,
+    Prediction,
+    base_model,
+    game_key,
+    game_name,
+    is_number,
+    model_key,
+    scan,
+)
 
-GAME_ORDER = ("pong", "breakout", "ms_pacman", "beam_rider")
-"""The paper's games, in its order; other games follow alphabetically."""
-GAME_NAMES = {"pong": "Pong", "breakout": "Breakout", "ms_pacman": "Ms.Pacman", "beam_rider": "BeamRider"}
-MODEL_ORDER = (*MODEL_KINDS, "copy_last")
-MODEL_NOTES = {**{name: kind.description for name, kind in MODEL_KINDS.items()},
-               "copy_last": "copy the last input frame (the null model)"}
-PAPER_TABLE1 = {
-    ("pong", "gan"): (13.7, 15.0), ("pong", "mathieu"): (22.5, 17.2),
-    ("breakout", "gan"): (14.5, 12.8), ("breakout", "mathieu"): (22.9, 13.3),
-    ("ms_pacman", "gan"): (23.2, 7.9), ("ms_pacman", "mathieu"): (26.9, 14.5),
-    ("beam_rider", "gan"): (1.4, 10.2), ("beam_rider", "mathieu"): (3.0, 12.3),
-}
-"""Xiao & Kesineni 2017, Table 1: (PSNR, Sharp.Diff.) at 1 step, in the paper's convention. Its "action"
-network is our ``gan``, its "non-action" (Mathieu et al.) network our ``mathieu``."""
-PAPER_ROW_NAMES = {"gan": "action", "mathieu": "non-action"}
-TABLE_HORIZONS = (1, 3, 5, 10)
-ORACLE = "oracle (real emulator, upper bound)"
-SKIPPED_FOLDERS = {"checkpoints", "tensorboard", "episodes", "__pycache__", "node_modules"}
-"""Folders that hold only checkpoints, event files or dataset episodes: never report inputs, and often
-thousands of files, so the scan does not walk them."""
+__all__ = ["ORACLE", "ReportConfig", "build_report", "curve_figure", "draw_plan", "render", "run_report", "scan"]
+
 IMAGE_TYPES = {".png": "image/png", ".gif": "image/gif", ".jpg": "image/jpeg", ".jpeg": "image/jpeg"}
-PLOT_DPI = 100
 
 COMMANDS = {
     "metrics": "gantree eval-model --checkpoint GAN.pt MATHIEU.pt ... --data DATA --out results/GAME/prediction",
@@ -69,7 +67,7 @@ COMMANDS = {
                   "--dynamics GAN.pt|copy|oracle]",
     "curves": "gantree train-agent --game GAME --seed SEED --out runs/NAME [--planner tree --dynamics GAN.pt|oracle]"
               ", for each seed and agent",
-    "plan": "gantree.report.html.draw_plan(frames_per_action, leaf_values, chosen, action_meanings, 'plan.png'), "
+    "plan": "gantree.report.plots.draw_plan(frames_per_action, leaf_values, chosen, action_meanings, 'plan.png'), "
             "which writes plan.png and plan.json",
 }
 
@@ -92,272 +90,6 @@ def build_report(inputs: list[Path], out: Path, title: str | None = None) -> Pat
     return atomic_write_text(out, page)  # a killed build never leaves half a page under the real name
 
 
-# --- what was found ---------------------------------------------------------------------------------------
-@dataclass
-class Prediction:
-    """One ``metrics.json`` of ``gantree eval-model``."""
-
-    path: Path
-    game: str
-    split: str
-    windows: int | None
-    models: list[str]
-    metrics: dict[str, dict[int, dict[str, float]]]
-    """model -> horizon -> metric."""
-    info: dict[str, Any]
-
-
-@dataclass
-class FigureSet:
-    """The files ``gantree figures`` wrote into one folder (any of them may be missing)."""
-
-    folder: Path
-    figure3: Path | None = None
-    figure4: Path | None = None
-    figure4_json: dict[str, Any] | None = None
-    rollout: Path | None = None
-
-
-@dataclass
-class Evaluation:
-    """One ``evaluation.json`` of ``gantree evaluate``."""
-
-    path: Path
-    data: dict[str, Any]
-
-    @property
-    def label(self) -> str:
-        planner = str(self.data.get("planner", "none"))
-        label = agent_label(planner != "none", self.data.get("depth", 1), planner, self.data.get("search_label"))
-        if planner == "none":
-            return label
-        # Files written before the option existed used 1e-6: the paper's strict argmax.
-        tolerance = self.data.get("tie_tolerance") or 1e-6
-        return label + (" (strict argmax)" if tolerance < 1e-4 else f" (ties within {tolerance:g})")
-
-
-@dataclass
-class AgentRun:
-    """An agent run folder of ``gantree train-agent``: its config and its evaluation records."""
-
-    folder: Path
-    config: dict[str, Any]
-    evals: list[dict[str, Any]]
-    """The ``event == "eval"`` records of metrics.jsonl, in agent-step order."""
-    finished: bool
-    """summary.json exists: the run reached its last agent step (else it is still training, or was stopped)."""
-    game: str
-    label: str
-    """The agent: ``DQN`` or ``DQN + tree d=D over X`` (see :func:`agent_label`)."""
-
-
-@dataclass
-class PlanFile:
-    """A ``plan.png`` and the ``plan.json`` beside it."""
-
-    png: Path
-    data: dict[str, Any]
-
-
-@dataclass
-class Found:
-    """Everything the scan found, and the files it could not use (with why)."""
-
-    predictions: list[Prediction] = field(default_factory=list)
-    figures: list[FigureSet] = field(default_factory=list)
-    evaluations: list[Evaluation] = field(default_factory=list)
-    runs: list[AgentRun] = field(default_factory=list)
-    plans: list[PlanFile] = field(default_factory=list)
-    skipped: list[tuple[Path, str]] = field(default_factory=list)
-
-
-# --- labels and order -------------------------------------------------------------------------------------
-def game_name(game: str) -> str:
-    """``ms_pacman`` -> ``Ms.Pacman`` (the paper's spelling), unknown games title-cased."""
-    return GAME_NAMES.get(game, game.replace("_", " ").title())
-
-
-def game_key(game: str) -> tuple[int, str]:
-    return (GAME_ORDER.index(game), "") if game in GAME_ORDER else (len(GAME_ORDER), game)
-
-
-def base_model(model: str) -> str:
-    """eval-model names a second model of the same kind with a prime (``gan'``): its kind is ``gan``."""
-    return model.rstrip("'")
-
-
-def model_key(model: str) -> tuple[int, str]:
-    base = base_model(model)
-    return (MODEL_ORDER.index(base), model) if base in MODEL_ORDER else (len(MODEL_ORDER), model)
-
-
-def agent_label(tree: bool, depth: Any, model: str, search: str | None = None) -> str:
-    """``DQN`` or ``DQN + tree d=D over X`` (``search``: how the planner names itself, e.g. ``MCTS 64
-    simulations, depth <= 8``; the tree's before planners named themselves); the oracle is named as the
-    real emulator, an upper bound."""
-    if not tree:
-        return "DQN"
-    return f"DQN + {search or f'tree d={depth}'} over {ORACLE if model == 'oracle' else model}"
-
-
-def label_key(label: str) -> tuple[int, str]:
-    """DQN first, then trees over learned models, copy-last, and the oracle last (it bounds the others)."""
-    if label == "DQN":
-        return 0, label
-    if label.endswith(ORACLE):
-        return 3, label
-    return (2 if label.endswith(" over copy") else 1), label
-
-
-def dynamics_name(dynamics: Any, run_folder: Path) -> str:
-    """The tree's model of an agent run: ``copy``, ``oracle``, or the kind of a dynamics checkpoint.
-
-    A checkpoint's kind (gan, l2, ...) is read from the config.json of the train-model run it came from
-    when that is found (its path is as the run recorded it: from where it ran, or from the run folder);
-    otherwise the file name stands for it (``pretrained/pong/gan.pt`` -> ``gan``).
-    """
-    name = str(dynamics or "copy")
-    if name in ("copy", "oracle"):
-        return name
-    checkpoint = Path(name)
-    for folder in (checkpoint.parent, run_folder / checkpoint.parent):
-        config = _read_json(folder / "config.json")
-        if isinstance(config, dict) and isinstance(config.get("model"), str):
-            return config["model"]
-    return checkpoint.parent.name if checkpoint.stem == "model" and checkpoint.parent.name else checkpoint.stem
-
-
-# --- scanning ---------------------------------------------------------------------------------------------
-def _read_json(path: Path) -> Any:
-    """The parsed file, or None when it is absent or not JSON."""
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-
-
-def _files(inputs: list[Path]) -> list[Path]:
-    """Every file under the inputs (or the input file itself), each once."""
-    seen: dict[Path, Path] = {}
-    for root in inputs:
-        if root.is_file():
-            seen.setdefault(root.resolve(), root)
-            continue
-        for folder, subfolders, names in os.walk(root):
-            subfolders[:] = sorted(d for d in subfolders if not d.startswith(".") and d not in SKIPPED_FOLDERS)
-            for name in sorted(names):
-                path = Path(folder) / name
-                seen.setdefault(path.resolve(), path)
-    return list(seen.values())
-
-
-def scan(inputs: list[Path]) -> Found:
-    """Find and parse the report's inputs under ``inputs``; never raises for a malformed file."""
-    found = Found()
-    figure_sets: dict[Path, FigureSet] = {}
-    for path in _files(inputs):
-        name = path.name
-        if name == "metrics.json":
-            _add(found, path, _prediction)
-        elif name == "evaluation.json":
-            _add(found, path, _evaluation)
-        elif name == "metrics.jsonl":
-            _add(found, path, _agent_run)
-        elif name == "plan.png":
-            _add(found, path, _plan)
-        elif name in ("figure3.png", "figure4.png", "rollout.gif"):
-            figures = figure_sets.setdefault(path.parent.resolve(), FigureSet(folder=path.parent))
-            setattr(figures, {"figure3.png": "figure3", "figure4.png": "figure4", "rollout.gif": "rollout"}[name], path)
-            if name == "figure4.png":
-                data = _read_json(path.with_suffix(".json"))
-                figures.figure4_json = data if isinstance(data, dict) else None
-    found.figures = sorted(figure_sets.values(), key=lambda f: str(f.folder))
-    found.predictions.sort(key=lambda p: (game_key(p.game), str(p.path)))
-    found.evaluations.sort(key=lambda e: (game_key(str(e.data.get("game", ""))), label_key(e.label), str(e.path)))
-    found.runs.sort(key=lambda r: (game_key(r.game), label_key(r.label), str(r.config.get("seed")), str(r.folder)))
-    return found
-
-
-def _add(found: Found, path: Path, parse) -> None:
-    """Parse one file into ``found``; a file of the wrong format is listed as skipped, with why."""
-    try:
-        parse(found, path)
-    except SkipFile as why:
-        found.skipped.append((path, str(why)))
-
-
-class SkipFile(Exception):
-    """A file with a report input's name that cannot be used; the message says why."""
-
-
-def _prediction(found: Found, path: Path) -> None:
-    data = _read_json(path)
-    if not isinstance(data, dict) or not isinstance(data.get("metrics"), dict) or "game" not in data:
-        raise SkipFile("not a gantree eval-model metrics.json (no game and metrics)")
-    metrics: dict[str, dict[int, dict[str, float]]] = {}
-    for model, per_horizon in data["metrics"].items():
-        if not isinstance(per_horizon, dict):
-            continue
-        rows = {int(h): m for h, m in per_horizon.items() if str(h).isdigit() and isinstance(m, dict)}
-        if rows:
-            metrics[str(model)] = dict(sorted(rows.items()))
-    if not metrics:
-        raise SkipFile("metrics.json holds no per-horizon metrics")
-    models = [m for m in data.get("models", []) if m in metrics]
-    models += [m for m in metrics if m not in models]
-    windows = data.get("windows")
-    found.predictions.append(Prediction(
-        path=path, game=str(data["game"]), split=str(data.get("split", "?")),
-        windows=windows if isinstance(windows, int) else None, models=sorted(models, key=model_key),
-        metrics=metrics, info=data.get("info") if isinstance(data.get("info"), dict) else {}))
-
-
-def _evaluation(found: Found, path: Path) -> None:
-    data = _read_json(path)
-    if not isinstance(data, dict) or "score_mean" not in data or "game" not in data:
-        raise SkipFile("not a gantree evaluate evaluation.json (no game and score_mean)")
-    found.evaluations.append(Evaluation(path=path, data=data))
-
-
-def _agent_run(found: Found, path: Path) -> None:
-    config = _read_json(path.parent / "config.json")
-    if not isinstance(config, dict):
-        raise SkipFile("metrics.jsonl without a readable config.json beside it")
-    if "planner" not in config:
-        # A train-model run has the same files; its curves (losses) are not in this report.
-        raise SkipFile("not an agent run (a dynamics training run?): its config.json names no planner")
-    evals = []
-    for line in path.read_text(errors="replace").splitlines():
-        try:
-            record = json.loads(line)
-        except ValueError:  # a running job may be writing its last line right now
-            continue
-        if isinstance(record, dict) and record.get("event") == "eval" and _is_number(record.get("score_mean")) \
-                and _is_number(record.get("agent_steps")):
-            evals.append(record)
-    if not evals:
-        raise SkipFile("agent run with no evaluation record yet")
-    evals.sort(key=lambda r: r["agent_steps"])
-    game = str((config.get("env_settings") or {}).get("game") or config.get("game", "?"))
-    planner = str(config.get("planner", "none"))
-    search = None if planner == "tree" else f"{planner.upper()} depth <= {config.get('depth', 1)}"
-    label = agent_label(planner != "none", config.get("depth", 1), dynamics_name(config.get("dynamics"), path.parent),
-                        search)
-    found.runs.append(AgentRun(folder=path.parent, config=config, evals=evals,
-                               finished=(path.parent / "summary.json").exists(), game=game, label=label))
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool)
-
-
-def _plan(found: Found, path: Path) -> None:
-    data = _read_json(path.with_suffix(".json"))
-    if not isinstance(data, dict):
-        raise SkipFile("plan.png without a readable plan.json beside it")
-    found.plans.append(PlanFile(png=path, data=data))
-
-
 # --- HTML pieces ------------------------------------------------------------------------------------------
 def _e(value: Any) -> str:
     return html.escape(str(value), quote=True)
@@ -365,7 +97,7 @@ def _e(value: Any) -> str:
 
 def _num(value: Any, digits: int = 2) -> str:
     """A number for a table cell; missing or non-finite values are a dash."""
-    if not _is_number(value) or not math.isfinite(value):
+    if not is_number(value) or not math.isfinite(value):
         return "\u2014"
     return f"{value:.{digits}f}"
 
@@ -418,16 +150,6 @@ def _image(path: Path, alt: str, caption: str) -> str:
     uri = _data_uri(data, IMAGE_TYPES.get(path.suffix.lower(), "application/octet-stream"))
     return (f'<figure><img src="{uri}" alt="{_e(alt)}"><figcaption>{caption}'
             f' <span class="source">({_e(path)})</span></figcaption></figure>')
-
-
-def _finish_axes(figure: Figure, ax, xlabel: str, ylabel: str, title: str) -> None:
-    """Labels, title, grid and legend of a one-axes report plot."""
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    ax.set_title(title, fontsize=10)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    figure.tight_layout()
 
 
 def _plot(figure: Figure, alt: str, caption: str) -> str:
@@ -578,7 +300,7 @@ def _horizon_plot(prediction: Prediction) -> str:
     if not drawn:
         return _missing(f"{game_name(prediction.game)} PSNR on changed pixels (no finite value in {prediction.path})",
                         COMMANDS["metrics"])
-    _finish_axes(figure, ax, "horizon h (open-loop steps)", "PSNR, changed pixels (dB, uint8)",
+    finish_axes(figure, ax, "horizon h (open-loop steps)", "PSNR, changed pixels (dB, uint8)",
                  f"{game_name(prediction.game)}: PSNR on changed pixels vs horizon")
     return _plot(figure, f"{game_name(prediction.game)} PSNR changed vs horizon",
                  f"PSNR on the changed pixels against the open-loop horizon, per model "
@@ -671,12 +393,6 @@ def _section_curves(found: Found) -> str:
     return "\n".join(parts)
 
 
-def _groups(runs: list[AgentRun]) -> dict[str, list[AgentRun]]:
-    groups: dict[str, list[AgentRun]] = {}
-    for run in runs:
-        groups.setdefault(run.label, []).append(run)
-    return dict(sorted(groups.items(), key=lambda item: label_key(item[0])))
-
 
 def _curve_plot(game: str, runs: list[AgentRun]) -> str:
     return _plot(curve_figure(game, runs), f"Figure 5, {game_name(game)}", f"<b>Figure 5 ({_e(game_name(game))}).</b> Raw evaluation "
@@ -684,34 +400,9 @@ def _curve_plot(game: str, runs: list[AgentRun]) -> str:
                  "confidence interval (as rliable computes it; no band for one seed).")
 
 
-def curve_figure(game: str, runs: list[AgentRun]) -> Figure:
-    """Figure 5 of one game: raw evaluation score against agent steps, one line per agent (IQM over its
-    seeds at each evaluation step) with a 95% bootstrap band when there are several seeds."""
-    figure = Figure(figsize=(7.2, 4.0), dpi=PLOT_DPI)
-    ax = figure.add_subplot()
-    for label, group in _groups(runs).items():
-        by_step: dict[int, list[float]] = {}
-        for run in group:
-            for record in run.evals:
-                by_step.setdefault(int(record["agent_steps"]), []).append(float(record["score_mean"]))
-        steps = np.array(sorted(by_step))
-        estimates = [iqm_interval(by_step[s]) for s in steps]
-        style = "--" if label.endswith(ORACLE) else "-"
-        training = sum(not run.finished for run in group)
-        unfinished = f", {training} unfinished" if training else ""  # its points: the evaluations so far
-        line, = ax.plot(steps, [e["iqm"] for e in estimates], style, marker="o", markersize=3,
-                        label=f"{label} ({len(group)} seed(s){unfinished})")
-        if len(group) > 1:
-            ax.fill_between(steps, [e["low"] for e in estimates], [e["high"] for e in estimates],
-                            color=line.get_color(), alpha=0.2, linewidth=0)
-    _finish_axes(figure, ax, "agent steps", "raw evaluation score",
-                 f"{game_name(game)}: IQM over seeds, band 95% stratified-bootstrap CI")
-    return figure
-
-
 def _final_table(game: str, runs: list[AgentRun]) -> str:
     rows, sources = [], []
-    for label, group in _groups(runs).items():
+    for label, group in agent_groups(runs).items():
         finals = [run.evals[-1] for run in group]
         means = np.array([float(f["score_mean"]) for f in finals])
         per_seed = ", ".join(f"seed {run.config.get('seed', '?')}: {_num(f['score_mean'], 1)} \u00b1 "
@@ -843,54 +534,6 @@ page loads nothing else.</p></footer>
 """
 
 
-# --- a planning decision, drawn ---------------------------------------------------------------------------
-def draw_plan(frames_per_action, leaf_values, chosen: int, action_meanings: list[str], out_png,
-              info: dict[str, Any] | None = None) -> Path:
-    """Draw one tree-search decision: per first action its predicted next frame and best leaf value.
-
-    ``frames_per_action``: A uint8 frames, gray ``[H, W]`` or colour ``[C, H, W]`` (numpy arrays or CPU tensors),
-    the model's prediction of ``x_{t+1}`` for each first action; ``leaf_values``: A floats, the best leaf value
-    reachable through each first action (a :class:`~gantree.planning.tree.Plan`'s ``root_values``); ``chosen``:
-    the action taken. Writes ``out_png`` and a JSON beside it (same name, ``.json``: ``plan.png`` and
-    ``plan.json`` are the pair ``gantree report`` embeds); ``info`` (e.g. command, git_revision, game, model,
-    depth) goes into that JSON as the decision's provenance. Returns the PNG's path.
-    """
-    frames = [np.asarray(f) for f in frames_per_action]
-    values = [float(v) for v in np.asarray(leaf_values, dtype=np.float64).ravel()]
-    count = len(action_meanings)
-    if not count or len(frames) != count or len(values) != count:
-        raise ValueError(f"need one frame and one value per action: {count} action meanings, {len(frames)} frames, "
-                         f"{len(values)} values")
-    if not 0 <= chosen < count:
-        raise ValueError(f"chosen {chosen} is not an action (0..{count - 1})")
-    if any(f.dtype != np.uint8 or f.ndim not in (2, 3) for f in frames):
-        raise ValueError("frames must be uint8 [H, W] or [C, H, W]")
-    figure = Figure(figsize=(max(count, 3) * 1.8, 4.4), dpi=PLOT_DPI)
-    grid = figure.add_gridspec(2, count, height_ratios=(2.2, 1))
-    for k, frame in enumerate(frames):
-        ax = figure.add_subplot(grid[0, k])
-        image = frame if frame.ndim == 2 else (frame[0] if frame.shape[0] == 1 else np.moveaxis(frame, 0, -1))
-        ax.imshow(image, cmap="gray" if image.ndim == 2 else None, vmin=0, vmax=255, interpolation="nearest")
-        ax.set_xticks([])
-        ax.set_yticks([])
-        ax.set_title(f"{action_meanings[k]}{' (chosen)' if k == chosen else ''}\nV = {values[k]:.3f}", fontsize=8,
-                     color="tab:red" if k == chosen else "black")
-        if k == chosen:  # a thick red frame marks the choice even in a grayscale print
-            for spine in ax.spines.values():
-                spine.set_color("tab:red")
-                spine.set_linewidth(3)
-    bars = figure.add_subplot(grid[1, :])
-    bars.bar(range(count), values, color=["tab:red" if k == chosen else "tab:gray" for k in range(count)])
-    bars.set_xticks(range(count), action_meanings, fontsize=8)
-    bars.set_ylabel("best leaf value", fontsize=8)
-    figure.suptitle("One tree-search decision: predicted next frame and best leaf value per first action", fontsize=9)
-    path = atomic_write(out_png, lambda handle: figure.savefig(handle, format="png", dpi=PLOT_DPI))
-    atomic_write_text(path.with_suffix(".json"), json.dumps({
-        "chosen": action_meanings[chosen], "chosen_index": chosen, "action_meanings": list(action_meanings),
-        "leaf_values": values, "info": info or {}}, indent=2) + "\n")
-    return path
-
-
 def run_report(cfg: _ReportOptions) -> int:
     """``gantree report``: refuse an existing ``cfg.out`` unless ``cfg.overwrite``, then build the page."""
     out = Path(cfg.out)
@@ -906,3 +549,4 @@ class ReportConfig(_ReportOptions):
 
     def run(self) -> int:
         return run_report(self)
+

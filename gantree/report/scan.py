@@ -1,0 +1,302 @@
+"""What ``gantree report`` finds: every results or run folder scanned for what the other commands write
+(eval-model's metrics.json, figures, evaluate's evaluation.json, train-agent run folders, drawn plans),
+read into small records (:class:`Found`), with the labels and orders the report shows them in.
+Nothing here imports torch or matplotlib.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..models.kinds import MODEL_KINDS
+
+GAME_ORDER = ("pong", "breakout", "ms_pacman", "beam_rider")
+"""The paper's games, in its order; other games follow alphabetically."""
+GAME_NAMES = {"pong": "Pong", "breakout": "Breakout", "ms_pacman": "Ms.Pacman", "beam_rider": "BeamRider"}
+MODEL_ORDER = (*MODEL_KINDS, "copy_last")
+MODEL_NOTES = {**{name: kind.description for name, kind in MODEL_KINDS.items()},
+               "copy_last": "copy the last input frame (the null model)"}
+PAPER_TABLE1 = {
+    ("pong", "gan"): (13.7, 15.0), ("pong", "mathieu"): (22.5, 17.2),
+    ("breakout", "gan"): (14.5, 12.8), ("breakout", "mathieu"): (22.9, 13.3),
+    ("ms_pacman", "gan"): (23.2, 7.9), ("ms_pacman", "mathieu"): (26.9, 14.5),
+    ("beam_rider", "gan"): (1.4, 10.2), ("beam_rider", "mathieu"): (3.0, 12.3),
+}
+"""Xiao & Kesineni 2017, Table 1: (PSNR, Sharp.Diff.) at 1 step, in the paper's convention. Its "action"
+network is our ``gan``, its "non-action" (Mathieu et al.) network our ``mathieu``."""
+PAPER_ROW_NAMES = {"gan": "action", "mathieu": "non-action"}
+TABLE_HORIZONS = (1, 3, 5, 10)
+ORACLE = "oracle (real emulator, upper bound)"
+SKIPPED_FOLDERS = {"checkpoints", "tensorboard", "episodes", "__pycache__", "node_modules"}
+"""Folders that hold only checkpoints, event files or dataset episodes: never report inputs, and often
+thousands of files, so the scan does not walk them."""
+
+
+# --- what was found ---------------------------------------------------------------------------------------
+@dataclass
+class Prediction:
+    """One ``metrics.json`` of ``gantree eval-model``."""
+
+    path: Path
+    game: str
+    split: str
+    windows: int | None
+    models: list[str]
+    metrics: dict[str, dict[int, dict[str, float]]]
+    """model -> horizon -> metric."""
+    info: dict[str, Any]
+
+
+@dataclass
+class FigureSet:
+    """The files ``gantree figures`` wrote into one folder (any of them may be missing)."""
+
+    folder: Path
+    figure3: Path | None = None
+    figure4: Path | None = None
+    figure4_json: dict[str, Any] | None = None
+    rollout: Path | None = None
+
+
+@dataclass
+class Evaluation:
+    """One ``evaluation.json`` of ``gantree evaluate``."""
+
+    path: Path
+    data: dict[str, Any]
+
+    @property
+    def label(self) -> str:
+        planner = str(self.data.get("planner", "none"))
+        label = agent_label(planner != "none", self.data.get("depth", 1), planner, self.data.get("search_label"))
+        if planner == "none":
+            return label
+        # Files written before the option existed used 1e-6: the paper's strict argmax.
+        tolerance = self.data.get("tie_tolerance") or 1e-6
+        return label + (" (strict argmax)" if tolerance < 1e-4 else f" (ties within {tolerance:g})")
+
+
+@dataclass
+class AgentRun:
+    """An agent run folder of ``gantree train-agent``: its config and its evaluation records."""
+
+    folder: Path
+    config: dict[str, Any]
+    evals: list[dict[str, Any]]
+    """The ``event == "eval"`` records of metrics.jsonl, in agent-step order."""
+    finished: bool
+    """summary.json exists: the run reached its last agent step (else it is still training, or was stopped)."""
+    game: str
+    label: str
+    """The agent: ``DQN`` or ``DQN + tree d=D over X`` (see :func:`agent_label`)."""
+
+
+@dataclass
+class PlanFile:
+    """A ``plan.png`` and the ``plan.json`` beside it."""
+
+    png: Path
+    data: dict[str, Any]
+
+
+@dataclass
+class Found:
+    """Everything the scan found, and the files it could not use (with why)."""
+
+    predictions: list[Prediction] = field(default_factory=list)
+    figures: list[FigureSet] = field(default_factory=list)
+    evaluations: list[Evaluation] = field(default_factory=list)
+    runs: list[AgentRun] = field(default_factory=list)
+    plans: list[PlanFile] = field(default_factory=list)
+    skipped: list[tuple[Path, str]] = field(default_factory=list)
+
+
+# --- labels and order -------------------------------------------------------------------------------------
+def game_name(game: str) -> str:
+    """``ms_pacman`` -> ``Ms.Pacman`` (the paper's spelling), unknown games title-cased."""
+    return GAME_NAMES.get(game, game.replace("_", " ").title())
+
+
+def game_key(game: str) -> tuple[int, str]:
+    return (GAME_ORDER.index(game), "") if game in GAME_ORDER else (len(GAME_ORDER), game)
+
+
+def base_model(model: str) -> str:
+    """eval-model names a second model of the same kind with a prime (``gan'``): its kind is ``gan``."""
+    return model.rstrip("'")
+
+
+def model_key(model: str) -> tuple[int, str]:
+    base = base_model(model)
+    return (MODEL_ORDER.index(base), model) if base in MODEL_ORDER else (len(MODEL_ORDER), model)
+
+
+def agent_label(tree: bool, depth: Any, model: str, search: str | None = None) -> str:
+    """``DQN`` or ``DQN + tree d=D over X`` (``search``: how the planner names itself, e.g. ``MCTS 64
+    simulations, depth <= 8``; the tree's before planners named themselves); the oracle is named as the
+    real emulator, an upper bound."""
+    if not tree:
+        return "DQN"
+    return f"DQN + {search or f'tree d={depth}'} over {ORACLE if model == 'oracle' else model}"
+
+
+def label_key(label: str) -> tuple[int, str]:
+    """DQN first, then trees over learned models, copy-last, and the oracle last (it bounds the others)."""
+    if label == "DQN":
+        return 0, label
+    if label.endswith(ORACLE):
+        return 3, label
+    return (2 if label.endswith(" over copy") else 1), label
+
+
+def dynamics_name(dynamics: Any, run_folder: Path) -> str:
+    """The tree's model of an agent run: ``copy``, ``oracle``, or the kind of a dynamics checkpoint.
+
+    A checkpoint's kind (gan, l2, ...) is read from the config.json of the train-model run it came from
+    when that is found (its path is as the run recorded it: from where it ran, or from the run folder);
+    otherwise the file name stands for it (``pretrained/pong/gan.pt`` -> ``gan``).
+    """
+    name = str(dynamics or "copy")
+    if name in ("copy", "oracle"):
+        return name
+    checkpoint = Path(name)
+    for folder in (checkpoint.parent, run_folder / checkpoint.parent):
+        config = _read_json(folder / "config.json")
+        if isinstance(config, dict) and isinstance(config.get("model"), str):
+            return config["model"]
+    return checkpoint.parent.name if checkpoint.stem == "model" and checkpoint.parent.name else checkpoint.stem
+
+
+# --- scanning ---------------------------------------------------------------------------------------------
+def _read_json(path: Path) -> Any:
+    """The parsed file, or None when it is absent or not JSON."""
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _files(inputs: list[Path]) -> list[Path]:
+    """Every file under the inputs (or the input file itself), each once."""
+    seen: dict[Path, Path] = {}
+    for root in inputs:
+        if root.is_file():
+            seen.setdefault(root.resolve(), root)
+            continue
+        for folder, subfolders, names in os.walk(root):
+            subfolders[:] = sorted(d for d in subfolders if not d.startswith(".") and d not in SKIPPED_FOLDERS)
+            for name in sorted(names):
+                path = Path(folder) / name
+                seen.setdefault(path.resolve(), path)
+    return list(seen.values())
+
+
+def scan(inputs: list[Path]) -> Found:
+    """Find and parse the report's inputs under ``inputs``; never raises for a malformed file."""
+    found = Found()
+    figure_sets: dict[Path, FigureSet] = {}
+    for path in _files(inputs):
+        name = path.name
+        if name == "metrics.json":
+            _add(found, path, _prediction)
+        elif name == "evaluation.json":
+            _add(found, path, _evaluation)
+        elif name == "metrics.jsonl":
+            _add(found, path, _agent_run)
+        elif name == "plan.png":
+            _add(found, path, _plan)
+        elif name in ("figure3.png", "figure4.png", "rollout.gif"):
+            figures = figure_sets.setdefault(path.parent.resolve(), FigureSet(folder=path.parent))
+            setattr(figures, {"figure3.png": "figure3", "figure4.png": "figure4", "rollout.gif": "rollout"}[name], path)
+            if name == "figure4.png":
+                data = _read_json(path.with_suffix(".json"))
+                figures.figure4_json = data if isinstance(data, dict) else None
+    found.figures = sorted(figure_sets.values(), key=lambda f: str(f.folder))
+    found.predictions.sort(key=lambda p: (game_key(p.game), str(p.path)))
+    found.evaluations.sort(key=lambda e: (game_key(str(e.data.get("game", ""))), label_key(e.label), str(e.path)))
+    found.runs.sort(key=lambda r: (game_key(r.game), label_key(r.label), str(r.config.get("seed")), str(r.folder)))
+    return found
+
+
+def _add(found: Found, path: Path, parse) -> None:
+    """Parse one file into ``found``; a file of the wrong format is listed as skipped, with why."""
+    try:
+        parse(found, path)
+    except SkipFile as why:
+        found.skipped.append((path, str(why)))
+
+
+class SkipFile(Exception):
+    """A file with a report input's name that cannot be used; the message says why."""
+
+
+def _prediction(found: Found, path: Path) -> None:
+    data = _read_json(path)
+    if not isinstance(data, dict) or not isinstance(data.get("metrics"), dict) or "game" not in data:
+        raise SkipFile("not a gantree eval-model metrics.json (no game and metrics)")
+    metrics: dict[str, dict[int, dict[str, float]]] = {}
+    for model, per_horizon in data["metrics"].items():
+        if not isinstance(per_horizon, dict):
+            continue
+        rows = {int(h): m for h, m in per_horizon.items() if str(h).isdigit() and isinstance(m, dict)}
+        if rows:
+            metrics[str(model)] = dict(sorted(rows.items()))
+    if not metrics:
+        raise SkipFile("metrics.json holds no per-horizon metrics")
+    models = [m for m in data.get("models", []) if m in metrics]
+    models += [m for m in metrics if m not in models]
+    windows = data.get("windows")
+    found.predictions.append(Prediction(
+        path=path, game=str(data["game"]), split=str(data.get("split", "?")),
+        windows=windows if isinstance(windows, int) else None, models=sorted(models, key=model_key),
+        metrics=metrics, info=data.get("info") if isinstance(data.get("info"), dict) else {}))
+
+
+def _evaluation(found: Found, path: Path) -> None:
+    data = _read_json(path)
+    if not isinstance(data, dict) or "score_mean" not in data or "game" not in data:
+        raise SkipFile("not a gantree evaluate evaluation.json (no game and score_mean)")
+    found.evaluations.append(Evaluation(path=path, data=data))
+
+
+def _agent_run(found: Found, path: Path) -> None:
+    config = _read_json(path.parent / "config.json")
+    if not isinstance(config, dict):
+        raise SkipFile("metrics.jsonl without a readable config.json beside it")
+    if "planner" not in config:
+        # A train-model run has the same files; its curves (losses) are not in this report.
+        raise SkipFile("not an agent run (a dynamics training run?): its config.json names no planner")
+    evals = []
+    for line in path.read_text(errors="replace").splitlines():
+        try:
+            record = json.loads(line)
+        except ValueError:  # a running job may be writing its last line right now
+            continue
+        if isinstance(record, dict) and record.get("event") == "eval" and is_number(record.get("score_mean")) \
+                and is_number(record.get("agent_steps")):
+            evals.append(record)
+    if not evals:
+        raise SkipFile("agent run with no evaluation record yet")
+    evals.sort(key=lambda r: r["agent_steps"])
+    game = str((config.get("env_settings") or {}).get("game") or config.get("game", "?"))
+    planner = str(config.get("planner", "none"))
+    search = None if planner == "tree" else f"{planner.upper()} depth <= {config.get('depth', 1)}"
+    label = agent_label(planner != "none", config.get("depth", 1), dynamics_name(config.get("dynamics"), path.parent),
+                        search)
+    found.runs.append(AgentRun(folder=path.parent, config=config, evals=evals,
+                               finished=(path.parent / "summary.json").exists(), game=game, label=label))
+
+
+def is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _plan(found: Found, path: Path) -> None:
+    data = _read_json(path.with_suffix(".json"))
+    if not isinstance(data, dict):
+        raise SkipFile("plan.png without a readable plan.json beside it")
+    found.plans.append(PlanFile(png=path, data=data))
