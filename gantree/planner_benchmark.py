@@ -153,6 +153,35 @@ def _digest(path: Path) -> str:
     return digest.hexdigest()[:16]
 
 
+def _label_game(cfg: StateSetConfig, game: int, env: AtariEnv, qnet, planners: dict[int, TreePlanner],
+                records: dict[str, list], labels: dict[int, list]) -> None:
+    """Play game ``game`` epsilon-greedily and append every ``stride``-th state (up to the set's share per
+    game, or until the set is full) to ``records``, with its oracle labels per depth to ``labels``."""
+    per_game = cfg.states_per_game or max(1, cfg.count // 8)
+    game_states = 0
+    rng = np.random.default_rng([cfg.seed, game])
+    observation, _ = env.reset(seed=cfg.seed + game)
+    frames = np.repeat(observation[None], qnet.cfg.history, axis=0)
+    actions = np.zeros(PAST_ACTIONS, np.int64)
+    for step in range(cfg.max_game_steps):
+        q = qnet.q_values(frames[None])[0].float().numpy()
+        if step % cfg.stride == 0:
+            for depth, planner in planners.items():
+                labels[depth].append(planner.plan(frames).root_values.numpy())
+            for name, value in (("frames", frames.copy()), ("actions", actions.copy()), ("q", q),
+                                ("game", game), ("step", step)):
+                records[name].append(value)
+            game_states += 1
+            if len(records["q"]) == cfg.count or game_states == per_game:
+                return
+        action = int(rng.integers(qnet.cfg.num_actions)) if rng.random() < cfg.epsilon else int(q.argmax())
+        observation, _, terminated, truncated, _ = env.step(action)
+        frames = np.concatenate([frames[1:], observation[None]])
+        actions = np.concatenate([actions[1:], [action]])
+        if terminated or truncated:
+            return
+
+
 def make_states(cfg: StateSetConfig, out: Path, progress: bool = True) -> StateSet:
     """Play the agent's epsilon-greedy games and label every kept state with the oracle tree (see the
     module docstring); writes ``out``/states.npz and ``out``/meta.json and returns the set."""
@@ -172,36 +201,13 @@ def make_states(cfg: StateSetConfig, out: Path, progress: bool = True) -> StateS
                                TreeSearchConfig(depth=d, gamma=cfg.gamma, q_history=qnet.cfg.history,
                                                 tie_tolerance=0.0))
                 for d in cfg.depths}
-    kept = qnet.cfg.history
     records: dict[str, list] = {"frames": [], "actions": [], "q": [], "game": [], "step": []}
     labels: dict[int, list] = {d: [] for d in cfg.depths}
     bar = tqdm(total=cfg.count, desc="labelling states", unit="state", disable=not progress)
-    per_game = cfg.states_per_game or max(1, cfg.count // 8)
     game, started = 0, time.perf_counter()
     while len(records["q"]) < cfg.count:
-        game_states = 0
-        rng = np.random.default_rng([cfg.seed, game])
-        observation, _ = env.reset(seed=cfg.seed + game)
-        frames = np.repeat(observation[None], kept, axis=0)
-        actions = np.zeros(PAST_ACTIONS, np.int64)
-        for step in range(cfg.max_game_steps):
-            q = qnet.q_values(frames[None])[0].float().numpy()
-            if step % cfg.stride == 0:
-                for depth, planner in planners.items():
-                    labels[depth].append(planner.plan(frames).root_values.numpy())
-                for name, value in (("frames", frames.copy()), ("actions", actions.copy()), ("q", q),
-                                    ("game", game), ("step", step)):
-                    records[name].append(value)
-                bar.update(1)
-                game_states += 1
-                if len(records["q"]) == cfg.count or game_states == per_game:
-                    break
-            action = int(rng.integers(qnet.cfg.num_actions)) if rng.random() < cfg.epsilon else int(q.argmax())
-            observation, _, terminated, truncated, _ = env.step(action)
-            frames = np.concatenate([frames[1:], observation[None]])
-            actions = np.concatenate([actions[1:], [action]])
-            if terminated or truncated:
-                break
+        _label_game(cfg, game, env, qnet, planners, records, labels)
+        bar.update(len(records["q"]) - bar.n)
         game += 1
     bar.close()
     arrays = {name: np.stack(values) for name, values in records.items()}
@@ -362,17 +368,9 @@ def _rule_rows(states: StateSet, tree: TreeValues, oracle: np.ndarray, fitted: t
     return rows
 
 
-def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict[str, Any]:
-    """Make or load the state set, plan over every model and depth, fit (w, tau) on the fit split, report
-    every rule on the test split; write ``out``/benchmark.json and benchmark.md (and ``export``)."""
-    out = Path(cfg.out)
-    if (out / "benchmark.json").exists() and not cfg.overwrite:
-        raise UsageError(f"{out} already holds benchmark.json; pass --overwrite or choose another --out")
-    if cfg.export is not None and Path(cfg.export).exists() and not cfg.overwrite:
-        raise UsageError(f"--export {cfg.export} exists; pass --overwrite to replace it")
-    if cfg.export is not None and (not cfg.dynamics or cfg.dynamics[0] in ("copy", "oracle")):
-        raise UsageError("--export needs a dynamics checkpoint as the first --dynamics")
-    depths = [check_depth(d) for d in cfg.depth]
+def _benchmark_states(cfg: EvalPlannerConfig, depths: list[int]) -> StateSet:
+    """The benchmark's state set (made first from ``cfg.agent``'s play where there is none), every
+    ``cfg.every``-th state, checked to be labelled at ``depths``."""
     if not (cfg.states / "states.npz").exists():
         if cfg.agent is None:
             raise UsageError(f"{cfg.states} holds no state set; pass --agent to make one there")
@@ -389,6 +387,21 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
     if missing:
         raise UsageError(f"{cfg.states} is labelled at depths {sorted(states.oracle)}, not {missing}: make a state "
                          "set with those depths in --label-depths")
+    return states
+
+
+def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict[str, Any]:
+    """Make or load the state set, plan over every model and depth, fit (w, tau) on the fit split, report
+    every rule on the test split; write ``out``/benchmark.json and benchmark.md (and ``export``)."""
+    out = Path(cfg.out)
+    if (out / "benchmark.json").exists() and not cfg.overwrite:
+        raise UsageError(f"{out} already holds benchmark.json; pass --overwrite or choose another --out")
+    if cfg.export is not None and Path(cfg.export).exists() and not cfg.overwrite:
+        raise UsageError(f"--export {cfg.export} exists; pass --overwrite to replace it")
+    if cfg.export is not None and (not cfg.dynamics or cfg.dynamics[0] in ("copy", "oracle")):
+        raise UsageError("--export needs a dynamics checkpoint as the first --dynamics")
+    depths = [check_depth(d) for d in cfg.depth]
+    states = _benchmark_states(cfg, depths)
     agent_path = cfg.agent if cfg.agent is not None else Path(states.meta["config"]["agent"])
     agent_file = checkpoint_file(agent_path)
     if _digest(agent_file) != states.meta["agent_sha1"]:

@@ -40,6 +40,19 @@ class _Game:
     latencies: list[float] = field(default_factory=list)
     fingerprint: Any = field(default_factory=hashlib.sha1)
 
+    def step(self, env: AtariEnv, action: int, plan, latency_ms: float) -> tuple[bool, bool]:
+        """Take ``action`` (decided by ``plan``, ``None`` for a random one); returns (ended, truncated)."""
+        self.latencies.append(latency_ms)
+        if plan is not None:
+            self.planned += 1
+            self.overrides += plan.overrode
+        self.fingerprint.update(np.ascontiguousarray(self.observation).data)
+        self.fingerprint.update(bytes([int(action)]))
+        self.observation, reward, terminated, truncated, _ = env.step(action)
+        self.score += reward
+        self.length += 1
+        return terminated or truncated, truncated
+
     def record(self, truncated: bool) -> dict[str, Any]:
         return {"episode": self.episode, "score": self.score, "length": self.length, "truncated": bool(truncated),
                 "game_sha1": self.fingerprint.hexdigest()[:16], "planned_decisions": self.planned,
@@ -87,19 +100,11 @@ def play_games(batch: AgentBatch, envs: list[AtariEnv], episodes: list[int], see
         actions = batch.act([slots[slot].observation for slot in active], active)
         latency = round((time.perf_counter() - started) * 1e3 / len(active), 2)  # 10 us: short log lines
         for slot, action in zip(active, actions, strict=True):
-            game, plan = slots[slot], batch.last_plans[slot]
-            game.latencies.append(latency)
-            if plan is not None:
-                game.planned += 1
-                game.overrides += plan.overrode
-            game.fingerprint.update(np.ascontiguousarray(game.observation).data)
-            game.fingerprint.update(bytes([int(action)]))
-            game.observation, reward, terminated, truncated, _ = envs[slot].step(action)
-            game.score += reward
-            game.length += 1
+            game = slots[slot]
+            ended, truncated = game.step(envs[slot], action, batch.last_plans[slot], latency)
             if progress is not None:
                 progress.step(game.episode, game.length, game.score)
-            if terminated or truncated:
+            if ended:
                 records[game.episode] = record = game.record(truncated)
                 if on_game is not None:
                     on_game(record)

@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 
 from gantree.cli import main
-from gantree.experiment import STAGES, load_config, plan_steps
+from gantree.experiment import STAGES, plan_steps
+from gantree.experiment_config import load_config
 
 CONFIGS = sorted((Path(__file__).parent.parent / "configs").glob("*.toml"))
 

@@ -20,7 +20,7 @@ META = {"frame_shape": [84, 84], "action_meanings": ["NOOP"] * 6}
 
 
 def test_the_registry_lists_every_kind_and_every_option_takes_its_names():
-    from gantree.experiment import ModelsSection
+    from gantree.experiment_config import ModelsSection
     from gantree.report.scan import MODEL_NOTES, MODEL_ORDER
 
     assert list(MODEL_KINDS) == ["gan", "mathieu", "l2", "oh"]

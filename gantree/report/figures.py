@@ -228,6 +228,19 @@ def figure_scales(dynamics: Dynamics, frames, actions, out_png, true_next=None,
 
 
 # --- Figure 4 -------------------------------------------------------------------------------------
+def _check_action_inputs(dynamics: Dynamics, past: torch.Tensor, count: int, true_action: int | None) -> None:
+    """Figure 4's inputs: one meaning per model action, j - 1 past actions, a true action in range."""
+    j = dynamics.action_history
+    model_actions = getattr(dynamics, "num_actions", count)
+    if count < 1 or model_actions != count:
+        raise ValueError(f"action_meanings lists {count} actions, the model has {model_actions}")
+    if past.ndim != 1 or len(past) < max(j - 1, 0):
+        raise ValueError(f"past_actions must be a 1-d sequence of at least j - 1 = {j - 1} actions (those before "
+                         f"a_t), got shape {tuple(past.shape)}")
+    if true_action is not None and not 0 <= true_action < count:
+        raise ValueError(f"true_action {true_action} is not an action (0..{count - 1})")
+
+
 def figure_actions(dynamics: Dynamics, frames, past_actions, out_png, action_meanings: list[str],
                    true_next=None, true_action: int | None = None) -> ActionFigure:
     """Figure 4: from one history, the next frame predicted for every action, and what each action changes.
@@ -245,14 +258,7 @@ def figure_actions(dynamics: Dynamics, frames, past_actions, out_png, action_mea
     past = _int_actions(past_actions, "past_actions")
     j = dynamics.action_history
     count = len(action_meanings)
-    model_actions = getattr(dynamics, "num_actions", count)
-    if count < 1 or model_actions != count:
-        raise ValueError(f"action_meanings lists {count} actions, the model has {model_actions}")
-    if past.ndim != 1 or len(past) < max(j - 1, 0):
-        raise ValueError(f"past_actions must be a 1-d sequence of at least j - 1 = {j - 1} actions (those before "
-                         f"a_t), got shape {tuple(past.shape)}")
-    if true_action is not None and not 0 <= true_action < count:
-        raise ValueError(f"true_action {true_action} is not an action (0..{count - 1})")
+    _check_action_inputs(dynamics, past, count, true_action)
     frame_shape = tuple(history.shape[1:])
     true_next = _true_next(true_next, frame_shape)
 
