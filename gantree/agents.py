@@ -293,9 +293,10 @@ def _check_env(env, qnet_cfg: QNetConfig, game: str | None, what: str) -> None:
 
 
 def resolve_dynamics(dynamics, env=None, qnet_cfg: QNetConfig | None = None, game: str | None = None,
-                     planner: str = "tree"):
-    """``"copy"``, ``"oracle"`` (on ``env``), a checkpoint path, or a Dynamics / TreeModel object ->
-    the model of planner ``planner``, checked against the agent's frames, actions and game."""
+                     planner: str = "tree", device: str | torch.device = "cpu"):
+    """``"copy"``, ``"oracle"`` (on ``env``), a checkpoint path or shipped model name (loaded on
+    ``device``), or a Dynamics / TreeModel object -> the model of planner ``planner``, checked against
+    the agent's frames, actions and game."""
     from .models.dynamics import copy_dynamics
 
     if dynamics is None:
@@ -317,7 +318,7 @@ def resolve_dynamics(dynamics, env=None, qnet_cfg: QNetConfig | None = None, gam
         elif Path(name).exists() or shipped_path(name, "dynamics") is not None:
             from .models.learned import load_dynamics
 
-            model = load_dynamics(name)
+            model = load_dynamics(name, device=device)
         else:
             raise UsageError(f"unknown dynamics {name!r}: not 'copy', 'oracle', an existing checkpoint path or a "
                              "shipped model (pong/gan, breakout/planning, ...)")
@@ -408,11 +409,8 @@ def load_agent(path: str | Path, planner: str | None = None, depth: int | None =
     game = settings.game if settings else None
     if env is not None:
         _check_env(env, qnet.cfg, game, "load_agent")
-    if (planner_entry(planner).needs_model and isinstance(dynamics, str | Path) and str(dynamics) not in ("copy", "oracle")
-            and (Path(dynamics).exists() or shipped_path(dynamics, "dynamics") is not None)):
-        from .models.learned import load_dynamics
-
-        dynamics = load_dynamics(dynamics, device=device)
+    if planner_entry(planner).needs_model:  # a checkpoint is loaded on the agent's device
+        dynamics = resolve_dynamics(dynamics, env, qnet.cfg, game, planner, device=device)
     search = build_planner(qnet, planner, depth, dynamics, env, game, tie_tolerance=tie_tolerance, blend=blend,
                            **options)
     return Agent(qnet, search, epsilon=epsilon, rng=np.random.default_rng(seed), settings=settings)

@@ -215,7 +215,7 @@ def test_dream_command_writes_the_video_and_where_they_part(tmp_path):
 
 @pytest.mark.parametrize("args,needle", [
     (["--dynamics", "copy"], "pass --game"),
-    (["--dynamics", "nonsense.pt"], "not 'copy', an existing dynamics checkpoint or a shipped"),
+    (["--dynamics", "nonsense.pt"], "unknown dynamics 'nonsense.pt'"),
     (["--dynamics", str(PONG_GAN), "--game", "breakout"], "the model dreams pong, not breakout"),
     (["--dynamics", "copy", "--game", "breakout", "--agent", str(PONG_DQN)], "the agent plays pong, not breakout"),
     (["--dynamics", "copy", "--game", "pong", "--agent-steps", "0"], "--agent-steps"),

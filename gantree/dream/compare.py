@@ -185,18 +185,12 @@ def _serve(config) -> int:
 
 def _model_and_policy(config):
     """The dream's model, the game and the policy (an agent's act, or random) of ``gantree dream``."""
-    from ..agents import load_agent
-    from ..models.dynamics import copy_dynamics
-    from ..models.learned import load_dynamics
-    from ..shipped import shipped_path
+    from ..agents import load_agent, resolve_dynamics
 
-    if str(config.dynamics) == "copy":
-        model = copy_dynamics()
-    elif Path(config.dynamics).exists() or shipped_path(config.dynamics, "dynamics") is not None:
-        model = load_dynamics(config.dynamics, device=config.device)
-    else:
-        raise UsageError(f"--dynamics {config.dynamics}: not 'copy', an existing dynamics checkpoint or a shipped "
-                         "model (pong/gan, ...)")
+    if str(config.dynamics) == "oracle":
+        raise UsageError("--dynamics oracle: the emulator is the real game; dream in a model (a dynamics checkpoint, "
+                         "a shipped model such as pong/gan, or copy)")
+    model = resolve_dynamics(config.dynamics, device=config.device)
     agent = None if config.agent is None else load_agent(config.agent, epsilon=config.epsilon, seed=config.seed,
                                                          device=config.device)
     agent_game = agent.settings.game if agent is not None and agent.settings is not None else None
