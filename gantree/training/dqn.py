@@ -224,8 +224,13 @@ class DQNTrainer:
         self.eval_envs = [AtariEnv(self.settings) for _ in range(eval_count)]
         # One generator with one env, so a run plays as before --envs existed; one per env with more.
         rngs = [self.rng] if cfg.envs == 1 else [np.random.default_rng([cfg.seed, 1, i]) for i in range(cfg.envs)]
+        # The planner's model: a checkpoint loaded once, for training and evaluation; the oracle, bound to
+        # each env by build_planner; none without a planner.
+        self.dynamics = None
+        if planner_entry(cfg.planner).needs_model:
+            self.dynamics = cfg.dynamics if cfg.dynamics == "oracle" else resolve_dynamics(
+                cfg.dynamics, None, self.qnet_cfg, self.settings.game, cfg.planner)
         self.batch = self._agents(self.envs, rngs)
-        self.agent = self.batch.agent
         self.eval_batch = self._agents(self.eval_envs, None, cfg.eval_epsilon) if eval_count else None
         self.eval_seed = 1_000_003 * (cfg.seed + 1)  # the same evaluation games at every evaluation
         # Counters.
@@ -248,16 +253,10 @@ class DQNTrainer:
         """The agents acting in ``envs``: one planner for all (a learned model plans every root in one call),
         or one per env where it plans over that env's emulator (the oracle)."""
         cfg, game = self.cfg, self.settings.game
-        planning = planner_entry(cfg.planner).needs_model
-        dynamics = cfg.dynamics if planning else None
-        if planning and cfg.dynamics != "oracle":
-            if not hasattr(self, "_model"):  # load a checkpoint once, for training and evaluation
-                self._model = resolve_dynamics(cfg.dynamics, None, self.qnet_cfg, game, cfg.planner)
-            dynamics = self._model
 
         def planner(env: AtariEnv):
-            return build_planner(self.qnet, cfg.planner, cfg.depth, dynamics, env, game, cfg.gamma, cfg.tie_tolerance,
-                                 simulations=cfg.simulations)
+            return build_planner(self.qnet, cfg.planner, cfg.depth, self.dynamics, env, game, cfg.gamma,
+                                 cfg.tie_tolerance, simulations=cfg.simulations)
 
         first = planner(envs[0])
         per_env = len(envs) > 1 and getattr(first.model, "max_roots", None) == 1
