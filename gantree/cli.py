@@ -8,11 +8,10 @@ from __future__ import annotations
 
 import json
 import sys
-import time
 import types
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Literal, Union
 
 import tyro
 
@@ -134,111 +133,32 @@ class Info:
         return 0
 
 
+DEMO_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "demo.toml"
+"""The demo's experiment config, in the checkout that holds the package."""
+
+
 @dataclass
 class Demo:
-    """The main job on Pong, small: collect, train a GAN for a few minutes, evaluate it and the shipped one."""
+    """The main job on Pong, small: ``gantree experiment configs/demo.toml`` of this checkout (collect, train a
+    GAN for a few minutes, score it and the shipped one, play the shipped DQN alone and with trees, report).
+    Run it from the repository root: the config's paths are relative. Re-run, it skips what is complete."""
 
-    out: Path = Path("runs/demo")
-    """Folder for everything the demo makes (re-running it reuses what is complete)."""
-    steps: int = 5_000
-    """Agent steps of random-policy Pong to collect."""
-    iterations: int = 300
-    """GAN training iterations (cpu preset, about 0.4 s each on a 2-core machine)."""
-    seed: int = 0
-    """Collection and training seed."""
-    pretrained: Path = Path("pretrained/pong/gan.pt")
-    """The shipped Pong GAN, evaluated beside the demo's own."""
-    agent: Path = Path("pretrained/pong/dqn.pt")
-    """The shipped Pong DQN that plays the agent stage (skipped when it is missing)."""
-    episodes: int = 1
-    """Games per agent in the agent stage."""
+    only: tuple[_Stage, ...] = ()
+    """Run only the steps of these stages (as ``gantree experiment --only``)."""
+    dry_run: bool = False
+    """Print the plan (each step: run, resume or skip, and why) and exit."""
 
     def run(self) -> int:
-        stages = 5
+        from .experiment import run_experiment
 
-        def stage(number: int, title: str, work) -> Any:
-            print(f"\n[demo {number}/{stages}] {title}")
-            started = time.perf_counter()
-            result = work()
-            print(f"[demo {number}/{stages}] done in {time.perf_counter() - started:.1f} s")
-            return result
-
-        data, gan = self.out / "data", self.out / "gan"
-        stage(1, f"collect {self.steps} agent steps of random Pong into {data}", lambda: self._collect(data))
-        stage(2, f"train an action-conditional GAN (cpu preset) for {self.iterations} iterations into {gan}",
-              lambda: self._train(data, gan))
-        report = stage(3, "evaluate against copy-last on the held-out test episodes (open loop, true actions)",
-                       lambda: self._evaluate_models(data, gan))
-        stage(4, "play Pong with the shipped DQN, alone and with the GAN tree and the oracle tree",
-              lambda: self._play(gan))
-        print(f"\n[demo 5/{stages}] write the HTML report")
-        page = self._report(report)
-        print(f"\nreport: {page}\nprediction table: {self.out / 'prediction.md'}")
-        return 0
-
-    def _collect(self, data: Path) -> None:
-        from .data.collect import RandomPolicy, collect, default_envs
-        from .data.episodes import open_dataset
-        from .envs import env_settings
-
-        settings = env_settings("pong")
-        result = collect(settings, data, self.steps, RandomPolicy(settings.num_actions), self.seed, default_envs(),
-                         resume=(data / "meta.json").exists())
-        for message in result.messages:
-            print(message)
-        print_summary(open_dataset(data).summary())
-
-    def _train(self, data: Path, gan: Path) -> None:
-        from .training.dynamics import TrainModelConfig, train_model
-
-        train_model(TrainModelConfig(data=data, out=gan, model="gan", preset="cpu", iterations=self.iterations,
-                                     eval_every=max(1, self.iterations // 3), eval_windows=256, seed=self.seed,
-                                     resume=(gan / "config.json").exists() and any((gan / "checkpoints").glob("*.pt"))))
-
-    def _evaluate_models(self, data: Path, gan: Path):
-        from .evaluation import evaluate_models, markdown_table
-        from .models.learned import load_dynamics
-
-        models = {"demo_gan": load_dynamics(gan / "model.pt")}
-        if self.pretrained.exists():
-            models["shipped_gan"] = load_dynamics(self.pretrained)
-        else:
-            print(f"skipped the shipped GAN: {self.pretrained} is missing")
-        report = evaluate_models(models, data, "test", horizon=5, windows=300, progress=True)
-        table = markdown_table(report, horizons=[1, 5])
-        (self.out / "prediction.md").write_text(table)
-        print(table)
-        return report
-
-    def _play(self, gan: Path) -> None:
-        if not self.agent.exists():
-            print(f"skipped: {self.agent} is missing (no Pong DQN has been trained and shipped yet)")
-            return
-        from .agent_evaluation import evaluate_to_folder
-        from .report.figures import draw_decision
-
-        tree_model = self.pretrained if self.pretrained.exists() else gan / "model.pt"
-        for label, planner, dynamics in (("dqn", "none", "copy"), ("tree-gan-d1", "tree", str(tree_model)),
-                                         ("tree-oracle-d1", "tree", "oracle")):
-            played, _ = evaluate_to_folder(
-                _EvaluateConfig(self.agent, self.out / "agents" / label, self.episodes, planner, depth=1,
-                                dynamics=dynamics, seed=self.seed, overwrite=True), command="gantree demo")
-            what = "DQN" if planner == "none" else f"DQN + tree d=1 over {dynamics}"
-            print(f"{what:50s} score {played['score_mean']:+.1f} ({self.episodes} game(s)), "
-                  f"{played['latency_ms']['mean']:.1f} ms per decision")
-        drawn = draw_decision(self.agent, self.out / "plan", dynamics=str(tree_model), depth=1, decisions=200,
-                              seed=self.seed, info={"command": "gantree demo"})
-        print(f"one planning decision of the GAN tree drawn: {drawn}")
-
-    def _report(self, report) -> Path:
-        from .report.html import build_report
-
-        (self.out / "evaluation").mkdir(exist_ok=True)
-        atomic_write_json(self.out / "evaluation" / "metrics.json", asdict(report))
-        results = Path(__file__).resolve().parent.parent / "results"  # a checkout's results, wherever the demo runs
-        shipped = sorted(p for p in results.glob("*") if p.is_dir() and p.name != "benchmarks")  # every game
-        inputs = [self.out / "evaluation"] + [p for p in (self.out / "agents", self.out / "plan", *shipped) if p.exists()]
-        return build_report(inputs, self.out / "report.html", title="gantree demo: Pong")
+        if not DEMO_CONFIG.exists():
+            raise UsageError(f"{DEMO_CONFIG} is missing: gantree demo runs a checkout's configs/demo.toml "
+                             f"(clone the repository and run `make demo` there)")
+        root = DEMO_CONFIG.parent.parent
+        if Path.cwd().resolve() != root:
+            raise UsageError(f"run gantree demo from {root} (configs/demo.toml's paths are relative to it), "
+                             f"or `gantree experiment {DEMO_CONFIG}` from a folder with its own pretrained/")
+        return run_experiment(DEMO_CONFIG.relative_to(root), self.only, self.dry_run)
 
 
 @dataclass

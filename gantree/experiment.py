@@ -5,8 +5,9 @@ The config file (its sections, loading and checking, the run root's layout) is
 makes, when it is complete), and :func:`run_experiment`, which skips, resumes or runs them in order.
 
 Stages, in order (``--only`` names them): ``collect`` -> ``train-model`` (one step per model) ->
-``eval-model`` (all trained models + copy-last) -> ``figures`` (of the GAN) -> ``train-agent`` (one step
-per variant and seed) -> ``evaluate`` (one step per planner) -> ``report``.
+``eval-model`` (the trained and pretrained models + copy-last) -> ``figures`` (of the GAN) -> ``train-agent``
+(one step per variant and seed) -> ``evaluate`` (one step per planner) -> ``plan`` (one drawn decision,
+with ``[evaluate] draw``) -> ``report``.
 
 A step is *skipped* when its output is complete, *resumed* (``resume=True`` of the underlying
 function) when a run of it was stopped part way, and *run* otherwise. Derived outputs (eval-model,
@@ -23,6 +24,7 @@ Layout of the run root ``OUT``::
     OUT/figures/                            figures: figure3.png, figure4.png, rollout.gif, figures.json
     OUT/agents/<variant>-seed<k>/           train-agent: model.pt, summary.json, metrics.jsonl ...
     OUT/evaluation/<label>/evaluation.json  evaluate (+ evaluation.md); label dqn or tree-<model>-d<depth>
+    OUT/plan/                               plan: plan.png, plan.json
     OUT/report.html                         report (the [report] path)
 
 Units, as everywhere in gantree: an *agent step* is one env step (4 emulator *frames*); a model
@@ -54,7 +56,7 @@ from .errors import GantreeError, UsageError
 from .experiment_config import Experiment, PlannerSpec, agent_run_config, frame_size_option, load_config
 from .precision import resolve_bf16
 
-Stage = Literal["collect", "train-model", "eval-model", "figures", "train-agent", "evaluate", "report"]
+Stage = Literal["collect", "train-model", "eval-model", "figures", "train-agent", "evaluate", "plan", "report"]
 STAGES: tuple[str, ...] = get_args(Stage)
 
 
@@ -218,8 +220,8 @@ def train_model_step(exp: Experiment, name: str, progress: bool) -> PipelineStep
 def eval_model_step(exp: Experiment, progress: bool) -> PipelineStep:
     from .configs import EvalModelConfig
 
-    names = exp.config.models.train
-    checkpoints = [exp.model(name) / "model.pt" for name in names]
+    names = exp.model_names
+    checkpoints = [exp.checkpoint(name) for name in names]
     metrics = exp.prediction / "metrics.json"
 
     def config(overwrite: bool = False) -> EvalModelConfig:
@@ -303,15 +305,24 @@ def train_agent_step(exp: Experiment, variant: str, seed: int, progress: bool) -
     return PipelineStep("train-agent", f"train-agent {folder.name}", inputs, [folder / "model.pt"], status, run)
 
 
+def _planner_dynamics(exp: Experiment, planner: PlannerSpec) -> tuple[str, list[Path]]:
+    """The ``--dynamics`` of a planner (a model's checkpoint path, or copy / oracle / none) and the files it reads."""
+    if planner.dynamics in exp.model_names:
+        checkpoint = exp.checkpoint(planner.dynamics)
+        return str(checkpoint), [checkpoint]
+    return planner.dynamics, []
+
+
 def evaluate_step(exp: Experiment, planner: PlannerSpec) -> PipelineStep:
-    agent = exp.agent("dqn", exp.config.agents.seeds[0]) / "model.pt"
+    agent = exp.evaluation_agent
     out = exp.evaluation(planner)
     tree = planner.dynamics != "none"
-    trained = planner.dynamics in exp.config.models.train
-    dynamics = str(exp.model(planner.dynamics) / "model.pt") if trained else planner.dynamics
-    inputs = [agent] + ([Path(dynamics)] if trained else [])
+    dynamics, model_files = _planner_dynamics(exp, planner)
+    inputs = [agent, *model_files]
     expected = {"episodes": exp.config.evaluate.episodes, "seed": exp.config.seed, "agent_path": str(agent),
                 "depth": planner.depth if tree else 0, "dynamics": dynamics if tree else None}
+    if exp.config.evaluate.max_episode_steps is not None:  # else the protocol's cap, as recorded
+        expected["max_episode_steps"] = exp.config.evaluate.max_episode_steps
 
     def status() -> Status:
         return _derived_status([out / "evaluation.json"], inputs, _read_json(out / "evaluation.json"), expected)
@@ -324,12 +335,40 @@ def evaluate_step(exp: Experiment, planner: PlannerSpec) -> PipelineStep:
             partial = (out / "episodes.jsonl").exists() and not (out / "evaluation.json").exists()
             cfg = EvaluateConfig(agent, out, exp.config.evaluate.episodes, planner.planner if tree else "none",
                                  planner.depth, planner.simulations, dynamics, seed=exp.config.seed,
-                                 overwrite=not partial, resume=partial)
+                                 overwrite=not partial, resume=partial,
+                                 max_episode_steps=exp.config.evaluate.max_episode_steps)
             _, line = evaluate_to_folder(cfg, command=exp.command("evaluate"))
         print(line)
 
     return PipelineStep("evaluate", f"evaluate {planner.label}", inputs, [out / "evaluation.json"], status, run,
                 depends=inputs)
+
+
+PLAN_DECISIONS = 200
+"""Agent steps of the one game in which ``plan`` looks for the most contested decision."""
+
+
+def plan_step(exp: Experiment, planner: PlannerSpec) -> PipelineStep:
+    agent = exp.evaluation_agent
+    dynamics, model_files = _planner_dynamics(exp, planner)
+    inputs = [agent, *model_files]
+    outputs = [exp.plan / "plan.png", exp.plan / "plan.json"]
+    expected = {"agent": str(agent), "dynamics": dynamics, "depth": planner.depth, "seed": exp.config.seed}
+
+    def status() -> Status:
+        recorded = (_read_json(exp.plan / "plan.json") or {}).get("info")  # draw_decision's details
+        return _derived_status(outputs, inputs, recorded, expected)
+
+    def run(st: Status) -> None:
+        from .provenance import git_revision
+        from .report.figures import draw_decision
+
+        drawn = draw_decision(agent, exp.plan, dynamics=dynamics, depth=planner.depth, decisions=PLAN_DECISIONS,
+                              seed=exp.config.seed, progress=sys.stderr.isatty(),
+                              info={"command": exp.command("plan"), "git_revision": git_revision()})
+        print(f"one decision of {planner.label} drawn: {drawn}")
+
+    return PipelineStep("plan", f"plan {planner.label}", inputs, outputs, status, run, depends=inputs)
 
 
 REPORT_INPUT_NAMES = {"metrics.json", "metrics.jsonl", "config.json", "summary.json", "evaluation.json",
@@ -338,10 +377,10 @@ REPORT_INPUT_NAMES = {"metrics.json", "metrics.jsonl", "config.json", "summary.j
 
 
 def report_step(exp: Experiment, depends: list[Path]) -> PipelineStep:
-    folders = [exp.prediction, exp.figures, exp.root / "agents", exp.root / "evaluation"]
+    folders = [exp.prediction, exp.figures, exp.root / "agents", exp.root / "evaluation", exp.plan]
 
     def present() -> list[Path]:
-        return [f for f in folders if f.exists()]
+        return [f for f in folders if f.exists()] + exp.includes
 
     def status() -> Status:
         inputs = [p for folder in present() for p in folder.rglob("*") if p.name in REPORT_INPUT_NAMES]
@@ -356,7 +395,7 @@ def report_step(exp: Experiment, depends: list[Path]) -> PipelineStep:
         title = exp.config.report.title or f"gantree experiment: {exp.game} ({exp.config.scale})"
         print(f"wrote {build_report(present(), exp.report, title=title)}")
 
-    return PipelineStep("report", "report", [], [exp.report], status, run, depends=depends)
+    return PipelineStep("report", "report", exp.includes, [exp.report], status, run, depends=depends)
 
 
 def plan_steps(exp: Experiment, progress: bool = False) -> list[PipelineStep]:
@@ -364,13 +403,14 @@ def plan_steps(exp: Experiment, progress: bool = False) -> list[PipelineStep]:
     config = exp.config
     steps = [collect_step(exp, progress)]
     steps += [train_model_step(exp, name, progress) for name in config.models.train]
-    if config.models.train:
+    if exp.model_names:
         steps.append(eval_model_step(exp, progress))
     if "gan" in config.models.train:
         steps.append(figures_step(exp))
     steps += [train_agent_step(exp, variant, seed, progress) for seed in config.agents.seeds
               for variant in config.agents.variants]
     steps += [evaluate_step(exp, planner) for planner in config.evaluate.planners]
+    steps += [plan_step(exp, planner) for planner in config.evaluate.planners if planner.label == config.evaluate.draw]
     reported = [p for step in steps if step.stage not in ("collect", "train-model") for p in step.outputs]
     steps.append(report_step(exp, depends=reported))
     return steps

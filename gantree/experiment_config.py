@@ -51,6 +51,19 @@ class CollectSection:
 
 
 @dataclass
+class PretrainedModel:
+    """One entry of ``[models] pretrained``: a model trained elsewhere, scored and planned with, never trained."""
+
+    TOML_EXAMPLE = '{ name = "shipped_gan", path = "pretrained/pong/gan.pt" }'
+
+    name: str
+    """Its name in eval-model's table and in ``[evaluate] planners``' dynamics (letters, digits, ``_``, ``-``)."""
+    path: str
+    """Its checkpoint (a run's model.pt or a shipped file). ``~`` is expanded, a relative path is from the
+    current folder."""
+
+
+@dataclass
 class ModelsSection:
     """``[models]``: dynamics models trained on OUT/data into OUT/models/<name>, then scored by eval-model."""
 
@@ -65,6 +78,9 @@ class ModelsSection:
     """eval-model: open-loop steps; metrics are reported at horizons 1..eval_horizon."""
     eval_windows: int = 1000
     """eval-model: windows of the test split scored (a fixed random subset by the top-level seed); 0 = all."""
+    pretrained: list[PretrainedModel] = field(default_factory=list)
+    """Models trained elsewhere, e.g. ``[{ name = "shipped_gan", path = "pretrained/pong/gan.pt" }]``: scored
+    by eval-model beside the trained ones and usable as ``[evaluate] planners`` dynamics."""
 
 
 @dataclass
@@ -94,6 +110,9 @@ class AgentsSection:
     These evaluations are the learning curves of the report."""
     eval_episodes: int = _agent_default("eval_episodes")
     """Full games per evaluation during training."""
+    pretrained: str | None = None
+    """A trained agent checkpoint (e.g. ``pretrained/pong/dqn.pt``) that [evaluate] plays instead of the first
+    seed's dqn run (variants listed still train). ``~`` is expanded, a relative path is from the current folder."""
 
 
 @dataclass
@@ -127,12 +146,18 @@ def _default_planners() -> list[PlannerSpec]:
 
 @dataclass
 class EvaluateSection:
-    """``[evaluate]``: full games with the first seed's ``dqn`` agent, alone and planning; OUT/evaluation/<label>."""
+    """``[evaluate]``: full games with the first seed's ``dqn`` agent (or ``[agents] pretrained``), alone and
+    planning; OUT/evaluation/<label>."""
 
     episodes: int = 10
     """Full games per planner (raw scores; episode k starts from env seed = top-level seed + k)."""
     planners: list[PlannerSpec] = field(default_factory=_default_planners)
     """The planners to evaluate with, e.g. ``[{ dynamics = "none" }, { dynamics = "gan", depth = 1 }]``."""
+    max_episode_steps: int | None = None
+    """Cap each game at this many agent steps; default: the protocol's 27,000 (108k frames)."""
+    draw: str | None = None
+    """A tree planner's label of ``planners`` (e.g. ``tree-gan-d1``): one game's most contested decision of
+    that agent is drawn into OUT/plan (plan.png, plan.json). Default: none drawn."""
 
 
 @dataclass
@@ -143,6 +168,9 @@ class ReportSection:
     """The HTML file; default OUT/report.html. ``~`` is expanded, a relative path is from the current folder."""
     title: str | None = None
     """Page title; default "gantree experiment: <game> (<scale>)"."""
+    include: list[str] = field(default_factory=list)
+    """More folders the page reports beside the run's own (e.g. a checkout's ``results/pong``). ``~`` is
+    expanded, a relative path is from the current folder."""
 
 
 @dataclass
@@ -200,8 +228,32 @@ class Experiment:
     def agent(self, variant: str, seed: int) -> Path:
         return self.root / "agents" / f"{variant}-seed{seed}"
 
+    def checkpoint(self, name: str) -> Path:
+        """The model.pt of a model of [models] train, or the file of one of [models] pretrained."""
+        shipped = {m.name: input_path(m.path) for m in self.config.models.pretrained}
+        return shipped[name] if name in shipped else self.model(name) / "model.pt"
+
+    @property
+    def model_names(self) -> list[str]:
+        """[models] train, then [models] pretrained: the models eval-model scores and planners can use."""
+        return [*self.config.models.train, *(m.name for m in self.config.models.pretrained)]
+
+    @property
+    def evaluation_agent(self) -> Path:
+        """The agent [evaluate] plays: [agents] pretrained, else the first seed's dqn run."""
+        pretrained = self.config.agents.pretrained
+        return input_path(pretrained) if pretrained else self.agent("dqn", self.config.agents.seeds[0]) / "model.pt"
+
     def evaluation(self, planner: PlannerSpec) -> Path:
         return self.root / "evaluation" / planner.label
+
+    @property
+    def plan(self) -> Path:
+        return self.root / "plan"
+
+    @property
+    def includes(self) -> list[Path]:
+        return [input_path(p) for p in self.config.report.include]
 
     @property
     def report(self) -> Path:
@@ -221,6 +273,11 @@ def _checked(where: str, check: Callable[[], Any]) -> Any:
     except UsageError as error:
         message = re.sub(r"--([a-z][a-z-]*)", lambda m: m.group(1).replace("-", "_"), str(error))
         raise UsageError(f"{where}: {message}") from None
+
+
+def input_path(path: str) -> Path:
+    """A path the config reads (not one it writes): ``~`` expanded, relative ones from the current folder."""
+    return Path(path).expanduser().absolute()
 
 
 def load_config(path: str | Path) -> Experiment:
@@ -269,6 +326,13 @@ def _check_models(models: ModelsSection, preset: str) -> None:
     for name in models.train:
         _checked(f"[models] ({name})", lambda name=name: resolve_model(TrainModelConfig(
             data=Path("."), out=Path("."), model=name, preset=preset, iterations=models.iterations)))
+    names = [m.name for m in models.pretrained]
+    for name in names:
+        if not re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_-]*", name):
+            raise UsageError(f"[models] pretrained name {name!r}: use letters, digits, _ and - (it names folders)")
+        if name in models.train or name in ("none", "copy", "oracle") or names.count(name) > 1:
+            raise UsageError(f"[models] pretrained name {name!r} is taken (by [models] train, a built-in "
+                             f"dynamics or another pretrained model): give each model its own name")
     if not 1 <= models.eval_horizon <= 100:
         raise UsageError(f"[models] eval_horizon must be in 1..100, got {models.eval_horizon}")
     if models.eval_windows < 0:
@@ -300,13 +364,15 @@ def _check_evaluate(config: ExperimentConfig, raw_planners: list) -> None:
     evaluate = config.evaluate
     if evaluate.episodes < 1:
         raise UsageError(f"[evaluate] episodes must be >= 1, got {evaluate.episodes}")
-    choices = ["none", "copy", "oracle", *config.models.train]
+    if evaluate.max_episode_steps is not None and evaluate.max_episode_steps < 1:
+        raise UsageError(f"[evaluate] max_episode_steps must be >= 1, got {evaluate.max_episode_steps}")
+    choices = ["none", "copy", "oracle", *config.models.train, *(m.name for m in config.models.pretrained)]
     for k, planner in enumerate(evaluate.planners):
         if planner.dynamics == "none" and "depth" in raw_planners[k]:
             raise UsageError(f"[evaluate] planners[{k}]: depth has no meaning with dynamics = \"none\" (no tree)")
         if planner.dynamics not in choices:
             raise UsageError(f"[evaluate] planners[{k}] dynamics: {planner.dynamics!r} is not one of "
-                             f"{', '.join(choices)} (the models are those of [models] train)")
+                             f"{', '.join(choices)} (the models are those of [models] train and pretrained)")
         if not 1 <= planner.depth <= 10:
             raise UsageError(f"[evaluate] planners[{k}] depth must be in 1..10, got {planner.depth}")
         if planner.dynamics != "none" and not planner_entry(planner.planner).needs_model:
@@ -314,9 +380,14 @@ def _check_evaluate(config: ExperimentConfig, raw_planners: list) -> None:
     labels = [p.label for p in evaluate.planners]
     if len(set(labels)) != len(labels):
         raise UsageError(f"[evaluate] planners lists one planner twice: {labels}")
-    if evaluate.planners and not ("dqn" in config.agents.variants and config.agents.seeds):
+    trained_dqn = "dqn" in config.agents.variants and config.agents.seeds
+    if evaluate.planners and not (config.agents.pretrained or trained_dqn):
         raise UsageError("[evaluate] planners evaluate the first seed's dqn agent, but [agents] variants has no dqn "
-                         "(add it, or set planners = [])")
+                         "(add it, give [agents] pretrained, or set planners = [])")
+    drawable = [p.label for p in evaluate.planners if p.dynamics != "none" and p.planner == "tree"]
+    if evaluate.draw is not None and evaluate.draw not in drawable:
+        raise UsageError(f"[evaluate] draw: {evaluate.draw!r} is not the label of a tree planner of planners "
+                         f"({', '.join(drawable) or 'there is none'})")
 
 
 def frame_size_option(value: int | str) -> int | tuple[int, int] | str:

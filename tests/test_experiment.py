@@ -12,7 +12,8 @@ from gantree.cli import main
 from gantree.experiment import STAGES, plan_steps
 from gantree.experiment_config import load_config
 
-CONFIGS = sorted((Path(__file__).parent.parent / "configs").glob("*.toml"))
+REPO = Path(__file__).parent.parent
+CONFIGS = sorted(p for p in (REPO / "configs").glob("*.toml") if p.name != "demo.toml")  # <game>-<scale>.toml
 
 TINY = """\
 game = "pong"
@@ -89,6 +90,84 @@ def test_shipped_config_validates(path):
         assert set(agents.variants) == {"dqn", "dqn+tree", "dqn+oracle-tree"}
     else:
         assert exp.config.agents.agent_steps == (2_000_000 if scale == "cpu" else 10_000_000)
+
+
+def test_demo_config_plans_the_demo(monkeypatch, capsys):
+    """configs/demo.toml (what `gantree demo` runs): the shipped DQN and GAN as inputs, one drawn plan, the
+    checkout's results in the report; its relative paths are from the current folder."""
+    monkeypatch.chdir(REPO)
+    exp = load_config("configs/demo.toml")
+    assert exp.root == REPO / "runs/demo" and exp.evaluation_agent == REPO / "pretrained/pong/dqn.pt"
+    assert exp.model_names == ["gan", "shipped_gan"] and exp.checkpoint("shipped_gan") == REPO / "pretrained/pong/gan.pt"
+    steps = {s.name: s for s in plan_steps(exp)}
+    assert list(steps) == ["collect", "train-model gan", "eval-model", "figures", "evaluate dqn",
+                           "evaluate tree-shipped_gan-d1", "evaluate tree-oracle-d1", "plan tree-shipped_gan-d1",
+                           "report"]
+    assert not any(s.startswith("train-agent") for s in steps)  # the shipped DQN plays; none is trained
+    assert REPO / "pretrained/pong/gan.pt" in steps["eval-model"].inputs
+    assert steps["evaluate tree-shipped_gan-d1"].inputs == [REPO / "pretrained/pong/dqn.pt", REPO / "pretrained/pong/gan.pt"]
+    assert REPO / "results/pong" in steps["report"].inputs
+    monkeypatch.chdir(REPO / "tests")  # `gantree demo` elsewhere: refused, naming where to run it
+    assert main(["demo", "--dry-run"]) == 2
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1 and f"run gantree demo from {REPO}" in error
+
+
+PRETRAINED = """\
+game = "pong"
+out = "{out}"
+
+[collect]
+steps = 2500
+envs = 1
+
+[models]
+train = []
+eval_horizon = 2
+eval_windows = 20
+pretrained = [{{ name = "shipped", path = "{repo}/pretrained/pong/gan-fast.pt" }}]
+
+[agents]
+variants = []
+pretrained = "{repo}/pretrained/pong/dqn.pt"
+
+[evaluate]
+episodes = 1
+max_episode_steps = 30
+planners = [{{ dynamics = "none" }}, {{ dynamics = "shipped", depth = 1 }}]
+draw = "tree-shipped-d1"
+
+[report]
+title = "pretrained experiment"
+include = ["{repo}/results/pong/agents/dqn"]
+"""
+
+
+def test_experiment_with_pretrained_agent_and_model(tmp_path, capsys):
+    """[agents] pretrained plays instead of a trained dqn, [models] pretrained is scored and planned over,
+    [evaluate] draw draws one decision, [report] include adds a folder: on real Pong frames, then skipped."""
+    out = tmp_path / "run"
+    config = write(tmp_path / "pretrained.toml", PRETRAINED.format(out=out, repo=REPO))
+    assert main(["experiment", str(config)]) == 0
+    lines = step_lines(capsys.readouterr().out)
+    assert [line.split(" done in ")[0] for line in lines if " done in " in line] == [
+        "[experiment 1/6] collect", "[experiment 2/6] eval-model", "[experiment 3/6] evaluate dqn",
+        "[experiment 4/6] evaluate tree-shipped-d1", "[experiment 5/6] plan tree-shipped-d1", "[experiment 6/6] report"]
+    metrics = json.loads((out / "prediction/metrics.json").read_text())
+    assert metrics["models"] == ["shipped", "copy_last"]
+    evaluation = json.loads((out / "evaluation/tree-shipped-d1/evaluation.json").read_text())
+    assert evaluation["agent_path"] == str(REPO / "pretrained/pong/dqn.pt")
+    assert evaluation["dynamics"] == str(REPO / "pretrained/pong/gan-fast.pt")
+    assert evaluation["max_episode_steps"] == 30 and evaluation["episodes"] == 1
+    plan = json.loads((out / "plan/plan.json").read_text())["info"]
+    assert plan["dynamics"] == str(REPO / "pretrained/pong/gan-fast.pt") and plan["depth"] == 1
+    assert plan["command"] == f"gantree experiment {config} --only plan"
+    page = (out / "report.html").read_text()
+    assert "pretrained experiment" in page and "DQN + tree d=1 over gan" in page
+    assert '<h2 id="plan">' in page and str(REPO / "results/pong/agents/dqn") in page
+    assert main(["experiment", str(config)]) == 0
+    again = step_lines(capsys.readouterr().out)
+    assert len(again) == 6 and all(" skipped: complete (" in line for line in again), again
 
 
 # --- (b) a tiny pipeline, end to end ------------------------------------------------------------------
@@ -191,6 +270,12 @@ def test_missing_inputs_are_one_line_errors(tmp_path, capsys):
     ('game = "pong"\n[evaluate]\nplanners = [{ dynamics = "none", depth = 2 }]\n', ["planners[0]: depth"]),
     ('game = "pong"\n[models]\ntrain = ["l2"]\n[evaluate]\nplanners = []\n', ["dqn+tree", "no gan"]),
     ('game = "pong"\n[agents]\nn_step = 0\n', ["[agents]: n_step must be in 1..100"]),
+    ('game = "pong"\n[models]\npretrained = [{ name = "gan", path = "x.pt" }]\n', ["pretrained name 'gan' is taken"]),
+    ('game = "pong"\n[models]\npretrained = [{ name = "a b", path = "x.pt" }]\n', ["pretrained name 'a b'"]),
+    ('game = "pong"\n[models]\npretrained = ["x.pt"]\n', ["pretrained must be a list of tables like"]),
+    ('game = "pong"\n[evaluate]\ndraw = "dqn"\n', ["[evaluate] draw: 'dqn' is not the label of a tree planner",
+                                                    "tree-gan-d1"]),
+    ('game = "pong"\n[agents]\nvariants = []\n[models]\ntrain = []\n', ["give [agents] pretrained"]),
     ('scale = "cpu"\n', ["missing key 'game'"]),
     ('game = "pong\n', ["not valid TOML"]),
 ])
