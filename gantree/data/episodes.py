@@ -12,6 +12,7 @@ half-written file behind.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import warnings
@@ -86,27 +87,33 @@ class Episode:
         return float(self.rewards.sum(dtype=np.float64))
 
 
-def read_episode(path: Path, frame_shape: tuple[int, ...] | None = None) -> Episode:
-    """Load and validate one episode file; raises ``DatasetError`` naming the file."""
-    path = Path(path)
+@contextlib.contextmanager
+def _episode_file_errors(path: Path):
+    """Whatever reading an episode file raises becomes a ``DatasetError`` naming the file."""
     try:
-        with np.load(path, allow_pickle=False) as data:
-            missing = [k for k in EPISODE_KEYS if k not in data.files]
-            if missing:
-                raise DatasetError(f"{path}: corrupt episode file, missing arrays {missing}")
-            episode = Episode(
-                frames=data["frames"],
-                actions=data["actions"],
-                rewards=data["rewards"],
-                terminated=bool(data["terminated"]),
-                truncated=bool(data["truncated"]),
-            )
+        yield
     except DatasetError:
         raise
     except FileNotFoundError as error:
         raise DatasetError(f"{path}: episode file is missing") from error
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError, zlib.error) as error:
         raise DatasetError(f"{path}: truncated or corrupt episode file ({error})") from error
+
+
+def read_episode(path: Path, frame_shape: tuple[int, ...] | None = None) -> Episode:
+    """Load and validate one episode file; raises ``DatasetError`` naming the file."""
+    path = Path(path)
+    with _episode_file_errors(path), np.load(path, allow_pickle=False) as data:
+        missing = [k for k in EPISODE_KEYS if k not in data.files]
+        if missing:
+            raise DatasetError(f"{path}: corrupt episode file, missing arrays {missing}")
+        episode = Episode(
+            frames=data["frames"],
+            actions=data["actions"],
+            rewards=data["rewards"],
+            terminated=bool(data["terminated"]),
+            truncated=bool(data["truncated"]),
+        )
     _check_actions_and_rewards(path, episode.actions, episode.rewards)
     steps = len(episode.actions)
     if (
@@ -129,26 +136,19 @@ def read_episode(path: Path, frame_shape: tuple[int, ...] | None = None) -> Epis
 def read_episode_summary(path: Path) -> dict[str, Any]:
     """Steps, return, actions and flags of one episode without decompressing its frames."""
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            actions = data["actions"]
-            rewards = data["rewards"]
-            _check_actions_and_rewards(path, actions, rewards)
-            summary = {
-                "steps": int(len(actions)),
-                "return": float(rewards.sum(dtype=np.float64)),
-                "actions": actions,
-                "terminated": bool(data["terminated"]),
-                "truncated": bool(data["truncated"]),
-            }
-            if "frames" not in data.files:  # checked without decompressing the frames
-                raise KeyError("frames")
-    except DatasetError:
-        raise
-    except FileNotFoundError as error:
-        raise DatasetError(f"{path}: episode file is missing") from error
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError, zlib.error) as error:
-        raise DatasetError(f"{path}: truncated or corrupt episode file ({error})") from error
+    with _episode_file_errors(path), np.load(path, allow_pickle=False) as data:
+        actions = data["actions"]
+        rewards = data["rewards"]
+        _check_actions_and_rewards(path, actions, rewards)
+        summary = {
+            "steps": int(len(actions)),
+            "return": float(rewards.sum(dtype=np.float64)),
+            "actions": actions,
+            "terminated": bool(data["terminated"]),
+            "truncated": bool(data["truncated"]),
+        }
+        if "frames" not in data.files:  # checked without decompressing the frames
+            raise KeyError("frames")
     if len(actions) and actions.min() < 0:
         raise DatasetError(f"{path}: negative actions (min {actions.min()})")
     return summary
@@ -320,7 +320,7 @@ class Dataset:
 
     def windows(self, split: str | None = "train", **options):
         """Training windows over the episodes of ``split``; see :class:`gantree.data.Windows`."""
-        from .windows import Windows
+        from .windows import Windows  # here: windows need torch, and reading a dataset does not
 
         return Windows(self, split=split, **options)
 

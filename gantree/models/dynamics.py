@@ -40,13 +40,14 @@ class Dynamics(Protocol):
         ...
 
 
-def as_uint8_tensor(frames) -> torch.Tensor:
+def as_uint8_tensor(frames, name: str = "frames") -> torch.Tensor:
+    """numpy or torch uint8 -> torch uint8 (no copy); anything else is a UsageError naming ``name``."""
     if isinstance(frames, np.ndarray):
         frames = torch.from_numpy(frames)
     if not isinstance(frames, torch.Tensor):
-        raise UsageError(f"frames must be a uint8 tensor or numpy array, got {type(frames).__name__}")
+        raise UsageError(f"{name} must be a uint8 tensor or numpy array, got {type(frames).__name__}")
     if frames.dtype != torch.uint8:
-        raise UsageError(f"frames must be uint8, got {frames.dtype}")
+        raise UsageError(f"{name} must be uint8 (pixel values 0..255), got {frames.dtype}")
     return frames
 
 

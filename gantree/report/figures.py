@@ -34,7 +34,7 @@ from matplotlib.figure import Figure
 from PIL import Image, ImageDraw, ImageFont
 
 from ..files import atomic_write, atomic_write_text
-from ..models.dynamics import Dynamics, open_loop_rollout, to_uint8
+from ..models.dynamics import Dynamics, as_uint8_tensor, open_loop_rollout, to_uint8
 from ..video import VideoWriter
 from .plots import draw_plan
 
@@ -67,18 +67,6 @@ class ActionFigure:
     """Per action meaning: mean absolute pixel difference (0..255) of its prediction to action 0's."""
 
 
-# --- inputs ---------------------------------------------------------------------------------------
-def _uint8_frames(frames, name: str) -> torch.Tensor:
-    """numpy or torch uint8 -> torch uint8; anything else is a ``ValueError`` naming the argument."""
-    if isinstance(frames, np.ndarray):
-        frames = torch.from_numpy(frames)
-    if not isinstance(frames, torch.Tensor):
-        raise ValueError(f"{name} must be a uint8 numpy array or torch tensor, got {type(frames).__name__}")
-    if frames.dtype != torch.uint8:
-        raise ValueError(f"{name} must be uint8 (pixel values 0..255), got {frames.dtype}")
-    return frames
-
-
 def _int_actions(actions, name: str) -> torch.Tensor:
     """A sequence, numpy array or tensor of integer actions -> torch int64 (floats are refused)."""
     tensor = actions if isinstance(actions, torch.Tensor) else torch.as_tensor(np.asarray(actions))
@@ -91,7 +79,7 @@ def _int_actions(actions, name: str) -> torch.Tensor:
 
 def _history(dynamics: Dynamics, frames, name: str = "frames") -> torch.Tensor:
     """The last ``dynamics.history`` frames of a history ``[n, H, W]`` or ``[n, C, H, W]``."""
-    frames = _uint8_frames(frames, name)
+    frames = as_uint8_tensor(frames, name)
     if frames.ndim not in (3, 4):
         raise ValueError(f"{name} must be a history [n, H, W] or [n, C, H, W], got shape {tuple(frames.shape)}")
     if len(frames) < dynamics.history:
@@ -103,7 +91,7 @@ def _true_next(true_next, frame_shape: tuple[int, ...]) -> torch.Tensor | None:
     """The optional true next frame, checked to be one frame like those of the history."""
     if true_next is None:
         return None
-    true_next = _uint8_frames(true_next, "true_next")
+    true_next = as_uint8_tensor(true_next, "true_next")
     if tuple(true_next.shape) != frame_shape:
         raise ValueError(f"true_next must be one frame {frame_shape}, got {tuple(true_next.shape)}")
     return true_next
@@ -311,7 +299,7 @@ def rollout(dynamics: Dynamics, episode_frames, episode_actions, start: int, ste
     ``max(i, j) - 1 <= start <= T - steps``. Returns ``(predicted, true)``, both uint8 numpy
     ``[steps, *frame]``: the predicted and the real ``frames[start+1..start+steps]``.
     """
-    frames = _uint8_frames(np.asarray(episode_frames), "episode_frames")
+    frames = as_uint8_tensor(np.asarray(episode_frames), "episode_frames")
     actions = _int_actions(episode_actions, "episode_actions")
     i, j = dynamics.history, dynamics.action_history
     if actions.ndim != 1 or len(frames) != len(actions) + 1:
