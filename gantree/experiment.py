@@ -336,7 +336,8 @@ def evaluate_step(exp: Experiment, planner: PlannerSpec) -> PipelineStep:
             cfg = EvaluateConfig(agent, out, exp.config.evaluate.episodes, planner.planner if tree else "none",
                                  planner.depth, planner.simulations, dynamics, seed=exp.config.seed,
                                  overwrite=not partial, resume=partial,
-                                 max_episode_steps=exp.config.evaluate.max_episode_steps)
+                                 max_episode_steps=exp.config.evaluate.max_episode_steps,
+                                 quiet=not sys.stderr.isatty())  # a bar only on a terminal, as the other steps
             _, line = evaluate_to_folder(cfg, command=exp.command("evaluate"))
         print(line)
 

@@ -1,7 +1,7 @@
 #!/bin/bash
 # Agent tables: full games (seed 0, up to 30 no-ops), with the shipped DQNs.
 # Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout, breakout2, machado, machado2,
-# planning, planning2, mcts
+# planning, planning2, mcts, pong-mcts
 # (run two at a time, one per core). Skips evaluations already written, so it can
 # be rerun after a stop (a stopped row resumes: its finished games are in LABEL/episodes.jsonl);
 # after shipping a new DQN delete results/GAME/agents first.
@@ -66,6 +66,10 @@ planning2)  # the same under sticky actions
 mcts)  # MCTS (10 simulations: about the latency of the depth-2 tree over the emulator) under sticky actions
   ev breakout mcts10-oracle-machado 10 $sticky $cap --planner mcts --simulations 10 --dynamics oracle
   ev breakout mcts10-planning-machado 10 $sticky $cap --planner mcts --simulations 10 --dynamics pretrained/breakout/planning.pt ;;
-*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts"; exit 2 ;;
+pong-mcts)  # MCTS (10 simulations) on Pong: over the emulator, and over the GAN fine-tuned on the DQN's play
+            # (5 games side by side: one model call per simulation for all five trees)
+  ev pong mcts10-oracle 10 $cap --planner mcts --simulations 10 --dynamics oracle
+  ev pong mcts10-gan-agent 5 $cap --planner mcts --simulations 10 --dynamics pretrained/pong/gan-agent.pt --envs 5 ;;
+*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts"; exit 2 ;;
 esac
 echo "queue $1 done $(date)"
