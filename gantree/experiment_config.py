@@ -368,7 +368,8 @@ def _check_evaluate(config: ExperimentConfig, raw_planners: list) -> None:
         raise UsageError(f"[evaluate] max_episode_steps must be >= 1, got {evaluate.max_episode_steps}")
     choices = ["none", "copy", "oracle", *config.models.train, *(m.name for m in config.models.pretrained)]
     for k, planner in enumerate(evaluate.planners):
-        if planner.dynamics == "none" and "depth" in raw_planners[k]:
+        given = raw_planners[k] if k < len(raw_planners) else {}  # the default planners are not in the TOML
+        if planner.dynamics == "none" and "depth" in given:
             raise UsageError(f"[evaluate] planners[{k}]: depth has no meaning with dynamics = \"none\" (no tree)")
         if planner.dynamics not in choices:
             raise UsageError(f"[evaluate] planners[{k}] dynamics: {planner.dynamics!r} is not one of "

@@ -273,9 +273,12 @@ def test_missing_inputs_are_one_line_errors(tmp_path, capsys):
     ('game = "pong"\n[models]\npretrained = [{ name = "gan", path = "x.pt" }]\n', ["pretrained name 'gan' is taken"]),
     ('game = "pong"\n[models]\npretrained = [{ name = "a b", path = "x.pt" }]\n', ["pretrained name 'a b'"]),
     ('game = "pong"\n[models]\npretrained = ["x.pt"]\n', ["pretrained must be a list of tables like"]),
+    # the default planners (none in the TOML) are checked too
     ('game = "pong"\n[evaluate]\ndraw = "dqn"\n', ["[evaluate] draw: 'dqn' is not the label of a tree planner",
                                                     "tree-gan-d1"]),
-    ('game = "pong"\n[agents]\nvariants = []\n[models]\ntrain = []\n', ["give [agents] pretrained"]),
+    ('game = "pong"\n[agents]\nvariants = []\n[evaluate]\nplanners = [{ dynamics = "none" }]\n',
+     ["give [agents] pretrained"]),
+    ('game = "pong"\n[evaluate]\nepisodes = 0\n', ["[evaluate] episodes must be >= 1"]),
     ('scale = "cpu"\n', ["missing key 'game'"]),
     ('game = "pong\n', ["not valid TOML"]),
 ])
