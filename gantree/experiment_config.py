@@ -82,6 +82,11 @@ class ModelsSection:
     """Models trained elsewhere, e.g. ``[{ name = "shipped_gan", path = "pretrained/pong/gan.pt" }]``: scored
     by eval-model beside the trained ones and usable as ``[evaluate] planners`` dynamics."""
 
+    @property
+    def names(self) -> list[str]:
+        """``train``, then the ``pretrained`` names: the models eval-model scores and planners can use."""
+        return [*self.train, *(m.name for m in self.pretrained)]
+
 
 @dataclass
 class AgentsSection:
@@ -236,7 +241,7 @@ class Experiment:
     @property
     def model_names(self) -> list[str]:
         """[models] train, then [models] pretrained: the models eval-model scores and planners can use."""
-        return [*self.config.models.train, *(m.name for m in self.config.models.pretrained)]
+        return self.config.models.names
 
     @property
     def evaluation_agent(self) -> Path:
@@ -366,7 +371,7 @@ def _check_evaluate(config: ExperimentConfig, raw_planners: list) -> None:
         raise UsageError(f"[evaluate] episodes must be >= 1, got {evaluate.episodes}")
     if evaluate.max_episode_steps is not None and evaluate.max_episode_steps < 1:
         raise UsageError(f"[evaluate] max_episode_steps must be >= 1, got {evaluate.max_episode_steps}")
-    choices = ["none", "copy", "oracle", *config.models.train, *(m.name for m in config.models.pretrained)]
+    choices = ["none", "copy", "oracle", *config.models.names]
     for k, planner in enumerate(evaluate.planners):
         given = raw_planners[k] if k < len(raw_planners) else {}  # the default planners are not in the TOML
         if planner.dynamics == "none" and "depth" in given:
