@@ -265,7 +265,7 @@ class Evaluate(_EvaluateConfig):
 
 @dataclass
 class EvalPlanner:
-    """The offline planning benchmark: trees over models judged by the tree over the emulator on stored
+    """The offline planning benchmark: planners (tree, MCTS) over models judged by the tree over the emulator on stored
     states of the agent's play (agreement, regret, overrides); fits the blend w and trust margin tau."""
 
     config: tyro.conf.OmitArgPrefixes[_EvalPlannerConfig]

@@ -357,7 +357,7 @@ class EvaluateConfig:
 # --- gantree eval-planner (gantree.planner_benchmark) -------------------------------------------
 @dataclass
 class EvalPlannerConfig:
-    """``gantree eval-planner``: the offline planning benchmark of tree planners over learned models."""
+    """``gantree eval-planner``: the offline planning benchmark of planners (tree, MCTS) over learned models."""
 
     states: Path
     """A state set folder (states.npz + meta.json); made first, from --agent's play, when it does not exist."""
@@ -366,7 +366,12 @@ class EvalPlannerConfig:
     dynamics: list[str] = field(default_factory=lambda: ["copy"])
     """Models to plan over: dynamics checkpoints, or copy (copy-last-frame)."""
     depth: list[int] = field(default_factory=lambda: [1])
-    """Tree depths; each must be labelled in the state set."""
+    """Tree depths (MCTS: maximum depths); each must be labelled in the state set, whose oracle tree at that
+    depth judges every planner."""
+    planner: PlannerName = "tree"
+    """The planner over each model: tree (Algorithm 1) or mcts (gantree.planning.PLANNERS)."""
+    simulations: int | None = None
+    """With --planner mcts: simulations per decision, each one model prediction (default 64)."""
     agent: Path | None = None
     """The agent whose Q-network plans (default: the one the state set was made with)."""
     num_states: int = 2000

@@ -1,4 +1,4 @@
-"""The offline planning benchmark: how well a tree over a model decides, judged by the tree over the emulator.
+"""The offline planning benchmark: how well a planner over a model decides, judged by the tree over the emulator.
 
 A **state set** is a stored sample of the DQN's own epsilon-greedy play on game seeds no evaluation
 uses (``seed`` 1000 and up by default; evaluations use 0-29), each state labelled once with the
@@ -7,8 +7,10 @@ values at that depth with the same Q-network (the emulator's clipped path reward
 at its leaves). States of even-numbered games form the ``fit`` split, odd ones the ``test`` split:
 decision-rule settings are fitted on one and reported on the other.
 
-For a model and depth the benchmark plans from every state with the pure tree (w = 1, tau = 0) once,
-stores its per-action root values, and scores any decision rule from them without planning again:
+For a model and depth the benchmark plans from every state with the planner alone (w = 1, tau = 0) once,
+stores its per-action root values, and scores any decision rule from them without planning again. The
+planner is any model-based one of the registry (:mod:`gantree.planning.registry`): the tree to depth d,
+or MCTS to at most d steps down; either is judged by the oracle *tree* at depth d:
 
 - the rule's action is ``choose_actions(decision_scores(Q, V, w, c), greedy, tau)`` (the planner's
   own functions, so the benchmark scores exactly what an agent would do);
@@ -21,7 +23,7 @@ stores its per-action root values, and scores any decision rule from them withou
   rates above the DQN's action);
 - *value-difference error*: the mean |.| of the model's centred per-action values minus the
   oracle's (the part of the tree's signal that is model error);
-- ms per decision of the pure tree.
+- ms per decision of the planner alone.
 
 The emulator only labels the states here: it never feeds a learned model's decisions.
 """
@@ -37,14 +39,16 @@ from typing import Any
 
 import numpy as np
 
-from .agents import load_agent, qnet_from_state, resolve_dynamics
+from .agents import build_planner, load_agent, qnet_from_state, resolve_dynamics
 from .checkpoints import checkpoint_file, load_checkpoint, save_checkpoint
 from .configs import EvalPlannerConfig
 from .envs import AtariEnv
 from .errors import UsageError
 from .files import atomic_write, atomic_write_json, atomic_write_text, make_folder
 from .locks import writer_lock
-from .planning.tree import TreePlanner, TreeSearchConfig, check_depth, choose_actions, decision_scores
+from .planning.planner import Planner
+from .planning.registry import planner_entry
+from .planning.tree import check_depth, choose_actions, decision_scores
 from .playing import evaluation_settings
 from .provenance import git_revision
 
@@ -153,7 +157,7 @@ def _digest(path: Path) -> str:
     return digest.hexdigest()[:16]
 
 
-def _label_game(cfg: StateSetConfig, game: int, env: AtariEnv, qnet, planners: dict[int, TreePlanner],
+def _label_game(cfg: StateSetConfig, game: int, env: AtariEnv, qnet, planners: dict[int, Planner],
                 records: dict[str, list], labels: dict[int, list]) -> None:
     """Play game ``game`` epsilon-greedily and append every ``stride``-th state (up to the set's share per
     game, or until the set is full) to ``records``, with its oracle labels per depth to ``labels``."""
@@ -197,9 +201,7 @@ def make_states(cfg: StateSetConfig, out: Path, progress: bool = True) -> StateS
     env = AtariEnv(settings)
     qnet = greedy_agent.qnet
     oracle = resolve_dynamics("oracle", env, qnet.cfg, settings.game)
-    planners = {d: TreePlanner(oracle, qnet.q_values, qnet.cfg.num_actions,
-                               TreeSearchConfig(depth=d, gamma=cfg.gamma, q_history=qnet.cfg.history,
-                                                tie_tolerance=0.0))
+    planners = {d: build_planner(qnet, "tree", d, oracle, gamma=cfg.gamma, tie_tolerance=0.0, blend=1.0)
                 for d in cfg.depths}
     records: dict[str, list] = {"frames": [], "actions": [], "q": [], "game": [], "step": []}
     labels: dict[int, list] = {d: [] for d in cfg.depths}
@@ -249,45 +251,50 @@ def load_states(folder: str | Path) -> StateSet:
 
 
 @dataclass
-class TreeValues:
-    """A model's pure-tree root values on every state of a set, at one depth."""
+class PlannerValues:
+    """A planner's root values over one model on every state of a set, at one depth."""
 
     model: str
     depth: int
     values: np.ndarray
-    """float64 [S, A]: the tree's root values (w = 1, tau = 0)."""
+    """float64 [S, A]: the planner's root values (w = 1, tau = 0)."""
     q_scale: float
-    """gamma**d in ``q`` value mode, else 1 (what Q is divided by in a blended score)."""
+    """What Q is divided by in a blended score (the tree's gamma**d in ``q`` value mode, else 1)."""
     value_mode: str
     ms_per_decision: float
-    """The median wall time of one pure-tree decision."""
+    """The median wall time of one decision of the planner alone."""
+    planner: str = "tree"
+    """Its registry name (``tree``, ``mcts``)."""
 
 
 def plan_states(states: StateSet, qnet, dynamics, depth: int, name: str, gamma: float = 0.99,
-                progress: bool = True) -> TreeValues:
-    """Run the pure tree over ``dynamics`` (a learned model or ``copy``; never the oracle) from every state."""
+                progress: bool = True, planner: str = "tree", options: dict[str, Any] | None = None) -> PlannerValues:
+    """Run planner ``planner`` alone (w = 1, tau = 0; the tree to ``depth``, MCTS to at most ``depth`` with
+    its own ``options``) over ``dynamics`` (a learned model or ``copy``; never the oracle) from every state."""
     from tqdm import tqdm
 
     if dynamics == "oracle":
         raise UsageError("the oracle labels the states; it is not a model to benchmark")
-    model = resolve_dynamics(dynamics, None, qnet.cfg, states.meta["game"])
-    planner = TreePlanner(model, qnet.q_values, qnet.cfg.num_actions,
-                          TreeSearchConfig(depth=depth, gamma=gamma, q_history=qnet.cfg.history, tie_tolerance=0.0))
-    if planner.actions_kept > states.actions.shape[1]:
-        raise UsageError(f"the {name} model sees {planner.model.action_history} actions; the state set keeps "
+    if not planner_entry(planner).needs_model:
+        raise UsageError(f"planner {planner!r} plans over no model; the benchmark's DQN-alone row is the DQN")
+    search = build_planner(qnet, planner, depth, dynamics, game=states.meta["game"], gamma=gamma,
+                           tie_tolerance=0.0, blend=1.0, **(options or {}))
+    if search.actions_kept > states.actions.shape[1]:
+        raise UsageError(f"the {name} model sees {search.model.action_history} actions; the state set keeps "
                          f"{states.actions.shape[1]} past ones")
     values, seconds, mode = [], [], "q"
-    for s in tqdm(range(len(states)), desc=f"{name} d={depth}", unit="state", disable=not progress):
-        actions = states.actions[s, states.actions.shape[1] - planner.actions_kept:] if planner.actions_kept else None
-        plan = planner.plan(states.frames[s], actions)
+    for s in tqdm(range(len(states)), desc=f"{name} {search.describe()}", unit="state", disable=not progress):
+        actions = states.actions[s, states.actions.shape[1] - search.actions_kept:] if search.actions_kept else None
+        plan = search.plan(states.frames[s], actions)
         values.append(plan.root_values.numpy())
         seconds.append(plan.seconds)
         mode = plan.value_mode
     # The median: the first searches also pay for allocation and kernel selection.
-    return TreeValues(name, depth, np.stack(values), planner.q_scale(mode), mode, 1e3 * float(np.median(seconds)))
+    return PlannerValues(name, depth, np.stack(values), search.q_scale(mode), mode, 1e3 * float(np.median(seconds)),
+                         planner)
 
 
-def rule_actions(states: StateSet, tree: TreeValues, blend: float, tie_tolerance: float) -> np.ndarray:
+def rule_actions(states: StateSet, tree: PlannerValues, blend: float, tie_tolerance: float) -> np.ndarray:
     """int64 [S]: the actions the decision rule (w, tau) takes in every state."""
     scores = decision_scores(states.q.astype(np.float64), tree.values, blend, tree.q_scale)
     return choose_actions(scores, states.greedy, tie_tolerance)
@@ -330,7 +337,7 @@ def value_difference_error(values: np.ndarray, q_scale: float, oracle: np.ndarra
     return float(np.abs(model - truth).mean())
 
 
-def fit_rule(states: StateSet, tree: TreeValues, oracle: np.ndarray, index: np.ndarray,
+def fit_rule(states: StateSet, tree: PlannerValues, oracle: np.ndarray, index: np.ndarray,
              min_override: float = 0.0) -> tuple[float, float]:
     """The (w, tau) of the grid (:data:`BLENDS` x :data:`TOLERANCES`) with the lowest mean regret on the
     states ``index`` among rules overriding the DQN in at least ``min_override`` of them (ties: the
@@ -357,7 +364,7 @@ def fit_rule(states: StateSet, tree: TreeValues, oracle: np.ndarray, index: np.n
 # ---------------------------------------------------------------------------------------------
 
 
-def _rule_rows(states: StateSet, tree: TreeValues, oracle: np.ndarray, fitted: tuple[float, float],
+def _rule_rows(states: StateSet, tree: PlannerValues, oracle: np.ndarray, fitted: tuple[float, float],
                split: np.ndarray) -> dict[str, dict[str, Any]]:
     rules = {"dqn": (0.0, 0.0), "tree": (1.0, 0.0), "tree_ties_0.02": (1.0, 0.02), "fitted": fitted}
     greedy = states.greedy[split]
@@ -390,6 +397,15 @@ def _benchmark_states(cfg: EvalPlannerConfig, depths: list[int]) -> StateSet:
     return states
 
 
+def planner_options(cfg: EvalPlannerConfig) -> dict[str, Any]:
+    """The planner's own options of ``cfg`` (MCTS: ``simulations``); refused for a planner without them."""
+    if cfg.planner == "mcts":
+        return {} if cfg.simulations is None else {"simulations": cfg.simulations}
+    if cfg.simulations is not None:
+        raise UsageError(f"--simulations is an option of --planner mcts, not {cfg.planner!r}")
+    return {}
+
+
 def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict[str, Any]:
     """Make or load the state set, plan over every model and depth, fit (w, tau) on the fit split, report
     every rule on the test split; write ``out``/benchmark.json and benchmark.md (and ``export``)."""
@@ -400,6 +416,9 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
         raise UsageError(f"--export {cfg.export} exists; pass --overwrite to replace it")
     if cfg.export is not None and (not cfg.dynamics or cfg.dynamics[0] in ("copy", "oracle")):
         raise UsageError("--export needs a dynamics checkpoint as the first --dynamics")
+    if cfg.export is not None and cfg.planner != "tree":
+        raise UsageError(f"--export stores the tree's planning defaults; it takes --planner tree, not {cfg.planner!r}")
+    options = planner_options(cfg)
     depths = [check_depth(d) for d in cfg.depth]
     states = _benchmark_states(cfg, depths)
     agent_path = cfg.agent if cfg.agent is not None else Path(states.meta["config"]["agent"])
@@ -416,9 +435,10 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
         for depth in depths:
             oracle = states.oracle[depth]
             tree = plan_states(states, qnet, dynamics, depth, Path(dynamics).stem if dynamics != "copy" else "copy",
-                               gamma, progress=not cfg.quiet)
+                               gamma, progress=not cfg.quiet, planner=cfg.planner, options=options)
             fitted = fit_rule(states, tree, oracle, fit_index, cfg.min_override)
-            rows.append({"dynamics": dynamics, "depth": depth, "value_mode": tree.value_mode,
+            rows.append({"dynamics": dynamics, "depth": depth, "planner": cfg.planner, "planner_options": options,
+                         "value_mode": tree.value_mode,
                          "ms_per_decision": round(tree.ms_per_decision, 2),
                          "value_difference_error": value_difference_error(tree.values[test_index], tree.q_scale,
                                                                           oracle[test_index]),
@@ -456,6 +476,14 @@ def _share(value: float | None) -> str:
     return "-" if value is None else f"{100 * value:.1f}%"
 
 
+def _planner_label(row: dict[str, Any]) -> str:
+    """``tree`` or ``MCTS 10 sims`` (rows written before planners were recorded are trees)."""
+    if row.get("planner", "tree") == "tree":
+        return "tree"
+    simulations = row.get("planner_options", {}).get("simulations")
+    return "MCTS" + ("" if simulations is None else f" {simulations} sims")
+
+
 def markdown_table(result: dict[str, Any]) -> str:
     """benchmark.md: one row per model, depth and decision rule, on the test split."""
     meta = result["state_meta"]
@@ -464,8 +492,9 @@ def markdown_table(result: dict[str, Any]) -> str:
              "at the same depth.", "",
              "| model | d | rule | agreement | regret (x DQN) | opportunity: picks oracle's | risk: keeps | overrides "
              "| override precision | value-diff error | ms |", "|---|---|---|---|---|---|---|---|---|---|---|"]
-    names = {"dqn": "DQN alone", "tree": "tree, strict", "tree_ties_0.02": "tree, ties 0.02"}
     for row in result["rows"]:
+        planner = _planner_label(row)
+        names = {"dqn": "DQN alone", "tree": f"{planner}, strict", "tree_ties_0.02": f"{planner}, ties 0.02"}
         for rule, figures in row["test"].items():
             name = names.get(rule) or f"fitted: w {figures['blend']:g}, tau {figures['tie_tolerance']:g}"
             ratio = figures["regret_ratio"]

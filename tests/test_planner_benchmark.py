@@ -170,12 +170,49 @@ def test_eval_planner_end_to_end(pong_states, tmp_path):
         run_eval_planner(cfg)
 
 
+def test_eval_planner_scores_mcts_through_the_registry(pong_states, tmp_path):
+    from gantree.planner_benchmark import plan_states
+
+    states = load_states(pong_states)
+    agent = load_agent(PONG_DQN, planner="mcts", dynamics=PONG_GAN, depth=1, simulations=8, tie_tolerance=0.0,
+                       blend=1.0)
+    values = plan_states(states, agent.qnet, PONG_GAN, 1, "gan", progress=False, planner="mcts",
+                         options={"simulations": 8})
+    assert values.planner == "mcts" and values.values.shape == (24, 6) and values.q_scale == 1.0
+    # The benchmark's MCTS is the agent's: the same root values from the same state.
+    plan = agent.planner.plan(states.frames[5], states.actions[5, 3 - agent.planner.actions_kept:])
+    assert values.values[5].tolist() == pytest.approx(plan.root_values.tolist())
+
+    cfg = EvalPlannerConfig(states=pong_states, out=tmp_path / "mcts", dynamics=[PONG_GAN, "copy"], depth=[1],
+                            planner="mcts", simulations=64, quiet=True)
+    gan, copy = run_eval_planner(cfg)["rows"]
+    assert gan["planner"] == copy["planner"] == "mcts" and gan["planner_options"] == {"simulations": 64}
+    assert gan["fit"]["fitted"]["regret"] <= min(gan["fit"]["dqn"]["regret"], gan["fit"]["tree"]["regret"]) + 1e-12
+    # Over copy-last, 64 simulations at depth 1 visit every first action, each worth gamma max Q(root): all
+    # equal, so every rule keeps the DQN's action.
+    assert all(rule["override_rate"] == 0 for rule in copy["test"].values())
+    assert "| gan | 1 | MCTS 64 sims, strict |" in (tmp_path / "mcts" / "benchmark.md").read_text()
+
+
+@pytest.mark.parametrize("options,message", [
+    ({"simulations": 8}, "--simulations is an option of --planner mcts"),
+    ({"planner": "mcts", "export": "x.pt"}, "--export stores the tree's planning defaults"),
+    ({"planner": "none"}, "plans over no model"),
+])
+def test_eval_planner_refuses_bad_planner_options(pong_states, tmp_path, options, message):
+    if "export" in options:
+        options["export"] = tmp_path / options["export"]
+    cfg = EvalPlannerConfig(states=pong_states, out=tmp_path / "bench", dynamics=[PONG_GAN], quiet=True, **options)
+    with pytest.raises(UsageError, match=message):
+        run_eval_planner(cfg)
+
+
 def test_fit_rule_respects_the_override_floor(pong_states):
-    from gantree.planner_benchmark import TreeValues
+    from gantree.planner_benchmark import PlannerValues
 
     states = load_states(pong_states)
     index = states.split("fit")
-    tree = TreeValues("oracle", 1, states.oracle[1], 1.0, "return", 0.0)  # the oracle's own tree: no regret
+    tree = PlannerValues("oracle", 1, states.oracle[1], 1.0, "return", 0.0)  # the oracle's own tree: no regret
     blend, tau = fit_rule(states, tree, states.oracle[1], index)
     assert blend == 1.0 and tau == 0.0
     with pytest.raises(UsageError, match="overrides the DQN"):

@@ -30,6 +30,10 @@ class GreedyPlanner:
     def describe(self) -> str:
         return "DQN"
 
+    def q_scale(self, mode: str) -> float:
+        """1: its root values are Q itself."""
+        return 1.0
+
     def plan(self, frames, actions=None) -> Plan:
         """The greedy action from a history frames uint8 [T, ...] (T >= q_history); ``actions`` are ignored."""
         return self.plan_batch(_as_frames(frames)[None])[0]

@@ -150,6 +150,10 @@ class MCTSPlanner:
     def describe(self) -> str:
         return f"MCTS {self.config.simulations} simulations, depth <= {self.config.max_depth}"
 
+    def q_scale(self, mode: str) -> float:
+        """1: a first action's value, r + gamma * V(child), is in Q's units in both value modes."""
+        return 1.0
+
     @torch.no_grad()
     def plan(self, frames, actions=None) -> Plan:
         """Search from one history (as :meth:`gantree.planning.tree.TreePlanner.plan`)."""
@@ -197,7 +201,7 @@ class MCTSPlanner:
                                 for a, c in sorted(t.root.children.items())] for b, t in enumerate(trees)],
                               dtype=torch.float64)
         greedy = root_q.argmax(dim=1)
-        scores = decision_scores(root_q.double(), values, config.blend, 1.0)
+        scores = decision_scores(root_q.double(), values, config.blend, self.q_scale(self.mode or "q"))
         chosen = choose_actions(scores.numpy(), greedy.numpy(), config.tie_tolerance)
         plans = []
         for b, tree in enumerate(trees):

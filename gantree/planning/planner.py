@@ -92,6 +92,11 @@ class Planner(Protocol):
         """How a table names it: ``tree d=2``, ``MCTS 64 simulations, depth <= 8``."""
         ...
 
+    def q_scale(self, mode: str) -> float:
+        """What Q(root, .) is divided by in a blended score to share the root values' units, for the
+        value mode ``mode`` (the tree: gamma**d in ``q`` mode; MCTS and the DQN alone: 1)."""
+        ...
+
     def plan(self, frames, actions=None) -> Plan:
         """One root: frames uint8 [T, H, W] (or [T, C, H, W]), oldest first; past actions int [J] or None."""
         ...
