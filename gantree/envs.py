@@ -337,6 +337,13 @@ class AtariEnv(gym.Env):
         """The last observation returned by reset/step."""
         return self._observation
 
+    def raw_screens(self) -> np.ndarray:
+        """uint8 [2, 210, 160] (gray) or [2, 210, 160, 3] (RGB): copies of the two full-size emulator screens
+        the last observation was pooled from (its frame is their pixel-wise maximum, resized)."""
+        if self._observation is None:
+            raise RuntimeError("call reset() before raw_screens()")
+        return np.stack(self._raw)
+
     @property
     def lives(self) -> int:
         return self._ale.lives()

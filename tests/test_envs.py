@@ -219,3 +219,24 @@ def test_time_limit_truncates():
     env.reset(seed=0)
     flags = [env.step(0)[2:4] for _ in range(10)]
     assert flags[-1] == (False, True) and all(f == (False, False) for f in flags[:-1])
+
+
+def test_raw_screens_are_what_the_observation_pools():
+    import cv2
+
+    env = make_env("ms_pacman", frame_size=None)  # full size: the observation is the maximum itself
+    with pytest.raises(RuntimeError, match="reset"):
+        env.raw_screens()
+    env.reset(seed=0)
+    for action in np.random.default_rng(0).integers(0, 9, 30):
+        observation, *_ = env.step(int(action))
+    screens = env.raw_screens()
+    assert screens.shape == (2, 210, 160) and screens.dtype == np.uint8
+    np.testing.assert_array_equal(observation, screens.max(axis=0))
+    # Ms. Pac-Man's ghosts flicker: the two screens differ, and an 84x84 frame is their maximum resized.
+    assert (screens[0] != screens[1]).any()
+    small = make_env("ms_pacman")
+    small.reset(seed=0)
+    for action in np.random.default_rng(0).integers(0, 9, 30):
+        observation, *_ = small.step(int(action))
+    np.testing.assert_array_equal(observation, cv2.resize(screens.max(axis=0), (84, 84), interpolation=cv2.INTER_AREA))
