@@ -284,6 +284,10 @@ class EvalModelConfig:
     """Windows to evaluate (a fixed random subset of the split, by --seed); 0 = all."""
     batch_size: int = 100
     seed: int = 0
+    action_shuffle: bool = False
+    """Also score each action-conditioned model with every window given another window's actions (a fixed
+    derangement of the batch), and report the true actions' PSNR gain over those (dB): how much the
+    model uses the action."""
     bf16: bool | None = None
     """bf16 autocast for the models; default: where the device computes bf16 natively, else fp32."""
     device: Literal["auto", "cpu", "cuda"] = "auto"

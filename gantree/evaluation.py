@@ -98,6 +98,48 @@ def evaluate_models(models: dict[str, Any], data: Path, split: str = "test", hor
                             game=dataset.game)
 
 
+SHUFFLED = " (shuffled actions)"
+"""What a model's name gets in a report when it is scored under another window's actions."""
+
+
+class ShuffledActions:
+    """A model fed another window's actions: window b of a batch of B gets the actions of window
+    ``order[b]`` of a fixed random derangement of B (by ``seed``; the same at every step of a rollout), so
+    the actions keep their distribution and lose their link to the frames. The true actions' gain over
+    these measures how much the model uses the action."""
+
+    def __init__(self, model, seed: int = 0):
+        self.model, self.seed = model, seed
+        self.history, self.action_history = model.history, model.action_history
+        self.name = getattr(model, "name", "model") + SHUFFLED
+        self._orders: dict[int, torch.Tensor] = {}
+
+    def order(self, count: int) -> torch.Tensor:
+        """int64 [count]: whose actions each window gets (never its own, for count >= 2)."""
+        if count not in self._orders:
+            cycle = np.random.default_rng([self.seed, count]).permutation(count)
+            order = np.empty(count, np.int64)
+            order[cycle] = np.roll(cycle, -1)  # one cycle through all windows: no window keeps its own
+            self._orders[count] = torch.from_numpy(order)
+        return self._orders[count]
+
+    def step(self, frames: torch.Tensor, actions: torch.Tensor):
+        return self.model.step(frames, actions[self.order(len(actions))])
+
+
+def shuffle_gains(report: PredictionReport) -> dict[str, dict[int, dict[str, float]]]:
+    """model -> horizon -> ``psnr`` / ``psnr_changed`` gain (dB) of the true actions over shuffled ones,
+    for every model the report scored both ways."""
+    gains = {}
+    for name in report.models:
+        shuffled = report.metrics.get(name + SHUFFLED)
+        if shuffled is None:
+            continue
+        gains[name] = {h: {key: report.metrics[name][h][key] - shuffled[h][key] for key in ("psnr", "psnr_changed")}
+                       for h in report.metrics[name]}
+    return gains
+
+
 def markdown_table(report: PredictionReport, horizons: list[int] | None = None) -> str:
     """The Table-1 style table: one row per model and horizon, uint8 convention plus the paper's PSNR."""
     horizons = horizons or [h for h in (1, 3, 5, 10) if h in next(iter(report.metrics.values()))]
@@ -115,6 +157,13 @@ def markdown_table(report: PredictionReport, horizons: list[int] | None = None) 
             m = report.metrics[name][h]
             lines.append(f"| {name} | {h} | {m['psnr']:.2f} | {m['psnr_changed']:.2f} | {m['sharp_diff']:.2f} | "
                          f"{m['ssim']:.4f} | {m['psnr_paper']:.2f} | {m['sharp_diff_paper']:.2f} |")
+    gains = shuffle_gains(report)
+    if gains:
+        lines += ["", "Action-shuffle gain: PSNR with the true actions minus PSNR with another window's (dB).", "",
+                  "| model | horizon | gain | gain, changed pixels |", "|---|---|---|---|"]
+        for name, by_horizon in gains.items():
+            lines += [f"| {name} | {h} | {by_horizon[h]['psnr']:+.2f} | {by_horizon[h]['psnr_changed']:+.2f} |"
+                      for h in horizons]
     return "\n".join(lines) + "\n"
 
 
@@ -135,6 +184,10 @@ def run_eval_model(cfg: EvalModelConfig) -> PredictionReport:
         while name in models or name == "copy_last":
             name += "'"
         models[name] = model
+    if cfg.action_shuffle:
+        for name, model in list(models.items()):
+            if model.action_history > 0:
+                models[name + SHUFFLED] = ShuffledActions(model, cfg.seed)
     started = time.perf_counter()
     report = evaluate_models(models, cfg.data, cfg.split, cfg.horizon, cfg.windows, cfg.batch_size, cfg.seed,
                              cfg.progress)

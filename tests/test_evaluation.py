@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from gantree import open_dataset
-from gantree.evaluation import evaluate_models, markdown_table
+from gantree.configs import EvalModelConfig
+from gantree.evaluation import SHUFFLED, ShuffledActions, evaluate_models, markdown_table, run_eval_model, shuffle_gains
 from gantree.models.dynamics import CopyLastDynamics, Step, open_loop_rollout
 from gantree.training.dynamics import TrainModelConfig, train_model
 
@@ -87,3 +88,38 @@ def test_iqm_interval_over_runs():
     assert iqm_interval([3.0]) == {"iqm": 3.0, "low": 3.0, "high": 3.0, "runs": 1}
     with pytest.raises(ValueError, match="finite"):
         iqm_interval([1.0, float("nan")])
+
+
+class ActionBlind(CopyLastDynamics):
+    """Copy-last that takes (and ignores) an action."""
+
+    action_history = 1
+
+
+def test_shuffled_actions_give_each_window_another_windows_actions_at_every_step():
+    shuffled = ShuffledActions(ShiftDynamics(), seed=3)
+    order = shuffled.order(7)
+    assert sorted(order.tolist()) == list(range(7)) and (order != torch.arange(7)).all()
+    assert torch.equal(shuffled.order(7), order)  # fixed for a batch size: the same at every rollout step
+    frames = torch.zeros(7, 2, 4, 4, dtype=torch.uint8)
+    actions = torch.randint(0, 4, (7, 3), generator=torch.Generator().manual_seed(0))
+    expected = open_loop_rollout(ShiftDynamics(), frames, actions[order], 3)
+    assert torch.equal(open_loop_rollout(shuffled, frames, actions, 3), expected)
+
+
+def test_action_shuffle_gain_is_zero_for_a_model_blind_to_actions(breakout_dataset):
+    models = {"blind": ActionBlind(), "blind" + SHUFFLED: ShuffledActions(ActionBlind())}
+    report = evaluate_models(models, breakout_dataset, "test", horizon=2, windows=30, batch_size=16)
+    gains = shuffle_gains(report)
+    assert set(gains) == {"blind"} and all(g == {"psnr": 0.0, "psnr_changed": 0.0} for g in gains["blind"].values())
+
+
+def test_the_shipped_pong_gan_gains_from_its_true_actions(pong_dataset, tmp_path):
+    report = run_eval_model(EvalModelConfig(checkpoint=[Path("pretrained/pong/gan.pt")], data=pong_dataset,
+                                            out=tmp_path / "eval", split="train", horizon=3, windows=200,
+                                            action_shuffle=True, progress=False))
+    assert report.models == ["gan", "gan" + SHUFFLED, "copy_last"]
+    gains = shuffle_gains(report)["gan"]
+    # The paddle follows the action: the true actions predict the changed pixels better (~5 dB here).
+    assert all(gains[h]["psnr_changed"] > 1 and gains[h]["psnr"] > 0 for h in (1, 2, 3))
+    assert "| gan | 3 | +" in (tmp_path / "eval" / "metrics.md").read_text()
