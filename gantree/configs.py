@@ -376,6 +376,9 @@ class EvalPlannerConfig:
     """The planner over each model: tree (Algorithm 1) or mcts (gantree.planning.PLANNERS)."""
     simulations: int | None = None
     """With --planner mcts: simulations per decision, each one model prediction (default 64)."""
+    unvisited: Literal["zero", "q"] | None = None
+    """With --planner mcts: the value an unvisited child counts with in the search, zero (MuZero's, the
+    default) or q (the DQN's Q(parent, a))."""
     agent: Path | None = None
     """The agent whose Q-network plans (default: the one the state set was made with)."""
     num_states: int = 2000

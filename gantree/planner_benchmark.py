@@ -399,10 +399,12 @@ def _benchmark_states(cfg: EvalPlannerConfig, depths: list[int]) -> StateSet:
 
 def planner_options(cfg: EvalPlannerConfig) -> dict[str, Any]:
     """The planner's own options of ``cfg`` (MCTS: ``simulations``); refused for a planner without them."""
+    options = {"simulations": cfg.simulations, "unvisited": cfg.unvisited}
     if cfg.planner == "mcts":
-        return {} if cfg.simulations is None else {"simulations": cfg.simulations}
-    if cfg.simulations is not None:
-        raise UsageError(f"--simulations is an option of --planner mcts, not {cfg.planner!r}")
+        return {name: value for name, value in options.items() if value is not None}
+    given = [name for name, value in options.items() if value is not None]
+    if given:
+        raise UsageError(f"--{given[0]} is an option of --planner mcts, not {cfg.planner!r}")
     return {}
 
 
@@ -477,11 +479,14 @@ def _share(value: float | None) -> str:
 
 
 def _planner_label(row: dict[str, Any]) -> str:
-    """``tree`` or ``MCTS 10 sims`` (rows written before planners were recorded are trees)."""
+    """``tree`` or ``MCTS 10 sims`` (``, unvisited q`` where set; rows written before planners were
+    recorded are trees)."""
     if row.get("planner", "tree") == "tree":
         return "tree"
-    simulations = row.get("planner_options", {}).get("simulations")
-    return "MCTS" + ("" if simulations is None else f" {simulations} sims")
+    options = row.get("planner_options", {})
+    simulations, unvisited = options.get("simulations"), options.get("unvisited")
+    return ("MCTS" + ("" if simulations is None else f" {simulations} sims")
+            + ("" if unvisited is None else f", unvisited {unvisited}"))
 
 
 def markdown_table(result: dict[str, Any]) -> str:

@@ -138,6 +138,18 @@ def test_mcts_over_the_oracle_on_real_pong_frames():
         assert np.array_equal(got[0], want[0]) and got[1:] == want[1:]
 
 
+def test_unvisited_children_valued_by_q_widen_a_small_search():
+    # Depth 1, the children worth 0.5, 0.9, 0.1; the DQN's Q at the root ranks action 1 second.
+    q = PathQ(3, VALUES, root_q=[0.6, 0.55, 0.2])
+    zero = mcts(PathDynamics(), q, 3, simulations=6, max_depth=1, tie_tolerance=0.0).plan(blank_history())
+    # MuZero's zero value for unvisited children: the first child reached keeps every later simulation.
+    assert (zero.extras["visits"] > 0).sum() == 1 and zero.nodes_expanded == 1
+    by_q = mcts(PathDynamics(), q, 3, simulations=6, max_depth=1, tie_tolerance=0.0, unvisited="q").plan(blank_history())
+    # Valued by Q(root, a), the unvisited children stay in the race: the best one is found and taken.
+    assert by_q.extras["visits"][1] > 0 and by_q.action == 1
+    assert by_q.root_values[1] == pytest.approx(0.99 * 0.9)
+
+
 @pytest.mark.parametrize(
     "options,message",
     [
@@ -146,6 +158,7 @@ def test_mcts_over_the_oracle_on_real_pong_frames():
         ({"backup": "min"}, "backup must be mean or max"),
         ({"temperature": 0.0}, "temperature must be > 0"),
         ({"blend": 2.0}, "blend must be in"),
+        ({"unvisited": "prior"}, "unvisited must be zero or q"),
     ],
 )
 def test_bad_options(options, message):

@@ -196,6 +196,7 @@ def test_eval_planner_scores_mcts_through_the_registry(pong_states, tmp_path):
 
 @pytest.mark.parametrize("options,message", [
     ({"simulations": 8}, "--simulations is an option of --planner mcts"),
+    ({"unvisited": "q"}, "--unvisited is an option of --planner mcts"),
     ({"planner": "mcts", "export": "x.pt"}, "--export stores the tree's planning defaults"),
     ({"planner": "none"}, "plans over no model"),
 ])

@@ -6,7 +6,8 @@ instead of a learned latent model:
 
 - each simulation walks down from the root by ``argmax_a U(s, a)``, with ``U = c(N) * P(s, a) * sqrt(N) /
   (1 + n(s, a)) + normalise(r(s, a) + gamma * V(child))`` (``c(N) = c_puct + log((N + c_base + 1) / c_base)``,
-  value term 0 for an unvisited child; ties broken at random), until it reaches a node not yet evaluated;
+  value term 0 for an unvisited child, or with ``unvisited = "q"`` its normalised Q(s, a); ties broken at
+  random), until it reaches a node not yet evaluated;
 - evaluating a node is one model prediction (its frame, reward and game over) and one Q call: its value is
   ``max_a Q(s, a)`` (0 after a game over, in ``return`` mode), its children's prior
   ``P(s, .) = softmax(Q(s, .) / temperature)``; nodes ``max_depth`` steps down get no children;
@@ -52,6 +53,10 @@ class MCTSConfig:
     """pb_c_base, in visits: the prior's weight grows by log((N + c_base + 1) / c_base) with the parent's N."""
     temperature: float = 1.0
     """Prior = softmax(Q / temperature), in Q units; ``inf`` gives a uniform prior."""
+    unvisited: Literal["zero", "q"] = "zero"
+    """The value term of U for a child no simulation has reached: ``zero`` (MuZero's: the normalised value
+    0, the bottom of the range, so a first action with a good value keeps being chosen at small budgets),
+    or ``q``, the DQN's own estimate of it, Q(parent, a), normalised like a backed-up value."""
     backup: Literal["mean", "max"] = "mean"
     """A node's value: the ``mean`` of the values backed up through it (MuZero), or the ``max`` over its
     visited children (their own value before any), which on a fully expanded tree is the tree's value."""
@@ -81,6 +86,7 @@ class MCTSConfig:
                   (self.c_base > 0, f"c_base must be > 0, got {self.c_base}"),
                   (self.temperature > 0, f"temperature must be > 0, got {self.temperature}"),
                   (self.backup in ("mean", "max"), f"backup must be mean or max, got {self.backup!r}"),
+                  (self.unvisited in ("zero", "q"), f"unvisited must be zero or q, got {self.unvisited!r}"),
                   (0.0 < self.gamma <= 1.0, f"gamma must be in (0, 1], got {self.gamma}"),
                   (self.value_mode in ("auto", "q", "return"), f"value_mode must be auto, q or return, got "
                                                                f"{self.value_mode!r}"),
@@ -107,8 +113,10 @@ class MinMaxStats:
 class Node:
     """One node: its prior, the action and step into it (reward, game over), its statistics, its children."""
 
-    def __init__(self, prior: float, depth: int, action: int = -1):
+    def __init__(self, prior: float, depth: int, action: int = -1, q_estimate: float = 0.0):
         self.prior, self.depth, self.action = prior, depth, action
+        self.q_estimate = q_estimate
+        """Q(parent, action): the DQN's estimate of reward + gamma * value before any visit."""
         self.visits, self.value_sum, self.best = 0, 0.0, None
         self.reward, self.terminal = 0.0, False
         self.leaf_value: float | None = None
@@ -145,7 +153,8 @@ class MCTSPlanner:
     def settings(self) -> dict[str, Any]:
         c = self.config
         return {"depth": c.max_depth, "tie_tolerance": c.tie_tolerance, "blend": c.blend,
-                "simulations": c.simulations, "c_puct": c.c_puct, "temperature": c.temperature, "backup": c.backup}
+                "simulations": c.simulations, "c_puct": c.c_puct, "temperature": c.temperature, "backup": c.backup,
+                "unvisited": c.unvisited}
 
     def describe(self) -> str:
         return f"MCTS {self.config.simulations} simulations, depth <= {self.config.max_depth}"
@@ -233,14 +242,18 @@ class _Search:
     def _add_children(self, node: Node, q: torch.Tensor) -> None:
         temperature = self.config.temperature
         logits = torch.zeros_like(q, dtype=torch.float64) if math.isinf(temperature) else q.double() / temperature
-        for action, prior in enumerate(torch.softmax(logits, dim=0).tolist()):
-            node.children[action] = Node(prior, node.depth + 1, action)
+        for action, (prior, estimate) in enumerate(zip(torch.softmax(logits, dim=0).tolist(), q.tolist(),
+                                                       strict=True)):
+            node.children[action] = Node(prior, node.depth + 1, action, estimate)
 
     def ucb(self, parent: Node, child: Node) -> float:
         c = self.config
         weight = math.log((parent.visits + c.c_base + 1) / c.c_base) + c.c_puct
         prior = weight * math.sqrt(parent.visits) / (child.visits + 1) * child.prior
-        value = self.stats.normalize(child.reward + c.gamma * child.value(c.backup)) if child.visits else 0.0
+        if child.visits:
+            value = self.stats.normalize(child.reward + c.gamma * child.value(c.backup))
+        else:
+            value = self.stats.normalize(child.q_estimate) if c.unvisited == "q" else 0.0
         return prior + value
 
     def select(self) -> list[Node]:
@@ -284,7 +297,7 @@ class _Search:
         return torch.cat([c.state.frames[:, -1] for c in children]).cpu()
 
 
-MCTS_OPTIONS = ("simulations", "c_puct", "c_base", "temperature", "backup", "seed", "value_mode")
+MCTS_OPTIONS = ("simulations", "c_puct", "c_base", "temperature", "unvisited", "backup", "seed", "value_mode")
 """The planner options ``build`` takes from a request (``load_agent(..., simulations=...)``)."""
 
 
