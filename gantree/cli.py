@@ -140,8 +140,9 @@ DEMO_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "demo.toml"
 @dataclass
 class Demo:
     """The main job on Pong, small: ``gantree experiment configs/demo.toml`` of this checkout (collect, train a
-    GAN for a few minutes, score it and the shipped one, play the shipped DQN alone and with trees, report).
-    Run it from the repository root: the config's paths are relative. Re-run, it skips what is complete."""
+    GAN for 300 iterations, score it and the shipped one, play the shipped DQN alone and with trees, report;
+    about an hour on 2 CPU cores without AMX). Run it from the repository root: the config's paths are
+    relative. Re-run, it skips what is complete."""
 
     only: tuple[_Stage, ...] = ()
     """Run only the steps of these stages (as ``gantree experiment --only``)."""
