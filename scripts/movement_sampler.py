@@ -42,14 +42,14 @@ def measure(windows: Windows, count: int, seed: int) -> dict[str, float]:
     height, width = windows.frame_shape[-2:]
     t = windows.positions[rng.integers(0, len(windows), count)]
     row: dict[str, float] = {}
-    full = windows._gather(t)
+    full = windows.gather(t)
     row["moving px"] = float(moving_share(full["frames"].numpy(), full["next_frame"].numpy()).mean())
     for label, (crop, threshold) in SETTINGS.items():
         top = rng.integers(0, height - crop + 1, count) if crop else None
         left = rng.integers(0, width - crop + 1, count) if crop else None
         score = windows.movement(t, top, left, crop=crop)
         threshold = float(np.quantile(score, 0.9)) if threshold is None else threshold
-        random_clips = windows._gather(t, top, left, crop)
+        random_clips = windows.gather(t, top, left, crop)
         sampled = windows.sample(count, np.random.default_rng(seed + 1), crop=crop, movement=True,
                                  movement_threshold=threshold)
         random_share = moving_share(random_clips["frames"].numpy(), random_clips["next_frame"].numpy()).mean()

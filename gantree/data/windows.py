@@ -81,8 +81,10 @@ class Windows(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.positions)
 
-    def _gather(self, t: np.ndarray, top: np.ndarray | None = None, left: np.ndarray | None = None,
-                crop: int | None = None) -> dict[str, torch.Tensor]:
+    def gather(self, t: np.ndarray, top: np.ndarray | None = None, left: np.ndarray | None = None,
+               crop: int | None = None) -> dict[str, torch.Tensor]:
+        """The windows whose last history frame is global frame ``t`` (int [B], values of :attr:`positions`),
+        as a batch; with ``crop``, every frame of window b cropped to crop x crop at (``top[b]``, ``left[b]``)."""
         i, j, k = self.history, self.action_history, self.horizon
         history_index = t[:, None] + np.arange(-i + 1, 1)
         future_index = t[:, None] + np.arange(1, k + 1)
@@ -108,12 +110,12 @@ class Windows(torch.utils.data.Dataset):
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         if not -len(self) <= index < len(self):
             raise IndexError(f"window {index} out of range ({len(self)} windows)")
-        batch = self._gather(self.positions[[index]])
+        batch = self.gather(self.positions[[index]])
         return {key: value[0] for key, value in batch.items()}
 
     def batch(self, indices) -> dict[str, torch.Tensor]:
         """The windows at ``indices`` stacked into a batch (deterministic)."""
-        return self._gather(self.positions[np.asarray(indices)])
+        return self.gather(self.positions[np.asarray(indices)])
 
     def movement(self, t: np.ndarray, top=None, left=None, crop=None) -> np.ndarray:
         """Summed squared differences of consecutive frames of each window, on [-1, 1] frames."""
@@ -163,7 +165,7 @@ class Windows(torch.utils.data.Dataset):
                 t[pending] = nt
                 if crop is not None:
                     top[pending], left[pending] = ntop, nleft
-        return self._gather(t, top, left, crop)
+        return self.gather(t, top, left, crop)
 
 
 def _crop(frames: np.ndarray, top: np.ndarray, left: np.ndarray, crop: int) -> np.ndarray:
