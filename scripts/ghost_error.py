@@ -16,8 +16,11 @@ pixel class: the class's share of pixels, the mean squared error per pixel (uint
 the class's share of the frame's squared error (the score rows hold the remainder). Copy-last is the
 reference.
 
+With ``--action-effect`` it also prints where the action changes each model's 1-step prediction: each
+class's share of the summed |prediction under a - prediction under NOOP| over the actions a.
+
     python scripts/ghost_error.py MODEL.pt [MODEL.pt ...] [--names gan] [--games 4] [--seed 900]
-        [--windows 500] [--horizon 10] [--out results/ms_pacman/ghosts]
+        [--windows 500] [--horizon 10] [--action-effect] [--out results/ms_pacman/ghosts]
 """
 
 from __future__ import annotations
@@ -128,6 +131,29 @@ def class_errors(predicted: torch.Tensor, truth: torch.Tensor, masks: torch.Tens
     return figures
 
 
+def predict_under(model, frames: torch.Tensor, past: torch.Tensor, action: int) -> torch.Tensor:
+    """float64 [B, H, W]: the 1-step prediction from histories ``frames`` when a_t is ``action`` after the
+    played past actions ``past`` [B, j] (their last, the played a_t, replaced)."""
+    chosen = torch.cat([past[:, :-1], torch.full((len(past), 1), action)], dim=1)
+    return model.step(frames[:, -model.history :], chosen).next_frame.double()
+
+
+def action_effect(model, data: dict[str, torch.Tensor], num_actions: int, batch: int) -> dict[str, float]:
+    """Per class: its share of sum_a |prediction under a - prediction under NOOP| at 1 step (a over all
+    actions), i.e. where the action changes the model's next frame; classes as at horizon 1."""
+    moved = torch.zeros(len(data["frames"]), *data["frames"].shape[2:], dtype=torch.float64)
+    j = model.action_history
+    for start in range(0, len(moved), batch):
+        frames = data["frames"][start : start + batch]
+        past = data["actions"][start : start + batch, :j]  # a_{t-j+1..t}, as played
+        noop = predict_under(model, frames, past, 0)
+        moved[start : start + batch] = sum((predict_under(model, frames, past, a) - noop).abs()
+                                           for a in range(1, num_actions))
+    classes = step_masks(data["masks"], 1)
+    total = float(moved.sum()) or 1.0  # a model blind to the action changes nothing: every share 0
+    return {name: float(moved[classes[:, index]].sum()) / total for index, name in enumerate(CLASSES)}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("models", nargs="+", help="dynamics checkpoints of Ms. Pac-Man models")
@@ -138,6 +164,8 @@ def main(argv=None) -> int:
     parser.add_argument("--windows", type=int, default=500)
     parser.add_argument("--horizon", type=int, default=10)
     parser.add_argument("--batch", type=int, default=50)
+    parser.add_argument("--action-effect", action="store_true",
+                        help="also: where the action changes each model's 1-step prediction, by class")
     parser.add_argument("--out", type=Path, help="write ghost-error.json and ghost-error.md here")
     args = parser.parse_args(argv)
     names = args.names or [Path(path).stem for path in args.models]
@@ -157,6 +185,8 @@ def main(argv=None) -> int:
                                for i in range(0, len(data["frames"]), args.batch)])
         result["errors"][name] = {h: class_errors(predicted[:, h - 1], data["truth"][:, h - 1],
                                                   step_masks(data["masks"], h)) for h in horizons}
+        if args.action_effect and model.action_history:
+            result.setdefault("action_effect", {})[name] = action_effect(model, data, 9, args.batch)
     table = markdown(result)
     print(table, end="")
     if args.out is not None:
@@ -178,6 +208,12 @@ def markdown(result: dict) -> str:
                 f = figures[cls]
                 lines.append(f"| {name} | {horizon} | {cls} | {100 * f['pixel_share']:.1f}% | {f['mse']:.1f} | "
                              f"{f['psnr']:.2f} | {100 * f['error_share']:.1f}% |")
+    if result.get("action_effect"):
+        lines += ["", "Where the action changes the 1-step prediction: each class's share of sum over actions of "
+                  "|prediction(a) - prediction(NOOP)| (classes of the last input and the true next frame).", "",
+                  "| model | " + " | ".join(CLASSES) + " |", "|---|" + "---|" * len(CLASSES)]
+        for name, shares in result["action_effect"].items():
+            lines.append(f"| {name} | " + " | ".join(f"{100 * shares[c]:.1f}%" for c in CLASSES) + " |")
     return "\n".join(lines) + "\n"
 
 

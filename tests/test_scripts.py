@@ -35,3 +35,16 @@ def test_ghost_error_classes_and_errors_on_real_ms_pacman_frames():
     # Copy-last errs where things move: far more per pixel on the ghosts than on the maze.
     assert copy["ghosts"]["mse"] > 20 * copy["rest"]["mse"]
     assert np.isclose(sum(copy[c]["error_share"] for c in ghost_error.CLASSES), 1.0, atol=0.05)  # score rows: rest
+
+
+def test_ghost_error_action_effect_is_where_the_action_moves_the_prediction():
+    from gantree.models.learned import load_dynamics
+
+    ghost_error = load_script("ghost_error")
+    data = ghost_error.windows(ghost_error.play(games=1, seed=901, max_steps=80), count=12, horizon=1, seed=0)
+    shares = ghost_error.action_effect(load_dynamics("pretrained/ms_pacman/gan.pt"), data, 9, batch=6)
+    assert set(shares) == set(ghost_error.CLASSES) and 0.9 < sum(shares.values()) <= 1.0 + 1e-9
+    # Per pixel the action changes the prediction most where Ms. Pac-Man is.
+    classes = ghost_error.step_masks(data["masks"], 1).float().mean(dim=(0, 2, 3))
+    density = {c: shares[c] / float(classes[i]) for i, c in enumerate(ghost_error.CLASSES)}
+    assert density["ms_pacman"] > density["rest"]
