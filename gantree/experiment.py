@@ -228,13 +228,17 @@ def eval_model_step(exp: Experiment, progress: bool) -> PipelineStep:
         return EvalModelConfig(checkpoint=checkpoints, data=exp.data, out=exp.prediction, names=list(names),
                                split="test", horizon=exp.config.models.eval_horizon,
                                windows=exp.config.models.eval_windows, seed=exp.config.seed, overwrite=overwrite,
-                               progress=progress)
+                               action_shuffle=exp.config.models.eval_action_shuffle, progress=progress)
 
     def status() -> Status:
+        from .evaluation import SHUFFLED
+
         saved = _read_json(metrics) or {}
-        recorded = dict(((saved.get("info") or {}).get("config") or {}), models=saved.get("models"))
+        # Results from before --action-shuffle existed were made without it; its extra rows are not models.
+        recorded = {"action_shuffle": False, **((saved.get("info") or {}).get("config") or {}),
+                    "models": [m for m in saved.get("models") or [] if not m.endswith(SHUFFLED)] or None}
         expected = {k: v for k, v in json.loads(json.dumps(asdict(config()), default=str)).items()
-                    if k in ("checkpoint", "data", "names", "split", "horizon", "windows", "seed")}
+                    if k in ("checkpoint", "data", "names", "split", "horizon", "windows", "seed", "action_shuffle")}
         return _derived_status([metrics], [exp.data / "meta.json", *checkpoints], recorded,
                                {**expected, "models": [*names, "copy_last"]})
 

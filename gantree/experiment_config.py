@@ -78,6 +78,9 @@ class ModelsSection:
     """eval-model: open-loop steps; metrics are reported at horizons 1..eval_horizon."""
     eval_windows: int = 1000
     """eval-model: windows of the test split scored (a fixed random subset by the top-level seed); 0 = all."""
+    eval_action_shuffle: bool = False
+    """eval-model: also score each action-conditioned model under shuffled actions and report the true
+    actions' PSNR gain (``gantree eval-model --action-shuffle``)."""
     pretrained: list[PretrainedModel] = field(default_factory=list)
     """Models trained elsewhere, e.g. ``[{ name = "shipped_gan", path = "pretrained/pong/gan.pt" }]``: scored
     by eval-model beside the trained ones and usable as ``[evaluate] planners`` dynamics."""

@@ -125,6 +125,7 @@ envs = 1
 train = []
 eval_horizon = 2
 eval_windows = 20
+eval_action_shuffle = true
 pretrained = [{{ name = "shipped", path = "{repo}/pretrained/pong/gan-fast.pt" }}]
 
 [agents]
@@ -154,7 +155,7 @@ def test_experiment_with_pretrained_agent_and_model(tmp_path, capsys):
         "[experiment 1/6] collect", "[experiment 2/6] eval-model", "[experiment 3/6] evaluate dqn",
         "[experiment 4/6] evaluate tree-shipped-d1", "[experiment 5/6] plan tree-shipped-d1", "[experiment 6/6] report"]
     metrics = json.loads((out / "prediction/metrics.json").read_text())
-    assert metrics["models"] == ["shipped", "copy_last"]
+    assert metrics["models"] == ["shipped", "shipped (shuffled actions)", "copy_last"]
     evaluation = json.loads((out / "evaluation/tree-shipped-d1/evaluation.json").read_text())
     assert evaluation["agent_path"] == str(REPO / "pretrained/pong/dqn.pt")
     assert evaluation["dynamics"] == str(REPO / "pretrained/pong/gan-fast.pt")
