@@ -68,8 +68,11 @@ def evaluate_models(models: dict[str, Any], data: Path, split: str = "test", hor
         from tqdm.auto import tqdm
 
         bar = tqdm(total=len(indices), unit="window", desc=f"eval {split}", dynamic_ncols=True)
-    for start in range(0, len(indices), batch_size):
-        batch = view.batch(indices[start : start + batch_size])
+    starts = list(range(0, len(indices), batch_size))
+    if len(starts) > 1 and len(indices) % batch_size == 1:
+        starts.pop()  # no batch of one window: ShuffledActions could give it no other window's actions
+    for start, end in zip(starts, [*starts[1:], len(indices)], strict=True):
+        batch = view.batch(indices[start:end])
         future = batch["future_actions"] if horizon > 1 else batch["actions"][:, :0]
         actions = torch.cat([batch["actions"], future], dim=1)
         truth = batch["next_frames"] if horizon > 1 else batch["next_frame"][:, None]

@@ -33,7 +33,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -265,6 +265,8 @@ class PlannerValues:
     """The median wall time of one decision of the planner alone."""
     planner: str = "tree"
     """Its registry name (``tree``, ``mcts``)."""
+    settings: dict[str, Any] = field(default_factory=dict)
+    """What the planner records of itself (``Planner.settings()``: depth, then its own options)."""
 
 
 def plan_states(states: StateSet, qnet, dynamics, depth: int, name: str, gamma: float = 0.99,
@@ -291,7 +293,7 @@ def plan_states(states: StateSet, qnet, dynamics, depth: int, name: str, gamma: 
         mode = plan.value_mode
     # The median: the first searches also pay for allocation and kernel selection.
     return PlannerValues(name, depth, np.stack(values), search.q_scale(mode), mode, 1e3 * float(np.median(seconds)),
-                         planner)
+                         planner, search.settings())
 
 
 def rule_actions(states: StateSet, tree: PlannerValues, blend: float, tie_tolerance: float) -> np.ndarray:
@@ -399,6 +401,8 @@ def _benchmark_states(cfg: EvalPlannerConfig, depths: list[int]) -> StateSet:
 
 def planner_options(cfg: EvalPlannerConfig) -> dict[str, Any]:
     """The planner's own options of ``cfg`` (MCTS: ``simulations``); refused for a planner without them."""
+    if not planner_entry(cfg.planner).needs_model:
+        raise UsageError(f"--planner {cfg.planner!r} plans over no model; the benchmark's DQN-alone row is the DQN")
     options = {"simulations": cfg.simulations, "unvisited": cfg.unvisited}
     if cfg.planner == "mcts":
         return {name: value for name, value in options.items() if value is not None}
@@ -440,6 +444,7 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
                                gamma, progress=not cfg.quiet, planner=cfg.planner, options=options)
             fitted = fit_rule(states, tree, oracle, fit_index, cfg.min_override)
             rows.append({"dynamics": dynamics, "depth": depth, "planner": cfg.planner, "planner_options": options,
+                         "planner_settings": tree.settings,
                          "value_mode": tree.value_mode,
                          "ms_per_decision": round(tree.ms_per_decision, 2),
                          "value_difference_error": value_difference_error(tree.values[test_index], tree.q_scale,
@@ -483,8 +488,8 @@ def _planner_label(row: dict[str, Any]) -> str:
     recorded are trees)."""
     if row.get("planner", "tree") == "tree":
         return "tree"
-    options = row.get("planner_options", {})
-    simulations, unvisited = options.get("simulations"), options.get("unvisited")
+    options = row.get("planner_settings") or row.get("planner_options", {})
+    simulations, unvisited = options.get("simulations"), row.get("planner_options", {}).get("unvisited")
     return ("MCTS" + ("" if simulations is None else f" {simulations} sims")
             + ("" if unvisited is None else f", unvisited {unvisited}"))
 

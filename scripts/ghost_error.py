@@ -138,17 +138,18 @@ def predict_under(model, frames: torch.Tensor, past: torch.Tensor, action: int) 
     return model.step(frames[:, -model.history :], chosen).next_frame.double()
 
 
-def action_effect(model, data: dict[str, torch.Tensor], num_actions: int, batch: int) -> dict[str, float]:
+def action_effect(model, data: dict[str, torch.Tensor], batch: int) -> dict[str, float]:
     """Per class: its share of sum_a |prediction under a - prediction under NOOP| at 1 step (a over all
     actions), i.e. where the action changes the model's next frame; classes as at horizon 1."""
     moved = torch.zeros(len(data["frames"]), *data["frames"].shape[2:], dtype=torch.float64)
-    j = model.action_history
+    last = data["actions"].shape[1] - data["truth"].shape[1]  # the column of a_t: the future ones follow it
+    past_columns = slice(last + 1 - model.action_history, last + 1)
     for start in range(0, len(moved), batch):
         frames = data["frames"][start : start + batch]
-        past = data["actions"][start : start + batch, :j]  # a_{t-j+1..t}, as played
+        past = data["actions"][start : start + batch, past_columns]  # a_{t-j+1..t}, as played
         noop = predict_under(model, frames, past, 0)
         moved[start : start + batch] = sum((predict_under(model, frames, past, a) - noop).abs()
-                                           for a in range(1, num_actions))
+                                           for a in range(1, model.num_actions))
     classes = step_masks(data["masks"], 1)
     total = float(moved.sum()) or 1.0  # a model blind to the action changes nothing: every share 0
     return {name: float(moved[classes[:, index]].sum()) / total for index, name in enumerate(CLASSES)}
@@ -174,7 +175,9 @@ def main(argv=None) -> int:
     models = {name: load_dynamics(path) for name, path in zip(names, args.models, strict=True)}
     models["copy_last"] = copy_dynamics()
     played = play(args.games, args.seed, args.max_steps)
-    data = windows(played, args.windows, args.horizon, args.seed)
+    learned = [model for name, model in models.items() if name != "copy_last"]
+    data = windows(played, args.windows, args.horizon, args.seed, history=max(m.history for m in learned),
+                   action_history=max(max(m.action_history for m in learned), 1))
     horizons = [h for h in HORIZONS if h <= args.horizon]
     result: dict = {"models": dict(zip(names, map(str, args.models), strict=True)), "windows": len(data["frames"]),
                     "games": args.games, "seed": args.seed, "game_steps": [len(g["actions"]) for g in played],
@@ -186,7 +189,7 @@ def main(argv=None) -> int:
         result["errors"][name] = {h: class_errors(predicted[:, h - 1], data["truth"][:, h - 1],
                                                   step_masks(data["masks"], h)) for h in horizons}
         if args.action_effect and model.action_history:
-            result.setdefault("action_effect", {})[name] = action_effect(model, data, 9, args.batch)
+            result.setdefault("action_effect", {})[name] = action_effect(model, data, args.batch)
     table = markdown(result)
     print(table, end="")
     if args.out is not None:

@@ -42,7 +42,7 @@ def test_ghost_error_action_effect_is_where_the_action_moves_the_prediction():
 
     ghost_error = load_script("ghost_error")
     data = ghost_error.windows(ghost_error.play(games=1, seed=901, max_steps=80), count=12, horizon=1, seed=0)
-    shares = ghost_error.action_effect(load_dynamics("pretrained/ms_pacman/gan.pt"), data, 9, batch=6)
+    shares = ghost_error.action_effect(load_dynamics("pretrained/ms_pacman/gan.pt"), data, batch=6)
     assert set(shares) == set(ghost_error.CLASSES) and 0.9 < sum(shares.values()) <= 1.0 + 1e-9
     # Per pixel the action changes the prediction most where Ms. Pac-Man is.
     classes = ghost_error.step_masks(data["masks"], 1).float().mean(dim=(0, 2, 3))

@@ -116,7 +116,8 @@ class Node:
     def __init__(self, prior: float, depth: int, action: int = -1, q_estimate: float = 0.0):
         self.prior, self.depth, self.action = prior, depth, action
         self.q_estimate = q_estimate
-        """Q(parent, action): the DQN's estimate of reward + gamma * value before any visit."""
+        """Q(parent, action): the DQN's estimate of reward + gamma * value before any visit (in ``q`` value
+        mode, where a visited child's value carries no reward, this estimate still counts it)."""
         self.visits, self.value_sum, self.best = 0, 0.0, None
         self.reward, self.terminal = 0.0, False
         self.leaf_value: float | None = None
