@@ -134,7 +134,7 @@ class TrainAgentConfig:
     resume: bool = False
     """Continue the run in --out from its latest checkpoint (a larger --agent-steps trains on)."""
     progress: bool = True
-    """Show a progress bar."""
+    """Show a progress bar; without one (--no-progress), a status line on stdout every 5 minutes."""
     tensorboard: bool = True
     """Write TensorBoard events to the run folder's tensorboard/."""
     log_every_agent_steps: int = 1_000
@@ -225,6 +225,7 @@ class TrainModelConfig:
     discriminator starts fresh). Its model kind and architecture must be what this run builds;
     optimisers, iteration count and RNG start fresh."""
     progress: bool = True
+    """Show a progress bar; without one (--no-progress), a status line on stdout every 5 minutes."""
 
 
 # --- gantree train-reward (gantree.training.reward) ----------------------------------------------
@@ -258,7 +259,7 @@ class TrainRewardConfig:
     resume: bool = False
     """Continue the run in --out from its latest checkpoint (a larger --iterations trains on)."""
     progress: bool = True
-    """Show a progress bar."""
+    """Show a progress bar; without one (--no-progress), a status line on stdout every 5 minutes."""
     tensorboard: bool = True
     """Write TensorBoard events."""
 

@@ -497,3 +497,29 @@ def test_fast_preset_is_the_shipped_fast_gan_and_cheaper(pong_dataset, tmp_path)
     summary = train_model(TrainModelConfig(data=Path(pong_dataset), out=tmp_path / "fast", preset="fast",
                                            iterations=2, batch_size=4, eval_every=2, eval_windows=4, progress=False))
     assert summary["iterations"] == 2 and math.isfinite(summary["val/psnr"])
+
+
+def test_status_lines_replace_the_bar_without_one(breakout_dataset, tmp_path, capsys, monkeypatch):
+    from gantree.training import run as run_loop
+
+    spec = run_loop.RunSpec(out=tmp_path, command="train-model", kind="dynamics", config=None, unit="iteration",
+                            unit_name="iteration", total=2_000, description="train gan")
+    now = [0.0]
+    status = run_loop.StatusLines(spec, done=800, clock=lambda: now[0])
+    now[0] = 60.0
+    assert status.update(810) is None  # not yet 5 minutes
+    now[0] = 300.0
+    line = status.update(860, {"psnr": "38.10"})
+    assert line == "train gan: iteration 860 of 2,000 (43.0%), 5 s per iteration, about 1 h 35 min left; psnr 38.10"
+    assert capsys.readouterr().out == line + "\n"
+
+    class EveryCall(run_loop.StatusLines):  # a clock that moves 10 minutes per reading
+        def __init__(self, spec, done):
+            ticks = iter(range(0, 10**6, 600))
+            super().__init__(spec, done, clock=lambda: float(next(ticks)))
+
+    monkeypatch.setattr(run_loop, "StatusLines", EveryCall)
+    train_model(tiny_config(breakout_dataset, tmp_path / "run", iterations=3))
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("train gan: iteration")]
+    assert [line.split(" of ")[0] for line in lines] == [f"train gan: iteration {i}" for i in (1, 2, 3)]
+    assert "s/s" in lines[0] or "s per iteration" in lines[0]

@@ -56,7 +56,10 @@ class RunSpec:
     checkpoint_digits: int = 10
     """Digits of the unit count in checkpoint names (``ckpt-0000001000.pt``)."""
     progress: bool = True
-    """Show a progress bar (on the writing rank)."""
+    """Show a progress bar (on the writing rank); without one, a status line is printed instead every
+    ``status_minutes`` (so a run under nohup is never silent)."""
+    status_minutes: float = 5.0
+    """Minutes between status lines when there is no progress bar."""
     tensorboard: bool = True
     """Write TensorBoard events under tensorboard/."""
     description: str = "train"
@@ -183,6 +186,7 @@ def run_training(trainer: Trainable, spec: RunSpec, checkpoint: Path | None) -> 
         atomic_write_json(out / "config.json", config, default=str)
     run = RunLog(out if writes else None, spec, trainer.done)
     bar = _progress_bar(spec, trainer.done) if writes and spec.progress else None
+    status = StatusLines(spec, trainer.done) if writes and bar is None else None
     saver = _Checkpoints(trainer, spec, out)
     try:
         with StopSignals() as stop:
@@ -195,6 +199,8 @@ def run_training(trainer: Trainable, spec: RunSpec, checkpoint: Path | None) -> 
                     bar.update(trainer.done - bar.n)
                     if report.postfix:
                         bar.set_postfix(report.postfix, refresh=False)
+                if status is not None:
+                    status.update(trainer.done, report.postfix)
                 if stopping:
                     if writes:
                         print(f"{out}: stopped by {stop.name or 'a signal'} at {spec.unit_name} {trainer.done:,}; "
@@ -266,6 +272,47 @@ class _Checkpoints:
             checkpointed(state)
         self.saved_at = self.trainer.done
         self.last = time.monotonic()
+
+
+class StatusLines:
+    """Progress without a bar: every ``spec.status_minutes`` one line on stdout, e.g. ``train gan: iteration
+    1,200 of 2,000 (60.0%), 5.31 s per iteration, about 1 h 11 min left; psnr 38.10, changed 20.56``. The rate is this
+    process's own (a resumed run's earlier units do not count)."""
+
+    def __init__(self, spec: RunSpec, done: int, clock: Callable[[], float] = time.monotonic):
+        self.spec, self.clock = spec, clock
+        self.started = self.last = clock()
+        self.done_at_start = done
+        self.postfix: dict[str, str] = {}
+
+    def update(self, done: int, postfix: dict[str, str] | None = None) -> str | None:
+        """Called after every unit; returns the line when one was printed."""
+        if postfix:
+            self.postfix = dict(postfix)
+        now = self.clock()
+        if now - self.last < self.spec.status_minutes * 60:
+            return None
+        self.last = now
+        line = self.line(done, now)
+        print(line, flush=True)
+        return line
+
+    def line(self, done: int, now: float) -> str:
+        spec = self.spec
+        units = done - self.done_at_start
+        text = f"{spec.description}: {spec.unit_name} {done:,} of {spec.total:,} ({100 * done / spec.total:.1f}%)"
+        if units > 0:
+            per_unit = (now - self.started) / units
+            rate = f"{per_unit:.3g} s per {spec.unit_name}" if per_unit >= 1 else f"{1 / per_unit:.3g} {spec.unit_name}s/s"
+            text += f", {rate}, about {_duration(per_unit * max(0, spec.total - done))} left"
+        if self.postfix:
+            text += "; " + ", ".join(f"{key} {value}" for key, value in self.postfix.items())
+        return text
+
+
+def _duration(seconds: float) -> str:
+    minutes = round(seconds / 60)
+    return f"{minutes // 60} h {minutes % 60:02d} min" if minutes >= 60 else f"{max(minutes, 1)} min"
 
 
 def _agree(trainer: Trainable, *flags: bool) -> list[bool]:
