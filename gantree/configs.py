@@ -392,6 +392,14 @@ class EvalPlannerConfig:
     """When making the state set: probability of a random action at each agent step."""
     label_depths: list[int] = field(default_factory=lambda: [1, 2])
     """When making the state set: depths the oracle tree labels (with --depth added)."""
+    state_stride: int = 8
+    """When making the state set: keep every N-th agent step's state."""
+    state_per_game: int = 0
+    """When making the state set: at most this many states of one game (0: --num-states / 8)."""
+    state_behaviour: str | None = None
+    """When making the state set: visit the states of the agent planning (tree, epsilon-greedy) over this
+    model (a dynamics checkpoint with its planning defaults, copy or oracle) instead of the DQN's own
+    play: the states a planner's own games reach (e.g. a Breakout serve it stalls at)."""
     every: int = 1
     """Plan from every N-th state of the set only (a faster, coarser benchmark: a depth-2 tree over the cpu
     GAN costs ~63 GFLOP per decision)."""

@@ -1,6 +1,7 @@
 """The offline planning benchmark: how well a planner over a model decides, judged by the tree over the emulator.
 
-A **state set** is a stored sample of the DQN's own epsilon-greedy play on game seeds no evaluation
+A **state set** is a stored sample of the DQN's own epsilon-greedy play (or, with ``behaviour``, of the
+DQN planning over a model: the states that planner's own play visits) on game seeds no evaluation
 uses (``seed`` 1000 and up by default; evaluations use 0-29), each state labelled once with the
 Q-network's root values Q(s, .) and, for every labelled depth d, the *oracle tree's* per-action root
 values at that depth with the same Q-network (the emulator's clipped path rewards plus gamma^d max Q
@@ -39,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from .agents import build_planner, load_agent, qnet_from_state, resolve_dynamics
+from .agents import Agent, build_planner, load_agent, qnet_from_state, resolve_dynamics
 from .checkpoints import checkpoint_file, load_checkpoint, save_checkpoint
 from .configs import EvalPlannerConfig
 from .envs import AtariEnv
@@ -93,6 +94,11 @@ class StateSetConfig:
     """Cut a game after this many agent steps (Breakout's trees can stall without serving)."""
     gamma: float = 0.99
     """Discount of the oracle tree's path rewards and leaves."""
+    behaviour: str | None = None
+    """The play that visits the states: ``None``, the agent's epsilon-greedy DQN; or a model (a dynamics
+    checkpoint, ``copy`` or ``oracle``) the agent plans over with the tree at that model's planning
+    defaults (e.g. ``pretrained/breakout/planning.pt``), epsilon-greedily: the states a planner's own
+    play reaches, such as a Breakout serve it stalls at. The labels are the same either way."""
 
     def __post_init__(self):
         if self.count < 2:
@@ -158,15 +164,18 @@ def _digest(path: Path) -> str:
 
 
 def _label_game(cfg: StateSetConfig, game: int, env: AtariEnv, qnet, planners: dict[int, Planner],
-                records: dict[str, list], labels: dict[int, list]) -> None:
-    """Play game ``game`` epsilon-greedily and append every ``stride``-th state (up to the set's share per
-    game, or until the set is full) to ``records``, with its oracle labels per depth to ``labels``."""
+                records: dict[str, list], labels: dict[int, list], behaviour: Agent | None = None) -> None:
+    """Play game ``game`` epsilon-greedily (the DQN, or ``behaviour``'s planner) and append every
+    ``stride``-th state (up to the set's share per game, or until the set is full) to ``records``, with its
+    oracle labels per depth to ``labels``."""
     per_game = cfg.states_per_game or max(1, cfg.count // 8)
     game_states = 0
     rng = np.random.default_rng([cfg.seed, game])
     observation, _ = env.reset(seed=cfg.seed + game)
     frames = np.repeat(observation[None], qnet.cfg.history, axis=0)
     actions = np.zeros(PAST_ACTIONS, np.int64)
+    if behaviour is not None:
+        behaviour.reset()
     for step in range(cfg.max_game_steps):
         q = qnet.q_values(frames[None])[0].float().numpy()
         if step % cfg.stride == 0:
@@ -178,7 +187,15 @@ def _label_game(cfg: StateSetConfig, game: int, env: AtariEnv, qnet, planners: d
             game_states += 1
             if len(records["q"]) == cfg.count or game_states == per_game:
                 return
-        action = int(rng.integers(qnet.cfg.num_actions)) if rng.random() < cfg.epsilon else int(q.argmax())
+        explore = rng.random() < cfg.epsilon
+        if behaviour is None:
+            action = int(rng.integers(qnet.cfg.num_actions)) if explore else int(q.argmax())
+        elif explore:
+            action = int(rng.integers(qnet.cfg.num_actions))
+            behaviour.history.observe(observation)
+            behaviour.history.taken(action)
+        else:
+            action = behaviour.plan(observation).action
         observation, _, terminated, truncated, _ = env.step(action)
         frames = np.concatenate([frames[1:], observation[None]])
         actions = np.concatenate([actions[1:], [action]])
@@ -203,12 +220,16 @@ def make_states(cfg: StateSetConfig, out: Path, progress: bool = True) -> StateS
     oracle = resolve_dynamics("oracle", env, qnet.cfg, settings.game)
     planners = {d: build_planner(qnet, "tree", d, oracle, gamma=cfg.gamma, tie_tolerance=0.0, blend=1.0)
                 for d in cfg.depths}
+    behaviour = None
+    if cfg.behaviour is not None:
+        # An oracle behaviour plans on the same env: every plan restores the emulator's state, as labelling does.
+        behaviour = load_agent(cfg.agent, planner="tree", dynamics=cfg.behaviour, env=env)
     records: dict[str, list] = {"frames": [], "actions": [], "q": [], "game": [], "step": []}
     labels: dict[int, list] = {d: [] for d in cfg.depths}
     bar = tqdm(total=cfg.count, desc="labelling states", unit="state", disable=not progress)
     game, started = 0, time.perf_counter()
     while len(records["q"]) < cfg.count:
-        _label_game(cfg, game, env, qnet, planners, records, labels)
+        _label_game(cfg, game, env, qnet, planners, records, labels, behaviour)
         bar.update(len(records["q"]) - bar.n)
         game += 1
     bar.close()
@@ -221,6 +242,8 @@ def make_states(cfg: StateSetConfig, out: Path, progress: bool = True) -> StateS
             "agent_sha1": _digest(agent_file), "game": settings.game, "protocol": settings.protocol,
             "action_meanings": list(settings.action_meanings), "games_played": game, "states": cfg.count,
             "label_seconds": round(time.perf_counter() - started, 1), "git_revision": git_revision()}
+    if behaviour is not None:
+        meta["behaviour_planner"] = behaviour.planner.settings()
     make_folder(out)
     # meta.json first: a set is complete once states.npz is there.
     atomic_write_json(out / "meta.json", meta)
@@ -386,7 +409,8 @@ def _benchmark_states(cfg: EvalPlannerConfig, depths: list[int]) -> StateSet:
         label = tuple(sorted(set(cfg.label_depths) | set(depths)))
         with writer_lock(cfg.states, "eval-planner"):
             make_states(StateSetConfig(str(cfg.agent), cfg.num_states, label, cfg.state_protocol, cfg.state_epsilon,
-                                       cfg.state_seed), cfg.states, progress=not cfg.quiet)
+                                       cfg.state_seed, cfg.state_stride, cfg.state_per_game,
+                                       behaviour=cfg.state_behaviour), cfg.states, progress=not cfg.quiet)
     states = load_states(cfg.states)
     if cfg.every < 1:
         raise UsageError(f"--every must be >= 1, got {cfg.every}")
@@ -497,9 +521,11 @@ def _planner_label(row: dict[str, Any]) -> str:
 def markdown_table(result: dict[str, Any]) -> str:
     """benchmark.md: one row per model, depth and decision rule, on the test split."""
     meta = result["state_meta"]
+    behaviour = meta["config"].get("behaviour")
+    play = "the DQN's play" if behaviour is None else f"the play of the tree over {behaviour}"
     lines = [f"Planning benchmark: {result['test_states']} held-out states ({result['fit_states']} fit states) of "
-             f"{meta['game']} ({meta['protocol']} protocol), agent {result['agent']}; judged by the oracle tree "
-             "at the same depth.", "",
+             f"{meta['game']} ({meta['protocol']} protocol, {play}), agent {result['agent']}; judged by the oracle "
+             "tree at the same depth.", "",
              "| model | d | rule | agreement | regret (x DQN) | opportunity: picks oracle's | risk: keeps | overrides "
              "| override precision | value-diff error | ms |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for row in result["rows"]:

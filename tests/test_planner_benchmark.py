@@ -289,3 +289,23 @@ def test_trainers_default_to_bf16_only_where_it_is_native(pong_dataset, tmp_path
                                                     device="cpu", bf16=True)).bf16 is True
     assert dqn.resolve_config(TrainAgentConfig(out=tmp_path / "a", device="cpu")).bf16 is native
     assert dqn.resolve_config(TrainAgentConfig(out=tmp_path / "a", device="cpu", bf16=True)).bf16 is True
+
+
+def test_state_sets_of_a_planners_own_play(pong_states, tmp_path):
+    """behaviour=copy is the DQN's own play (its tree always ties), state for state; behaviour=oracle visits
+    other states (the oracle tree overrides the DQN), labelled the same way."""
+    dqn_play = load_states(pong_states)
+    settings = dict(count=24, depths=(1,), states_per_game=6, stride=3, seed=7000, max_game_steps=200)
+    copy_play = make_states(StateSetConfig(PONG_DQN, behaviour="copy", **settings), tmp_path / "copy", progress=False)
+    assert np.array_equal(copy_play.frames, dqn_play.frames) and np.array_equal(copy_play.oracle[1], dqn_play.oracle[1])
+    assert copy_play.meta["config"]["behaviour"] == "copy" and copy_play.meta["behaviour_planner"]["depth"] == 1
+    oracle_play = make_states(StateSetConfig(PONG_DQN, behaviour="oracle", **{**settings, "count": 12}),
+                              tmp_path / "oracle", progress=False)
+    assert oracle_play.frames.shape == (12, 4, 84, 84) and sorted(set(oracle_play.game.tolist())) == [0, 1]
+    assert np.array_equal(oracle_play.frames[0], dqn_play.frames[0])  # the same first state of game 0
+    assert not np.array_equal(oracle_play.frames, dqn_play.frames[:12])
+    qnet = load_agent(PONG_DQN).qnet
+    assert np.allclose(qnet.q_values(torch.from_numpy(oracle_play.frames)).numpy(), oracle_play.q, atol=1e-5)
+    result = run_eval_planner(EvalPlannerConfig(states=tmp_path / "oracle", out=tmp_path / "bench", quiet=True))
+    assert "the play of the tree over oracle" in (tmp_path / "bench" / "benchmark.md").read_text()
+    assert result["rows"][0]["test"]["dqn"]["regret_ratio"] in (None, pytest.approx(1.0))
