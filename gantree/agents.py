@@ -43,6 +43,7 @@ from .checkpoints import CheckpointError, load_checkpoint
 from .devices import resolve_device
 from .envs import AtariEnv, EnvSettings
 from .errors import UsageError
+from .files import file_digest
 from .models.dynamics import Dynamics
 from .models.qnet import QNetConfig, QNetwork
 from .planning.greedy import GreedyPlanner
@@ -292,6 +293,18 @@ def _check_env(env, qnet_cfg: QNetConfig, game: str | None, what: str) -> None:
         raise UsageError(f"{what}: the env plays {s.game}, the agent was trained on {game}")
 
 
+def check_value_reader(dynamics, agent_file: str | Path) -> None:
+    """A model's value reader holds the values of the agent it was distilled from: planning with another
+    agent (checked by the agent file's digest) is refused."""
+    info = getattr(dynamics, "value_reader_info", None)
+    if getattr(dynamics, "value_reader", None) is None or not info:
+        return
+    if file_digest(agent_file) != info.get("agent_sha1"):
+        raise UsageError(f"the {getattr(dynamics, 'name', 'model')} model's value reader was distilled from "
+                         f"{info.get('agent')} (sha1 {info.get('agent_sha1')}), not from {agent_file}: plan with "
+                         "that agent, or over the model without a reader")
+
+
 def resolve_dynamics(dynamics, env=None, qnet_cfg: QNetConfig | None = None, game: str | None = None,
                      planner: str = "tree", device: str | torch.device = "cpu"):
     """``"copy"``, ``"oracle"`` (on ``env``), a checkpoint path or shipped model name (loaded on
@@ -411,6 +424,7 @@ def load_agent(path: str | Path, planner: str | None = None, depth: int | None =
         _check_env(env, qnet.cfg, game, "load_agent")
     if planner_entry(planner).needs_model:  # a checkpoint is loaded on the agent's device
         dynamics = resolve_dynamics(dynamics, env, qnet.cfg, game, planner, device=device)
+        check_value_reader(dynamics, path)
     search = build_planner(qnet, planner, depth, dynamics, env, game, tie_tolerance=tie_tolerance, blend=blend,
                            **options)
     return Agent(qnet, search, epsilon=epsilon, rng=np.random.default_rng(seed), settings=settings)

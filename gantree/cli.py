@@ -25,6 +25,7 @@ from .configs import ReportConfig as _ReportConfig
 from .configs import TrainAgentConfig as _TrainAgentConfig
 from .configs import TrainModelConfig as _TrainModelConfig
 from .configs import TrainRewardConfig as _TrainRewardConfig
+from .configs import TrainValueReaderConfig as _TrainValueReaderConfig
 from .cpu_memory import keep_large_allocations
 from .errors import GantreeError, UsageError
 from .experiment import Stage as _Stage
@@ -297,6 +298,20 @@ class TrainReward:
 
 
 @dataclass
+class TrainValueReader:
+    """Distil the agent's Q-network into a value reader of a dynamics model's predicted frames, stored with
+    the model: planners over it score the model's nodes with the reader, the real root with the agent."""
+
+    config: tyro.conf.OmitArgPrefixes[_TrainValueReaderConfig]
+
+    def run(self) -> int:
+        from .training.value_reader import train_value_reader
+
+        print(json.dumps(train_value_reader(self.config), indent=2))
+        return 0
+
+
+@dataclass
 class PlanCommand:
     """Draw one tree-search decision of an agent: per first action the predicted next frame and the best
     leaf value (plan.png + plan.json, which `gantree report` embeds)."""
@@ -399,6 +414,7 @@ def print_summary(summary: dict) -> None:
 # Subcommand name -> its dataclass, in the order of `gantree --help` and docs/cli.md.
 SUBCOMMANDS: dict[str, type] = {
     "games": Games, "collect": Collect, "info": Info, "train-model": TrainModel, "train-reward": TrainReward,
+    "train-value-reader": TrainValueReader,
     "eval-model": EvalModel,
     "figures": Figures, "train-agent": TrainAgent, "evaluate": Evaluate, "eval-planner": EvalPlanner, "plan": PlanCommand, "dream": Dream, "report": Report,
     "experiment": ExperimentCommand, "demo": Demo,

@@ -266,6 +266,51 @@ class TrainRewardConfig:
 
 # --- gantree eval-model (gantree.evaluation) -----------------------------------------------------
 @dataclass
+class TrainValueReaderConfig:
+    """``gantree train-value-reader``: distil an agent's Q-network into one that reads a dynamics model's
+    predicted frames, stored with the model."""
+
+    agent: Path
+    """The agent (model.pt, run folder or checkpoint) whose Q-values on real frames are the targets; the
+    reader starts as a copy of its Q-network."""
+    dynamics: Path
+    """The dynamics checkpoint (model.pt or run folder) whose predictions the reader learns to read."""
+    data: Path
+    """Dataset of the game (best: the agent's own play, ``collect --policy agent``): real histories and what
+    followed them."""
+    out: Path
+    """Run folder for model.pt (the dynamics checkpoint plus the reader), metrics.jsonl and summary.json."""
+    iterations: int = 2_000
+    """Adam steps."""
+    batch_size: int = 32
+    """Windows per step (each costs ``horizon`` model predictions at most)."""
+    horizon: int = 1
+    """Model steps in a training stack: iteration k predicts 1 + k % horizon frames open loop from a real
+    history, so stacks end in 1..horizon predicted frames (a depth-d tree's leaves hold d)."""
+    real_weight: float = 1.0
+    """Weight of the loss on real stacks (the reader's Q there against the agent's), beside the loss on
+    predicted stacks (weight 1)."""
+    lr: float = 1e-4
+    """Adam learning rate."""
+    eval_every: int = 500
+    """Iterations between validation metrics (and at the end)."""
+    eval_windows: int = 512
+    """Validation windows (fixed) per evaluation."""
+    seed: int = 0
+    """Seeds the batches."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    """Where the model and the networks run: auto takes a CUDA GPU when present, else the CPU."""
+    checkpoint_minutes: float = 10.0
+    """Minutes between checkpoints (also written at each validation and at the end)."""
+    resume: bool = False
+    """Continue the run in --out from its latest checkpoint (a larger --iterations trains on)."""
+    progress: bool = True
+    """Show a progress bar; without one (--no-progress), a status line on stdout every 5 minutes."""
+    tensorboard: bool = True
+    """Write TensorBoard events."""
+
+
+@dataclass
 class EvalModelConfig:
     """``gantree eval-model``: open-loop prediction metrics of dynamics models against copy-last."""
 

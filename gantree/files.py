@@ -10,6 +10,7 @@ which cuts a line that could not be written whole back off, so the log stays who
 from __future__ import annotations
 
 import errno
+import hashlib
 import json
 import os
 from collections.abc import Callable
@@ -168,3 +169,12 @@ def drop_records_after(path: str | Path, key: str, last: int) -> None:
         except (ValueError, AttributeError):  # a line cut short by the kill
             continue
     atomic_write_text(path, "".join(kept))
+
+
+def file_digest(path: str | Path) -> str:
+    """The first 16 hex digits of a file's SHA-1 (names a checkpoint's exact bytes in records)."""
+    digest = hashlib.sha1()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()[:16]

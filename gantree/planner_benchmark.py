@@ -31,7 +31,6 @@ The emulator only labels the states here: it never feeds a learned model's decis
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 from dataclasses import asdict, dataclass, field
@@ -40,12 +39,12 @@ from typing import Any
 
 import numpy as np
 
-from .agents import Agent, build_planner, load_agent, qnet_from_state, resolve_dynamics
+from .agents import Agent, build_planner, check_value_reader, load_agent, qnet_from_state, resolve_dynamics
 from .checkpoints import checkpoint_file, load_checkpoint, save_checkpoint
 from .configs import EvalPlannerConfig
 from .envs import AtariEnv
 from .errors import UsageError
-from .files import atomic_write, atomic_write_json, atomic_write_text, make_folder
+from .files import atomic_write, atomic_write_json, atomic_write_text, file_digest, make_folder
 from .locks import writer_lock
 from .planning.planner import Planner
 from .planning.registry import planner_entry
@@ -155,14 +154,6 @@ class StateSet:
         return np.flatnonzero(self.game % 2 == (0 if name == "fit" else 1))
 
 
-def _digest(path: Path) -> str:
-    digest = hashlib.sha1()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()[:16]
-
-
 def _label_game(cfg: StateSetConfig, game: int, env: AtariEnv, qnet, planners: dict[int, Planner],
                 records: dict[str, list], labels: dict[int, list], behaviour: Agent | None = None) -> None:
     """Play game ``game`` epsilon-greedily (the DQN, or ``behaviour``'s planner) and append every
@@ -239,7 +230,7 @@ def make_states(cfg: StateSetConfig, out: Path, progress: bool = True) -> StateS
         arrays[f"oracle_d{depth}"] = np.stack(values).astype(np.float64)
     agent_file = checkpoint_file(cfg.agent)
     meta = {"format": STATES_FORMAT, "config": {**asdict(cfg), "depths": list(cfg.depths)},
-            "agent_sha1": _digest(agent_file), "game": settings.game, "protocol": settings.protocol,
+            "agent_sha1": file_digest(agent_file), "game": settings.game, "protocol": settings.protocol,
             "action_meanings": list(settings.action_meanings), "games_played": game, "states": cfg.count,
             "label_seconds": round(time.perf_counter() - started, 1), "git_revision": git_revision()}
     if behaviour is not None:
@@ -293,16 +284,21 @@ class PlannerValues:
 
 
 def plan_states(states: StateSet, qnet, dynamics, depth: int, name: str, gamma: float = 0.99,
-                progress: bool = True, planner: str = "tree", options: dict[str, Any] | None = None) -> PlannerValues:
+                progress: bool = True, planner: str = "tree", options: dict[str, Any] | None = None,
+                agent_file: Path | None = None) -> PlannerValues:
     """Run planner ``planner`` alone (w = 1, tau = 0; the tree to ``depth``, MCTS to at most ``depth`` with
-    its own ``options``) over ``dynamics`` (a learned model or ``copy``; never the oracle) from every state."""
+    its own ``options``) over ``dynamics`` (a learned model or ``copy``; never the oracle) from every state.
+    ``agent_file``: the agent behind ``qnet``, checked against a model's value reader."""
     from tqdm import tqdm
 
     if dynamics == "oracle":
         raise UsageError("the oracle labels the states; it is not a model to benchmark")
     if not planner_entry(planner).needs_model:
         raise UsageError(f"planner {planner!r} plans over no model; the benchmark's DQN-alone row is the DQN")
-    search = build_planner(qnet, planner, depth, dynamics, game=states.meta["game"], gamma=gamma,
+    model = resolve_dynamics(dynamics, None, qnet.cfg, states.meta["game"], planner)
+    if agent_file is not None:
+        check_value_reader(model, agent_file)
+    search = build_planner(qnet, planner, depth, model, game=states.meta["game"], gamma=gamma,
                            tie_tolerance=0.0, blend=1.0, **(options or {}))
     if search.actions_kept > states.actions.shape[1]:
         raise UsageError(f"the {name} model sees {search.model.action_history} actions; the state set keeps "
@@ -453,7 +449,7 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
     states = _benchmark_states(cfg, depths)
     agent_path = cfg.agent if cfg.agent is not None else Path(states.meta["config"]["agent"])
     agent_file = checkpoint_file(agent_path)
-    if _digest(agent_file) != states.meta["agent_sha1"]:
+    if file_digest(agent_file) != states.meta["agent_sha1"]:
         raise UsageError(f"{agent_path} is not the agent that labelled {cfg.states} (its Q-values are the labels)")
     qnet = qnet_from_state(load_checkpoint(agent_file, kind="agent"), agent_file)
     gamma = states.meta["config"]["gamma"]
@@ -465,7 +461,8 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
         for depth in depths:
             oracle = states.oracle[depth]
             tree = plan_states(states, qnet, dynamics, depth, Path(dynamics).stem if dynamics != "copy" else "copy",
-                               gamma, progress=not cfg.quiet, planner=cfg.planner, options=options)
+                               gamma, progress=not cfg.quiet, planner=cfg.planner, options=options,
+                               agent_file=agent_file)
             fitted = fit_rule(states, tree, oracle, fit_index, cfg.min_override)
             rows.append({"dynamics": dynamics, "depth": depth, "planner": cfg.planner, "planner_options": options,
                          "planner_settings": tree.settings,

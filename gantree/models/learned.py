@@ -14,6 +14,7 @@ from ..precision import native_bf16
 from ..shipped import resolve_model_path
 from .dynamics import Step, as_uint8_tensor, to_uint8, to_unit
 from .kinds import MODEL_KINDS, model_kind
+from .qnet import QNetConfig, QNetwork
 
 
 class GeneratorDynamics:
@@ -24,7 +25,8 @@ class GeneratorDynamics:
 
     def __init__(self, generator: torch.nn.Module, name: str, game: str | None = None,
                  bf16: bool = True, device: str | torch.device = "cpu", reward_head: torch.nn.Module | None = None,
-                 planning_defaults: dict | None = None):
+                 planning_defaults: dict | None = None, value_reader: torch.nn.Module | None = None,
+                 value_reader_info: dict | None = None):
         keep_large_allocations()  # batched tree searches reuse the same large activations
         flush_denormals()  # a trained net's near-zero predicted changes would hit slow denormal arithmetic
         # channels_last: the same outputs, ~2x faster batched inference on the AMX CPU (measured, batch 36).
@@ -42,6 +44,13 @@ class GeneratorDynamics:
         """depth, blend and tie_tolerance a planner over this model uses unless told otherwise, and in
         ``by_depth`` the blend and tie_tolerance fitted for each depth (a ``planning.pt`` written by
         ``gantree eval-planner --export``), or ``None``."""
+        self.value_reader = None if value_reader is None else value_reader.eval().to(device)
+        """A :class:`~gantree.models.qnet.QNetwork` distilled to read this model's predicted frames
+        (``gantree train-value-reader``): planners score the model's nodes with it instead of the agent's
+        Q-network, which still scores the real root. ``None``: the agent's Q-network everywhere."""
+        self.value_reader_info = value_reader_info
+        """How the reader was made: the agent it was distilled from (``agent``, ``agent_sha1``) and its
+        training options; planning with another agent is refused (its values are that agent's)."""
         self.bf16 = bf16
         self.device = torch.device(device)
 
@@ -117,11 +126,17 @@ def load_dynamics(path: str | Path, bf16: bool | None = None, device: str | torc
             head_cfg["feature_maps"] = tuple(head_cfg["feature_maps"])
             reward_head = RewardHead(RewardHeadConfig(**head_cfg))
             reward_head.load_state_dict(state["reward_head"]["weights"])
+        value_reader, value_reader_info = None, None
+        if state.get("value_reader") is not None:
+            value_reader = QNetwork(QNetConfig(**state["value_reader"]["config"]))
+            value_reader.load_state_dict(state["value_reader"]["weights"])
+            value_reader_info = dict(state["value_reader"]["info"])
     except (KeyError, TypeError, ValueError, RuntimeError) as error:
         raise CheckpointError(f"{path}: mismatched or incomplete dynamics checkpoint ({first_line(error)})") from None
     return GeneratorDynamics(generator, name=state["model"]["kind"], game=state.get("dataset", {}).get("game"),
                              bf16=bf16, device=device, reward_head=reward_head,
-                             planning_defaults=_planning_defaults(state.get("planning"), path))
+                             planning_defaults=_planning_defaults(state.get("planning"), path),
+                             value_reader=value_reader, value_reader_info=value_reader_info)
 
 
 def _planning_defaults(planning, path: Path) -> dict | None:

@@ -155,7 +155,7 @@ class MCTSPlanner:
         c = self.config
         return {"depth": c.max_depth, "tie_tolerance": c.tie_tolerance, "blend": c.blend,
                 "simulations": c.simulations, "c_puct": c.c_puct, "temperature": c.temperature, "backup": c.backup,
-                "unvisited": c.unvisited}
+                "unvisited": c.unvisited, **({"value_reader": True} if self.inputs.value_reader else {})}
 
     def describe(self) -> str:
         return f"MCTS {self.config.simulations} simulations, depth <= {self.config.max_depth}"
@@ -200,7 +200,7 @@ class MCTSPlanner:
         expansion = self.inputs.expand(parents, actions)
         self.mode = self.mode or self.inputs.value_mode(expansion, self.config.value_mode)
         step = self.inputs.step_rewards(expansion, self.mode, self.config.clip_rewards)
-        q = self.inputs.q(expansion.children.frames)
+        q = self.inputs.q(expansion.children.frames, predicted=True)
         for i, (tree, path) in enumerate(pending):
             reward, done = (0.0, False) if step is None else (float(step[0][i]), bool(step[1][i]))
             tree.expand(path[-1], expansion.children.take(torch.tensor([i])), reward, done, q[i])

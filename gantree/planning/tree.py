@@ -274,8 +274,13 @@ class SearchInputs:
 
     def __init__(self, model: TreeModel | Dynamics, q_values: QValues, num_actions: int, q_history: int,
                  device: str | torch.device = "cpu"):
+        reader = getattr(model, "value_reader", None)
         self.model = as_tree_model(model)
         self.q_values = q_values
+        # A model may carry a Q-network distilled to read its own predicted frames: it scores the nodes
+        # the model made; the agent's Q-network scores the real root.
+        self.node_q_values: QValues = reader.q_values if reader is not None else q_values
+        self.value_reader = reader is not None
         self.num_actions = int(num_actions)
         self.q_history = int(q_history)
         if self.num_actions < 1:
@@ -333,9 +338,10 @@ class SearchInputs:
             raise UsageError(f"past actions {shown} are out of range 0..{self.num_actions - 1}")
         return kept
 
-    def q(self, frames: torch.Tensor) -> torch.Tensor:
-        """Q-values float32 [B, A] (CPU) of nodes' frame histories uint8 [B, K, ...]."""
-        q = self.q_values(frames[:, -self.q_history:])
+    def q(self, frames: torch.Tensor, predicted: bool = False) -> torch.Tensor:
+        """Q-values float32 [B, A] (CPU) of nodes' frame histories uint8 [B, K, ...]; ``predicted``: nodes
+        the model made (scored by its value reader where it has one), else the real root."""
+        q = (self.node_q_values if predicted else self.q_values)(frames[:, -self.q_history:])
         shape = (frames.shape[0], self.num_actions)
         if not isinstance(q, torch.Tensor) or tuple(q.shape) != shape:
             got = tuple(q.shape) if isinstance(q, torch.Tensor) else type(q).__name__
@@ -408,7 +414,10 @@ class TreePlanner:
             )
 
     def settings(self) -> dict[str, Any]:
-        return {"depth": self.config.depth, "tie_tolerance": self.config.tie_tolerance, "blend": self.config.blend}
+        settings = {"depth": self.config.depth, "tie_tolerance": self.config.tie_tolerance, "blend": self.config.blend}
+        if self.inputs.value_reader:
+            settings["value_reader"] = True
+        return settings
 
     def describe(self) -> str:
         return f"tree d={self.config.depth}"
@@ -502,7 +511,7 @@ class TreePlanner:
         if config.merge_duplicates:
             first, inverse = _unique(_digest_frames(nodes.frames[:, -config.q_history:]))
             nodes, leaf_of_path, owner = nodes.take(first), inverse[node_of_path], owner[first]
-        leaf_q = self.inputs.q(nodes.frames)
+        leaf_q = self.inputs.q(nodes.frames, predicted=True)
         leaf_values = self._leaf_values(returns, alive, leaf_q[leaf_of_path], mode).view(roots, -1)
         total = sum(num_actions**k for k in range(1, config.depth + 1))
         leaves = torch.bincount(owner, minlength=roots)
@@ -526,7 +535,7 @@ class TreePlanner:
             nonlocal mode
             if k == config.depth:
                 counts["q_calls"] += 1
-                leaf_values.append(self._leaf_values(returns, alive, self.inputs.q(node.frames), mode))
+                leaf_values.append(self._leaf_values(returns, alive, self.inputs.q(node.frames, predicted=True), mode))
                 return
             for action in range(self.num_actions):
                 expansion = self.inputs.expand(node, torch.tensor([action]))

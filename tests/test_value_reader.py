@@ -1,0 +1,97 @@
+"""The value reader (gantree train-value-reader): a Q-network distilled to read a model's predicted frames,
+stored with the model and used by planners at the model's nodes only. Real Pong frames, shipped models."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from gantree.agents import load_agent
+from gantree.checkpoints import load_checkpoint, save_checkpoint
+from gantree.configs import TrainValueReaderConfig
+from gantree.errors import UsageError
+from gantree.models.learned import load_dynamics
+from gantree.training.value_reader import ReaderTrainer, rollout_actions, stacks, train_value_reader
+
+PONG_DQN = "pretrained/pong/dqn.pt"
+PONG_GAN = "pretrained/pong/gan.pt"
+
+
+def config(data, out, **overrides):
+    options = dict(agent=PONG_DQN, dynamics=PONG_GAN, data=data, out=out, iterations=4, batch_size=4, horizon=2,
+                   eval_every=2, eval_windows=8, progress=False, tensorboard=False)
+    return TrainValueReaderConfig(**{**options, **overrides})
+
+
+def test_stacks_end_in_the_predicted_frames():
+    frames = torch.arange(4)[None, :, None, None].expand(1, 4, 2, 2).to(torch.uint8)  # x_{t-3..t} = 0..3
+    batch = {"frames": frames, "next_frames": (10 + torch.arange(3))[None, :, None, None].expand(1, 3, 2, 2).to(torch.uint8),
+             "actions": torch.tensor([[1, 2]]), "future_actions": torch.tensor([[3, 4]])}
+    predicted = torch.full((1, 2, 2, 2), 99, dtype=torch.uint8)
+    real, model = stacks(batch, predicted, 4)
+    assert real[0, :, 0, 0].tolist() == [2, 3, 10, 11] and model[0, :, 0, 0].tolist() == [2, 3, 99, 99]
+    assert rollout_actions(batch, 3).tolist() == [[1, 2, 3, 4]] and rollout_actions(batch, 1).tolist() == [[1, 2]]
+
+
+def test_train_export_load_and_plan(pong_dataset, tmp_path):
+    summary = train_value_reader(config(pong_dataset, tmp_path / "run"))
+    assert summary["iterations"] == 4 and "val/reader_error_h1" in summary and "val/agent_error_h2" in summary
+    records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in records if "val/reader_error_h1" in r] == [2, 4]
+    model = load_dynamics(tmp_path / "run" / "model.pt")
+    assert model.value_reader is not None and model.value_reader_info["horizon"] == 2
+    plain = load_dynamics(PONG_GAN)
+    # The reader scores the model's nodes; the real root keeps the agent's Q.
+    from gantree.data.episodes import open_dataset
+
+    windows = open_dataset(pong_dataset).windows("test", history=4, action_history=2)
+    batch = windows.batch(np.arange(3))
+    with_reader = load_agent(PONG_DQN, planner="tree", depth=1, dynamics=tmp_path / "run" / "model.pt", blend=1.0)
+    without = load_agent(PONG_DQN, planner="tree", depth=1, dynamics=plain, blend=1.0)
+    assert with_reader.planner.settings()["value_reader"] is True and "value_reader" not in without.planner.settings()
+    differ = 0
+    for b in range(3):
+        a = with_reader.planner.plan(batch["frames"][b].numpy(), batch["actions"][b, :1].numpy())
+        c = without.planner.plan(batch["frames"][b].numpy(), batch["actions"][b, :1].numpy())
+        assert torch.equal(a.root_q, c.root_q)
+        differ += not torch.allclose(a.root_values, c.root_values)
+    assert differ == 3
+    # A reader equal to the agent plans exactly as the model without one.
+    plain.value_reader = load_agent(PONG_DQN).qnet
+    same = load_agent(PONG_DQN, planner="tree", depth=1, dynamics=plain, blend=1.0)
+    plan = same.planner.plan(batch["frames"][0].numpy(), batch["actions"][0, :1].numpy())
+    reference = without.planner.plan(batch["frames"][0].numpy(), batch["actions"][0, :1].numpy())
+    assert torch.allclose(plan.root_values, reference.root_values)
+
+
+def test_a_reader_is_refused_for_another_agent_and_as_a_source(pong_dataset, tmp_path):
+    train_value_reader(config(pong_dataset, tmp_path / "run", iterations=1, eval_every=1))
+    other = load_checkpoint(PONG_DQN, kind="agent")
+    other["weights"] = {k: v + 0.01 if v.is_floating_point() else v for k, v in other["weights"].items()}
+    save_checkpoint(other, tmp_path / "other.pt")
+    with pytest.raises(UsageError, match="value reader was distilled from"):
+        load_agent(tmp_path / "other.pt", planner="tree", dynamics=tmp_path / "run" / "model.pt")
+    with pytest.raises(UsageError, match="already carries a value reader"):
+        ReaderTrainer(config(pong_dataset, tmp_path / "again", dynamics=tmp_path / "run" / "model.pt"))
+    with pytest.raises(UsageError, match="--horizon must be >= 1"):
+        ReaderTrainer(config(pong_dataset, tmp_path / "bad", horizon=0))
+    with pytest.raises(UsageError, match="holds frames"):
+        ReaderTrainer(config(pong_dataset, tmp_path / "bad", agent="pretrained/breakout/dqn.pt",
+                             dynamics="pretrained/breakout/gan.pt"))
+
+
+def test_a_reader_learns_to_read_predicted_frames(pong_dataset, tmp_path):
+    """On 8 fixed windows the reader's Q error on predicted stacks falls below the agent's own."""
+    trainer = ReaderTrainer(config(pong_dataset, tmp_path / "run", lr=1e-4, horizon=1, real_weight=0.1))
+    fixed = np.arange(8)
+    trainer.val_index = fixed
+    trainer.val = trainer.train
+    before = trainer.validate()
+    assert before["reader_error_h1"] == pytest.approx(before["agent_error_h1"])  # starts as the agent
+    trainer.train.batch = (lambda original: lambda indices: original(fixed))(trainer.train.batch)
+    for _ in range(40):
+        trainer.step(type("Run", (), {"log": lambda self, record: None})())
+    after = trainer.validate()
+    assert after["reader_error_h1"] < 0.5 * before["agent_error_h1"]
+    assert after["agent_error_h1"] == pytest.approx(before["agent_error_h1"])  # the agent is frozen
