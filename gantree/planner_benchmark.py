@@ -109,7 +109,8 @@ class StateSetConfig:
         if not 0.0 <= self.epsilon <= 1.0:
             raise UsageError(f"--state-epsilon must be in [0, 1], got {self.epsilon}")
         if self.stride < 1 or self.max_game_steps < 1 or self.states_per_game < 0:
-            raise UsageError("stride and max_game_steps must be >= 1, states_per_game >= 0")
+            raise UsageError(f"--state-stride must be >= 1 and --state-per-game >= 0 (got {self.stride} and "
+                             f"{self.states_per_game}; max_game_steps {self.max_game_steps})")
 
 
 @dataclass
@@ -235,6 +236,8 @@ def make_states(cfg: StateSetConfig, out: Path, progress: bool = True) -> StateS
             "label_seconds": round(time.perf_counter() - started, 1), "git_revision": git_revision()}
     if behaviour is not None:
         meta["behaviour_planner"] = behaviour.planner.settings()
+        if Path(cfg.behaviour).is_file():
+            meta["behaviour_sha1"] = file_digest(cfg.behaviour)
     make_folder(out)
     # meta.json first: a set is complete once states.npz is there.
     atomic_write_json(out / "meta.json", meta)

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from gantree.agents import load_agent
+from gantree.checkpoints import checkpoint_file
 from gantree.errors import UsageError
 from gantree.planner_benchmark import load_states, plan_states, rule_actions
 
@@ -48,11 +49,12 @@ def main() -> None:
     if not len(index):
         return
     serves = states.subset(index)
-    qnet = load_agent(states.meta["config"]["agent"]).qnet
+    agent_file = checkpoint_file(states.meta["config"]["agent"])
+    qnet = load_agent(agent_file).qnet
     print(f"DQN alone: FIRE in {np.mean(serves.greedy == fire):.0%}, regret {regret(serves.oracle[args.depth], serves.greedy):.4f}")
     for model in args.dynamics:
         try:
-            tree = plan_states(serves, qnet, model, args.depth, model, progress=False)
+            tree = plan_states(serves, qnet, model, args.depth, model, progress=False, agent_file=agent_file)
         except UsageError as error:
             raise SystemExit(f"error: {error}") from None
         for name, blend, tau in RULES:

@@ -57,6 +57,13 @@ def test_train_export_load_and_plan(pong_dataset, tmp_path):
         assert torch.equal(a.root_q, c.root_q)
         differ += not torch.allclose(a.root_values, c.root_values)
     assert differ == 3
+    # MCTS too: the reader at the children it expands, the agent at the root.
+    mcts = load_agent(PONG_DQN, planner="mcts", depth=1, dynamics=tmp_path / "run" / "model.pt", simulations=6)
+    mcts_plain = load_agent(PONG_DQN, planner="mcts", depth=1, dynamics=plain, simulations=6)
+    a = mcts.planner.plan(batch["frames"][0].numpy(), batch["actions"][0, :1].numpy())
+    c = mcts_plain.planner.plan(batch["frames"][0].numpy(), batch["actions"][0, :1].numpy())
+    assert mcts.planner.settings()["value_reader"] is True and torch.equal(a.root_q, c.root_q)
+    assert not torch.allclose(a.leaf_values, c.leaf_values)
     # A reader equal to the agent plans exactly as the model without one.
     plain.value_reader = load_agent(PONG_DQN).qnet
     same = load_agent(PONG_DQN, planner="tree", depth=1, dynamics=plain, blend=1.0)
@@ -76,9 +83,19 @@ def test_a_reader_is_refused_for_another_agent_and_as_a_source(pong_dataset, tmp
         ReaderTrainer(config(pong_dataset, tmp_path / "again", dynamics=tmp_path / "run" / "model.pt"))
     with pytest.raises(UsageError, match="--horizon must be >= 1"):
         ReaderTrainer(config(pong_dataset, tmp_path / "bad", horizon=0))
-    with pytest.raises(UsageError, match="holds frames"):
+    with pytest.raises(UsageError, match="must be of one game, got agent breakout, model breakout, data pong"):
         ReaderTrainer(config(pong_dataset, tmp_path / "bad", agent="pretrained/breakout/dqn.pt",
                              dynamics="pretrained/breakout/gan.pt"))
+    # Shipped names are models like paths are.
+    assert ReaderTrainer(config(pong_dataset, tmp_path / "named", agent="pong/dqn", dynamics="pong/gan")).source.is_file()
+    # train-agent plans with the network it trains, which a fixed agent's reader does not read.
+    from gantree.configs import TrainAgentConfig
+    from gantree.training.dqn import DQNTrainer
+
+    with pytest.raises(UsageError, match="carries a value reader"):
+        DQNTrainer(TrainAgentConfig(out=tmp_path / "agent", game="pong", planner="tree",
+                                    dynamics=str(tmp_path / "run" / "model.pt"), eval_episodes=0, progress=False,
+                                    tensorboard=False, buffer_agent_steps=2_000, noop_max=0))
 
 
 def test_a_reader_learns_to_read_predicted_frames(pong_dataset, tmp_path):

@@ -230,6 +230,10 @@ class DQNTrainer:
         if planner_entry(cfg.planner).needs_model:
             self.dynamics = cfg.dynamics if cfg.dynamics == "oracle" else resolve_dynamics(
                 cfg.dynamics, None, self.qnet_cfg, self.settings.game, cfg.planner)
+            if getattr(self.dynamics, "value_reader", None) is not None:
+                # The reader holds a fixed agent's values; the network trained here moves away from them.
+                raise UsageError(f"{cfg.dynamics} carries a value reader of a fixed agent; train-agent plans with "
+                                 "the network it trains: use the model without a reader")
         self.batch = self._agents(self.envs, rngs)
         self.eval_batch = self._agents(self.eval_envs, None, cfg.eval_epsilon) if eval_count else None
         self.eval_seed = 1_000_003 * (cfg.seed + 1)  # the same evaluation games at every evaluation

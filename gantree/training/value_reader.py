@@ -44,6 +44,7 @@ from ..errors import GantreeError, UsageError, require
 from ..files import file_digest
 from ..models.dynamics import open_loop_rollout
 from ..models.learned import load_dynamics
+from ..shipped import resolve_model_path
 from .checkpoint import checkpoint_file, flush_denormals, load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from .run import RunLog, RunSpec, StepReport, run_folder, run_training
 
@@ -95,10 +96,12 @@ class ReaderTrainer:
         ])
         self.cfg = cfg = replace(cfg, out=Path(cfg.out))
         self.device = resolve_device(cfg.device)
-        self.agent_file = checkpoint_file(cfg.agent)
-        self.agent = qnet_from_state(load_checkpoint(self.agent_file, kind="agent"), self.agent_file).to(self.device)
+        self.agent_file = checkpoint_file(resolve_model_path(cfg.agent, "agent"))  # a path or a shipped name
+        agent_state = load_checkpoint(self.agent_file, kind="agent")
+        self.agent = qnet_from_state(agent_state, self.agent_file).to(self.device)
         self.agent.requires_grad_(False)
-        self.source = Path(cfg.dynamics) / "model.pt" if Path(cfg.dynamics).is_dir() else Path(cfg.dynamics)
+        source = resolve_model_path(cfg.dynamics, "dynamics")
+        self.source = source / "model.pt" if source.is_dir() else source
         self.model = load_dynamics(self.source, device=self.device)
         if self.model.value_reader is not None:
             raise UsageError(f"{self.source} already carries a value reader: train from the model without one")
@@ -108,6 +111,10 @@ class ReaderTrainer:
                              f"{self.model.num_actions} actions, the agent {self.agent_file} on "
                              f"{tuple(qcfg.frame_shape)} with {qcfg.num_actions}")
         dataset = open_dataset(cfg.data)
+        games = {"agent": (agent_state.get("env") or {}).get("game"), "model": self.model.game, "data": dataset.game}
+        if len({game for game in games.values() if game is not None}) > 1:
+            raise UsageError("the agent, the model and the data must be of one game, got "
+                             + ", ".join(f"{what} {game}" for what, game in games.items()))
         if tuple(dataset.frame_shape) != tuple(qcfg.frame_shape) or dataset.num_actions != qcfg.num_actions:
             raise UsageError(f"{cfg.data} holds frames {tuple(dataset.frame_shape)} with {dataset.num_actions} "
                              f"actions, the agent takes {tuple(qcfg.frame_shape)} with {qcfg.num_actions}")
@@ -227,7 +234,7 @@ class ReaderTrainer:
         """model.pt: the dynamics checkpoint with the reader added; the summary."""
         state = dict(load_checkpoint(self.source, kind="dynamics"))
         state.pop("planning", None)  # a decision rule fitted without the reader does not hold with it
-        info = {"agent": str(self.cfg.agent), "agent_sha1": file_digest(self.agent_file), "source": str(self.source),
+        info = {"agent": str(self.agent_file), "agent_sha1": file_digest(self.agent_file), "source": str(self.source),
                 "horizon": self.cfg.horizon, "iterations": self.iteration,
                 "train_config": json.dumps(asdict(self.cfg), default=str)}
         state["value_reader"] = {"config": self.agent.cfg.to_dict(), "info": info,
