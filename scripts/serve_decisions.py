@@ -3,8 +3,8 @@
     python scripts/serve_decisions.py --states STATES --dynamics pretrained/breakout/gan.pt [MORE ...] [--depth 1]
 
 The serve states of a labelled state set (``gantree eval-planner``) are found by the oracle alone: those
-where the oracle tree values FIRE more than NOOP by over ``--margin`` (away from the serve the two actions
-are the same in Breakout). On them it prints how often the DQN, the pure tree, the tree with ties within
+where the depth-1 oracle tree values FIRE more than NOOP by over ``--margin`` (away from the serve the two
+actions are the same in Breakout). On them it prints how often the DQN, the pure tree, the tree with ties within
 0.02 and the blend w = 0.7 press FIRE, and their mean regret against the oracle tree at the same depth,
 as ``eval-planner`` scores it (the same rule functions). Every state of the set is used (fit and test):
 nothing is fitted here.
@@ -42,10 +42,12 @@ def main() -> None:
     if "FIRE" not in meanings or "NOOP" not in meanings or args.depth not in states.oracle:
         raise SystemExit(f"error: {args.states} needs FIRE and NOOP actions and oracle labels at depth {args.depth}")
     fire, noop = meanings.index("FIRE"), meanings.index("NOOP")
-    oracle = states.oracle[args.depth]
+    # Serves are found one step ahead (at depth 2 NOOP-then-FIRE launches too); the choices are scored at --depth.
+    finder = 1 if 1 in states.oracle else args.depth
+    oracle = states.oracle[finder]
     index = np.flatnonzero(oracle[:, fire] - oracle[:, noop] > args.margin)
-    print(f"{args.states}: {len(index)} of {len(states)} states are serves (oracle FIRE - NOOP > {args.margin}), "
-          f"depth {args.depth}")
+    print(f"{args.states}: {len(index)} of {len(states)} states are serves (depth-{finder} oracle FIRE - NOOP > "
+          f"{args.margin}); decisions scored by the depth-{args.depth} oracle tree")
     if not len(index):
         return
     serves = states.subset(index)
