@@ -88,6 +88,10 @@ class Collect:
     """Up to this many random no-op frames at each episode start."""
     full_action_space: bool = False
     """Use all 18 actions instead of the game's minimal action set."""
+    counterfactual: bool = False
+    """Also store, at every agent step, each action's next frame, raw reward and game over from the same
+    emulator state (clone / restore; issue 13 lever d): the episode's sibling_* arrays. Costs one emulator
+    step per action per agent step (stated in the summary) and actions x the frames on disk."""
     resume: bool = False
     """Add episodes to an existing dataset with the same settings until it holds --steps."""
     progress: bool = True
@@ -102,12 +106,14 @@ class Collect:
                                 self.full_action_space, self.noop_max)
         policy = make_policy(self.policy, settings, self.agent, self.epsilon)
         result = collect(settings, self.out, self.steps, policy, self.seed,
-                         self.envs or default_envs(), self.resume, self.progress)
+                         self.envs or default_envs(), self.resume, self.progress, self.counterfactual)
         for message in result.messages:
             print(message)
         if result.steps_written:
+            siblings = (f"; {result.sibling_steps_written} more emulator steps for the sibling frames"
+                        if result.sibling_steps_written else "")
             print(f"wrote {result.episodes_written} episodes, {result.steps_written} agent steps in "
-                  f"{result.seconds:.1f} s ({result.steps_per_second:.0f} steps/s)")
+                  f"{result.seconds:.1f} s ({result.steps_per_second:.0f} steps/s){siblings}")
         print_summary(open_dataset(self.out).summary())
         return 0
 
@@ -408,6 +414,8 @@ def print_summary(summary: dict) -> None:
         f"actions   {actions}\n"
         f"policy    {summary['policy']}, seed {summary['seed']}"
     )
+    if summary.get("counterfactual"):
+        print(f"siblings  every action's next frame at every step ({summary['sibling_steps']} extra emulator steps)")
 
 
 

@@ -152,3 +152,61 @@ def test_agent_policy_refuses_bad_options():
         make_policy("agent", env_settings("pong"), "pretrained/pong/dqn.pt", epsilon=1.5)
     with pytest.raises(UsageError, match="only for --policy agent"):
         make_policy("random", env_settings("pong"), "pretrained/pong/dqn.pt")
+
+
+def test_counterfactual_collection_holds_every_actions_next_frame(tmp_path):
+    """--counterfactual: the taken action's sibling is the stored next frame, siblings are the emulator's own
+    frames from that state, the trajectory is the plain collection's, and it resumes only as counterfactual."""
+    from gantree.data.collect import RandomPolicy, collect, episode_seed
+    from gantree.data.episodes import open_dataset
+    from gantree.envs import env_settings, make_env
+
+    settings = env_settings("breakout")
+    policy = RandomPolicy(settings.num_actions)
+    result = collect(settings, tmp_path / "cf", 400, policy, seed=3, envs=2, progress=False, counterfactual=True)
+    assert result.sibling_steps_written == 400 * 4
+    plain = collect(settings, tmp_path / "plain", 400, policy, seed=3, progress=False)
+    dataset, twin = open_dataset(tmp_path / "cf"), open_dataset(tmp_path / "plain")
+    assert dataset.counterfactual and not twin.counterfactual and dataset.sibling_steps == 1600
+    assert dataset.summary()["sibling_steps"] == 1600 and plain.sibling_steps_written == 0
+    episode = dataset.episode(0)
+    t = np.arange(episode.steps)
+    assert episode.sibling_frames.shape == (episode.steps, 4, 84, 84) and episode.sibling_rewards.shape == (episode.steps, 4)
+    np.testing.assert_array_equal(episode.sibling_frames[t, episode.actions], episode.frames[1:])
+    np.testing.assert_array_equal(episode.sibling_rewards[t, episode.actions], episode.rewards)
+    np.testing.assert_array_equal(episode.frames, twin.episode(0).frames)  # sibling steps leave the game as it was
+    assert (episode.sibling_frames[:, 2] != episode.sibling_frames[:, 3]).any()  # RIGHT and LEFT differ somewhere
+    env = make_env("breakout")  # step 10's siblings are what the emulator gives from that state
+    env.reset(seed=episode_seed(3, 0)[0])
+    for action in episode.actions[:10]:
+        env.step(int(action))
+    snapshot = env.clone_state()
+    for action in range(4):
+        env.restore_state(snapshot)
+        np.testing.assert_array_equal(env.step(action)[0], episode.sibling_frames[10, action])
+    with pytest.raises(UsageError, match="counterfactual"):
+        collect(settings, tmp_path / "cf", 800, policy, seed=3, resume=True, progress=False)
+    more = collect(settings, tmp_path / "cf", 800, policy, seed=3, resume=True, progress=False, counterfactual=True)
+    assert more.total_steps == 800 and open_dataset(tmp_path / "cf").counterfactual
+
+
+def test_episode_with_bad_sibling_arrays_is_refused(tmp_path):
+    from gantree.data.episodes import encode_episode, read_episode
+
+    frames = np.zeros((4, 84, 84), np.uint8)
+    actions, rewards = np.array([0, 1, 2]), np.zeros(3, np.float32)
+    with pytest.raises(ValueError, match="come together"):
+        encode_episode(frames, actions, rewards, True, False, sibling_frames=np.zeros((3, 4, 84, 84), np.uint8))
+    with pytest.raises(ValueError, match="sibling_frames must be"):
+        encode_episode(frames, actions, rewards, True, False, np.zeros((2, 4, 84, 84), np.uint8),
+                       np.zeros((2, 4)), np.zeros((2, 4), bool))
+    with pytest.raises(ValueError, match="no sibling frame"):
+        encode_episode(frames, actions, rewards, True, False, np.zeros((3, 2, 84, 84), np.uint8),
+                       np.zeros((3, 2)), np.zeros((3, 2), bool))
+    path = tmp_path / "e.npz"  # written by hand with rewards of the wrong shape
+    np.savez(path, frames=frames, actions=actions, rewards=rewards, terminated=True, truncated=False,
+             sibling_frames=np.zeros((3, 4, 84, 84), np.uint8), sibling_rewards=np.zeros(3), sibling_dones=np.zeros((3, 4), bool))
+    from gantree.errors import DatasetError
+
+    with pytest.raises(DatasetError, match="sibling_rewards"):
+        read_episode(path)

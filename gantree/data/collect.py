@@ -35,6 +35,7 @@ from ..processes import die_with_parent
 from .episodes import (
     EPISODES_DIR,
     FORMAT_VERSION,
+    SIBLING_KEYS,
     encode_episode,
     episode_path,
     list_episode_files,
@@ -154,40 +155,65 @@ def episode_seed(seed: int, index: int) -> tuple[int, np.random.Generator]:
     return int(env_seq.generate_state(1)[0]), np.random.default_rng(policy_seq)
 
 
-def play_episode(env, policy: Policy, seed: int, index: int) -> dict[str, Any]:
-    """Play episode ``index`` to its end (game over or the protocol's time limit)."""
+def play_episode(env, policy: Policy, seed: int, index: int, counterfactual: bool = False) -> dict[str, Any]:
+    """Play episode ``index`` to its end (game over or the protocol's time limit); with ``counterfactual``,
+    before each step also every action's next frame, reward and game over from the same snapshot."""
     env_seed, rng = episode_seed(seed, index)
     observation, _ = env.reset(seed=env_seed)
     policy.reset(rng)
     frames, actions, rewards = [observation], [], []
+    siblings: list[tuple[np.ndarray, list[float], list[bool]]] = []
     terminated = truncated = False
     while not (terminated or truncated):
         action = policy.act(observation, rng)
+        if counterfactual:
+            siblings.append(sibling_steps(env))
         observation, reward, terminated, truncated, _ = env.step(action)
         frames.append(observation)
         actions.append(action)
         rewards.append(reward)
-    return {
+    episode = {
         "frames": np.stack(frames),
         "actions": np.asarray(actions, np.int64),
         "rewards": np.asarray(rewards, np.float32),
         "terminated": terminated,
         "truncated": truncated,
     }
+    if counterfactual:
+        episode.update(sibling_frames=np.stack([f for f, _, _ in siblings]),
+                       sibling_rewards=np.asarray([r for _, r, _ in siblings], np.float32).reshape(len(siblings), -1),
+                       sibling_dones=np.asarray([d for _, _, d in siblings], bool).reshape(len(siblings), -1))
+    return episode
+
+
+def sibling_steps(env) -> tuple[np.ndarray, list[float], list[bool]]:
+    """Every action's next frame [A, *frame], raw reward and game over (terminated) from ``env``'s present
+    state, which is left as it was: snapshot (emulator RNG included), then restore and step each action."""
+    snapshot = env.clone_state()
+    frames, rewards, dones = [], [], []
+    for action in range(env.action_space.n):
+        env.restore_state(snapshot)
+        frame, reward, terminated, _, _ = env.step(action)
+        frames.append(frame)
+        rewards.append(float(reward))
+        dones.append(bool(terminated))
+    env.restore_state(snapshot)
+    return np.stack(frames), rewards, dones
 
 
 # Worker processes hold one env and one policy each, built once by the initializer.
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(settings: EnvSettings, policy: Policy) -> None:
+def _init_worker(settings: EnvSettings, policy: Policy, counterfactual: bool) -> None:
     die_with_parent()
     _WORKER["env"] = AtariEnv(settings)
     _WORKER["policy"] = policy
+    _WORKER["counterfactual"] = counterfactual
 
 
 def _worker_episode(seed: int, index: int) -> tuple[int, bytes, int]:
-    episode = play_episode(_WORKER["env"], _WORKER["policy"], seed, index)
+    episode = play_episode(_WORKER["env"], _WORKER["policy"], seed, index, _WORKER["counterfactual"])
     return index, encode_episode(**episode), len(episode["actions"])
 
 
@@ -196,9 +222,10 @@ def _cut(data: bytes, steps: int) -> bytes:
     import io
 
     with np.load(io.BytesIO(data)) as arrays:
+        siblings = {key: arrays[key][:steps] for key in SIBLING_KEYS if key in arrays.files}
         return encode_episode(
             arrays["frames"][: steps + 1], arrays["actions"][:steps], arrays["rewards"][:steps],
-            terminated=False, truncated=True,
+            terminated=False, truncated=True, **siblings,
         )
 
 
@@ -206,16 +233,21 @@ def _cut(data: bytes, steps: int) -> bytes:
 IDENTITY_FIELDS = (
     "game", "protocol", "frameskip", "repeat_action_probability", "max_episode_steps",
     "frame_shape", "grayscale", "full_action_space", "noop_max", "action_meanings", "policy", "seed",
+    "counterfactual",
 )
+IDENTITY_DEFAULTS = {"counterfactual": False}
+"""What a field missing from an older dataset's meta means."""
 
 
-def dataset_meta(settings: EnvSettings, policy: Policy, seed: int, target_steps: int) -> dict[str, Any]:
+def dataset_meta(settings: EnvSettings, policy: Policy, seed: int, target_steps: int,
+                 counterfactual: bool = False) -> dict[str, Any]:
     meta = settings.to_dict()
     meta.update(
         frame_shape=list(settings.frame_shape),
         channels=1 if settings.grayscale else 3,
         policy=policy.describe(),
         seed=seed,
+        counterfactual=counterfactual,
         target_steps=target_steps,
         format_version=FORMAT_VERSION,
         gantree_version=__version__,
@@ -233,6 +265,8 @@ class CollectResult:
     total_episodes: int
     total_steps: int
     seconds: float
+    sibling_steps_written: int = 0
+    """Extra emulator agent steps spent on sibling frames (``counterfactual``): actions x steps written."""
     already_complete: bool = False
     messages: list[str] = field(default_factory=list)
 
@@ -254,9 +288,12 @@ def _check_existing(out: Path, meta: dict[str, Any], resume: bool) -> tuple[int,
     if not resume:
         raise UsageError(f"{out} already holds a dataset; pass --resume to add to it, or choose another --out")
     old = read_meta(out)
-    differ = [k for k in IDENTITY_FIELDS if old.get(k) != meta.get(k)]
+    def field_of(m, k):
+        return m.get(k, IDENTITY_DEFAULTS.get(k))
+
+    differ = [k for k in IDENTITY_FIELDS if field_of(old, k) != field_of(meta, k)]
     if differ:
-        detail = ", ".join(f"{k}: {old.get(k)!r} vs {meta.get(k)!r}" for k in differ)
+        detail = ", ".join(f"{k}: {field_of(old, k)!r} vs {field_of(meta, k)!r}" for k in differ)
         raise UsageError(f"cannot resume {out}: its dataset differs ({detail})")
     files = list_episode_files(out)
     expected = [episode_path(out, i).name for i in range(len(files))]
@@ -275,8 +312,10 @@ def collect(
     envs: int = 1,
     resume: bool = False,
     progress: bool = True,
+    counterfactual: bool = False,
 ) -> CollectResult:
-    """Collect episodes until the dataset at ``out`` holds ``steps`` agent steps.
+    """Collect episodes until the dataset at ``out`` holds ``steps`` agent steps; with ``counterfactual``
+    each step also stores every action's next frame from the same state (1 + actions emulator steps per step).
 
     Refuses (``UsageError``) to touch an existing dataset unless ``resume`` is set and its meta
     matches. See the module docstring for the determinism guarantees.
@@ -289,7 +328,7 @@ def collect(
         raise UsageError(f"--envs must be in 1..256, got {envs}")
     policy = policy if policy is not None else RandomPolicy(settings.num_actions)
     out = Path(out)
-    meta = dataset_meta(settings, policy, seed, steps)
+    meta = dataset_meta(settings, policy, seed, steps, counterfactual)
     _check_existing(out, meta, resume)  # a refusal touches nothing, not even a lock file
     with writer_lock(out, "collect"):
         # Checked again under the lock: another writer may have changed the dataset in between.
@@ -298,6 +337,7 @@ def collect(
 
 
 def _collect_locked(settings, out, steps, policy, seed, envs, meta, episodes_done, steps_done, progress) -> CollectResult:
+    counterfactual = bool(meta["counterfactual"])
     started = time.perf_counter()
     result = CollectResult(out, 0, 0, episodes_done, steps_done, 0.0)
     if steps_done >= steps:
@@ -328,6 +368,7 @@ def _collect_locked(settings, out, steps, policy, seed, envs, meta, episodes_don
         steps_done += length
         result.episodes_written += 1
         result.steps_written += length
+        result.sibling_steps_written += length * settings.num_actions if counterfactual else 0
         if bar is not None:
             bar.update(length)
             bar.set_postfix(episodes=index + 1, refresh=False)
@@ -338,12 +379,12 @@ def _collect_locked(settings, out, steps, policy, seed, envs, meta, episodes_don
             env = AtariEnv(settings)
             index = episodes_done
             while True:
-                episode = play_episode(env, policy, seed, index)
+                episode = play_episode(env, policy, seed, index, counterfactual)
                 if commit(index, encode_episode(**episode), len(episode["actions"])):
                     break
                 index += 1
         else:
-            _collect_parallel(settings, policy, seed, envs, episodes_done, commit)
+            _collect_parallel(settings, policy, seed, envs, episodes_done, commit, counterfactual)
     finally:
         if bar is not None:
             bar.close()
@@ -353,10 +394,10 @@ def _collect_locked(settings, out, steps, policy, seed, envs, meta, episodes_don
     return result
 
 
-def _collect_parallel(settings, policy, seed, envs, first_index, commit) -> None:
+def _collect_parallel(settings, policy, seed, envs, first_index, commit, counterfactual) -> None:
     context = multiprocessing.get_context("spawn")  # safe whatever the parent has imported
     with futures.ProcessPoolExecutor(envs, mp_context=context, initializer=_init_worker,
-                                     initargs=(settings, policy)) as pool:
+                                     initargs=(settings, policy, counterfactual)) as pool:
         pending: dict[int, futures.Future] = {}
         next_index = first_index
         write_index = first_index

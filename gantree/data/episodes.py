@@ -4,8 +4,13 @@
                                   action meanings, policy, seed, gantree version
     DATASET/episodes/NNNNNN.npz   frames uint8 [T+1,H,W] or [T+1,C,H,W] (frames[0] after reset),
                                   actions int64 [T], rewards float32 [T] (raw), terminated, truncated
+                                  and, in a counterfactual dataset (``collect --counterfactual``),
+                                  sibling_frames uint8 [T,A,H,W] or [T,A,C,H,W], sibling_rewards
+                                  float32 [T,A], sibling_dones bool [T,A]
 
 ``actions[t]`` is taken on seeing ``frames[t]`` and produces ``frames[t+1]`` and ``rewards[t]``.
+``sibling_frames[t, a]`` is the frame action ``a`` would have produced from the same emulator state
+(so ``sibling_frames[t, actions[t]] == frames[t+1]``), with its reward and game over.
 Every file is written under a temporary name and renamed, so a killed writer never leaves a
 half-written file behind.
 """
@@ -31,6 +36,7 @@ META_FILE = "meta.json"
 EPISODES_DIR = "episodes"
 FORMAT_VERSION = 1
 EPISODE_KEYS = ("frames", "actions", "rewards", "terminated", "truncated")
+SIBLING_KEYS = ("sibling_frames", "sibling_rewards", "sibling_dones")
 
 
 def episode_path(root: Path, index: int) -> Path:
@@ -43,8 +49,11 @@ def encode_episode(
     rewards: np.ndarray,
     terminated: bool,
     truncated: bool,
+    sibling_frames: np.ndarray | None = None,
+    sibling_rewards: np.ndarray | None = None,
+    sibling_dones: np.ndarray | None = None,
 ) -> bytes:
-    """One episode as the bytes of a compressed ``.npz`` (validated first)."""
+    """One episode as the bytes of a compressed ``.npz`` (validated first); the sibling arrays all or none."""
     frames = np.asarray(frames)
     actions = np.asarray(actions)
     rewards = np.asarray(rewards)
@@ -55,6 +64,15 @@ def encode_episode(
         raise ValueError(
             f"inconsistent episode: frames {frames.shape}, actions {actions.shape}, rewards {rewards.shape}"
         )
+    siblings = {}
+    if any(a is not None for a in (sibling_frames, sibling_rewards, sibling_dones)):
+        if any(a is None for a in (sibling_frames, sibling_rewards, sibling_dones)):
+            raise ValueError("inconsistent episode: sibling_frames, sibling_rewards and sibling_dones come together")
+        siblings = dict(sibling_frames=np.asarray(sibling_frames), sibling_rewards=np.asarray(sibling_rewards, np.float32),
+                        sibling_dones=np.asarray(sibling_dones, bool))
+        problem = _sibling_problem(frames, actions, **siblings)
+        if problem:
+            raise ValueError(f"inconsistent episode: {problem}")
     buffer = io.BytesIO()
     np.savez_compressed(
         buffer,
@@ -63,8 +81,27 @@ def encode_episode(
         rewards=rewards.astype(np.float32),
         terminated=np.bool_(terminated),
         truncated=np.bool_(truncated),
+        **siblings,
     )
     return buffer.getvalue()
+
+
+def _sibling_problem(frames: np.ndarray, actions: np.ndarray, sibling_frames: np.ndarray | None,
+                     sibling_rewards: np.ndarray | None, sibling_dones: np.ndarray | None) -> str | None:
+    """What is wrong with an episode's sibling arrays (None when they fit its frames and actions)."""
+    if sibling_frames is None or sibling_rewards is None or sibling_dones is None:
+        return "sibling_frames, sibling_rewards and sibling_dones come together"
+    steps = len(actions)
+    if (sibling_frames.dtype != np.uint8 or sibling_frames.ndim != frames.ndim + 1 or len(sibling_frames) != steps
+            or sibling_frames.shape[2:] != frames.shape[1:]):
+        return (f"sibling_frames must be uint8 [T, A, *frame] for {steps} steps of frames {frames.shape[1:]}, "
+                f"got {sibling_frames.dtype} {sibling_frames.shape}")
+    if sibling_rewards.shape != sibling_frames.shape[:2] or sibling_dones.shape != sibling_frames.shape[:2]:
+        return (f"sibling_rewards {sibling_rewards.shape} and sibling_dones {sibling_dones.shape} must be "
+                f"{sibling_frames.shape[:2]} like sibling_frames")
+    if steps and actions.max() >= sibling_frames.shape[1]:
+        return f"action {actions.max()} has no sibling frame ({sibling_frames.shape[1]} actions)"
+    return None
 
 
 @dataclass(frozen=True)
@@ -76,6 +113,14 @@ class Episode:
     rewards: np.ndarray
     terminated: bool
     truncated: bool
+    sibling_frames: np.ndarray | None = None
+    sibling_rewards: np.ndarray | None = None
+    sibling_dones: np.ndarray | None = None
+
+    @property
+    def counterfactual(self) -> bool:
+        """Whether the episode holds every action's next frame at every step (``sibling_*``)."""
+        return self.sibling_frames is not None
 
     @property
     def steps(self) -> int:
@@ -113,6 +158,7 @@ def read_episode(path: Path, frame_shape: tuple[int, ...] | None = None) -> Epis
             rewards=data["rewards"],
             terminated=bool(data["terminated"]),
             truncated=bool(data["truncated"]),
+            **{key: data[key] for key in SIBLING_KEYS if key in data.files},
         )
     _check_actions_and_rewards(path, episode.actions, episode.rewards)
     steps = len(episode.actions)
@@ -126,6 +172,11 @@ def read_episode(path: Path, frame_shape: tuple[int, ...] | None = None) -> Epis
             f"{path}: inconsistent episode arrays (frames {episode.frames.dtype} {episode.frames.shape}, "
             f"actions {episode.actions.shape}, rewards {episode.rewards.shape})"
         )
+    if any(getattr(episode, key) is not None for key in SIBLING_KEYS):
+        problem = _sibling_problem(episode.frames, episode.actions, episode.sibling_frames, episode.sibling_rewards,
+                                   episode.sibling_dones)
+        if problem:
+            raise DatasetError(f"{path}: {problem}")
     if frame_shape is not None and tuple(episode.frames.shape[1:]) != tuple(frame_shape):
         raise DatasetError(
             f"{path}: frames are {episode.frames.shape[1:]}, the dataset's meta says {tuple(frame_shape)}"
@@ -146,6 +197,7 @@ def read_episode_summary(path: Path) -> dict[str, Any]:
             "actions": actions,
             "terminated": bool(data["terminated"]),
             "truncated": bool(data["truncated"]),
+            "counterfactual": "sibling_frames" in data.files,
         }
         if "frames" not in data.files:  # checked without decompressing the frames
             raise KeyError("frames")
@@ -223,9 +275,14 @@ class Dataset:
                     raise DatasetError(f"{error} (open with skip_corrupt=True / --skip-corrupt to skip it)") from None
                 warnings.warn(f"skipping {error}", stacklevel=2)
                 continue
+            error = None
             if len(summary["actions"]) and summary["actions"].max() >= len(self.meta["action_meanings"]):
                 error = DatasetError(f"{path}: action {summary['actions'].max()} is out of range for the dataset's "
                                      f"{len(self.meta['action_meanings'])} actions")
+            elif summary["counterfactual"] != self.counterfactual:
+                error = DatasetError(f"{path}: {'has' if summary['counterfactual'] else 'lacks'} sibling frames but the "
+                                     f"dataset's meta says counterfactual={self.counterfactual}")
+            if error is not None:
                 if not skip_corrupt:
                     raise error
                 warnings.warn(f"skipping {error}", stacklevel=2)
@@ -251,6 +308,16 @@ class Dataset:
     @property
     def num_actions(self) -> int:
         return len(self.meta["action_meanings"])
+
+    @property
+    def counterfactual(self) -> bool:
+        """Whether every episode holds each action's next frame at every step (``collect --counterfactual``)."""
+        return bool(self.meta.get("counterfactual", False))
+
+    @property
+    def sibling_steps(self) -> int:
+        """Extra emulator agent steps the sibling frames cost: one per action per agent step (0 without them)."""
+        return self.steps * self.num_actions if self.counterfactual else 0
 
     @property
     def episode_lengths(self) -> list[int]:
@@ -316,6 +383,8 @@ class Dataset:
             "split_steps": split_steps,
             "policy": self.meta.get("policy"),
             "seed": self.meta.get("seed"),
+            "counterfactual": self.counterfactual,
+            "sibling_steps": self.sibling_steps,
         }
 
     def windows(self, split: str | None = "train", **options):
