@@ -290,6 +290,11 @@ class TrainValueReaderConfig:
     real_weight: float = 1.0
     """Weight of the loss on real stacks (the reader's Q there against the agent's), beside the loss on
     predicted stacks (weight 1)."""
+    sibling_weight: float = 0.0
+    """Weight of the sibling loss (needs data from ``collect --counterfactual``): from each real history the
+    model predicts every action's next frame, and the reader's state values max_b Q of those siblings,
+    centred over the actions, are fitted to the agent's on the true sibling frames, centred: the value
+    differences between actions that a depth-1 tree compares. 0: off."""
     lr: float = 1e-4
     """Adam learning rate."""
     eval_every: int = 500

@@ -5,9 +5,10 @@ from gantree.data.collect import RandomPolicy, collect
 from gantree.envs import env_settings
 
 
-def make_dataset(path, game="breakout", steps=1200, seed=0, envs=1, **options):
+def make_dataset(path, game="breakout", steps=1200, seed=0, envs=1, counterfactual=False, **options):
     settings = env_settings(game, **options)
-    collect(settings, path, steps, RandomPolicy(settings.num_actions), seed=seed, envs=envs, progress=False)
+    collect(settings, path, steps, RandomPolicy(settings.num_actions), seed=seed, envs=envs, progress=False,
+            counterfactual=counterfactual)
     return path
 
 
@@ -15,6 +16,12 @@ def make_dataset(path, game="breakout", steps=1200, seed=0, envs=1, **options):
 def pong_dataset(tmp_path_factory):
     """About 3 random Pong episodes, 84x84 gray, paper protocol."""
     return make_dataset(tmp_path_factory.mktemp("pong") / "data", game="pong", steps=2500)
+
+
+@pytest.fixture(scope="session")
+def pong_counterfactual(tmp_path_factory):
+    """600 random Pong steps with every action's next frame at each (collect --counterfactual)."""
+    return make_dataset(tmp_path_factory.mktemp("pong-cf") / "data", game="pong", steps=600, counterfactual=True)
 
 
 @pytest.fixture(scope="session")

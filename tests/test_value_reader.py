@@ -12,7 +12,15 @@ from gantree.checkpoints import load_checkpoint, save_checkpoint
 from gantree.configs import TrainValueReaderConfig
 from gantree.errors import UsageError
 from gantree.models.learned import load_dynamics
-from gantree.training.value_reader import ReaderTrainer, rollout_actions, stacks, train_value_reader
+from gantree.models.dynamics import open_loop_rollout
+from gantree.training.value_reader import (
+    ReaderTrainer,
+    rollout_actions,
+    sibling_predictions,
+    sibling_stacks,
+    stacks,
+    train_value_reader,
+)
 
 PONG_DQN = "pretrained/pong/dqn.pt"
 PONG_GAN = "pretrained/pong/gan.pt"
@@ -112,3 +120,43 @@ def test_a_reader_learns_to_read_predicted_frames(pong_dataset, tmp_path):
     after = trainer.validate()
     assert after["reader_error_h1"] < 0.5 * before["agent_error_h1"]
     assert after["agent_error_h1"] == pytest.approx(before["agent_error_h1"])  # the agent is frozen
+
+
+def test_sibling_stacks_hold_every_actions_next_frame(pong_counterfactual):
+    """The model's sibling of the taken action is its plain one-step prediction; real sibling stacks end in
+    the stored sibling frames after the real history."""
+    from gantree.data.episodes import open_dataset
+
+    windows = open_dataset(pong_counterfactual).windows(None, history=4, action_history=2, siblings=True)
+    batch = windows.batch(np.arange(0, 60, 10))
+    model = load_dynamics(PONG_GAN)
+    predicted = sibling_predictions(model, batch, 6)
+    assert predicted.shape == (6, 6, 84, 84) and predicted.dtype == torch.uint8
+    taken = batch["actions"][:, -1]
+    plain = open_loop_rollout(model, batch["frames"], batch["actions"], 1)[:, 0]
+    assert torch.equal(predicted[torch.arange(6), taken], plain)
+    assert not torch.equal(predicted[:, 2], predicted[:, 3])  # the model moves the paddle both ways
+    real, predicted_stacks = sibling_stacks(batch, predicted, 4)
+    assert real.shape == predicted_stacks.shape == (6, 6, 4, 84, 84)
+    assert torch.equal(real[:, :, :3], batch["frames"][:, None, 1:].expand(-1, 6, -1, -1, -1))
+    assert torch.equal(real[torch.arange(6), taken, 3], batch["next_frame"])
+    assert torch.equal(predicted_stacks[:, :, 3], predicted)
+
+
+def test_the_sibling_loss_fits_the_differences_between_actions(pong_counterfactual, pong_dataset, tmp_path):
+    """On 8 fixed windows, 40 steps of the sibling loss cut the reader's error in the centred sibling values
+    below half the agent's own; it needs a counterfactual dataset."""
+    with pytest.raises(UsageError, match="--counterfactual"):
+        ReaderTrainer(config(pong_dataset, tmp_path / "plain", sibling_weight=10.0))
+    trainer = ReaderTrainer(config(pong_counterfactual, tmp_path / "run", lr=3e-4, horizon=1, real_weight=0.0,
+                                   sibling_weight=1000.0))
+    fixed = np.arange(8)
+    trainer.val_index, trainer.val = fixed, trainer.train
+    before = trainer.validate()
+    assert before["reader_sibling_error"] == pytest.approx(before["agent_sibling_error"])
+    trainer.train.batch = (lambda original: lambda indices: original(fixed))(trainer.train.batch)
+    for _ in range(40):
+        trainer.step(type("Run", (), {"log": lambda self, record: None})())
+    after = trainer.validate()
+    assert after["reader_sibling_error"] < 0.5 * before["agent_sibling_error"]
+    assert after["agent_sibling_error"] == pytest.approx(before["agent_sibling_error"])

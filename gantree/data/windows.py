@@ -28,7 +28,9 @@ class Windows(torch.utils.data.Dataset):
     Items are dicts of tensors: ``frames`` uint8 [i, *frame], ``actions`` int64 [j] (the last is
     applied to the last frame), ``next_frame`` uint8 [*frame], ``reward`` float32 (raw),
     ``done`` bool (the step ended the game), and with ``horizon > 1`` also ``next_frames``
-    [k, *frame], ``future_actions`` [k-1], ``rewards`` [k], ``dones`` [k].
+    [k, *frame], ``future_actions`` [k-1], ``rewards`` [k], ``dones`` [k]. With ``siblings`` (a
+    counterfactual dataset only) also every action's next frame from the window's last state,
+    ``sibling_frames`` uint8 [A, *frame], with ``sibling_rewards`` float32 [A] and ``sibling_dones`` bool [A].
     """
 
     def __init__(
@@ -38,7 +40,10 @@ class Windows(torch.utils.data.Dataset):
         history: int = 4,
         action_history: int = 2,
         horizon: int = 1,
+        siblings: bool = False,
     ):
+        if siblings and not dataset.counterfactual:
+            raise ValueError(f"{dataset.root} holds no sibling frames: collect it with --counterfactual")
         if history < 1 or action_history < 0 or horizon < 1:
             raise ValueError(
                 f"need history >= 1, action_history >= 0, horizon >= 1; got {history}, {action_history}, {horizon}"
@@ -48,9 +53,11 @@ class Windows(torch.utils.data.Dataset):
         self.history = history
         self.action_history = action_history
         self.horizon = horizon
+        self.siblings = siblings
         self.frame_shape = dataset.frame_shape
         episodes = dataset.episode_indices(split)
         frames, actions, rewards, dones, starts = [], [], [], [], []
+        sibling_frames, sibling_rewards, sibling_dones = [], [], []
         offset = 0
         first = max(history, action_history, 1) - 1
         loaded = dataset.load_episodes(episodes)
@@ -64,6 +71,12 @@ class Windows(torch.utils.data.Dataset):
             if episode.terminated and steps > 0:
                 done[steps - 1] = True
             dones.append(done)
+            if siblings:  # aligned with the frame they follow, like the actions (the pad is never a window's t)
+                num_actions = episode.sibling_frames.shape[1]
+                sibling_frames.append(np.concatenate([episode.sibling_frames,
+                                                      np.zeros((1, num_actions, *self.frame_shape), np.uint8)]))
+                sibling_rewards.append(np.concatenate([episode.sibling_rewards, np.zeros((1, num_actions), np.float32)]))
+                sibling_dones.append(np.concatenate([episode.sibling_dones, np.zeros((1, num_actions), bool)]))
             last = steps - horizon
             if last >= first:
                 starts.append(offset + np.arange(first, last + 1))
@@ -73,6 +86,12 @@ class Windows(torch.utils.data.Dataset):
         self.actions = np.concatenate(actions) if actions else np.zeros(0, np.int64)
         self.rewards = np.concatenate(rewards) if rewards else np.zeros(0, np.float32)
         self.dones = np.concatenate(dones) if dones else np.zeros(0, bool)
+        if siblings:
+            count = dataset.num_actions
+            self.sibling_frames = (np.concatenate(sibling_frames) if sibling_frames
+                                   else np.zeros((0, count, *self.frame_shape), np.uint8))
+            self.sibling_rewards = np.concatenate(sibling_rewards) if sibling_rewards else np.zeros((0, count), np.float32)
+            self.sibling_dones = np.concatenate(sibling_dones) if sibling_dones else np.zeros((0, count), bool)
         self.positions = np.concatenate(starts) if starts else np.zeros(0, np.int64)
         """Global frame index of ``t`` (the last history frame) of every window."""
         self.episodes = [index for index, _ in loaded]
@@ -105,6 +124,13 @@ class Windows(torch.utils.data.Dataset):
             out["future_actions"] = torch.from_numpy(self.actions[t[:, None] + np.arange(1, k)].astype(np.int64))
             out["rewards"] = torch.from_numpy(self.rewards[t[:, None] + np.arange(k)])
             out["dones"] = torch.from_numpy(self.dones[t[:, None] + np.arange(k)])
+        if self.siblings:
+            sibling_frames = self.sibling_frames[t]
+            if crop is not None:
+                sibling_frames = _crop(sibling_frames, top, left, crop)
+            out["sibling_frames"] = torch.from_numpy(np.ascontiguousarray(sibling_frames))
+            out["sibling_rewards"] = torch.from_numpy(self.sibling_rewards[t])
+            out["sibling_dones"] = torch.from_numpy(self.sibling_dones[t])
         return out
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
