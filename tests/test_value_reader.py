@@ -11,8 +11,8 @@ from gantree.agents import load_agent
 from gantree.checkpoints import load_checkpoint, save_checkpoint
 from gantree.configs import TrainValueReaderConfig
 from gantree.errors import UsageError
-from gantree.models.learned import load_dynamics
 from gantree.models.dynamics import open_loop_rollout
+from gantree.models.learned import load_dynamics
 from gantree.training.value_reader import (
     ReaderTrainer,
     rollout_actions,
