@@ -175,6 +175,12 @@ def test_counterfactual_collection_holds_every_actions_next_frame(tmp_path):
     np.testing.assert_array_equal(episode.sibling_frames[t, episode.actions], episode.frames[1:])
     np.testing.assert_array_equal(episode.sibling_rewards[t, episode.actions], episode.rewards)
     np.testing.assert_array_equal(episode.frames, twin.episode(0).frames)  # sibling steps leave the game as it was
+    with pytest.raises(ValueError, match="collect it with --counterfactual"):
+        twin.windows("train", siblings=True)
+    windows = dataset.windows(None, history=4, action_history=2, siblings=True)
+    batch = windows.batch(np.arange(len(windows)))
+    taken = batch["actions"][:, -1]
+    np.testing.assert_array_equal(batch["sibling_frames"][np.arange(len(taken)), taken], batch["next_frame"])
     assert (episode.sibling_frames[:, 2] != episode.sibling_frames[:, 3]).any()  # RIGHT and LEFT differ somewhere
     env = make_env("breakout")  # step 10's siblings are what the emulator gives from that state
     env.reset(seed=episode_seed(3, 0)[0])
