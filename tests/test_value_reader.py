@@ -160,3 +160,19 @@ def test_the_sibling_loss_fits_the_differences_between_actions(pong_counterfactu
     after = trainer.validate()
     assert after["reader_sibling_error"] < 0.5 * before["agent_sibling_error"]
     assert after["agent_sibling_error"] == pytest.approx(before["agent_sibling_error"])
+
+
+def test_a_stopped_reader_run_resumes_to_the_same_reader(pong_counterfactual, tmp_path):
+    """2 + 2 iterations resumed give the reader of 4 straight (sibling loss on); another --sibling-weight is
+    refused on resume."""
+    options = dict(horizon=1, sibling_weight=10.0, eval_every=2, eval_windows=4)
+    train_value_reader(config(pong_counterfactual, tmp_path / "straight", **options))
+    train_value_reader(config(pong_counterfactual, tmp_path / "stopped", **{**options, "iterations": 2}))
+    with pytest.raises(UsageError, match="sibling_weight"):
+        train_value_reader(config(pong_counterfactual, tmp_path / "stopped", resume=True,
+                                  **{**options, "sibling_weight": 1.0}))
+    summary = train_value_reader(config(pong_counterfactual, tmp_path / "stopped", resume=True, **options))
+    assert summary["iterations"] == 4 and summary["data_sibling_steps"] == 600 * 6
+    straight = load_checkpoint(tmp_path / "straight" / "model.pt")["value_reader"]["weights"]
+    resumed = load_checkpoint(tmp_path / "stopped" / "model.pt")["value_reader"]["weights"]
+    assert straight.keys() == resumed.keys() and all(torch.equal(straight[k], resumed[k]) for k in straight)

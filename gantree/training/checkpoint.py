@@ -117,3 +117,34 @@ class StopSignals:
 
         return signal.Signals(self.signal).name if self.signal is not None else ""
 
+
+
+class OneNetworkState:
+    """``state()`` / ``load_state()`` of a trainer that fits one network with one optimizer: the network's
+    weights under ``network_key``, the optimizer, the iteration count, the batch RNG and the last record.
+
+    The trainer sets ``state_kind`` and ``network_key`` and has ``cfg``, ``optimizer``, ``iteration``, ``rng``,
+    ``last`` and :meth:`network` (the module being fitted)."""
+
+    state_kind: str
+    network_key: str
+
+    def network(self) -> torch.nn.Module:
+        raise NotImplementedError
+
+    def state(self) -> dict[str, Any]:
+        from dataclasses import asdict
+
+        from .. import __version__
+
+        return {"kind": self.state_kind, "train_config": json.dumps(asdict(self.cfg), default=str),
+                self.network_key: {k: v.detach().cpu() for k, v in self.network().state_dict().items()},
+                "optimizer": self.optimizer.state_dict(), "iteration": self.iteration,
+                "rng": rng_state(self.rng), "last": json.dumps(self.last), "gantree_version": __version__}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        self.network().load_state_dict(state[self.network_key])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.iteration = int(state["iteration"])
+        set_rng_state(state["rng"], self.rng)
+        self.last = json.loads(state["last"])

@@ -33,7 +33,7 @@ from ..errors import GantreeError, UsageError, require
 from ..models.dynamics import to_unit
 from ..models.reward import REWARD_CLASSES, RewardHead, RewardHeadConfig, reward_class
 from ..precision import resolve_bf16
-from .checkpoint import flush_denormals, load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from .checkpoint import OneNetworkState, flush_denormals, load_checkpoint, save_checkpoint
 from .run import RunLog, RunSpec, StepReport, run_folder, run_training
 
 EVENT_FRACTION = 0.25
@@ -103,8 +103,11 @@ def train_reward(cfg: TrainRewardConfig) -> dict[str, Any]:
         return run_training(trainer, trainer.run_spec(), checkpoint)
 
 
-class RewardTrainer:
+class RewardTrainer(OneNetworkState):
     """The head, its optimiser, the windows and the RNG of one train-reward run (driven by the run loop)."""
+
+    state_kind = "reward-training"
+    network_key = "head"
 
     writes = True
 
@@ -206,18 +209,8 @@ class RewardTrainer:
             return {}
         return head_metrics(self.head, self.val, np.arange(len(self.val)), self.device, self.cfg.bf16)
 
-    def state(self) -> dict[str, Any]:
-        return {"kind": "reward-training", "train_config": json.dumps(asdict(self.cfg), default=str),
-                "head": {k: v.detach().cpu() for k, v in self.head.state_dict().items()},
-                "optimizer": self.optimizer.state_dict(), "iteration": self.iteration,
-                "rng": rng_state(self.rng), "last": json.dumps(self.last), "gantree_version": __version__}
-
-    def load_state(self, state: dict[str, Any]) -> None:
-        self.head.load_state_dict(state["head"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.iteration = int(state["iteration"])
-        set_rng_state(state["rng"], self.rng)
-        self.last = json.loads(state["last"])
+    def network(self) -> torch.nn.Module:
+        return self.head
 
     def finish(self, run: RunLog, out: Path, seconds: float) -> dict[str, Any]:
         """model.pt: the dynamics checkpoint with the head added; the summary."""

@@ -53,7 +53,13 @@ from ..files import file_digest
 from ..models.dynamics import open_loop_rollout
 from ..models.learned import load_dynamics
 from ..shipped import resolve_model_path
-from .checkpoint import checkpoint_file, flush_denormals, load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from .checkpoint import (
+    OneNetworkState,
+    checkpoint_file,
+    flush_denormals,
+    load_checkpoint,
+    save_checkpoint,
+)
 from .run import RunLog, RunSpec, StepReport, run_folder, run_training
 
 RESUME_MUST_MATCH = ("agent", "dynamics", "data", "batch_size", "horizon", "real_weight", "sibling_weight", "lr", "seed")
@@ -118,8 +124,11 @@ def centred_values(qnet, stacks_: torch.Tensor, dones: torch.Tensor) -> torch.Te
     return values - values.mean(1, keepdim=True)
 
 
-class ReaderTrainer:
+class ReaderTrainer(OneNetworkState):
     """The reader, the frozen agent and model, the windows and the RNG of one run (driven by the run loop)."""
+
+    state_kind = "value-reader-training"
+    network_key = "reader"
 
     writes = True
 
@@ -303,18 +312,8 @@ class ReaderTrainer:
                 figures[f"{who}_sibling_pick"] /= figures["sibling_decisive"]
         return figures
 
-    def state(self) -> dict[str, Any]:
-        return {"kind": "value-reader-training", "train_config": json.dumps(asdict(self.cfg), default=str),
-                "reader": {k: v.detach().cpu() for k, v in self.reader.state_dict().items()},
-                "optimizer": self.optimizer.state_dict(), "iteration": self.iteration,
-                "rng": rng_state(self.rng), "last": json.dumps(self.last), "gantree_version": __version__}
-
-    def load_state(self, state: dict[str, Any]) -> None:
-        self.reader.load_state_dict(state["reader"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.iteration = int(state["iteration"])
-        set_rng_state(state["rng"], self.rng)
-        self.last = json.loads(state["last"])
+    def network(self) -> torch.nn.Module:
+        return self.reader
 
     def finish(self, run: RunLog, out: Path, seconds: float) -> dict[str, Any]:
         """model.pt: the dynamics checkpoint with the reader added; the summary."""
