@@ -167,7 +167,7 @@ def play_episode(env, policy: Policy, seed: int, index: int, counterfactual: boo
     while not (terminated or truncated):
         action = policy.act(observation, rng)
         if counterfactual:
-            siblings.append(sibling_steps(env))
+            siblings.append(sibling_outcomes(env))
         observation, reward, terminated, truncated, _ = env.step(action)
         frames.append(observation)
         actions.append(action)
@@ -186,7 +186,7 @@ def play_episode(env, policy: Policy, seed: int, index: int, counterfactual: boo
     return episode
 
 
-def sibling_steps(env) -> tuple[np.ndarray, list[float], list[bool]]:
+def sibling_outcomes(env) -> tuple[np.ndarray, list[float], list[bool]]:
     """Every action's next frame [A, *frame], raw reward and game over (terminated) from ``env``'s present
     state, which is left as it was: snapshot (emulator RNG included), then restore and step each action."""
     snapshot = env.clone_state()
@@ -239,6 +239,11 @@ IDENTITY_DEFAULTS = {"counterfactual": False}
 """What a field missing from an older dataset's meta means."""
 
 
+def field_of(meta: dict[str, Any], key: str) -> Any:
+    """An identity field of a dataset meta, with its default where an older meta lacks it."""
+    return meta.get(key, IDENTITY_DEFAULTS.get(key))
+
+
 def dataset_meta(settings: EnvSettings, policy: Policy, seed: int, target_steps: int,
                  counterfactual: bool = False) -> dict[str, Any]:
     meta = settings.to_dict()
@@ -288,9 +293,6 @@ def _check_existing(out: Path, meta: dict[str, Any], resume: bool) -> tuple[int,
     if not resume:
         raise UsageError(f"{out} already holds a dataset; pass --resume to add to it, or choose another --out")
     old = read_meta(out)
-    def field_of(m, k):
-        return m.get(k, IDENTITY_DEFAULTS.get(k))
-
     differ = [k for k in IDENTITY_FIELDS if field_of(old, k) != field_of(meta, k)]
     if differ:
         detail = ", ".join(f"{k}: {field_of(old, k)!r} vs {field_of(meta, k)!r}" for k in differ)

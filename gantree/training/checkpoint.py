@@ -6,12 +6,14 @@ from __future__ import annotations
 
 import json
 import random
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from .. import __version__
 from ..checkpoints import (  # noqa: F401  (re-exported: the trainers' one import for checkpoints)
     CHECKPOINT_FORMAT,
     REQUIRED_FIELDS,
@@ -133,10 +135,6 @@ class OneNetworkState:
         raise NotImplementedError
 
     def state(self) -> dict[str, Any]:
-        from dataclasses import asdict
-
-        from .. import __version__
-
         return {"kind": self.state_kind, "train_config": json.dumps(asdict(self.cfg), default=str),
                 self.network_key: {k: v.detach().cpu() for k, v in self.network().state_dict().items()},
                 "optimizer": self.optimizer.state_dict(), "iteration": self.iteration,
