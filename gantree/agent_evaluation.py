@@ -38,7 +38,8 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
     line recorded as provenance).
 
     Each finished game is appended to ``out``/episodes.jsonl as it ends, so with ``resume`` an evaluation
-    stopped part way plays only the games it is missing (same settings required). With ``workers`` > 1
+    stopped part way plays only the games it is missing (same settings required), and a finished one is
+    extended to a larger ``episodes`` by playing only the new games. With ``workers`` > 1
     the games are played in that many processes (one thread each): the same games as one process up to
     floating-point near-ties, which can differ between thread counts. Returns the result (what
     evaluation.json holds) and its markdown table row.
@@ -63,7 +64,10 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
                 "blend": rule.get("blend"), "settings": settings.to_dict(), "noop_max": cfg.noop_max,
                 "epsilon": float(cfg.epsilon), "seed": cfg.seed, **({"planner_options": options} if options else {})}
     played = _played_games(games_file, recorded) if cfg.resume and games_file.exists() else {}
-    played = {k: v for k, v in played.items() if k < cfg.episodes}
+    beyond = sorted(k for k in played if k >= cfg.episodes)
+    if beyond:  # resuming with fewer games would drop played ones from the log
+        raise UsageError(f"cannot resume {out} with --episodes {cfg.episodes}: its log already holds game "
+                         f"{beyond[-1]}; pass --episodes {beyond[-1] + 1} or more")
     out.mkdir(parents=True, exist_ok=True)
     # (Re)write the log: the settings, then the games kept (a line cut short by a kill is dropped).
     atomic_write_text(games_file, "".join(json.dumps(line) + "\n" for line in
@@ -111,14 +115,30 @@ def _check_evaluation_folder(cfg: EvaluateConfig) -> tuple[Path, Path]:
     out = Path(cfg.out)
     if cfg.overwrite and cfg.resume:
         raise UsageError("--overwrite and --resume contradict each other: choose one")
-    if not cfg.overwrite and (out / "evaluation.json").exists():
-        what = "a finished evaluation (evaluation.json)" if cfg.resume else "evaluation.json"
-        raise UsageError(f"{out} already holds {what}; pass --overwrite or choose another --out")
     games_file = out / "episodes.jsonl"
+    if not cfg.overwrite and (out / "evaluation.json").exists():
+        if not cfg.resume:
+            raise UsageError(f"{out} already holds evaluation.json; pass --overwrite, choose another --out, or "
+                             f"--resume with more --episodes to extend it")
+        finished = _finished_games(out / "evaluation.json")
+        if cfg.episodes <= finished:
+            raise UsageError(f"{out} already holds a finished evaluation (evaluation.json) of {finished} games; "
+                             f"pass --episodes above {finished} to extend it, --overwrite, or another --out")
+        if not games_file.exists():
+            raise UsageError(f"cannot extend {out}: its game log ({games_file.name}) is gone; pass --overwrite")
     if games_file.exists() and not (cfg.resume or cfg.overwrite):
         raise UsageError(f"{out} holds a partial evaluation ({games_file.name}); pass --resume to finish it or "
                          f"--overwrite to start again")
     return out, games_file
+
+
+def _finished_games(path: Path) -> int:
+    """How many games the finished evaluation ``path`` (evaluation.json) holds."""
+    try:
+        return int(json.loads(path.read_text())["episodes"])
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise UsageError(f"{path} is not a gantree evaluation ({err}); pass --overwrite or choose another --out") \
+            from None
 
 
 def _batch_of(agent: Agent, env: AtariEnv, loader: dict[str, Any], count: int) -> tuple[AgentBatch, list[AtariEnv]]:

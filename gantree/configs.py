@@ -393,9 +393,9 @@ class EvaluateConfig:
     """Cap each game at this many agent steps (default: the protocol's 27,000 = 108k frames); capped
     games are counted and marked in the table."""
     resume: bool = False
-    """Finish an evaluation stopped part way: every finished game is kept in OUT/episodes.jsonl, and
-    only the missing ones are played (same options required; each game depends only on --seed and
-    its number)."""
+    """Finish an evaluation stopped part way, or extend a finished one to more --episodes: every
+    finished game is kept in OUT/episodes.jsonl, and only the missing ones are played (same options
+    required; each game depends only on --seed and its number)."""
     workers: int = 1
     """Play the games in this many processes at once (one thread each; e.g. one per core). Games are
     the same as with one process up to floating-point near-ties, which can differ with thread counts."""

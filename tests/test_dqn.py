@@ -431,8 +431,32 @@ def test_evaluation_resumes_a_stopped_one_and_refuses_other_settings(pong_run, t
         assert resumed[key] == straight[key], key
     games = [json.loads(line) for line in (stopped / "episodes.jsonl").read_text().splitlines()[1:]]
     assert [game["episode"] for game in games] == [0, 1, 2]
-    with pytest.raises(UsageError, match="finished evaluation"):
+    with pytest.raises(UsageError, match="finished evaluation.* of 3 games"):
         evaluate_in(pong_run, stopped, **options, resume=True)
+
+
+def test_evaluation_extends_a_finished_one(pong_run, tmp_path):
+    """--resume with more --episodes than a finished evaluation plays only the new games and gives the
+    result of playing them all at once; fewer than its log holds is refused (the log is left whole)."""
+    options = dict(epsilon=0.05, seed=1, max_episode_steps=150)
+    straight, _ = evaluate_in(pong_run, tmp_path / "straight", episodes=4, **options)
+    grown = tmp_path / "grown"
+    evaluate_in(pong_run, grown, episodes=2, **options)
+    first_games = (grown / "episodes.jsonl").read_text().splitlines()
+    extended, line = evaluate_in(pong_run, grown, episodes=4, resume=True, **options)
+    for key in ("scores", "lengths", "decisions", "score_mean", "episodes"):
+        assert extended[key] == straight[key], key
+    lines = (grown / "episodes.jsonl").read_text().splitlines()
+    assert lines[:3] == first_games and len(lines) == 5  # the first two games kept as they were, not replayed
+    def game_hashes(folder):
+        return [json.loads(g)["game_sha1"] for g in (folder / "episodes.jsonl").read_text().splitlines()[1:]]
+
+    assert game_hashes(grown) == game_hashes(tmp_path / "straight") and len(set(game_hashes(grown))) == 4
+    assert "| 4 (4 cut at 150 steps) |" in (grown / "evaluation.md").read_text() and "| 4 (4 cut" in line
+    (grown / "evaluation.json").unlink()  # a log of 4 games, resumed asking for 3
+    with pytest.raises(UsageError, match="already holds game 3; pass --episodes 4"):
+        evaluate_in(pong_run, grown, episodes=3, resume=True, **options)
+    assert (grown / "episodes.jsonl").read_text().splitlines() == lines
 
 
 def test_evaluation_in_worker_processes(pong_run, tmp_path):
