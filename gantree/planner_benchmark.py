@@ -402,7 +402,8 @@ def _rule_rows(states: StateSet, tree: PlannerValues, oracle: np.ndarray, fitted
 def _benchmark_states(cfg: EvalPlannerConfig, depths: list[int]) -> StateSet:
     """The benchmark's state set (made first from ``cfg.agent``'s play where there is none), every
     ``cfg.every``-th state, checked to be labelled at ``depths``."""
-    if not (cfg.states / "states.npz").exists():
+    made_here = not (cfg.states / "states.npz").exists()
+    if made_here:
         if cfg.agent is None:
             raise UsageError(f"{cfg.states} holds no state set; pass --agent to make one there")
         label = tuple(sorted(set(cfg.label_depths) | set(depths)))
@@ -411,6 +412,8 @@ def _benchmark_states(cfg: EvalPlannerConfig, depths: list[int]) -> StateSet:
                                        cfg.state_seed, cfg.state_stride, cfg.state_per_game,
                                        behaviour=cfg.state_behaviour), cfg.states, progress=not cfg.quiet)
     states = load_states(cfg.states)
+    if not made_here:
+        _check_state_flags(cfg, states.meta.get("config", {}))
     if cfg.every < 1:
         raise UsageError(f"--every must be >= 1, got {cfg.every}")
     if cfg.every > 1:
@@ -420,6 +423,24 @@ def _benchmark_states(cfg: EvalPlannerConfig, depths: list[int]) -> StateSet:
         raise UsageError(f"{cfg.states} is labelled at depths {sorted(states.oracle)}, not {missing}: make a state "
                          "set with those depths in --label-depths")
     return states
+
+
+_STATE_FLAGS = {"num_states": "count", "state_protocol": "protocol", "state_seed": "seed",
+                "state_epsilon": "epsilon", "state_stride": "stride", "state_per_game": "states_per_game",
+                "state_behaviour": "behaviour"}
+"""eval-planner's options that shape a new state set -> the StateSetConfig field they set."""
+
+
+def _check_state_flags(cfg: EvalPlannerConfig, made_with: dict[str, Any]) -> None:
+    """Refuse a state-set option given away from its default that the existing set was not made with: it
+    would be ignored (a set is made once, then reused as it is)."""
+    defaults = EvalPlannerConfig(states=cfg.states, out=cfg.out)
+    for option, field_name in _STATE_FLAGS.items():
+        given = getattr(cfg, option)
+        if given != getattr(defaults, option) and field_name in made_with and made_with[field_name] != given:
+            flag = "--" + option.replace("_", "-")
+            raise UsageError(f"{cfg.states} holds a state set made with {flag} {made_with[field_name]}, not {given}: "
+                             f"these options only shape a new set; drop {flag} or choose another --states")
 
 
 def planner_options(cfg: EvalPlannerConfig) -> dict[str, Any]:

@@ -208,6 +208,23 @@ def test_eval_planner_refuses_bad_planner_options(pong_states, tmp_path, options
         run_eval_planner(cfg)
 
 
+@pytest.mark.parametrize("options,message", [
+    ({"state_seed": 5}, "made with --state-seed 7000, not 5"),
+    ({"num_states": 10}, "made with --num-states 24, not 10"),
+    ({"state_behaviour": "copy"}, "made with --state-behaviour None, not copy"),
+])
+def test_eval_planner_refuses_state_options_an_existing_set_ignores(pong_states, tmp_path, options, message):
+    """A state set is made once: an option that would have shaped it differently is refused, not ignored;
+    one that matches the set is accepted."""
+    cfg = EvalPlannerConfig(states=pong_states, out=tmp_path / "bench", dynamics=["copy"], quiet=True, **options)
+    with pytest.raises(UsageError, match=message):
+        run_eval_planner(cfg)
+    assert not (tmp_path / "bench").exists()
+    matching = EvalPlannerConfig(states=pong_states, out=tmp_path / "same", dynamics=["copy"], quiet=True,
+                                 state_seed=7000, num_states=24, every=8)
+    assert run_eval_planner(matching)["rows"]
+
+
 def test_fit_rule_respects_the_override_floor(pong_states):
     from gantree.planner_benchmark import PlannerValues
 
