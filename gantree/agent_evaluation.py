@@ -22,14 +22,14 @@ from .configs import EvaluateConfig
 from .devices import resolve_device
 from .envs import AtariEnv
 from .errors import UsageError
-from .files import atomic_write_json, atomic_write_text
+from .files import atomic_write_json, atomic_write_text, file_digest
 from .planning.registry import planner_entry
-from .playing import evaluate_agent, evaluation_settings, play_games
+from .playing import evaluate_agent, evaluation_settings, game_statistics, play_games
 from .processes import die_with_parent
 from .progress import GameProgress
 from .video import VideoWriter
 
-__all__ = ["AGENT_TABLE_HEADER", "agent_table_row", "decision_rule", "evaluate_to_folder"]
+__all__ = ["AGENT_TABLE_HEADER", "agent_table_row", "decision_rule", "evaluate_to_folder", "pool_evaluations"]
 
 
 def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple[dict[str, Any], str]:
@@ -88,8 +88,10 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
         batch, envs = _batch_of(agent, env, loader, cfg.envs)
         result = evaluate_agent(batch, envs, cfg.episodes, cfg.seed, epsilon=cfg.epsilon, video=video_path,
                                 played=played, on_episode=keep, progress=progress)
+    model_file = Path(cfg.dynamics) if tree and cfg.dynamics is not None else None
     result.update(game=settings.game, protocol=settings.protocol, noop_max=cfg.noop_max,
                   max_episode_steps=settings.max_episode_steps, dynamics=cfg.dynamics if tree else None,
+                  dynamics_sha1=file_digest(model_file) if model_file is not None and model_file.is_file() else None,
                   agent_path=str(cfg.agent), command=command, git_revision=git_revision())
     atomic_write_json(out / "evaluation.json", result)
     line = agent_table_row(result)
@@ -233,6 +235,48 @@ def _played_games(path: Path, recorded: dict[str, Any]) -> dict[int, dict[str, A
         except (ValueError, KeyError, TypeError):
             continue
     return games
+
+
+def pool_evaluations(folders: list[str | Path], ignore: tuple[str, ...] = ()) -> dict[str, Any]:
+    """One result (as evaluation.json holds) from the games of several finished evaluations of one agent
+    with one rule, played on different games (e.g. ``--seed 0 --episodes 6`` and ``--seed 6 --episodes
+    24``): their game logs' records pooled in game order. Refused where the logs' settings differ (apart
+    from the seed, and the settings named in ``ignore``, e.g. ``dynamics`` for one model file at two
+    paths where the evaluations predate its digest) or two folders played the same game (env seed = seed
+    + game number). Model paths may differ where both evaluations recorded the same file digest."""
+    if len(folders) < 2:
+        raise UsageError("pooling needs at least two evaluation folders")
+    pooled: dict[int, dict[str, Any]] = {}
+    first, first_header = None, None
+    for folder in map(Path, folders):
+        if not (folder / "evaluation.json").is_file():
+            raise UsageError(f"{folder} holds no finished evaluation (evaluation.json)")
+        result = json.loads((folder / "evaluation.json").read_text())
+        header = json.loads((folder / "episodes.jsonl").read_text().splitlines()[0])["settings"]
+        header.setdefault("blend", 1.0 if header.get("planner") == "tree" else None)
+        games = _played_games(folder / "episodes.jsonl", header)
+        if len(games) != result["episodes"]:
+            raise UsageError(f"{folder}: its game log holds {len(games)} games, its evaluation.json {result['episodes']}")
+        if first is None:
+            first, first_header = result, header
+        same_model = result.get("dynamics_sha1") is not None and result["dynamics_sha1"] == first.get("dynamics_sha1")
+        allowed = ("seed", *ignore, *(("dynamics",) if same_model else ()))  # one model file at two paths
+        differ = sorted(k for k in set(header) | set(first_header) if k not in allowed
+                        and header.get(k) != first_header.get(k))
+        if differ:
+            raise UsageError(f"cannot pool {folder} with {folders[0]}: played with other settings ({', '.join(differ)})")
+        for number, record in games.items():
+            game = header["seed"] + number
+            if game in pooled:
+                raise UsageError(f"cannot pool {folder}: game {game} (env seed) is also in another folder")
+            pooled[game] = record
+    stats = game_statistics([pooled[game] for game in sorted(pooled)])
+    kept = {k: v for k, v in first.items() if k not in stats and k not in ("command", "git_revision")}
+    return {**kept, **stats, "seed": min(pooled), "games": sorted(pooled),
+            "pooled_from": [str(folder) for folder in folders],
+            "commands": [json.loads((Path(f) / "evaluation.json").read_text()).get("command") for f in folders],
+            "git_revisions": [json.loads((Path(f) / "evaluation.json").read_text()).get("git_revision")
+                              for f in folders]}
 
 
 _WORKER: dict[str, Any] = {}

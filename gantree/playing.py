@@ -24,7 +24,7 @@ from .errors import UsageError
 from .progress import GameProgress
 from .video import VideoWriter
 
-__all__ = ["evaluate_agent", "evaluation_settings", "play_games", "summarise_games"]
+__all__ = ["evaluate_agent", "evaluation_settings", "game_statistics", "play_games", "summarise_games"]
 
 
 @dataclass
@@ -171,7 +171,32 @@ def evaluate_agent(agent: Agent | AgentBatch, env: AtariEnv | list[AtariEnv], ep
 
 def summarise_games(agent: Agent, records: list[dict[str, Any]], seed: int, epsilon: float) -> dict[str, Any]:
     """What :func:`evaluate_agent` returns, from the records of its games (as :func:`play_games` gives them)."""
-    episodes = len(records)
+    settings = agent.planner.settings()
+    options = {k: v for k, v in settings.items() if k not in ("depth", "tie_tolerance", "blend")}
+    stats = game_statistics(records)
+    return {
+        "episodes": stats.pop("episodes"),
+        "seed": seed,
+        "epsilon": epsilon,
+        "planner": agent.model_name,
+        "search": agent.planner.name,
+        "search_label": agent.planner.describe(),
+        **({"planner_options": options} if options else {}),
+        "depth": settings["depth"],
+        "scores": stats.pop("scores"),
+        "lengths": stats.pop("lengths"),
+        "score_mean": stats.pop("score_mean"),
+        "score_std": stats.pop("score_std"),
+        "score_sem": stats.pop("score_sem"),
+        "tie_tolerance": settings["tie_tolerance"],
+        "blend": settings["blend"],
+        **stats,
+    }
+
+
+def game_statistics(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """The figures of a list of game records (as :func:`play_games` gives them): scores and their mean,
+    std, standard error; lengths; override rate; cut and distinct games; decisions and their latency."""
     scores = [r["score"] for r in records]
     # Under a deterministic protocol two seeds that draw the same no-op count replay the same game
     # (frame for frame): count the games that differ.
@@ -180,24 +205,13 @@ def summarise_games(agent: Agent, records: list[dict[str, Any]], seed: int, epsi
     ms = np.concatenate([np.asarray(r["latency_ms"], dtype=np.float64) for r in records])
     planned = sum(r.get("planned_decisions", 0) for r in records)
     overrides = sum(r.get("overrides", 0) for r in records)
-    settings = agent.planner.settings()
-    options = {k: v for k, v in settings.items() if k not in ("depth", "tie_tolerance", "blend")}
     return {
-        "episodes": episodes,
-        "seed": seed,
-        "epsilon": epsilon,
-        "planner": agent.model_name,
-        "search": agent.planner.name,
-        "search_label": agent.planner.describe(),
-        **({"planner_options": options} if options else {}),
-        "depth": settings["depth"],
+        "episodes": len(records),
         "scores": scores,
         "lengths": [r["length"] for r in records],
         "score_mean": float(np.mean(scores)),
         "score_std": float(np.std(scores)),
         "score_sem": float(np.std(scores, ddof=1) / np.sqrt(len(scores))) if len(scores) > 1 else None,
-        "tie_tolerance": settings["tie_tolerance"],
-        "blend": settings["blend"],
         "override_rate": overrides / planned if planned else None,
         "truncated_episodes": sum(r["truncated"] for r in records),
         "distinct_games": distinct,

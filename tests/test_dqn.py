@@ -1,6 +1,10 @@
 """The DQN agent: Q-network, replay buffer, trainer (determinism, exact resume), agents and planners."""
 
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -457,6 +461,39 @@ def test_evaluation_extends_a_finished_one(pong_run, tmp_path):
     with pytest.raises(UsageError, match="already holds game 3; pass --episodes 4"):
         evaluate_in(pong_run, grown, episodes=3, resume=True, **options)
     assert (grown / "episodes.jsonl").read_text().splitlines() == lines
+
+
+def test_evaluations_of_different_games_pool_into_one_row(pong_run, tmp_path):
+    """Games 1-2 and 3-4 played apart pool into the row of games 1-4 played at once; the same game twice,
+    or other settings, are refused; the script writes the pooled row."""
+    from gantree.agent_evaluation import pool_evaluations
+
+    options = dict(epsilon=0.05, max_episode_steps=150)
+    straight, _ = evaluate_in(pong_run, tmp_path / "straight", episodes=4, seed=1, **options)
+    evaluate_in(pong_run, tmp_path / "first", episodes=2, seed=1, **options)
+    evaluate_in(pong_run, tmp_path / "second", episodes=2, seed=3, **options)
+    pooled = pool_evaluations([tmp_path / "first", tmp_path / "second"])
+    for key in ("scores", "lengths", "decisions", "score_mean", "score_sem", "episodes", "truncated_episodes",
+                "distinct_games", "seed"):
+        assert pooled[key] == straight[key], key
+    assert pooled["games"] == [1, 2, 3, 4] and len(pooled["commands"]) == 2
+    with pytest.raises(UsageError, match="game 1 .* also in another folder"):
+        pool_evaluations([tmp_path / "first", tmp_path / "straight"])
+    evaluate_in(pong_run, tmp_path / "greedy", episodes=2, seed=5, epsilon=0.0, max_episode_steps=150)
+    with pytest.raises(UsageError, match=r"other settings \(epsilon\)"):
+        pool_evaluations([tmp_path / "first", tmp_path / "greedy"])
+    root = Path(__file__).parents[1]
+
+    def pool_script(*folders):
+        return subprocess.run([sys.executable, "scripts/agents_table.py", "--pool", str(tmp_path / "pooled"),
+                               *map(str, folders)], capture_output=True, text=True, cwd=root,
+                              env={**os.environ, "PYTHONPATH": str(root)})
+
+    script = pool_script(tmp_path / "first", tmp_path / "second")
+    assert script.returncode == 0, script.stderr
+    assert json.loads((tmp_path / "pooled" / "evaluation.json").read_text())["scores"] == straight["scores"]
+    again = pool_script(tmp_path / "first", tmp_path / "second")
+    assert again.returncode == 2 and "already holds evaluation.json" in again.stderr
 
 
 def test_evaluation_in_worker_processes(pong_run, tmp_path):
