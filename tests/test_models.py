@@ -523,3 +523,8 @@ def test_status_lines_replace_the_bar_without_one(breakout_dataset, tmp_path, ca
     lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("train gan: iteration")]
     assert [line.split(" of ")[0] for line in lines] == [f"train gan: iteration {i}" for i in (1, 2, 3)]
     assert "s/s" in lines[0] or "s per iteration" in lines[0]
+    assert "psnr" not in lines[0] and "psnr" in lines[2]  # validated at its last iteration
+    shown = lines[2].split("; ")[1]
+    train_model(tiny_config(breakout_dataset, tmp_path / "run", iterations=5, resume=True))
+    resumed = [line for line in capsys.readouterr().out.splitlines() if line.startswith("train gan: iteration")]
+    assert resumed[0].startswith("train gan: iteration 4 of 5") and resumed[0].endswith("; " + shown)

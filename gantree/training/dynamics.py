@@ -321,6 +321,7 @@ class Trainer:
         torch.manual_seed(cfg.seed)  # the same initial weights on every rank
         # Each data-parallel rank draws its own windows; rank 0 draws what a single process would.
         self.rng = np.random.default_rng(cfg.seed if self.rank == 0 else [cfg.seed, self.rank])
+        self.resumed_postfix: dict[str, str] | None = None  # a resumed run's last validation, shown until the next
         # channels_last: oneDNN's convolutions run ~1.4x faster per training step in it on the AMX CPU
         # (measured, cpu preset); the weights' values are unchanged.
         self.generator = build_generator(cfg.model, self.generator_cfg).to(self.device, memory_format=CHANNELS_LAST)
@@ -440,6 +441,7 @@ class Trainer:
     def resumed(self, checkpoint: Path) -> str:
         if self.iteration >= self.cfg.iterations:  # stopped at its last checkpoint before exporting
             return f"{self.cfg.out}: at iteration {self.iteration} >= --iterations {self.cfg.iterations}; exporting the model"
+        self.resumed_postfix = _last_validation(Path(self.cfg.out) / "metrics.jsonl", self.iteration)
         return f"resuming {self.cfg.out} from iteration {self.iteration} ({checkpoint.name})"
 
     def agree(self, *flags: bool) -> list[bool]:
@@ -472,7 +474,7 @@ class Trainer:
                 record["seconds"] = run.seconds()
                 if run.writer is not None:
                     run.image("rollout/real_above_predicted", self.rollout_image(), self.iteration)
-                report.postfix = {"psnr": f"{record['val/psnr']:.2f}", "changed": f"{record['val/psnr_changed']:.2f}"}
+                report.postfix = _validation_postfix(record)
             report.checkpoint = True
         if self.iteration % 50 == 0 or report.checkpoint:
             run.log(record)
@@ -677,3 +679,25 @@ def export_generator(trainer: Trainer, path: Path) -> Path:
              if key in ("kind", "model", "dataset", "train_config", "generator", "iteration", "gantree_version")}
     state["model"] = {**state["model"], "discriminator": None}
     return save_checkpoint(state, path)
+
+
+def _validation_postfix(record: dict[str, Any]) -> dict[str, str]:
+    """What the progress bar and status lines show of a validation: full-frame and changed-pixel PSNR."""
+    return {"psnr": f"{record['val/psnr']:.2f}", "changed": f"{record['val/psnr_changed']:.2f}"}
+
+
+def _last_validation(metrics: Path, iteration: int) -> dict[str, str] | None:
+    """The figures of the last validation at or before ``iteration`` in a run's metrics.jsonl (None: none)."""
+    last = None
+    try:
+        lines = metrics.read_text().splitlines()
+    except OSError:
+        return None
+    for line in lines:
+        try:
+            record = json.loads(line)
+        except ValueError:
+            continue  # a line cut short by a kill
+        if isinstance(record, dict) and "val/psnr" in record and record.get("iteration", 0) <= iteration:
+            last = record
+    return _validation_postfix(last) if last is not None else None

@@ -187,6 +187,13 @@ def run_training(trainer: Trainable, spec: RunSpec, checkpoint: Path | None) -> 
     run = RunLog(out if writes else None, spec, trainer.done)
     bar = _progress_bar(spec, trainer.done) if writes and spec.progress else None
     status = StatusLines(spec, trainer.done) if writes and bar is None else None
+    # A resumed run shows its last evaluation's figures until it evaluates again.
+    shown: dict[str, str] | None = getattr(trainer, "resumed_postfix", None) if checkpoint is not None else None
+    if shown:
+        if bar is not None:
+            bar.set_postfix(shown, refresh=False)
+        if status is not None:
+            status.postfix = dict(shown)
     saver = _Checkpoints(trainer, spec, out)
     try:
         with StopSignals() as stop:
