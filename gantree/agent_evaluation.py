@@ -243,7 +243,10 @@ def pool_evaluations(folders: list[str | Path], ignore: tuple[str, ...] = ()) ->
     24``): their game logs' records pooled in game order. Refused where the logs' settings differ (apart
     from the seed, and the settings named in ``ignore``, e.g. ``dynamics`` for one model file at two
     paths where the evaluations predate its digest) or two folders played the same game (env seed = seed
-    + game number). Model paths may differ where both evaluations recorded the same file digest."""
+    + game number). Model paths may differ where both evaluations recorded the same file digest. With
+    epsilon 0 the pooled games are those of one evaluation from the lowest seed (game k of ``--seed s`` is
+    env seed s + k); with epsilon > 0 the random actions of game k are drawn from (s, k), so they are other
+    draws on the same env seeds."""
     if len(folders) < 2:
         raise UsageError("pooling needs at least two evaluation folders")
     pooled: dict[int, dict[str, Any]] = {}

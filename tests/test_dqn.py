@@ -464,11 +464,11 @@ def test_evaluation_extends_a_finished_one(pong_run, tmp_path):
 
 
 def test_evaluations_of_different_games_pool_into_one_row(pong_run, tmp_path):
-    """Games 1-2 and 3-4 played apart pool into the row of games 1-4 played at once; the same game twice,
-    or other settings, are refused; the script writes the pooled row."""
+    """Greedy games 1-2 and 3-4 played apart (sticky actions) pool into the row of games 1-4 played at once,
+    frame for frame; the same game twice, or other settings, are refused; the script writes the pooled row."""
     from gantree.agent_evaluation import pool_evaluations
 
-    options = dict(epsilon=0.05, max_episode_steps=150)
+    options = dict(epsilon=0.0, max_episode_steps=150, protocol="machado")
     straight, _ = evaluate_in(pong_run, tmp_path / "straight", episodes=4, seed=1, **options)
     evaluate_in(pong_run, tmp_path / "first", episodes=2, seed=1, **options)
     evaluate_in(pong_run, tmp_path / "second", episodes=2, seed=3, **options)
@@ -477,11 +477,17 @@ def test_evaluations_of_different_games_pool_into_one_row(pong_run, tmp_path):
                 "distinct_games", "seed"):
         assert pooled[key] == straight[key], key
     assert pooled["games"] == [1, 2, 3, 4] and len(pooled["commands"]) == 2
+
+    def game_hashes(*folders):
+        return [json.loads(g)["game_sha1"] for f in folders for g in (f / "episodes.jsonl").read_text().splitlines()[1:]]
+
+    assert game_hashes(tmp_path / "first", tmp_path / "second") == game_hashes(tmp_path / "straight")
+    assert len(set(game_hashes(tmp_path / "straight"))) > 1  # not one game four times: the check can fail
     with pytest.raises(UsageError, match="game 1 .* also in another folder"):
         pool_evaluations([tmp_path / "first", tmp_path / "straight"])
-    evaluate_in(pong_run, tmp_path / "greedy", episodes=2, seed=5, epsilon=0.0, max_episode_steps=150)
+    evaluate_in(pong_run, tmp_path / "exploring", episodes=2, seed=5, **{**options, "epsilon": 0.05})
     with pytest.raises(UsageError, match=r"other settings \(epsilon\)"):
-        pool_evaluations([tmp_path / "first", tmp_path / "greedy"])
+        pool_evaluations([tmp_path / "first", tmp_path / "exploring"])
     root = Path(__file__).parents[1]
 
     def pool_script(*folders):
