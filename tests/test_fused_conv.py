@@ -30,6 +30,8 @@ def test_fused_and_plain_convolution_agree_in_values_and_gradients(bf16, relu, g
     op gives the plain convolution's output and weight, bias and input gradients."""
     if fused_conv._fused_op() is None:
         pytest.skip("this PyTorch build has no oneDNN fused convolution")
+    if bf16 and not fused_conv.bf16_convolution_supported():
+        pytest.skip("this CPU has no oneDNN bf16 convolution (needs AVX512BW/VL/DQ or AVX-NE-CONVERT)")
     torch.manual_seed(0)
     conv = nn.Conv2d(5, 6, 3, padding=1).to(memory_format=torch.channels_last)
     parts = [torch.randn(2, 3, 9, 7, requires_grad=grad_parts[0]), torch.randn(2, 2, 9, 7, requires_grad=grad_parts[1])]
@@ -62,6 +64,25 @@ def test_a_failing_fused_op_falls_back_to_the_plain_convolution_for_good(monkeyp
     out.sum().backward()
     assert x.grad is not None and fused_conv._failed == ["RuntimeError: mkldnn convolution: unsupported"]
     torch.testing.assert_close(fused_conv.fused_conv(x, conv, relu=False), conv(x), rtol=0, atol=0)  # no retry
+
+
+def test_bf16_without_cpu_support_is_the_plain_convolution_and_fp32_stays_fused(monkeypatch):
+    """On a CPU where oneDNN refuses bf16 convolutions the bf16 call takes the plain path with no failure
+    recorded, so the fp32 calls after it still fuse."""
+    if fused_conv._fused_op() is None:
+        pytest.skip("this PyTorch build has no oneDNN fused convolution")
+    monkeypatch.setattr(fused_conv, "_failed", [])
+    monkeypatch.setattr(fused_conv, "bf16_convolution_supported", lambda: False)
+    calls = []
+    apply = fused_conv._FusedConv.apply
+    monkeypatch.setattr(fused_conv._FusedConv, "apply", lambda *args: calls.append(1) or apply(*args))
+    torch.manual_seed(0)
+    conv, x = nn.Conv2d(3, 4, 3, padding=1).to(memory_format=torch.channels_last), torch.randn(2, 3, 6, 6)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = fused_conv.fused_conv(x, conv)
+    assert calls == [] and out.dtype == torch.bfloat16 and fused_conv._failed == []
+    torch.testing.assert_close(fused_conv.fused_conv(x, conv), torch.relu(conv(x)), rtol=1e-5, atol=1e-5)
+    assert calls == [1]
 
 
 def test_inputs_at_fault_raise_and_leave_the_fused_op_on(monkeypatch):

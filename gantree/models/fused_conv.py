@@ -124,6 +124,16 @@ def _fused_op():
         return None
 
 
+@functools.cache
+def bf16_convolution_supported() -> bool:
+    """oneDNN can run a bf16 convolution on this CPU (it needs AVX512BW/VL/DQ or AVX-NE-CONVERT; on an
+    AVX2-only CPU the fused op refuses bf16, while fp32 works)."""
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
 _failed: list[str] = []
 """The first failure of the fused op in this process, if any: from then on every call is plain."""
 
@@ -131,13 +141,16 @@ _failed: list[str] = []
 def fused_conv(x: torch.Tensor | list[torch.Tensor], conv: nn.Conv2d, relu: bool = True) -> torch.Tensor:
     """``relu(conv(x))`` (or ``conv(x)``), fused on the CPU (bf16 under CPU autocast, else x's dtype);
     ``x`` may be a list of parts to concatenate along channels. Falls back to :func:`plain_conv` where
-    the fused op is unavailable, or for good once it has failed (with a warning)."""
+    the fused op is unavailable (in bf16: where the CPU has no oneDNN bf16 convolution), or for good once
+    it has failed (with a warning)."""
     parts = list(x) if isinstance(x, (list, tuple)) else [x]
     if _failed or _fused_op() is None or not _fusable(parts[0], conv):
         return plain_conv(parts, conv, relu)
+    dtype = _compute_dtype(parts[0])
+    if dtype == torch.bfloat16 and not bf16_convolution_supported():
+        return plain_conv(parts, conv, relu)  # autocast's own (emulated) bf16 path; fp32 stays fused
     try:
-        return _FusedConv.apply(conv.weight, conv.bias, conv.stride, conv.padding, conv.dilation,
-                                _compute_dtype(parts[0]), relu, *parts)
+        return _FusedConv.apply(conv.weight, conv.bias, conv.stride, conv.padding, conv.dilation, dtype, relu, *parts)
     except (RuntimeError, NotImplementedError) as error:  # the private op's contract may change between releases
         out = plain_conv(parts, conv, relu)  # raises in turn where the inputs are at fault, not the op
         _failed.append(f"{type(error).__name__}: {(str(error).strip().splitlines() or [''])[0][:200]}")
