@@ -328,9 +328,9 @@ def decision_metrics(chosen: np.ndarray, greedy: np.ndarray, oracle: np.ndarray)
     """The benchmark's figures of actions ``chosen`` (int [S]) against the oracle tree's values
     (float [S, A]) and the DQN's actions ``greedy`` (int [S]) (see the module docstring)."""
     rows = np.arange(len(chosen))
-    best = choose_actions(oracle, greedy, 0.0)
-    regret = oracle[rows, best] - oracle[rows, chosen]
-    dqn_regret = oracle[rows, best] - oracle[rows, greedy]
+    best = choose_actions(oracle, greedy, 0.0)  # the oracle's action (ties, to float noise, the DQN's)
+    regret = oracle.max(axis=1) - oracle[rows, chosen]
+    dqn_regret = oracle.max(axis=1) - oracle[rows, greedy]
     opportunity, override = best != greedy, chosen != greedy
     mean = float(regret.mean())
     dqn_mean = float(dqn_regret.mean())
@@ -361,11 +361,16 @@ def value_difference_error(values: np.ndarray, q_scale: float, oracle: np.ndarra
     return float(np.abs(model - truth).mean())
 
 
+REGRET_DECIMALS = 6
+"""fit_rule compares mean regrets to this many decimals: closer than that they differ by fp32 noise in the
+leaf values (planning.rule.FLOAT_TIE), and the tie-breaks decide."""
+
+
 def fit_rule(states: StateSet, tree: PlannerValues, oracle: np.ndarray, index: np.ndarray,
              min_override: float = 0.0) -> tuple[float, float]:
     """The (w, tau) of the grid (:data:`BLENDS` x :data:`TOLERANCES`) with the lowest mean regret on the
-    states ``index`` among rules overriding the DQN in at least ``min_override`` of them (ties: the
-    higher agreement, then the larger w, then the smaller tau)."""
+    states ``index`` among rules overriding the DQN in at least ``min_override`` of them (regrets equal to
+    :data:`REGRET_DECIMALS` decimals are ties: then the higher agreement, the larger w, the smaller tau)."""
     best, best_key = None, None
     greedy = states.greedy[index]
     for blend in BLENDS:
@@ -375,7 +380,7 @@ def fit_rule(states: StateSet, tree: PlannerValues, oracle: np.ndarray, index: n
             figures = decision_metrics(chosen, greedy, oracle[index])
             if figures["override_rate"] < min_override:
                 continue
-            key = (figures["regret"], -figures["agreement"], -blend, tau)
+            key = (round(figures["regret"], REGRET_DECIMALS), -figures["agreement"], -blend, tau)
             if best_key is None or key < best_key:
                 best, best_key = (blend, tau), key
     if best is None:

@@ -328,6 +328,8 @@ def test_fused_conv_relu_matches_conv_then_relu(bf16, monkeypatch):
     pool before the ReLU: the same predictions, logits and gradients as the plain modules in order."""
     import gantree.models.fused_conv as kernel
 
+    if bf16 and not kernel.bf16_convolution_supported():
+        pytest.skip("this CPU has no oneDNN bf16 convolution (needs AVX512BW/VL/DQ or AVX-NE-CONVERT)")
     torch.manual_seed(0)
     cfg = GeneratorConfig(frame_height=32, frame_width=32, scales=(2, 1), feature_maps=((8, 16), (8, 16)),
                           kernel_sizes=((3, 3, 3), (5, 3, 3)), predict_change=False)

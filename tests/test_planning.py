@@ -180,10 +180,15 @@ def test_ties_go_to_the_greedy_action(values, root_q, action):
     assert plan.greedy_action == int(np.argmax(root_q)) and plan.action == action
 
 
-def test_no_tie_tolerance_means_exact_ties():
-    values = {(0,): 1.0, (1,): 5.0, (2,): 5.0 - 1e-6}
+def test_no_tie_tolerance_means_ties_only_within_float_noise():
+    """tau 0: 1e-4 apart is a preference; a few fp32 units in the last place (as one leaf evaluated at two
+    positions of a batch can differ on some CPUs) is a tie, which goes to the DQN."""
+    values = {(0,): 1.0, (1,): 5.0, (2,): 5.0 - 1e-4}
     plan = planner(PathDynamics(), PathQ(3, values, root_q=[0, 0, 1]), 3, tie_tolerance=0.0).plan(blank_history())
     assert plan.action == 1
+    values = {(0,): 1.0, (1,): 5.0, (2,): 5.0 - 2e-6}
+    plan = planner(PathDynamics(), PathQ(3, values, root_q=[0, 0, 1]), 3, tie_tolerance=0.0).plan(blank_history())
+    assert plan.action == 2
 
 
 RANDOM_OUTCOMES = {

@@ -22,6 +22,12 @@ Q(s, a), and a strict argmax over them agreed with the DQN's choice in 20% of 60
 noise. Over 10 games it scored -14.9 against the DQN's -3.6, and +3.2 with 0.02 (results/pong/README.md).
 ``gantree eval-planner`` fits tau (and the blend w) for a model on states of its own."""
 
+FLOAT_TIE = 1e-5
+"""Scores this close (relative to the best's magnitude, at least 1) are tied even under a zero tau: the
+leaf values are fp32, and one leaf evaluated at two positions of a batch can come out a few units in the
+last place apart on some CPUs (measured: 3.6e-7 between copy-last's identical leaves on an AVX2 CPU), which
+a strict argmax would read as a preference."""
+
 MAX_DEPTH = 64
 """A sanity bound on d (the leaf count A**d is capped separately by ``max_leaves``)."""
 
@@ -46,12 +52,13 @@ def decision_scores(root_q, root_values, blend: float, q_scale: float):
 
 def choose_actions(scores: np.ndarray, greedy: np.ndarray, tie_tolerance: float) -> np.ndarray:
     """Algorithm 1's choice with a trust margin, batched: scores float [S, A], the DQN's actions int [S]
-    -> int64 [S]. Scores within ``tie_tolerance`` of the best are tied; a tie goes to the DQN's action,
-    else to the lowest tied index."""
+    -> int64 [S]. Scores within ``tie_tolerance`` of the best (and always within :data:`FLOAT_TIE`) are
+    tied; a tie goes to the DQN's action, else to the lowest tied index."""
     scores = np.asarray(scores, dtype=np.float64)
     greedy = np.asarray(greedy, dtype=np.int64)
     rows = np.arange(len(scores))
-    tied = scores >= scores.max(axis=1, keepdims=True) - tie_tolerance
+    best = scores.max(axis=1, keepdims=True)
+    tied = scores >= best - tie_tolerance - FLOAT_TIE * np.maximum(1.0, np.abs(best))
     return np.where(tied[rows, greedy], greedy, tied.argmax(axis=1)).astype(np.int64)
 
 
