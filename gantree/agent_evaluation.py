@@ -250,11 +250,13 @@ def pool_evaluations(folders: list[str | Path], ignore: tuple[str, ...] = ()) ->
     if len(folders) < 2:
         raise UsageError("pooling needs at least two evaluation folders")
     pooled: dict[int, dict[str, Any]] = {}
+    results: list[dict[str, Any]] = []
     first, first_header = None, None
     for folder in map(Path, folders):
         if not (folder / "evaluation.json").is_file():
             raise UsageError(f"{folder} holds no finished evaluation (evaluation.json)")
         result = json.loads((folder / "evaluation.json").read_text())
+        results.append(result)
         header = json.loads((folder / "episodes.jsonl").read_text().splitlines()[0])["settings"]
         header.setdefault("blend", 1.0 if header.get("planner") == "tree" else None)
         games = _played_games(folder / "episodes.jsonl", header)
@@ -277,9 +279,8 @@ def pool_evaluations(folders: list[str | Path], ignore: tuple[str, ...] = ()) ->
     kept = {k: v for k, v in first.items() if k not in stats and k not in ("command", "git_revision")}
     return {**kept, **stats, "seed": min(pooled), "games": sorted(pooled),
             "pooled_from": [str(folder) for folder in folders],
-            "commands": [json.loads((Path(f) / "evaluation.json").read_text()).get("command") for f in folders],
-            "git_revisions": [json.loads((Path(f) / "evaluation.json").read_text()).get("git_revision")
-                              for f in folders]}
+            "commands": [result.get("command") for result in results],
+            "git_revisions": [result.get("git_revision") for result in results]}
 
 
 _WORKER: dict[str, Any] = {}
