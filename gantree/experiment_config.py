@@ -15,6 +15,7 @@ from typing import Any, Literal
 
 from .configs import TrainAgentConfig, TrainModelConfig
 from .errors import UsageError
+from .models.dynamics import BUILT_IN_DYNAMICS
 from .models.kinds import ModelKindName
 from .planning.registry import PlannerName, planner_entry
 from .typed_tables import parse_table
@@ -338,7 +339,7 @@ def _check_models(models: ModelsSection, preset: str) -> None:
     for name in names:
         if not re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_-]*", name):
             raise UsageError(f"[models] pretrained name {name!r}: use letters, digits, _ and - (it names folders)")
-        if name in models.train or name in ("none", "copy", "oracle") or names.count(name) > 1:
+        if name in models.train or name in ("none", *BUILT_IN_DYNAMICS) or names.count(name) > 1:
             raise UsageError(f"[models] pretrained name {name!r} is taken (by [models] train, a built-in "
                              f"dynamics or another pretrained model): give each model its own name")
     if not 1 <= models.eval_horizon <= 100:
@@ -374,7 +375,7 @@ def _check_evaluate(config: ExperimentConfig, raw_planners: list) -> None:
         raise UsageError(f"[evaluate] episodes must be >= 1, got {evaluate.episodes}")
     if evaluate.max_episode_steps is not None and evaluate.max_episode_steps < 1:
         raise UsageError(f"[evaluate] max_episode_steps must be >= 1, got {evaluate.max_episode_steps}")
-    choices = ["none", "copy", "oracle", *config.models.names]
+    choices = ["none", *BUILT_IN_DYNAMICS, *config.models.names]
     for k, planner in enumerate(evaluate.planners):
         given = raw_planners[k] if k < len(raw_planners) else {}  # the default planners are not in the TOML
         if planner.dynamics == "none" and "depth" in given:

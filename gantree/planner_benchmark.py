@@ -46,6 +46,7 @@ from .envs import AtariEnv
 from .errors import UsageError
 from .files import atomic_write, atomic_write_json, atomic_write_text, file_digest, make_folder
 from .locks import writer_lock
+from .models.dynamics import BUILT_IN_DYNAMICS
 from .planning.planner import Planner
 from .planning.registry import planner_entry
 from .planning.tree import check_depth, choose_actions, decision_scores
@@ -469,7 +470,7 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
         raise UsageError(f"{out} already holds benchmark.json; pass --overwrite or choose another --out")
     if cfg.export is not None and Path(cfg.export).exists() and not cfg.overwrite:
         raise UsageError(f"--export {cfg.export} exists; pass --overwrite to replace it")
-    if cfg.export is not None and (not cfg.dynamics or cfg.dynamics[0] in ("copy", "oracle")):
+    if cfg.export is not None and (not cfg.dynamics or cfg.dynamics[0] in BUILT_IN_DYNAMICS):
         raise UsageError("--export needs a dynamics checkpoint as the first --dynamics")
     if cfg.export is not None and cfg.planner != "tree":
         raise UsageError(f"--export stores the tree's planning defaults; it takes --planner tree, not {cfg.planner!r}")

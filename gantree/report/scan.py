@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..models.dynamics import BUILT_IN_DYNAMICS
 from ..models.kinds import MODEL_KINDS
 
 GAME_ORDER = ("pong", "breakout", "ms_pacman", "beam_rider")
@@ -161,7 +162,7 @@ def dynamics_name(dynamics: Any, run_folder: Path) -> str:
     otherwise the file name stands for it (``pretrained/pong/gan.pt`` -> ``gan``).
     """
     name = str(dynamics or "copy")
-    if name in ("copy", "oracle"):
+    if name in BUILT_IN_DYNAMICS:
         return name
     checkpoint = Path(name)
     for folder in (checkpoint.parent, run_folder / checkpoint.parent):

@@ -49,6 +49,7 @@ from ..cpu_memory import keep_large_allocations
 from ..devices import resolve_device
 from ..envs import AtariEnv, EnvSettings, env_settings, parse_frame_size
 from ..errors import GantreeError, UsageError, require
+from ..models.dynamics import BUILT_IN_DYNAMICS
 from ..models.qnet import QNetConfig, QNetwork
 from ..planning.registry import PLANNERS, planner_entry
 from ..planning.rule import MAX_DEPTH
@@ -101,7 +102,7 @@ def resolve_config(cfg: TrainAgentConfig) -> TrainAgentConfig:
     ]
     require(checks)
     check_device(cfg.device)
-    if planner_entry(cfg.planner).needs_model and cfg.dynamics not in ("copy", "oracle") and not Path(cfg.dynamics).exists():
+    if planner_entry(cfg.planner).needs_model and cfg.dynamics not in BUILT_IN_DYNAMICS and not Path(cfg.dynamics).exists():
         raise UsageError(f"--dynamics {cfg.dynamics!r}: not copy, oracle or an existing dynamics checkpoint")
     parse_frame_size(cfg.frame_size)
     return replace(cfg, out=Path(cfg.out), bf16=resolve_bf16(cfg.bf16, cfg.device))
