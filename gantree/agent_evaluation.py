@@ -18,15 +18,18 @@ import numpy as np
 import torch
 
 from .agents import Agent, AgentBatch, load_agent
+from .checkpoints import checkpoint_file
 from .configs import EvaluateConfig
 from .devices import resolve_device
 from .envs import AtariEnv
 from .errors import UsageError
 from .files import atomic_write_json, atomic_write_text, file_digest
+from .models.dynamics import BUILT_IN_DYNAMICS
 from .planning.registry import planner_entry
 from .playing import evaluate_agent, evaluation_settings, game_statistics, play_games
 from .processes import die_with_parent
 from .progress import GameProgress
+from .shipped import resolve_model_path
 from .video import VideoWriter
 
 __all__ = ["AGENT_TABLE_HEADER", "agent_table_row", "decision_rule", "evaluate_to_folder", "pool_evaluations"]
@@ -38,7 +41,8 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
     line recorded as provenance).
 
     Each finished game is appended to ``out``/episodes.jsonl as it ends, so with ``resume`` an evaluation
-    stopped part way plays only the games it is missing (same settings required), and a finished one is
+    stopped part way plays only the games it is missing (same settings and the same agent and model files,
+    by digest, required), and a finished one is
     extended to a larger ``episodes`` by playing only the new games. With ``workers`` > 1
     the games are played in that many processes (one thread each): the same games as one process up to
     floating-point near-ties, which can differ between thread counts. Returns the result (what
@@ -59,16 +63,22 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
                   tie_tolerance=cfg.tie_tolerance, blend=cfg.blend, device=cfg.device, options=options)
     agent = _load_evaluated_agent(loader, env)
     rule = agent.planner.settings() if tree else {}  # as resolved from the options and the model's defaults
+    digests = {"agent_sha1": _model_digest(cfg.agent, "agent"),
+               "dynamics_sha1": _model_digest(cfg.dynamics, "dynamics") if tree else None}
     recorded = {"agent_path": str(cfg.agent), "planner": cfg.planner, "depth": rule.get("depth", 0),
                 "dynamics": cfg.dynamics if tree else None, "tie_tolerance": rule.get("tie_tolerance"),
                 "blend": rule.get("blend"), "settings": settings.to_dict(), "noop_max": cfg.noop_max,
-                "epsilon": float(cfg.epsilon), "seed": cfg.seed, **({"planner_options": options} if options else {})}
+                "epsilon": float(cfg.epsilon), "seed": cfg.seed, **digests,
+                **({"planner_options": options} if options else {})}
     played = _played_games(games_file, recorded) if cfg.resume and games_file.exists() else {}
     beyond = sorted(k for k in played if k >= cfg.episodes)
     if beyond:  # resuming with fewer games would drop played ones from the log
         raise UsageError(f"cannot resume {out} with --episodes {cfg.episodes}: its log already holds game "
                          f"{beyond[-1]}; pass --episodes {beyond[-1] + 1} or more")
     out.mkdir(parents=True, exist_ok=True)
+    if cfg.overwrite:  # a run stopped part way must not leave the old evaluation's row beside its new log
+        for stale in ("evaluation.json", "evaluation.md", "episode0.mp4"):
+            (out / stale).unlink(missing_ok=True)
     # (Re)write the log: the settings, then the games kept (a line cut short by a kill is dropped).
     atomic_write_text(games_file, "".join(json.dumps(line) + "\n" for line in
                                           [{"settings": recorded}, *(played[k] for k in sorted(played))]))
@@ -88,11 +98,9 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
         batch, envs = _batch_of(agent, env, loader, cfg.envs)
         result = evaluate_agent(batch, envs, cfg.episodes, cfg.seed, epsilon=cfg.epsilon, video=video_path,
                                 played=played, on_episode=keep, progress=progress)
-    model_file = Path(cfg.dynamics) if tree and cfg.dynamics is not None else None
     result.update(game=settings.game, protocol=settings.protocol, noop_max=cfg.noop_max,
                   max_episode_steps=settings.max_episode_steps, dynamics=cfg.dynamics if tree else None,
-                  dynamics_sha1=file_digest(model_file) if model_file is not None and model_file.is_file() else None,
-                  agent_path=str(cfg.agent), command=command, git_revision=git_revision())
+                  **digests, agent_path=str(cfg.agent), command=command, git_revision=git_revision())
     atomic_write_json(out / "evaluation.json", result)
     line = agent_table_row(result)
     atomic_write_text(out / "evaluation.md", AGENT_TABLE_HEADER + line + "\n")
@@ -132,6 +140,13 @@ def _check_evaluation_folder(cfg: EvaluateConfig) -> tuple[Path, Path]:
         raise UsageError(f"{out} holds a partial evaluation ({games_file.name}); pass --resume to finish it or "
                          f"--overwrite to start again")
     return out, games_file
+
+
+def _model_digest(path: str | Path | None, kind: str) -> str | None:
+    """The file digest of a checkpoint given by path or shipped name (``None`` for copy / oracle)."""
+    if path is None or str(path) in BUILT_IN_DYNAMICS:
+        return None
+    return file_digest(checkpoint_file(resolve_model_path(path, kind)))  # a run folder: its model.pt
 
 
 def _finished_games(path: Path) -> int:
@@ -216,13 +231,9 @@ def _played_games(path: Path, recorded: dict[str, Any]) -> dict[int, dict[str, A
     """The finished games of a partial evaluation, after checking it was made with ``recorded``'s
     settings (a line cut short by a kill is dropped: that game is played again)."""
     lines = path.read_text().splitlines()
-    try:
-        header = json.loads(lines[0])["settings"] if lines else None
-    except (ValueError, KeyError, TypeError):
-        header = None
-    if not isinstance(header, dict):
-        raise UsageError(f"{path} is not a gantree evaluation's game log; remove it or pass --overwrite")
-    header.setdefault("blend", 1.0 if header.get("planner") == "tree" else None)  # logs from before the blend
+    header = _log_settings(path, lines)
+    for key in ("agent_sha1", "dynamics_sha1"):  # logs from before the digests: their paths are checked
+        header.setdefault(key, recorded.get(key))
     differ = sorted(k for k in set(header) | set(recorded) if header.get(k) != recorded.get(k))
     if differ:
         raise UsageError(f"cannot resume {path.parent}: its games were played with other settings "
@@ -237,13 +248,29 @@ def _played_games(path: Path, recorded: dict[str, Any]) -> dict[int, dict[str, A
     return games
 
 
+def _log_settings(path: Path, lines: list[str] | None = None) -> dict[str, Any]:
+    """The settings line at the head of game log ``path`` (``lines``: its lines, already read)."""
+    try:
+        lines = path.read_text().splitlines() if lines is None else lines
+        header = json.loads(lines[0])["settings"] if lines else None
+    except FileNotFoundError:
+        raise UsageError(f"{path.parent} holds no game log ({path.name})") from None
+    except (OSError, ValueError, KeyError, TypeError):
+        header = None
+    if not isinstance(header, dict):
+        raise UsageError(f"{path} is not a gantree evaluation's game log; remove it or pass --overwrite")
+    header.setdefault("blend", 1.0 if header.get("planner") == "tree" else None)  # logs from before the blend
+    return header
+
+
 def pool_evaluations(folders: list[str | Path], ignore: tuple[str, ...] = ()) -> dict[str, Any]:
     """One result (as evaluation.json holds) from the games of several finished evaluations of one agent
     with one rule, played on different games (e.g. ``--seed 0 --episodes 6`` and ``--seed 6 --episodes
     24``): their game logs' records pooled in game order. Refused where the logs' settings differ (apart
     from the seed, and the settings named in ``ignore``, e.g. ``dynamics`` for one model file at two
     paths where the evaluations predate its digest) or two folders played the same game (env seed = seed
-    + game number). Model paths may differ where both evaluations recorded the same file digest. With
+    + game number), or the agent or model files' digests differ (one path, retrained in between). Model
+    paths may differ where both evaluations recorded the same file digest. With
     epsilon 0 the pooled games are those of one evaluation from the lowest seed (game k of ``--seed s`` is
     env seed s + k); with epsilon > 0 the random actions of game k are drawn from (s, k), so they are other
     draws on the same env seeds."""
@@ -257,15 +284,21 @@ def pool_evaluations(folders: list[str | Path], ignore: tuple[str, ...] = ()) ->
             raise UsageError(f"{folder} holds no finished evaluation (evaluation.json)")
         result = json.loads((folder / "evaluation.json").read_text())
         results.append(result)
-        header = json.loads((folder / "episodes.jsonl").read_text().splitlines()[0])["settings"]
-        header.setdefault("blend", 1.0 if header.get("planner") == "tree" else None)
+        header = _log_settings(folder / "episodes.jsonl")
         games = _played_games(folder / "episodes.jsonl", header)
-        if len(games) != result["episodes"]:
-            raise UsageError(f"{folder}: its game log holds {len(games)} games, its evaluation.json {result['episodes']}")
+        if sorted(games) != list(range(result["episodes"])):
+            raise UsageError(f"{folder}: its game log holds games {_span(games)}, its evaluation.json "
+                             f"{result['episodes']} (games 0-{result['episodes'] - 1})")
         if first is None:
             first, first_header = result, header
+        for key in ("agent_sha1", "dynamics_sha1"):  # digests differ: other files, whatever their paths
+            digest, first_digest = result.get(key) or header.get(key), first.get(key) or first_header.get(key)
+            if digest and first_digest and digest != first_digest:
+                raise UsageError(f"cannot pool {folder} with {folders[0]}: played with another model file "
+                                 f"({key} {digest} vs {first_digest})")
         same_model = result.get("dynamics_sha1") is not None and result["dynamics_sha1"] == first.get("dynamics_sha1")
-        allowed = ("seed", *ignore, *(("dynamics",) if same_model else ()))  # one model file at two paths
+        allowed = ("seed", "agent_sha1", "dynamics_sha1", *ignore,  # the digests are checked above
+                   *(("dynamics",) if same_model else ()))  # one model file at two paths
         differ = sorted(k for k in set(header) | set(first_header) if k not in allowed
                         and header.get(k) != first_header.get(k))
         if differ:
@@ -281,6 +314,14 @@ def pool_evaluations(folders: list[str | Path], ignore: tuple[str, ...] = ()) ->
             "pooled_from": [str(folder) for folder in folders],
             "commands": [result.get("command") for result in results],
             "git_revisions": [result.get("git_revision") for result in results]}
+
+
+def _span(games: dict[int, Any]) -> str:
+    """``0-5`` for games 0..5, else the numbers."""
+    numbers = sorted(games)
+    if numbers and numbers == list(range(numbers[0], numbers[-1] + 1)):
+        return f"{numbers[0]}-{numbers[-1]}"
+    return ", ".join(map(str, numbers)) or "none"
 
 
 _WORKER: dict[str, Any] = {}

@@ -21,8 +21,31 @@ import sys
 from pathlib import Path
 
 from gantree.agent_evaluation import AGENT_TABLE_HEADER, agent_table_row, pool_evaluations
-from gantree.errors import UsageError
+from gantree.errors import GantreeError, UsageError
 from gantree.files import atomic_write_json, atomic_write_text
+from gantree.locks import writer_lock
+
+POOL_SETTINGS = {"agent_path", "planner", "depth", "dynamics", "tie_tolerance", "blend", "settings", "noop_max",
+                 "epsilon", "planner_options"}
+"""The game-log settings ``--ignore`` may name (the seed always differs; digests never may)."""
+
+
+def _pool(out: Path, folders: list[str], ignore: tuple[str, ...]) -> str:
+    """Write the pooled row of ``folders`` to ``out`` (refused where ``out`` holds an evaluation, finished
+    or partial, or another writer); returns its table line."""
+    for name in ("evaluation.json", "episodes.jsonl"):
+        if (out / name).exists():
+            raise UsageError(f"{out} already holds {name}; remove it or choose another folder")
+    unknown = sorted(set(ignore) - POOL_SETTINGS)
+    if unknown:
+        raise UsageError(f"--ignore {', '.join(unknown)}: not a game-log setting (one of {', '.join(sorted(POOL_SETTINGS))})")
+    result = pool_evaluations(folders, ignore=ignore)
+    line = agent_table_row(result)
+    out.mkdir(parents=True, exist_ok=True)
+    with writer_lock(out, "agents_table --pool"):
+        atomic_write_json(out / "evaluation.json", result)
+        atomic_write_text(out / "evaluation.md", AGENT_TABLE_HEADER + line + "\n")
+    return line
 
 
 def main(argv: list[str]) -> int:
@@ -34,16 +57,10 @@ def main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     if args.pool is not None:
         try:
-            if (args.pool / "evaluation.json").exists():
-                raise UsageError(f"{args.pool} already holds evaluation.json; remove it or choose another folder")
-            result = pool_evaluations(args.folders, ignore=tuple(args.ignore))
-        except UsageError as error:
+            line = _pool(args.pool, args.folders, tuple(args.ignore))
+        except GantreeError as error:  # a usage error or another writer
             print(f"error: {error}", file=sys.stderr)
             return 2
-        line = agent_table_row(result)
-        args.pool.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(args.pool / "evaluation.json", result)
-        atomic_write_text(args.pool / "evaluation.md", AGENT_TABLE_HEADER + line + "\n")
         print(AGENT_TABLE_HEADER + line)
         return 0
     rows = [agent_table_row(json.loads((Path(f) / "evaluation.json").read_text()))

@@ -463,6 +463,41 @@ def test_evaluation_extends_a_finished_one(pong_run, tmp_path):
     assert (grown / "episodes.jsonl").read_text().splitlines() == lines
 
 
+def test_evaluation_refuses_to_resume_over_a_changed_model_file(pong_run, tmp_path):
+    """The game log records the agent file's digest: retrained in place (same path, other weights), the
+    agent is another one and --resume is refused rather than mixing its games with the old agent's."""
+    import shutil
+
+    agent = tmp_path / "agent.pt"
+    shutil.copy(pong_run / "model.pt", agent)
+    options = dict(episodes=1, seed=0, max_episode_steps=60)
+    first, _ = evaluate_in(agent, tmp_path / "eval", **options)
+    header = json.loads((tmp_path / "eval" / "episodes.jsonl").read_text().splitlines()[0])["settings"]
+    assert header["agent_sha1"] == first["agent_sha1"] and first["dynamics_sha1"] is None
+    state = torch.load(agent, weights_only=False)
+    state["weights"] = {k: v + 1e-3 if v.is_floating_point() else v for k, v in state["weights"].items()}
+    torch.save(state, agent)
+    with pytest.raises(UsageError, match=r"other settings \(agent_sha1\)"):
+        evaluate_in(agent, tmp_path / "eval", **{**options, "episodes": 2}, resume=True)
+
+
+def test_an_overwritten_evaluation_drops_the_old_row_first(pong_run, tmp_path, monkeypatch):
+    """--overwrite stopped part way leaves no evaluation.json of the evaluation it replaced beside the new log."""
+    import gantree.agent_evaluation as evaluation
+
+    out = tmp_path / "eval"
+    evaluate_in(pong_run, out, episodes=1, seed=0, max_episode_steps=60)
+
+    def stopped(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(evaluation, "evaluate_agent", stopped)
+    with pytest.raises(KeyboardInterrupt):
+        evaluate_in(pong_run, out, episodes=3, seed=5, max_episode_steps=60, overwrite=True)
+    assert not (out / "evaluation.json").exists() and not (out / "evaluation.md").exists()
+    assert json.loads((out / "episodes.jsonl").read_text().splitlines()[0])["settings"]["seed"] == 5
+
+
 def test_evaluations_of_different_games_pool_into_one_row(pong_run, tmp_path):
     """Greedy games 1-2 and 3-4 played apart (sticky actions) pool into the row of games 1-4 played at once,
     frame for frame; the same game twice, or other settings, are refused; the script writes the pooled row."""
@@ -500,6 +535,17 @@ def test_evaluations_of_different_games_pool_into_one_row(pong_run, tmp_path):
     assert json.loads((tmp_path / "pooled" / "evaluation.json").read_text())["scores"] == straight["scores"]
     again = pool_script(tmp_path / "first", tmp_path / "second")
     assert again.returncode == 2 and "already holds evaluation.json" in again.stderr
+    typo = subprocess.run([sys.executable, "scripts/agents_table.py", "--pool", str(tmp_path / "other"), "--ignore",
+                           "dynamic", str(tmp_path / "first"), str(tmp_path / "second")], capture_output=True,
+                          text=True, cwd=root, env={**os.environ, "PYTHONPATH": str(root)})
+    assert typo.returncode == 2 and "--ignore dynamic: not a game-log setting" in typo.stderr
+    assert not (tmp_path / "other").exists()
+    with pytest.raises(UsageError, match="pooled holds no game log"):  # a pooled row is not pooled again
+        pool_evaluations([tmp_path / "pooled", tmp_path / "first"])
+    result = json.loads((tmp_path / "second" / "evaluation.json").read_text())
+    (tmp_path / "second" / "evaluation.json").write_text(json.dumps({**result, "agent_sha1": "0" * 16}))
+    with pytest.raises(UsageError, match="another model file"):
+        pool_evaluations([tmp_path / "first", tmp_path / "second"])
 
 
 def test_evaluation_in_worker_processes(pong_run, tmp_path):

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from gantree.agents import load_agent
-from gantree.errors import UsageError
+from gantree.errors import GantreeError, UsageError
 from gantree.models.learned import load_dynamics
 from gantree.planner_benchmark import (
     EvalPlannerConfig,
@@ -55,6 +55,8 @@ def test_choose_actions_by_hand():
     assert choose_actions(scores, greedy, 0.06).tolist() == [2, 0, 1]
     assert choose_actions(scores, greedy, 0.5).tolist() == [2, 0, 0]
     assert decision_scores(np.array([1.0]), np.array([2.0]), 0.25, 0.5).tolist() == [0.25 * 2 + 0.75 * 2.0]
+    with pytest.raises(GantreeError, match="non-finite decision scores .* in 1 of 3 states"):
+        choose_actions(np.where([[False, True, False], [False] * 3, [False] * 3], np.nan, scores), greedy, 0.0)
 
 
 @pytest.mark.parametrize("options,message", [({"blend": 1.5}, "blend must be in"), ({"tie_tolerance": -1}, "tie_tolerance"),

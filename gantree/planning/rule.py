@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import UsageError
+from ..errors import GantreeError, UsageError
 
 DEFAULT_TIE_TOLERANCE = 0.02
 """tau's default: root scores within 0.02 of the best are ties, and a tie goes to the DQN's action.
@@ -53,9 +53,14 @@ def decision_scores(root_q, root_values, blend: float, q_scale: float):
 def choose_actions(scores: np.ndarray, greedy: np.ndarray, tie_tolerance: float) -> np.ndarray:
     """Algorithm 1's choice with a trust margin, batched: scores float [S, A], the DQN's actions int [S]
     -> int64 [S]. Scores within ``tie_tolerance`` of the best (and always within :data:`FLOAT_TIE`) are
-    tied; a tie goes to the DQN's action, else to the lowest tied index."""
+    tied; a tie goes to the DQN's action, else to the lowest tied index. Non-finite scores (a model that
+    diverged) are an error: a NaN would silently lose every comparison."""
     scores = np.asarray(scores, dtype=np.float64)
     greedy = np.asarray(greedy, dtype=np.int64)
+    broken = ~np.isfinite(scores).all(axis=-1)
+    if broken.any():
+        raise GantreeError(f"non-finite decision scores (NaN or inf) in {int(broken.sum())} of {len(scores)} "
+                           "states: the model's predicted frames or the Q-network's values are broken")
     rows = np.arange(len(scores))
     best = scores.max(axis=1, keepdims=True)
     tied = scores >= best - tie_tolerance - FLOAT_TIE * np.maximum(1.0, np.abs(best))
