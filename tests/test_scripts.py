@@ -1,6 +1,7 @@
 """The measurement scripts of scripts/ on real frames."""
 
 import importlib.util
+import json
 from pathlib import Path
 
 import numpy as np
@@ -48,3 +49,32 @@ def test_ghost_error_action_effect_is_where_the_action_moves_the_prediction():
     classes = ghost_error.step_masks(data["masks"], 1).float().mean(dim=(0, 2, 3))
     density = {c: shares[c] / float(classes[i]) for i, c in enumerate(ghost_error.CLASSES)}
     assert density["ms_pacman"] > density["rest"]
+
+
+def test_ensemble_rules_by_hand_and_on_real_states(tmp_path):
+    """The widened rule trusts a margin only beyond tau + k * the members' spread; an ensemble of one model
+    twice is that model (its mean and consensus rows equal the member's), and its values are cached."""
+    from gantree.planner_benchmark import StateSetConfig, load_states, make_states
+
+    ensemble = load_script("ensemble_rules")
+    member_scores = np.array([[[0.0, 1.0, 0.0], [0.0, 0.2, 0.0]], [[0.0, 1.0, 0.0], [0.0, -0.1, 0.0]]])
+    greedy = np.array([0, 0])
+    assert ensemble.widened_actions(member_scores, greedy, 0.0, 0.0).tolist() == [1, 1]  # mean margins 1, 0.05
+    assert ensemble.widened_actions(member_scores, greedy, 0.0, 1.0).tolist() == [1, 0]  # spread 0, 0.15
+    assert ensemble.widened_actions(member_scores, greedy, 1.0, 0.0).tolist() == [0, 0]  # margin 1 is not > 1
+
+    states_folder = tmp_path / "states"
+    make_states(StateSetConfig("pretrained/pong/dqn.pt", count=8, depths=(1,), states_per_game=2, stride=3,
+                               seed=7000, max_game_steps=100), states_folder, progress=False)
+    gan = "pretrained/pong/gan-fast.pt"
+    out = tmp_path / "ensemble"
+    assert ensemble.main(["--states", str(states_folder), "--dynamics", gan, gan, "--out", str(out)]) == 0
+    saved = json.loads((out / "ensemble.json").read_text())["rows"]
+    rows = {row["rule"].split(":")[0].split(" (")[0]: row for row in saved}
+    for rule in ("mean", "consensus of the members' fitted rules"):
+        assert rows[rule]["regret"] == rows["member 0"]["regret"], rule
+    assert rows["DQN alone"]["override_rate"] == 0.0
+    states = load_states(states_folder)
+    cached = np.load(out / "values-0.npz")["values"]
+    assert cached.shape == (len(states), 6) and np.isfinite(cached).all()
+    assert ensemble.main(["--states", str(states_folder), "--dynamics", gan, "--out", str(out)]) == 2  # one model

@@ -1,0 +1,168 @@
+"""Decision rules over an ensemble of learned models, on the offline planning benchmark's states.
+
+    python scripts/ensemble_rules.py --states STATES --depth 1 --out OUT \
+        --dynamics pretrained/breakout/planning.pt results/breakout/planner-benchmark/sibling-reader/model.pt
+
+Each model's tree is run alone from every state (w = 1, tau = 0, as ``gantree eval-planner`` does; the
+root values are kept in OUT/values-<k>.npz, so a second run with more rules plans nothing again). Then,
+fitted on the fit split (even games) and reported on the test split (odd games), against the oracle tree
+at the same depth:
+
+- ``member k``: each model alone with its fitted (w, tau): ``gantree eval-planner``'s fitted row;
+- ``mean``: the members' root values averaged, then a fitted (w, tau);
+- ``consensus``: every member's fitted rule, and an override of the DQN only where all of them pick the
+  same other action (else the DQN's action);
+- ``widened``: the averaged values with a trust margin widened where the members disagree: the best
+  action replaces the DQN's only when its score margin over the DQN's action exceeds tau + k * (the
+  members' standard deviation of that margin); (w, tau, k) fitted.
+
+Writes OUT/ensemble.json and prints a markdown table (benchmark.md's columns).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from gantree.agents import load_agent
+from gantree.errors import GantreeError, UsageError
+from gantree.files import atomic_write_json, file_digest
+from gantree.planner_benchmark import (
+    BLENDS,
+    REGRET_DECIMALS,
+    TOLERANCES,
+    PlannerValues,
+    decision_metrics,
+    fit_rule,
+    load_states,
+    plan_states,
+)
+from gantree.planning.rule import choose_actions, decision_scores
+
+SPREADS = (0.0, 0.5, 1.0, 2.0, 4.0)
+"""The grid of k, the disagreement multiplier of the widened rule."""
+
+
+def member_values(states, qnet, dynamics: str, depth: int, cache: Path, agent_file: str) -> PlannerValues:
+    """The tree's root values over ``dynamics`` from every state (cached in ``cache``, keyed by the model's
+    digest and the depth)."""
+    key = {"dynamics_sha1": file_digest(dynamics), "depth": depth, "states": len(states)}
+    if cache.exists():
+        stored = np.load(cache, allow_pickle=False)
+        if json.loads(str(stored["key"])) == key:
+            return PlannerValues(Path(dynamics).stem, depth, stored["values"], float(stored["q_scale"]),
+                                 str(stored["mode"]), float(stored["ms"]))
+    values = plan_states(states, qnet, dynamics, depth, Path(dynamics).stem, agent_file=Path(agent_file))
+    np.savez(cache, key=json.dumps(key), values=values.values, q_scale=values.q_scale, mode=values.value_mode,
+             ms=values.ms_per_decision)
+    return values
+
+
+def scores_of(states, values: PlannerValues, blend: float) -> np.ndarray:
+    return decision_scores(states.q.astype(np.float64), values.values, blend, values.q_scale)
+
+
+def widened_actions(member_scores: np.ndarray, greedy: np.ndarray, tau: float, spread: float) -> np.ndarray:
+    """member_scores [M, S, A] -> int [S]: the mean's best action where its margin over the DQN's action
+    exceeds tau + spread * (the members' std of that margin), else the DQN's action."""
+    mean = member_scores.mean(axis=0)
+    best = choose_actions(mean, greedy, 0.0)
+    rows = np.arange(len(greedy))
+    margins = member_scores[:, rows, best] - member_scores[:, rows, greedy]  # [M, S]
+    trusted = margins.mean(axis=0) > tau + spread * margins.std(axis=0)
+    return np.where(trusted, best, greedy)
+
+
+def fit_widened(states, members: list[PlannerValues], oracle: np.ndarray, index: np.ndarray):
+    best, best_key = None, None
+    greedy = states.greedy[index]
+    for blend in BLENDS:
+        member_scores = np.stack([scores_of(states, m, blend)[index] for m in members])
+        for tau in TOLERANCES:
+            for spread in SPREADS:
+                figures = decision_metrics(widened_actions(member_scores, greedy, tau, spread), greedy, oracle[index])
+                key = (round(figures["regret"], REGRET_DECIMALS), -figures["agreement"], -blend, tau, spread)
+                if best_key is None or key < best_key:
+                    best, best_key = (blend, tau, spread), key
+    return best
+
+
+def rules(states, members: list[PlannerValues], oracle: np.ndarray) -> list[dict]:
+    fit, test = states.split("fit"), states.split("test")
+    greedy = states.greedy
+    rows = [{"rule": "DQN alone", **decision_metrics(greedy[test], greedy[test], oracle[test])}]
+    member_choices = []
+    for k, member in enumerate(members):
+        blend, tau = fit_rule(states, member, oracle, fit)
+        chosen = choose_actions(scores_of(states, member, blend), greedy, tau)
+        member_choices.append(chosen)
+        rows.append({"rule": f"member {k} ({member.model}): w {blend:g}, tau {tau:g}",
+                     **decision_metrics(chosen[test], greedy[test], oracle[test])})
+    mean = PlannerValues("mean", members[0].depth, np.mean([m.values for m in members], axis=0),
+                         members[0].q_scale, members[0].value_mode, sum(m.ms_per_decision for m in members))
+    blend, tau = fit_rule(states, mean, oracle, fit)
+    chosen = choose_actions(scores_of(states, mean, blend), greedy, tau)
+    rows.append({"rule": f"mean: w {blend:g}, tau {tau:g}", **decision_metrics(chosen[test], greedy[test], oracle[test])})
+    choices = np.stack(member_choices)
+    agreed = (choices == choices[0]).all(axis=0)
+    chosen = np.where(agreed, choices[0], greedy)
+    rows.append({"rule": "consensus of the members' fitted rules",
+                 **decision_metrics(chosen[test], greedy[test], oracle[test])})
+    blend, tau, spread = fit_widened(states, members, oracle, fit)
+    member_scores = np.stack([scores_of(states, m, blend) for m in members])
+    chosen = widened_actions(member_scores[:, test], greedy[test], tau, spread)
+    rows.append({"rule": f"widened: w {blend:g}, tau {tau:g}, k {spread:g}",
+                 **decision_metrics(chosen, greedy[test], oracle[test])})
+    return rows
+
+
+def table(rows: list[dict]) -> str:
+    def share(value):
+        return "-" if value is None else f"{100 * value:.1f}%"
+
+    lines = ["| rule | agreement | regret (x DQN) | opportunity: picks oracle's | risk: keeps | overrides | "
+             "override precision |", "|---|---|---|---|---|---|---|"]
+    for row in rows:
+        ratio = row["regret_ratio"]
+        lines.append(f"| {row['rule']} | {share(row['agreement'])} | {row['regret']:.4f} "
+                     f"({'-' if ratio is None else f'{ratio:.2f}x'}) | {share(row['opportunity_agreement'])} | "
+                     f"{share(row['risk_keep'])} | {share(row['override_rate'])} | {share(row['override_precision'])} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--states", type=Path, required=True, help="a state set of gantree eval-planner")
+    parser.add_argument("--dynamics", nargs="+", required=True, help="two or more dynamics checkpoints")
+    parser.add_argument("--depth", type=int, default=1)
+    parser.add_argument("--agent", help="the agent whose Q-network plans (default: the state set's)")
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args(argv)
+    try:
+        if len(args.dynamics) < 2:
+            raise UsageError("an ensemble needs two or more --dynamics")
+        states = load_states(args.states)
+        if args.depth not in states.oracle:
+            raise UsageError(f"{args.states} is labelled at depths {sorted(states.oracle)}, not {args.depth}")
+        agent_file = args.agent or states.meta["config"]["agent"]
+        qnet = load_agent(agent_file).qnet
+        args.out.mkdir(parents=True, exist_ok=True)
+        members = [member_values(states, qnet, d, args.depth, args.out / f"values-{k}.npz", agent_file)
+                   for k, d in enumerate(args.dynamics)]
+        rows = rules(states, members, states.oracle[args.depth])
+    except GantreeError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    atomic_write_json(args.out / "ensemble.json", {"states": str(args.states), "depth": args.depth,
+                                                   "dynamics": args.dynamics, "agent": agent_file, "rows": rows})
+    print(f"{len(states.split('test'))} test states, depth {args.depth}, agent {agent_file}\n")
+    print(table(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
