@@ -4,7 +4,8 @@
         --dynamics pretrained/breakout/planning.pt results/breakout/planner-benchmark/sibling-reader/model.pt
 
 Each model's tree is run alone from every state (w = 1, tau = 0, as ``gantree eval-planner`` does; the
-root values are kept in OUT/values-<k>.npz, so a second run with more rules plans nothing again). Then,
+root values are kept in OUT/values-<model digest>-d<depth>.npz, so another run over some of the same models
+in the same OUT plans nothing again). Then,
 fitted on the fit split (even games) and reported on the test split (odd games), against the oracle tree
 at the same depth:
 
@@ -16,7 +17,8 @@ at the same depth:
   action replaces the DQN's only when its score margin over the DQN's action exceeds tau + k * (the
   members' standard deviation of that margin); (w, tau, k) fitted.
 
-Writes OUT/ensemble.json and prints a markdown table (benchmark.md's columns).
+Writes OUT/ensemble.json and OUT/ensemble.md (a markdown table with benchmark.md's columns) and prints it;
+ensemble.json also holds each rule's figures on the fit split.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ import numpy as np
 
 from gantree.agents import load_agent
 from gantree.errors import GantreeError, UsageError
-from gantree.files import atomic_write_json, file_digest
+from gantree.files import atomic_write_json, atomic_write_text, file_digest
 from gantree.planner_benchmark import (
     BLENDS,
     REGRET_DECIMALS,
@@ -47,16 +49,18 @@ SPREADS = (0.0, 0.5, 1.0, 2.0, 4.0)
 """The grid of k, the disagreement multiplier of the widened rule."""
 
 
-def member_values(states, qnet, dynamics: str, depth: int, cache: Path, agent_file: str) -> PlannerValues:
-    """The tree's root values over ``dynamics`` from every state (cached in ``cache``, keyed by the model's
-    digest and the depth)."""
+def member_values(states, qnet, dynamics: str, depth: int, out: Path, agent_file: str) -> PlannerValues:
+    """The tree's root values over ``dynamics`` from every state (cached in ``out``, by the model's digest
+    and the depth)."""
     key = {"dynamics_sha1": file_digest(dynamics), "depth": depth, "states": len(states)}
+    cache = out / f"values-{key['dynamics_sha1']}-d{depth}.npz"
     if cache.exists():
         stored = np.load(cache, allow_pickle=False)
         if json.loads(str(stored["key"])) == key:
             return PlannerValues(Path(dynamics).stem, depth, stored["values"], float(stored["q_scale"]),
                                  str(stored["mode"]), float(stored["ms"]))
-    values = plan_states(states, qnet, dynamics, depth, Path(dynamics).stem, agent_file=Path(agent_file))
+    values = plan_states(states, qnet, dynamics, depth, Path(dynamics).stem, agent_file=Path(agent_file),
+                         progress=sys.stderr.isatty())
     np.savez(cache, key=json.dumps(key), values=values.values, q_scale=values.q_scale, mode=values.value_mode,
              ms=values.ms_per_decision)
     return values
@@ -92,32 +96,28 @@ def fit_widened(states, members: list[PlannerValues], oracle: np.ndarray, index:
 
 
 def rules(states, members: list[PlannerValues], oracle: np.ndarray) -> list[dict]:
+    """Every rule's actions in all states, fitted on the fit split; each row holds the test split's figures
+    and, under ``fit``, the fit split's."""
     fit, test = states.split("fit"), states.split("test")
     greedy = states.greedy
-    rows = [{"rule": "DQN alone", **decision_metrics(greedy[test], greedy[test], oracle[test])}]
+    chosen = {"DQN alone": greedy}
     member_choices = []
     for k, member in enumerate(members):
         blend, tau = fit_rule(states, member, oracle, fit)
-        chosen = choose_actions(scores_of(states, member, blend), greedy, tau)
-        member_choices.append(chosen)
-        rows.append({"rule": f"member {k} ({member.model}): w {blend:g}, tau {tau:g}",
-                     **decision_metrics(chosen[test], greedy[test], oracle[test])})
+        member_choices.append(choose_actions(scores_of(states, member, blend), greedy, tau))
+        chosen[f"member {k} ({member.model}): w {blend:g}, tau {tau:g}"] = member_choices[-1]
     mean = PlannerValues("mean", members[0].depth, np.mean([m.values for m in members], axis=0),
                          members[0].q_scale, members[0].value_mode, sum(m.ms_per_decision for m in members))
     blend, tau = fit_rule(states, mean, oracle, fit)
-    chosen = choose_actions(scores_of(states, mean, blend), greedy, tau)
-    rows.append({"rule": f"mean: w {blend:g}, tau {tau:g}", **decision_metrics(chosen[test], greedy[test], oracle[test])})
+    chosen[f"mean: w {blend:g}, tau {tau:g}"] = choose_actions(scores_of(states, mean, blend), greedy, tau)
     choices = np.stack(member_choices)
-    agreed = (choices == choices[0]).all(axis=0)
-    chosen = np.where(agreed, choices[0], greedy)
-    rows.append({"rule": "consensus of the members' fitted rules",
-                 **decision_metrics(chosen[test], greedy[test], oracle[test])})
+    chosen["consensus of the members' fitted rules"] = np.where((choices == choices[0]).all(axis=0), choices[0],
+                                                                greedy)
     blend, tau, spread = fit_widened(states, members, oracle, fit)
     member_scores = np.stack([scores_of(states, m, blend) for m in members])
-    chosen = widened_actions(member_scores[:, test], greedy[test], tau, spread)
-    rows.append({"rule": f"widened: w {blend:g}, tau {tau:g}, k {spread:g}",
-                 **decision_metrics(chosen, greedy[test], oracle[test])})
-    return rows
+    chosen[f"widened: w {blend:g}, tau {tau:g}, k {spread:g}"] = widened_actions(member_scores, greedy, tau, spread)
+    return [{"rule": rule, **decision_metrics(actions[test], greedy[test], oracle[test]),
+             "fit": decision_metrics(actions[fit], greedy[fit], oracle[fit])} for rule, actions in chosen.items()]
 
 
 def table(rows: list[dict]) -> str:
@@ -151,16 +151,18 @@ def main(argv: list[str]) -> int:
         agent_file = args.agent or states.meta["config"]["agent"]
         qnet = load_agent(agent_file).qnet
         args.out.mkdir(parents=True, exist_ok=True)
-        members = [member_values(states, qnet, d, args.depth, args.out / f"values-{k}.npz", agent_file)
-                   for k, d in enumerate(args.dynamics)]
+        members = [member_values(states, qnet, d, args.depth, args.out, agent_file) for d in args.dynamics]
         rows = rules(states, members, states.oracle[args.depth])
     except GantreeError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     atomic_write_json(args.out / "ensemble.json", {"states": str(args.states), "depth": args.depth,
                                                    "dynamics": args.dynamics, "agent": agent_file, "rows": rows})
-    print(f"{len(states.split('test'))} test states, depth {args.depth}, agent {agent_file}\n")
-    print(table(rows))
+    text = (f"{len(states.split('test'))} held-out states of {args.states} (fit split: "
+            f"{len(states.split('fit'))}), depth {args.depth}, agent {agent_file}, members: "
+            f"{', '.join(args.dynamics)}\n\n{table(rows)}\n")
+    atomic_write_text(args.out / "ensemble.md", text)
+    print(text, end="")
     return 0
 
 

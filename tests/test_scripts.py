@@ -73,8 +73,9 @@ def test_ensemble_rules_by_hand_and_on_real_states(tmp_path):
     rows = {row["rule"].split(":")[0].split(" (")[0]: row for row in saved}
     for rule in ("mean", "consensus of the members' fitted rules"):
         assert rows[rule]["regret"] == rows["member 0"]["regret"], rule
+        assert rows[rule]["fit"]["regret"] == rows["member 0"]["fit"]["regret"], rule
     assert rows["DQN alone"]["override_rate"] == 0.0
     states = load_states(states_folder)
-    cached = np.load(out / "values-0.npz")["values"]
+    cached = np.load(next(out.glob("values-*-d1.npz")))["values"]
     assert cached.shape == (len(states), 6) and np.isfinite(cached).all()
     assert ensemble.main(["--states", str(states_folder), "--dynamics", gan, "--out", str(out)]) == 2  # one model
