@@ -24,7 +24,7 @@ from .devices import resolve_device
 from .envs import AtariEnv
 from .errors import UsageError
 from .files import atomic_write_json, atomic_write_text, file_digest
-from .models.dynamics import BUILT_IN_DYNAMICS
+from .models.kinds import BUILT_IN_DYNAMICS
 from .planning.registry import planner_entry
 from .playing import evaluate_agent, evaluation_settings, game_statistics, play_games
 from .processes import die_with_parent
@@ -58,13 +58,15 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
     played_settings = replace(settings, noop_max=cfg.noop_max)
     env = AtariEnv(played_settings)
     tree = planner_entry(cfg.planner).needs_model  # it plans over --dynamics
-    options = {"simulations": cfg.simulations} if cfg.simulations is not None else {}
+    options = {name: value for name, value in (("simulations", cfg.simulations), ("members", cfg.members))
+               if value is not None}
     loader = dict(path=cfg.agent, planner=cfg.planner, depth=cfg.depth, dynamics=cfg.dynamics if tree else None,
                   tie_tolerance=cfg.tie_tolerance, blend=cfg.blend, device=cfg.device, options=options)
     agent = _load_evaluated_agent(loader, env)
     rule = agent.planner.settings() if tree else {}  # as resolved from the options and the model's defaults
     digests = {"agent_sha1": _model_digest(cfg.agent, "agent"),
-               "dynamics_sha1": _model_digest(cfg.dynamics, "dynamics") if tree else None}
+               "dynamics_sha1": _model_digest(cfg.dynamics, "dynamics") if tree else None,
+               **({"members_sha1": [_model_digest(m, "dynamics") for m in cfg.members]} if cfg.members else {})}
     recorded = {"agent_path": str(cfg.agent), "planner": cfg.planner, "depth": rule.get("depth", 0),
                 "dynamics": cfg.dynamics if tree else None, "tie_tolerance": rule.get("tie_tolerance"),
                 "blend": rule.get("blend"), "settings": settings.to_dict(), "noop_max": cfg.noop_max,
@@ -200,7 +202,9 @@ def agent_table_row(result: dict[str, Any]) -> str:
     planned = result.get("depth", 0) > 0
     what = "DQN"
     if planned:
-        rule = decision_rule(result.get("blend") or 1.0, result["tie_tolerance"])
+        members = (result.get("planner_options") or {}).get("members")
+        rule = ("; ".join(f"{m['model']} {decision_rule(m['blend'], m['tie_tolerance'])}" for m in members)
+                if members else decision_rule(result.get("blend") or 1.0, result["tie_tolerance"]))
         search = result.get("search_label") or f"tree d={result['depth']}"  # files before MCTS: the tree
         what = f"DQN + {search} over {result['dynamics']} ({rule})"
     if result.get("protocol", "paper") != "paper":

@@ -370,8 +370,14 @@ def build_planner(qnet: QNetwork, planner: str | None, depth: int | None = None,
         model = resolve_dynamics(dynamics, env, qnet.cfg, game, planner)
     elif dynamics is not None:
         raise UsageError(f"dynamics {dynamics!r} given without a planner: pass planner='tree' or 'mcts'")
+    options = {k: v for k, v in options.items() if v is not None}
+    for name in entry.model_options:  # options naming further models: resolved and checked as dynamics is
+        if name in options:
+            if isinstance(options[name], str | Path) or not options[name]:
+                raise UsageError(f"planner {planner!r}: {name} must be a list of one or more models")
+            options[name] = [resolve_dynamics(m, env, qnet.cfg, game, planner) for m in options[name]]
     request = PlannerRequest(qnet.q_values, qnet.cfg.num_actions, qnet.cfg.history, model, depth, tie_tolerance,
-                             blend, gamma, {k: v for k, v in options.items() if v is not None})
+                             blend, gamma, options)
     return entry.build(request)
 
 

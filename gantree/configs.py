@@ -361,12 +361,16 @@ class EvaluateConfig:
     """Full games to play."""
     planner: PlannerName = "none"
     """none: the DQN alone; tree: breadth-first tree to --depth (Algorithm 1); mcts: pUCT Monte Carlo tree
-    search, --simulations per decision (gantree.planning.PLANNERS)."""
+    search, --simulations per decision; consensus: a tree over --dynamics and over each of --members, each
+    with its own stored rule, overriding the DQN only where all choose the same action
+    (gantree.planning.PLANNERS)."""
     depth: int | None = None
     """Tree depth d (with --planner tree; default: the dynamics checkpoint's planning default, else 1), or
     MCTS's maximum depth (default 8)."""
     simulations: int | None = None
     """With --planner mcts: simulations per decision, each one model prediction (default 64)."""
+    members: list[str] | None = None
+    """With --planner consensus: the further models (checkpoints or shipped names) beside --dynamics."""
     dynamics: str = "copy"
     """With --planner tree or mcts: copy, oracle (the real emulator: an upper bound), or a dynamics checkpoint
     (a planning.pt carries its fitted depth, --blend and --tie-tolerance as defaults)."""

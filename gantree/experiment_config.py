@@ -15,8 +15,7 @@ from typing import Any, Literal
 
 from .configs import TrainAgentConfig, TrainModelConfig
 from .errors import UsageError
-from .models.dynamics import BUILT_IN_DYNAMICS
-from .models.kinds import ModelKindName
+from .models.kinds import BUILT_IN_DYNAMICS, ModelKindName
 from .planning.registry import PlannerName, planner_entry
 from .typed_tables import parse_table
 

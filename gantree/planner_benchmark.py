@@ -46,7 +46,7 @@ from .envs import AtariEnv
 from .errors import UsageError
 from .files import atomic_write, atomic_write_json, atomic_write_text, file_digest, make_folder
 from .locks import writer_lock
-from .models.dynamics import BUILT_IN_DYNAMICS
+from .models.kinds import BUILT_IN_DYNAMICS
 from .planning.planner import Planner
 from .planning.registry import planner_entry
 from .planning.tree import check_depth, choose_actions, decision_scores

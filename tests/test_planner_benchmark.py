@@ -196,6 +196,36 @@ def test_eval_planner_scores_mcts_through_the_registry(pong_states, tmp_path):
     assert "| gan | 1 | MCTS 64 sims, strict |" in (tmp_path / "mcts" / "benchmark.md").read_text()
 
 
+def test_consensus_overrides_the_dqn_only_where_every_member_tree_agrees(pong_states):
+    """On real Pong states: the consensus takes the members' common action where their own trees agree,
+    the DQN's elsewhere; a consensus of one model twice is that model's tree; bad members are refused."""
+    states = load_states(pong_states)
+    fast = "pretrained/pong/gan-fast.pt"
+    consensus = load_agent(PONG_DQN, planner="consensus", dynamics=PONG_GAN, members=[fast]).planner
+    members = [load_agent(PONG_DQN, planner="tree", dynamics=m).planner for m in (PONG_GAN, fast)]
+    twice = load_agent(PONG_DQN, planner="consensus", dynamics=PONG_GAN, members=[PONG_GAN]).planner
+    agreed = disagreed = 0
+    for s in range(len(states)):
+        frames, actions = states.frames[s], states.actions[s, 3 - consensus.actions_kept:]
+        plan = consensus.plan(frames, actions)
+        own = [m.plan(frames, actions[len(actions) - m.actions_kept:]).action for m in members]
+        assert plan.extras["member_actions"] == own
+        expected = own[0] if own[0] == own[1] else plan.greedy_action
+        assert plan.action == expected
+        agreed += own[0] == own[1] != plan.greedy_action
+        disagreed += own[0] != own[1]
+        assert twice.plan(frames, actions).action == own[0]
+    assert agreed and disagreed  # both cases met: the check can fail
+    assert consensus.describe() == "consensus of 2 trees d=1" and len(consensus.settings()["members"]) == 2
+    with pytest.raises(UsageError, match="needs further models"):
+        load_agent(PONG_DQN, planner="consensus", dynamics=PONG_GAN)
+    with pytest.raises(UsageError, match="must be a list"):
+        load_agent(PONG_DQN, planner="consensus", dynamics=PONG_GAN, members=fast)
+    with pytest.raises(UsageError, match="different depths"):
+        planning = export_planning(PONG_GAN, pong_states.parent / "d2.pt", {"depth": 2, "blend": 1.0, "tie_tolerance": 0.0})
+        load_agent(PONG_DQN, planner="consensus", dynamics=planning, members=[fast])
+
+
 @pytest.mark.parametrize("options,message", [
     ({"simulations": 8}, "--simulations is an option of --planner mcts"),
     ({"unvisited": "q"}, "--unvisited is an option of --planner mcts"),

@@ -61,10 +61,6 @@ def to_uint8(frames: torch.Tensor) -> torch.Tensor:
     return frames.float().add(1.0).mul_(127.5).round_().clamp_(0, 255).to(torch.uint8)
 
 
-# The names a ``--dynamics`` option takes besides a checkpoint path: copy-last-frame and the emulator.
-BUILT_IN_DYNAMICS = ("copy", "oracle")
-
-
 class CopyLastDynamics:
     """The null model: the next frame is the last frame. No reward or termination."""
 

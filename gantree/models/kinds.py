@@ -24,6 +24,9 @@ from typing import Any, Literal
 
 from ..errors import UsageError
 
+BUILT_IN_DYNAMICS = ("copy", "oracle")
+"""The names a ``--dynamics`` option takes besides a checkpoint: copy-last-frame and the live emulator."""
+
 
 @dataclass(frozen=True)
 class ModelKind:

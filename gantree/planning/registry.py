@@ -27,6 +27,9 @@ class PlannerEntry:
     """One line for help texts and reports."""
     needs_model: bool
     """It plans over a model (``--dynamics``); the DQN alone does not."""
+    model_options: tuple[str, ...] = ()
+    """Its options that name further models (lists of checkpoint paths or shipped names), resolved and
+    checked against the agent as ``--dynamics`` is before the planner is built."""
 
     def build(self, request: PlannerRequest) -> Planner:
         return importlib.import_module(self.module).build(request)
@@ -38,6 +41,8 @@ PLANNERS: dict[str, PlannerEntry] = {
                          needs_model=True),
     "mcts": PlannerEntry("gantree.planning.mcts", "pUCT Monte Carlo tree search, DQN softmax prior and max-Q leaves",
                          needs_model=True),
+    "consensus": PlannerEntry("gantree.planning.consensus", "trees over several models, each with its own rule; "
+                              "their common action, else the DQN's", needs_model=True, model_options=("members",)),
 }
 """Name -> :class:`PlannerEntry` (builder module, description, whether it plans over a model)."""
 

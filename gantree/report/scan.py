@@ -12,8 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..models.dynamics import BUILT_IN_DYNAMICS
-from ..models.kinds import MODEL_KINDS
+from ..models.kinds import BUILT_IN_DYNAMICS, MODEL_KINDS
 
 GAME_ORDER = ("pong", "breakout", "ms_pacman", "beam_rider")
 """The paper's games, in its order; other games follow alphabetically."""

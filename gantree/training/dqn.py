@@ -49,7 +49,7 @@ from ..cpu_memory import keep_large_allocations
 from ..devices import resolve_device
 from ..envs import AtariEnv, EnvSettings, env_settings, parse_frame_size
 from ..errors import GantreeError, UsageError, require
-from ..models.dynamics import BUILT_IN_DYNAMICS
+from ..models.kinds import BUILT_IN_DYNAMICS
 from ..models.qnet import QNetConfig, QNetwork
 from ..planning.registry import PLANNERS, planner_entry
 from ..planning.rule import MAX_DEPTH
