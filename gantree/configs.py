@@ -369,8 +369,6 @@ class EvaluateConfig:
     MCTS's maximum depth (default 8)."""
     simulations: int | None = None
     """With --planner mcts: simulations per decision, each one model prediction (default 64)."""
-    members: list[str] | None = None
-    """With --planner consensus: the further models (checkpoints or shipped names) beside --dynamics."""
     dynamics: str = "copy"
     """With --planner tree or mcts: copy, oracle (the real emulator: an upper bound), or a dynamics checkpoint
     (a planning.pt carries its fitted depth, --blend and --tie-tolerance as defaults)."""
@@ -411,6 +409,8 @@ class EvaluateConfig:
     """Where the Q-network and a learned model run: auto takes a CUDA GPU when present, else the CPU."""
     quiet: bool = False
     """No progress bar (games done, the current game's agent steps and score, time left) on stderr."""
+    members: list[str] | None = None
+    """With --planner consensus: the further models (checkpoints or shipped names) beside --dynamics."""
 
 
 # --- gantree eval-planner (gantree.planner_benchmark) -------------------------------------------

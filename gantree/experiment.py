@@ -337,8 +337,9 @@ def evaluate_step(exp: Experiment, planner: PlannerSpec) -> PipelineStep:
 
         with writer_lock(out, "evaluate"):
             partial = (out / "episodes.jsonl").exists() and not (out / "evaluation.json").exists()
-            cfg = EvaluateConfig(agent, out, exp.config.evaluate.episodes, planner.planner if tree else "none",
-                                 planner.depth, planner.simulations, dynamics, seed=exp.config.seed,
+            cfg = EvaluateConfig(agent, out, exp.config.evaluate.episodes, planner=planner.planner if tree else "none",
+                                 depth=planner.depth, simulations=planner.simulations, dynamics=dynamics,
+                                 seed=exp.config.seed,
                                  overwrite=not partial, resume=partial,
                                  max_episode_steps=exp.config.evaluate.max_episode_steps,
                                  quiet=not sys.stderr.isatty())  # a bar only on a terminal, as the other steps
