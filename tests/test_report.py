@@ -363,3 +363,15 @@ def test_table1_shows_one_row_per_paper_row_and_the_legend_says_what_each_model_
         "gan_2000", "runs/pong-gan/checkpoints/ckpt-00002000.pt")
     assert model_description("gan_fast", "pretrained/pong/gan-fast.pt").endswith("the shipped pong/gan-fast.pt")
     assert "a dynamics model" not in html
+
+
+def test_a_consensus_row_names_its_members():
+    """An evaluation of the consensus planner is labelled by its members, not by the first member's rule."""
+    from gantree.report.scan import Evaluation
+
+    data = {"planner": "gan", "depth": 1, "search_label": "consensus of 2 trees d=1", "tie_tolerance": 0.0,
+            "planner_options": {"members": [{"model": "gan", "blend": 0.7, "tie_tolerance": 0.0},
+                                            {"model": "l2", "blend": 0.8, "tie_tolerance": 0.005}]}}
+    assert Evaluation(Path("e"), data).label == "DQN + consensus of 2 trees d=1 over gan, l2 (each with its own rule)"
+    tree = {"planner": "gan", "depth": 1, "search_label": "tree d=1", "tie_tolerance": 0.0}
+    assert Evaluation(Path("e"), tree).label == "DQN + tree d=1 over gan (strict argmax)"

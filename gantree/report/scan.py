@@ -75,6 +75,10 @@ class Evaluation:
         label = agent_label(planner != "none", self.data.get("depth", 1), planner, self.data.get("search_label"))
         if planner == "none":
             return label
+        members = (self.data.get("planner_options") or {}).get("members")
+        if members:  # a consensus: each member tree decides with its own rule
+            search = self.data.get("search_label") or "consensus"
+            return f"DQN + {search} over {', '.join(m['model'] for m in members)} (each with its own rule)"
         # Files written before the option existed used 1e-6: the paper's strict argmax.
         tolerance = self.data.get("tie_tolerance") or 1e-6
         return label + (" (strict argmax)" if tolerance < 1e-4 else f" (ties within {tolerance:g})")
