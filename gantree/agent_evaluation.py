@@ -198,7 +198,9 @@ AGENT_TABLE_HEADER = ("| game | agent | raw score (mean ± std) | s.e. | episode
 
 def agent_table_row(result: dict[str, Any]) -> str:
     """The agent-table row of an evaluation (what evaluation.json holds; older files lack the blend, the
-    standard error and the override rate: the blend is then 1, the others are computed or shown as -)."""
+    standard error and the override rate: the blend is then 1, the others are computed or shown as -). The
+    overrides column gives the share of planned decisions that override the DQN, and where the log counted
+    them the effective ones: overrides whose action leads the emulator elsewhere than the DQN's would."""
     planned = result.get("depth", 0) > 0
     what = "DQN"
     if planned:
@@ -221,6 +223,9 @@ def agent_table_row(result: dict[str, Any]) -> str:
         sem = float(scores.std(ddof=1) / np.sqrt(len(scores)))
     rate = result.get("override_rate")
     overrides = "-" if not planned or rate is None else f"{100 * rate:.1f}%"
+    effective = result.get("effective_override_rate")
+    if planned and rate and effective is not None:  # overrides to a twin action change nothing
+        overrides += f" ({100 * effective:.1f}% effective)"
     return (f"| {result['game']} | {what} | {result['score_mean']:.1f} ± {result['score_std']:.1f} | "
             f"{'-' if sem is None else f'{sem:.1f}'} | {games} | {overrides} | {result['latency_ms']['mean']:.1f} ms |")
 

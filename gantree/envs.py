@@ -332,6 +332,29 @@ class AtariEnv(gym.Env):
         self._np_random.bit_generator.state = rng_state
         self._last_action = last_action
 
+    def same_outcome(self, action: int, other: int) -> bool:
+        """Whether ``action`` and ``other`` are twins here, such as Pong's FIRE and NOOP: one agent step with
+        each, then one with NOOP (action 0), give the same screens and rewards and end the game alike, and the
+        same emulator RAM after the NOOP (right after the step a byte may still latch the button). Both draw the
+        same sticky frames; the env is left as it was."""
+        if action == other:
+            return True
+        state = self.clone_state()
+        outcomes = []
+        try:
+            for candidate in (action, other):
+                self.restore_state(state)
+                outcome = []
+                for step_action in (candidate, 0):
+                    _, reward, terminated, _, _ = self.step(step_action)
+                    outcome += [np.stack(self._raw).tobytes(), reward, terminated]
+                    if terminated:
+                        break
+                outcomes.append((*outcome, self._ale.getRAM().tobytes()))
+        finally:
+            self.restore_state(state)
+        return outcomes[0] == outcomes[1]
+
     @property
     def observation(self) -> np.ndarray | None:
         """The last observation returned by reset/step."""

@@ -21,7 +21,10 @@ or MCTS to at most d steps down; either is judged by the oracle *tree* at depth 
 - the *opportunity* set (the oracle tree and the DQN disagree: where planning can gain) and the
   *risk* set (they agree: where it can lose): agreement on each;
 - *override rate* (the rule leaves the DQN's action) and *override precision* (overrides the oracle
-  rates above the DQN's action);
+  rates above the DQN's action); the *neutral* overrides, to an action the oracle values exactly as the
+  DQN's (a twin such as Pong's FIRE for NOOP), and the precision of the others (*effective* precision);
+  the opportunity and risk sets judged by value as well (the chosen action has zero regret: the oracle's
+  action or its twin);
 - *value-difference error*: the mean |.| of the model's centred per-action values minus the
   oracle's (the part of the tree's signal that is model error);
 - ms per decision of the planner alone.
@@ -58,6 +61,9 @@ BLENDS = tuple(round(0.1 * k, 1) for k in range(11))
 """The blend weights w the fit tries."""
 TOLERANCES = (0.0, 0.001, 0.002, 0.005, 0.01, 0.02, 0.03, 0.05, 0.1, 0.2)
 """The trust margins tau the fit tries (value units)."""
+EQUAL_VALUES = 1e-5
+"""Oracle values this close are one value (value units): without AVX512 the Q-network's values of two
+identical successors, such as Pong's FIRE and NOOP, can differ by a few fp32 units in the last place."""
 PAST_ACTIONS = 3
 """Past actions stored per state (models that see up to 4 actions, the one taken included)."""
 
@@ -333,6 +339,9 @@ def decision_metrics(chosen: np.ndarray, greedy: np.ndarray, oracle: np.ndarray)
     regret = oracle.max(axis=1) - oracle[rows, chosen]
     dqn_regret = oracle.max(axis=1) - oracle[rows, greedy]
     opportunity, override = best != greedy, chosen != greedy
+    # An override to an action the oracle values exactly as the DQN's (Pong's FIRE for NOOP: a twin) is
+    # neither right nor wrong: it changes nothing the oracle can see (to a few fp32 units of rounding).
+    neutral = override & (np.abs(oracle[rows, chosen] - oracle[rows, greedy]) <= EQUAL_VALUES)
     mean = float(regret.mean())
     dqn_mean = float(dqn_regret.mean())
 
@@ -350,6 +359,11 @@ def decision_metrics(chosen: np.ndarray, greedy: np.ndarray, oracle: np.ndarray)
         "risk_keep": share(chosen == best, ~opportunity),
         "override_rate": float(override.mean()),
         "override_precision": share(oracle[rows, chosen] > oracle[rows, greedy], override),
+        "neutral_override_rate": float(neutral.mean()),
+        # The same two sets judged by value: an action the oracle values as its best (a twin of it) counts.
+        "opportunity_zero_regret": share(regret <= EQUAL_VALUES, opportunity),
+        "risk_zero_regret": share(regret <= EQUAL_VALUES, ~opportunity),
+        "effective_override_precision": share(oracle[rows, chosen] > oracle[rows, greedy], override & ~neutral),
     }
 
 
@@ -534,6 +548,28 @@ def _share(value: float | None) -> str:
     return "-" if value is None else f"{100 * value:.1f}%"
 
 
+def by_value_cell(figures: dict[str, Any], split: str) -> str:
+    """The opportunity (``split`` ``opportunity``) or risk (``risk``) cell: ``37.3%``, or ``37.3% (40.0% by
+    value)`` where picking a twin of the oracle's action makes a difference."""
+    by_action = figures["opportunity_agreement" if split == "opportunity" else "risk_keep"]
+    by_value = figures.get(f"{split}_zero_regret")
+    return _share(by_action) if by_value in (None, by_action) else f"{_share(by_action)} ({_share(by_value)} by value)"
+
+
+def overrides_cell(figures: dict[str, Any]) -> str:
+    """``41.0%``, or ``41.0% (30.0% neutral)`` where some overrides pick an action the oracle values equally
+    (rows written before the neutral count show the rate alone)."""
+    neutral = figures.get("neutral_override_rate")
+    rate = _share(figures["override_rate"])
+    return rate if not neutral else f"{rate} ({_share(neutral)} neutral)"
+
+
+def precision_cell(figures: dict[str, Any]) -> str:
+    """``46.0%``, or ``46.0% (80.0% effective)``: the precision of the overrides that are not neutral."""
+    precision, effective = _share(figures["override_precision"]), figures.get("effective_override_precision")
+    return precision if not figures.get("neutral_override_rate") else f"{precision} ({_share(effective)} effective)"
+
+
 def _planner_label(row: dict[str, Any]) -> str:
     """``tree`` or ``MCTS 10 sims`` (``, unvisited q`` where set; rows written before planners were
     recorded are trees)."""
@@ -564,7 +600,7 @@ def markdown_table(result: dict[str, Any]) -> str:
             lines.append(
                 f"| {Path(row['dynamics']).stem} | {row['depth']} | {name} | {_share(figures['agreement'])} | "
                 f"{figures['regret']:.4f} ({'-' if ratio is None else f'{ratio:.2f}x'}) | "
-                f"{_share(figures['opportunity_agreement'])} | {_share(figures['risk_keep'])} | "
-                f"{_share(figures['override_rate'])} | {_share(figures['override_precision'])} | "
+                f"{by_value_cell(figures, 'opportunity')} | {by_value_cell(figures, 'risk')} | "
+                f"{overrides_cell(figures)} | {precision_cell(figures)} | "
                 f"{row['value_difference_error']:.4f} | {row['ms_per_decision']:.1f} |")
     return "\n".join(lines) + "\n"

@@ -37,6 +37,7 @@ class _Game:
     length: int = 0
     planned: int = 0
     overrides: int = 0
+    effective_overrides: int = 0
     latencies: list[float] = field(default_factory=list)
     fingerprint: Any = field(default_factory=hashlib.sha1)
 
@@ -45,7 +46,10 @@ class _Game:
         self.latencies.append(latency_ms)
         if plan is not None:
             self.planned += 1
-            self.overrides += plan.overrode
+            if plan.overrode:
+                self.overrides += 1
+                # The emulator only labels the override (its action was already chosen without it).
+                self.effective_overrides += not env.same_outcome(plan.action, plan.greedy_action)
         self.fingerprint.update(np.ascontiguousarray(self.observation).data)
         self.fingerprint.update(bytes([int(action)]))
         self.observation, reward, terminated, truncated, _ = env.step(action)
@@ -56,7 +60,8 @@ class _Game:
     def record(self, truncated: bool) -> dict[str, Any]:
         return {"episode": self.episode, "score": self.score, "length": self.length, "truncated": bool(truncated),
                 "game_sha1": self.fingerprint.hexdigest()[:16], "planned_decisions": self.planned,
-                "overrides": self.overrides, "latency_ms": self.latencies}
+                "overrides": self.overrides, "effective_overrides": self.effective_overrides,
+                "latency_ms": self.latencies}
 
 
 def play_games(batch: AgentBatch, envs: list[AtariEnv], episodes: list[int], seed: int,
@@ -205,6 +210,9 @@ def game_statistics(records: list[dict[str, Any]]) -> dict[str, Any]:
     ms = np.concatenate([np.asarray(r["latency_ms"], dtype=np.float64) for r in records])
     planned = sum(r.get("planned_decisions", 0) for r in records)
     overrides = sum(r.get("overrides", 0) for r in records)
+    # Logs from before the count lack it: no rate then rather than a partial one.
+    effective = (sum(r["effective_overrides"] for r in records)
+                 if all("effective_overrides" in r for r in records) else None)
     return {
         "episodes": len(records),
         "scores": scores,
@@ -213,6 +221,7 @@ def game_statistics(records: list[dict[str, Any]]) -> dict[str, Any]:
         "score_std": float(np.std(scores)),
         "score_sem": float(np.std(scores, ddof=1) / np.sqrt(len(scores))) if len(scores) > 1 else None,
         "override_rate": overrides / planned if planned else None,
+        "effective_override_rate": effective / planned if planned and effective is not None else None,
         "truncated_episodes": sum(r["truncated"] for r in records),
         "distinct_games": distinct,
         "decisions": int(ms.size),

@@ -38,10 +38,13 @@ from gantree.planner_benchmark import (
     REGRET_DECIMALS,
     TOLERANCES,
     PlannerValues,
+    by_value_cell,
     decision_metrics,
     fit_rule,
     load_states,
+    overrides_cell,
     plan_states,
+    precision_cell,
 )
 from gantree.planning.rule import choose_actions, decision_scores
 
@@ -129,8 +132,8 @@ def table(rows: list[dict]) -> str:
     for row in rows:
         ratio = row["regret_ratio"]
         lines.append(f"| {row['rule']} | {share(row['agreement'])} | {row['regret']:.4f} "
-                     f"({'-' if ratio is None else f'{ratio:.2f}x'}) | {share(row['opportunity_agreement'])} | "
-                     f"{share(row['risk_keep'])} | {share(row['override_rate'])} | {share(row['override_precision'])} |")
+                     f"({'-' if ratio is None else f'{ratio:.2f}x'}) | {by_value_cell(row, 'opportunity')} | "
+                     f"{by_value_cell(row, 'risk')} | {overrides_cell(row)} | {precision_cell(row)} |")
     return "\n".join(lines)
 
 

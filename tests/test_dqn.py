@@ -682,3 +682,37 @@ def test_sigterm_stops_at_a_checkpoint_and_resumes(tmp_path):
     assert resumed.returncode == 0, resumed.stderr
     assert f"from agent step {stopped_at}" in resumed.stdout and "with its replay buffer" in resumed.stdout
     assert json.loads((out / "summary.json").read_text())["agent_steps"] == stopped_at + 50
+
+
+def test_a_game_counts_the_overrides_that_change_the_emulators_course():
+    """Overriding Pong's NOOP with its twin FIRE is an override but not an effective one; RIGHT is both.
+    Counting them leaves the game as it would have been."""
+    from types import SimpleNamespace
+
+    from gantree.agent_evaluation import agent_table_row
+    from gantree.playing import _Game, game_statistics
+
+    def play(env, plans):
+        observation, _ = env.reset(seed=5)
+        game = _Game(0, observation)
+        frames = []
+        for plan in plans:
+            game.step(env, plan.action, plan, 1.0)
+            frames.append(game.observation.copy())
+        return game, np.stack(frames)
+
+    plans = ([SimpleNamespace(action=0, greedy_action=0, overrode=False)] * 60
+             + [SimpleNamespace(action=1, greedy_action=0, overrode=True)] * 20
+             + [SimpleNamespace(action=2, greedy_action=0, overrode=True)] * 20)
+    game, frames = play(make_env("pong"), plans)
+    record = game.record(False)
+    assert record["overrides"] == 40 and 0 < record["effective_overrides"] <= 20
+    _, unplanned = play(make_env("pong"), [SimpleNamespace(action=p.action, greedy_action=p.action, overrode=False)
+                                           for p in plans])
+    np.testing.assert_array_equal(frames, unplanned)
+    stats = game_statistics([record])
+    assert stats["override_rate"] == 0.4 and stats["effective_override_rate"] == record["effective_overrides"] / 100
+    row = agent_table_row({**stats, "game": "pong", "depth": 1, "tie_tolerance": 0.0, "dynamics": "m.pt"})
+    assert f"40.0% ({record['effective_overrides']:.1f}% effective)" in row
+    old = {k: v for k, v in record.items() if k != "effective_overrides"}  # a log from before the count
+    assert game_statistics([old, record])["effective_override_rate"] is None

@@ -240,3 +240,31 @@ def test_raw_screens_are_what_the_observation_pools():
     for action in np.random.default_rng(0).integers(0, 9, 30):
         observation, *_ = small.step(int(action))
     np.testing.assert_array_equal(observation, cv2.resize(screens.max(axis=0), (84, 84), interpolation=cv2.INTER_AREA))
+
+
+def _free_paddle_state(env):
+    """Step Pong with NOOP until its paddle can move (RIGHT and NOOP lead apart)."""
+    for _ in range(400):
+        if not env.same_outcome(2, 0):
+            return
+        env.step(0)
+    raise AssertionError("the paddle never moved")
+
+
+@pytest.mark.parametrize("protocol", ["paper", "machado"])
+def test_twin_actions_have_the_same_outcome_and_leave_the_env_as_it_was(protocol):
+    env = make_env("pong", protocol=protocol)
+    env.reset(seed=5)
+    _free_paddle_state(env)
+    state = env.clone_state()
+    # Pong: NOOP, FIRE, RIGHT, LEFT, RIGHTFIRE, LEFTFIRE; FIRE does nothing (the serve is automatic).
+    assert env.same_outcome(0, 1) and env.same_outcome(2, 4) and env.same_outcome(3, 5)
+    assert not env.same_outcome(0, 2) and not env.same_outcome(2, 3) and not env.same_outcome(1, 4)
+    after = [env.step(a)[0].copy() for a in (2, 2, 3)]
+    env.restore_state(state)
+    np.testing.assert_array_equal(np.stack(after), np.stack([env.step(a)[0] for a in (2, 2, 3)]))
+    breakout = make_env("breakout", protocol=protocol)
+    breakout.reset(seed=5)
+    for _ in range(5):
+        breakout.step(0)
+    assert not breakout.same_outcome(1, 0)  # FIRE serves the ball

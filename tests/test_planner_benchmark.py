@@ -13,11 +13,14 @@ from gantree.models.learned import load_dynamics
 from gantree.planner_benchmark import (
     EvalPlannerConfig,
     StateSetConfig,
+    by_value_cell,
     decision_metrics,
     export_planning,
     fit_rule,
     load_states,
     make_states,
+    overrides_cell,
+    precision_cell,
     run_eval_planner,
 )
 from gantree.planning.tree import TreeSearchConfig, choose_actions, decision_scores
@@ -116,6 +119,18 @@ def test_decision_metrics_by_hand():
     assert m["risk_keep"] == 0.5  # states 0 and 2: left the oracle's action in state 0
     assert m["override_rate"] == pytest.approx(2 / 3)
     assert m["override_precision"] == 0.5  # state 1's override is better, state 0's is not
+    assert m["neutral_override_rate"] == 0.0 and m["effective_override_precision"] == 0.5
+    # A fourth state whose override picks a twin (the oracle values it exactly as the DQN's action).
+    m = decision_metrics(np.append(chosen, 1), np.append(greedy, 0), np.vstack([oracle, [0.4, 0.4, 0.1]]))
+    assert m["override_rate"] == 0.75 and m["neutral_override_rate"] == 0.25
+    assert m["override_precision"] == pytest.approx(1 / 3) and m["effective_override_precision"] == 0.5
+    assert overrides_cell(m) == "75.0% (25.0% neutral)" and precision_cell(m) == "33.3% (50.0% effective)"
+    # Risk states 0, 2, 3: state 3 left the oracle's action for its twin, which keeps it by value.
+    assert m["risk_keep"] == pytest.approx(1 / 3) and m["risk_zero_regret"] == pytest.approx(2 / 3)
+    assert m["opportunity_zero_regret"] == 1.0
+    assert by_value_cell(m, "risk") == "33.3% (66.7% by value)" and by_value_cell(m, "opportunity") == "100.0%"
+    old = {k: v for k, v in m.items() if k not in ("neutral_override_rate", "effective_override_precision")}
+    assert overrides_cell(old) == "75.0%" and precision_cell(old) == "33.3%"  # rows from before the count
 
 
 @pytest.fixture(scope="module")
