@@ -236,10 +236,11 @@ def decision_rule(blend: float, tie_tolerance: float) -> str:
     return ties if blend == 1.0 else f"w {blend:g}, {ties}"
 
 
-def _played_games(path: Path, recorded: dict[str, Any]) -> dict[int, dict[str, Any]]:
+def _played_games(path: Path, recorded: dict[str, Any], lines: list[str] | None = None) -> dict[int, dict[str, Any]]:
     """The finished games of a partial evaluation, after checking it was made with ``recorded``'s
-    settings (a line cut short by a kill is dropped: that game is played again)."""
-    lines = path.read_text().splitlines()
+    settings (a line cut short by a kill is dropped: that game is played again). ``lines``: the log's
+    lines, already read."""
+    lines = _log_lines(path) if lines is None else lines
     header = _log_settings(path, lines)
     for key in ("agent_sha1", "dynamics_sha1"):  # logs from before the digests: their paths are checked
         header.setdefault(key, recorded.get(key))
@@ -257,14 +258,22 @@ def _played_games(path: Path, recorded: dict[str, Any]) -> dict[int, dict[str, A
     return games
 
 
-def _log_settings(path: Path, lines: list[str] | None = None) -> dict[str, Any]:
-    """The settings line at the head of game log ``path`` (``lines``: its lines, already read)."""
+def _log_lines(path: Path) -> list[str]:
+    """The lines of game log ``path``."""
     try:
-        lines = path.read_text().splitlines() if lines is None else lines
-        header = json.loads(lines[0])["settings"] if lines else None
+        return path.read_text().splitlines()
     except FileNotFoundError:
         raise UsageError(f"{path.parent} holds no game log ({path.name})") from None
-    except (OSError, ValueError, KeyError, TypeError):
+    except (OSError, UnicodeDecodeError):
+        raise UsageError(f"{path} is not a gantree evaluation's game log; remove it or pass --overwrite") from None
+
+
+def _log_settings(path: Path, lines: list[str] | None = None) -> dict[str, Any]:
+    """The settings line at the head of game log ``path`` (``lines``: its lines, already read)."""
+    lines = _log_lines(path) if lines is None else lines
+    try:
+        header = json.loads(lines[0])["settings"] if lines else None
+    except (ValueError, KeyError, TypeError):
         header = None
     if not isinstance(header, dict):
         raise UsageError(f"{path} is not a gantree evaluation's game log; remove it or pass --overwrite")
@@ -293,8 +302,9 @@ def pool_evaluations(folders: list[str | Path], ignore: tuple[str, ...] = ()) ->
             raise UsageError(f"{folder} holds no finished evaluation (evaluation.json)")
         result = json.loads((folder / "evaluation.json").read_text())
         results.append(result)
-        header = _log_settings(folder / "episodes.jsonl")
-        games = _played_games(folder / "episodes.jsonl", header)
+        lines = _log_lines(folder / "episodes.jsonl")
+        header = _log_settings(folder / "episodes.jsonl", lines)
+        games = _played_games(folder / "episodes.jsonl", header, lines)
         if sorted(games) != list(range(result["episodes"])):
             raise UsageError(f"{folder}: its game log holds games {_span(games)}, its evaluation.json "
                              f"{result['episodes']} (games 0-{result['episodes'] - 1})")

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -381,23 +382,36 @@ REGRET_DECIMALS = 6
 leaf values (planning.rule.FLOAT_TIE), and the tie-breaks decide."""
 
 
+def best_rule(candidates: Iterable[tuple[tuple[float, ...], np.ndarray]], greedy: np.ndarray, oracle: np.ndarray,
+              min_override: float = 0.0) -> tuple[float, ...] | None:
+    """The setting ``(w, tau, ...)`` among ``candidates`` (each setting with the actions int [S] it
+    chooses) with the lowest mean regret against ``oracle`` among those overriding the DQN's ``greedy``
+    actions in at least ``min_override`` of the states (regrets equal to :data:`REGRET_DECIMALS` decimals
+    are ties: then the higher agreement, the larger w, the smaller later settings); ``None`` if none does."""
+    best, best_key = None, None
+    for setting, chosen in candidates:
+        figures = decision_metrics(chosen, greedy, oracle)
+        if figures["override_rate"] < min_override:
+            continue
+        key = (round(figures["regret"], REGRET_DECIMALS), -figures["agreement"], -setting[0], *setting[1:])
+        if best_key is None or key < best_key:
+            best, best_key = setting, key
+    return best
+
+
 def fit_rule(states: StateSet, tree: PlannerValues, oracle: np.ndarray, index: np.ndarray,
              min_override: float = 0.0) -> tuple[float, float]:
-    """The (w, tau) of the grid (:data:`BLENDS` x :data:`TOLERANCES`) with the lowest mean regret on the
-    states ``index`` among rules overriding the DQN in at least ``min_override`` of them (regrets equal to
-    :data:`REGRET_DECIMALS` decimals are ties: then the higher agreement, the larger w, the smaller tau)."""
-    best, best_key = None, None
+    """The (w, tau) of the grid (:data:`BLENDS` x :data:`TOLERANCES`) that :func:`best_rule` picks on the
+    states ``index``."""
     greedy = states.greedy[index]
-    for blend in BLENDS:
-        scores = decision_scores(states.q[index].astype(np.float64), tree.values[index], blend, tree.q_scale)
-        for tau in TOLERANCES:
-            chosen = choose_actions(scores, greedy, tau)
-            figures = decision_metrics(chosen, greedy, oracle[index])
-            if figures["override_rate"] < min_override:
-                continue
-            key = (round(figures["regret"], REGRET_DECIMALS), -figures["agreement"], -blend, tau)
-            if best_key is None or key < best_key:
-                best, best_key = (blend, tau), key
+
+    def candidates():
+        for blend in BLENDS:
+            scores = decision_scores(states.q[index].astype(np.float64), tree.values[index], blend, tree.q_scale)
+            for tau in TOLERANCES:
+                yield (blend, tau), choose_actions(scores, greedy, tau)
+
+    best = best_rule(candidates(), greedy, oracle[index], min_override)
     if best is None:
         raise UsageError(f"no decision rule of the grid overrides the DQN in >= {min_override:.0%} of the fit states")
     return best

@@ -35,9 +35,9 @@ from gantree.errors import GantreeError, UsageError
 from gantree.files import atomic_write_json, atomic_write_text, file_digest
 from gantree.planner_benchmark import (
     BLENDS,
-    REGRET_DECIMALS,
     TOLERANCES,
     PlannerValues,
+    best_rule,
     by_value_cell,
     decision_metrics,
     fit_rule,
@@ -85,17 +85,16 @@ def widened_actions(member_scores: np.ndarray, greedy: np.ndarray, tau: float, s
 
 
 def fit_widened(states, members: list[PlannerValues], oracle: np.ndarray, index: np.ndarray):
-    best, best_key = None, None
     greedy = states.greedy[index]
-    for blend in BLENDS:
-        member_scores = np.stack([scores_of(states, m, blend)[index] for m in members])
-        for tau in TOLERANCES:
-            for spread in SPREADS:
-                figures = decision_metrics(widened_actions(member_scores, greedy, tau, spread), greedy, oracle[index])
-                key = (round(figures["regret"], REGRET_DECIMALS), -figures["agreement"], -blend, tau, spread)
-                if best_key is None or key < best_key:
-                    best, best_key = (blend, tau, spread), key
-    return best
+
+    def candidates():
+        for blend in BLENDS:
+            member_scores = np.stack([scores_of(states, m, blend)[index] for m in members])
+            for tau in TOLERANCES:
+                for spread in SPREADS:
+                    yield (blend, tau, spread), widened_actions(member_scores, greedy, tau, spread)
+
+    return best_rule(candidates(), greedy, oracle[index])
 
 
 def rules(states, members: list[PlannerValues], oracle: np.ndarray) -> list[dict]:
