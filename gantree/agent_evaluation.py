@@ -310,13 +310,13 @@ def pool_evaluations(folders: list[str | Path], ignore: tuple[str, ...] = ()) ->
                              f"{result['episodes']} (games 0-{result['episodes'] - 1})")
         if first is None:
             first, first_header = result, header
-        for key in ("agent_sha1", "dynamics_sha1"):  # digests differ: other files, whatever their paths
+        for key in ("agent_sha1", "dynamics_sha1", "members_sha1"):  # digests differ: other files, whatever their paths
             digest, first_digest = result.get(key) or header.get(key), first.get(key) or first_header.get(key)
             if digest and first_digest and digest != first_digest:
                 raise UsageError(f"cannot pool {folder} with {folders[0]}: played with another model file "
                                  f"({key} {digest} vs {first_digest})")
         same_model = result.get("dynamics_sha1") is not None and result["dynamics_sha1"] == first.get("dynamics_sha1")
-        allowed = ("seed", "agent_sha1", "dynamics_sha1", *ignore,  # the digests are checked above
+        allowed = ("seed", "agent_sha1", "dynamics_sha1", "members_sha1", *ignore,  # the digests are checked above
                    *(("dynamics",) if same_model else ()))  # one model file at two paths
         differ = sorted(k for k in set(header) | set(first_header) if k not in allowed
                         and header.get(k) != first_header.get(k))

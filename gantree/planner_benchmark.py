@@ -475,6 +475,12 @@ def _check_state_flags(cfg: EvalPlannerConfig, made_with: dict[str, Any]) -> Non
             flag = "--" + option.replace("_", "-")
             raise UsageError(f"{cfg.states} holds a state set made with {flag} {made_with[field_name]}, not {given}: "
                              f"these options only shape a new set; drop {flag} or choose another --states")
+    labelled = made_with.get("depths")
+    if cfg.label_depths != defaults.label_depths and labelled is not None:
+        unlabelled = sorted(set(cfg.label_depths) - set(labelled))
+        if unlabelled:
+            raise UsageError(f"{cfg.states} holds a state set labelled at depths {sorted(labelled)}, not {unlabelled}: "
+                             "--label-depths only shapes a new set; drop it or choose another --states")
 
 
 def planner_options(cfg: EvalPlannerConfig) -> dict[str, Any]:

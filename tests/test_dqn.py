@@ -546,6 +546,11 @@ def test_evaluations_of_different_games_pool_into_one_row(pong_run, tmp_path):
     (tmp_path / "second" / "evaluation.json").write_text(json.dumps({**result, "agent_sha1": "0" * 16}))
     with pytest.raises(UsageError, match="another model file"):
         pool_evaluations([tmp_path / "first", tmp_path / "second"])
+    for folder, digest in (("first", "1"), ("second", "2")):  # a consensus's members, retrained in between
+        path = tmp_path / folder / "evaluation.json"
+        path.write_text(json.dumps({**json.loads(path.read_text()), "agent_sha1": None, "members_sha1": [digest * 16]}))
+    with pytest.raises(UsageError, match=r"another model file \(members_sha1"):
+        pool_evaluations([tmp_path / "first", tmp_path / "second"])
 
 
 def test_evaluation_in_worker_processes(pong_run, tmp_path):

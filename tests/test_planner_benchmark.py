@@ -259,6 +259,7 @@ def test_eval_planner_refuses_bad_planner_options(pong_states, tmp_path, options
     ({"state_seed": 5}, "made with --state-seed 7000, not 5"),
     ({"num_states": 10}, "made with --num-states 24, not 10"),
     ({"state_behaviour": "copy"}, "made with --state-behaviour None, not copy"),
+    ({"label_depths": [1, 3]}, r"labelled at depths \[1\], not \[3\]"),
 ])
 def test_eval_planner_refuses_state_options_an_existing_set_ignores(pong_states, tmp_path, options, message):
     """A state set is made once: an option that would have shaped it differently is refused, not ignored;
