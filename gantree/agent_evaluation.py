@@ -316,8 +316,11 @@ def pool_evaluations(folders: list[str | Path], ignore: tuple[str, ...] = ()) ->
                 raise UsageError(f"cannot pool {folder} with {folders[0]}: played with another model file "
                                  f"({key} {digest} vs {first_digest})")
         same_model = result.get("dynamics_sha1") is not None and result["dynamics_sha1"] == first.get("dynamics_sha1")
+        same_members = (result.get("members_sha1") is not None and result["members_sha1"] == first.get("members_sha1")
+                        and _without_members(header) == _without_members(first_header))
         allowed = ("seed", "agent_sha1", "dynamics_sha1", "members_sha1", *ignore,  # the digests are checked above
-                   *(("dynamics",) if same_model else ()))  # one model file at two paths
+                   *(("dynamics",) if same_model else ()),  # one model file at two paths
+                   *(("planner_options",) if same_members else ()))  # the same members at other paths
         differ = sorted(k for k in set(header) | set(first_header) if k not in allowed
                         and header.get(k) != first_header.get(k))
         if differ:
@@ -333,6 +336,11 @@ def pool_evaluations(folders: list[str | Path], ignore: tuple[str, ...] = ()) ->
             "pooled_from": [str(folder) for folder in folders],
             "commands": [result.get("command") for result in results],
             "git_revisions": [result.get("git_revision") for result in results]}
+
+
+def _without_members(header: dict[str, Any]) -> dict[str, Any]:
+    """A game log's planner options but the consensus's member paths."""
+    return {k: v for k, v in (header.get("planner_options") or {}).items() if k != "members"}
 
 
 def _span(games: dict[int, Any]) -> str:

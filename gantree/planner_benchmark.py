@@ -53,6 +53,7 @@ from .locks import writer_lock
 from .models.kinds import BUILT_IN_DYNAMICS
 from .planning.planner import Planner
 from .planning.registry import planner_entry
+from .planning.rule import FLOAT_TIE
 from .planning.tree import check_depth, choose_actions, decision_scores
 from .playing import evaluation_settings
 from .provenance import git_revision
@@ -62,9 +63,6 @@ BLENDS = tuple(round(0.1 * k, 1) for k in range(11))
 """The blend weights w the fit tries."""
 TOLERANCES = (0.0, 0.001, 0.002, 0.005, 0.01, 0.02, 0.03, 0.05, 0.1, 0.2)
 """The trust margins tau the fit tries (value units)."""
-EQUAL_VALUES = 1e-5
-"""Oracle values this close are one value (value units): without AVX512 the Q-network's values of two
-identical successors, such as Pong's FIRE and NOOP, can differ by a few fp32 units in the last place."""
 PAST_ACTIONS = 3
 """Past actions stored per state (models that see up to 4 actions, the one taken included)."""
 
@@ -342,7 +340,10 @@ def decision_metrics(chosen: np.ndarray, greedy: np.ndarray, oracle: np.ndarray)
     opportunity, override = best != greedy, chosen != greedy
     # An override to an action the oracle values exactly as the DQN's (Pong's FIRE for NOOP: a twin) is
     # neither right nor wrong: it changes nothing the oracle can see (to a few fp32 units of rounding).
-    neutral = override & (np.abs(oracle[rows, chosen] - oracle[rows, greedy]) <= EQUAL_VALUES)
+    # Equal to the float tie of choose_actions, so the oracle's own action always has zero regret: without
+    # AVX512 the values of two identical successors can differ by a few fp32 units in the last place.
+    equal = FLOAT_TIE * np.maximum(1.0, np.abs(oracle.max(axis=1)))
+    neutral = override & (np.abs(oracle[rows, chosen] - oracle[rows, greedy]) <= equal)
     mean = float(regret.mean())
     dqn_mean = float(dqn_regret.mean())
 
@@ -362,8 +363,8 @@ def decision_metrics(chosen: np.ndarray, greedy: np.ndarray, oracle: np.ndarray)
         "override_precision": share(oracle[rows, chosen] > oracle[rows, greedy], override),
         "neutral_override_rate": float(neutral.mean()),
         # The same two sets judged by value: an action the oracle values as its best (a twin of it) counts.
-        "opportunity_zero_regret": share(regret <= EQUAL_VALUES, opportunity),
-        "risk_zero_regret": share(regret <= EQUAL_VALUES, ~opportunity),
+        "opportunity_zero_regret": share(regret <= equal, opportunity),
+        "risk_zero_regret": share(regret <= equal, ~opportunity),
         "effective_override_precision": share(oracle[rows, chosen] > oracle[rows, greedy], override & ~neutral),
     }
 
@@ -587,7 +588,9 @@ def overrides_cell(figures: dict[str, Any]) -> str:
 def precision_cell(figures: dict[str, Any]) -> str:
     """``46.0%``, or ``46.0% (80.0% effective)``: the precision of the overrides that are not neutral."""
     precision, effective = _share(figures["override_precision"]), figures.get("effective_override_precision")
-    return precision if not figures.get("neutral_override_rate") else f"{precision} ({_share(effective)} effective)"
+    if not figures.get("neutral_override_rate"):
+        return precision
+    return f"{precision} (all neutral)" if effective is None else f"{precision} ({_share(effective)} effective)"
 
 
 def _planner_label(row: dict[str, Any]) -> str:

@@ -551,6 +551,15 @@ def test_evaluations_of_different_games_pool_into_one_row(pong_run, tmp_path):
         path.write_text(json.dumps({**json.loads(path.read_text()), "agent_sha1": None, "members_sha1": [digest * 16]}))
     with pytest.raises(UsageError, match=r"another model file \(members_sha1"):
         pool_evaluations([tmp_path / "first", tmp_path / "second"])
+    for folder, member in (("first", "a.pt"), ("second", "b.pt")):  # one member file at two paths pools
+        log = tmp_path / folder / "episodes.jsonl"
+        head, *games = log.read_text().splitlines()
+        header = json.loads(head)
+        header["settings"]["planner_options"] = {"members": [member]}
+        log.write_text("\n".join([json.dumps(header), *games]) + "\n")
+        path = tmp_path / folder / "evaluation.json"
+        path.write_text(json.dumps({**json.loads(path.read_text()), "members_sha1": ["1" * 16]}))
+    assert pool_evaluations([tmp_path / "first", tmp_path / "second"])["scores"] == straight["scores"]
 
 
 def test_evaluation_in_worker_processes(pong_run, tmp_path):

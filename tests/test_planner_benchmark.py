@@ -129,6 +129,10 @@ def test_decision_metrics_by_hand():
     assert m["risk_keep"] == pytest.approx(1 / 3) and m["risk_zero_regret"] == pytest.approx(2 / 3)
     assert m["opportunity_zero_regret"] == 1.0
     assert by_value_cell(m, "risk") == "33.3% (66.7% by value)" and by_value_cell(m, "opportunity") == "100.0%"
+    twins = decision_metrics(np.array([1]), np.array([0]), np.array([[0.4, 0.4, 0.1]]))
+    assert twins["effective_override_precision"] is None and precision_cell(twins) == "0.0% (all neutral)"
+    big = decision_metrics(np.array([0]), np.array([0]), np.array([[5.0, 5.00003, 1.0]]))  # a float tie at |v| 5
+    assert big["risk_keep"] == big["risk_zero_regret"] == 1.0
     old = {k: v for k, v in m.items() if k not in ("neutral_override_rate", "effective_override_precision")}
     assert overrides_cell(old) == "75.0%" and precision_cell(old) == "33.3%"  # rows from before the count
 
