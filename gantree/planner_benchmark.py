@@ -344,6 +344,7 @@ def decision_metrics(chosen: np.ndarray, greedy: np.ndarray, oracle: np.ndarray)
     # AVX512 the values of two identical successors can differ by a few fp32 units in the last place.
     equal = FLOAT_TIE * np.maximum(1.0, np.abs(oracle.max(axis=1)))
     neutral = override & (np.abs(oracle[rows, chosen] - oracle[rows, greedy]) <= equal)
+    better = oracle[rows, chosen] > oracle[rows, greedy]
     mean = float(regret.mean())
     dqn_mean = float(dqn_regret.mean())
 
@@ -360,12 +361,12 @@ def decision_metrics(chosen: np.ndarray, greedy: np.ndarray, oracle: np.ndarray)
         "opportunity_agreement": share(chosen == best, opportunity),
         "risk_keep": share(chosen == best, ~opportunity),
         "override_rate": float(override.mean()),
-        "override_precision": share(oracle[rows, chosen] > oracle[rows, greedy], override),
+        "override_precision": share(better, override),
         "neutral_override_rate": float(neutral.mean()),
         # The same two sets judged by value: an action the oracle values as its best (a twin of it) counts.
         "opportunity_zero_regret": share(regret <= equal, opportunity),
         "risk_zero_regret": share(regret <= equal, ~opportunity),
-        "effective_override_precision": share(oracle[rows, chosen] > oracle[rows, greedy], override & ~neutral),
+        "effective_override_precision": share(better, override & ~neutral),
     }
 
 
