@@ -436,20 +436,22 @@ class EvalPlannerConfig:
     default) or q (the DQN's Q(parent, a))."""
     agent: Path | None = None
     """The agent whose Q-network plans (default: the one the state set was made with)."""
-    num_states: int = 2000
-    """When making the state set: states to keep."""
-    state_protocol: str = "agent"
-    """When making the state set: agent (the one the agent was trained under), paper or machado."""
-    state_seed: int = 1000
-    """When making the state set: game k is env.reset(seed=state_seed + k), away from evaluation seeds 0-29."""
-    state_epsilon: float = 0.05
-    """When making the state set: probability of a random action at each agent step."""
-    label_depths: list[int] = field(default_factory=lambda: [1, 2])
-    """When making the state set: depths the oracle tree labels (with --depth added)."""
-    state_stride: int = 8
-    """When making the state set: keep every N-th agent step's state."""
-    state_per_game: int = 0
-    """When making the state set: at most this many states of one game (0: --num-states / 8)."""
+    num_states: int | None = None
+    """When making the state set: states to keep (default 2000). Every option for making the state set
+    shapes a new set only; given for an existing set, it must match what that set was made with."""
+    state_protocol: str | None = None
+    """When making the state set: agent (the one the agent was trained under; the default), paper or machado."""
+    state_seed: int | None = None
+    """When making the state set: game k is env.reset(seed=state_seed + k), default 1000, away from
+    the evaluation seeds 0-29."""
+    state_epsilon: float | None = None
+    """When making the state set: probability of a random action at each agent step (default 0.05)."""
+    label_depths: list[int] | None = None
+    """When making the state set: depths the oracle tree labels, with --depth added (default 1 2)."""
+    state_stride: int | None = None
+    """When making the state set: keep every N-th agent step's state (default 8)."""
+    state_per_game: int | None = None
+    """When making the state set: at most this many states of one game (default 0: --num-states / 8)."""
     state_behaviour: str | None = None
     """When making the state set: visit the states of the agent planning (tree, epsilon-greedy) over this
     model (a dynamics checkpoint with its planning defaults, copy or oracle) instead of the DQN's own

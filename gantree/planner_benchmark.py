@@ -442,11 +442,10 @@ def _benchmark_states(cfg: EvalPlannerConfig, depths: list[int]) -> StateSet:
     if made_here:
         if cfg.agent is None:
             raise UsageError(f"{cfg.states} holds no state set; pass --agent to make one there")
-        label = tuple(sorted(set(cfg.label_depths) | set(depths)))
+        label = tuple(sorted(set(cfg.label_depths or StateSetConfig.depths) | set(depths)))
+        given = {name: getattr(cfg, option) for option, name in _STATE_FLAGS.items() if getattr(cfg, option) is not None}
         with writer_lock(cfg.states, "eval-planner"):
-            make_states(StateSetConfig(str(cfg.agent), cfg.num_states, label, cfg.state_protocol, cfg.state_epsilon,
-                                       cfg.state_seed, cfg.state_stride, cfg.state_per_game,
-                                       behaviour=cfg.state_behaviour), cfg.states, progress=not cfg.quiet)
+            make_states(StateSetConfig(str(cfg.agent), depths=label, **given), cfg.states, progress=not cfg.quiet)
     states = load_states(cfg.states)
     if not made_here:
         _check_state_flags(cfg, states.meta.get("config", {}))
@@ -468,17 +467,16 @@ _STATE_FLAGS = {"num_states": "count", "state_protocol": "protocol", "state_seed
 
 
 def _check_state_flags(cfg: EvalPlannerConfig, made_with: dict[str, Any]) -> None:
-    """Refuse a state-set option given away from its default that the existing set was not made with: it
-    would be ignored (a set is made once, then reused as it is)."""
-    defaults = EvalPlannerConfig(states=cfg.states, out=cfg.out)
+    """Refuse a state-set option given (None: not given) that the existing set was not made with: it would
+    be ignored (a set is made once, then reused as it is)."""
     for option, field_name in _STATE_FLAGS.items():
         given = getattr(cfg, option)
-        if given != getattr(defaults, option) and field_name in made_with and made_with[field_name] != given:
+        if given is not None and field_name in made_with and made_with[field_name] != given:
             flag = "--" + option.replace("_", "-")
             raise UsageError(f"{cfg.states} holds a state set made with {flag} {made_with[field_name]}, not {given}: "
                              f"these options only shape a new set; drop {flag} or choose another --states")
     labelled = made_with.get("depths")
-    if cfg.label_depths != defaults.label_depths and labelled is not None:
+    if cfg.label_depths is not None and labelled is not None:
         unlabelled = sorted(set(cfg.label_depths) - set(labelled))
         if unlabelled:
             raise UsageError(f"{cfg.states} holds a state set labelled at depths {sorted(labelled)}, not {unlabelled}: "

@@ -262,6 +262,7 @@ def test_eval_planner_refuses_bad_planner_options(pong_states, tmp_path, options
 @pytest.mark.parametrize("options,message", [
     ({"state_seed": 5}, "made with --state-seed 7000, not 5"),
     ({"num_states": 10}, "made with --num-states 24, not 10"),
+    ({"state_seed": 1000}, "made with --state-seed 7000, not 1000"),  # given at its default: still refused
     ({"state_behaviour": "copy"}, "made with --state-behaviour None, not copy"),
     ({"label_depths": [1, 3]}, r"labelled at depths \[1\], not \[3\]"),
 ])
