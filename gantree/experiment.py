@@ -54,6 +54,7 @@ from .configs import (
 )
 from .errors import GantreeError, UsageError
 from .experiment_config import Experiment, PlannerSpec, agent_run_config, frame_size_option, load_config
+from .files import read_json
 from .precision import resolve_bf16
 
 Stage = Literal["collect", "train-model", "eval-model", "figures", "train-agent", "evaluate", "plan", "report"]
@@ -92,13 +93,6 @@ class PipelineStep:
     dependencies an earlier step will remake is shown as run."""
 
 
-def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-
-
 def _newer_input(outputs: list[Path], inputs: list[Path]) -> Path | None:
     """An input modified after the oldest output (so the outputs are stale), or None."""
     oldest = min(p.stat().st_mtime for p in outputs)
@@ -130,7 +124,7 @@ def _run_folder_status(folder: Path, done: Callable[[dict], bool], saved_differ:
 
     if not folder_entries(folder):  # a lock file alone is left by a run killed before it wrote anything
         return Status("run", f"new run in {folder}")
-    saved = _read_json(folder / "config.json")
+    saved = read_json(folder / "config.json")
     if not isinstance(saved, dict):
         raise GantreeError(f"{folder} exists but holds no run (no readable config.json): move it away or change "
                            f"`out` in {source}")
@@ -138,7 +132,7 @@ def _run_folder_status(folder: Path, done: Callable[[dict], bool], saved_differ:
     if differ:
         raise UsageError(f"{folder} holds a run with other settings than {source} asks for ({', '.join(differ)}): "
                          f"delete it or change `out`")
-    summary = _read_json(folder / "summary.json")
+    summary = read_json(folder / "summary.json")
     if isinstance(summary, dict) and (folder / "model.pt").exists() and done(summary):
         return Status("skip", f"complete ({folder / 'model.pt'})")
     checkpoint = latest_checkpoint(folder / "checkpoints")
@@ -164,7 +158,7 @@ def collect_step(exp: Experiment, progress: bool) -> PipelineStep:
         if not meta_path.exists():
             return Status("run", f"{c.steps:,} agent steps of random {exp.game} into {exp.data}")
         s = settings()
-        expected, saved = dataset_meta(s, RandomPolicy(s.num_actions), exp.config.seed, c.steps), _read_json(meta_path)
+        expected, saved = dataset_meta(s, RandomPolicy(s.num_actions), exp.config.seed, c.steps), read_json(meta_path)
         differ = [k for k in IDENTITY_FIELDS if (saved or {}).get(k) != expected.get(k)]
         if differ:
             raise UsageError(f"{exp.data} holds a dataset with other settings than {exp.source} asks for "
@@ -233,7 +227,7 @@ def eval_model_step(exp: Experiment, progress: bool) -> PipelineStep:
     def status() -> Status:
         from .evaluation import SHUFFLED
 
-        saved = _read_json(metrics) or {}
+        saved = read_json(metrics) or {}
         # Results from before --action-shuffle existed were made without it; its extra rows are not models.
         recorded = {"action_shuffle": False, **((saved.get("info") or {}).get("config") or {}),
                     "models": [m for m in saved.get("models") or [] if not m.endswith(SHUFFLED)] or None}
@@ -263,7 +257,7 @@ def figures_step(exp: Experiment) -> PipelineStep:
                 "steps": FIGURE_STEPS}
 
     def status() -> Status:
-        return _derived_status(outputs, [gan, exp.data / "meta.json"], _read_json(exp.figures / "figures.json"),
+        return _derived_status(outputs, [gan, exp.data / "meta.json"], read_json(exp.figures / "figures.json"),
                                expected)
 
     def run(st: Status) -> None:
@@ -329,7 +323,7 @@ def evaluate_step(exp: Experiment, planner: PlannerSpec) -> PipelineStep:
         expected["max_episode_steps"] = exp.config.evaluate.max_episode_steps
 
     def status() -> Status:
-        return _derived_status([out / "evaluation.json"], inputs, _read_json(out / "evaluation.json"), expected)
+        return _derived_status([out / "evaluation.json"], inputs, read_json(out / "evaluation.json"), expected)
 
     def run(st: Status) -> None:
         from .agent_evaluation import evaluate_to_folder
@@ -362,7 +356,7 @@ def plan_step(exp: Experiment, planner: PlannerSpec) -> PipelineStep:
     expected = {"agent": str(agent), "dynamics": dynamics, "depth": planner.depth, "seed": exp.config.seed}
 
     def status() -> Status:
-        recorded = (_read_json(exp.plan / "plan.json") or {}).get("info")  # draw_decision's details
+        recorded = (read_json(exp.plan / "plan.json") or {}).get("info")  # draw_decision's details
         return _derived_status(outputs, inputs, recorded, expected)
 
     def run(st: Status) -> None:

@@ -110,6 +110,14 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     return atomic_write(path, lambda handle: handle.write(text.encode()))
 
 
+def read_json(path: str | Path) -> Any:
+    """The parsed file, or None when it is absent, unreadable or not JSON."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+
+
 def atomic_write_json(path: str | Path, value: Any, **options) -> Path:
     """``value`` as indented JSON plus a newline (``options`` go to :func:`json.dumps`)."""
     return atomic_write_text(path, json.dumps(value, indent=2, **options) + "\n")

@@ -362,6 +362,14 @@ def test_table1_shows_one_row_per_paper_row_and_the_legend_says_what_each_model_
     assert "the training checkpoint at iteration 2,000 of the run pong-gan" in model_description(
         "gan_2000", "runs/pong-gan/checkpoints/ckpt-00002000.pt")
     assert model_description("gan_fast", "pretrained/pong/gan-fast.pt").endswith("the shipped pong/gan-fast.pt")
+    # A row named by the user whose file is model.pt: the kind from its run's config.json, else the run's name.
+    run = tmp_path / "runs" / "beam_rider-crop32"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps({"model": "l2"}))
+    assert model_description("crop32", str(run / "model.pt")).startswith("the GAN's generator trained with the L2")
+    assert model_description("crop32", "runs/beam_rider-gan-crop32/model.pt").startswith("action-conditional")
+    shuffled = model_description("crop32 (shuffled actions)", "runs/beam_rider-gan-crop32/model.pt")
+    assert shuffled.startswith("action-conditional") and shuffled.endswith("(the action-shuffle test)")
     assert "a dynamics model" not in html
 
 

@@ -34,8 +34,8 @@ from matplotlib.figure import Figure
 from .. import __version__
 from ..configs import ReportConfig as _ReportOptions
 from ..errors import UsageError
-from ..evaluation import iqm_interval
-from ..files import atomic_write_text
+from ..evaluation import SHUFFLED, iqm_interval
+from ..files import atomic_write_text, read_json
 from .plots import PLOT_DPI, agent_groups, curve_figure, draw_plan, finish_axes
 from .scan import (
     MODEL_NOTES,
@@ -185,10 +185,12 @@ def _section_table1(found: Found) -> str:
 def model_description(model: str, checkpoint: str | None) -> str:
     """What a row of an eval-model table is: the kind's description, and where its weights came from
     (a shipped file, a training checkpoint at some iteration, or a run)."""
+    if model.endswith(SHUFFLED):  # eval-model --action-shuffle's second row of a model
+        return (f"{model_description(model[:-len(SHUFFLED)], checkpoint)}; fed another window's actions "
+                "(the action-shuffle test)")
     kind = base_model(model)
     if kind not in MODEL_NOTES and checkpoint:  # a row named by the user (gan_2000, demo_gan): its file's kind
-        stem = Path(checkpoint).stem
-        kind = next((k for k in MODEL_ORDER if stem == k or stem.startswith(f"{k}-") or model.startswith(k)), kind)
+        kind = _checkpoint_kind(model, Path(checkpoint)) or kind
     what = MODEL_NOTES.get(kind, "a dynamics model")
     if not checkpoint:
         return what
@@ -204,12 +206,25 @@ def model_description(model: str, checkpoint: str | None) -> str:
     return f"{what}; {where}"
 
 
+def _checkpoint_kind(model: str, checkpoint: Path) -> str | None:
+    """The kind of a user-named row's checkpoint: its train-model run's config.json where that is found
+    beside it, else a kind in the file's name (gan-fast.pt), the row's name (gan_2000) or the run folder's
+    name (beam_rider-gan-crop32, for model.pt)."""
+    config = read_json(checkpoint.parent / "config.json")
+    if isinstance(config, dict) and config.get("model") in MODEL_NOTES:
+        return config["model"]
+    stem, run_words = checkpoint.stem, checkpoint.parent.name.split("-") if checkpoint.stem == "model" else []
+    return next((k for k in MODEL_ORDER if stem == k or stem.startswith(f"{k}-") or model.startswith(k)
+                 or k in run_words), None)
+
+
 def _models_legend(found: Found) -> str:
     described: dict[str, set[str]] = {}
     for p in found.predictions:
         checkpoints = p.info.get("checkpoints") or {}
         for m in p.models:
-            described.setdefault(m, set()).add(model_description(m, checkpoints.get(m)))
+            checkpoint = checkpoints.get(m.removesuffix(SHUFFLED))
+            described.setdefault(m, set()).add(model_description(m, checkpoint))
     # A name whose files differ between results (each game's gan) is described by its kind alone.
     described = {m: next(iter(d)) if len(d) == 1 else model_description(m, None) for m, d in described.items()}
     items = "".join(f"<li><code>{_e(m)}</code>: {_e(described[m])}</li>" for m in sorted(described, key=model_key))

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..files import read_json
 from ..models.kinds import BUILT_IN_DYNAMICS, MODEL_KINDS
 
 GAME_ORDER = ("pong", "breakout", "ms_pacman", "beam_rider")
@@ -169,21 +170,13 @@ def dynamics_name(dynamics: Any, run_folder: Path) -> str:
         return name
     checkpoint = Path(name)
     for folder in (checkpoint.parent, run_folder / checkpoint.parent):
-        config = _read_json(folder / "config.json")
+        config = read_json(folder / "config.json")
         if isinstance(config, dict) and isinstance(config.get("model"), str):
             return config["model"]
     return checkpoint.parent.name if checkpoint.stem == "model" and checkpoint.parent.name else checkpoint.stem
 
 
 # --- scanning ---------------------------------------------------------------------------------------------
-def _read_json(path: Path) -> Any:
-    """The parsed file, or None when it is absent or not JSON."""
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-
-
 def _files(inputs: list[Path]) -> list[Path]:
     """Every file under the inputs (or the input file itself), each once."""
     seen: dict[Path, Path] = {}
@@ -217,7 +210,7 @@ def scan(inputs: list[Path]) -> Found:
             figures = figure_sets.setdefault(path.parent.resolve(), FigureSet(folder=path.parent))
             setattr(figures, {"figure3.png": "figure3", "figure4.png": "figure4", "rollout.gif": "rollout"}[name], path)
             if name == "figure4.png":
-                data = _read_json(path.with_suffix(".json"))
+                data = read_json(path.with_suffix(".json"))
                 figures.figure4_json = data if isinstance(data, dict) else None
     found.figures = sorted(figure_sets.values(), key=lambda f: str(f.folder))
     found.predictions.sort(key=lambda p: (game_key(p.game), str(p.path)))
@@ -239,7 +232,7 @@ class SkipFile(Exception):
 
 
 def _prediction(found: Found, path: Path) -> None:
-    data = _read_json(path)
+    data = read_json(path)
     if not isinstance(data, dict) or not isinstance(data.get("metrics"), dict) or "game" not in data:
         raise SkipFile("not a gantree eval-model metrics.json (no game and metrics)")
     metrics: dict[str, dict[int, dict[str, float]]] = {}
@@ -261,14 +254,14 @@ def _prediction(found: Found, path: Path) -> None:
 
 
 def _evaluation(found: Found, path: Path) -> None:
-    data = _read_json(path)
+    data = read_json(path)
     if not isinstance(data, dict) or "score_mean" not in data or "game" not in data:
         raise SkipFile("not a gantree evaluate evaluation.json (no game and score_mean)")
     found.evaluations.append(Evaluation(path=path, data=data))
 
 
 def _agent_run(found: Found, path: Path) -> None:
-    config = _read_json(path.parent / "config.json")
+    config = read_json(path.parent / "config.json")
     if not isinstance(config, dict):
         raise SkipFile("metrics.jsonl without a readable config.json beside it")
     if "planner" not in config:
@@ -300,7 +293,7 @@ def is_number(value: Any) -> bool:
 
 
 def _plan(found: Found, path: Path) -> None:
-    data = _read_json(path.with_suffix(".json"))
+    data = read_json(path.with_suffix(".json"))
     if not isinstance(data, dict):
         raise SkipFile("plan.png without a readable plan.json beside it")
     found.plans.append(PlanFile(png=path, data=data))
