@@ -44,7 +44,8 @@ class TrainAgentConfig:
     """``gantree train-agent``: train a DQN on an Atari game, optionally with the tree planner acting."""
 
     out: Path
-    """Run folder: config.json, metrics.jsonl, TensorBoard events, checkpoints/, model.pt, summary.json."""
+    """Run folder: config.json, metrics.jsonl, TensorBoard events, checkpoints/, model.pt, summary.json,
+    provenance.jsonl (command and git revision of each start)."""
     game: str = "pong"
     """Game: short name (pong, breakout, ms_pacman, beam_rider, ...) or an ALE id (ALE/Pong-v5)."""
     protocol: Literal["paper", "machado"] = "paper"
@@ -156,7 +157,8 @@ class TrainModelConfig:
     data: Path
     """Dataset folder (from ``gantree collect``)."""
     out: Path
-    """Run folder: config.json, metrics.jsonl, TensorBoard events, checkpoints/, model.pt."""
+    """Run folder: config.json, metrics.jsonl, TensorBoard events, checkpoints/, model.pt,
+    provenance.jsonl (command and git revision of each start)."""
     model: ModelKindName = "gan"
     """gan: action-conditional GAN; mathieu: the same GAN without action planes; l2: G with L2 (+GDL) only;
     oh: Oh et al. 2015's encoder / multiplicative action transform / decoder, L2 (+GDL) only."""

@@ -276,6 +276,13 @@ def test_exact_resume_with_replay(tmp_path, capsys):
         return [(r["event"], r["agent_steps"]) for r in map(json.loads, (tmp_path / run / "metrics.jsonl").open())]
 
     assert events("killed") == events("straight") == events("extended")
+
+    # provenance.jsonl: one line per start of training, with what ran it.
+    def starts(run):
+        return [json.loads(line) for line in (tmp_path / run / "provenance.jsonl").open()]
+
+    assert [start["agent_steps"] for start in starts("extended")] == [0, 150]
+    assert all(start["git_revision"] and start["command"] and start["started"] for start in starts("extended"))
     capsys.readouterr()
     short_run(tmp_path / "extended", **options, resume=True)
     assert "already finished at agent step 300" in capsys.readouterr().out
@@ -284,8 +291,10 @@ def test_exact_resume_with_replay(tmp_path, capsys):
         (tmp_path / "extended" / name).unlink()
     assert short_run(tmp_path / "extended", **options, resume=True)["agent_steps"] == 300
     assert_same_tensors(weights(tmp_path / "extended" / "model.pt"), straight["weights"])
+    assert [start["agent_steps"] for start in starts("extended")] == [0, 150, 300]  # not when already finished
     with pytest.raises(UsageError, match=r"options differ from the run's \(lr\)"):
         short_run(tmp_path / "extended", **{**options, "lr": 3e-4, "agent_steps": 400}, resume=True)
+    assert len(starts("extended")) == 3  # a refused resume records nothing
     with pytest.raises(UsageError, match="already holds a run"):
         short_run(tmp_path / "extended", **options)
     with pytest.raises(UsageError, match="holds no run to resume"):

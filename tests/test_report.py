@@ -126,6 +126,10 @@ def results(tmp_path_factory):
     runs = root / "runs"
     write_agent_run(runs / "dqn0", 0, [-21.0, -18.0, -15.0])
     write_agent_run(runs / "dqn1", 1, [-20.0, -16.0, -11.0], finished=False)
+    (runs / "dqn1" / "provenance.jsonl").write_text("".join(json.dumps(
+        {"agent_steps": steps, "started": "2026-12-17T10:00:00+00:00", "command": "gantree train-agent --game pong",
+         "git_revision": revision, "gantree_version": __version__}) + "\n" for steps, revision in
+        ((0, "aaa1111"), (2000, "bbb2222"))))
     write_agent_run(runs / "oracle0", 0, [-10.0, 5.0, 12.0], planner="tree", dynamics="oracle")
     # A dynamics training run has metrics.jsonl and config.json too; a broken metrics.json must not crash.
     (runs / "dyn").mkdir()
@@ -212,7 +216,8 @@ def test_figures_scores_curves_and_missing_parts(results):
     assert "seed 0: -15.0" in dqn and "seed 1: -11.0" in dqn and "1 of 2" in dqn
     assert row_with(page, f"DQN + tree d=1 over {ORACLE}", "12.0 (one seed)")
     assert "1 agent step = 4 emulator frames" in page
-    assert "rebuilt from config.json" in page
+    assert "rebuilt from config.json" in page  # runs without provenance.jsonl
+    assert "aaa1111 (from agent step 0, 2026-12-17T10:00:00+00:00), bbb2222 (from agent step 2,000" in page
     # What was found but not used is said, with why.
     assert "not an agent run" in page and "not a gantree eval-model metrics.json" in page
 

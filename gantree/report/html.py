@@ -441,13 +441,21 @@ def _final_table(game: str, runs: list[AgentRun]) -> str:
 
 
 def _run_provenance(run: AgentRun) -> dict[str, Any]:
-    """train-agent records no command or git revision: the command is rebuilt from the run's config.json."""
+    """The command and git revision of each start of the run (its provenance.jsonl); for a run from
+    before that file, the command rebuilt from its config.json."""
     c = run.config
+    config = {k: v for k, v in c.items() if k not in ("env_settings", "qnet")}
+    if run.starts:
+        def since(start):
+            return f" (from agent step {int(start['agent_steps']):,}, {start.get('started', '?')})"
+
+        return {"command": "; ".join(f"{s.get('command')}{since(s)}" for s in run.starts),
+                "git revision": ", ".join(f"{s.get('git_revision')}{since(s)}" for s in run.starts),
+                "gantree version": run.starts[-1].get("gantree_version"), "config": config}
     options = [f"--out {run.folder}"] + [f"--{k.replace('_', '-')} {c[k]}" for k in
                                          ("game", "seed", "agent_steps", "planner", "depth", "dynamics") if k in c]
     return {"command": "gantree train-agent " + " ".join(options) + " (rebuilt from config.json)",
-            "git revision": None, "gantree version": c.get("gantree_version"),
-            "config": {k: v for k, v in c.items() if k not in ("env_settings", "qnet")}}
+            "git revision": None, "gantree version": c.get("gantree_version"), "config": config}
 
 
 def _section_plan(found: Found) -> str:

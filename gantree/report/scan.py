@@ -98,6 +98,9 @@ class AgentRun:
     game: str
     label: str
     """The agent: ``DQN`` or ``DQN + tree d=D over X`` (see :func:`agent_label`)."""
+    starts: list[dict[str, Any]] = field(default_factory=list)
+    """The records of provenance.jsonl: what trained the run from which agent step on (command, git
+    revision, time); empty for runs from before the file existed."""
 
 
 @dataclass
@@ -267,15 +270,8 @@ def _agent_run(found: Found, path: Path) -> None:
     if "planner" not in config:
         # A train-model run has the same files; its curves (losses) are not in this report.
         raise SkipFile("not an agent run (a dynamics training run?): its config.json names no planner")
-    evals = []
-    for line in path.read_text(errors="replace").splitlines():
-        try:
-            record = json.loads(line)
-        except ValueError:  # a running job may be writing its last line right now
-            continue
-        if isinstance(record, dict) and record.get("event") == "eval" and is_number(record.get("score_mean")) \
-                and is_number(record.get("agent_steps")):
-            evals.append(record)
+    evals = [record for record in _json_lines(path) if record.get("event") == "eval"
+             and is_number(record.get("score_mean")) and is_number(record.get("agent_steps"))]
     if not evals:
         raise SkipFile("agent run with no evaluation record yet")
     evals.sort(key=lambda r: r["agent_steps"])
@@ -284,8 +280,28 @@ def _agent_run(found: Found, path: Path) -> None:
     search = None if planner == "tree" else f"{planner.upper()} depth <= {config.get('depth', 1)}"
     label = agent_label(planner != "none", config.get("depth", 1), dynamics_name(config.get("dynamics"), path.parent),
                         search)
+    starts = [r for r in _json_lines(path.parent / "provenance.jsonl") if is_number(r.get("agent_steps"))]
     found.runs.append(AgentRun(folder=path.parent, config=config, evals=evals,
-                               finished=(path.parent / "summary.json").exists(), game=game, label=label))
+                               finished=(path.parent / "summary.json").exists(), game=game, label=label,
+                               starts=starts))
+
+
+def _json_lines(path: Path) -> list[dict[str, Any]]:
+    """The JSON-object lines of a log ([] when it is absent); a line that does not parse is skipped (a
+    running job may be writing its last line right now)."""
+    try:
+        text = path.read_text(errors="replace")
+    except OSError:
+        return []
+    records = []
+    for line in text.splitlines():
+        try:
+            record = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(record, dict):
+            records.append(record)
+    return records
 
 
 def is_number(value: Any) -> bool:

@@ -5,23 +5,28 @@ The run folder (refused unless resuming, locked against a second writer), the re
 error type, :class:`~gantree.errors.UsageError`, naming the options that differ), config.json, the metrics
 log (metrics.jsonl and TensorBoard), the progress bar, SIGINT/SIGTERM (a checkpoint at a step boundary,
 then a clean stop), checkpoints every few minutes and when a trainer asks, the final checkpoint, the
-export and summary.json. Under ``torchrun`` every rank runs the loop and only rank 0 writes.
+export, summary.json, and provenance.jsonl (the command, git revision and time of every start). Under
+``torchrun`` every rank runs the loop and only rank 0 writes.
 """
 
 from __future__ import annotations
 
 import json
+import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Protocol
 
+from .. import __version__
 from ..configs import mismatched_options
 from ..errors import UsageError, first_line
 from ..files import LineLog, atomic_write_json, drop_records_after
 from ..locks import run_lock
+from ..provenance import git_revision
 from .checkpoint import CheckpointError, StopSignals, check_run_folder, load_checkpoint, save_checkpoint
 
 
@@ -184,6 +189,7 @@ def run_training(trainer: Trainable, spec: RunSpec, checkpoint: Path | None) -> 
     if writes:
         config = {**asdict(spec.config), **spec.extra_config}
         atomic_write_json(out / "config.json", config, default=str)
+        record_start(out, spec, trainer.done)
     run = RunLog(out if writes else None, spec, trainer.done)
     bar = _progress_bar(spec, trainer.done) if writes and spec.progress else None
     status = StatusLines(spec, trainer.done) if writes and bar is None else None
@@ -227,6 +233,21 @@ def run_training(trainer: Trainable, spec: RunSpec, checkpoint: Path | None) -> 
     if writes:
         atomic_write_json(out / "summary.json", summary)
     return summary
+
+
+def record_start(out: Path, spec: RunSpec, done: int) -> None:
+    """Append to ``out``/provenance.jsonl what trains the run from ``done`` units on: the command line, the
+    git revision, the gantree version and the UTC time (one line per start or resume, so a run resumed
+    from other code says so)."""
+    program = Path(sys.argv[0]).name if sys.argv and sys.argv[0] else "python"
+    program = "python -m gantree" if program == "__main__.py" else program
+    log = LineLog(out / "provenance.jsonl")
+    try:
+        log.write({spec.unit: done, "started": datetime.now(UTC).isoformat(timespec="seconds"),
+                   "command": " ".join([program, *sys.argv[1:]]), "git_revision": git_revision(),
+                   "gantree_version": __version__})
+    finally:
+        log.close()
 
 
 def _resume(trainer: Trainable, spec: RunSpec, checkpoint: Path) -> dict[str, Any] | None:
