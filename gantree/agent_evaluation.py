@@ -72,20 +72,7 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
                 "blend": rule.get("blend"), "settings": settings.to_dict(), "noop_max": cfg.noop_max,
                 "epsilon": float(cfg.epsilon), "seed": cfg.seed, **digests,
                 **({"planner_options": options} if options else {})}
-    played = _played_games(games_file, recorded) if cfg.resume and games_file.exists() else {}
-    beyond = sorted(k for k in played if k >= cfg.episodes)
-    if beyond:  # resuming with fewer games would drop played ones from the log
-        raise UsageError(f"cannot resume {out} with --episodes {cfg.episodes}: its log already holds game "
-                         f"{beyond[-1]}; pass --episodes {beyond[-1] + 1} or more")
-    out.mkdir(parents=True, exist_ok=True)
-    if cfg.overwrite:  # a run stopped part way must not leave the old evaluation's row beside its new log
-        for stale in ("evaluation.json", "evaluation.md", "episode0.mp4"):
-            (out / stale).unlink(missing_ok=True)
-    # (Re)write the log: the settings, then the games kept (a line cut short by a kill is dropped).
-    atomic_write_text(games_file, "".join(json.dumps(line) + "\n" for line in
-                                          [{"settings": recorded}, *(played[k] for k in sorted(played))]))
-    if 0 < len(played) < cfg.episodes:
-        print(f"{out}: resuming, {len(played)} of {cfg.episodes} games already played")
+    played = _open_game_log(cfg, out, games_file, recorded)
 
     def keep(record: dict[str, Any]) -> None:
         with games_file.open("a") as handle:
@@ -107,6 +94,26 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
     line = agent_table_row(result)
     atomic_write_text(out / "evaluation.md", AGENT_TABLE_HEADER + line + "\n")
     return result, line
+
+
+def _open_game_log(cfg: EvaluateConfig, out: Path, games_file: Path, recorded: dict[str, Any]) -> dict[int, dict[str, Any]]:
+    """The games already played (with ``resume``: those of ``games_file`` made with ``recorded``'s
+    settings, else none), after (re)writing the log as its settings line and those games."""
+    played = _played_games(games_file, recorded) if cfg.resume and games_file.exists() else {}
+    beyond = sorted(k for k in played if k >= cfg.episodes)
+    if beyond:  # resuming with fewer games would drop played ones from the log
+        raise UsageError(f"cannot resume {out} with --episodes {cfg.episodes}: its log already holds game "
+                         f"{beyond[-1]}; pass --episodes {beyond[-1] + 1} or more")
+    out.mkdir(parents=True, exist_ok=True)
+    if cfg.overwrite:  # a run stopped part way must not leave the old evaluation's row beside its new log
+        for stale in ("evaluation.json", "evaluation.md", "episode0.mp4"):
+            (out / stale).unlink(missing_ok=True)
+    # A line cut short by a kill is dropped: that game is played again.
+    atomic_write_text(games_file, "".join(json.dumps(line) + "\n" for line in
+                                          [{"settings": recorded}, *(played[k] for k in sorted(played))]))
+    if 0 < len(played) < cfg.episodes:
+        print(f"{out}: resuming, {len(played)} of {cfg.episodes} games already played")
+    return played
 
 
 def _check_evaluation_folder(cfg: EvaluateConfig) -> tuple[Path, Path]:
