@@ -26,13 +26,14 @@ from .errors import UsageError
 from .files import atomic_write_json, atomic_write_text, file_digest
 from .models.kinds import BUILT_IN_DYNAMICS
 from .planning.registry import planner_entry
+from .planning.rule import describe_member_rules, describe_rule
 from .playing import evaluate_agent, evaluation_settings, game_statistics, play_games
 from .processes import die_with_parent
 from .progress import GameProgress
 from .shipped import resolve_model_path
 from .video import VideoWriter
 
-__all__ = ["AGENT_TABLE_HEADER", "agent_table_row", "decision_rule", "evaluate_to_folder", "pool_evaluations"]
+__all__ = ["AGENT_TABLE_HEADER", "agent_table_row", "evaluate_to_folder", "pool_evaluations"]
 
 
 def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple[dict[str, Any], str]:
@@ -212,8 +213,7 @@ def agent_table_row(result: dict[str, Any]) -> str:
     what = "DQN"
     if planned:
         members = (result.get("planner_options") or {}).get("members")
-        rule = ("; ".join(f"{m['model']} {decision_rule(m['blend'], m['tie_tolerance'])}" for m in members)
-                if members else decision_rule(result.get("blend") or 1.0, result["tie_tolerance"]))
+        rule = describe_member_rules(members) if members else describe_rule(result.get("blend"), result["tie_tolerance"])
         search = result.get("search_label") or f"tree d={result['depth']}"  # files before MCTS: the tree
         what = f"DQN + {search} over {result['dynamics']} ({rule})"
     if result.get("protocol", "paper") != "paper":
@@ -235,12 +235,6 @@ def agent_table_row(result: dict[str, Any]) -> str:
         overrides += f" ({100 * effective:.1f}% effective)"
     return (f"| {result['game']} | {what} | {result['score_mean']:.1f} ± {result['score_std']:.1f} | "
             f"{'-' if sem is None else f'{sem:.1f}'} | {games} | {overrides} | {result['latency_ms']['mean']:.1f} ms |")
-
-
-def decision_rule(blend: float, tie_tolerance: float) -> str:
-    """How a table names a planner's decision rule: ``ties within 0.02``, or ``w 0.5, ties within 0.02``."""
-    ties = f"ties within {tie_tolerance:g}"
-    return ties if blend == 1.0 else f"w {blend:g}, {ties}"
 
 
 def _played_games(path: Path, recorded: dict[str, Any], lines: list[str] | None = None) -> dict[int, dict[str, Any]]:

@@ -49,7 +49,7 @@ from .models.qnet import QNetConfig, QNetwork
 from .planning.greedy import GreedyPlanner
 from .planning.planner import Plan, Planner, PlannerRequest
 from .planning.registry import PLANNERS, planner_entry
-from .planning.rule import PLANNING_DEFAULTS, check_depth, planning_settings
+from .planning.rule import PLANNING_DEFAULTS, check_depth, describe_rule, planning_settings
 from .shipped import resolve_model_path, shipped_path
 
 __all__ = ["PLANNERS", "PLANNING_DEFAULTS", "Agent", "AgentBatch", "History", "build_planner", "load_agent",
@@ -143,8 +143,8 @@ class Agent:
     def __repr__(self) -> str:
         if self.planner.model is not None:
             settings = self.planner.settings()
-            what = (f"{self.planner.describe()} over {self.planner.model.name}, blend {settings['blend']:g}, "
-                    f"ties within {settings['tie_tolerance']:g}")
+            what = (f"{self.planner.describe()} over {self.planner.model.name}, "
+                    f"{describe_rule(settings['blend'], settings['tie_tolerance'])}")
         else:
             what = "greedy"
         game = f" {self.settings.game}" if self.settings else ""

@@ -385,6 +385,9 @@ def test_a_consensus_row_names_its_members():
     data = {"planner": "gan", "depth": 1, "search_label": "consensus of 2 trees d=1", "tie_tolerance": 0.0,
             "planner_options": {"members": [{"model": "gan", "blend": 0.7, "tie_tolerance": 0.0},
                                             {"model": "l2", "blend": 0.8, "tie_tolerance": 0.005}]}}
-    assert Evaluation(Path("e"), data).label == "DQN + consensus of 2 trees d=1 over gan, l2 (each with its own rule)"
+    assert Evaluation(Path("e"), data).label == ("DQN + consensus of 2 trees d=1 over gan, l2 "
+                                                 "(gan w 0.7, strict argmax; l2 w 0.8, ties within 0.005)")
     tree = {"planner": "gan", "depth": 1, "search_label": "tree d=1", "tie_tolerance": 0.0}
     assert Evaluation(Path("e"), tree).label == "DQN + tree d=1 over gan (strict argmax)"
+    blended = {**tree, "blend": 0.5, "tie_tolerance": 0.02}  # two rules over one model: two labels
+    assert Evaluation(Path("e"), blended).label == "DQN + tree d=1 over gan (w 0.5, ties within 0.02)"

@@ -81,3 +81,16 @@ def planning_settings(model, depth: int | None = None, tie_tolerance: float | No
                 for key, default in PLANNING_DEFAULTS.items()}
     settings["depth"] = check_depth(settings["depth"])
     return settings
+
+
+def describe_rule(blend: float | None, tie_tolerance: float | None) -> str:
+    """How tables and reports name a decision rule: ``ties within 0.02``, ``w 0.5, ties within 0.02``, or
+    ``strict argmax`` for tau 0 (files written before tau was an option used 1e-6: the same)."""
+    tolerance = 1e-6 if tie_tolerance is None else tie_tolerance
+    ties = "strict argmax" if tolerance < 1e-4 else f"ties within {tolerance:g}"
+    return ties if blend is None or blend == 1.0 else f"w {blend:g}, {ties}"
+
+
+def describe_member_rules(members: list[dict[str, Any]]) -> str:
+    """A consensus's rules, one per member tree: ``gan w 0.7, strict argmax; l2 w 0.8, ties within 0.005``."""
+    return "; ".join(f"{m['model']} {describe_rule(m.get('blend'), m.get('tie_tolerance'))}" for m in members)

@@ -14,6 +14,7 @@ from typing import Any
 
 from ..files import read_json
 from ..models.kinds import BUILT_IN_DYNAMICS, MODEL_KINDS
+from ..planning.rule import describe_member_rules, describe_rule
 
 GAME_ORDER = ("pong", "breakout", "ms_pacman", "beam_rider")
 """The paper's games, in its order; other games follow alphabetically."""
@@ -79,10 +80,8 @@ class Evaluation:
         members = (self.data.get("planner_options") or {}).get("members")
         if members:  # a consensus: each member tree decides with its own rule
             search = self.data.get("search_label") or "consensus"
-            return f"DQN + {search} over {', '.join(m['model'] for m in members)} (each with its own rule)"
-        # Files written before the option existed used 1e-6: the paper's strict argmax.
-        tolerance = self.data.get("tie_tolerance") or 1e-6
-        return label + (" (strict argmax)" if tolerance < 1e-4 else f" (ties within {tolerance:g})")
+            return f"DQN + {search} over {', '.join(m['model'] for m in members)} ({describe_member_rules(members)})"
+        return f"{label} ({describe_rule(self.data.get('blend'), self.data.get('tie_tolerance'))})"
 
 
 @dataclass
