@@ -564,7 +564,8 @@ def export_planning(dynamics: str | Path, out: str | Path, planning: dict[str, A
     return save_checkpoint(state, Path(out))
 
 
-def _share(value: float | None) -> str:
+def share_cell(value: float | None) -> str:
+    """A share as a table cell: ``12.3%``, or ``-`` where it is undefined (an empty set)."""
     return "-" if value is None else f"{100 * value:.1f}%"
 
 
@@ -573,23 +574,23 @@ def by_value_cell(figures: dict[str, Any], split: str) -> str:
     value)`` where picking a twin of the oracle's action makes a difference."""
     by_action = figures["opportunity_agreement" if split == "opportunity" else "risk_keep"]
     by_value = figures.get(f"{split}_zero_regret")
-    return _share(by_action) if by_value in (None, by_action) else f"{_share(by_action)} ({_share(by_value)} by value)"
+    return share_cell(by_action) if by_value in (None, by_action) else f"{share_cell(by_action)} ({share_cell(by_value)} by value)"
 
 
 def overrides_cell(figures: dict[str, Any]) -> str:
     """``41.0%``, or ``41.0% (30.0% neutral)`` where some overrides pick an action the oracle values equally
     (rows written before the neutral count show the rate alone)."""
     neutral = figures.get("neutral_override_rate")
-    rate = _share(figures["override_rate"])
-    return rate if not neutral else f"{rate} ({_share(neutral)} neutral)"
+    rate = share_cell(figures["override_rate"])
+    return rate if not neutral else f"{rate} ({share_cell(neutral)} neutral)"
 
 
 def precision_cell(figures: dict[str, Any]) -> str:
     """``46.0%``, or ``46.0% (80.0% effective)``: the precision of the overrides that are not neutral."""
-    precision, effective = _share(figures["override_precision"]), figures.get("effective_override_precision")
+    precision, effective = share_cell(figures["override_precision"]), figures.get("effective_override_precision")
     if not figures.get("neutral_override_rate"):
         return precision
-    return f"{precision} (all neutral)" if effective is None else f"{precision} ({_share(effective)} effective)"
+    return f"{precision} (all neutral)" if effective is None else f"{precision} ({share_cell(effective)} effective)"
 
 
 def _planner_label(row: dict[str, Any]) -> str:
@@ -620,7 +621,7 @@ def markdown_table(result: dict[str, Any]) -> str:
             name = names.get(rule) or f"fitted: w {figures['blend']:g}, tau {figures['tie_tolerance']:g}"
             ratio = figures["regret_ratio"]
             lines.append(
-                f"| {Path(row['dynamics']).stem} | {row['depth']} | {name} | {_share(figures['agreement'])} | "
+                f"| {Path(row['dynamics']).stem} | {row['depth']} | {name} | {share_cell(figures['agreement'])} | "
                 f"{figures['regret']:.4f} ({'-' if ratio is None else f'{ratio:.2f}x'}) | "
                 f"{by_value_cell(figures, 'opportunity')} | {by_value_cell(figures, 'risk')} | "
                 f"{overrides_cell(figures)} | {precision_cell(figures)} | "

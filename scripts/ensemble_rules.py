@@ -45,6 +45,7 @@ from gantree.planner_benchmark import (
     overrides_cell,
     plan_states,
     precision_cell,
+    share_cell,
 )
 from gantree.planning.rule import choose_actions, decision_scores
 
@@ -123,14 +124,11 @@ def rules(states, members: list[PlannerValues], oracle: np.ndarray) -> list[dict
 
 
 def table(rows: list[dict]) -> str:
-    def share(value):
-        return "-" if value is None else f"{100 * value:.1f}%"
-
     lines = ["| rule | agreement | regret (x DQN) | opportunity: picks oracle's | risk: keeps | overrides | "
              "override precision |", "|---|---|---|---|---|---|---|"]
     for row in rows:
         ratio = row["regret_ratio"]
-        lines.append(f"| {row['rule']} | {share(row['agreement'])} | {row['regret']:.4f} "
+        lines.append(f"| {row['rule']} | {share_cell(row['agreement'])} | {row['regret']:.4f} "
                      f"({'-' if ratio is None else f'{ratio:.2f}x'}) | {by_value_cell(row, 'opportunity')} | "
                      f"{by_value_cell(row, 'risk')} | {overrides_cell(row)} | {precision_cell(row)} |")
     return "\n".join(lines)
