@@ -144,9 +144,9 @@ class TrainAgentConfig:
 
 # --- gantree train-model (gantree.training.dynamics) ----------------------------------------------
 MODEL_RESUME_MUST_MATCH = ("data", "model", "preset", "history", "action_history", "horizon", "seed", "batch_size",
-                           "value_weight", "value_agent")
+                           "value_weight", "value_agent", "sibling_pixel_weight")
 """train-model's options that change what a run computes: a resumed run must have the same ones."""
-MODEL_RESUME_DEFAULTS = {"value_weight": 0.0, "value_agent": None}
+MODEL_RESUME_DEFAULTS = {"value_weight": 0.0, "value_agent": None, "sibling_pixel_weight": 0.0}
 """The value of a MODEL_RESUME_MUST_MATCH option in runs saved before the option existed."""
 
 
@@ -198,6 +198,11 @@ class TrainModelConfig:
     value_agent: Path | None = None
     """The agent checkpoint (a DQN) whose Q-network the value-consistency loss uses, frozen; its frame
     size and game must be the dataset's."""
+    sibling_pixel_weight: float = 0.0
+    """Weight of the counterfactual pixel loss (0: off; needs a dataset from ``collect --counterfactual``):
+    at each step every window is also predicted under one other action, drawn uniformly, and that
+    prediction's L2 (+ GDL) against the emulator's frame for that action is added, so the model learns
+    how actions differ, not only the action taken. One more generator pass per step."""
     gdl_start: int | None = None
     """Iteration from which the GDL is on; default: the preset's. GDL acts like an L1 penalty on the
     gradients of the predicted change, and at the copy-last start of a ``predict_change`` net it

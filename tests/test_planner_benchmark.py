@@ -335,6 +335,60 @@ def test_train_model_with_the_value_loss(pong_dataset, tmp_path):
                                      value_agent="pretrained/breakout/dqn.pt"))
 
 
+def test_other_actions_are_uniform_over_the_actions_not_taken():
+    from gantree.training.dynamics import other_actions
+
+    taken = np.repeat(np.arange(6), 3000)
+    drawn = other_actions(taken, 6, np.random.default_rng(0))
+    assert not (drawn == taken).any()
+    counts = np.bincount(drawn[taken == 2], minlength=6)
+    assert counts[2] == 0 and (np.abs(counts[counts > 0] - 600) < 100).all()
+
+
+def test_train_model_with_the_counterfactual_pixel_loss(pong_counterfactual, pong_dataset, tmp_path):
+    """--sibling-pixel-weight: each window is also predicted under another action and scored against the
+    emulator's frame for that action (a model that predicts exactly those frames has zero loss, one that
+    ignores the action does not; gradients reach the generator); the run logs it and states its extra
+    emulator steps; refused without sibling frames or without action input."""
+    from gantree.data.episodes import open_dataset
+    from gantree.training.dynamics import Trainer, TrainModelConfig, prepare, targets_at_scales, train_model, unit_frame
+
+    cfg = TrainModelConfig(data=pong_counterfactual, out=tmp_path / "run", preset="tiny", iterations=4, eval_every=2,
+                           eval_windows=16, progress=False, sibling_pixel_weight=1.0)
+    trainer = Trainer(cfg)
+    dataset = open_dataset(pong_counterfactual)
+    windows = dataset.windows("train", history=4, action_history=2, siblings=True)
+    siblings = windows.sibling_frames.reshape(*windows.sibling_frames.shape[:2], -1)  # [frames, actions, pixels]
+    differ = np.flatnonzero((siblings != siblings[:, :1]).any(axis=(1, 2)))  # states where actions matter
+    positions = np.flatnonzero(np.isin(windows.positions, differ))[:16]
+    assert len(positions) == 16
+    batch = windows.batch(positions)
+    frames, actions = prepare(batch, trainer.device)
+    sizes = trainer.generator.sizes_for(*frames.shape[-2:])
+
+    def emulator(frames, acted):  # the frame the emulator gave for the action in the last slot
+        return targets_at_scales(unit_frame(batch["sibling_frames"][torch.arange(len(acted)), acted[:, -1]], "cpu"), sizes)
+
+    trainer.g_train = emulator
+    l2, gdl = trainer.sibling_losses(batch, frames, actions, None, sizes)
+    assert l2.item() == 0.0 and gdl.item() == 0.0
+    trainer.g_train = lambda frames, acted: targets_at_scales(unit_frame(batch["next_frame"], "cpu"), sizes)
+    assert trainer.sibling_losses(batch, frames, actions, None, sizes)[0].item() > 0  # the taken action's frame
+    trainer.g_train = trainer.generator
+    trainer.sibling_losses(batch, frames, actions, None, sizes)[0].backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in trainer.generator.parameters())
+
+    summary = train_model(cfg)
+    assert summary["sibling_emulator_steps"] == dataset.sibling_steps > 0
+    records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert all(np.isfinite(r["loss/sibling_l2"]) for r in records) and records
+    with pytest.raises(UsageError, match="holds none \\(collect it with --counterfactual\\)"):
+        train_model(TrainModelConfig(data=pong_dataset, out=tmp_path / "bad", preset="tiny", sibling_pixel_weight=1.0))
+    with pytest.raises(UsageError, match="needs a model with action input"):
+        train_model(TrainModelConfig(data=pong_counterfactual, out=tmp_path / "bad2", preset="tiny", model="mathieu",
+                                     sibling_pixel_weight=1.0))
+
+
 def test_models_plan_in_bf16_only_where_it_is_native():
     from gantree.precision import cpu_has_native_bf16, native_bf16
 

@@ -13,6 +13,7 @@ import copy
 import json
 import math
 import os
+import sys
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -145,8 +146,10 @@ def resolve_config(cfg: TrainModelConfig) -> TrainModelConfig:
          f"--model {' or '.join(n for n, k in MODEL_KINDS.items() if not k.takes_actions)}"),
         (1 <= cfg.horizon <= 50, f"--horizon must be in 1..50, got {cfg.horizon}"),
         (cfg.lr_generator > 0 and cfg.lr_discriminator > 0, "learning rates must be positive"),
-        (min(cfg.adversarial_weight, cfg.l2_weight, cfg.gdl_weight, cfg.value_weight) >= 0,
+        (min(cfg.adversarial_weight, cfg.l2_weight, cfg.gdl_weight, cfg.value_weight, cfg.sibling_pixel_weight) >= 0,
          "loss weights must be >= 0"),
+        (cfg.sibling_pixel_weight == 0 or kind.takes_actions,
+         f"--sibling-pixel-weight needs a model with action input, not --model {cfg.model}"),
         ((cfg.value_weight > 0) == (cfg.value_agent is not None),
          "--value-weight > 0 and --value-agent go together (the loss needs the agent's Q-network)"),
         (cfg.value_weight == 0 or cfg.crop is None, "--value-weight needs full frames (no --crop): the Q-network reads them"),
@@ -268,6 +271,13 @@ def value_consistency_loss(qnet, history: torch.Tensor, predicted: torch.Tensor,
     return (q_of(predicted) - target).pow(2).sum(dim=1).mean()
 
 
+def other_actions(taken: np.ndarray, num_actions: int, rng: np.random.Generator) -> np.ndarray:
+    """For each taken action, one of the other ``num_actions - 1`` actions, uniformly."""
+    if num_actions < 2:
+        raise UsageError("the counterfactual pixel loss needs a game with at least two actions")
+    return (taken + rng.integers(1, num_actions, size=len(taken))) % num_actions
+
+
 def load_value_qnet(cfg: TrainModelConfig, meta: dict[str, Any], device):
     """The frozen Q-network of ``cfg.value_agent``, checked against the dataset (or None without one)."""
     if cfg.value_agent is None:
@@ -343,8 +353,11 @@ class Trainer:
         self.rollbacks = 0
         self.good_state: dict[str, Any] | None = None  # the last checkpoint's state, for rollbacks
         self.recent_l2: list[float] = []
-        self.train_windows = self.dataset.windows("train", history=cfg.history,
-                                                  action_history=cfg.action_history, horizon=cfg.horizon)
+        if cfg.sibling_pixel_weight > 0 and not self.dataset.counterfactual:
+            raise UsageError(f"--sibling-pixel-weight needs every action's next frame: {cfg.data} holds none "
+                             "(collect it with --counterfactual)")
+        self.train_windows = self.dataset.windows("train", history=cfg.history, action_history=cfg.action_history,
+                                                  horizon=cfg.horizon, siblings=cfg.sibling_pixel_weight > 0)
         if len(self.train_windows) == 0:
             raise UsageError(f"{cfg.data}: no training windows (too few or too short episodes)")
         self.value_qnet = load_value_qnet(cfg, self.dataset.meta, self.device)
@@ -352,6 +365,9 @@ class Trainer:
         picker = np.random.default_rng(12345)  # fixed validation windows, the same in every run
         count = min(cfg.eval_windows, len(self.val_windows))
         self.val_indices = np.sort(picker.choice(len(self.val_windows), count, replace=False)) if count else None
+        if self.val_indices is None and self.rank == 0:
+            print(f"{cfg.data}: its validation episodes hold no windows; training without validation metrics",
+                  file=sys.stderr)
 
     # --- state -----------------------------------------------------------------------------
     def state(self) -> dict[str, Any]:
@@ -474,7 +490,7 @@ class Trainer:
                 record["seconds"] = run.seconds()
                 if run.writer is not None:
                     run.image("rollout/real_above_predicted", self.rollout_image(), self.iteration)
-                report.postfix = _validation_postfix(record)
+                report.postfix = _validation_postfix(record) if "val/psnr" in record else None
             report.checkpoint = True
         if self.iteration % 50 == 0 or report.checkpoint:
             run.log(record)
@@ -504,7 +520,8 @@ class Trainer:
         export_generator(self, out / "model.pt")
         final = self.evaluate()
         return {"iterations": self.iteration, "seconds_this_run": seconds, **final, "model": self.cfg.model,
-                "game": self.dataset.game, "rollbacks": self.rollbacks, "world_size": self.world_size}
+                "game": self.dataset.game, "rollbacks": self.rollbacks, "world_size": self.world_size,
+                **({"sibling_emulator_steps": self.dataset.sibling_steps} if self.cfg.sibling_pixel_weight > 0 else {})}
 
     def autocast(self):
         return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=bool(self.cfg.bf16))
@@ -542,6 +559,10 @@ class Trainer:
                 value = value_consistency_loss(self.value_qnet, frames, predictions[-1], target[-1], channels)
             g_loss = g_loss + cfg.value_weight * value
             logs["loss/value"] = value.item()
+        if cfg.sibling_pixel_weight > 0:  # counterfactual data: the same windows under another action
+            sibling_l2, sibling_gdl = self.sibling_losses(batch, frames, actions, pyramid, sizes)
+            g_loss = g_loss + cfg.sibling_pixel_weight * (cfg.l2_weight * sibling_l2 + gdl_weight * sibling_gdl)
+            logs["loss/sibling_l2"] = sibling_l2.item()
         # Multi-step: the model's own full-scale prediction becomes the newest input frame.
         for step in range(1, cfg.horizon):
             frames = torch.cat([frames[:, channels:], predictions[-1].float().clamp(-1, 1)], dim=1)
@@ -556,6 +577,19 @@ class Trainer:
         self.g_optimizer.step()
         logs.update({"loss/generator": g_loss.item(), "loss/l2": l2.item(), "loss/gdl": gdl.item()})
         return logs
+
+    def sibling_losses(self, batch: dict[str, torch.Tensor], frames: torch.Tensor, actions: torch.Tensor,
+                       pyramid, sizes) -> tuple[torch.Tensor, torch.Tensor]:
+        """L2 and GDL of the windows predicted under one other action each (uniform over the actions
+        that were not taken) against the emulator's next frame for that action."""
+        other = torch.from_numpy(other_actions(actions[:, -1].cpu().numpy(), batch["sibling_frames"].shape[1], self.rng))
+        sibling_actions = torch.cat([actions[:, :-1], other[:, None].to(self.device)], dim=1)
+        target = targets_at_scales(unit_frame(batch["sibling_frames"][torch.arange(len(other)), other], self.device),
+                                   sizes)
+        with self.autocast():
+            predictions = (self.g_train(frames, sibling_actions, pyramid) if pyramid is not None
+                           else self.g_train(frames, sibling_actions))
+        return reconstruction_losses(predictions, target)
 
     # --- validation --------------------------------------------------------------------------
     @torch.no_grad()
