@@ -30,6 +30,7 @@ from .cpu_memory import keep_large_allocations
 from .errors import GantreeError, UsageError
 from .experiment import Stage as _Stage
 from .files import atomic_write_json
+from .provenance import command_line, git_revision
 
 
 @dataclass
@@ -216,12 +217,11 @@ class Figures:
     """Open-loop steps in the GIF."""
 
     def run(self) -> int:
-        from .provenance import git_revision
         from .report.figures import make_prediction_figures
 
         paths = make_prediction_figures(self.checkpoint, self.data, self.out, split=self.split, seed=self.seed,
                                         steps=self.steps)
-        provenance = {"command": "gantree " + " ".join(sys.argv[1:]), "git_revision": git_revision(),
+        provenance = {"command": command_line(), "git_revision": git_revision(),
                       "checkpoint": str(self.checkpoint), "data": str(self.data), "split": self.split,
                       "seed": self.seed, "steps": self.steps}
         atomic_write_json(Path(self.out) / "figures.json", provenance)
@@ -266,7 +266,7 @@ class Evaluate(_EvaluateConfig):
 
         check_decision_rule(self.depth, self.tie_tolerance, self.blend)
         with writer_lock(self.out, "evaluate"):
-            _, line = evaluate_to_folder(self, command="gantree " + " ".join(sys.argv[1:]))
+            _, line = evaluate_to_folder(self, command=command_line())
         print(line)
         return 0
 
@@ -281,7 +281,7 @@ class EvalPlanner:
     def run(self) -> int:
         from .planner_benchmark import run_eval_planner
 
-        result = run_eval_planner(self.config, command="gantree " + " ".join(sys.argv[1:]))
+        result = run_eval_planner(self.config, command=command_line())
         print((self.config.out / "benchmark.md").read_text(), end="")
         if self.config.export is not None:
             fitted = result["rows"][0]["fitted"]
@@ -348,7 +348,6 @@ class PlanCommand:
     15 frames/s), encoded as it plays."""
 
     def run(self) -> int:
-        from .provenance import git_revision
         from .report.figures import draw_decision
 
         check_decision_rule(self.depth, self.tie_tolerance, self.blend)
@@ -356,7 +355,7 @@ class PlanCommand:
         path = draw_decision(self.agent, self.out, self.dynamics, self.depth, self.decisions, self.seed,
                              tie_tolerance=self.tie_tolerance, blend=self.blend, device=self.device,
                              progress=not self.quiet, video=video,
-                             info={"command": "gantree " + " ".join(sys.argv[1:]), "git_revision": git_revision()})
+                             info={"command": command_line(), "git_revision": git_revision()})
         print(f"plan          {path}\nplan data     {path.with_suffix('.json')}" + (f"\nvideo         {video}" if video else ""))
         return 0
 

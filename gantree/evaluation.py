@@ -9,7 +9,6 @@ alone). See :mod:`gantree.metrics` for the definitions and the two PSNR conventi
 from __future__ import annotations
 
 import json
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -23,7 +22,7 @@ from .data.episodes import open_dataset
 from .errors import UsageError
 from .files import atomic_write_json, atomic_write_text
 from .models.dynamics import CopyLastDynamics, open_loop_rollout
-from .provenance import git_revision  # noqa: F401  (re-exported)
+from .provenance import command_line, git_revision  # noqa: F401  (git_revision: re-exported)
 
 
 @dataclass
@@ -195,7 +194,7 @@ def run_eval_model(cfg: EvalModelConfig) -> PredictionReport:
     report = evaluate_models(models, cfg.data, cfg.split, cfg.horizon, cfg.windows, cfg.batch_size, cfg.seed,
                              cfg.progress)
     report.info = {
-        "command": "gantree " + " ".join(sys.argv[1:]) if sys.argv and "gantree" in sys.argv[0] else None,
+        "command": command_line(),
         "config": json.loads(json.dumps(asdict(cfg), default=str)),
         "checkpoints": {name: str(path) for name, path in zip(models, cfg.checkpoint)},
         "git_revision": git_revision(),

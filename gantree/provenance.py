@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import shlex
 import subprocess
+import sys
 from pathlib import Path
 
 
@@ -16,3 +18,13 @@ def git_revision() -> str:
         return out.stdout.strip() + ("-dirty" if dirty else "") if out.returncode == 0 else "unknown"
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+
+
+def command_line() -> str | None:
+    """The ``gantree ...`` command line this process runs, shell-quoted; ``None`` when it is not the
+    gantree CLI (the Python API, tests, a script)."""
+    program = Path(sys.argv[0]) if sys.argv and sys.argv[0] else Path()
+    module = program.name in ("__main__.py", "cli.py") and program.parent.name == "gantree"  # python -m gantree(.cli)
+    if program.name != "gantree" and not module:
+        return None
+    return shlex.join(["gantree", *sys.argv[1:]])

@@ -282,7 +282,10 @@ def test_exact_resume_with_replay(tmp_path, capsys):
         return [json.loads(line) for line in (tmp_path / run / "provenance.jsonl").open()]
 
     assert [start["agent_steps"] for start in starts("extended")] == [0, 150]
-    assert all(start["git_revision"] and start["command"] and start["started"] for start in starts("extended"))
+    from gantree.provenance import git_revision
+
+    assert all(start["git_revision"] == git_revision() and start["command"] is None and start["started"]
+               for start in starts("extended"))  # in-process (pytest): not a gantree command line
     capsys.readouterr()
     short_run(tmp_path / "extended", **options, resume=True)
     assert "already finished at agent step 300" in capsys.readouterr().out

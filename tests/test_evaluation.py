@@ -1,6 +1,7 @@
 """Open-loop evaluation of dynamics models against copy-last."""
 
 import json
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -74,6 +75,7 @@ def test_eval_model_cli(breakout_dataset, tmp_path):
     saved = json.loads((tmp_path / "eval" / "metrics.json").read_text())
     assert saved["windows"] == 20 and set(saved["metrics"]) == {"gan", "copy_last"}
     assert saved["info"]["git_revision"]
+    assert saved["info"]["command"] == "gantree " + shlex.join(command[3:])  # as the user would type it
     again = subprocess.run(command, capture_output=True, text=True)
     assert again.returncode == 2 and "--overwrite" in again.stderr
 

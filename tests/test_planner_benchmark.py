@@ -278,6 +278,29 @@ def test_eval_planner_refuses_state_options_an_existing_set_ignores(pong_states,
     assert run_eval_planner(matching)["rows"]
 
 
+def test_a_new_state_set_gets_the_defaults_of_the_options_not_given(tmp_path, monkeypatch):
+    import gantree.planner_benchmark as benchmark
+
+    made = []
+
+    class Made(Exception):
+        pass
+
+    def capture(config, folder, progress):
+        made.append(config)
+        raise Made
+
+    monkeypatch.setattr(benchmark, "make_states", capture)
+    for options in ({}, {"state_seed": 7000, "label_depths": [3], "num_states": 24}):
+        cfg = EvalPlannerConfig(states=tmp_path / "states", out=tmp_path / "bench", agent=PONG_DQN, depth=[2],
+                                quiet=True, **options)
+        with pytest.raises(Made):
+            run_eval_planner(cfg)
+    default, given = made
+    assert (default.count, default.seed, default.depths, default.epsilon, default.stride) == (2000, 1000, (1, 2), 0.05, 8)
+    assert (given.count, given.seed, given.depths, given.epsilon) == (24, 7000, (2, 3), 0.05)
+
+
 def test_fit_rule_respects_the_override_floor(pong_states):
     from gantree.planner_benchmark import PlannerValues
 

@@ -209,11 +209,13 @@ def model_description(model: str, checkpoint: str | None) -> str:
 def _checkpoint_kind(model: str, checkpoint: Path) -> str | None:
     """The kind of a user-named row's checkpoint: its train-model run's config.json where that is found
     beside it, else a kind in the file's name (gan-fast.pt), the row's name (gan_2000) or the run folder's
-    name (beam_rider-gan-crop32, for model.pt)."""
-    config = read_json(checkpoint.parent / "config.json")
+    name (beam_rider-gan-crop32, for model.pt or checkpoints/ckpt-*.pt)."""
+    run = checkpoint.parent.parent if checkpoint.parent.name == "checkpoints" else checkpoint.parent
+    config = read_json(run / "config.json")
     if isinstance(config, dict) and config.get("model") in MODEL_NOTES:
         return config["model"]
-    stem, run_words = checkpoint.stem, checkpoint.parent.name.split("-") if checkpoint.stem == "model" else []
+    stem = checkpoint.stem
+    run_words = run.name.split("-") if stem == "model" or run != checkpoint.parent else []
     return next((k for k in MODEL_ORDER if stem == k or stem.startswith(f"{k}-") or model.startswith(k)
                  or k in run_words), None)
 

@@ -273,8 +273,6 @@ def value_consistency_loss(qnet, history: torch.Tensor, predicted: torch.Tensor,
 
 def other_actions(taken: np.ndarray, num_actions: int, rng: np.random.Generator) -> np.ndarray:
     """For each taken action, one of the other ``num_actions - 1`` actions, uniformly."""
-    if num_actions < 2:
-        raise UsageError("the counterfactual pixel loss needs a game with at least two actions")
     return (taken + rng.integers(1, num_actions, size=len(taken))) % num_actions
 
 
@@ -356,6 +354,8 @@ class Trainer:
         if cfg.sibling_pixel_weight > 0 and not self.dataset.counterfactual:
             raise UsageError(f"--sibling-pixel-weight needs every action's next frame: {cfg.data} holds none "
                              "(collect it with --counterfactual)")
+        if cfg.sibling_pixel_weight > 0 and self.dataset.num_actions < 2:
+            raise UsageError(f"--sibling-pixel-weight needs a game with two or more actions, not {self.dataset.game}")
         self.train_windows = self.dataset.windows("train", history=cfg.history, action_history=cfg.action_history,
                                                   horizon=cfg.horizon, siblings=cfg.sibling_pixel_weight > 0)
         if len(self.train_windows) == 0:
@@ -365,7 +365,7 @@ class Trainer:
         picker = np.random.default_rng(12345)  # fixed validation windows, the same in every run
         count = min(cfg.eval_windows, len(self.val_windows))
         self.val_indices = np.sort(picker.choice(len(self.val_windows), count, replace=False)) if count else None
-        if self.val_indices is None and self.rank == 0:
+        if self.val_indices is None and self.writes:
             print(f"{cfg.data}: its validation episodes hold no windows; training without validation metrics",
                   file=sys.stderr)
 
@@ -582,7 +582,7 @@ class Trainer:
                        pyramid, sizes) -> tuple[torch.Tensor, torch.Tensor]:
         """L2 and GDL of the windows predicted under one other action each (uniform over the actions
         that were not taken) against the emulator's next frame for that action."""
-        other = torch.from_numpy(other_actions(actions[:, -1].cpu().numpy(), batch["sibling_frames"].shape[1], self.rng))
+        other = torch.from_numpy(other_actions(batch["actions"][:, -1].numpy(), batch["sibling_frames"].shape[1], self.rng))
         sibling_actions = torch.cat([actions[:, :-1], other[:, None].to(self.device)], dim=1)
         target = targets_at_scales(unit_frame(batch["sibling_frames"][torch.arange(len(other)), other], self.device),
                                    sizes)

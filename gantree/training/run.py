@@ -12,7 +12,6 @@ export, summary.json, and provenance.jsonl (the command, git revision and time o
 from __future__ import annotations
 
 import json
-import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -26,7 +25,7 @@ from ..configs import mismatched_options
 from ..errors import UsageError, first_line
 from ..files import LineLog, atomic_write_json, drop_records_after
 from ..locks import run_lock
-from ..provenance import git_revision
+from ..provenance import command_line, git_revision
 from .checkpoint import CheckpointError, StopSignals, check_run_folder, load_checkpoint, save_checkpoint
 
 
@@ -236,16 +235,13 @@ def run_training(trainer: Trainable, spec: RunSpec, checkpoint: Path | None) -> 
 
 
 def record_start(out: Path, spec: RunSpec, done: int) -> None:
-    """Append to ``out``/provenance.jsonl what trains the run from ``done`` units on: the command line, the
-    git revision, the gantree version and the UTC time (one line per start or resume, so a run resumed
-    from other code says so)."""
-    program = Path(sys.argv[0]).name if sys.argv and sys.argv[0] else "python"
-    program = "python -m gantree" if program == "__main__.py" else program
+    """Append to ``out``/provenance.jsonl what trains the run from ``done`` units on: the command line
+    (``None`` from the Python API), the git revision, the gantree version and the UTC time (one line per
+    start or resume, so a run resumed from other code says so)."""
     log = LineLog(out / "provenance.jsonl")
     try:
         log.write({spec.unit: done, "started": datetime.now(UTC).isoformat(timespec="seconds"),
-                   "command": " ".join([program, *sys.argv[1:]]), "git_revision": git_revision(),
-                   "gantree_version": __version__})
+                   "command": command_line(), "git_revision": git_revision(), "gantree_version": __version__})
     finally:
         log.close()
 
