@@ -118,6 +118,24 @@ def read_json(path: str | Path) -> Any:
         return None
 
 
+def read_json_lines(path: str | Path) -> list[dict[str, Any]]:
+    """The JSON-object lines of a log such as metrics.jsonl ([] when it is absent or unreadable); a line
+    that does not parse is skipped (one cut short by a kill, or being written by a running job)."""
+    try:
+        lines = Path(path).read_text(errors="replace").splitlines()
+    except OSError:
+        return []
+    records = []
+    for line in lines:
+        try:
+            record = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(record, dict):
+            records.append(record)
+    return records
+
+
 def atomic_write_json(path: str | Path, value: Any, **options) -> Path:
     """``value`` as indented JSON plus a newline (``options`` go to :func:`json.dumps`)."""
     return atomic_write_text(path, json.dumps(value, indent=2, **options) + "\n")

@@ -83,11 +83,15 @@ def planning_settings(model, depth: int | None = None, tie_tolerance: float | No
     return settings
 
 
+LEGACY_TIE_TOLERANCE = 1e-6
+"""The tie tolerance of files written before tau was an option: the paper's strict argmax."""
+
+
 def describe_rule(blend: float | None, tie_tolerance: float | None) -> str:
     """How tables and reports name a decision rule: ``ties within 0.02``, ``w 0.5, ties within 0.02``, or
     ``strict argmax`` for tau 0 (files written before tau was an option used 1e-6: the same)."""
-    tolerance = 1e-6 if tie_tolerance is None else tie_tolerance
-    ties = "strict argmax" if tolerance < 1e-4 else f"ties within {tolerance:g}"
+    tolerance = LEGACY_TIE_TOLERANCE if tie_tolerance is None else tie_tolerance
+    ties = "strict argmax" if tolerance <= LEGACY_TIE_TOLERANCE else f"ties within {tolerance:g}"
     return ties if blend is None or blend == 1.0 else f"w {blend:g}, {ties}"
 
 

@@ -6,13 +6,12 @@ Nothing here imports torch or matplotlib.
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..files import read_json
+from ..files import read_json, read_json_lines
 from ..models.kinds import BUILT_IN_DYNAMICS, MODEL_KINDS
 from ..planning.rule import describe_member_rules, describe_rule
 
@@ -269,7 +268,7 @@ def _agent_run(found: Found, path: Path) -> None:
     if "planner" not in config:
         # A train-model run has the same files; its curves (losses) are not in this report.
         raise SkipFile("not an agent run (a dynamics training run?): its config.json names no planner")
-    evals = [record for record in _json_lines(path) if record.get("event") == "eval"
+    evals = [record for record in read_json_lines(path) if record.get("event") == "eval"
              and is_number(record.get("score_mean")) and is_number(record.get("agent_steps"))]
     if not evals:
         raise SkipFile("agent run with no evaluation record yet")
@@ -279,28 +278,11 @@ def _agent_run(found: Found, path: Path) -> None:
     search = None if planner == "tree" else f"{planner.upper()} depth <= {config.get('depth', 1)}"
     label = agent_label(planner != "none", config.get("depth", 1), dynamics_name(config.get("dynamics"), path.parent),
                         search)
-    starts = [r for r in _json_lines(path.parent / "provenance.jsonl") if is_number(r.get("agent_steps"))]
+    starts = [r for r in read_json_lines(path.parent / "provenance.jsonl") if is_number(r.get("agent_steps"))]
     found.runs.append(AgentRun(folder=path.parent, config=config, evals=evals,
                                finished=(path.parent / "summary.json").exists(), game=game, label=label,
                                starts=starts))
 
-
-def _json_lines(path: Path) -> list[dict[str, Any]]:
-    """The JSON-object lines of a log ([] when it is absent); a line that does not parse is skipped (a
-    running job may be writing its last line right now)."""
-    try:
-        text = path.read_text(errors="replace")
-    except OSError:
-        return []
-    records = []
-    for line in text.splitlines():
-        try:
-            record = json.loads(line)
-        except ValueError:
-            continue
-        if isinstance(record, dict):
-            records.append(record)
-    return records
 
 
 def is_number(value: Any) -> bool:

@@ -27,6 +27,7 @@ from ..configs import MODEL_RESUME_DEFAULTS, MODEL_RESUME_MUST_MATCH, TrainModel
 from ..cpu_memory import keep_large_allocations
 from ..data.episodes import open_dataset
 from ..errors import GantreeError, UsageError, require
+from ..files import read_json_lines
 from ..models.dynamics import to_uint8, to_unit
 from ..models.kinds import MODEL_KINDS, model_kind
 from ..models.multiscale import (
@@ -723,15 +724,7 @@ def _validation_postfix(record: dict[str, Any]) -> dict[str, str]:
 def _last_validation(metrics: Path, iteration: int) -> dict[str, str] | None:
     """The figures of the last validation at or before ``iteration`` in a run's metrics.jsonl (None: none)."""
     last = None
-    try:
-        lines = metrics.read_text().splitlines()
-    except OSError:
-        return None
-    for line in lines:
-        try:
-            record = json.loads(line)
-        except ValueError:
-            continue  # a line cut short by a kill
-        if isinstance(record, dict) and "val/psnr" in record and record.get("iteration", 0) <= iteration:
+    for record in read_json_lines(metrics):
+        if "val/psnr" in record and record.get("iteration", 0) <= iteration:
             last = record
     return _validation_postfix(last) if last is not None else None
