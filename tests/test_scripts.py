@@ -79,3 +79,24 @@ def test_ensemble_rules_by_hand_and_on_real_states(tmp_path):
     cached = np.load(next(out.glob("values-*-d1.npz")))["values"]
     assert cached.shape == (len(states), 6) and np.isfinite(cached).all()
     assert ensemble.main(["--states", str(states_folder), "--dynamics", gan, "--out", str(out)]) == 2  # one model
+
+
+def test_export_model_writes_the_generator_of_a_training_checkpoint(breakout_dataset, tmp_path):
+    import pytest
+    import torch
+
+    from gantree.errors import UsageError
+    from gantree.models.learned import load_dynamics
+    from gantree.training.dynamics import TrainModelConfig, train_model
+
+    train_model(TrainModelConfig(data=breakout_dataset, out=tmp_path / "run", preset="tiny", iterations=2,
+                                 eval_every=2, eval_windows=16, progress=False))
+    export = load_script("export_model")
+    checkpoint = tmp_path / "run" / "checkpoints" / "ckpt-00000002.pt"
+    assert export.main([str(checkpoint), str(tmp_path / "small.pt")]) == 0
+    small, full = load_dynamics(tmp_path / "small.pt", device="cpu"), load_dynamics(tmp_path / "run" / "model.pt", device="cpu")
+    for mine, theirs in zip(small.generator.state_dict().values(), full.generator.state_dict().values(), strict=True):
+        assert torch.equal(mine, theirs)  # the run's own export at its last iteration
+    assert (tmp_path / "small.pt").stat().st_size < checkpoint.stat().st_size / 2
+    with pytest.raises(UsageError, match="exists"):
+        export.main([str(checkpoint), str(tmp_path / "small.pt")])

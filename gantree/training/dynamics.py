@@ -710,10 +710,16 @@ def train_model(cfg: TrainModelConfig) -> dict[str, Any]:
 
 def export_generator(trainer: Trainer, path: Path) -> Path:
     """A small inference checkpoint: the generator's weights and config, loadable by ``load_dynamics``."""
-    state = {key: value for key, value in trainer.state().items()
+    return save_checkpoint(generator_only(trainer.state()), path)
+
+
+def generator_only(state: dict[str, Any]) -> dict[str, Any]:
+    """A train-model checkpoint's state without the discriminator, the optimisers and the RNG: what
+    model.pt holds (scripts/export_model.py writes it for any ``ckpt-*.pt``)."""
+    small = {key: value for key, value in state.items()
              if key in ("kind", "model", "dataset", "train_config", "generator", "iteration", "gantree_version")}
-    state["model"] = {**state["model"], "discriminator": None}
-    return save_checkpoint(state, path)
+    small["model"] = {**small["model"], "discriminator": None}
+    return small
 
 
 def _validation_postfix(record: dict[str, Any]) -> dict[str, str]:
