@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Breakout, issue 13 lever 2d (counterfactual data), as results/pong/train_gan_cfpixel.sh on Pong: the DQN's
+# Breakout, issue 13 lever 2d (counterfactual data), as results/pong/finetune_gan.sh cfpixel on Pong: the DQN's
 # epsilon-greedy play with every action's next frame (collected once), then pretrained/breakout/gan.pt
 # fine-tuned with the counterfactual pixel loss (--sibling-pixel-weight 1), 1,500 iterations, one thread.
 # Run from the repository root; resumable (rerun it).
