@@ -22,6 +22,7 @@ from .data.episodes import open_dataset
 from .errors import UsageError
 from .files import atomic_write_json, atomic_write_text
 from .models.dynamics import CopyLastDynamics, open_loop_rollout
+from .models.kinds import SHUFFLED  # noqa: F401  (re-exported)
 from .provenance import command_line, git_revision  # noqa: F401  (git_revision: re-exported)
 
 
@@ -98,10 +99,6 @@ def evaluate_models(models: dict[str, Any], data: Path, split: str = "test", hor
             metrics[name][h] = summarise(joined)
     return PredictionReport(models=list(models), metrics=metrics, windows=len(indices), split=split,
                             game=dataset.game)
-
-
-SHUFFLED = " (shuffled actions)"
-"""What a model's name gets in a report when it is scored under another window's actions."""
 
 
 class ShuffledActions:

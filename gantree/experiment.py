@@ -55,6 +55,7 @@ from .configs import (
 from .errors import GantreeError, UsageError
 from .experiment_config import Experiment, PlannerSpec, agent_run_config, frame_size_option, load_config
 from .files import read_json
+from .models.kinds import SHUFFLED
 from .precision import resolve_bf16
 
 Stage = Literal["collect", "train-model", "eval-model", "figures", "train-agent", "evaluate", "plan", "report"]
@@ -225,8 +226,6 @@ def eval_model_step(exp: Experiment, progress: bool) -> PipelineStep:
                                action_shuffle=exp.config.models.eval_action_shuffle, progress=progress)
 
     def status() -> Status:
-        from .evaluation import SHUFFLED
-
         saved = read_json(metrics) or {}
         # Results from before --action-shuffle existed were made without it; its extra rows are not models.
         recorded = {"action_shuffle": False, **((saved.get("info") or {}).get("config") or {}),

@@ -1,7 +1,7 @@
 #!/bin/bash
 # Agent tables: full games (seed 0, up to 30 no-ops), with the shipped DQNs.
 # Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout, breakout2, machado, machado2,
-# planning, planning2, mcts, pong-mcts
+# planning, planning2, mcts, pong-mcts, four, four2
 # (run two at a time, one per core). Skips evaluations already written, so it can
 # be rerun after a stop (a stopped row resumes: its finished games are in LABEL/episodes.jsonl);
 # after shipping a new DQN delete results/GAME/agents first.
@@ -70,6 +70,21 @@ pong-mcts)  # MCTS (10 simulations) on Pong: over the emulator, and over the GAN
             # (5 games side by side: one model call per simulation for all five trees)
   ev pong mcts10-oracle 10 $cap --planner mcts --simulations 10 --dynamics oracle
   ev pong mcts10-gan-agent 5 $cap --planner mcts --simulations 10 --dynamics pretrained/pong/gan-agent.pt --envs 5 ;;
-*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts"; exit 2 ;;
+four)  # issue 15: Ms. Pac-Man and BeamRider, the DQN alone and the depth-1 tree over the emulator (9 actions each),
+       # paper protocol; the DQN under sticky actions
+  for g in ms_pacman beam_rider; do
+    ev $g dqn 10
+    ev $g tree-oracle-d1 10 --planner tree --depth 1 --dynamics oracle
+    ev $g dqn-machado 10 $sticky
+  done ;;
+four2)  # the depth-1 tree over the shipped GAN, then the depth-2 trees (beside `four`)
+  for g in ms_pacman beam_rider; do
+    ev $g tree-gan-d1 10 --planner tree --depth 1 --dynamics pretrained/$g/gan.pt
+  done
+  for g in ms_pacman beam_rider; do
+    ev $g tree-oracle-d2 10 --planner tree --depth 2 --dynamics oracle
+    ev $g tree-gan-d2 10 --planner tree --depth 2 --dynamics pretrained/$g/gan.pt
+  done ;;
+*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts|four|four2"; exit 2 ;;
 esac
 echo "queue $1 done $(date)"

@@ -456,3 +456,31 @@ def test_state_sets_of_a_planners_own_play(pong_states, tmp_path):
     result = run_eval_planner(EvalPlannerConfig(states=tmp_path / "oracle", out=tmp_path / "bench", quiet=True))
     assert "the play of the tree over oracle" in (tmp_path / "bench" / "benchmark.md").read_text()
     assert result["rows"][0]["test"]["dqn"]["regret_ratio"] in (None, pytest.approx(1.0))
+
+
+def test_eval_planner_help_states_the_state_sets_own_defaults():
+    """eval-planner's state-set options default to "not given" (None): their help names StateSetConfig's
+    defaults in words, which must be the defaults a new set is made with."""
+    import ast
+    import dataclasses
+    import inspect
+    import re
+
+    from gantree import configs
+    from gantree.planner_benchmark import _STATE_FLAGS
+
+    tree = ast.parse(inspect.getsource(configs.EvalPlannerConfig))
+    body = tree.body[0].body
+    helps = {node.target.id: body[i + 1].value.value for i, node in enumerate(body[:-1])
+             if isinstance(node, ast.AnnAssign) and isinstance(body[i + 1], ast.Expr)}
+    defaults = {f.name: f.default for f in dataclasses.fields(StateSetConfig)}
+    checked = 0
+    for option, state_field in _STATE_FLAGS.items():
+        found = re.search(r"default ([0-9.]+)", helps[option])
+        if found:
+            assert float(found.group(1)) == defaults[state_field], option
+            checked += 1
+    assert checked == 5  # num_states, state_seed, state_epsilon, state_stride, state_per_game
+    assert "the default" in helps["state_protocol"] and defaults["protocol"] == "agent"
+    depths = " ".join(str(d) for d in defaults["depths"])
+    assert f"(default {depths})" in helps["label_depths"]

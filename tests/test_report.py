@@ -379,6 +379,15 @@ def test_table1_shows_one_row_per_paper_row_and_the_legend_says_what_each_model_
     assert "a dynamics model" not in html
 
 
+def test_shuffled_action_rows_sort_beside_their_model():
+    """eval-model --action-shuffle's rows follow the model they shuffle, in the legend and the tables."""
+    from gantree.report.scan import model_key
+
+    names = ["crop32 (shuffled actions)", "copy_last", "gan (shuffled actions)", "crop32", "mathieu", "gan"]
+    assert sorted(names, key=model_key) == ["gan", "gan (shuffled actions)", "mathieu", "copy_last", "crop32",
+                                            "crop32 (shuffled actions)"]
+
+
 def test_a_consensus_row_names_its_members():
     """An evaluation of the consensus planner is labelled by its members, not by the first member's rule."""
     from gantree.report.scan import Evaluation

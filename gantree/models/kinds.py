@@ -24,6 +24,9 @@ from typing import Any, Literal
 
 from ..errors import UsageError
 
+SHUFFLED = " (shuffled actions)"
+"""What a model's name gets in eval-model's results when it is scored under another window's actions."""
+
 BUILT_IN_DYNAMICS = ("copy", "oracle")
 """The names a ``--dynamics`` option takes besides a checkpoint: copy-last-frame and the live emulator."""
 

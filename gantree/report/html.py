@@ -34,8 +34,9 @@ from matplotlib.figure import Figure
 from .. import __version__
 from ..configs import ReportConfig as _ReportOptions
 from ..errors import UsageError
-from ..evaluation import SHUFFLED, iqm_interval
+from ..evaluation import iqm_interval
 from ..files import atomic_write_text, read_json
+from ..models.kinds import SHUFFLED
 from .plots import PLOT_DPI, agent_groups, curve_figure, draw_plan, finish_axes
 from .scan import (
     MODEL_NOTES,

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from ..files import read_json, read_json_lines
-from ..models.kinds import BUILT_IN_DYNAMICS, MODEL_KINDS
+from ..models.kinds import BUILT_IN_DYNAMICS, MODEL_KINDS, SHUFFLED
 from ..planning.rule import describe_member_rules, describe_rule
 
 GAME_ORDER = ("pong", "breakout", "ms_pacman", "beam_rider")
@@ -136,9 +136,12 @@ def base_model(model: str) -> str:
     return model.rstrip("'")
 
 
-def model_key(model: str) -> tuple[int, str]:
-    base = base_model(model)
-    return (MODEL_ORDER.index(base), model) if base in MODEL_ORDER else (len(MODEL_ORDER), model)
+def model_key(model: str) -> tuple[int, str, bool]:
+    """Known kinds in MODEL_ORDER, then others by name; a model's shuffled-action row right after it."""
+    shuffled = model.endswith(SHUFFLED)
+    name = model.removesuffix(SHUFFLED)
+    base = base_model(name)
+    return (MODEL_ORDER.index(base) if base in MODEL_ORDER else len(MODEL_ORDER), name, shuffled)
 
 
 def agent_label(tree: bool, depth: Any, model: str, search: str | None = None) -> str:
