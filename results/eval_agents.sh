@@ -1,7 +1,8 @@
 #!/bin/bash
 # Agent tables: full games (seed 0, up to 30 no-ops), with the shipped DQNs.
 # Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout, breakout2, machado, machado2,
-# planning, planning2, mcts, pong-mcts, four, four2
+# planning, planning2, mcts, pong-mcts, four, four2,
+# breakout-eps
 # (run two at a time, one per core). Skips evaluations already written, so it can
 # be rerun after a stop (a stopped row resumes: its finished games are in LABEL/episodes.jsonl);
 # after shipping a new DQN delete results/GAME/agents first.
@@ -85,6 +86,11 @@ four2)  # the depth-1 tree over the shipped GAN, then the depth-2 trees (beside 
     ev $g tree-oracle-d2 10 --planner tree --depth 2 --dynamics oracle
     ev $g tree-gan-d2 10 --planner tree --depth 2 --dynamics pretrained/$g/gan.pt
   done ;;
-*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts|four|four2"; exit 2 ;;
+breakout-eps)  # the rows for Breakout's >= 60 target (issue 13): the paper protocol replays a game whenever two
+               # seeds draw the same serve (30 games were 4), so both agents act at epsilon 0.01; the DQN first
+  ev breakout dqn-30-eps0.01 30 $cap --epsilon 0.01
+  ev breakout consensus-planning-l2-d1-eps0.01 30 $cap --epsilon 0.01 --planner consensus \
+    --dynamics pretrained/breakout/planning.pt --members results/breakout/planner-benchmark/ensemble/l2-planning.pt ;;
+*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts|four|four2|breakout-eps"; exit 2 ;;
 esac
 echo "queue $1 done $(date)"
