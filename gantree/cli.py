@@ -93,6 +93,11 @@ class Collect:
     """Also store, at every agent step, each action's next frame, raw reward and game over from the same
     emulator state (clone / restore; issue 13 lever d): the episode's sibling_* arrays. Costs one emulator
     step per action per agent step (stated in the summary) and actions x the frames on disk."""
+    counterfactual_pairs: int = 0
+    """With --counterfactual: also this many two-step action pairs (a1, a2) per agent step, a1 uniform over
+    the actions not taken and a2 over all, each with the frame after both from the same state (pair_*
+    arrays): the targets of depth-2 leaves off the path taken (train-model --sibling-horizon 2). Two
+    emulator steps and one more frame on disk per pair."""
     resume: bool = False
     """Add episodes to an existing dataset with the same settings until it holds --steps."""
     progress: bool = True
@@ -107,7 +112,8 @@ class Collect:
                                 self.full_action_space, self.noop_max)
         policy = make_policy(self.policy, settings, self.agent, self.epsilon)
         result = collect(settings, self.out, self.steps, policy, self.seed,
-                         self.envs or default_envs(), self.resume, self.progress, self.counterfactual)
+                         self.envs or default_envs(), self.resume, self.progress, self.counterfactual,
+                         self.counterfactual_pairs)
         for message in result.messages:
             print(message)
         if result.steps_written:
@@ -414,7 +420,9 @@ def print_summary(summary: dict) -> None:
         f"policy    {summary['policy']}, seed {summary['seed']}"
     )
     if summary.get("counterfactual"):
-        print(f"siblings  every action's next frame at every step ({summary['sibling_steps']} extra emulator steps)")
+        pairs = summary.get("counterfactual_pairs", 0)
+        print(f"siblings  every action's next frame at every step{f' and {pairs} two-step action pairs' if pairs else ''} "
+              f"({summary['sibling_steps']} extra emulator steps)")
 
 
 

@@ -144,9 +144,9 @@ class TrainAgentConfig:
 
 # --- gantree train-model (gantree.training.dynamics) ----------------------------------------------
 MODEL_RESUME_MUST_MATCH = ("data", "model", "preset", "history", "action_history", "horizon", "seed", "batch_size",
-                           "value_weight", "value_agent", "sibling_pixel_weight")
+                           "value_weight", "value_agent", "sibling_pixel_weight", "sibling_horizon")
 """train-model's options that change what a run computes: a resumed run must have the same ones."""
-MODEL_RESUME_DEFAULTS = {"value_weight": 0.0, "value_agent": None, "sibling_pixel_weight": 0.0}
+MODEL_RESUME_DEFAULTS = {"value_weight": 0.0, "value_agent": None, "sibling_pixel_weight": 0.0, "sibling_horizon": 1}
 """The value of a MODEL_RESUME_MUST_MATCH option in runs saved before the option existed."""
 
 
@@ -203,6 +203,11 @@ class TrainModelConfig:
     at each step every window is also predicted under one other action, drawn uniformly, and that
     prediction's L2 (+ GDL) against the emulator's frame for that action is added, so the model learns
     how actions differ, not only the action taken. One more generator pass per step."""
+    sibling_horizon: int = 1
+    """Steps of the counterfactual pixel loss: 1, or 2 (needs a dataset from ``collect --counterfactual-pairs
+    K``): the other first action is one of a stored pair (a1, a2), and the prediction under a1 is fed back
+    to predict the frame after a2, scored against the emulator's (pairs whose a1 ended the game score step 1
+    only): the two predicted frames of a depth-2 leaf off the path taken. One more generator pass again."""
     gdl_start: int | None = None
     """Iteration from which the GDL is on; default: the preset's. GDL acts like an L1 penalty on the
     gradients of the predicted change, and at the copy-last start of a ``predict_change`` net it

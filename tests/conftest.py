@@ -5,10 +5,10 @@ from gantree.data.collect import RandomPolicy, collect
 from gantree.envs import env_settings
 
 
-def make_dataset(path, game="breakout", steps=1200, seed=0, envs=1, counterfactual=False, **options):
+def make_dataset(path, game="breakout", steps=1200, seed=0, envs=1, counterfactual=False, pairs=0, **options):
     settings = env_settings(game, **options)
     collect(settings, path, steps, RandomPolicy(settings.num_actions), seed=seed, envs=envs, progress=False,
-            counterfactual=counterfactual)
+            counterfactual=counterfactual, pairs=pairs)
     return path
 
 
@@ -22,6 +22,13 @@ def pong_dataset(tmp_path_factory):
 def pong_counterfactual(tmp_path_factory):
     """600 random Pong steps with every action's next frame at each (collect --counterfactual)."""
     return make_dataset(tmp_path_factory.mktemp("pong-cf") / "data", game="pong", steps=600, counterfactual=True)
+
+
+@pytest.fixture(scope="session")
+def pong_pairs(tmp_path_factory):
+    """600 random Pong steps with siblings and one two-step action pair at each (--counterfactual-pairs 1)."""
+    return make_dataset(tmp_path_factory.mktemp("pong-pairs") / "data", game="pong", steps=600, counterfactual=True,
+                        pairs=1)
 
 
 @pytest.fixture(scope="session")

@@ -196,6 +196,51 @@ def test_counterfactual_collection_holds_every_actions_next_frame(tmp_path):
     assert more.total_steps == 800 and open_dataset(tmp_path / "cf").counterfactual
 
 
+def test_counterfactual_pairs_hold_the_emulators_frame_two_steps_off_the_path(tmp_path):
+    """--counterfactual-pairs K: each step's pairs start with an action not taken, their frames are the
+    emulator's after both actions from that state, the trajectory and siblings are the K = 0 collection's
+    (any --envs), the extra emulator steps are counted, and a dataset resumes only with the same K."""
+    from gantree.data.collect import RandomPolicy, collect, episode_seed
+    from gantree.data.episodes import open_dataset
+    from gantree.envs import env_settings, make_env
+
+    settings = env_settings("breakout")
+    policy = RandomPolicy(settings.num_actions)
+    result = collect(settings, tmp_path / "pairs", 300, policy, seed=3, envs=2, progress=False, counterfactual=True,
+                     pairs=3)
+    assert result.sibling_steps_written == 300 * (4 + 2 * 3)
+    collect(settings, tmp_path / "cf", 300, policy, seed=3, progress=False, counterfactual=True)
+    dataset, twin = open_dataset(tmp_path / "pairs"), open_dataset(tmp_path / "cf")
+    assert dataset.counterfactual_pairs == 3 and twin.counterfactual_pairs == 0 and dataset.sibling_steps == 3000
+    episode, plain = dataset.episode(0), twin.episode(0)
+    np.testing.assert_array_equal(episode.frames, plain.frames)
+    np.testing.assert_array_equal(episode.sibling_frames, plain.sibling_frames)
+    assert episode.pair_actions.shape == (episode.steps, 3, 2) and episode.pair_frames.shape == (episode.steps, 3, 84, 84)
+    assert (episode.pair_actions[:, :, 0] != episode.actions[:, None]).all()
+    assert len(np.unique(episode.pair_actions[:, :, 1])) == 4  # the second action ranges over all
+    t = 20
+    env = make_env("breakout")  # step t's pairs are what the emulator gives from that state
+    env.reset(seed=episode_seed(3, 0)[0])
+    for action in episode.actions[:t]:
+        env.step(int(action))
+    snapshot = env.clone_state()
+    for k, (a1, a2) in enumerate(episode.pair_actions[t]):
+        env.restore_state(snapshot)
+        env.step(int(a1))
+        np.testing.assert_array_equal(env.step(int(a2))[0], episode.pair_frames[t, k])
+    assert not episode.pair_dones[t].any()
+    windows = dataset.windows("train", history=4, action_history=2, siblings=True, pairs=True)
+    batch = windows.batch(np.arange(8))
+    assert batch["pair_actions"].shape == (8, 3, 2) and batch["pair_frames"].shape == (8, 3, 84, 84)
+    with pytest.raises(ValueError, match="--counterfactual-pairs K"):
+        twin.windows("train", siblings=True, pairs=True)
+    with pytest.raises(UsageError, match="counterfactual_pairs: 3 vs 1"):
+        collect(settings, tmp_path / "pairs", 600, policy, seed=3, resume=True, progress=False, counterfactual=True,
+                pairs=1)
+    with pytest.raises(UsageError, match="--counterfactual-pairs needs --counterfactual"):
+        collect(settings, tmp_path / "bad", 100, policy, progress=False, pairs=1)
+
+
 def test_episode_with_bad_sibling_arrays_is_refused(tmp_path):
     from gantree.data.episodes import encode_episode, read_episode
 
@@ -215,4 +260,21 @@ def test_episode_with_bad_sibling_arrays_is_refused(tmp_path):
     from gantree.errors import DatasetError
 
     with pytest.raises(DatasetError, match="sibling_rewards"):
+        read_episode(path)
+    siblings = dict(sibling_frames=np.zeros((3, 4, 84, 84), np.uint8), sibling_rewards=np.zeros((3, 4)),
+                    sibling_dones=np.zeros((3, 4), bool))
+    pairs = dict(pair_actions=np.zeros((3, 2, 2), np.int64), pair_frames=np.zeros((3, 2, 84, 84), np.uint8),
+                 pair_dones=np.zeros((3, 2), bool))
+    encode_episode(frames, actions, rewards, True, False, **siblings, **pairs)  # consistent: accepted
+    with pytest.raises(ValueError, match="need the sibling arrays"):
+        encode_episode(frames, actions, rewards, True, False, **pairs)
+    with pytest.raises(ValueError, match="pair_frames must be"):
+        encode_episode(frames, actions, rewards, True, False, **siblings,
+                       **{**pairs, "pair_frames": np.zeros((3, 1, 84, 84), np.uint8)})
+    with pytest.raises(ValueError, match="pair_actions must be in"):
+        encode_episode(frames, actions, rewards, True, False, **siblings,
+                       **{**pairs, "pair_actions": np.full((3, 2, 2), 4, np.int64)})
+    np.savez(path, frames=frames, actions=actions, rewards=rewards, terminated=True, truncated=False, **siblings,
+             **{**pairs, "pair_dones": np.zeros(3, bool)})
+    with pytest.raises(DatasetError, match="pair_dones"):
         read_episode(path)

@@ -412,6 +412,55 @@ def test_train_model_with_the_counterfactual_pixel_loss(pong_counterfactual, pon
                                      sibling_pixel_weight=1.0))
 
 
+def test_the_counterfactual_pixel_loss_two_steps_off_the_path(pong_pairs, pong_counterfactual, tmp_path):
+    """--sibling-horizon 2: the prediction under the pair's first action is fed back and scored against the
+    emulator's frame after the second (a model predicting exactly the emulator's frames scores 0, one that
+    is right at step 1 only does not; a pair cut short by a game over scores step 1 only); gradients reach
+    the generator through both steps; refused without pairs."""
+    from gantree.data.episodes import open_dataset
+    from gantree.training.dynamics import Trainer, TrainModelConfig, prepare, targets_at_scales, train_model, unit_frame
+
+    cfg = TrainModelConfig(data=pong_pairs, out=tmp_path / "run", preset="tiny", iterations=4, eval_every=2,
+                           eval_windows=16, progress=False, sibling_pixel_weight=1.0, sibling_horizon=2)
+    trainer = Trainer(cfg)
+    windows = open_dataset(pong_pairs).windows("train", history=4, action_history=2, siblings=True, pairs=True)
+    moving = np.flatnonzero((windows.pair_frames[windows.positions, 0] != windows.frames[windows.positions]).any(axis=(1, 2)))
+    batch = windows.batch(moving[:16])
+    frames, actions = prepare(batch, trainer.device)
+    sizes = trainer.generator.sizes_for(*frames.shape[-2:])
+    rows = torch.arange(len(frames))
+    first = targets_at_scales(unit_frame(batch["sibling_frames"][rows, batch["pair_actions"][:, 0, 0]], "cpu"), sizes)
+    second = targets_at_scales(unit_frame(batch["pair_frames"][:, 0], "cpu"), sizes)
+    calls = []
+
+    def emulator(frames, acted):  # step 1: a1's frame (a1 in the last action slot); step 2: the pair's frame
+        calls.append(acted.clone())
+        return first if len(calls) % 2 == 1 else second
+
+    trainer.g_train = emulator
+    l2, gdl = trainer.sibling_losses(batch, frames, actions, None, sizes)
+    assert l2.item() == 0.0 and gdl.item() == 0.0
+    np.testing.assert_array_equal(calls[0][:, -1], batch["pair_actions"][:, 0, 0])  # one pair (K = 1): its a1
+    np.testing.assert_array_equal(calls[1][:, -2:], batch["pair_actions"][:, 0])  # then (a1, a2)
+    trainer.g_train = lambda frames, acted: first  # right at step 1, the frame stands still at step 2
+    assert trainer.sibling_losses(batch, frames, actions, None, sizes)[0].item() > 0
+    batch["pair_dones"][:] = True  # every a1 ended the game: no second frame to score
+    assert trainer.sibling_losses(batch, frames, actions, None, sizes)[0].item() == 0.0
+    batch["pair_dones"][:] = False
+    trainer.g_train = trainer.generator
+    l2, _ = trainer.sibling_losses(batch, frames, actions, None, sizes)
+    l2.backward()
+    assert all(p.grad is not None for p in trainer.generator.parameters() if p.requires_grad)
+
+    summary = train_model(cfg)
+    assert summary["sibling_emulator_steps"] == 600 * (6 + 2)
+    with pytest.raises(UsageError, match="needs two-step action pairs"):
+        train_model(TrainModelConfig(data=pong_counterfactual, out=tmp_path / "bad", preset="tiny",
+                                     sibling_pixel_weight=1.0, sibling_horizon=2))
+    with pytest.raises(UsageError, match="needs --sibling-pixel-weight"):
+        train_model(TrainModelConfig(data=pong_pairs, out=tmp_path / "bad2", preset="tiny", sibling_horizon=2))
+
+
 def test_models_plan_in_bf16_only_where_it_is_native():
     from gantree.precision import cpu_has_native_bf16, native_bf16
 

@@ -35,6 +35,7 @@ from ..processes import die_with_parent
 from .episodes import (
     EPISODES_DIR,
     FORMAT_VERSION,
+    PAIR_KEYS,
     SIBLING_KEYS,
     encode_episode,
     episode_path,
@@ -155,19 +156,25 @@ def episode_seed(seed: int, index: int) -> tuple[int, np.random.Generator]:
     return int(env_seq.generate_state(1)[0]), np.random.default_rng(policy_seq)
 
 
-def play_episode(env, policy: Policy, seed: int, index: int, counterfactual: bool = False) -> dict[str, Any]:
+def play_episode(env, policy: Policy, seed: int, index: int, counterfactual: bool = False,
+                 pairs: int = 0) -> dict[str, Any]:
     """Play episode ``index`` to its end (game over or the protocol's time limit); with ``counterfactual``,
-    before each step also every action's next frame, reward and game over from the same snapshot."""
+    before each step also every action's next frame, reward and game over from the same snapshot, and with
+    ``pairs`` that many two-step action pairs off the taken path (:func:`pair_outcomes`)."""
     env_seed, rng = episode_seed(seed, index)
+    pair_rng = np.random.default_rng(np.random.SeedSequence([seed, index, 2]))  # the policy's draws stay as they were
     observation, _ = env.reset(seed=env_seed)
     policy.reset(rng)
     frames, actions, rewards = [observation], [], []
     siblings: list[tuple[np.ndarray, list[float], list[bool]]] = []
+    pair_records: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     terminated = truncated = False
     while not (terminated or truncated):
         action = policy.act(observation, rng)
         if counterfactual:
             siblings.append(sibling_outcomes(env))
+        if pairs:
+            pair_records.append(pair_outcomes(env, action, pairs, pair_rng))
         observation, reward, terminated, truncated, _ = env.step(action)
         frames.append(observation)
         actions.append(action)
@@ -183,6 +190,10 @@ def play_episode(env, policy: Policy, seed: int, index: int, counterfactual: boo
         episode.update(sibling_frames=np.stack([f for f, _, _ in siblings]),
                        sibling_rewards=np.asarray([r for _, r, _ in siblings], np.float32).reshape(len(siblings), -1),
                        sibling_dones=np.asarray([d for _, _, d in siblings], bool).reshape(len(siblings), -1))
+    if pairs:
+        episode.update(pair_actions=np.stack([a for a, _, _ in pair_records]),
+                       pair_frames=np.stack([f for _, f, _ in pair_records]),
+                       pair_dones=np.stack([d for _, _, d in pair_records]))
     return episode
 
 
@@ -201,19 +212,41 @@ def sibling_outcomes(env) -> tuple[np.ndarray, list[float], list[bool]]:
     return np.stack(frames), rewards, dones
 
 
+def pair_outcomes(env, taken: int, pairs: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``pairs`` action pairs (a1, a2), a1 uniform over the actions other than ``taken`` and a2 uniform
+    over all, each played from ``env``'s present state (left as it was): actions int64 [K, 2], the frame
+    after both [K, *frame] (after a1 alone where a1 ended the game) and whether the game ended bool [K]."""
+    num_actions = env.action_space.n
+    first = (taken + rng.integers(1, num_actions, size=pairs)) % num_actions if num_actions > 1 \
+        else np.zeros(pairs, np.int64)
+    chosen = np.stack([first, rng.integers(0, num_actions, size=pairs)], axis=1).astype(np.int64)
+    snapshot = env.clone_state()
+    frames, dones = [], []
+    for a1, a2 in chosen:
+        env.restore_state(snapshot)
+        frame, _, terminated, _, _ = env.step(int(a1))
+        if not terminated:
+            frame, _, terminated, _, _ = env.step(int(a2))
+        frames.append(frame)
+        dones.append(bool(terminated))
+    env.restore_state(snapshot)
+    return chosen, np.stack(frames), np.asarray(dones, bool)
+
+
 # Worker processes hold one env and one policy each, built once by the initializer.
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(settings: EnvSettings, policy: Policy, counterfactual: bool) -> None:
+def _init_worker(settings: EnvSettings, policy: Policy, counterfactual: bool, pairs: int) -> None:
     die_with_parent()
     _WORKER["env"] = AtariEnv(settings)
     _WORKER["policy"] = policy
     _WORKER["counterfactual"] = counterfactual
+    _WORKER["pairs"] = pairs
 
 
 def _worker_episode(seed: int, index: int) -> tuple[int, bytes, int]:
-    episode = play_episode(_WORKER["env"], _WORKER["policy"], seed, index, _WORKER["counterfactual"])
+    episode = play_episode(_WORKER["env"], _WORKER["policy"], seed, index, _WORKER["counterfactual"], _WORKER["pairs"])
     return index, encode_episode(**episode), len(episode["actions"])
 
 
@@ -222,7 +255,7 @@ def _cut(data: bytes, steps: int) -> bytes:
     import io
 
     with np.load(io.BytesIO(data)) as arrays:
-        siblings = {key: arrays[key][:steps] for key in SIBLING_KEYS if key in arrays.files}
+        siblings = {key: arrays[key][:steps] for key in (*SIBLING_KEYS, *PAIR_KEYS) if key in arrays.files}
         return encode_episode(
             arrays["frames"][: steps + 1], arrays["actions"][:steps], arrays["rewards"][:steps],
             terminated=False, truncated=True, **siblings,
@@ -233,9 +266,9 @@ def _cut(data: bytes, steps: int) -> bytes:
 IDENTITY_FIELDS = (
     "game", "protocol", "frameskip", "repeat_action_probability", "max_episode_steps",
     "frame_shape", "grayscale", "full_action_space", "noop_max", "action_meanings", "policy", "seed",
-    "counterfactual",
+    "counterfactual", "counterfactual_pairs",
 )
-IDENTITY_DEFAULTS = {"counterfactual": False}
+IDENTITY_DEFAULTS = {"counterfactual": False, "counterfactual_pairs": 0}
 """What a field missing from an older dataset's meta means."""
 
 
@@ -245,7 +278,7 @@ def field_of(meta: dict[str, Any], key: str) -> Any:
 
 
 def dataset_meta(settings: EnvSettings, policy: Policy, seed: int, target_steps: int,
-                 counterfactual: bool = False) -> dict[str, Any]:
+                 counterfactual: bool = False, pairs: int = 0) -> dict[str, Any]:
     meta = settings.to_dict()
     meta.update(
         frame_shape=list(settings.frame_shape),
@@ -253,6 +286,7 @@ def dataset_meta(settings: EnvSettings, policy: Policy, seed: int, target_steps:
         policy=policy.describe(),
         seed=seed,
         counterfactual=counterfactual,
+        counterfactual_pairs=pairs,
         target_steps=target_steps,
         format_version=FORMAT_VERSION,
         gantree_version=__version__,
@@ -271,7 +305,8 @@ class CollectResult:
     total_steps: int
     seconds: float
     sibling_steps_written: int = 0
-    """Extra emulator agent steps spent on sibling frames (``counterfactual``): actions x steps written."""
+    """Extra emulator agent steps spent on sibling frames (``counterfactual``): (actions + 2 x pairs) x steps
+    written."""
     already_complete: bool = False
     messages: list[str] = field(default_factory=list)
 
@@ -315,9 +350,11 @@ def collect(
     resume: bool = False,
     progress: bool = True,
     counterfactual: bool = False,
+    pairs: int = 0,
 ) -> CollectResult:
     """Collect episodes until the dataset at ``out`` holds ``steps`` agent steps; with ``counterfactual``
-    each step also stores every action's next frame from the same state (1 + actions emulator steps per step).
+    each step also stores every action's next frame from the same state (1 + actions emulator steps per step),
+    and with ``pairs`` that many two-step action pairs off the taken path (2 more emulator steps each).
 
     Refuses (``UsageError``) to touch an existing dataset unless ``resume`` is set and its meta
     matches. See the module docstring for the determinism guarantees.
@@ -328,9 +365,13 @@ def collect(
         raise UsageError(f"--steps {steps} is absurd (more than 100M agent steps)")
     if not 1 <= envs <= 256:
         raise UsageError(f"--envs must be in 1..256, got {envs}")
+    if pairs and not counterfactual:
+        raise UsageError("--counterfactual-pairs needs --counterfactual (a pair's first frame is a sibling frame)")
+    if not 0 <= pairs <= 64:
+        raise UsageError(f"--counterfactual-pairs must be in 0..64, got {pairs}")
     policy = policy if policy is not None else RandomPolicy(settings.num_actions)
     out = Path(out)
-    meta = dataset_meta(settings, policy, seed, steps, counterfactual)
+    meta = dataset_meta(settings, policy, seed, steps, counterfactual, pairs)
     _check_existing(out, meta, resume)  # a refusal touches nothing, not even a lock file
     with writer_lock(out, "collect"):
         # Checked again under the lock: another writer may have changed the dataset in between.
@@ -339,7 +380,7 @@ def collect(
 
 
 def _collect_locked(settings, out, steps, policy, seed, envs, meta, episodes_done, steps_done, progress) -> CollectResult:
-    counterfactual = bool(meta["counterfactual"])
+    counterfactual, pairs = bool(meta["counterfactual"]), int(meta["counterfactual_pairs"])
     started = time.perf_counter()
     result = CollectResult(out, 0, 0, episodes_done, steps_done, 0.0)
     if steps_done >= steps:
@@ -370,7 +411,7 @@ def _collect_locked(settings, out, steps, policy, seed, envs, meta, episodes_don
         steps_done += length
         result.episodes_written += 1
         result.steps_written += length
-        result.sibling_steps_written += length * settings.num_actions if counterfactual else 0
+        result.sibling_steps_written += length * (settings.num_actions + 2 * pairs) if counterfactual else 0
         if bar is not None:
             bar.update(length)
             bar.set_postfix(episodes=index + 1, refresh=False)
@@ -381,12 +422,12 @@ def _collect_locked(settings, out, steps, policy, seed, envs, meta, episodes_don
             env = AtariEnv(settings)
             index = episodes_done
             while True:
-                episode = play_episode(env, policy, seed, index, counterfactual)
+                episode = play_episode(env, policy, seed, index, counterfactual, pairs)
                 if commit(index, encode_episode(**episode), len(episode["actions"])):
                     break
                 index += 1
         else:
-            _collect_parallel(settings, policy, seed, envs, episodes_done, commit, counterfactual)
+            _collect_parallel(settings, policy, seed, envs, episodes_done, commit, (counterfactual, pairs))
     finally:
         if bar is not None:
             bar.close()
@@ -396,10 +437,11 @@ def _collect_locked(settings, out, steps, policy, seed, envs, meta, episodes_don
     return result
 
 
-def _collect_parallel(settings, policy, seed, envs, first_index, commit, counterfactual) -> None:
+def _collect_parallel(settings, policy, seed, envs, first_index, commit, extras: tuple[bool, int]) -> None:
+    """Episodes from ``envs`` worker processes, committed in index order; ``extras``: (counterfactual, pairs)."""
     context = multiprocessing.get_context("spawn")  # safe whatever the parent has imported
     with futures.ProcessPoolExecutor(envs, mp_context=context, initializer=_init_worker,
-                                     initargs=(settings, policy, counterfactual)) as pool:
+                                     initargs=(settings, policy, *extras)) as pool:
         pending: dict[int, futures.Future] = {}
         next_index = first_index
         write_index = first_index

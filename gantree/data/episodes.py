@@ -6,11 +6,16 @@
                                   actions int64 [T], rewards float32 [T] (raw), terminated, truncated
                                   and, in a counterfactual dataset (``collect --counterfactual``),
                                   sibling_frames uint8 [T,A,H,W] or [T,A,C,H,W], sibling_rewards
-                                  float32 [T,A], sibling_dones bool [T,A]
+                                  float32 [T,A], sibling_dones bool [T,A]; with
+                                  ``--counterfactual-pairs K`` also pair_actions int64 [T,K,2],
+                                  pair_frames uint8 [T,K,H,W] or [T,K,C,H,W], pair_dones bool [T,K]
 
 ``actions[t]`` is taken on seeing ``frames[t]`` and produces ``frames[t+1]`` and ``rewards[t]``.
 ``sibling_frames[t, a]`` is the frame action ``a`` would have produced from the same emulator state
 (so ``sibling_frames[t, actions[t]] == frames[t+1]``), with its reward and game over.
+``pair_frames[t, k]`` is the frame two steps on from the same state along the action pair
+``pair_actions[t, k] = (a1, a2)``, a1 not ``actions[t]``: the target of a depth-2 leaf off the path taken.
+``pair_dones[t, k]`` says the game ended on the way (then ``pair_frames[t, k]`` is a1's frame, a2 not played).
 Every file is written under a temporary name and renamed, so a killed writer never leaves a
 half-written file behind.
 """
@@ -37,6 +42,7 @@ EPISODES_DIR = "episodes"
 FORMAT_VERSION = 1
 EPISODE_KEYS = ("frames", "actions", "rewards", "terminated", "truncated")
 SIBLING_KEYS = ("sibling_frames", "sibling_rewards", "sibling_dones")
+PAIR_KEYS = ("pair_actions", "pair_frames", "pair_dones")
 
 
 def episode_path(root: Path, index: int) -> Path:
@@ -52,8 +58,12 @@ def encode_episode(
     sibling_frames: np.ndarray | None = None,
     sibling_rewards: np.ndarray | None = None,
     sibling_dones: np.ndarray | None = None,
+    pair_actions: np.ndarray | None = None,
+    pair_frames: np.ndarray | None = None,
+    pair_dones: np.ndarray | None = None,
 ) -> bytes:
-    """One episode as the bytes of a compressed ``.npz`` (validated first); the sibling arrays all or none."""
+    """One episode as the bytes of a compressed ``.npz`` (validated first); the sibling arrays all or none,
+    the pair arrays all or none and only beside the siblings."""
     frames = np.asarray(frames)
     actions = np.asarray(actions)
     rewards = np.asarray(rewards)
@@ -71,6 +81,14 @@ def encode_episode(
         siblings = dict(sibling_frames=np.asarray(sibling_frames), sibling_rewards=np.asarray(sibling_rewards, np.float32),
                         sibling_dones=np.asarray(sibling_dones, bool))
         problem = _sibling_problem(frames, actions, **siblings)
+        if problem:
+            raise ValueError(f"inconsistent episode: {problem}")
+    if any(a is not None for a in (pair_actions, pair_frames, pair_dones)):
+        siblings.update(pair_actions=None if pair_actions is None else np.asarray(pair_actions, np.int64),
+                        pair_frames=None if pair_frames is None else np.asarray(pair_frames),
+                        pair_dones=None if pair_dones is None else np.asarray(pair_dones, bool))
+        problem = _pair_problem(frames, actions, siblings.get("sibling_frames"), siblings["pair_actions"],
+                                siblings["pair_frames"], siblings["pair_dones"])
         if problem:
             raise ValueError(f"inconsistent episode: {problem}")
     buffer = io.BytesIO()
@@ -104,6 +122,27 @@ def _sibling_problem(frames: np.ndarray, actions: np.ndarray, sibling_frames: np
     return None
 
 
+def _pair_problem(frames: np.ndarray, actions: np.ndarray, sibling_frames: np.ndarray | None,
+                  pair_actions: np.ndarray | None, pair_frames: np.ndarray | None,
+                  pair_dones: np.ndarray | None) -> str | None:
+    """What is wrong with an episode's pair arrays (None when they fit its frames, actions and siblings)."""
+    if pair_actions is None or pair_frames is None or pair_dones is None:
+        return "pair_actions, pair_frames and pair_dones come together"
+    if sibling_frames is None:
+        return "pair arrays need the sibling arrays beside them"
+    steps, num_actions = len(actions), sibling_frames.shape[1]
+    if pair_actions.ndim != 3 or pair_actions.shape[0] != steps or pair_actions.shape[2] != 2:
+        return f"pair_actions must be int64 [T, K, 2] for {steps} steps, got {pair_actions.shape}"
+    pairs = pair_actions.shape[1]
+    if (pair_frames.dtype != np.uint8 or pair_frames.shape != (steps, pairs, *frames.shape[1:])
+            or pair_dones.shape != (steps, pairs)):
+        return (f"pair_frames must be uint8 {(steps, pairs, *frames.shape[1:])} and pair_dones {(steps, pairs)}, "
+                f"got {pair_frames.dtype} {pair_frames.shape} and {pair_dones.shape}")
+    if pair_actions.size and (pair_actions.min() < 0 or pair_actions.max() >= num_actions):
+        return f"pair_actions must be in [0, {num_actions}), got {pair_actions.min()}..{pair_actions.max()}"
+    return None
+
+
 @dataclass(frozen=True)
 class Episode:
     """One episode's arrays (see the module docstring for their meaning)."""
@@ -116,6 +155,9 @@ class Episode:
     sibling_frames: np.ndarray | None = None
     sibling_rewards: np.ndarray | None = None
     sibling_dones: np.ndarray | None = None
+    pair_actions: np.ndarray | None = None
+    pair_frames: np.ndarray | None = None
+    pair_dones: np.ndarray | None = None
 
     @property
     def counterfactual(self) -> bool:
@@ -158,7 +200,7 @@ def read_episode(path: Path, frame_shape: tuple[int, ...] | None = None) -> Epis
             rewards=data["rewards"],
             terminated=bool(data["terminated"]),
             truncated=bool(data["truncated"]),
-            **{key: data[key] for key in SIBLING_KEYS if key in data.files},
+            **{key: data[key] for key in (*SIBLING_KEYS, *PAIR_KEYS) if key in data.files},
         )
     _check_actions_and_rewards(path, episode.actions, episode.rewards)
     steps = len(episode.actions)
@@ -175,6 +217,11 @@ def read_episode(path: Path, frame_shape: tuple[int, ...] | None = None) -> Epis
     if any(getattr(episode, key) is not None for key in SIBLING_KEYS):
         problem = _sibling_problem(episode.frames, episode.actions, episode.sibling_frames, episode.sibling_rewards,
                                    episode.sibling_dones)
+        if problem:
+            raise DatasetError(f"{path}: {problem}")
+    if any(getattr(episode, key) is not None for key in PAIR_KEYS):
+        problem = _pair_problem(episode.frames, episode.actions, episode.sibling_frames, episode.pair_actions,
+                                episode.pair_frames, episode.pair_dones)
         if problem:
             raise DatasetError(f"{path}: {problem}")
     if frame_shape is not None and tuple(episode.frames.shape[1:]) != tuple(frame_shape):
@@ -198,6 +245,7 @@ def read_episode_summary(path: Path) -> dict[str, Any]:
             "terminated": bool(data["terminated"]),
             "truncated": bool(data["truncated"]),
             "counterfactual": "sibling_frames" in data.files,
+            "pairs": int(data["pair_dones"].shape[1]) if "pair_dones" in data.files else 0,
         }
         if "frames" not in data.files:  # checked without decompressing the frames
             raise KeyError("frames")
@@ -282,6 +330,9 @@ class Dataset:
             elif summary["counterfactual"] != self.counterfactual:
                 error = DatasetError(f"{path}: {'has' if summary['counterfactual'] else 'lacks'} sibling frames but the "
                                      f"dataset's meta says counterfactual={self.counterfactual}")
+            elif summary["pairs"] != self.counterfactual_pairs:
+                error = DatasetError(f"{path}: holds {summary['pairs']} action pairs per step but the dataset's meta "
+                                     f"says counterfactual_pairs={self.counterfactual_pairs}")
             if error is not None:
                 if not skip_corrupt:
                     raise error
@@ -315,9 +366,17 @@ class Dataset:
         return bool(self.meta.get("counterfactual", False))
 
     @property
+    def counterfactual_pairs(self) -> int:
+        """Two-step action pairs off the taken path per agent step (``collect --counterfactual-pairs``; 0: none)."""
+        return int(self.meta.get("counterfactual_pairs", 0))
+
+    @property
     def sibling_steps(self) -> int:
-        """Extra emulator agent steps the sibling frames cost: one per action per agent step (0 without them)."""
-        return self.steps * self.num_actions if self.counterfactual else 0
+        """Extra emulator agent steps the sibling frames cost: one per action per agent step, and two per
+        action pair (0 without them; a pair cut short by a game over is counted as two)."""
+        if not self.counterfactual:
+            return 0
+        return self.steps * (self.num_actions + 2 * self.counterfactual_pairs)
 
     @property
     def episode_lengths(self) -> list[int]:
@@ -385,6 +444,7 @@ class Dataset:
             "seed": self.meta.get("seed"),
             "counterfactual": self.counterfactual,
             "sibling_steps": self.sibling_steps,
+            "counterfactual_pairs": self.counterfactual_pairs,
         }
 
     def windows(self, split: str | None = "train", **options):

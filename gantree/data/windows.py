@@ -30,7 +30,9 @@ class Windows(torch.utils.data.Dataset):
     ``done`` bool (the step ended the game), and with ``horizon > 1`` also ``next_frames``
     [k, *frame], ``future_actions`` [k-1], ``rewards`` [k], ``dones`` [k]. With ``siblings`` (a
     counterfactual dataset only) also every action's next frame from the window's last state,
-    ``sibling_frames`` uint8 [A, *frame], with ``sibling_rewards`` float32 [A] and ``sibling_dones`` bool [A].
+    ``sibling_frames`` uint8 [A, *frame], with ``sibling_rewards`` float32 [A] and ``sibling_dones`` bool [A];
+    with ``pairs`` (a dataset from ``collect --counterfactual-pairs``) also ``pair_actions`` int64 [K, 2],
+    ``pair_frames`` uint8 [K, *frame] and ``pair_dones`` bool [K] of the window's last state.
     """
 
     def __init__(
@@ -41,9 +43,12 @@ class Windows(torch.utils.data.Dataset):
         action_history: int = 2,
         horizon: int = 1,
         siblings: bool = False,
+        pairs: bool = False,
     ):
         if siblings and not dataset.counterfactual:
             raise ValueError(f"{dataset.root} holds no sibling frames: collect it with --counterfactual")
+        if pairs and not dataset.counterfactual_pairs:
+            raise ValueError(f"{dataset.root} holds no action pairs: collect it with --counterfactual-pairs K")
         if history < 1 or action_history < 0 or horizon < 1:
             raise ValueError(
                 f"need history >= 1, action_history >= 0, horizon >= 1; got {history}, {action_history}, {horizon}"
@@ -54,10 +59,12 @@ class Windows(torch.utils.data.Dataset):
         self.action_history = action_history
         self.horizon = horizon
         self.siblings = siblings
+        self.pairs = pairs
         self.frame_shape = dataset.frame_shape
         episodes = dataset.episode_indices(split)
         frames, actions, rewards, dones, starts = [], [], [], [], []
         sibling_frames, sibling_rewards, sibling_dones = [], [], []
+        pair_actions, pair_frames, pair_dones = [], [], []
         offset = 0
         first = max(history, action_history, 1) - 1
         loaded = dataset.load_episodes(episodes)
@@ -77,6 +84,11 @@ class Windows(torch.utils.data.Dataset):
                                                       np.zeros((1, num_actions, *self.frame_shape), np.uint8)]))
                 sibling_rewards.append(np.concatenate([episode.sibling_rewards, np.zeros((1, num_actions), np.float32)]))
                 sibling_dones.append(np.concatenate([episode.sibling_dones, np.zeros((1, num_actions), bool)]))
+            if pairs:  # aligned likewise
+                count = episode.pair_actions.shape[1]
+                pair_actions.append(np.concatenate([episode.pair_actions, np.zeros((1, count, 2), np.int64)]))
+                pair_frames.append(np.concatenate([episode.pair_frames, np.zeros((1, count, *self.frame_shape), np.uint8)]))
+                pair_dones.append(np.concatenate([episode.pair_dones, np.ones((1, count), bool)]))
             last = steps - horizon
             if last >= first:
                 starts.append(offset + np.arange(first, last + 1))
@@ -92,6 +104,12 @@ class Windows(torch.utils.data.Dataset):
                                    else np.zeros((0, count, *self.frame_shape), np.uint8))
             self.sibling_rewards = np.concatenate(sibling_rewards) if sibling_rewards else np.zeros((0, count), np.float32)
             self.sibling_dones = np.concatenate(sibling_dones) if sibling_dones else np.zeros((0, count), bool)
+        if pairs:
+            count = dataset.counterfactual_pairs
+            self.pair_actions = np.concatenate(pair_actions) if pair_actions else np.zeros((0, count, 2), np.int64)
+            self.pair_frames = (np.concatenate(pair_frames) if pair_frames
+                                else np.zeros((0, count, *self.frame_shape), np.uint8))
+            self.pair_dones = np.concatenate(pair_dones) if pair_dones else np.zeros((0, count), bool)
         self.positions = np.concatenate(starts) if starts else np.zeros(0, np.int64)
         """Global frame index of ``t`` (the last history frame) of every window."""
         self.episodes = [index for index, _ in loaded]
@@ -131,6 +149,13 @@ class Windows(torch.utils.data.Dataset):
             out["sibling_frames"] = torch.from_numpy(np.ascontiguousarray(sibling_frames))
             out["sibling_rewards"] = torch.from_numpy(self.sibling_rewards[t])
             out["sibling_dones"] = torch.from_numpy(self.sibling_dones[t])
+        if self.pairs:
+            pair_frames = self.pair_frames[t]
+            if crop is not None:
+                pair_frames = _crop(pair_frames, top, left, crop)
+            out["pair_actions"] = torch.from_numpy(self.pair_actions[t])
+            out["pair_frames"] = torch.from_numpy(np.ascontiguousarray(pair_frames))
+            out["pair_dones"] = torch.from_numpy(self.pair_dones[t])
         return out
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:

@@ -151,6 +151,8 @@ def resolve_config(cfg: TrainModelConfig) -> TrainModelConfig:
          "loss weights must be >= 0"),
         (cfg.sibling_pixel_weight == 0 or kind.takes_actions,
          f"--sibling-pixel-weight needs a model with action input, not --model {cfg.model}"),
+        (cfg.sibling_horizon in (1, 2), f"--sibling-horizon must be 1 or 2, got {cfg.sibling_horizon}"),
+        (cfg.sibling_horizon == 1 or cfg.sibling_pixel_weight > 0, "--sibling-horizon 2 needs --sibling-pixel-weight > 0"),
         ((cfg.value_weight > 0) == (cfg.value_agent is not None),
          "--value-weight > 0 and --value-agent go together (the loss needs the agent's Q-network)"),
         (cfg.value_weight == 0 or cfg.crop is None, "--value-weight needs full frames (no --crop): the Q-network reads them"),
@@ -357,8 +359,12 @@ class Trainer:
                              "(collect it with --counterfactual)")
         if cfg.sibling_pixel_weight > 0 and self.dataset.num_actions < 2:
             raise UsageError(f"--sibling-pixel-weight needs a game with two or more actions, not {self.dataset.game}")
+        if cfg.sibling_horizon == 2 and not self.dataset.counterfactual_pairs:
+            raise UsageError(f"--sibling-horizon 2 needs two-step action pairs: {cfg.data} holds none (collect it "
+                             "with --counterfactual --counterfactual-pairs K)")
         self.train_windows = self.dataset.windows("train", history=cfg.history, action_history=cfg.action_history,
-                                                  horizon=cfg.horizon, siblings=cfg.sibling_pixel_weight > 0)
+                                                  horizon=cfg.horizon, siblings=cfg.sibling_pixel_weight > 0,
+                                                  pairs=cfg.sibling_horizon == 2)
         if len(self.train_windows) == 0:
             raise UsageError(f"{cfg.data}: no training windows (too few or too short episodes)")
         self.value_qnet = load_value_qnet(cfg, self.dataset.meta, self.device)
@@ -582,15 +588,37 @@ class Trainer:
     def sibling_losses(self, batch: dict[str, torch.Tensor], frames: torch.Tensor, actions: torch.Tensor,
                        pyramid, sizes) -> tuple[torch.Tensor, torch.Tensor]:
         """L2 and GDL of the windows predicted under one other action each (uniform over the actions
-        that were not taken) against the emulator's next frame for that action."""
-        other = torch.from_numpy(other_actions(batch["actions"][:, -1].numpy(), batch["sibling_frames"].shape[1], self.rng))
+        that were not taken) against the emulator's next frame for that action; with ``sibling_horizon``
+        2, plus those of the prediction fed back one more step along the pair's second action."""
+        count = len(frames)
+        if self.cfg.sibling_horizon == 2:  # the pair's first action: uniform over the others, as below
+            pick = torch.from_numpy(self.rng.integers(0, batch["pair_actions"].shape[1], size=count))
+            pair = batch["pair_actions"][torch.arange(count), pick]
+            other = pair[:, 0]
+        else:
+            other = torch.from_numpy(other_actions(batch["actions"][:, -1].numpy(), batch["sibling_frames"].shape[1],
+                                                   self.rng))
         sibling_actions = torch.cat([actions[:, :-1], other[:, None].to(self.device)], dim=1)
-        target = targets_at_scales(unit_frame(batch["sibling_frames"][torch.arange(len(other)), other], self.device),
+        target = targets_at_scales(unit_frame(batch["sibling_frames"][torch.arange(count), other], self.device),
                                    sizes)
         with self.autocast():
             predictions = (self.g_train(frames, sibling_actions, pyramid) if pyramid is not None
                            else self.g_train(frames, sibling_actions))
-        return reconstruction_losses(predictions, target)
+        l2, gdl = reconstruction_losses(predictions, target)
+        if self.cfg.sibling_horizon == 1:
+            return l2, gdl
+        channels = self.generator_cfg.channels
+        next_frames = torch.cat([frames[:, channels:], predictions[-1].float().clamp(-1, 1)], dim=1)
+        next_actions = torch.cat([sibling_actions[:, 1:], pair[:, 1:].to(self.device)], dim=1)
+        second = targets_at_scales(unit_frame(batch["pair_frames"][torch.arange(count), pick], self.device), sizes)
+        with self.autocast():
+            step_predictions = self.g_train(next_frames, next_actions)
+        # Where a1 ended the game there is no second frame: the target is the prediction itself (no loss),
+        # so every window keeps its place in the batch (and every rank the same passes).
+        ended = batch["pair_dones"][torch.arange(count), pick].to(self.device).view(-1, 1, 1, 1)
+        second = [torch.where(ended, p.detach().float(), t) for p, t in zip(step_predictions, second)]
+        step_l2, step_gdl = reconstruction_losses(step_predictions, second)
+        return l2 + step_l2, gdl + step_gdl
 
     # --- validation --------------------------------------------------------------------------
     @torch.no_grad()
