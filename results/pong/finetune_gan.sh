@@ -4,18 +4,29 @@
 # iterations, one thread, the same data and budget for both levers:
 #   results/pong/finetune_gan.sh cfpixel   the counterfactual pixel loss (--sibling-pixel-weight 1; lever 2d)
 #   results/pong/finetune_gan.sh value     the value-consistency loss (--value-weight 300, the frozen DQN; 2a)
+#   results/pong/finetune_gan.sh cfpair    the counterfactual pixel loss two steps off the path (--sibling-horizon 2)
+#                                          on the same games collected again with 2 action pairs per step (first
+#                                          run collects them: ~12 min, 300,000 extra emulator steps)
 # Run from the repository root; resumable (rerun it).
 set -e
-lever=${1:?usage: results/pong/finetune_gan.sh cfpixel|value}
+lever=${1:?usage: results/pong/finetune_gan.sh cfpixel|value|cfpair}
+data=~/gantree-runs/data/pong-agent-30k-cf
 case $lever in
     cfpixel) loss=(--sibling-pixel-weight 1) ;;
     value) loss=(--value-weight 300 --value-agent pretrained/pong/dqn.pt) ;;
-    *) echo "finetune_gan.sh: unknown lever $lever (cfpixel or value)" >&2; exit 2 ;;
+    cfpair) loss=(--sibling-pixel-weight 1 --sibling-horizon 2); data=~/gantree-runs/data/pong-agent-30k-cfpairs ;;
+    *) echo "finetune_gan.sh: unknown lever $lever (cfpixel, value or cfpair)" >&2; exit 2 ;;
 esac
 cd "$(dirname "$0")/../.."
 export PYTHONPATH=$PWD  # this checkout's code, even where .venv has another installed
+if [ $lever = cfpair ]; then  # the planner benchmark README's counterfactual games (seed 7) again, with pairs
+    resume=(); [ -f $data/meta.json ] && resume=(--resume)  # a complete dataset: collect says so and stops
+    OMP_NUM_THREADS=1 .venv/bin/gantree collect --game pong --policy agent --agent pretrained/pong/dqn.pt --epsilon 0.05 \
+        --steps 30000 --seed 7 --envs 1 --noop-max 30 --counterfactual --counterfactual-pairs 2 --out $data \
+        --no-progress "${resume[@]}"
+fi
 R=~/gantree-runs/models/pong-gan-$lever
 extra=(--init-from pretrained/pong/gan-agent.pt); [ -f $R/config.json ] && extra=(--resume)
-OMP_NUM_THREADS=1 .venv/bin/gantree train-model --data ~/gantree-runs/data/pong-agent-30k-cf --out $R \
+OMP_NUM_THREADS=1 .venv/bin/gantree train-model --data $data --out $R \
     --model gan --preset cpu "${loss[@]}" --iterations 1500 --eval-every 250 --no-progress "${extra[@]}"
 # then: gantree eval-planner --states ~/gantree-runs/bench/states-pong-paper --out OUT --dynamics MODEL --depth 1 --quiet
