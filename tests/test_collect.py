@@ -263,7 +263,7 @@ def test_episode_with_bad_sibling_arrays_is_refused(tmp_path):
         read_episode(path)
     siblings = dict(sibling_frames=np.zeros((3, 4, 84, 84), np.uint8), sibling_rewards=np.zeros((3, 4)),
                     sibling_dones=np.zeros((3, 4), bool))
-    pairs = dict(pair_actions=np.zeros((3, 2, 2), np.int64), pair_frames=np.zeros((3, 2, 84, 84), np.uint8),
+    pairs = dict(pair_actions=np.full((3, 2, 2), 3, np.int64), pair_frames=np.zeros((3, 2, 84, 84), np.uint8),
                  pair_dones=np.zeros((3, 2), bool))
     encode_episode(frames, actions, rewards, True, False, **siblings, **pairs)  # consistent: accepted
     with pytest.raises(ValueError, match="need the sibling arrays"):
@@ -274,7 +274,18 @@ def test_episode_with_bad_sibling_arrays_is_refused(tmp_path):
     with pytest.raises(ValueError, match="pair_actions must be in"):
         encode_episode(frames, actions, rewards, True, False, **siblings,
                        **{**pairs, "pair_actions": np.full((3, 2, 2), 4, np.int64)})
+    with pytest.raises(ValueError, match="must not be the action taken"):
+        encode_episode(frames, actions, rewards, True, False, **siblings,
+                       **{**pairs, "pair_actions": np.ones((3, 2, 2), np.int64)})  # a1 = 1 = actions[1]
     np.savez(path, frames=frames, actions=actions, rewards=rewards, terminated=True, truncated=False, **siblings,
              **{**pairs, "pair_dones": np.zeros(3, bool)})
     with pytest.raises(DatasetError, match="pair_dones"):
+        read_episode(path)
+    from gantree.data.episodes import read_episode_summary
+
+    with pytest.raises(DatasetError, match="pair_dones must be"):
+        read_episode_summary(path)  # what opening a dataset reads first
+    np.savez(path, frames=frames, actions=actions, rewards=rewards, terminated=True, truncated=False, **siblings,
+             **{**pairs, "pair_dones": np.zeros((3, 2), np.int8)})
+    with pytest.raises(DatasetError, match="pair_dones bool"):
         read_episode(path)

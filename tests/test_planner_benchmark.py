@@ -393,7 +393,7 @@ def test_train_model_with_the_counterfactual_pixel_loss(pong_counterfactual, pon
         return targets_at_scales(unit_frame(batch["sibling_frames"][torch.arange(len(acted)), acted[:, -1]], "cpu"), sizes)
 
     trainer.g_train = emulator
-    l2, gdl = trainer.sibling_losses(batch, frames, actions, None, sizes)
+    l2, gdl, _ = trainer.sibling_losses(batch, frames, actions, None, sizes)
     assert l2.item() == 0.0 and gdl.item() == 0.0
     trainer.g_train = lambda frames, acted: targets_at_scales(unit_frame(batch["next_frame"], "cpu"), sizes)
     assert trainer.sibling_losses(batch, frames, actions, None, sizes)[0].item() > 0  # the taken action's frame
@@ -405,6 +405,7 @@ def test_train_model_with_the_counterfactual_pixel_loss(pong_counterfactual, pon
     assert summary["sibling_emulator_steps"] == dataset.sibling_steps > 0
     records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert all(np.isfinite(r["loss/sibling_l2"]) for r in records) and records
+    assert all("loss/sibling_second_l2" not in r for r in records)
     with pytest.raises(UsageError, match="holds none \\(collect it with --counterfactual\\)"):
         train_model(TrainModelConfig(data=pong_dataset, out=tmp_path / "bad", preset="tiny", sibling_pixel_weight=1.0))
     with pytest.raises(UsageError, match="needs a model with action input"):
@@ -438,22 +439,33 @@ def test_the_counterfactual_pixel_loss_two_steps_off_the_path(pong_pairs, pong_c
         return first if len(calls) % 2 == 1 else second
 
     trainer.g_train = emulator
-    l2, gdl = trainer.sibling_losses(batch, frames, actions, None, sizes)
-    assert l2.item() == 0.0 and gdl.item() == 0.0
+    l2, gdl, second_l2 = trainer.sibling_losses(batch, frames, actions, None, sizes)
+    assert l2.item() == 0.0 and gdl.item() == 0.0 and second_l2.item() == 0.0
     np.testing.assert_array_equal(calls[0][:, -1], batch["pair_actions"][:, 0, 0])  # one pair (K = 1): its a1
     np.testing.assert_array_equal(calls[1][:, -2:], batch["pair_actions"][:, 0])  # then (a1, a2)
     trainer.g_train = lambda frames, acted: first  # right at step 1, the frame stands still at step 2
     assert trainer.sibling_losses(batch, frames, actions, None, sizes)[0].item() > 0
-    batch["pair_dones"][:] = True  # every a1 ended the game: no second frame to score
+    batch["sibling_dones"][:] = True  # every a1 ended the game: no second frame to score
     assert trainer.sibling_losses(batch, frames, actions, None, sizes)[0].item() == 0.0
-    batch["pair_dones"][:] = False
-    trainer.g_train = trainer.generator
-    l2, _ = trainer.sibling_losses(batch, frames, actions, None, sizes)
+    batch["sibling_dones"][:] = False
+    fed = []
+
+    def generator(frames, acted, *pyramid):  # step 1 exact (no loss, no gradient of its own), step 2 the net
+        fed.append(frames)
+        out = trainer.generator(frames, acted, *pyramid)
+        return [t + (o - o.detach()) for t, o in zip(first, out)] if len(fed) == 1 else out
+
+    trainer.g_train = generator
+    l2, _, second_l2 = trainer.sibling_losses(batch, frames, actions, None, sizes)
+    assert l2.item() == second_l2.item() > 0
+    assert fed[1].requires_grad  # the step-1 prediction is fed back with its gradient
     l2.backward()
-    assert all(p.grad is not None for p in trainer.generator.parameters() if p.requires_grad)
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in trainer.generator.parameters())
 
     summary = train_model(cfg)
     assert summary["sibling_emulator_steps"] == 600 * (6 + 2)
+    records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert records and all(np.isfinite(r["loss/sibling_second_l2"]) for r in records if "loss/sibling_l2" in r)
     with pytest.raises(UsageError, match="needs two-step action pairs"):
         train_model(TrainModelConfig(data=pong_counterfactual, out=tmp_path / "bad", preset="tiny",
                                      sibling_pixel_weight=1.0, sibling_horizon=2))

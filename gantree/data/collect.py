@@ -215,7 +215,8 @@ def sibling_outcomes(env) -> tuple[np.ndarray, list[float], list[bool]]:
 def pair_outcomes(env, taken: int, pairs: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``pairs`` action pairs (a1, a2), a1 uniform over the actions other than ``taken`` and a2 uniform
     over all, each played from ``env``'s present state (left as it was): actions int64 [K, 2], the frame
-    after both [K, *frame] (after a1 alone where a1 ended the game) and whether the game ended bool [K]."""
+    after both [K, *frame] (after a1 alone where a1 ended the game; ``sibling_dones[a1]`` says so) and
+    whether the game ended within the two steps bool [K]."""
     num_actions = env.action_space.n
     first = (taken + rng.integers(1, num_actions, size=pairs)) % num_actions if num_actions > 1 \
         else np.zeros(pairs, np.int64)

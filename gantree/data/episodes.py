@@ -15,7 +15,8 @@
 (so ``sibling_frames[t, actions[t]] == frames[t+1]``), with its reward and game over.
 ``pair_frames[t, k]`` is the frame two steps on from the same state along the action pair
 ``pair_actions[t, k] = (a1, a2)``, a1 not ``actions[t]``: the target of a depth-2 leaf off the path taken.
-``pair_dones[t, k]`` says the game ended on the way (then ``pair_frames[t, k]`` is a1's frame, a2 not played).
+``pair_dones[t, k]`` says the game ended within the two steps; where a1 ended it (``sibling_dones[t, a1]``),
+a2 was not played and ``pair_frames[t, k]`` is a1's frame.
 Every file is written under a temporary name and renamed, so a killed writer never leaves a
 half-written file behind.
 """
@@ -131,15 +132,18 @@ def _pair_problem(frames: np.ndarray, actions: np.ndarray, sibling_frames: np.nd
     if sibling_frames is None:
         return "pair arrays need the sibling arrays beside them"
     steps, num_actions = len(actions), sibling_frames.shape[1]
-    if pair_actions.ndim != 3 or pair_actions.shape[0] != steps or pair_actions.shape[2] != 2:
-        return f"pair_actions must be int64 [T, K, 2] for {steps} steps, got {pair_actions.shape}"
+    if (not np.issubdtype(pair_actions.dtype, np.integer) or pair_actions.ndim != 3 or pair_actions.shape[0] != steps
+            or pair_actions.shape[2] != 2):
+        return f"pair_actions must be int64 [T, K, 2] for {steps} steps, got {pair_actions.dtype} {pair_actions.shape}"
     pairs = pair_actions.shape[1]
     if (pair_frames.dtype != np.uint8 or pair_frames.shape != (steps, pairs, *frames.shape[1:])
-            or pair_dones.shape != (steps, pairs)):
-        return (f"pair_frames must be uint8 {(steps, pairs, *frames.shape[1:])} and pair_dones {(steps, pairs)}, "
-                f"got {pair_frames.dtype} {pair_frames.shape} and {pair_dones.shape}")
+            or pair_dones.dtype != np.bool_ or pair_dones.shape != (steps, pairs)):
+        return (f"pair_frames must be uint8 {(steps, pairs, *frames.shape[1:])} and pair_dones bool {(steps, pairs)}, "
+                f"got {pair_frames.dtype} {pair_frames.shape} and {pair_dones.dtype} {pair_dones.shape}")
     if pair_actions.size and (pair_actions.min() < 0 or pair_actions.max() >= num_actions):
         return f"pair_actions must be in [0, {num_actions}), got {pair_actions.min()}..{pair_actions.max()}"
+    if num_actions > 1 and (pair_actions[:, :, 0] == actions[:, None]).any():
+        return "a pair's first action must not be the action taken at that step"
     return None
 
 
@@ -245,13 +249,23 @@ def read_episode_summary(path: Path) -> dict[str, Any]:
             "terminated": bool(data["terminated"]),
             "truncated": bool(data["truncated"]),
             "counterfactual": "sibling_frames" in data.files,
-            "pairs": int(data["pair_dones"].shape[1]) if "pair_dones" in data.files else 0,
+            "pairs": _pair_count(path, data),
         }
         if "frames" not in data.files:  # checked without decompressing the frames
             raise KeyError("frames")
     if len(actions) and actions.min() < 0:
         raise DatasetError(f"{path}: negative actions (min {actions.min()})")
     return summary
+
+
+def _pair_count(path: Path, data) -> int:
+    """Action pairs per step of an open episode file (0 without pair arrays); DatasetError if malformed."""
+    if "pair_dones" not in data.files:
+        return 0
+    shape = data["pair_dones"].shape
+    if len(shape) != 2:
+        raise DatasetError(f"{path}: pair_dones must be [T, K], got shape {shape}")
+    return int(shape[1])
 
 
 def _check_actions_and_rewards(path: Path, actions: np.ndarray, rewards: np.ndarray) -> None:

@@ -32,7 +32,8 @@ class Windows(torch.utils.data.Dataset):
     counterfactual dataset only) also every action's next frame from the window's last state,
     ``sibling_frames`` uint8 [A, *frame], with ``sibling_rewards`` float32 [A] and ``sibling_dones`` bool [A];
     with ``pairs`` (a dataset from ``collect --counterfactual-pairs``) also ``pair_actions`` int64 [K, 2],
-    ``pair_frames`` uint8 [K, *frame] and ``pair_dones`` bool [K] of the window's last state.
+    ``pair_frames`` uint8 [K, *frame] and ``pair_dones`` bool [K] (the game ended within the two steps)
+    of the window's last state.
     """
 
     def __init__(

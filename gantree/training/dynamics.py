@@ -567,9 +567,11 @@ class Trainer:
             g_loss = g_loss + cfg.value_weight * value
             logs["loss/value"] = value.item()
         if cfg.sibling_pixel_weight > 0:  # counterfactual data: the same windows under another action
-            sibling_l2, sibling_gdl = self.sibling_losses(batch, frames, actions, pyramid, sizes)
+            sibling_l2, sibling_gdl, second_l2 = self.sibling_losses(batch, frames, actions, pyramid, sizes)
             g_loss = g_loss + cfg.sibling_pixel_weight * (cfg.l2_weight * sibling_l2 + gdl_weight * sibling_gdl)
             logs["loss/sibling_l2"] = sibling_l2.item()
+            if second_l2 is not None:
+                logs["loss/sibling_second_l2"] = second_l2.item()
         # Multi-step: the model's own full-scale prediction becomes the newest input frame.
         for step in range(1, cfg.horizon):
             frames = torch.cat([frames[:, channels:], predictions[-1].float().clamp(-1, 1)], dim=1)
@@ -586,10 +588,11 @@ class Trainer:
         return logs
 
     def sibling_losses(self, batch: dict[str, torch.Tensor], frames: torch.Tensor, actions: torch.Tensor,
-                       pyramid, sizes) -> tuple[torch.Tensor, torch.Tensor]:
+                       pyramid, sizes) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """L2 and GDL of the windows predicted under one other action each (uniform over the actions
         that were not taken) against the emulator's next frame for that action; with ``sibling_horizon``
-        2, plus those of the prediction fed back one more step along the pair's second action."""
+        2, plus those of the prediction fed back one more step along the pair's second action. Third:
+        that second step's L2 alone (None at horizon 1)."""
         count = len(frames)
         if self.cfg.sibling_horizon == 2:  # the pair's first action: uniform over the others, as below
             pick = torch.from_numpy(self.rng.integers(0, batch["pair_actions"].shape[1], size=count))
@@ -606,7 +609,7 @@ class Trainer:
                            else self.g_train(frames, sibling_actions))
         l2, gdl = reconstruction_losses(predictions, target)
         if self.cfg.sibling_horizon == 1:
-            return l2, gdl
+            return l2, gdl, None
         channels = self.generator_cfg.channels
         next_frames = torch.cat([frames[:, channels:], predictions[-1].float().clamp(-1, 1)], dim=1)
         next_actions = torch.cat([sibling_actions[:, 1:], pair[:, 1:].to(self.device)], dim=1)
@@ -615,10 +618,10 @@ class Trainer:
             step_predictions = self.g_train(next_frames, next_actions)
         # Where a1 ended the game there is no second frame: the target is the prediction itself (no loss),
         # so every window keeps its place in the batch (and every rank the same passes).
-        ended = batch["pair_dones"][torch.arange(count), pick].to(self.device).view(-1, 1, 1, 1)
+        ended = batch["sibling_dones"][torch.arange(count), other].to(self.device).view(-1, 1, 1, 1)
         second = [torch.where(ended, p.detach().float(), t) for p, t in zip(step_predictions, second)]
         step_l2, step_gdl = reconstruction_losses(step_predictions, second)
-        return l2 + step_l2, gdl + step_gdl
+        return l2 + step_l2, gdl + step_gdl, step_l2
 
     # --- validation --------------------------------------------------------------------------
     @torch.no_grad()
