@@ -243,6 +243,8 @@ def test_run_folder(pong_run):
     assert summary["gradient_steps"] == (300 - 100) // 4 + 1
     records = [json.loads(line) for line in (pong_run / "metrics.jsonl").read_text().splitlines()]
     assert all({"event", "agent_steps", "frames"} <= set(r) for r in records)
+    evals = [r for r in records if r["event"] == "eval"]
+    assert evals and all(1 <= r["distinct_games"] <= len(r["scores"]) for r in evals)  # games that differ
     assert (pong_run / "model.pt").stat().st_size < 20e6
 
 

@@ -501,6 +501,8 @@ class DQNTrainer:
         if result:
             run.log({**self._stamp("eval", run), "score_mean": result["score_mean"], "score_std": result["score_std"],
                      "scores": result["scores"], "lengths": result["lengths"],
+                     # Near-greedy games from no-op starts can replay one another: how many differ.
+                     "distinct_games": result.get("distinct_games"),
                      "latency_ms_mean": result["latency_ms"]["mean"], "latency_ms_p95": result["latency_ms"]["p95"]})
             self.last_eval = result
         return result
