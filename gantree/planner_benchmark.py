@@ -448,7 +448,7 @@ def _benchmark_states(cfg: EvalPlannerConfig, depths: list[int]) -> StateSet:
             make_states(StateSetConfig(str(cfg.agent), depths=label, **given), cfg.states, progress=not cfg.quiet)
     states = load_states(cfg.states)
     if not made_here:
-        _check_state_flags(cfg, states.meta.get("config", {}))
+        _check_state_flags(cfg, states.meta)
     if cfg.every < 1:
         raise UsageError(f"--every must be >= 1, got {cfg.every}")
     if cfg.every > 1:
@@ -466,15 +466,32 @@ _STATE_FLAGS = {"num_states": "count", "state_protocol": "protocol", "state_seed
 """eval-planner's options that shape a new state set -> the StateSetConfig field they set."""
 
 
-def _check_state_flags(cfg: EvalPlannerConfig, made_with: dict[str, Any]) -> None:
-    """Refuse a state-set option given (None: not given) that the existing set was not made with: it would
-    be ignored (a set is made once, then reused as it is)."""
+def _same_behaviour(given: str, made_with: Any, meta: dict[str, Any]) -> bool:
+    """Whether --state-behaviour names the play the set was made from: a model file by its digest (another
+    spelling of its path is the same file, a changed file at the same path is not), else by name."""
+    digest = meta.get("behaviour_sha1")
+    if digest is not None and Path(given).is_file():
+        return file_digest(given) == digest
+    return given == made_with
+
+
+def _check_state_flags(cfg: EvalPlannerConfig, meta: dict[str, Any]) -> None:
+    """Refuse a state-set option given (None: not given) that the existing set (``meta``: its meta.json) was
+    not made with: it would be ignored (a set is made once, then reused as it is)."""
+    made_with = meta.get("config", {})
     for option, field_name in _STATE_FLAGS.items():
         given = getattr(cfg, option)
-        if given is not None and field_name in made_with and made_with[field_name] != given:
+        if given is None or field_name not in made_with:
+            continue
+        same = (_same_behaviour(given, made_with[field_name], meta) if option == "state_behaviour"
+                else made_with[field_name] == given)
+        if not same:
             flag = "--" + option.replace("_", "-")
-            raise UsageError(f"{cfg.states} holds a state set made with {flag} {made_with[field_name]}, not {given}: "
-                             f"these options only shape a new set; drop {flag} or choose another --states")
+            changed = " (a file other than the one it was made with)" if option == "state_behaviour" and \
+                Path(given).is_file() and "behaviour_sha1" in meta else ""
+            raise UsageError(f"{cfg.states} holds a state set made with {flag} {made_with[field_name]}, not "
+                             f"{given}{changed}: these options only shape a new set; drop {flag} or choose another "
+                             "--states")
     labelled = made_with.get("depths")
     if cfg.label_depths is not None and labelled is not None:
         unlabelled = sorted(set(cfg.label_depths) - set(labelled))

@@ -545,3 +545,21 @@ def test_eval_planner_help_states_the_state_sets_own_defaults():
     assert "the default" in helps["state_protocol"] and defaults["protocol"] == "agent"
     depths = " ".join(str(d) for d in defaults["depths"])
     assert f"(default {depths})" in helps["label_depths"]
+
+
+def test_state_behaviour_is_matched_by_file_digest(tmp_path, monkeypatch):
+    """--state-behaviour names a model file by its content: another spelling of its path matches the set,
+    a file changed since the set was made does not."""
+    from gantree.files import file_digest
+    from gantree.planner_benchmark import _check_state_flags
+
+    model = tmp_path / "planning.pt"
+    model.write_bytes(b"weights")
+    meta = {"config": {"behaviour": str(model)}, "behaviour_sha1": file_digest(model)}
+    monkeypatch.chdir(tmp_path)
+    same = EvalPlannerConfig(states=tmp_path / "states", out=tmp_path / "bench", state_behaviour="./planning.pt")
+    _check_state_flags(same, meta)  # accepted
+    model.write_bytes(b"other weights")
+    with pytest.raises(UsageError, match="made with --state-behaviour .*other than the one it was made with"):
+        _check_state_flags(same, meta)
+    _check_state_flags(EvalPlannerConfig(states=tmp_path / "s", out=tmp_path / "b"), meta)  # not given: fine
