@@ -44,15 +44,15 @@ def gymnasium_loop(steps: int) -> float:
 
 
 def gantree_collect(steps: int, envs: int) -> float:
-    from gantree.data.collect import RandomPolicy, collect, default_envs
+    from gantree.data.collect import CollectOptions, RandomPolicy, collect, default_envs
     from gantree.envs import env_settings
 
     settings = env_settings("pong")
     out = Path(tempfile.mkdtemp()) / "data"
     try:
         started = time.perf_counter()
-        collect(settings, out, steps, RandomPolicy(settings.num_actions), seed=0, envs=envs or default_envs(),
-                progress=False)
+        collect(settings, out, steps, RandomPolicy(settings.num_actions),
+                CollectOptions(seed=0, envs=envs or default_envs(), progress=False))
         return steps / (time.perf_counter() - started)
     finally:
         shutil.rmtree(out.parent)

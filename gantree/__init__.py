@@ -23,6 +23,7 @@ _API = {
     "all_games": ("gantree.games", "all_games"),
     "open_dataset": ("gantree.data.episodes", "open_dataset"),
     "collect": ("gantree.data.collect", "collect"),
+    "CollectOptions": ("gantree.data.collect", "CollectOptions"),
     "load_dynamics": ("gantree.models.learned", "load_dynamics"),
     "copy_dynamics": ("gantree.models.dynamics", "copy_dynamics"),
     "oracle_dynamics": ("gantree.planning.oracle", "oracle_dynamics"),

@@ -104,16 +104,16 @@ class Collect:
     """Show a progress bar."""
 
     def run(self) -> int:
-        from .data.collect import collect, default_envs, make_policy
+        from .data.collect import CollectOptions, collect, default_envs, make_policy
         from .data.episodes import open_dataset
         from .envs import env_settings, parse_frame_size
 
         settings = env_settings(self.game, self.protocol, parse_frame_size(self.frame_size), not self.rgb,
                                 self.full_action_space, self.noop_max)
         policy = make_policy(self.policy, settings, self.agent, self.epsilon)
-        result = collect(settings, self.out, self.steps, policy, self.seed,
-                         self.envs or default_envs(), self.resume, self.progress, self.counterfactual,
-                         self.counterfactual_pairs)
+        options = CollectOptions(self.seed, self.envs or default_envs(), self.resume, self.progress,
+                                 self.counterfactual, self.counterfactual_pairs)
+        result = collect(settings, self.out, self.steps, policy, options)
         for message in result.messages:
             print(message)
         if result.steps_written:

@@ -21,6 +21,7 @@ from .configs import EvalModelConfig
 from .data.episodes import open_dataset
 from .errors import UsageError
 from .files import atomic_write_json, atomic_write_text
+from .metrics import frame_metrics, psnr, sharpness_difference, summarise
 from .models.dynamics import CopyLastDynamics, open_loop_rollout
 from .models.kinds import SHUFFLED  # noqa: F401  (re-exported)
 from .provenance import command_line, git_revision  # noqa: F401  (git_revision: re-exported)
@@ -41,20 +42,13 @@ class PredictionReport:
 def evaluate_models(models: dict[str, Any], data: Path, split: str = "test", horizon: int = 10, windows: int = 1000,
                     batch_size: int = 100, seed: int = 0, progress: bool = False) -> PredictionReport:
     """Score ``models`` (name -> Dynamics) and copy-last on the same windows of ``split``."""
-    from .metrics import frame_metrics, psnr, sharpness_difference, summarise
-
     dataset = open_dataset(data)
     if horizon < 1 or horizon > 100:
         raise UsageError(f"--horizon must be in 1..100, got {horizon}")
     models = {**models, "copy_last": CopyLastDynamics()}
     history = max(m.history for m in models.values())
     action_history = max(max(m.action_history for m in models.values()), 1)
-    for name, model in models.items():
-        shape = getattr(model, "frame_shape", None)
-        if shape is not None and tuple(shape) != tuple(dataset.frame_shape):
-            raise UsageError(f"model {name} predicts frames {tuple(shape)}, the dataset has {tuple(dataset.frame_shape)}")
-        if getattr(model, "num_actions", dataset.num_actions) != dataset.num_actions:
-            raise UsageError(f"model {name} has {model.num_actions} actions, the dataset {dataset.num_actions}")
+    _check_models_fit(models, dataset)
     view = dataset.windows(split, history=history, action_history=action_history, horizon=horizon)
     if len(view) == 0:
         raise UsageError(f"{data}: no {split} windows of horizon {horizon}")
@@ -73,32 +67,48 @@ def evaluate_models(models: dict[str, Any], data: Path, split: str = "test", hor
         starts.pop()  # no batch of one window: ShuffledActions could give it no other window's actions
     for start, end in zip(starts, [*starts[1:], len(indices)], strict=True):
         batch = view.batch(indices[start:end])
-        future = batch["future_actions"] if horizon > 1 else batch["actions"][:, :0]
-        actions = torch.cat([batch["actions"], future], dim=1)
-        truth = batch["next_frames"] if horizon > 1 else batch["next_frame"][:, None]
-        last = batch["frames"][:, -1]
-        for name, model in models.items():
-            predicted = open_loop_rollout(model, batch["frames"], actions, horizon)
-            per_horizon = {}
-            for h in range(horizon):
-                values = frame_metrics(predicted[:, h], truth[:, h], last, channels=rgb)
-                values["psnr_paper"] = psnr(predicted[:, h], truth[:, h], convention="paper", channels=rgb)
-                values["sharp_diff_paper"] = sharpness_difference(predicted[:, h], truth[:, h], convention="paper",
-                                                                  channels=rgb)
-                per_horizon[h + 1] = values
+        for name, per_horizon in _score_batch(models, batch, horizon, rgb).items():
             collected[name].append(per_horizon)
         if bar is not None:
-            bar.update(len(last))
+            bar.update(end - start)
     if bar is not None:
         bar.close()
-    metrics: dict[str, dict[int, dict[str, float]]] = {}
-    for name, parts in collected.items():
-        metrics[name] = {}
-        for h in range(1, horizon + 1):
-            joined = {key: np.concatenate([part[h][key] for part in parts]) for key in parts[0][h]}
-            metrics[name][h] = summarise(joined)
+    metrics = {name: {h: summarise({key: np.concatenate([part[h][key] for part in parts]) for key in parts[0][h]})
+                      for h in range(1, horizon + 1)}
+               for name, parts in collected.items()}
     return PredictionReport(models=list(models), metrics=metrics, windows=len(indices), split=split,
                             game=dataset.game)
+
+
+def _check_models_fit(models: dict[str, Any], dataset) -> None:
+    """Every model predicts the dataset's frame shape for its number of actions (else a UsageError)."""
+    for name, model in models.items():
+        shape = getattr(model, "frame_shape", None)
+        if shape is not None and tuple(shape) != tuple(dataset.frame_shape):
+            raise UsageError(f"model {name} predicts frames {tuple(shape)}, the dataset has {tuple(dataset.frame_shape)}")
+        if getattr(model, "num_actions", dataset.num_actions) != dataset.num_actions:
+            raise UsageError(f"model {name} has {model.num_actions} actions, the dataset {dataset.num_actions}")
+
+
+def _score_batch(models: dict[str, Any], batch: dict[str, torch.Tensor], horizon: int,
+                 rgb: bool) -> dict[str, dict[int, dict[str, np.ndarray]]]:
+    """Each model's open-loop rollout of one batch of windows, scored per window at horizons 1..horizon."""
+    future = batch["future_actions"] if horizon > 1 else batch["actions"][:, :0]
+    actions = torch.cat([batch["actions"], future], dim=1)
+    truth = batch["next_frames"] if horizon > 1 else batch["next_frame"][:, None]
+    last = batch["frames"][:, -1]
+    scores = {}
+    for name, model in models.items():
+        predicted = open_loop_rollout(model, batch["frames"], actions, horizon)
+        per_horizon = {}
+        for h in range(horizon):
+            values = frame_metrics(predicted[:, h], truth[:, h], last, channels=rgb)
+            values["psnr_paper"] = psnr(predicted[:, h], truth[:, h], convention="paper", channels=rgb)
+            values["sharp_diff_paper"] = sharpness_difference(predicted[:, h], truth[:, h], convention="paper",
+                                                              channels=rgb)
+            per_horizon[h + 1] = values
+        scores[name] = per_horizon
+    return scores
 
 
 class ShuffledActions:

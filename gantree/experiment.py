@@ -170,11 +170,12 @@ def collect_step(exp: Experiment, progress: bool) -> PipelineStep:
         return Status("resume", f"partial: {steps:,} of {c.steps:,} agent steps; collecting the rest")
 
     def run(st: Status) -> None:
-        from .data.collect import collect, default_envs
+        from .data.collect import CollectOptions, collect, default_envs
 
         s = settings()
-        result = collect(s, exp.data, c.steps, RandomPolicy(s.num_actions), exp.config.seed,
-                         c.envs or default_envs(), resume=st.action == "resume", progress=progress)
+        options = CollectOptions(exp.config.seed, c.envs or default_envs(), resume=st.action == "resume",
+                                 progress=progress)
+        result = collect(s, exp.data, c.steps, RandomPolicy(s.num_actions), options)
         print(f"wrote {result.episodes_written} episodes, {result.steps_written:,} agent steps "
               f"({result.total_steps:,} in all) in {result.seconds:.1f} s")
 

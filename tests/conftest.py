@@ -1,14 +1,14 @@
 import numpy as np
 import pytest
 
-from gantree.data.collect import RandomPolicy, collect
+from gantree.data.collect import CollectOptions, RandomPolicy, collect
 from gantree.envs import env_settings
 
 
 def make_dataset(path, game="breakout", steps=1200, seed=0, envs=1, counterfactual=False, pairs=0, **options):
     settings = env_settings(game, **options)
-    collect(settings, path, steps, RandomPolicy(settings.num_actions), seed=seed, envs=envs, progress=False,
-            counterfactual=counterfactual, pairs=pairs)
+    collect(settings, path, steps, RandomPolicy(settings.num_actions),
+            CollectOptions(seed=seed, envs=envs, progress=False, counterfactual=counterfactual, pairs=pairs))
     return path
 
 

@@ -63,11 +63,11 @@ def test_refuses_existing_dataset_without_resume(tmp_path):
     with pytest.raises(UsageError, match="already holds a dataset"):
         make_dataset(path, steps=600)
     with pytest.raises(UsageError, match="differs"):
-        from gantree.data.collect import RandomPolicy, collect
+        from gantree.data.collect import CollectOptions, RandomPolicy, collect
         from gantree.envs import env_settings
 
         settings = env_settings("breakout", protocol="machado")
-        collect(settings, path, 600, RandomPolicy(settings.num_actions), resume=True, progress=False)
+        collect(settings, path, 600, RandomPolicy(settings.num_actions), CollectOptions(resume=True, progress=False))
     assert (episode_bytes(path), (path / "meta.json").read_bytes()) == before
     other = tmp_path / "not-a-dataset"
     other.mkdir()
@@ -78,15 +78,15 @@ def test_refuses_existing_dataset_without_resume(tmp_path):
 
 
 def test_resume_adds_to_the_target(tmp_path):
-    from gantree.data.collect import RandomPolicy, collect
+    from gantree.data.collect import CollectOptions, RandomPolicy, collect
     from gantree.envs import env_settings
 
     settings = env_settings("breakout")
     policy = RandomPolicy(settings.num_actions)
-    first = collect(settings, tmp_path / "d", 500, policy, progress=False)
-    again = collect(settings, tmp_path / "d", 500, policy, resume=True, progress=False)
+    first = collect(settings, tmp_path / "d", 500, policy, CollectOptions(progress=False))
+    again = collect(settings, tmp_path / "d", 500, policy, CollectOptions(resume=True, progress=False))
     assert again.already_complete and again.steps_written == 0
-    more = collect(settings, tmp_path / "d", 1500, policy, resume=True, progress=False)
+    more = collect(settings, tmp_path / "d", 1500, policy, CollectOptions(resume=True, progress=False))
     assert more.total_steps == 1500 and more.total_episodes > first.total_episodes
 
 
@@ -116,7 +116,7 @@ def test_killed_collection_leaves_whole_episodes_and_resumes(tmp_path):
 
 def test_agent_policy_collects_the_agents_play_deterministically(tmp_path):
     """--policy agent: the shipped Pong DQN, epsilon-greedy; identical for any worker count."""
-    from gantree.data.collect import collect, make_policy
+    from gantree.data.collect import CollectOptions, collect, make_policy
     from gantree.data.episodes import open_dataset
     from gantree.envs import env_settings
 
@@ -125,13 +125,13 @@ def test_agent_policy_collects_the_agents_play_deterministically(tmp_path):
     for envs in (1, 2):
         policy = make_policy("agent", settings, "pretrained/pong/dqn.pt", epsilon=0.5)
         paths.append(tmp_path / f"envs{envs}")
-        collect(settings, paths[-1], 400, policy, seed=3, envs=envs, progress=False)
+        collect(settings, paths[-1], 400, policy, CollectOptions(seed=3, envs=envs, progress=False))
     assert episode_bytes(paths[0]) == episode_bytes(paths[1])
     meta = open_dataset(paths[0]).meta
     assert meta["policy"] == {"name": "agent", "agent": "pretrained/pong/dqn.pt", "epsilon": 0.5}
     # Not random play: with epsilon 0 the same agent repeats its greedy choice for a given history.
     greedy = make_policy("agent", settings, "pretrained/pong/dqn.pt", epsilon=0.0)
-    collect(settings, tmp_path / "greedy", 200, greedy, seed=3, envs=1, progress=False)
+    collect(settings, tmp_path / "greedy", 200, greedy, CollectOptions(seed=3, envs=1, progress=False))
     actions = np.load(sorted((tmp_path / "greedy" / "episodes").glob("*.npz"))[0])["actions"]
     agent = greedy.load()
     frames = np.load(sorted((tmp_path / "greedy" / "episodes").glob("*.npz"))[0])["frames"]
@@ -157,15 +157,16 @@ def test_agent_policy_refuses_bad_options():
 def test_counterfactual_collection_holds_every_actions_next_frame(tmp_path):
     """--counterfactual: the taken action's sibling is the stored next frame, siblings are the emulator's own
     frames from that state, the trajectory is the plain collection's, and it resumes only as counterfactual."""
-    from gantree.data.collect import RandomPolicy, collect, episode_seed
+    from gantree.data.collect import CollectOptions, RandomPolicy, collect, episode_seed
     from gantree.data.episodes import open_dataset
     from gantree.envs import env_settings, make_env
 
     settings = env_settings("breakout")
     policy = RandomPolicy(settings.num_actions)
-    result = collect(settings, tmp_path / "cf", 400, policy, seed=3, envs=2, progress=False, counterfactual=True)
+    result = collect(settings, tmp_path / "cf", 400, policy,
+                     CollectOptions(seed=3, envs=2, progress=False, counterfactual=True))
     assert result.sibling_steps_written == 400 * 4
-    plain = collect(settings, tmp_path / "plain", 400, policy, seed=3, progress=False)
+    plain = collect(settings, tmp_path / "plain", 400, policy, CollectOptions(seed=3, progress=False))
     dataset, twin = open_dataset(tmp_path / "cf"), open_dataset(tmp_path / "plain")
     assert dataset.counterfactual and not twin.counterfactual and dataset.sibling_steps == 1600
     assert dataset.summary()["sibling_steps"] == 1600 and plain.sibling_steps_written == 0
@@ -191,8 +192,9 @@ def test_counterfactual_collection_holds_every_actions_next_frame(tmp_path):
         env.restore_state(snapshot)
         np.testing.assert_array_equal(env.step(action)[0], episode.sibling_frames[10, action])
     with pytest.raises(UsageError, match="counterfactual"):
-        collect(settings, tmp_path / "cf", 800, policy, seed=3, resume=True, progress=False)
-    more = collect(settings, tmp_path / "cf", 800, policy, seed=3, resume=True, progress=False, counterfactual=True)
+        collect(settings, tmp_path / "cf", 800, policy, CollectOptions(seed=3, resume=True, progress=False))
+    more = collect(settings, tmp_path / "cf", 800, policy,
+                   CollectOptions(seed=3, resume=True, progress=False, counterfactual=True))
     assert more.total_steps == 800 and open_dataset(tmp_path / "cf").counterfactual
 
 
@@ -200,16 +202,16 @@ def test_counterfactual_pairs_hold_the_emulators_frame_two_steps_off_the_path(tm
     """--counterfactual-pairs K: each step's pairs start with an action not taken, their frames are the
     emulator's after both actions from that state, the trajectory and siblings are the K = 0 collection's
     (any --envs), the extra emulator steps are counted, and a dataset resumes only with the same K."""
-    from gantree.data.collect import RandomPolicy, collect, episode_seed
+    from gantree.data.collect import CollectOptions, RandomPolicy, collect, episode_seed
     from gantree.data.episodes import open_dataset
     from gantree.envs import env_settings, make_env
 
     settings = env_settings("breakout")
     policy = RandomPolicy(settings.num_actions)
-    result = collect(settings, tmp_path / "pairs", 300, policy, seed=3, envs=2, progress=False, counterfactual=True,
-                     pairs=3)
+    result = collect(settings, tmp_path / "pairs", 300, policy,
+                     CollectOptions(seed=3, envs=2, progress=False, counterfactual=True, pairs=3))
     assert result.sibling_steps_written == 300 * (4 + 2 * 3)
-    collect(settings, tmp_path / "cf", 300, policy, seed=3, progress=False, counterfactual=True)
+    collect(settings, tmp_path / "cf", 300, policy, CollectOptions(seed=3, progress=False, counterfactual=True))
     dataset, twin = open_dataset(tmp_path / "pairs"), open_dataset(tmp_path / "cf")
     assert dataset.counterfactual_pairs == 3 and twin.counterfactual_pairs == 0 and dataset.sibling_steps == 3000
     episode, plain = dataset.episode(0), twin.episode(0)
@@ -235,10 +237,10 @@ def test_counterfactual_pairs_hold_the_emulators_frame_two_steps_off_the_path(tm
     with pytest.raises(ValueError, match="--counterfactual-pairs K"):
         twin.windows("train", siblings=True, pairs=True)
     with pytest.raises(UsageError, match="counterfactual_pairs: 3 vs 1"):
-        collect(settings, tmp_path / "pairs", 600, policy, seed=3, resume=True, progress=False, counterfactual=True,
-                pairs=1)
+        collect(settings, tmp_path / "pairs", 600, policy,
+                CollectOptions(seed=3, resume=True, progress=False, counterfactual=True, pairs=1))
     with pytest.raises(UsageError, match="--counterfactual-pairs needs --counterfactual"):
-        collect(settings, tmp_path / "bad", 100, policy, progress=False, pairs=1)
+        collect(settings, tmp_path / "bad", 100, policy, CollectOptions(progress=False, pairs=1))
 
 
 def test_episode_with_bad_sibling_arrays_is_refused(tmp_path):

@@ -21,7 +21,7 @@ import pytest
 import torch
 
 from gantree.cli import main
-from gantree.data.collect import RandomPolicy, collect
+from gantree.data.collect import CollectOptions, RandomPolicy, collect
 from gantree.data.episodes import open_dataset
 from gantree.envs import env_settings
 from gantree.errors import DatasetError
@@ -75,7 +75,7 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path, breakout_dataset
         pid = f"PID {holder.pid}"
         with pytest.raises(LockedError, match=pid):
             settings = env_settings("breakout")
-            collect(settings, run, 100, RandomPolicy(settings.num_actions), progress=False)
+            collect(settings, run, 100, RandomPolicy(settings.num_actions), CollectOptions(progress=False))
         for args in (["train-model", "--data", breakout_dataset, "--out", run, "--preset", "tiny"],
                      ["train-agent", "--out", run, "--agent-steps", "100"],
                      ["train-reward", "--dynamics", PONG_GAN, "--data", breakout_dataset, "--out", run],

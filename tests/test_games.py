@@ -9,7 +9,7 @@ import pytest
 
 from gantree.agents import load_agent
 from gantree.configs import EvalModelConfig, TrainAgentConfig, TrainModelConfig
-from gantree.data.collect import RandomPolicy, collect
+from gantree.data.collect import CollectOptions, RandomPolicy, collect
 from gantree.data.episodes import open_dataset
 from gantree.envs import AtariEnv, env_settings
 from gantree.evaluation import run_eval_model
@@ -21,7 +21,7 @@ from gantree.training.dynamics import train_model
 def test_the_pipeline_with_nine_actions(game, tmp_path):
     settings = replace(env_settings(game), max_episode_steps=150)  # short games: every split gets some
     assert settings.num_actions == 9
-    collect(settings, tmp_path / "data", 900, RandomPolicy(9), seed=0, progress=False)
+    collect(settings, tmp_path / "data", 900, RandomPolicy(9), CollectOptions(seed=0, progress=False))
     dataset = open_dataset(tmp_path / "data")
     assert dataset.num_actions == 9 and dataset.game == game
     episode = dataset.episode(0)

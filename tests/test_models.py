@@ -257,13 +257,13 @@ def test_shuffled_actions_lose_to_true_actions(tmp_path):
     """On Pong the agent's paddle moves with the action: a model trained with the actions of other
     windows (shuffled within each batch) predicts the paddle worse on held-out windows than the
     same model trained with the true actions (measured at 1,000 iterations: MSE 11.9 vs 19.9)."""
-    from gantree.data.collect import RandomPolicy, collect
+    from gantree.data.collect import CollectOptions, RandomPolicy, collect
     from gantree.envs import env_settings
     from gantree.training.dynamics import prepare, to_uint8_like
 
     settings = env_settings("pong", frame_size=42)
     data = tmp_path / "data"
-    collect(settings, data, 2500, RandomPolicy(settings.num_actions), seed=0, envs=1, progress=False)
+    collect(settings, data, 2500, RandomPolicy(settings.num_actions), CollectOptions(seed=0, envs=1, progress=False))
     paddle = slice(35, 40)  # the agent's (right) paddle columns of a 42-wide Pong frame
     errors = {}
     for shuffle in (False, True):

@@ -3,11 +3,11 @@
 from .episodes import Dataset, DatasetError, Episode, open_dataset, read_episode
 
 __all__ = ["Dataset", "DatasetError", "Episode", "open_dataset", "read_episode", "RandomPolicy", "collect",
-           "Windows"]
+           "CollectOptions", "Windows"]
 
 # Imported when asked for: collection needs the emulator and Gymnasium, windows need torch, and
 # reading a dataset (`gantree info`) needs neither.
-_LAZY = {"RandomPolicy": ".collect", "collect": ".collect", "Windows": ".windows"}
+_LAZY = {"RandomPolicy": ".collect", "collect": ".collect", "CollectOptions": ".collect", "Windows": ".windows"}
 
 
 def __getattr__(name):

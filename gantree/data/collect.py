@@ -341,25 +341,34 @@ def _check_existing(out: Path, meta: dict[str, Any], resume: bool) -> tuple[int,
     return len(files), steps
 
 
-def collect(
-    settings: EnvSettings,
-    out: str | Path,
-    steps: int,
-    policy: Policy | None = None,
-    seed: int = 0,
-    envs: int = 1,
-    resume: bool = False,
-    progress: bool = True,
-    counterfactual: bool = False,
-    pairs: int = 0,
-) -> CollectResult:
-    """Collect episodes until the dataset at ``out`` holds ``steps`` agent steps; with ``counterfactual``
-    each step also stores every action's next frame from the same state (1 + actions emulator steps per step),
-    and with ``pairs`` that many two-step action pairs off the taken path (2 more emulator steps each).
+@dataclass(frozen=True)
+class CollectOptions:
+    """How :func:`collect` plays and writes, beside what it plays (settings, policy) and how much."""
 
-    Refuses (``UsageError``) to touch an existing dataset unless ``resume`` is set and its meta
+    seed: int = 0
+    """Base seed: episode ``i`` plays on seeds derived from (seed, i), whatever ``envs`` is."""
+    envs: int = 1
+    """Episodes played at once, one worker process each (1: in this process)."""
+    resume: bool = False
+    """Add to an existing dataset whose meta matches (else an existing one is refused)."""
+    progress: bool = True
+    """A progress bar on stderr."""
+    counterfactual: bool = False
+    """Also store every action's next frame from each visited state (1 + actions emulator steps per step)."""
+    pairs: int = 0
+    """Two-step action pairs off the taken path per step (needs ``counterfactual``; 2 emulator steps each)."""
+
+
+def collect(settings: EnvSettings, out: str | Path, steps: int, policy: Policy | None = None,
+            options: CollectOptions | None = None) -> CollectResult:
+    """Collect episodes until the dataset at ``out`` holds ``steps`` agent steps (``policy``: uniform
+    random when not given; ``options``: :class:`CollectOptions`' defaults when not given).
+
+    Refuses (``UsageError``) to touch an existing dataset unless ``options.resume`` is set and its meta
     matches. See the module docstring for the determinism guarantees.
     """
+    options = options or CollectOptions()
+    envs, pairs, counterfactual = options.envs, options.pairs, options.counterfactual
     if steps < 1:
         raise UsageError(f"--steps must be positive, got {steps}")
     if steps > 100_000_000:
@@ -372,16 +381,19 @@ def collect(
         raise UsageError(f"--counterfactual-pairs must be in 0..64, got {pairs}")
     policy = policy if policy is not None else RandomPolicy(settings.num_actions)
     out = Path(out)
-    meta = dataset_meta(settings, policy, seed, steps, counterfactual, pairs)
-    _check_existing(out, meta, resume)  # a refusal touches nothing, not even a lock file
+    meta = dataset_meta(settings, policy, options.seed, steps, counterfactual, pairs)
+    _check_existing(out, meta, options.resume)  # a refusal touches nothing, not even a lock file
     with writer_lock(out, "collect"):
         # Checked again under the lock: another writer may have changed the dataset in between.
-        episodes_done, steps_done = _check_existing(out, meta, resume)
-        return _collect_locked(settings, out, steps, policy, seed, envs, meta, episodes_done, steps_done, progress)
+        done = _check_existing(out, meta, options.resume)
+        return _collect_locked(settings, out, steps, policy, options, meta, done)
 
 
-def _collect_locked(settings, out, steps, policy, seed, envs, meta, episodes_done, steps_done, progress) -> CollectResult:
-    counterfactual, pairs = bool(meta["counterfactual"]), int(meta["counterfactual_pairs"])
+def _collect_locked(settings: EnvSettings, out: Path, steps: int, policy: Policy, options: CollectOptions,
+                    meta: dict[str, Any], done: tuple[int, int]) -> CollectResult:
+    """:func:`collect` under the writer lock, from ``done`` = (episodes, agent steps) already written."""
+    episodes_done, steps_done = done
+    seed, envs, counterfactual, pairs = options.seed, options.envs, options.counterfactual, options.pairs
     started = time.perf_counter()
     result = CollectResult(out, 0, 0, episodes_done, steps_done, 0.0)
     if steps_done >= steps:
@@ -396,7 +408,7 @@ def _collect_locked(settings, out, steps, policy, seed, envs, meta, episodes_don
     write_meta(out, meta)
 
     bar = None
-    if progress:
+    if options.progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=steps, initial=steps_done, unit="step", desc=f"collect {settings.game}",

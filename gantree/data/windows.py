@@ -61,57 +61,27 @@ class Windows(torch.utils.data.Dataset):
         self.horizon = horizon
         self.siblings = siblings
         self.pairs = pairs
-        self.frame_shape = dataset.frame_shape
-        episodes = dataset.episode_indices(split)
-        frames, actions, rewards, dones, starts = [], [], [], [], []
-        sibling_frames, sibling_rewards, sibling_dones = [], [], []
-        pair_actions, pair_frames, pair_dones = [], [], []
-        offset = 0
-        first = max(history, action_history, 1) - 1
-        loaded = dataset.load_episodes(episodes)
-        for _, episode in loaded:
-            steps = episode.steps
-            frames.append(episode.frames)
-            # Actions, rewards and dones are aligned with the frame they follow (one pad per episode).
-            actions.append(np.append(episode.actions, 0))
-            rewards.append(np.append(episode.rewards, 0.0).astype(np.float32))
-            done = np.zeros(steps + 1, bool)
-            if episode.terminated and steps > 0:
-                done[steps - 1] = True
-            dones.append(done)
-            if siblings:  # aligned with the frame they follow, like the actions (the pad is never a window's t)
-                num_actions = episode.sibling_frames.shape[1]
-                sibling_frames.append(np.concatenate([episode.sibling_frames,
-                                                      np.zeros((1, num_actions, *self.frame_shape), np.uint8)]))
-                sibling_rewards.append(np.concatenate([episode.sibling_rewards, np.zeros((1, num_actions), np.float32)]))
-                sibling_dones.append(np.concatenate([episode.sibling_dones, np.zeros((1, num_actions), bool)]))
-            if pairs:  # aligned likewise
-                count = episode.pair_actions.shape[1]
-                pair_actions.append(np.concatenate([episode.pair_actions, np.zeros((1, count, 2), np.int64)]))
-                pair_frames.append(np.concatenate([episode.pair_frames, np.zeros((1, count, *self.frame_shape), np.uint8)]))
-                pair_dones.append(np.concatenate([episode.pair_dones, np.ones((1, count), bool)]))
-            last = steps - horizon
-            if last >= first:
-                starts.append(offset + np.arange(first, last + 1))
-            offset += steps + 1
-        empty = np.zeros((0, *self.frame_shape), np.uint8)
-        self.frames = np.concatenate(frames) if frames else empty
-        self.actions = np.concatenate(actions) if actions else np.zeros(0, np.int64)
-        self.rewards = np.concatenate(rewards) if rewards else np.zeros(0, np.float32)
-        self.dones = np.concatenate(dones) if dones else np.zeros(0, bool)
+        self.frame_shape = shape = dataset.frame_shape
+        loaded = dataset.load_episodes(dataset.episode_indices(split))
+        episodes = [episode for _, episode in loaded]
+        self.frames = np.concatenate([e.frames for e in episodes]) if episodes else np.zeros((0, *shape), np.uint8)
+        # Per-step arrays are aligned with the frame they follow: one pad row ends each episode (T + 1
+        # frames, T steps); the pad is never a window's t.
+        self.actions = _joined([e.actions for e in episodes], 0, (), np.int64)
+        self.rewards = _joined([e.rewards for e in episodes], 0.0, (), np.float32)
+        self.dones = _joined([_game_over(e.steps, e.terminated) for e in episodes], False, (), bool)
         if siblings:
             count = dataset.num_actions
-            self.sibling_frames = (np.concatenate(sibling_frames) if sibling_frames
-                                   else np.zeros((0, count, *self.frame_shape), np.uint8))
-            self.sibling_rewards = np.concatenate(sibling_rewards) if sibling_rewards else np.zeros((0, count), np.float32)
-            self.sibling_dones = np.concatenate(sibling_dones) if sibling_dones else np.zeros((0, count), bool)
+            self.sibling_frames = _joined([e.sibling_frames for e in episodes], 0, (count, *shape), np.uint8)
+            self.sibling_rewards = _joined([e.sibling_rewards for e in episodes], 0.0, (count,), np.float32)
+            self.sibling_dones = _joined([e.sibling_dones for e in episodes], False, (count,), bool)
         if pairs:
             count = dataset.counterfactual_pairs
-            self.pair_actions = np.concatenate(pair_actions) if pair_actions else np.zeros((0, count, 2), np.int64)
-            self.pair_frames = (np.concatenate(pair_frames) if pair_frames
-                                else np.zeros((0, count, *self.frame_shape), np.uint8))
-            self.pair_dones = np.concatenate(pair_dones) if pair_dones else np.zeros((0, count), bool)
-        self.positions = np.concatenate(starts) if starts else np.zeros(0, np.int64)
+            self.pair_actions = _joined([e.pair_actions for e in episodes], 0, (count, 2), np.int64)
+            self.pair_frames = _joined([e.pair_frames for e in episodes], 0, (count, *shape), np.uint8)
+            self.pair_dones = _joined([e.pair_dones for e in episodes], True, (count,), bool)
+        first = max(history, action_history, 1) - 1
+        self.positions = _window_starts([e.steps for e in episodes], first, horizon)
         """Global frame index of ``t`` (the last history frame) of every window."""
         self.episodes = [index for index, _ in loaded]
         """Dataset indices of the episodes these windows come from."""
@@ -223,3 +193,31 @@ class Windows(torch.utils.data.Dataset):
 def _crop(frames: np.ndarray, top: np.ndarray, left: np.ndarray, crop: int) -> np.ndarray:
     """Crop the last two axes (H, W) of each sample of ``frames`` [B, ...] at its own corner."""
     return np.stack([f[..., y : y + crop, x : x + crop] for f, y, x in zip(frames, top, left)])
+
+
+def _joined(parts: list[np.ndarray], pad_value, row_shape: tuple[int, ...], dtype) -> np.ndarray:
+    """Per-episode arrays of rows of ``row_shape``, each followed by one pad row of ``pad_value``, end
+    to end as ``dtype`` (``[0, *row_shape]`` when there are none)."""
+    if not parts:
+        return np.zeros((0, *row_shape), dtype)
+    pad = np.full((1, *row_shape), pad_value, dtype)
+    return np.concatenate([piece for part in parts for piece in (np.asarray(part, dtype), pad)])
+
+
+def _game_over(steps: int, terminated: bool) -> np.ndarray:
+    """bool [steps]: the step that ended the game (the last, when the episode terminated)."""
+    done = np.zeros(steps, bool)
+    if terminated and steps > 0:
+        done[-1] = True
+    return done
+
+
+def _window_starts(episode_steps: list[int], first: int, horizon: int) -> np.ndarray:
+    """Global frame index of every window's ``t``: ``first .. T - horizon`` in each episode of ``T``
+    steps, whose ``T + 1`` frames lie end to end."""
+    starts, offset = [], 0
+    for steps in episode_steps:
+        if steps - horizon >= first:
+            starts.append(offset + np.arange(first, steps - horizon + 1))
+        offset += steps + 1
+    return np.concatenate(starts) if starts else np.zeros(0, np.int64)
