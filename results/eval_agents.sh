@@ -1,7 +1,7 @@
 #!/bin/bash
 # Agent tables: full games (seed 0, up to 30 no-ops), with the shipped DQNs.
 # Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout, breakout2, machado, machado2,
-# planning, planning2, mcts, pong-mcts, four, four2,
+# planning, planning2, mcts, pong-mcts, four, four2, four3, four4,
 # breakout-eps
 # (run two at a time, one per core). Skips evaluations already written, so it can
 # be rerun after a stop (a stopped row resumes: its finished games are in LABEL/episodes.jsonl);
@@ -78,19 +78,23 @@ four)  # issue 15: Ms. Pac-Man and BeamRider, the DQN alone and the depth-1 tree
     ev $g tree-oracle-d1 10 --planner tree --depth 1 --dynamics oracle
     ev $g dqn-machado 10 $sticky
   done ;;
-four2)  # the depth-1 tree over the shipped GAN, then the depth-2 trees (beside `four`)
+four2)  # the depth-1 tree over the shipped GAN, then Ms. Pac-Man's depth-2 trees (beside `four`)
   for g in ms_pacman beam_rider; do
     ev $g tree-gan-d1 10 --planner tree --depth 1 --dynamics pretrained/$g/gan.pt
   done
-  for g in ms_pacman beam_rider; do
-    ev $g tree-oracle-d2 10 --planner tree --depth 2 --dynamics oracle
-    ev $g tree-gan-d2 10 --planner tree --depth 2 --dynamics pretrained/$g/gan.pt
-  done ;;
+  ev ms_pacman tree-oracle-d2 10 --planner tree --depth 2 --dynamics oracle
+  ev ms_pacman tree-gan-d2 10 --planner tree --depth 2 --dynamics pretrained/ms_pacman/gan.pt ;;
+four3)  # the best tree of each game (by the rows above) under sticky actions
+  ev ms_pacman tree-oracle-d2-machado 10 $sticky --planner tree --depth 2 --dynamics oracle
+  ev beam_rider tree-oracle-d1-machado 10 $sticky --planner tree --depth 1 --dynamics oracle ;;
+four4)  # BeamRider's depth-2 trees (its games are 4,000-9,000 agent steps: hours per row on one core)
+  ev beam_rider tree-oracle-d2 10 --planner tree --depth 2 --dynamics oracle
+  ev beam_rider tree-gan-d2 10 --planner tree --depth 2 --dynamics pretrained/beam_rider/gan.pt ;;
 breakout-eps)  # the rows for Breakout's >= 60 target (issue 13): the paper protocol replays a game whenever two
                # seeds draw the same serve (30 games were 4), so both agents act at epsilon 0.01; the DQN first
   ev breakout dqn-30-eps0.01 30 $cap --epsilon 0.01
   ev breakout consensus-planning-l2-d1-eps0.01 30 $cap --epsilon 0.01 --planner consensus \
     --dynamics pretrained/breakout/planning.pt --members results/breakout/planner-benchmark/ensemble/l2-planning.pt ;;
-*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts|four|four2|breakout-eps"; exit 2 ;;
+*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts|four|four2|four3|four4|breakout-eps"; exit 2 ;;
 esac
 echo "queue $1 done $(date)"
