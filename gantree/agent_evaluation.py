@@ -25,6 +25,7 @@ from .envs import AtariEnv
 from .errors import UsageError
 from .files import atomic_write_json, atomic_write_text, file_digest
 from .models.kinds import BUILT_IN_DYNAMICS
+from .models.learned import load_dynamics
 from .planning.registry import planner_entry
 from .planning.rule import describe_member_rules, describe_rule
 from .playing import evaluate_agent, evaluation_settings, game_statistics, play_games
@@ -62,9 +63,12 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
     options = {name: value for name, value in (("simulations", cfg.simulations), ("members", cfg.members))
                if value is not None}
     loader = dict(path=cfg.agent, planner=cfg.planner, depth=cfg.depth, dynamics=cfg.dynamics if tree else None,
-                  tie_tolerance=cfg.tie_tolerance, blend=cfg.blend, device=cfg.device, options=options)
+                  tie_tolerance=cfg.tie_tolerance, blend=cfg.blend, device=cfg.device, options=options,
+                  bf16=cfg.bf16)
     agent = _load_evaluated_agent(loader, env)
     rule = agent.planner.settings() if tree else {}  # as resolved from the options and the model's defaults
+    model = getattr(agent.planner.model, "dynamics", agent.planner.model)  # the tree's wraps the Dynamics
+    precision = getattr(model, "bf16", None)  # a learned model's (a consensus' members load alike)
     digests = {"agent_sha1": _model_digest(cfg.agent, "agent"),
                "dynamics_sha1": _model_digest(cfg.dynamics, "dynamics") if tree else None,
                **({"members_sha1": [_model_digest(m, "dynamics") for m in cfg.members]} if cfg.members else {})}
@@ -72,7 +76,8 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
                 "dynamics": cfg.dynamics if tree else None, "tie_tolerance": rule.get("tie_tolerance"),
                 "blend": rule.get("blend"), "settings": settings.to_dict(), "noop_max": cfg.noop_max,
                 "epsilon": float(cfg.epsilon), "seed": cfg.seed, **digests,
-                **({"planner_options": options} if options else {})}
+                **({"planner_options": options} if options else {}),
+                **({"dynamics_precision": "bf16" if precision else "fp32"} if precision is not None else {})}
     played = _open_game_log(cfg, out, games_file, recorded)
 
     def keep(record: dict[str, Any]) -> None:
@@ -90,6 +95,7 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
                                 played=played, on_episode=keep, progress=progress)
     result.update(game=settings.game, protocol=settings.protocol, noop_max=cfg.noop_max,
                   max_episode_steps=settings.max_episode_steps, dynamics=cfg.dynamics if tree else None,
+                  dynamics_precision=recorded.get("dynamics_precision"),
                   **digests, agent_path=str(cfg.agent), command=command, git_revision=git_revision())
     atomic_write_json(out / "evaluation.json", result)
     line = agent_table_row(result)
@@ -180,9 +186,19 @@ def _batch_of(agent: Agent, env: AtariEnv, loader: dict[str, Any], count: int) -
 
 def _load_evaluated_agent(loader: dict[str, Any], env: AtariEnv) -> Agent:
     """The agent of an evaluation from its loader (the options a worker process loads it with too)."""
-    return load_agent(loader["path"], planner=loader["planner"], depth=loader["depth"], dynamics=loader["dynamics"],
+    dynamics, options = loader["dynamics"], dict(loader["options"])
+    if loader.get("bf16") is not None:  # learned models loaded here, in the precision asked for
+        def learned(name):
+            if str(name) in ("copy", "oracle"):
+                return name
+            return load_dynamics(name, bf16=loader["bf16"], device=loader["device"])
+
+        dynamics = None if dynamics is None else learned(dynamics)
+        if "members" in options:
+            options["members"] = [learned(m) for m in options["members"]]
+    return load_agent(loader["path"], planner=loader["planner"], depth=loader["depth"], dynamics=dynamics,
                       env=env, tie_tolerance=loader["tie_tolerance"], blend=loader["blend"], device=loader["device"],
-                      **loader["options"])
+                      **options)
 
 
 def _play_in_workers(loader: dict[str, Any], cfg: EvaluateConfig, played: dict[int, dict[str, Any]],
@@ -237,13 +253,18 @@ def agent_table_row(result: dict[str, Any]) -> str:
             f"{'-' if sem is None else f'{sem:.1f}'} | {games} | {overrides} | {result['latency_ms']['mean']:.1f} ms |")
 
 
+UNRECORDED_BEFORE = ("dynamics_precision",)
+"""Settings that game logs written before they were recorded lack: such a log matches any value of them
+(resumed, its header then records the value it was resumed with)."""
+
+
 def _played_games(path: Path, recorded: dict[str, Any], lines: list[str] | None = None) -> dict[int, dict[str, Any]]:
     """The finished games of a partial evaluation, after checking it was made with ``recorded``'s
     settings (a line cut short by a kill is dropped: that game is played again). ``lines``: the log's
     lines, already read."""
     lines = _log_lines(path) if lines is None else lines
     header = _log_settings(path, lines)
-    for key in ("agent_sha1", "dynamics_sha1"):  # logs from before the digests: their paths are checked
+    for key in ("agent_sha1", "dynamics_sha1", *UNRECORDED_BEFORE):  # logs from before these keys
         header.setdefault(key, recorded.get(key))
     differ = sorted(k for k in set(header) | set(recorded) if header.get(k) != recorded.get(k))
     if differ:
@@ -323,7 +344,8 @@ def pool_evaluations(folders: list[str | Path], ignore: tuple[str, ...] = ()) ->
                    *(("dynamics",) if same_model else ()),  # one model file at two paths
                    *(("planner_options",) if same_members else ()))  # the same members at other paths
         differ = sorted(k for k in set(header) | set(first_header) if k not in allowed
-                        and header.get(k) != first_header.get(k))
+                        and header.get(k) != first_header.get(k)
+                        and not (k in UNRECORDED_BEFORE and None in (header.get(k), first_header.get(k))))
         if differ:
             raise UsageError(f"cannot pool {folder} with {folders[0]}: played with other settings ({', '.join(differ)})")
         for number, record in games.items():

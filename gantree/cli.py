@@ -111,8 +111,9 @@ class Collect:
         settings = env_settings(self.game, self.protocol, parse_frame_size(self.frame_size), not self.rgb,
                                 self.full_action_space, self.noop_max)
         policy = make_policy(self.policy, settings, self.agent, self.epsilon)
-        options = CollectOptions(self.seed, self.envs or default_envs(), self.resume, self.progress,
-                                 self.counterfactual, self.counterfactual_pairs)
+        options = CollectOptions(seed=self.seed, envs=self.envs or default_envs(), resume=self.resume,
+                                 progress=self.progress, counterfactual=self.counterfactual,
+                                 pairs=self.counterfactual_pairs)
         result = collect(settings, self.out, self.steps, policy, options)
         for message in result.messages:
             print(message)

@@ -423,6 +423,10 @@ class EvaluateConfig:
     """No progress bar (games done, the current game's agent steps and score, time left) on stderr."""
     members: list[str] | None = None
     """With --planner consensus: the further models (checkpoints or shipped names) beside --dynamics."""
+    bf16: bool | None = None
+    """With a learned model (and --members): bf16 autocast for its predictions; default: where the device
+    computes bf16 natively (AMX or AVX512-BF16 on CPU), else fp32. Recorded with the games (a row is not
+    resumed in another precision): pass it to continue a row begun on another kind of CPU."""
 
 
 # --- gantree eval-planner (gantree.planner_benchmark) -------------------------------------------

@@ -173,7 +173,7 @@ def collect_step(exp: Experiment, progress: bool) -> PipelineStep:
         from .data.collect import CollectOptions, collect, default_envs
 
         s = settings()
-        options = CollectOptions(exp.config.seed, c.envs or default_envs(), resume=st.action == "resume",
+        options = CollectOptions(seed=exp.config.seed, envs=c.envs or default_envs(), resume=st.action == "resume",
                                  progress=progress)
         result = collect(s, exp.data, c.steps, RandomPolicy(s.num_actions), options)
         print(f"wrote {result.episodes_written} episodes, {result.steps_written:,} agent steps "

@@ -292,13 +292,17 @@ class PlannerValues:
     """What the planner records of itself (``Planner.settings()``: depth, then its own options)."""
 
 
-def plan_states(states: StateSet, qnet, dynamics, depth: int, name: str, gamma: float = 0.99,
-                progress: bool = True, planner: str = "tree", options: dict[str, Any] | None = None,
+def plan_states(states: StateSet, qnet, dynamics, depth: int, planner: str = "tree",
+                options: dict[str, Any] | None = None, progress: bool = True,
                 agent_file: Path | None = None) -> PlannerValues:
     """Run planner ``planner`` alone (w = 1, tau = 0; the tree to ``depth``, MCTS to at most ``depth`` with
-    its own ``options``) over ``dynamics`` (a learned model or ``copy``; never the oracle) from every state.
-    ``agent_file``: the agent behind ``qnet``, checked against a model's value reader."""
+    its own ``options``) over ``dynamics`` (a checkpoint path or ``copy``; never the oracle) from every
+    state, discounting as the oracle labels were (the state set's gamma). ``agent_file``: the agent behind
+    ``qnet``, checked against a model's value reader."""
     from tqdm import tqdm
+
+    name = Path(dynamics).stem if isinstance(dynamics, str | Path) and dynamics != "copy" else str(dynamics)
+    gamma = states.meta["config"]["gamma"]
 
     if dynamics == "oracle":
         raise UsageError("the oracle labels the states; it is not a model to benchmark")
@@ -533,7 +537,6 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
     if file_digest(agent_file) != states.meta["agent_sha1"]:
         raise UsageError(f"{agent_path} is not the agent that labelled {cfg.states} (its Q-values are the labels)")
     qnet = qnet_from_state(load_checkpoint(agent_file, kind="agent"), agent_file)
-    gamma = states.meta["config"]["gamma"]
     fit_index, test_index = states.split("fit"), states.split("test")
     if not len(fit_index) or not len(test_index):
         raise UsageError(f"{cfg.states}: the fit and test splits need states of at least two games")
@@ -541,8 +544,7 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
     for dynamics in cfg.dynamics:
         for depth in depths:
             oracle = states.oracle[depth]
-            tree = plan_states(states, qnet, dynamics, depth, Path(dynamics).stem if dynamics != "copy" else "copy",
-                               gamma, progress=not cfg.quiet, planner=cfg.planner, options=options,
+            tree = plan_states(states, qnet, dynamics, depth, cfg.planner, options, progress=not cfg.quiet,
                                agent_file=agent_file)
             fitted = fit_rule(states, tree, oracle, fit_index, cfg.min_override)
             rows.append({"dynamics": dynamics, "depth": depth, "planner": cfg.planner, "planner_options": options,

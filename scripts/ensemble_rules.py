@@ -63,8 +63,7 @@ def member_values(states, qnet, dynamics: str, depth: int, out: Path, agent_file
         if json.loads(str(stored["key"])) == key:
             return PlannerValues(Path(dynamics).stem, depth, stored["values"], float(stored["q_scale"]),
                                  str(stored["mode"]), float(stored["ms"]))
-    values = plan_states(states, qnet, dynamics, depth, Path(dynamics).stem, agent_file=Path(agent_file),
-                         progress=sys.stderr.isatty())
+    values = plan_states(states, qnet, dynamics, depth, agent_file=Path(agent_file), progress=sys.stderr.isatty())
     np.savez(cache, key=json.dumps(key), values=values.values, q_scale=values.q_scale, mode=values.value_mode,
              ms=values.ms_per_decision)
     return values

@@ -56,7 +56,7 @@ def main() -> None:
     print(f"DQN alone: FIRE in {np.mean(serves.greedy == fire):.0%}, regret {regret(serves.oracle[args.depth], serves.greedy):.4f}")
     for model in args.dynamics:
         try:
-            tree = plan_states(serves, qnet, model, args.depth, model, progress=False, agent_file=agent_file)
+            tree = plan_states(serves, qnet, model, args.depth, progress=False, agent_file=agent_file)
         except UsageError as error:
             raise SystemExit(f"error: {error}") from None
         for name, blend, tau in RULES:

@@ -495,6 +495,28 @@ def test_evaluation_refuses_to_resume_over_a_changed_model_file(pong_run, tmp_pa
         evaluate_in(agent, tmp_path / "eval", **{**options, "episodes": 2}, resume=True)
 
 
+def test_evaluation_records_the_learned_models_precision_and_resumes_only_in_it(tmp_path):
+    """A learned model predicts in bf16 or fp32 (--bf16; default: the CPU's native one), which can change
+    decisions: the game log records it, a resume in the other precision is refused, and a log written
+    before it was recorded resumes in either."""
+    options = dict(episodes=1, seed=0, max_episode_steps=12, planner="tree", depth=1,
+                   dynamics="pretrained/pong/gan-fast.pt")
+    out = tmp_path / "eval"
+    first, _ = evaluate_in("pretrained/pong/dqn.pt", out, bf16=False, **options)
+    header = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])["settings"]
+    assert first["dynamics_precision"] == header["dynamics_precision"] == "fp32"
+    with pytest.raises(UsageError, match=r"other settings \(dynamics_precision\)"):
+        evaluate_in("pretrained/pong/dqn.pt", out, bf16=True, resume=True, **{**options, "episodes": 2})
+    lines = (out / "episodes.jsonl").read_text().splitlines()
+    del header["dynamics_precision"]  # as a log from before the precision was recorded
+    (out / "episodes.jsonl").write_text("\n".join([json.dumps({"settings": header}), *lines[1:]]) + "\n")
+    (out / "evaluation.json").unlink()
+    resumed, _ = evaluate_in("pretrained/pong/dqn.pt", out, bf16=False, resume=True, **{**options, "episodes": 2})
+    assert resumed["scores"][0] == first["scores"][0] and len(resumed["scores"]) == 2
+    greedy, _ = evaluate_in("pretrained/pong/dqn.pt", tmp_path / "greedy", episodes=1, max_episode_steps=12)
+    assert greedy["dynamics_precision"] is None  # no learned model
+
+
 def test_an_overwritten_evaluation_drops_the_old_row_first(pong_run, tmp_path, monkeypatch):
     """--overwrite stopped part way leaves no evaluation.json of the evaluation it replaced beside the new log."""
     import gantree.agent_evaluation as evaluation

@@ -197,8 +197,7 @@ def test_eval_planner_scores_mcts_through_the_registry(pong_states, tmp_path):
     states = load_states(pong_states)
     agent = load_agent(PONG_DQN, planner="mcts", dynamics=PONG_GAN, depth=1, simulations=8, tie_tolerance=0.0,
                        blend=1.0)
-    values = plan_states(states, agent.qnet, PONG_GAN, 1, "gan", progress=False, planner="mcts",
-                         options={"simulations": 8})
+    values = plan_states(states, agent.qnet, PONG_GAN, 1, "mcts", {"simulations": 8}, progress=False)
     assert values.planner == "mcts" and values.values.shape == (24, 6) and values.q_scale == 1.0
     # The benchmark's MCTS is the agent's: the same root values from the same state.
     plan = agent.planner.plan(states.frames[5], states.actions[5, 3 - agent.planner.actions_kept:])
