@@ -480,6 +480,9 @@ class EvalPlannerConfig:
     export: Path | None = None
     """Write the first --dynamics checkpoint here with its fitted rules stored as planning defaults (e.g.
     pretrained/pong/planning.pt): the first --depth and its (w, tau) by default, and (w, tau) per depth."""
+    bf16: bool | None = None
+    """bf16 autocast for the learned models' predictions; default: where the device computes bf16 natively
+    (AMX or AVX512-BF16 on CPU), else fp32. Each row records its precision."""
     overwrite: bool = False
     """Replace an existing benchmark.json in --out (and an existing --export file)."""
     quiet: bool = False

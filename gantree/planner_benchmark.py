@@ -51,6 +51,7 @@ from .errors import UsageError
 from .files import atomic_write, atomic_write_json, atomic_write_text, file_digest, make_folder
 from .locks import writer_lock
 from .models.kinds import BUILT_IN_DYNAMICS
+from .models.learned import load_dynamics
 from .planning.planner import Planner
 from .planning.registry import planner_entry
 from .planning.rule import FLOAT_TIE
@@ -290,24 +291,27 @@ class PlannerValues:
     """Its registry name (``tree``, ``mcts``)."""
     settings: dict[str, Any] = field(default_factory=dict)
     """What the planner records of itself (``Planner.settings()``: depth, then its own options)."""
+    precision: str | None = None
+    """A learned model's: ``bf16`` or ``fp32`` (``None``: copy-last, no network)."""
 
 
-def plan_states(states: StateSet, qnet, dynamics, depth: int, planner: str = "tree",
+def plan_states(states: StateSet, qnet, dynamics: str | Path, depth: int, planner: str = "tree",
                 options: dict[str, Any] | None = None, progress: bool = True,
-                agent_file: Path | None = None) -> PlannerValues:
+                agent_file: Path | None = None, bf16: bool | None = None) -> PlannerValues:
     """Run planner ``planner`` alone (w = 1, tau = 0; the tree to ``depth``, MCTS to at most ``depth`` with
     its own ``options``) over ``dynamics`` (a checkpoint path or ``copy``; never the oracle) from every
     state, discounting as the oracle labels were (the state set's gamma). ``agent_file``: the agent behind
-    ``qnet``, checked against a model's value reader."""
+    ``qnet``, checked against a model's value reader; ``bf16``: a learned model's precision (default: the
+    device's native one)."""
     from tqdm import tqdm
 
-    name = Path(dynamics).stem if isinstance(dynamics, str | Path) and dynamics != "copy" else str(dynamics)
-    gamma = states.meta["config"]["gamma"]
-
-    if dynamics == "oracle":
+    if str(dynamics) == "oracle":
         raise UsageError("the oracle labels the states; it is not a model to benchmark")
     if not planner_entry(planner).needs_model:
         raise UsageError(f"planner {planner!r} plans over no model; the benchmark's DQN-alone row is the DQN")
+    name, gamma = ("copy" if str(dynamics) == "copy" else Path(dynamics).stem), states.meta["config"]["gamma"]
+    if bf16 is not None and name != "copy":
+        dynamics = load_dynamics(dynamics, bf16=bf16)
     model = resolve_dynamics(dynamics, None, qnet.cfg, states.meta["game"], planner)
     if agent_file is not None:
         check_value_reader(model, agent_file)
@@ -324,8 +328,9 @@ def plan_states(states: StateSet, qnet, dynamics, depth: int, planner: str = "tr
         seconds.append(plan.seconds)
         mode = plan.value_mode
     # The median: the first searches also pay for allocation and kernel selection.
+    bf16 = getattr(model, "bf16", None)
     return PlannerValues(name, depth, np.stack(values), search.q_scale(mode), mode, 1e3 * float(np.median(seconds)),
-                         planner, search.settings())
+                         planner, search.settings(), None if bf16 is None else "bf16" if bf16 else "fp32")
 
 
 def rule_actions(states: StateSet, tree: PlannerValues, blend: float, tie_tolerance: float) -> np.ndarray:
@@ -545,12 +550,12 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
         for depth in depths:
             oracle = states.oracle[depth]
             tree = plan_states(states, qnet, dynamics, depth, cfg.planner, options, progress=not cfg.quiet,
-                               agent_file=agent_file)
+                               agent_file=agent_file, bf16=cfg.bf16)
             fitted = fit_rule(states, tree, oracle, fit_index, cfg.min_override)
             rows.append({"dynamics": dynamics, "depth": depth, "planner": cfg.planner, "planner_options": options,
                          "planner_settings": tree.settings,
                          "value_mode": tree.value_mode,
-                         "ms_per_decision": round(tree.ms_per_decision, 2),
+                         "ms_per_decision": round(tree.ms_per_decision, 2), "precision": tree.precision,
                          "value_difference_error": value_difference_error(tree.values[test_index], tree.q_scale,
                                                                           oracle[test_index]),
                          "fitted": {"blend": fitted[0], "tie_tolerance": fitted[1]},
@@ -640,7 +645,8 @@ def markdown_table(result: dict[str, Any]) -> str:
             name = names.get(rule) or f"fitted: w {figures['blend']:g}, tau {figures['tie_tolerance']:g}"
             ratio = figures["regret_ratio"]
             lines.append(
-                f"| {Path(row['dynamics']).stem} | {row['depth']} | {name} | {share_cell(figures['agreement'])} | "
+                f"| {Path(row['dynamics']).stem}{' (bf16)' if row.get('precision') == 'bf16' else ''} | "
+                f"{row['depth']} | {name} | {share_cell(figures['agreement'])} | "
                 f"{figures['regret']:.4f} ({'-' if ratio is None else f'{ratio:.2f}x'}) | "
                 f"{by_value_cell(figures, 'opportunity')} | {by_value_cell(figures, 'risk')} | "
                 f"{overrides_cell(figures)} | {precision_cell(figures)} | "

@@ -163,13 +163,14 @@ def test_state_set_holds_real_labelled_states(pong_states):
 
 def test_eval_planner_end_to_end(pong_states, tmp_path):
     cfg = EvalPlannerConfig(states=pong_states, out=tmp_path / "bench", dynamics=["copy", PONG_GAN], depth=[1],
-                            quiet=True, export=tmp_path / "planning.pt")
+                            quiet=True, export=tmp_path / "planning.pt", bf16=False)
     with pytest.raises(UsageError, match="first --dynamics"):
         run_eval_planner(cfg)
     cfg.dynamics = [PONG_GAN, "copy"]
     result = run_eval_planner(cfg, command="test")
     gan, copy = result["rows"]
     assert gan["dynamics"] == PONG_GAN and copy["dynamics"] == "copy"
+    assert gan["precision"] == "fp32" and copy["precision"] is None  # as asked, whatever the CPU's native one
     # The DQN alone has the DQN's regret; copy-last's tree sees no difference between actions, so every
     # rule over it is the DQN.
     for row in (gan, copy):
@@ -204,7 +205,7 @@ def test_eval_planner_scores_mcts_through_the_registry(pong_states, tmp_path):
     assert values.values[5].tolist() == pytest.approx(plan.root_values.tolist())
 
     cfg = EvalPlannerConfig(states=pong_states, out=tmp_path / "mcts", dynamics=[PONG_GAN, "copy"], depth=[1],
-                            planner="mcts", simulations=64, quiet=True)
+                            planner="mcts", simulations=64, quiet=True, bf16=False)
     gan, copy = run_eval_planner(cfg)["rows"]
     assert gan["planner"] == copy["planner"] == "mcts" and gan["planner_options"] == {"simulations": 64}
     assert gan["fit"]["fitted"]["regret"] <= min(gan["fit"]["dqn"]["regret"], gan["fit"]["tree"]["regret"]) + 1e-12
