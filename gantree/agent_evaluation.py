@@ -52,6 +52,7 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
     """
     from .provenance import git_revision
 
+    git_revision()  # the code as it starts, not as the checkout is when the games end
     out, games_file = _check_evaluation_folder(cfg)
     settings = load_agent(cfg.agent).settings
     if settings is None:

@@ -179,6 +179,8 @@ def markdown_table(report: PredictionReport, horizons: list[int] | None = None) 
 def run_eval_model(cfg: EvalModelConfig) -> PredictionReport:
     from .models.learned import load_dynamics
 
+    git_revision()  # the code as it starts
+
     out = Path(cfg.out)
     if not cfg.overwrite and ((out / "metrics.json").exists() or (out / "metrics.md").exists()):
         raise UsageError(f"{out} already holds metrics.json/metrics.md; pass --overwrite or choose another --out")

@@ -525,6 +525,7 @@ def planner_options(cfg: EvalPlannerConfig) -> dict[str, Any]:
 def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict[str, Any]:
     """Make or load the state set, plan over every model and depth, fit (w, tau) on the fit split, report
     every rule on the test split; write ``out``/benchmark.json and benchmark.md (and ``export``)."""
+    git_revision()  # the code as it starts, not as the checkout is when the benchmark ends
     out = Path(cfg.out)
     if (out / "benchmark.json").exists() and not cfg.overwrite:
         raise UsageError(f"{out} already holds benchmark.json; pass --overwrite or choose another --out")

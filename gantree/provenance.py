@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import functools
 import shlex
 import subprocess
 import sys
 from pathlib import Path
 
 
+@functools.cache
 def git_revision() -> str:
-    """The short commit of this checkout, ``-dirty`` when a tracked file differs, or ``unknown``."""
+    """The short commit of this checkout, ``-dirty`` when a tracked file differs, or ``unknown``: as at the
+    first call in this process (a long command asks at its start, so a commit made while it runs is not
+    recorded as the code it ran)."""
     try:
         out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                              cwd=Path(__file__).parent, timeout=5)

@@ -8,6 +8,7 @@
 # after shipping a new DQN delete results/GAME/agents first.
 # WORKERS=N plays N games at a time (one process each).
 cd "$(dirname "$0")/.."
+export PYTHONPATH=$PWD  # this checkout's code, even where .venv has another installed (a frozen clone's own)
 cap="--max-episode-steps 5000"  # Breakout: a tree that never presses FIRE stalls to the cap
 sticky="--protocol machado"
 ev() { # game label episodes args...
