@@ -235,6 +235,10 @@ def agent_table_row(result: dict[str, Any]) -> str:
         what = f"DQN + {search} over {result['dynamics']} ({rule})"
     if result.get("protocol", "paper") != "paper":
         what += f", {result['protocol']} protocol"
+    if result.get("epsilon"):  # random actions besides the agent's: another agent than the greedy one
+        what += f", epsilon {result['epsilon']:g}"
+    if result.get("dynamics_precision") == "bf16":
+        what += ", the model in bf16"
     notes, episodes = [], result["episodes"]
     if result["truncated_episodes"]:
         notes.append(f"{result['truncated_episodes']} cut at {result['max_episode_steps']:,} steps")

@@ -11,6 +11,7 @@ import pytest
 import torch
 from torch import nn
 
+from gantree.agent_evaluation import agent_table_row
 from gantree.agents import Agent, load_agent
 from gantree.envs import make_env
 from gantree.errors import UsageError
@@ -431,7 +432,8 @@ def test_evaluation_resumes_a_stopped_one_and_refuses_other_settings(pong_run, t
     """Each finished game goes to episodes.jsonl; --resume after a kill plays only the missing games and
     gives the uninterrupted result (epsilon > 0: each game's random actions depend on its number only)."""
     options = dict(episodes=3, epsilon=0.05, seed=4)
-    straight, _ = evaluate_in(pong_run, tmp_path / "straight", **options)
+    straight, line = evaluate_in(pong_run, tmp_path / "straight", **options)
+    assert "| DQN, epsilon 0.05 |" in line
     stopped = tmp_path / "stopped"
     evaluate_in(pong_run, stopped, **options)
     lines = (stopped / "episodes.jsonl").read_text().splitlines()
@@ -505,6 +507,8 @@ def test_evaluation_records_the_learned_models_precision_and_resumes_only_in_it(
     first, _ = evaluate_in("pretrained/pong/dqn.pt", out, bf16=False, **options)
     header = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])["settings"]
     assert first["dynamics_precision"] == header["dynamics_precision"] == "fp32"
+    assert "in bf16" not in (out / "evaluation.md").read_text()
+    assert "(ties within 0.02), the model in bf16 |" in agent_table_row({**first, "dynamics_precision": "bf16"})
     with pytest.raises(UsageError, match=r"other settings \(dynamics_precision\)"):
         evaluate_in("pretrained/pong/dqn.pt", out, bf16=True, resume=True, **{**options, "episodes": 2})
     lines = (out / "episodes.jsonl").read_text().splitlines()
