@@ -355,13 +355,12 @@ class PlanCommand:
     15 frames/s), encoded as it plays."""
 
     def run(self) -> int:
-        from .report.figures import draw_decision
+        from .report.figures import TreeChoice, draw_decision
 
         check_decision_rule(self.depth, self.tie_tolerance, self.blend)
         video = self.out / "plan.mp4" if self.video else None
-        path = draw_decision(self.agent, self.out, self.dynamics, self.depth, self.decisions, self.seed,
-                             tie_tolerance=self.tie_tolerance, blend=self.blend, device=self.device,
-                             progress=not self.quiet, video=video,
+        tree = TreeChoice(self.dynamics, self.depth, self.tie_tolerance, self.blend, self.device)
+        path = draw_decision(self.agent, self.out, tree, self.decisions, self.seed, progress=not self.quiet, video=video,
                              info={"command": command_line(), "git_revision": git_revision()})
         print(f"plan          {path}\nplan data     {path.with_suffix('.json')}" + (f"\nvideo         {video}" if video else ""))
         return 0

@@ -361,9 +361,9 @@ def plan_step(exp: Experiment, planner: PlannerSpec) -> PipelineStep:
 
     def run(st: Status) -> None:
         from .provenance import git_revision
-        from .report.figures import draw_decision
+        from .report.figures import TreeChoice, draw_decision
 
-        drawn = draw_decision(agent, exp.plan, dynamics=dynamics, depth=planner.depth, decisions=PLAN_DECISIONS,
+        drawn = draw_decision(agent, exp.plan, TreeChoice(dynamics, planner.depth), decisions=PLAN_DECISIONS,
                               seed=exp.config.seed, progress=sys.stderr.isatty(),
                               info={"command": exp.command("plan"), "git_revision": git_revision()})
         print(f"one decision of {planner.label} drawn: {drawn}")

@@ -432,18 +432,33 @@ def _widest_decision(agent, env, seed: int, decisions: int, screens=None,
     return best
 
 
-def draw_decision(agent_path: str | Path, out: str | Path, dynamics: str = "copy", depth: int | None = None,
-                  decisions: int = 300, seed: int = 0, info: dict | None = None,
-                  tie_tolerance: float | None = None, blend: float | None = None, device: str = "auto",
-                  progress: bool = True, video: str | Path | None = None) -> Path:
+@dataclass(frozen=True)
+class TreeChoice:
+    """The tree an agent plans with in :func:`draw_decision`; ``None``: the model checkpoint's planning
+    default, else the project's (:data:`~gantree.planning.rule.PLANNING_DEFAULTS`)."""
+
+    dynamics: str = "copy"
+    """copy, oracle (the real emulator) or a dynamics checkpoint."""
+    depth: int | None = None
+    """Agent steps looked ahead."""
+    tie_tolerance: float | None = None
+    """tau, in value units: root scores within it of the best are ties, which go to the DQN's action."""
+    blend: float | None = None
+    """w in [0, 1]: the tree's weight against the DQN's Q in each first action's score."""
+    device: str = "auto"
+    """Where the Q-network and a learned model run (auto, cpu, cuda)."""
+
+
+def draw_decision(agent_path: str | Path, out: str | Path, tree: TreeChoice = TreeChoice(), decisions: int = 300,
+                  seed: int = 0, info: dict | None = None, progress: bool = True,
+                  video: str | Path | None = None) -> Path:
     """Draw one decision of an agent's tree search: ``out/plan.png`` and ``out/plan.json``.
 
-    Plays one game (``env.reset(seed=seed)``) with the agent planning over ``dynamics`` (copy, oracle or
-    a dynamics checkpoint) at ``depth``, for up to ``decisions`` agent steps, and draws the decision
-    whose root values (best leaf value per first action) differ most: one where the choice mattered.
-    ``device``: where the Q-network and a learned model run; ``progress``: a bar over the decisions on
-    stderr; ``video``: also write the game played as this video (``.mp4`` or ``.gif``; the emulator's RGB
-    screen at every agent step, encoded as it plays). Returns the PNG's path."""
+    Plays one game (``env.reset(seed=seed)``) with the agent planning with ``tree``, for up to ``decisions``
+    agent steps, and draws the decision whose root values (best leaf value per first action) differ most:
+    one where the choice mattered. ``info``: more details for plan.json; ``progress``: a bar over the
+    decisions on stderr; ``video``: also write the game played as this video (``.mp4`` or ``.gif``; the
+    emulator's RGB screen at every agent step, encoded as it plays). Returns the PNG's path."""
     from ..agents import load_agent
     from ..envs import AtariEnv
     from ..errors import UsageError
@@ -454,13 +469,13 @@ def draw_decision(agent_path: str | Path, out: str | Path, dynamics: str = "copy
     if settings is None:
         raise UsageError(f"{agent_path}: the agent checkpoint records no env settings")
     env = AtariEnv(settings)
-    agent = load_agent(agent_path, planner="tree", depth=depth, dynamics=dynamics, env=env,
-                       tie_tolerance=tie_tolerance, blend=blend, device=device)
+    agent = load_agent(agent_path, planner="tree", depth=tree.depth, dynamics=tree.dynamics, env=env,
+                       tie_tolerance=tree.tie_tolerance, blend=tree.blend, device=tree.device)
     depth = agent.planner.config.depth
     with contextlib.ExitStack() as stack:
         screens = None if video is None else stack.enter_context(VideoWriter(video, fps=60 / settings.frameskip))
         spread, step, plan = _widest_decision(agent, env, seed, decisions, screens, progress)
-    details = {"game": settings.game, "agent": str(agent_path), "dynamics": str(dynamics), "model": plan.model,
+    details = {"game": settings.game, "agent": str(agent_path), "dynamics": str(tree.dynamics), "model": plan.model,
                "depth": depth, "tie_tolerance": agent.planner.config.tie_tolerance,
                "blend": agent.planner.config.blend, "agent_step": step, "seed": seed, "value_mode": plan.value_mode,
                "greedy_action": settings.action_meanings[plan.greedy_action],
