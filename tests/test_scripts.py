@@ -100,3 +100,17 @@ def test_export_model_writes_the_generator_of_a_training_checkpoint(breakout_dat
     assert (tmp_path / "small.pt").stat().st_size < checkpoint.stat().st_size / 2
     with pytest.raises(UsageError, match="exists"):
         export.main([str(checkpoint), str(tmp_path / "small.pt")])
+
+
+def test_benchmark_vs_play_reproduces_its_results_table(capsys):
+    """results/benchmark-vs-play.md holds the script's output as it stands on the committed results, and
+    each pair reads the rule its name says (the shipped planning.pt rules: Pong w 0.5 tau 0.001, Breakout
+    w 0.7 tau 0)."""
+    script = load_script("benchmark_vs_play")
+    script.main()
+    printed = capsys.readouterr().out.strip().splitlines()
+    recorded = (ROOT / "results" / "benchmark-vs-play.md").read_text()
+    assert len(printed) > 10 and all(line in recorded for line in printed)
+    pong = script.benchmark_figures("pong", "twenty-games/benchmark.json", ("pretrained/pong/gan-agent.pt", 2), "fitted")
+    breakout = script.benchmark_figures("breakout", "benchmark.json", ("pretrained/breakout/gan.pt", 1), "fitted")
+    assert (pong["blend"], pong["tie_tolerance"], breakout["blend"], breakout["tie_tolerance"]) == (0.5, 0.001, 0.7, 0.0)

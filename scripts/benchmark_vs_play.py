@@ -1,0 +1,94 @@
+"""Does the offline planning benchmark predict game scores? Its regret beside the agent rows played.
+
+    python scripts/benchmark_vs_play.py     # the table of results/benchmark-vs-play.md
+
+Each pair below names one decision rule as the benchmark measured it (a ``gantree eval-planner`` json and
+its row: model, depth, rule; or a rule of ``scripts/ensemble_rules.py``'s json) and the ``gantree evaluate``
+folders that played the same rule, with the DQN's folder on the same games and protocol. The table gives,
+per pair, the held-out regret (x the DQN's) and override rate offline, and the score, its gain over the DQN
+and the override rate in play; then, per game, Spearman's rank correlation between the regret and the gain
+over the rows of that game (a benchmark that predicts play has it strongly negative).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from scipy import stats
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCH = {"breakout": "results/breakout/planner-benchmark", "pong": "results/pong/planner-benchmark"}
+
+# (game, rule, benchmark json, row (dynamics path, depth) or None for an ensemble json, rule key, state set,
+#  [(agent folder, DQN folder, protocol)])
+PAIRS = [
+    ("breakout", "tree d=1 over copy-last, ties 0.02", "benchmark.json", ("copy", 1), "tree_ties_0.02",
+     "DQN's play", [("tree-copy-d1", "dqn", "paper")]),
+    ("breakout", "tree d=1 over gan.pt, ties 0.02", "benchmark.json", ("pretrained/breakout/gan.pt", 1),
+     "tree_ties_0.02", "DQN's play", [("tree-gan-d1", "dqn", "paper"),
+                                      ("tree-gan-d1-machado", "dqn-machado", "machado")]),
+    ("breakout", "tree d=1 over gan.pt, fitted w 0.7, tau 0 (planning.pt)", "benchmark.json",
+     ("pretrained/breakout/gan.pt", 1), "fitted", "DQN's play",
+     [("tree-planning-d1-machado", "dqn-machado-30", "machado")]),
+    ("breakout", "consensus of planning.pt and l2.pt", "ensemble/pair.json", None,
+     "consensus of the members' fitted rules", "DQN's play",
+     [("consensus-planning-l2-d1", "dqn-30", "paper"),
+      ("consensus-planning-l2-d1-machado", "dqn-machado-30", "machado"),
+      ("consensus-planning-l2-d1-eps0.01", "dqn-30-eps0.01", "paper, epsilon 0.01")]),
+    ("pong", "tree d=1 over copy-last, ties 0.02", "twenty-games/copy-d1.json", ("copy", 1), "tree_ties_0.02",
+     "20 games", [("tree-copy-d1", "dqn", "paper")]),
+    ("pong", "tree d=1 over gan-fast.pt, ties 0.02", "benchmark-d1.json", ("pretrained/pong/gan-fast.pt", 1),
+     "tree_ties_0.02", "8 games", [("tree-gan-fast-d1", "dqn", "paper")]),
+    ("pong", "tree d=1 over gan-agent.pt, ties 0.02", "benchmark-d1.json", ("pretrained/pong/gan-agent.pt", 1),
+     "tree_ties_0.02", "8 games", [("tree-gan-agent-d1", "dqn", "paper")]),
+    ("pong", "tree d=2 over gan-fast.pt, ties 0.02", "benchmark-d2.json", ("pretrained/pong/gan-fast.pt", 2),
+     "tree_ties_0.02", "8 games, every 4th", [("tree-gan-fast-d2", "dqn", "paper")]),
+    ("pong", "tree d=2 over gan-agent.pt, ties 0.02", "twenty-games/benchmark.json",
+     ("pretrained/pong/gan-agent.pt", 2), "tree_ties_0.02", "20 games, every 2nd",
+     [("tree-gan-agent-d2", "dqn", "paper")]),
+    ("pong", "tree d=2 over gan-agent.pt, fitted w 0.5, tau 0.001 (planning.pt)", "twenty-games/benchmark.json",
+     ("pretrained/pong/gan-agent.pt", 2), "fitted", "20 games, every 2nd",
+     [("tree-planning-d2-games-0-9", "dqn", "paper")]),
+]
+
+
+def benchmark_figures(game: str, file: str, row: tuple[str, int] | None, rule: str) -> dict:
+    """The held-out figures of one rule in a benchmark json."""
+    result = json.loads((ROOT / BENCH[game] / file).read_text())
+    if row is None:  # scripts/ensemble_rules.py: one row per rule, by name
+        return next(r for r in result["rows"] if r["rule"] == rule)
+    found = next(r for r in result["rows"] if (r["dynamics"], r["depth"]) == row)
+    return found["test"][rule]
+
+
+def evaluation(game: str, folder: str) -> dict:
+    return json.loads((ROOT / "results" / game / "agents" / folder / "evaluation.json").read_text())
+
+
+def main() -> None:
+    lines = ["| game | rule | benchmark states | regret (x DQN) | overrides offline | protocol | games (distinct) "
+             "| score (s.e.) | DQN, same games | gain | overrides in play |", "|" + "---|" * 11]
+    by_game: dict[str, list[tuple[float, float]]] = {}
+    for game, name, file, row, rule, states, plays in PAIRS:
+        figures = benchmark_figures(game, file, row, rule)
+        for folder, dqn_folder, protocol in plays:
+            played, dqn = evaluation(game, folder), evaluation(game, dqn_folder)
+            gain = played["score_mean"] - dqn["score_mean"]
+            by_game.setdefault(game, []).append((figures["regret_ratio"], gain))
+            rate = played.get("override_rate")
+            sem = stats.sem(played["scores"])  # older files do not record it
+            distinct = played.get("distinct_games", "not counted")
+            lines.append(
+                f"| {game} | {name} | {states} | {figures['regret_ratio']:.2f}x | {100 * figures['override_rate']:.1f}% "
+                f"| {protocol} | {played['episodes']} ({distinct}) | {played['score_mean']:.1f} ({sem:.1f}) "
+                f"| {dqn['score_mean']:.1f} | {gain:+.1f} | {'-' if rate is None else f'{100 * rate:.1f}%'} |")
+    print("\n".join(lines) + "\n")
+    for game, points in by_game.items():
+        regret, gain = zip(*points)
+        rho, p = stats.spearmanr(regret, gain)
+        print(f"- {game}: Spearman rho(regret, gain) = {rho:.2f} over {len(points)} rows (p = {p:.2f})")
+
+
+if __name__ == "__main__":
+    main()
