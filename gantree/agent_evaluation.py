@@ -68,8 +68,7 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
                   bf16=cfg.bf16)
     agent = _load_evaluated_agent(loader, env)
     rule = agent.planner.settings() if tree else {}  # as resolved from the options and the model's defaults
-    model = getattr(agent.planner.model, "dynamics", agent.planner.model)  # the tree's wraps the Dynamics
-    precision = getattr(model, "bf16", None)  # a learned model's (a consensus' members load alike)
+    precision = _learned_precision(agent.planner)
     digests = {"agent_sha1": _model_digest(cfg.agent, "agent"),
                "dynamics_sha1": _model_digest(cfg.dynamics, "dynamics") if tree else None,
                **({"members_sha1": [_model_digest(m, "dynamics") for m in cfg.members]} if cfg.members else {})}
@@ -78,7 +77,7 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
                 "blend": rule.get("blend"), "settings": settings.to_dict(), "noop_max": cfg.noop_max,
                 "epsilon": float(cfg.epsilon), "seed": cfg.seed, **digests,
                 **({"planner_options": options} if options else {}),
-                **({"dynamics_precision": "bf16" if precision else "fp32"} if precision is not None else {})}
+                **({"dynamics_precision": precision} if precision is not None else {})}
     played = _open_game_log(cfg, out, games_file, recorded)
 
     def keep(record: dict[str, Any]) -> None:
@@ -185,6 +184,16 @@ def _batch_of(agent: Agent, env: AtariEnv, loader: dict[str, Any], count: int) -
     return AgentBatch(agent, count, rngs=[agent.rng] * count), envs
 
 
+def _learned_precision(planner) -> str | None:
+    """``bf16`` or ``fp32``: the precision the planner's learned models predict in (a consensus: all its
+    members'; ``mixed`` where they differ); ``None`` without a learned model."""
+    models = [tree.model for tree in getattr(planner, "trees", None) or [planner]]
+    flags = {getattr(getattr(m, "dynamics", m), "bf16", None) for m in models if m is not None} - {None}
+    if not flags:
+        return None
+    return "mixed" if len(flags) > 1 else "bf16" if flags.pop() else "fp32"
+
+
 def _load_evaluated_agent(loader: dict[str, Any], env: AtariEnv) -> Agent:
     """The agent of an evaluation from its loader (the options a worker process loads it with too)."""
     dynamics, options = loader["dynamics"], dict(loader["options"])
@@ -237,8 +246,8 @@ def agent_table_row(result: dict[str, Any]) -> str:
         what += f", {result['protocol']} protocol"
     if result.get("epsilon"):  # random actions besides the agent's: another agent than the greedy one
         what += f", epsilon {result['epsilon']:g}"
-    if result.get("dynamics_precision") == "bf16":
-        what += ", the model in bf16"
+    if result.get("dynamics_precision") in ("bf16", "mixed"):
+        what += ", the model in bf16" if result["dynamics_precision"] == "bf16" else ", models in bf16 and fp32"
     notes, episodes = [], result["episodes"]
     if result["truncated_episodes"]:
         notes.append(f"{result['truncated_episodes']} cut at {result['max_episode_steps']:,} steps")

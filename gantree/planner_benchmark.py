@@ -295,11 +295,11 @@ class PlannerValues:
     """A learned model's: ``bf16`` or ``fp32`` (``None``: copy-last, no network)."""
 
 
-def plan_states(states: StateSet, qnet, dynamics: str | Path, depth: int, planner: str = "tree",
+def plan_states(states: StateSet, qnet, dynamics, depth: int, planner: str = "tree",
                 options: dict[str, Any] | None = None, progress: bool = True,
                 agent_file: Path | None = None, bf16: bool | None = None) -> PlannerValues:
     """Run planner ``planner`` alone (w = 1, tau = 0; the tree to ``depth``, MCTS to at most ``depth`` with
-    its own ``options``) over ``dynamics`` (a checkpoint path or ``copy``; never the oracle) from every
+    its own ``options``) over ``dynamics`` (a checkpoint path, ``copy`` or a Dynamics; never the oracle) from every
     state, discounting as the oracle labels were (the state set's gamma). ``agent_file``: the agent behind
     ``qnet``, checked against a model's value reader; ``bf16``: a learned model's precision (default: the
     device's native one)."""
@@ -309,9 +309,13 @@ def plan_states(states: StateSet, qnet, dynamics: str | Path, depth: int, planne
         raise UsageError("the oracle labels the states; it is not a model to benchmark")
     if not planner_entry(planner).needs_model:
         raise UsageError(f"planner {planner!r} plans over no model; the benchmark's DQN-alone row is the DQN")
-    name, gamma = ("copy" if str(dynamics) == "copy" else Path(dynamics).stem), states.meta["config"]["gamma"]
-    if bf16 is not None and name != "copy":
-        dynamics = load_dynamics(dynamics, bf16=bf16)
+    gamma = states.meta["config"]["gamma"]
+    if not isinstance(dynamics, str | Path):  # a Dynamics object
+        name = getattr(dynamics, "name", type(dynamics).__name__)
+    else:
+        name = "copy" if str(dynamics) == "copy" else Path(dynamics).stem
+        if bf16 is not None and name != "copy":
+            dynamics = load_dynamics(dynamics, bf16=bf16, device="cpu")  # where resolve_dynamics loads it
     model = resolve_dynamics(dynamics, None, qnet.cfg, states.meta["game"], planner)
     if agent_file is not None:
         check_value_reader(model, agent_file)

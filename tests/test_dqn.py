@@ -519,6 +519,14 @@ def test_evaluation_records_the_learned_models_precision_and_resumes_only_in_it(
     assert resumed["scores"][0] == first["scores"][0] and len(resumed["scores"]) == 2
     greedy, _ = evaluate_in("pretrained/pong/dqn.pt", tmp_path / "greedy", episodes=1, max_episode_steps=12)
     assert greedy["dynamics_precision"] is None  # no learned model
+    from gantree.agent_evaluation import _learned_precision
+    from gantree.models.learned import load_dynamics
+
+    members = [load_dynamics("pretrained/pong/gan.pt", bf16=False)]  # a consensus reads every member's
+    mixed = load_agent("pretrained/pong/dqn.pt", planner="consensus",
+                       dynamics=load_dynamics("pretrained/pong/gan-fast.pt", bf16=True), members=members)
+    assert _learned_precision(mixed.planner) == "mixed"
+    assert _learned_precision(load_agent("pretrained/pong/dqn.pt", planner="tree", dynamics="copy").planner) is None
 
 
 def test_an_overwritten_evaluation_drops_the_old_row_first(pong_run, tmp_path, monkeypatch):
