@@ -199,7 +199,7 @@ def _load_evaluated_agent(loader: dict[str, Any], env: AtariEnv) -> Agent:
     dynamics, options = loader["dynamics"], dict(loader["options"])
     if loader.get("bf16") is not None:  # learned models loaded here, in the precision asked for
         def learned(name):
-            if str(name) in ("copy", "oracle"):
+            if str(name) in BUILT_IN_DYNAMICS:
                 return name
             return load_dynamics(name, bf16=loader["bf16"], device=loader["device"])
 
