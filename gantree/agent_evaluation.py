@@ -69,6 +69,9 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
     agent = _load_evaluated_agent(loader, env)
     rule = agent.planner.settings() if tree else {}  # as resolved from the options and the model's defaults
     precision = _learned_precision(agent.planner)
+    if cfg.bf16 is not None and precision is None:
+        raise UsageError(f"--bf16 sets a learned model's precision; this planner has none "
+                         f"(--planner {cfg.planner}, --dynamics {cfg.dynamics})")
     digests = {"agent_sha1": _model_digest(cfg.agent, "agent"),
                "dynamics_sha1": _model_digest(cfg.dynamics, "dynamics") if tree else None,
                **({"members_sha1": [_model_digest(m, "dynamics") for m in cfg.members]} if cfg.members else {})}

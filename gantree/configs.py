@@ -426,7 +426,8 @@ class EvaluateConfig:
     bf16: bool | None = None
     """With a learned model (and --members): bf16 autocast for its predictions; default: where the device
     computes bf16 natively (AMX or AVX512-BF16 on CPU), else fp32. Recorded with the games (a row is not
-    resumed in another precision): pass it to continue a row begun on another kind of CPU."""
+    resumed in another precision): pass it to continue a row begun on another kind of CPU. Refused where the
+    planner has no learned model (the DQN alone, the oracle, copy)."""
 
 
 # --- gantree eval-planner (gantree.planner_benchmark) -------------------------------------------
@@ -482,7 +483,8 @@ class EvalPlannerConfig:
     pretrained/pong/planning.pt): the first --depth and its (w, tau) by default, and (w, tau) per depth."""
     bf16: bool | None = None
     """bf16 autocast for the learned models' predictions; default: where the device computes bf16 natively
-    (AMX or AVX512-BF16 on CPU), else fp32. Each row records its precision."""
+    (AMX or AVX512-BF16 on CPU), else fp32. Each row records its precision. Refused where no --dynamics is a
+    learned model."""
     overwrite: bool = False
     """Replace an existing benchmark.json in --out (and an existing --export file)."""
     quiet: bool = False

@@ -539,6 +539,9 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
         raise UsageError("--export needs a dynamics checkpoint as the first --dynamics")
     if cfg.export is not None and cfg.planner != "tree":
         raise UsageError(f"--export stores the tree's planning defaults; it takes --planner tree, not {cfg.planner!r}")
+    if cfg.bf16 is not None and all(str(name) in BUILT_IN_DYNAMICS for name in cfg.dynamics):
+        raise UsageError(f"--bf16 sets a learned model's precision; --dynamics {' '.join(map(str, cfg.dynamics))} "
+                         "has none")
     options = planner_options(cfg)
     depths = [check_depth(d) for d in cfg.depth]
     states = _benchmark_states(cfg, depths)

@@ -519,6 +519,10 @@ def test_evaluation_records_the_learned_models_precision_and_resumes_only_in_it(
     assert resumed["scores"][0] == first["scores"][0] and len(resumed["scores"]) == 2
     greedy, _ = evaluate_in("pretrained/pong/dqn.pt", tmp_path / "greedy", episodes=1, max_episode_steps=12)
     assert greedy["dynamics_precision"] is None  # no learned model
+    for planner, dynamics in (("none", None), ("tree", "oracle")):  # --bf16 with no learned model: refused
+        with pytest.raises(UsageError, match=r"--bf16 sets a learned model's precision; this planner has none"):
+            evaluate_in("pretrained/pong/dqn.pt", tmp_path / f"refused-{planner}", episodes=1, planner=planner,
+                        dynamics=dynamics, bf16=True)
     from gantree.agent_evaluation import _learned_precision
     from gantree.models.learned import load_dynamics
 

@@ -259,6 +259,13 @@ def test_eval_planner_refuses_bad_planner_options(pong_states, tmp_path, options
         run_eval_planner(cfg)
 
 
+def test_eval_planner_refuses_bf16_without_a_learned_model(pong_states, tmp_path):
+    cfg = EvalPlannerConfig(states=pong_states, out=tmp_path / "bench", dynamics=["copy"], quiet=True, bf16=True)
+    with pytest.raises(UsageError, match="--bf16 sets a learned model's precision; --dynamics copy has none"):
+        run_eval_planner(cfg)
+    assert not (tmp_path / "bench").exists()
+
+
 @pytest.mark.parametrize("options,message", [
     ({"state_seed": 5}, "made with --state-seed 7000, not 5"),
     ({"num_states": 10}, "made with --num-states 24, not 10"),
