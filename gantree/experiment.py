@@ -336,6 +336,7 @@ def evaluate_step(exp: Experiment, planner: PlannerSpec) -> PipelineStep:
                                  seed=exp.config.seed,
                                  overwrite=not partial, resume=partial,
                                  max_episode_steps=exp.config.evaluate.max_episode_steps,
+                                 bf16=exp.config.evaluate.bf16 if model_files else None,  # a learned model only
                                  quiet=not sys.stderr.isatty())  # a bar only on a terminal, as the other steps
             _, line = evaluate_to_folder(cfg, command=exp.command("evaluate"))
         print(line)

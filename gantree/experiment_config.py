@@ -166,6 +166,10 @@ class EvaluateSection:
     draw: str | None = None
     """A tree planner's label of ``planners`` (e.g. ``tree-gan-d1``): one game's most contested decision of
     that agent is drawn into OUT/plan (plan.png, plan.json). Default: none drawn."""
+    bf16: bool | None = None
+    """The learned models' precision in the tree planners' games (true: bf16, false: fp32); default: bf16 where
+    the device computes it natively. Recorded with the games: an evaluation stopped part way resumes only in
+    its precision, so set this to continue one on another kind of CPU. The DQN alone and the oracle ignore it."""
 
 
 @dataclass

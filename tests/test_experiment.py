@@ -137,6 +137,7 @@ episodes = 1
 max_episode_steps = 30
 planners = [{{ dynamics = "none" }}, {{ dynamics = "shipped", depth = 1 }}]
 draw = "tree-shipped-d1"
+bf16 = false
 
 [report]
 title = "pretrained experiment"
@@ -160,6 +161,8 @@ def test_experiment_with_pretrained_agent_and_model(tmp_path, capsys):
     assert evaluation["agent_path"] == str(REPO / "pretrained/pong/dqn.pt")
     assert evaluation["dynamics"] == str(REPO / "pretrained/pong/gan-fast.pt")
     assert evaluation["max_episode_steps"] == 30 and evaluation["episodes"] == 1
+    assert evaluation["dynamics_precision"] == "fp32"  # [evaluate] bf16 = false; the DQN alone has no model
+    assert json.loads((out / "evaluation/dqn/evaluation.json").read_text())["dynamics_precision"] is None
     plan = json.loads((out / "plan/plan.json").read_text())["info"]
     assert plan["dynamics"] == str(REPO / "pretrained/pong/gan-fast.pt") and plan["depth"] == 1
     assert plan["command"] == f"gantree experiment {config} --only plan"
