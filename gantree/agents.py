@@ -428,9 +428,15 @@ def load_agent(path: str | Path, planner: str | None = None, depth: int | None =
     game = settings.game if settings else None
     if env is not None:
         _check_env(env, qnet.cfg, game, "load_agent")
-    if planner_entry(planner).needs_model:  # a checkpoint is loaded on the agent's device
+    entry = planner_entry(planner)
+    if entry.needs_model:  # a checkpoint is loaded on the agent's device
         dynamics = resolve_dynamics(dynamics, env, qnet.cfg, game, planner, device=device)
         check_value_reader(dynamics, path)
+    for name in entry.model_options:  # further models (a consensus' members): on the agent's device too
+        if isinstance(options.get(name), list | tuple) and options[name]:
+            options[name] = [resolve_dynamics(m, env, qnet.cfg, game, planner, device=device) for m in options[name]]
+            for member in options[name]:
+                check_value_reader(member, path)
     search = build_planner(qnet, planner, depth, dynamics, env, game, tie_tolerance=tie_tolerance, blend=blend,
                            **options)
     return Agent(qnet, search, epsilon=epsilon, rng=np.random.default_rng(seed), settings=settings)

@@ -2,6 +2,7 @@
 planning benchmark (`gantree eval-planner`) on real Pong states."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -243,6 +244,26 @@ def test_consensus_overrides_the_dqn_only_where_every_member_tree_agrees(pong_st
     with pytest.raises(UsageError, match="different depths"):
         planning = export_planning(PONG_GAN, pong_states.parent / "d2.pt", {"depth": 2, "blend": 1.0, "tie_tolerance": 0.0})
         load_agent(PONG_DQN, planner="consensus", dynamics=planning, members=[fast])
+
+
+def test_consensus_members_load_where_the_agent_runs(monkeypatch):
+    """load_agent(device=...) loads a consensus' members from their paths on the agent's device, as it loads
+    --dynamics (a GPU agent's members would else run on the CPU)."""
+    import gantree.agents as agents
+    import gantree.models.learned as learned
+
+    loaded, real = [], learned.load_dynamics
+    agents_device = torch.device("cpu")  # this very object: told apart from resolve_dynamics' default "cpu"
+    monkeypatch.setattr(agents, "resolve_device", lambda device: agents_device)
+
+    def recording(name, bf16=None, device="auto"):
+        loaded.append((Path(name).name, device is agents_device))
+        return real(name, bf16=False, device=device)
+
+    monkeypatch.setattr(learned, "load_dynamics", recording)
+    agent = load_agent(PONG_DQN, planner="consensus", dynamics=PONG_GAN, members=["pretrained/pong/gan-fast.pt"])
+    assert loaded == [("gan.pt", True), ("gan-fast.pt", True)]
+    assert len(agent.planner.trees) == 2
 
 
 @pytest.mark.parametrize("options,message", [
