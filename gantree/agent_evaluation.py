@@ -61,6 +61,10 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
     played_settings = replace(settings, noop_max=cfg.noop_max)
     env = AtariEnv(played_settings)
     tree = planner_entry(cfg.planner).needs_model  # it plans over --dynamics
+    named = [cfg.dynamics, *(cfg.members or [])] if tree else []
+    if cfg.bf16 is not None and all(str(m) in BUILT_IN_DYNAMICS for m in named):  # no learned model to set
+        raise UsageError(f"--bf16 sets a learned model's precision; this planner has none "
+                         f"(--planner {cfg.planner}, --dynamics {cfg.dynamics})")
     options = {name: value for name, value in (("simulations", cfg.simulations), ("members", cfg.members))
                if value is not None}
     loader = dict(path=cfg.agent, planner=cfg.planner, depth=cfg.depth, dynamics=cfg.dynamics if tree else None,
@@ -69,9 +73,6 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
     agent = _load_evaluated_agent(loader, env)
     rule = agent.planner.settings() if tree else {}  # as resolved from the options and the model's defaults
     precision = _learned_precision(agent.planner)
-    if cfg.bf16 is not None and precision is None:
-        raise UsageError(f"--bf16 sets a learned model's precision; this planner has none "
-                         f"(--planner {cfg.planner}, --dynamics {cfg.dynamics})")
     digests = {"agent_sha1": _model_digest(cfg.agent, "agent"),
                "dynamics_sha1": _model_digest(cfg.dynamics, "dynamics") if tree else None,
                **({"members_sha1": [_model_digest(m, "dynamics") for m in cfg.members]} if cfg.members else {})}
@@ -249,8 +250,7 @@ def agent_table_row(result: dict[str, Any]) -> str:
         what += f", {result['protocol']} protocol"
     if result.get("epsilon"):  # random actions besides the agent's: another agent than the greedy one
         what += f", epsilon {result['epsilon']:g}"
-    if result.get("dynamics_precision") in ("bf16", "mixed"):
-        what += ", the model in bf16" if result["dynamics_precision"] == "bf16" else ", models in bf16 and fp32"
+    what += {"bf16": ", the model in bf16", "mixed": ", models in bf16 and fp32"}.get(result.get("dynamics_precision"), "")
     notes, episodes = [], result["episodes"]
     if result["truncated_episodes"]:
         notes.append(f"{result['truncated_episodes']} cut at {result['max_episode_steps']:,} steps")
