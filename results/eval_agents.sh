@@ -1,7 +1,7 @@
 #!/bin/bash
 # Agent tables: full games (seed 0, up to 30 no-ops), with the shipped DQNs.
 # Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout, breakout2, machado, machado2,
-# planning, planning2, mcts, pong-mcts, four, four2, four3, four4, four5,
+# planning, planning2, mcts, pong-mcts, four, four2, four3, four4, four5, four6, four7,
 # pong-planning-machado, breakout-eps
 # (run two at a time, one per core). Skips evaluations already written, so it can
 # be rerun after a stop (a stopped row resumes: its finished games are in LABEL/episodes.jsonl);
@@ -93,6 +93,10 @@ four4)  # BeamRider's depth-2 trees (its games are 4,000-9,000 agent steps: hour
   ev beam_rider tree-gan-d2 10 --planner tree --depth 2 --dynamics pretrained/beam_rider/gan.pt ;;
 four5)  # the depth-1 tree over the Ms. Pac-Man GAN fine-tuned on the DQN's play (pretrained/ms_pacman/gan-agent.pt)
   ev ms_pacman tree-gan-agent-d1 10 --planner tree --depth 1 --dynamics pretrained/ms_pacman/gan-agent.pt ;;
+four6)  # the BeamRider GAN fine-tuned on the DQN's play at depth 1 (~0.1 s per decision)
+  ev beam_rider tree-gan-agent-d1 10 --planner tree --depth 1 --dynamics pretrained/beam_rider/gan-agent.pt ;;
+four7)  # the Ms. Pac-Man GAN fine-tuned on the DQN's play at depth 2 (~0.5-1 s per decision, ~1-2 h on one core)
+  ev ms_pacman tree-gan-agent-d2 10 --planner tree --depth 2 --dynamics pretrained/ms_pacman/gan-agent.pt ;;
 pong-planning-machado)  # the depth-2 tree over pretrained/pong/planning.pt under sticky actions (issue 13's Pong
                         # target: above the DQN's 10.3), in fp32 as its paper-protocol row; ~0.5 s per decision
   ev pong tree-planning-d2-machado 10 $sticky --planner tree --dynamics pretrained/pong/planning.pt --bf16 False ;;
@@ -101,6 +105,6 @@ breakout-eps)  # the rows for Breakout's >= 60 target (issue 13): the paper prot
   ev breakout dqn-30-eps0.01 30 $cap --epsilon 0.01
   ev breakout consensus-planning-l2-d1-eps0.01 30 $cap --epsilon 0.01 --planner consensus \
     --dynamics pretrained/breakout/planning.pt --members results/breakout/planner-benchmark/ensemble/l2-planning.pt ;;
-*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts|four|four2|four3|four4|four5|pong-planning-machado|breakout-eps"; exit 2 ;;
+*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts|four|four2|four3|four4|four5|four6|four7|pong-planning-machado|breakout-eps"; exit 2 ;;
 esac
 echo "queue $1 done $(date)"
