@@ -49,7 +49,8 @@ PAIRS = [
      [("tree-gan-agent-d2", "dqn", "paper")]),
     ("pong", "tree d=2 over gan-agent.pt, fitted w 0.5, tau 0.001 (planning.pt)", "twenty-games/benchmark.json",
      ("pretrained/pong/gan-agent.pt", 2), "fitted", "20 games, every 2nd",
-     [("tree-planning-d2-games-0-9", "dqn", "paper")]),
+     [("tree-planning-d2-games-0-9", "dqn", "paper"),
+      ("tree-planning-d2-machado-games-0-9", "dqn-machado", "machado")]),
 ]
 
 
