@@ -88,7 +88,7 @@ four2)  # the depth-1 tree over the shipped GAN, then Ms. Pac-Man's depth-2 tree
 four3)  # the best tree of each game (by the rows above) under sticky actions
   ev ms_pacman tree-oracle-d2-machado 10 $sticky --planner tree --depth 2 --dynamics oracle
   ev beam_rider tree-oracle-d1-machado 10 $sticky --planner tree --depth 1 --dynamics oracle ;;
-four4)  # BeamRider's depth-2 trees (its games are 4,000-9,000 agent steps: hours per row on one core)
+four4)  # BeamRider's depth-2 trees (the oracle tree's games run to 15,000 agent steps: 66 min with WORKERS=2)
   ev beam_rider tree-oracle-d2 10 --planner tree --depth 2 --dynamics oracle
   ev beam_rider tree-gan-d2 10 --planner tree --depth 2 --dynamics pretrained/beam_rider/gan.pt ;;
 four5)  # the depth-1 tree over the Ms. Pac-Man GAN fine-tuned on the DQN's play (pretrained/ms_pacman/gan-agent.pt)
