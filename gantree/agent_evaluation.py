@@ -24,7 +24,7 @@ from .devices import resolve_device
 from .envs import AtariEnv
 from .errors import UsageError
 from .files import atomic_write_json, atomic_write_text, file_digest
-from .models.kinds import BUILT_IN_DYNAMICS
+from .models.kinds import BUILT_IN_DYNAMICS, refuse_bf16_without_learned
 from .models.learned import load_dynamics
 from .planning.registry import planner_entry
 from .planning.rule import describe_member_rules, describe_rule
@@ -53,6 +53,9 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
     from .provenance import git_revision
 
     git_revision()  # the code as it starts, not as the checkout is when the games end
+    tree = planner_entry(cfg.planner).needs_model  # it plans over --dynamics
+    refuse_bf16_without_learned(cfg.bf16, [cfg.dynamics, *(cfg.members or [])] if tree else [],
+                                f"this planner has none (--planner {cfg.planner}, --dynamics {cfg.dynamics})")
     out, games_file = _check_evaluation_folder(cfg)
     settings = load_agent(cfg.agent).settings
     if settings is None:
@@ -60,11 +63,6 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
     settings = evaluation_settings(settings, cfg.protocol, cfg.max_episode_steps)  # recorded as the agent's noop_max
     played_settings = replace(settings, noop_max=cfg.noop_max)
     env = AtariEnv(played_settings)
-    tree = planner_entry(cfg.planner).needs_model  # it plans over --dynamics
-    named = [cfg.dynamics, *(cfg.members or [])] if tree else []
-    if cfg.bf16 is not None and all(str(m) in BUILT_IN_DYNAMICS for m in named):  # no learned model to set
-        raise UsageError(f"--bf16 sets a learned model's precision; this planner has none "
-                         f"(--planner {cfg.planner}, --dynamics {cfg.dynamics})")
     options = {name: value for name, value in (("simulations", cfg.simulations), ("members", cfg.members))
                if value is not None}
     loader = dict(path=cfg.agent, planner=cfg.planner, depth=cfg.depth, dynamics=cfg.dynamics if tree else None,

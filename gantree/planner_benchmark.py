@@ -50,7 +50,7 @@ from .envs import AtariEnv
 from .errors import UsageError
 from .files import atomic_write, atomic_write_json, atomic_write_text, file_digest, make_folder
 from .locks import writer_lock
-from .models.kinds import BUILT_IN_DYNAMICS
+from .models.kinds import BUILT_IN_DYNAMICS, refuse_bf16_without_learned
 from .models.learned import load_dynamics
 from .planning.planner import Planner
 from .planning.registry import planner_entry
@@ -539,9 +539,7 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
         raise UsageError("--export needs a dynamics checkpoint as the first --dynamics")
     if cfg.export is not None and cfg.planner != "tree":
         raise UsageError(f"--export stores the tree's planning defaults; it takes --planner tree, not {cfg.planner!r}")
-    if cfg.bf16 is not None and all(str(name) in BUILT_IN_DYNAMICS for name in cfg.dynamics):
-        raise UsageError(f"--bf16 sets a learned model's precision; --dynamics {' '.join(map(str, cfg.dynamics))} "
-                         "has none")
+    refuse_bf16_without_learned(cfg.bf16, cfg.dynamics, f"--dynamics {' '.join(map(str, cfg.dynamics))} has none")
     options = planner_options(cfg)
     depths = [check_depth(d) for d in cfg.depth]
     states = _benchmark_states(cfg, depths)

@@ -31,6 +31,13 @@ BUILT_IN_DYNAMICS = ("copy", "oracle")
 """The names a ``--dynamics`` option takes besides a checkpoint: copy-last-frame and the live emulator."""
 
 
+def refuse_bf16_without_learned(bf16: bool | None, dynamics: list[Any], problem: str) -> None:
+    """UsageError ``--bf16 sets a learned model's precision; {problem}`` where ``bf16`` is given and every
+    name of ``dynamics`` is built in (none is a learned model whose precision it could set)."""
+    if bf16 is not None and all(str(name) in BUILT_IN_DYNAMICS for name in dynamics):
+        raise UsageError(f"--bf16 sets a learned model's precision; {problem}")
+
+
 @dataclass(frozen=True)
 class ModelKind:
     """One registered kind of dynamics model."""
