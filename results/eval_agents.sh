@@ -2,7 +2,7 @@
 # Agent tables: full games (seed 0, up to 30 no-ops), with the shipped DQNs.
 # Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout, breakout2, machado, machado2,
 # planning, planning2, mcts, pong-mcts, four, four2, four3, four4, four5, four6, four7,
-# pong-planning-machado, breakout-eps
+# pong-planning-machado, breakout-eps, breakout-d2-eps, breakout-d2-machado
 # (run two at a time, one per core). Skips evaluations already written, so it can
 # be rerun after a stop (a stopped row resumes: its finished games are in LABEL/episodes.jsonl);
 # after shipping a new DQN delete results/GAME/agents first.
@@ -105,6 +105,14 @@ breakout-eps)  # the rows for Breakout's >= 60 target (issue 13): the paper prot
   ev breakout dqn-30-eps0.01 30 $cap --epsilon 0.01
   ev breakout consensus-planning-l2-d1-eps0.01 30 $cap --epsilon 0.01 --planner consensus \
     --dynamics pretrained/breakout/planning.pt --members results/breakout/planner-benchmark/ensemble/l2-planning.pt ;;
-*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts|four|four2|four3|four4|four5|four6|four7|pong-planning-machado|breakout-eps"; exit 2 ;;
+breakout-d2-eps)  # the depth-2 tree over the Breakout GAN with the rule the benchmark fitted at depth 2 (w 0.7,
+                  # tau 0.01; planner-benchmark/mcts-every2/tree-every2.md), in fp32 as it was fitted: the depth at
+                  # which the emulator's tree scores 202.8; ~0.4 s per decision on one AVX2 core, ~7-10 min a game
+  ev breakout tree-gan-blend-d2-eps0.01 30 $cap --epsilon 0.01 --planner tree --depth 2 \
+    --dynamics pretrained/breakout/gan.pt --blend 0.7 --tie-tolerance 0.01 --bf16 False ;;
+breakout-d2-machado)  # the same under sticky actions (beside breakout-d2-eps)
+  ev breakout tree-gan-blend-d2-machado 30 $cap $sticky --planner tree --depth 2 \
+    --dynamics pretrained/breakout/gan.pt --blend 0.7 --tie-tolerance 0.01 --bf16 False ;;
+*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts|four|four2|four3|four4|four5|four6|four7|pong-planning-machado|breakout-eps|breakout-d2-eps|breakout-d2-machado"; exit 2 ;;
 esac
 echo "queue $1 done $(date)"
