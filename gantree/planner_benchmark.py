@@ -6,7 +6,8 @@ uses (``seed`` 1000 and up by default; evaluations use 0-29), each state labelle
 Q-network's root values Q(s, .) and, for every labelled depth d, the *oracle tree's* per-action root
 values at that depth with the same Q-network (the emulator's clipped path rewards plus gamma^d max Q
 at its leaves). States of even-numbered games form the ``fit`` split, odd ones the ``test`` split:
-decision-rule settings are fitted on one and reported on the other.
+decision-rule settings are fitted on one and reported on the other. A model that carries a rule (a
+``planning.pt`` fitted on another state set) is also scored with that *stored* rule, on both splits.
 
 For a model and depth the benchmark plans from every state with the planner alone (w = 1, tau = 0) once,
 stores its per-action root values, and scores any decision rule from them without planning again. The
@@ -51,7 +52,7 @@ from .errors import UsageError
 from .files import atomic_write, atomic_write_json, atomic_write_text, file_digest, make_folder
 from .locks import writer_lock
 from .models.kinds import BUILT_IN_DYNAMICS, refuse_bf16_without_learned
-from .models.learned import load_dynamics
+from .models.learned import load_dynamics, stored_planning_defaults
 from .planning.planner import Planner
 from .planning.registry import planner_entry
 from .planning.rule import FLOAT_TIE
@@ -437,9 +438,21 @@ def fit_rule(states: StateSet, tree: PlannerValues, oracle: np.ndarray, index: n
 # ---------------------------------------------------------------------------------------------
 
 
+def stored_rule(dynamics: str, depth: int) -> tuple[float, float] | None:
+    """The (w, tau) a dynamics checkpoint carries for ``depth`` (a ``planning.pt`` of an earlier
+    ``--export``), or ``None``: a rule fitted on one state set, measured on another."""
+    if dynamics in BUILT_IN_DYNAMICS:
+        return None
+    defaults = stored_planning_defaults(dynamics) or {}
+    entry = defaults if defaults.get("depth") == depth else defaults.get("by_depth", {}).get(depth)
+    return None if not entry else (entry["blend"], entry["tie_tolerance"])
+
+
 def _rule_rows(states: StateSet, tree: PlannerValues, oracle: np.ndarray, fitted: tuple[float, float],
-               split: np.ndarray) -> dict[str, dict[str, Any]]:
+               split: np.ndarray, stored: tuple[float, float] | None = None) -> dict[str, dict[str, Any]]:
     rules = {"dqn": (0.0, 0.0), "tree": (1.0, 0.0), "tree_ties_0.02": (1.0, 0.02), "fitted": fitted}
+    if stored is not None:
+        rules["stored"] = stored
     greedy = states.greedy[split]
     rows = {}
     for name, (blend, tau) in rules.items():
@@ -558,6 +571,7 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
             tree = plan_states(states, qnet, dynamics, depth, cfg.planner, options, progress=not cfg.quiet,
                                agent_file=agent_file, bf16=cfg.bf16)
             fitted = fit_rule(states, tree, oracle, fit_index, cfg.min_override)
+            stored = stored_rule(dynamics, depth)
             rows.append({"dynamics": dynamics, "depth": depth, "planner": cfg.planner, "planner_options": options,
                          "planner_settings": tree.settings,
                          "value_mode": tree.value_mode,
@@ -565,8 +579,8 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
                          "value_difference_error": value_difference_error(tree.values[test_index], tree.q_scale,
                                                                           oracle[test_index]),
                          "fitted": {"blend": fitted[0], "tie_tolerance": fitted[1]},
-                         "test": _rule_rows(states, tree, oracle, fitted, test_index),
-                         "fit": _rule_rows(states, tree, oracle, fitted, fit_index)})
+                         "test": _rule_rows(states, tree, oracle, fitted, test_index, stored),
+                         "fit": _rule_rows(states, tree, oracle, fitted, fit_index, stored)})
     result = {"states": str(cfg.states), "every": cfg.every, "state_meta": states.meta, "agent": str(agent_path),
               "fit_states": int(len(fit_index)), "test_states": int(len(test_index)), "rows": rows,
               "command": command, "git_revision": git_revision()}
@@ -648,7 +662,8 @@ def markdown_table(result: dict[str, Any]) -> str:
         planner = _planner_label(row)
         names = {"dqn": "DQN alone", "tree": f"{planner}, strict", "tree_ties_0.02": f"{planner}, ties 0.02"}
         for rule, figures in row["test"].items():
-            name = names.get(rule) or f"fitted: w {figures['blend']:g}, tau {figures['tie_tolerance']:g}"
+            name = names.get(rule) or (f"{'stored' if rule == 'stored' else 'fitted'}: w {figures['blend']:g}, "
+                                       f"tau {figures['tie_tolerance']:g}")
             ratio = figures["regret_ratio"]
             lines.append(
                 f"| {Path(row['dynamics']).stem}{' (bf16)' if row.get('precision') == 'bf16' else ''} | "

@@ -67,6 +67,14 @@ def evaluation(game: str, folder: str) -> dict:
     return json.loads((ROOT / "results" / game / "agents" / folder / "evaluation.json").read_text())
 
 
+def same_games_mean(played: dict, dqn: dict) -> float:
+    """The DQN's mean score over the games ``played`` holds: its first ``episodes`` games (game k of an
+    evaluation is a function of its number and seed), for a row stopped before the DQN's game count."""
+    if played["seed"] != dqn["seed"] or played["episodes"] > dqn["episodes"]:
+        raise SystemExit(f"the DQN row has no games {played['seed']}+0..{played['episodes'] - 1} to compare with")
+    return float(sum(dqn["scores"][:played["episodes"]]) / played["episodes"])
+
+
 def main() -> None:
     lines = ["| game | rule | benchmark states | regret (x DQN) | overrides offline | protocol | games (distinct) "
              "| score (s.e.) | DQN, same games | gain | overrides in play |", "|" + "---|" * 11]
@@ -75,7 +83,8 @@ def main() -> None:
         figures = benchmark_figures(game, file, row, rule)
         for folder, dqn_folder, protocol in plays:
             played, dqn = evaluation(game, folder), evaluation(game, dqn_folder)
-            gain = played["score_mean"] - dqn["score_mean"]
+            dqn_mean = same_games_mean(played, dqn)
+            gain = played["score_mean"] - dqn_mean
             by_game.setdefault(game, []).append((figures["regret_ratio"], gain))
             rate = played.get("override_rate")
             sem = stats.sem(played["scores"])  # older files do not record it
@@ -83,7 +92,7 @@ def main() -> None:
             lines.append(
                 f"| {game} | {name} | {states} | {figures['regret_ratio']:.2f}x | {100 * figures['override_rate']:.1f}% "
                 f"| {protocol} | {played['episodes']} ({distinct}) | {played['score_mean']:.1f} ({sem:.1f}) "
-                f"| {dqn['score_mean']:.1f} | {gain:+.1f} | {'-' if rate is None else f'{100 * rate:.1f}%'} |")
+                f"| {dqn_mean:.1f} | {gain:+.1f} | {'-' if rate is None else f'{100 * rate:.1f}%'} |")
     print("\n".join(lines) + "\n")
     for game, points in by_game.items():
         regret, gain = zip(*points)

@@ -188,6 +188,13 @@ def test_eval_planner_end_to_end(pong_states, tmp_path):
                                                                          "by_depth": {1: gan["fitted"]}}
     with pytest.raises(UsageError, match="already holds benchmark.json"):
         run_eval_planner(cfg)
+    assert "stored" not in gan["test"]  # the plain GAN carries no rule
+    # The exported model's stored rule, measured again: the same weights and rule, so the fitted figures.
+    again = run_eval_planner(EvalPlannerConfig(states=pong_states, out=tmp_path / "again", depth=[1], quiet=True,
+                                               dynamics=[str(tmp_path / "planning.pt")], bf16=False))
+    assert again["rows"][0]["test"]["stored"] == gan["test"]["fitted"]
+    assert again["rows"][0]["fit"]["stored"] == gan["fit"]["fitted"]
+    assert f"| planning | 1 | stored: w {gan['fitted']['blend']:g}," in (tmp_path / "again" / "benchmark.md").read_text()
     cfg.overwrite, cfg.depth, cfg.export = True, [2], None
     with pytest.raises(UsageError, match="labelled at depths"):
         run_eval_planner(cfg)

@@ -139,6 +139,15 @@ def load_dynamics(path: str | Path, bf16: bool | None = None, device: str | torc
                              value_reader=value_reader, value_reader_info=value_reader_info)
 
 
+def stored_planning_defaults(path: str | Path) -> dict | None:
+    """A dynamics checkpoint's checked planning defaults (as :attr:`GeneratorDynamics.planning_defaults`),
+    read without building its networks; ``None`` where it carries none."""
+    path = resolve_model_path(path, "dynamics")
+    if path.is_dir():
+        path = path / "model.pt"
+    return _planning_defaults(load_checkpoint(path, kind="dynamics").get("planning"), path)
+
+
 def _planning_defaults(planning, path: Path) -> dict | None:
     """The checked planning defaults of a checkpoint (depth, blend, tie_tolerance), or None."""
     if planning is None:
