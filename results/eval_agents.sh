@@ -2,7 +2,7 @@
 # Agent tables: full games (seed 0, up to 30 no-ops), with the shipped DQNs.
 # Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout, breakout2, machado, machado2,
 # planning, planning2, mcts, pong-mcts, four, four2, four3, four4, four5, four6, four7,
-# pong-planning-machado, breakout-eps, breakout-d2-eps, breakout-d2-machado
+# pong-planning-machado, pong-refit-machado, breakout-eps, breakout-d2-eps, breakout-d2-machado
 # (run two at a time, one per core). Skips evaluations already written, so it can
 # be rerun after a stop (a stopped row resumes: its finished games are in LABEL/episodes.jsonl);
 # after shipping a new DQN delete results/GAME/agents first.
@@ -100,6 +100,10 @@ four7)  # the Ms. Pac-Man GAN fine-tuned on the DQN's play at depth 2 (~0.5-1 s 
 pong-planning-machado)  # the depth-2 tree over pretrained/pong/planning.pt under sticky actions (issue 13's Pong
                         # target: above the DQN's 10.3), in fp32 as its paper-protocol row; ~0.5 s per decision
   ev pong tree-planning-d2-machado 10 $sticky --planner tree --dynamics pretrained/pong/planning.pt --bf16 False ;;
+pong-refit-machado)  # the same model with the rule fitted on a state set of sticky-action play (w 0.8, tau 0.02;
+                     # results/pong/planner-benchmark/machado/), fp32; ~0.8 s per decision on one AVX2 core
+  ev pong tree-planning-refit-d2-machado 10 $sticky --planner tree --dynamics pretrained/pong/planning.pt \
+    --blend 0.8 --tie-tolerance 0.02 --bf16 False ;;
 breakout-eps)  # the rows for Breakout's >= 60 target (issue 13): the paper protocol replays a game whenever two
                # seeds draw the same serve (30 games were 4), so both agents act at epsilon 0.01; the DQN first
   ev breakout dqn-30-eps0.01 30 $cap --epsilon 0.01
@@ -113,6 +117,6 @@ breakout-d2-eps)  # the depth-2 tree over the Breakout GAN with the rule the ben
 breakout-d2-machado)  # the same under sticky actions (beside breakout-d2-eps)
   ev breakout tree-gan-blend-d2-machado 30 $cap $sticky --planner tree --depth 2 \
     --dynamics pretrained/breakout/gan.pt --blend 0.7 --tie-tolerance 0.01 --bf16 False ;;
-*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts|four|four2|four3|four4|four5|four6|four7|pong-planning-machado|breakout-eps|breakout-d2-eps|breakout-d2-machado"; exit 2 ;;
+*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts|four|four2|four3|four4|four5|four6|four7|pong-planning-machado|pong-refit-machado|breakout-eps|breakout-d2-eps|breakout-d2-machado"; exit 2 ;;
 esac
 echo "queue $1 done $(date)"
