@@ -75,7 +75,8 @@ def same_games_mean(played: dict, dqn: dict) -> float:
     """The DQN's mean score over the games ``played`` holds: its first ``episodes`` games (game k of an
     evaluation is a function of its number and seed), for a row stopped before the DQN's game count."""
     if played["seed"] != dqn["seed"] or played["episodes"] > dqn["episodes"]:
-        raise SystemExit(f"the DQN row has no games {played['seed']}+0..{played['episodes'] - 1} to compare with")
+        raise SystemExit(f"the DQN row (seed {dqn['seed']}, {dqn['episodes']} games) does not hold games "
+                         f"0-{played['episodes'] - 1} of seed {played['seed']}")
     return float(sum(dqn["scores"][:played["episodes"]]) / played["episodes"])
 
 
