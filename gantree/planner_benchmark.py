@@ -55,7 +55,7 @@ from .models.kinds import BUILT_IN_DYNAMICS, refuse_bf16_without_learned
 from .models.learned import load_dynamics, stored_planning_defaults
 from .planning.planner import Planner
 from .planning.registry import planner_entry
-from .planning.rule import FLOAT_TIE
+from .planning.rule import FLOAT_TIE, stored_rule_at
 from .planning.tree import check_depth, choose_actions, decision_scores
 from .playing import evaluation_settings
 from .provenance import git_revision
@@ -438,14 +438,11 @@ def fit_rule(states: StateSet, tree: PlannerValues, oracle: np.ndarray, index: n
 # ---------------------------------------------------------------------------------------------
 
 
-def stored_rule(dynamics: str, depth: int) -> tuple[float, float] | None:
-    """The (w, tau) a dynamics checkpoint carries for ``depth`` (a ``planning.pt`` of an earlier
-    ``--export``), or ``None``: a rule fitted on one state set, measured on another."""
-    if dynamics in BUILT_IN_DYNAMICS:
-        return None
-    defaults = stored_planning_defaults(dynamics) or {}
-    entry = defaults if defaults.get("depth") == depth else defaults.get("by_depth", {}).get(depth)
-    return None if not entry else (entry["blend"], entry["tie_tolerance"])
+def stored_rule(defaults: dict[str, Any] | None, depth: int) -> tuple[float, float] | None:
+    """The (w, tau) a model's planning defaults (a ``planning.pt`` of an earlier ``--export``) hold for
+    ``depth``, or ``None``: a rule fitted on one state set, measured on another."""
+    entry = stored_rule_at(defaults, depth)
+    return (entry["blend"], entry["tie_tolerance"]) if "blend" in entry else None
 
 
 def _rule_rows(states: StateSet, tree: PlannerValues, oracle: np.ndarray, fitted: tuple[float, float],
@@ -566,12 +563,13 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
         raise UsageError(f"{cfg.states}: the fit and test splits need states of at least two games")
     rows = []
     for dynamics in cfg.dynamics:
+        defaults = None if dynamics in BUILT_IN_DYNAMICS else stored_planning_defaults(dynamics)
         for depth in depths:
             oracle = states.oracle[depth]
             tree = plan_states(states, qnet, dynamics, depth, cfg.planner, options, progress=not cfg.quiet,
                                agent_file=agent_file, bf16=cfg.bf16)
             fitted = fit_rule(states, tree, oracle, fit_index, cfg.min_override)
-            stored = stored_rule(dynamics, depth)
+            stored = stored_rule(defaults, depth)
             rows.append({"dynamics": dynamics, "depth": depth, "planner": cfg.planner, "planner_options": options,
                          "planner_settings": tree.settings,
                          "value_mode": tree.value_mode,
@@ -662,8 +660,7 @@ def markdown_table(result: dict[str, Any]) -> str:
         planner = _planner_label(row)
         names = {"dqn": "DQN alone", "tree": f"{planner}, strict", "tree_ties_0.02": f"{planner}, ties 0.02"}
         for rule, figures in row["test"].items():
-            name = names.get(rule) or (f"{'stored' if rule == 'stored' else 'fitted'}: w {figures['blend']:g}, "
-                                       f"tau {figures['tie_tolerance']:g}")
+            name = names.get(rule) or f"{rule}: w {figures['blend']:g}, tau {figures['tie_tolerance']:g}"
             ratio = figures["regret_ratio"]
             lines.append(
                 f"| {Path(row['dynamics']).stem}{' (bf16)' if row.get('precision') == 'bf16' else ''} | "

@@ -108,9 +108,7 @@ def load_dynamics(path: str | Path, bf16: bool | None = None, device: str | torc
     device = resolve_device(device)
     if bf16 is None:
         bf16 = native_bf16(device)
-    path = resolve_model_path(path, "dynamics")
-    if path.is_dir():
-        path = path / "model.pt"
+    path = _checkpoint_path(path)
     state = load_checkpoint(path, kind="dynamics")
     try:
         kind = state["model"]["kind"]
@@ -142,10 +140,14 @@ def load_dynamics(path: str | Path, bf16: bool | None = None, device: str | torc
 def stored_planning_defaults(path: str | Path) -> dict | None:
     """A dynamics checkpoint's checked planning defaults (as :attr:`GeneratorDynamics.planning_defaults`),
     read without building its networks; ``None`` where it carries none."""
-    path = resolve_model_path(path, "dynamics")
-    if path.is_dir():
-        path = path / "model.pt"
+    path = _checkpoint_path(path)
     return _planning_defaults(load_checkpoint(path, kind="dynamics").get("planning"), path)
+
+
+def _checkpoint_path(path: str | Path) -> Path:
+    """The checkpoint file of a dynamics path: a shipped name, a run folder (its model.pt) or a file."""
+    path = resolve_model_path(path, "dynamics")
+    return path / "model.pt" if path.is_dir() else path
 
 
 def _planning_defaults(planning, path: Path) -> dict | None:

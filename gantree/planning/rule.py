@@ -67,15 +67,22 @@ def choose_actions(scores: np.ndarray, greedy: np.ndarray, tie_tolerance: float)
     return np.where(tied[rows, greedy], greedy, tied.argmax(axis=1)).astype(np.int64)
 
 
+def stored_rule_at(defaults: dict[str, Any] | None, depth: int | None) -> dict[str, Any]:
+    """The part of a model's ``planning_defaults`` that holds at ``depth``: all of it at its own depth (or
+    ``None``), else ``{"depth": depth}`` with the blend and tie_tolerance fitted at that depth, if any."""
+    stored = dict(defaults or {})
+    if depth is not None and depth != stored.get("depth"):
+        stored = {"depth": depth, **stored.get("by_depth", {}).get(depth, {})}
+    return stored
+
+
 def planning_settings(model, depth: int | None = None, tie_tolerance: float | None = None,
                       blend: float | None = None) -> dict[str, Any]:
     """depth, tie_tolerance and blend for planning over ``model``: each explicit argument, else the
     model's own ``planning_defaults`` (a ``planning.pt`` checkpoint's, fitted by ``gantree eval-planner``;
     with another depth than its default, the rule fitted at that depth, or none), else
     :data:`PLANNING_DEFAULTS`."""
-    stored = dict(getattr(model, "planning_defaults", None) or {})
-    if depth is not None and depth != stored.get("depth"):  # the rule fitted at that depth, if there is one
-        stored = {"depth": depth, **stored.get("by_depth", {}).get(depth, {})}
+    stored = stored_rule_at(getattr(model, "planning_defaults", None), depth)
     given = {"depth": depth, "tie_tolerance": tie_tolerance, "blend": blend}
     settings = {key: given[key] if given[key] is not None else stored.get(key, default)
                 for key, default in PLANNING_DEFAULTS.items()}
