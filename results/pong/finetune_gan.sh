@@ -7,7 +7,8 @@
 #   results/pong/finetune_gan.sh cfpair    the counterfactual pixel loss two steps off the path (--sibling-horizon 2)
 #                                          on the same games collected again with 2 action pairs per step (first
 #                                          run collects them: ~12 min, 300,000 extra emulator steps)
-# Run from the repository root; resumable (rerun it).
+# Options after the lever go to train-model (e.g. --keep-checkpoints 40). Run from the repository root;
+# resumable (rerun it).
 set -e
 lever=${1:?usage: results/pong/finetune_gan.sh cfpixel|value|cfpair}
 data=~/gantree-runs/data/pong-agent-30k-cf
@@ -28,5 +29,5 @@ fi
 R=~/gantree-runs/models/pong-gan-$lever
 extra=(--init-from pretrained/pong/gan-agent.pt); [ -f $R/config.json ] && extra=(--resume)
 OMP_NUM_THREADS=1 .venv/bin/gantree train-model --data $data --out $R \
-    --model gan --preset cpu "${loss[@]}" --iterations 1500 --eval-every 250 --no-progress "${extra[@]}"
+    --model gan --preset cpu "${loss[@]}" --iterations 1500 --eval-every 250 --no-progress "${extra[@]}" "${@:2}"
 # then: gantree eval-planner --states ~/gantree-runs/bench/states-pong-paper --out OUT --dynamics MODEL --depth 1 --quiet
