@@ -2,7 +2,7 @@
 # Agent tables: full games (seed 0, up to 30 no-ops), with the shipped DQNs.
 # Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout, breakout2, machado, machado2,
 # planning, planning2, mcts, pong-mcts, four, four2, four3, four4, four5, four6, four7,
-# pong-planning-machado, pong-refit-machado, breakout-eps, breakout-d2-eps, breakout-d2-machado
+# pong-planning-machado, pong-refit-machado, pong-cfpair-machado, breakout-eps, breakout-d2-eps, breakout-d2-machado
 # (run two at a time, one per core). Skips evaluations already written, so it can
 # be rerun after a stop (a stopped row resumes: its finished games are in LABEL/episodes.jsonl);
 # after shipping a new DQN delete results/GAME/agents first.
@@ -104,6 +104,14 @@ pong-refit-machado)  # the same model with the rule fitted on a state set of sti
                      # results/pong/planner-benchmark/machado/), fp32; ~0.8 s per decision on one AVX2 core
   ev pong tree-planning-refit-d2-machado 10 $sticky --planner tree --dynamics pretrained/pong/planning.pt \
     --blend 0.8 --tie-tolerance 0.02 --bf16 False ;;
+pong-cfpair-machado)  # the depth-2 tree over the counterfactual-pairs GAN (results/pong/planner-benchmark/cf-pair/,
+                      # 250 iterations) with its rule fitted on the 20-game paper-protocol set (w 0.8, tau 0), fp32;
+                      # the row was started from ~/gantree-runs/exports/cfpair-250.pt (the same file), and resume
+                      # wants the path it recorded
+  mkdir -p ~/gantree-runs/exports
+  [ -f ~/gantree-runs/exports/cfpair-250.pt ] || cp results/pong/planner-benchmark/cf-pair/model-250.pt ~/gantree-runs/exports/cfpair-250.pt
+  ev pong tree-cfpair-d2-machado 10 $sticky --planner tree --depth 2 --dynamics ~/gantree-runs/exports/cfpair-250.pt \
+    --blend 0.8 --tie-tolerance 0 --bf16 False ;;
 breakout-eps)  # the rows for Breakout's >= 60 target (issue 13): the paper protocol replays a game whenever two
                # seeds draw the same serve (30 games were 4), so both agents act at epsilon 0.01; the DQN first
   ev breakout dqn-30-eps0.01 30 $cap --epsilon 0.01

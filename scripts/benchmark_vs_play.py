@@ -55,6 +55,9 @@ PAIRS = [
      ("pretrained/pong/gan-agent.pt", 2), "fitted", "20 games, every 2nd",
      [("tree-planning-d2-games-0-9", "dqn", "paper"),
       ("tree-planning-d2-machado-games-0-9", "dqn-machado", "machado")]),
+    ("pong", "tree d=2 over cf-pair (250), fitted w 0.8, tau 0", "cf-pair/twenty-d2.json",
+     ("/root/gantree-runs/exports/cfpair-250.pt", 2), "fitted", "20 games, every 2nd",
+     [("tree-cfpair-d2-machado", "dqn-machado", "machado")]),
 ]
 
 
