@@ -55,6 +55,7 @@ PAIRS = [
      ("pretrained/pong/gan-agent.pt", 2), "fitted", "20 games, every 2nd",
      [("tree-planning-d2-games-0-9", "dqn", "paper"),
       ("tree-planning-d2-machado-games-0-9", "dqn-machado", "machado")]),
+    # its benchmark and games ran on a copy of cf-pair/model-250.pt under ~/gantree-runs, the path the json holds
     ("pong", "tree d=2 over cf-pair (250), fitted w 0.8, tau 0", "cf-pair/twenty-d2.json",
      ("/root/gantree-runs/exports/cfpair-250.pt", 2), "fitted", "20 games, every 2nd",
      [("tree-cfpair-d2-machado", "dqn-machado", "machado")]),

@@ -6,7 +6,7 @@
 #   results/pong/finetune_gan.sh value     the value-consistency loss (--value-weight 300, the frozen DQN; 2a)
 #   results/pong/finetune_gan.sh cfpair    the counterfactual pixel loss two steps off the path (--sibling-horizon 2)
 #                                          on the same games collected again with 2 action pairs per step (first
-#                                          run collects them: ~12 min, 300,000 extra emulator steps)
+#                                          run collects them: 254 s on one AVX2 core, 300,000 extra emulator steps)
 # Options after the lever go to train-model (e.g. --keep-checkpoints 40). Run from the repository root;
 # resumable (rerun it).
 set -e
@@ -30,4 +30,5 @@ R=~/gantree-runs/models/pong-gan-$lever
 extra=(--init-from pretrained/pong/gan-agent.pt); [ -f $R/config.json ] && extra=(--resume)
 OMP_NUM_THREADS=1 .venv/bin/gantree train-model --data $data --out $R \
     --model gan --preset cpu "${loss[@]}" --iterations 1500 --eval-every 250 --no-progress "${extra[@]}" "${@:2}"
-# then: gantree eval-planner --states ~/gantree-runs/bench/states-pong-paper --out OUT --dynamics MODEL --depth 1 --quiet
+# then: python scripts/export_model.py $R/checkpoints/ckpt-00000250.pt MODEL and gantree eval-planner --states STATES
+# --dynamics MODEL --depth 2 --every 2 --out OUT (STATES: the 20-game set, results/pong/planner-benchmark/README.md)
