@@ -275,13 +275,15 @@ UNRECORDED_BEFORE = ("dynamics_precision",)
 
 def _played_games(path: Path, recorded: dict[str, Any], lines: list[str] | None = None) -> dict[int, dict[str, Any]]:
     """The finished games of a partial evaluation, after checking it was made with ``recorded``'s
-    settings (a line cut short by a kill is dropped: that game is played again). ``lines``: the log's
-    lines, already read."""
+    settings (a line cut short by a kill is dropped: that game is played again). Model files are compared
+    by the digests the log records, so a model moved or copied to another path resumes. ``lines``: the
+    log's lines, already read."""
     lines = _log_lines(path) if lines is None else lines
     header = _log_settings(path, lines)
+    moved = _moved_files(header, recorded)  # before the defaults: a log without digests proves no move
     for key in ("agent_sha1", "dynamics_sha1", *UNRECORDED_BEFORE):  # logs from before these keys
         header.setdefault(key, recorded.get(key))
-    differ = sorted(k for k in set(header) | set(recorded) if header.get(k) != recorded.get(k))
+    differ = sorted(k for k in set(header) | set(recorded) if k not in moved and header.get(k) != recorded.get(k))
     if differ:
         raise UsageError(f"cannot resume {path.parent}: its games were played with other settings "
                          f"({', '.join(differ)}); pass --overwrite to start again")
@@ -293,6 +295,17 @@ def _played_games(path: Path, recorded: dict[str, Any], lines: list[str] | None 
         except (ValueError, KeyError, TypeError):
             continue
     return games
+
+
+def _moved_files(header: dict[str, Any], recorded: dict[str, Any]) -> tuple[str, ...]:
+    """The path settings whose files the digests show to be the same in ``header`` and ``recorded``: a
+    model copied or moved elsewhere is still the model the games were played with."""
+    def same(key: str) -> bool:
+        return header.get(key) is not None and header.get(key) == recorded.get(key)
+
+    return (*(("agent_path",) if same("agent_sha1") else ()), *(("dynamics",) if same("dynamics_sha1") else ()),
+            *(("planner_options",) if same("members_sha1") and _without_members(header) == _without_members(recorded)
+              else ()))
 
 
 def _log_lines(path: Path) -> list[str]:

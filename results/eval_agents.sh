@@ -106,8 +106,8 @@ pong-refit-machado)  # the same model with the rule fitted on a state set of sti
     --blend 0.8 --tie-tolerance 0.02 --bf16 False ;;
 pong-cfpair-machado)  # the depth-2 tree over the counterfactual-pairs GAN (results/pong/planner-benchmark/cf-pair/,
                       # 250 iterations) with its rule fitted on the 20-game paper-protocol set (w 0.8, tau 0), fp32;
-                      # the row was started from ~/gantree-runs/exports/cfpair-250.pt (the same file), and resume
-                      # wants the path it recorded
+                      # the row was started from ~/gantree-runs/exports/cfpair-250.pt (the same file; resume
+                      # compares digests, so the committed path resumes it too, but benchmark_vs_play keys on this one)
   mkdir -p ~/gantree-runs/exports
   [ -f ~/gantree-runs/exports/cfpair-250.pt ] || cp results/pong/planner-benchmark/cf-pair/model-250.pt ~/gantree-runs/exports/cfpair-250.pt
   ev pong tree-cfpair-d2-machado 10 $sticky --planner tree --depth 2 --dynamics ~/gantree-runs/exports/cfpair-250.pt \

@@ -497,6 +497,31 @@ def test_evaluation_refuses_to_resume_over_a_changed_model_file(pong_run, tmp_pa
         evaluate_in(agent, tmp_path / "eval", **{**options, "episodes": 2}, resume=True)
 
 
+def test_evaluation_resumes_with_a_moved_model_file_and_not_with_an_unrecorded_one(pong_run, tmp_path):
+    """Resume compares model files by digest: the same agent at another path finishes the games and the
+    log then records the new path; a log without a digest (written before digests were recorded) still
+    needs the path it names."""
+    import shutil
+
+    options = dict(episodes=1, seed=0, max_episode_steps=60)
+    first_path, moved_path = tmp_path / "first.pt", tmp_path / "elsewhere" / "agent.pt"
+    shutil.copy(pong_run / "model.pt", first_path)
+    straight, _ = evaluate_in(first_path, tmp_path / "straight", **{**options, "episodes": 2})
+    evaluate_in(first_path, tmp_path / "eval", **options)
+    moved_path.parent.mkdir()
+    first_path.rename(moved_path)
+    resumed, _ = evaluate_in(moved_path, tmp_path / "eval", **{**options, "episodes": 2}, resume=True)
+    assert resumed["scores"] == straight["scores"] and resumed["agent_path"] == str(moved_path)
+    lines = (tmp_path / "eval" / "episodes.jsonl").read_text().splitlines()
+    header = json.loads(lines[0])["settings"]
+    assert header["agent_path"] == str(moved_path)
+    del header["agent_sha1"]  # as a log from before the digest was recorded
+    (tmp_path / "eval" / "episodes.jsonl").write_text("\n".join([json.dumps({"settings": header}), *lines[1:]]) + "\n")
+    shutil.copy(moved_path, first_path)
+    with pytest.raises(UsageError, match=r"other settings \(agent_path\)"):
+        evaluate_in(first_path, tmp_path / "eval", **{**options, "episodes": 3}, resume=True)
+
+
 def test_evaluation_records_the_learned_models_precision_and_resumes_only_in_it(tmp_path):
     """A learned model predicts in bf16 or fp32 (--bf16; default: the CPU's native one), which can change
     decisions: the game log records it, a resume in the other precision is refused, and a log written
