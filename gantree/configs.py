@@ -478,6 +478,9 @@ class EvalPlannerConfig:
     GAN costs ~63 GFLOP per decision)."""
     min_override: float = 0.0
     """The fitted rule must override the DQN in at least this share of the fit states."""
+    rule: tuple[float, ...] = ()
+    """Also score these decision rules, given as pairs W TAU (blend weight in [0, 1], trust margin in Q
+    units), e.g. --rule 0.5 0.001 0.8 0: a rule fitted on another model or state set, measured here."""
     export: Path | None = None
     """Write the first --dynamics checkpoint here with its fitted rules stored as planning defaults (e.g.
     pretrained/pong/planning.pt): the first --depth and its (w, tau) by default, and (w, tau) per depth."""

@@ -445,11 +445,26 @@ def stored_rule(defaults: dict[str, Any] | None, depth: int) -> tuple[float, flo
     return (entry["blend"], entry["tie_tolerance"]) if "blend" in entry else None
 
 
+def given_rules(flat: tuple[float, ...]) -> list[tuple[float, float]]:
+    """--rule W TAU [W TAU ...] as (w, tau) pairs, checked."""
+    if len(flat) % 2:
+        raise UsageError(f"--rule takes pairs W TAU, got {len(flat)} numbers")
+    pairs = [(float(flat[i]), float(flat[i + 1])) for i in range(0, len(flat), 2)]
+    for blend, tau in pairs:
+        if not 0.0 <= blend <= 1.0:
+            raise UsageError(f"--rule {blend:g} {tau:g}: the blend weight W must be in [0, 1]")
+        if tau < 0:
+            raise UsageError(f"--rule {blend:g} {tau:g}: the trust margin TAU must be >= 0")
+    return pairs
+
+
 def _rule_rows(states: StateSet, tree: PlannerValues, oracle: np.ndarray, fitted: tuple[float, float],
-               split: np.ndarray, stored: tuple[float, float] | None = None) -> dict[str, dict[str, Any]]:
+               split: np.ndarray, stored: tuple[float, float] | None = None,
+               given: list[tuple[float, float]] = ()) -> dict[str, dict[str, Any]]:
     rules = {"dqn": (0.0, 0.0), "tree": (1.0, 0.0), "tree_ties_0.02": (1.0, 0.02), "fitted": fitted}
     if stored is not None:
         rules["stored"] = stored
+    rules.update({f"given {i}": rule for i, rule in enumerate(given, 1)})
     greedy = states.greedy[split]
     rows = {}
     for name, (blend, tau) in rules.items():
@@ -551,6 +566,7 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
         raise UsageError(f"--export stores the tree's planning defaults; it takes --planner tree, not {cfg.planner!r}")
     refuse_bf16_without_learned(cfg.bf16, cfg.dynamics, f"--dynamics {' '.join(map(str, cfg.dynamics))} has none")
     options = planner_options(cfg)
+    given = given_rules(cfg.rule)
     depths = [check_depth(d) for d in cfg.depth]
     states = _benchmark_states(cfg, depths)
     agent_path = cfg.agent if cfg.agent is not None else Path(states.meta["config"]["agent"])
@@ -577,8 +593,8 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
                          "value_difference_error": value_difference_error(tree.values[test_index], tree.q_scale,
                                                                           oracle[test_index]),
                          "fitted": {"blend": fitted[0], "tie_tolerance": fitted[1]},
-                         "test": _rule_rows(states, tree, oracle, fitted, test_index, stored),
-                         "fit": _rule_rows(states, tree, oracle, fitted, fit_index, stored)})
+                         "test": _rule_rows(states, tree, oracle, fitted, test_index, stored, given),
+                         "fit": _rule_rows(states, tree, oracle, fitted, fit_index, stored, given)})
     result = {"states": str(cfg.states), "every": cfg.every, "state_meta": states.meta, "agent": str(agent_path),
               "fit_states": int(len(fit_index)), "test_states": int(len(test_index)), "rows": rows,
               "command": command, "git_revision": git_revision()}
@@ -660,7 +676,7 @@ def markdown_table(result: dict[str, Any]) -> str:
         planner = _planner_label(row)
         names = {"dqn": "DQN alone", "tree": f"{planner}, strict", "tree_ties_0.02": f"{planner}, ties 0.02"}
         for rule, figures in row["test"].items():
-            name = names.get(rule) or f"{rule}: w {figures['blend']:g}, tau {figures['tie_tolerance']:g}"
+            name = names.get(rule) or f"{rule.split()[0]}: w {figures['blend']:g}, tau {figures['tie_tolerance']:g}"
             ratio = figures["regret_ratio"]
             lines.append(
                 f"| {Path(row['dynamics']).stem}{' (bf16)' if row.get('precision') == 'bf16' else ''} | "

@@ -190,11 +190,23 @@ def test_eval_planner_end_to_end(pong_states, tmp_path):
         run_eval_planner(cfg)
     assert "stored" not in gan["test"]  # the plain GAN carries no rule
     # The exported model's stored rule, measured again: the same weights and rule, so the fitted figures.
-    again = run_eval_planner(EvalPlannerConfig(states=pong_states, out=tmp_path / "again", depth=[1], quiet=True,
-                                               dynamics=[str(tmp_path / "planning.pt")], bf16=False))
-    assert again["rows"][0]["test"]["stored"] == gan["test"]["fitted"]
-    assert again["rows"][0]["fit"]["stored"] == gan["fit"]["fitted"]
-    assert f"| planning | 1 | stored: w {gan['fitted']['blend']:g}," in (tmp_path / "again" / "benchmark.md").read_text()
+    # Given rules (--rule W TAU ...) are scored beside: the fitted one and the tie rule again, the same figures.
+    given = (gan["fitted"]["blend"], gan["fitted"]["tie_tolerance"], 1.0, 0.02)
+    again_cfg = EvalPlannerConfig(states=pong_states, out=tmp_path / "again", depth=[1], quiet=True, rule=given[:3],
+                                  dynamics=[str(tmp_path / "planning.pt")], bf16=False)
+    with pytest.raises(UsageError, match="--rule takes pairs W TAU, got 3 numbers"):
+        run_eval_planner(again_cfg)
+    again_cfg.rule = (1.5, 0.0)
+    with pytest.raises(UsageError, match=r"--rule 1.5 0: the blend weight W must be in \[0, 1\]"):
+        run_eval_planner(again_cfg)
+    again_cfg.rule = given
+    again = run_eval_planner(again_cfg)
+    assert again["rows"][0]["test"]["stored"] == gan["test"]["fitted"] == again["rows"][0]["test"]["given 1"]
+    assert again["rows"][0]["fit"]["stored"] == gan["fit"]["fitted"] == again["rows"][0]["fit"]["given 1"]
+    assert again["rows"][0]["test"]["given 2"] == gan["test"]["tree_ties_0.02"]
+    table = (tmp_path / "again" / "benchmark.md").read_text()
+    assert f"| planning | 1 | stored: w {gan['fitted']['blend']:g}," in table
+    assert "| planning | 1 | given: w 1, tau 0.02 |" in table
     cfg.overwrite, cfg.depth, cfg.export = True, [2], None
     with pytest.raises(UsageError, match="labelled at depths"):
         run_eval_planner(cfg)
