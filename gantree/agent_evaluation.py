@@ -21,7 +21,7 @@ from .agents import Agent, AgentBatch, load_agent
 from .checkpoints import checkpoint_file
 from .configs import EvaluateConfig
 from .devices import resolve_device
-from .envs import AtariEnv
+from .envs import AtariEnv, EnvSettings
 from .errors import UsageError
 from .files import atomic_write_json, atomic_write_text, file_digest
 from .models.kinds import BUILT_IN_DYNAMICS, refuse_bf16_without_learned
@@ -44,7 +44,7 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
 
     Each finished game is appended to ``out``/episodes.jsonl as it ends, so with ``resume`` an evaluation
     stopped part way plays only the games it is missing (same settings and the same agent and model files,
-    by digest, required), and a finished one is
+    by digest, required: a file moved elsewhere resumes), and a finished one is
     extended to a larger ``episodes`` by playing only the new games. With ``workers`` > 1
     the games are played in that many processes (one thread each): the same games as one process up to
     floating-point near-ties, which can differ between thread counts. Returns the result (what
@@ -69,17 +69,7 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
                   tie_tolerance=cfg.tie_tolerance, blend=cfg.blend, device=cfg.device, options=options,
                   bf16=cfg.bf16)
     agent = _load_evaluated_agent(loader, env)
-    rule = agent.planner.settings() if tree else {}  # as resolved from the options and the model's defaults
-    precision = _learned_precision(agent.planner)
-    digests = {"agent_sha1": _model_digest(cfg.agent, "agent"),
-               "dynamics_sha1": _model_digest(cfg.dynamics, "dynamics") if tree else None,
-               **({"members_sha1": [_model_digest(m, "dynamics") for m in cfg.members]} if cfg.members else {})}
-    recorded = {"agent_path": str(cfg.agent), "planner": cfg.planner, "depth": rule.get("depth", 0),
-                "dynamics": cfg.dynamics if tree else None, "tie_tolerance": rule.get("tie_tolerance"),
-                "blend": rule.get("blend"), "settings": settings.to_dict(), "noop_max": cfg.noop_max,
-                "epsilon": float(cfg.epsilon), "seed": cfg.seed, **digests,
-                **({"planner_options": options} if options else {}),
-                **({"dynamics_precision": precision} if precision is not None else {})}
+    recorded, digests = _recorded_settings(cfg, agent, settings, options, tree)
     played = _open_game_log(cfg, out, games_file, recorded)
 
     def keep(record: dict[str, Any]) -> None:
@@ -103,6 +93,24 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
     line = agent_table_row(result)
     atomic_write_text(out / "evaluation.md", AGENT_TABLE_HEADER + line + "\n")
     return result, line
+
+
+def _recorded_settings(cfg: EvaluateConfig, agent: Agent, settings: EnvSettings, options: dict[str, Any],
+                       tree: bool) -> tuple[dict[str, Any], dict[str, Any]]:
+    """What the game log's head records of an evaluation (resume compares it), and the files' digests
+    among it. The rule is ``agent``'s as resolved from the options and the model's defaults."""
+    rule = agent.planner.settings() if tree else {}
+    precision = _learned_precision(agent.planner)
+    digests = {"agent_sha1": _model_digest(cfg.agent, "agent"),
+               "dynamics_sha1": _model_digest(cfg.dynamics, "dynamics") if tree else None,
+               **({"members_sha1": [_model_digest(m, "dynamics") for m in cfg.members]} if cfg.members else {})}
+    recorded = {"agent_path": str(cfg.agent), "planner": cfg.planner, "depth": rule.get("depth", 0),
+                "dynamics": cfg.dynamics if tree else None, "tie_tolerance": rule.get("tie_tolerance"),
+                "blend": rule.get("blend"), "settings": settings.to_dict(), "noop_max": cfg.noop_max,
+                "epsilon": float(cfg.epsilon), "seed": cfg.seed, **digests,
+                **({"planner_options": options} if options else {}),
+                **({"dynamics_precision": precision} if precision is not None else {})}
+    return recorded, digests
 
 
 def _open_game_log(cfg: EvaluateConfig, out: Path, games_file: Path, recorded: dict[str, Any]) -> dict[int, dict[str, Any]]:
