@@ -481,6 +481,10 @@ class EvalPlannerConfig:
     rule: tuple[float, ...] = ()
     """Also score these decision rules, given as pairs W TAU (blend weight in [0, 1], trust margin in Q
     units), e.g. --rule 0.5 0.001 0.8 0: a rule fitted on another model or state set, measured here."""
+    values_from: Path | None = None
+    """An earlier benchmark's --out on the same state set and --every: take the root values of each model
+    and depth it planned (same file by digest, planner, options and precision) from its values.npz instead of
+    planning again, e.g. to score more --rule pairs in seconds; the others are planned."""
     export: Path | None = None
     """Write the first --dynamics checkpoint here with its fitted rules stored as planning defaults (e.g.
     pretrained/pong/planning.pt): the first --depth and its (w, tau) by default, and (w, tau) per depth."""

@@ -58,6 +58,7 @@ from .planning.registry import planner_entry
 from .planning.rule import FLOAT_TIE, stored_rule_at
 from .planning.tree import check_depth, choose_actions, decision_scores
 from .playing import evaluation_settings
+from .precision import resolve_bf16
 from .provenance import git_revision
 
 STATES_FORMAT = 1
@@ -338,6 +339,44 @@ def plan_states(states: StateSet, qnet, dynamics, depth: int, planner: str = "tr
                          planner, search.settings(), None if bf16 is None else "bf16" if bf16 else "fp32")
 
 
+def model_digest(dynamics: str | Path) -> str | None:
+    """A learned model's file digest (what a reuse of its values is matched by); ``None`` for a built-in."""
+    return None if str(dynamics) in BUILT_IN_DYNAMICS else file_digest(checkpoint_file(dynamics))
+
+
+class EarlierValues:
+    """The root values an earlier benchmark (``--values-from``) planned on the same state set."""
+
+    def __init__(self, folder: str | Path, states: StateSet, every: int):
+        self.folder = Path(folder)
+        try:
+            self.result = json.loads((self.folder / "benchmark.json").read_text())
+            self.arrays = dict(np.load(self.folder / "values.npz"))
+        except FileNotFoundError as missing:
+            raise UsageError(f"--values-from {folder}: no {Path(missing.filename).name} there (values.npz is written "
+                             "by eval-planner from this version on)") from None
+        except (ValueError, OSError) as error:
+            raise UsageError(f"--values-from {folder}: unreadable ({error})") from None
+        if self.result.get("state_meta") != states.meta or self.result.get("every") != every:
+            raise UsageError(f"--values-from {folder} was measured on another state set or --every "
+                             f"({self.result.get('states')}, every {self.result.get('every')})")
+
+    def find(self, dynamics: str | Path, depth: int, planner: str, options: dict[str, Any],
+             precision: str | None) -> PlannerValues | None:
+        """The earlier values of this model file (by digest; a built-in by name), depth, planner, options and
+        precision, or ``None``."""
+        digest = model_digest(dynamics)
+        for row in self.result["rows"]:
+            same_model = row.get("dynamics_sha1") == digest if digest else row["dynamics"] == str(dynamics)
+            if (same_model and row["depth"] == depth and row.get("planner", "tree") == planner
+                    and row.get("planner_options", {}) == options and row.get("precision") == precision
+                    and row.get("values") in self.arrays and "q_scale" in row):
+                name = "copy" if str(dynamics) == "copy" else Path(dynamics).stem
+                return PlannerValues(name, depth, self.arrays[row["values"]], row["q_scale"], row["value_mode"],
+                                     row["ms_per_decision"], planner, row["planner_settings"], row["precision"])
+        return None
+
+
 def rule_actions(states: StateSet, tree: PlannerValues, blend: float, tie_tolerance: float) -> np.ndarray:
     """int64 [S]: the actions the decision rule (w, tau) takes in every state."""
     scores = decision_scores(states.q.astype(np.float64), tree.values, blend, tree.q_scale)
@@ -553,7 +592,8 @@ def planner_options(cfg: EvalPlannerConfig) -> dict[str, Any]:
 
 def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict[str, Any]:
     """Make or load the state set, plan over every model and depth, fit (w, tau) on the fit split, report
-    every rule on the test split; write ``out``/benchmark.json and benchmark.md (and ``export``)."""
+    every rule on the test split; write ``out``/benchmark.json, benchmark.md and values.npz (every row's root
+    values, which a later ``values_from`` reuses), and ``export``."""
     git_revision()  # the code as it starts, not as the checkout is when the benchmark ends
     out = Path(cfg.out)
     if (out / "benchmark.json").exists() and not cfg.overwrite:
@@ -577,17 +617,25 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
     fit_index, test_index = states.split("fit"), states.split("test")
     if not len(fit_index) or not len(test_index):
         raise UsageError(f"{cfg.states}: the fit and test splits need states of at least two games")
-    rows = []
+    earlier = None if cfg.values_from is None else EarlierValues(cfg.values_from, states, cfg.every)
+    rows, values = [], {}
     for dynamics in cfg.dynamics:
         defaults = None if dynamics in BUILT_IN_DYNAMICS else stored_planning_defaults(dynamics)
+        precision = None if dynamics in BUILT_IN_DYNAMICS else "bf16" if resolve_bf16(cfg.bf16) else "fp32"
         for depth in depths:
             oracle = states.oracle[depth]
-            tree = plan_states(states, qnet, dynamics, depth, cfg.planner, options, progress=not cfg.quiet,
-                               agent_file=agent_file, bf16=cfg.bf16)
+            tree = None if earlier is None else earlier.find(dynamics, depth, cfg.planner, options, precision)
+            reused = tree is not None
+            if tree is None:
+                tree = plan_states(states, qnet, dynamics, depth, cfg.planner, options, progress=not cfg.quiet,
+                                   agent_file=agent_file, bf16=cfg.bf16)
             fitted = fit_rule(states, tree, oracle, fit_index, cfg.min_override)
             stored = stored_rule(defaults, depth)
-            rows.append({"dynamics": dynamics, "depth": depth, "planner": cfg.planner, "planner_options": options,
-                         "planner_settings": tree.settings,
+            values[f"row{len(rows)}"] = tree.values
+            rows.append({"dynamics": dynamics, "dynamics_sha1": model_digest(dynamics), "depth": depth,
+                         "planner": cfg.planner, "planner_options": options,
+                         "planner_settings": tree.settings, "values": f"row{len(rows)}", "q_scale": tree.q_scale,
+                         "values_from": str(cfg.values_from) if reused else None,
                          "value_mode": tree.value_mode,
                          "ms_per_decision": round(tree.ms_per_decision, 2), "precision": tree.precision,
                          "value_difference_error": value_difference_error(tree.values[test_index], tree.q_scale,
@@ -599,6 +647,7 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
               "fit_states": int(len(fit_index)), "test_states": int(len(test_index)), "rows": rows,
               "command": command, "git_revision": git_revision()}
     make_folder(out)
+    atomic_write(out / "values.npz", lambda handle: np.savez_compressed(handle, **values))
     atomic_write_json(out / "benchmark.json", result)
     atomic_write_text(out / "benchmark.md", markdown_table(result))
     if cfg.export is not None:

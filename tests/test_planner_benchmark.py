@@ -162,7 +162,7 @@ def test_state_set_holds_real_labelled_states(pong_states):
         make_states(StateSetConfig(PONG_DQN, count=4, depths=(1,)), pong_states, progress=False)
 
 
-def test_eval_planner_end_to_end(pong_states, tmp_path):
+def test_eval_planner_end_to_end(pong_states, tmp_path, monkeypatch):
     cfg = EvalPlannerConfig(states=pong_states, out=tmp_path / "bench", dynamics=["copy", PONG_GAN], depth=[1],
                             quiet=True, export=tmp_path / "planning.pt", bf16=False)
     with pytest.raises(UsageError, match="first --dynamics"):
@@ -207,6 +207,27 @@ def test_eval_planner_end_to_end(pong_states, tmp_path):
     table = (tmp_path / "again" / "benchmark.md").read_text()
     assert f"| planning | 1 | stored: w {gan['fitted']['blend']:g}," in table
     assert "| planning | 1 | given: w 1, tau 0.02 |" in table
+    # --values-from takes the root values planned there (same file by digest) instead of planning again.
+    import gantree.planner_benchmark as benchmark
+
+    def no_planning(*args, **kwargs):
+        raise AssertionError("planned again")
+
+    monkeypatch.setattr(benchmark, "plan_states", no_planning)
+    rescored = run_eval_planner(EvalPlannerConfig(states=pong_states, out=tmp_path / "rescored", depth=[1], quiet=True,
+                                                  dynamics=[str(tmp_path / "planning.pt")], bf16=False, rule=(0.3, 0.0),
+                                                  values_from=tmp_path / "again"))
+    row = rescored["rows"][0]
+    assert row["values_from"] == str(tmp_path / "again") and row["fitted"] == again["rows"][0]["fitted"]
+    assert row["test"]["stored"] == again["rows"][0]["test"]["stored"] and "given 1" in row["test"]
+    with pytest.raises(UsageError, match="another state set or --every"):
+        run_eval_planner(EvalPlannerConfig(states=pong_states, out=tmp_path / "other", depth=[1], quiet=True, every=2,
+                                           dynamics=[PONG_GAN], bf16=False, values_from=tmp_path / "again"))
+    with pytest.raises(UsageError, match="no values.npz there"):
+        (tmp_path / "again" / "values.npz").unlink()
+        run_eval_planner(EvalPlannerConfig(states=pong_states, out=tmp_path / "other", depth=[1], quiet=True,
+                                           dynamics=[PONG_GAN], bf16=False, values_from=tmp_path / "again"))
+    monkeypatch.undo()
     cfg.overwrite, cfg.depth, cfg.export = True, [2], None
     with pytest.raises(UsageError, match="labelled at depths"):
         run_eval_planner(cfg)
