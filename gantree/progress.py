@@ -1,27 +1,37 @@
 """Progress of games being played, on stderr: games done of all, the current game's agent steps and score,
-and the time left (tqdm's estimate from the games done so far)."""
+and the time left (tqdm's estimate from the games done so far). Where stderr is not a terminal (a log file)
+it is a plain line every minute and one per finished game instead of a redrawn bar."""
 
 from __future__ import annotations
 
+import sys
 import time
-from typing import Any
+from typing import IO, Any
 
 from tqdm import tqdm
+
+LOG_EVERY_S = 60.0
+"""Seconds between the status lines written where stderr is not a terminal."""
 
 
 class GameProgress:
     """A progress bar over ``games`` games (``done`` of them already played); ``enabled=False`` shows nothing.
 
     ``step`` is called by the game loop at every agent step and redraws at most every ``every_s`` seconds,
-    so a long game is never silent; ``game_done`` advances the bar by one game."""
+    so a long game is never silent; ``game_done`` advances the bar by one game. On a ``stream`` that is not
+    a terminal the bar becomes lines: a status line at most every :data:`LOG_EVERY_S` seconds and one line
+    per finished game."""
 
     def __init__(self, games: int, done: int = 0, enabled: bool = True, what: str = "evaluate",
-                 every_s: float = 1.0):
-        self.bar = tqdm(total=games, initial=done, unit="game", desc=what, disable=not enabled, dynamic_ncols=True,
-                        mininterval=every_s)
+                 every_s: float = 1.0, stream: IO[str] | None = None):
+        self.stream = sys.stderr if stream is None else stream
+        self.lines = enabled and not self.stream.isatty()
+        self.bar = tqdm(total=games, initial=done, unit="game", desc=what, disable=not enabled or self.lines,
+                        dynamic_ncols=True, mininterval=every_s, file=self.stream)
         self.enabled = enabled
-        self.every_s = every_s
-        self._shown = 0.0
+        self.every_s = max(every_s, LOG_EVERY_S) if self.lines else every_s
+        self.games, self.done, self.what = games, done, what
+        self._shown = time.monotonic() if self.lines else 0.0
         self.last_game = ""
 
     def step(self, episode: int, agent_steps: int, score: float) -> None:
@@ -31,13 +41,24 @@ class GameProgress:
         now = time.monotonic()
         if now - self._shown >= self.every_s:
             self._shown = now
-            self.bar.set_postfix_str(f"{self.last_game}game {episode}: step {agent_steps:,}, score {score:g}")
+            status = f"game {episode}: step {agent_steps:,}, score {score:g}"
+            if self.lines:
+                self._line(f"{self.done} of {self.games} games done; {status}")
+            else:
+                self.bar.set_postfix_str(f"{self.last_game}{status}")
 
     def game_done(self, record: dict[str, Any]) -> None:
         """One more game finished (``record`` as ``play_episode`` returns it)."""
+        self.done += 1
         self.last_game = f"game {record['episode']} scored {record['score']:g} in {record['length']:,} steps; "
+        if self.lines:
+            self._line(f"{self.done} of {self.games} games done; {self.last_game.rstrip('; ')}")
+            return
         self.bar.set_postfix_str(self.last_game.rstrip("; "), refresh=False)
         self.bar.update(1)
+
+    def _line(self, text: str) -> None:
+        print(f"{self.what}: {text}", file=self.stream, flush=True)
 
     def close(self) -> None:
         self.bar.close()

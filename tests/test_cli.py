@@ -139,7 +139,8 @@ def test_train_agent_and_evaluate_commands(tmp_path):
     assert capped["lengths"] == [25, 25] and capped["truncated_episodes"] == 2 and capped["max_episode_steps"] == 25
     # (this agent's 25 first steps of Breakout look alike from both no-op starts: no ball in play yet)
     assert "(2 cut at 25 steps; 1 distinct)" in result.stdout and capped["distinct_games"] == 1
-    assert "evaluate: 100%" in result.stderr and "2/2" in result.stderr  # the progress bar, games done
+    # stderr is a pipe here, not a terminal: the progress is a line per finished game, not a redrawn bar
+    assert "evaluate: 2 of 2 games done; game 1 scored" in result.stderr and "\r" not in result.stderr
     result = gantree("evaluate", "--agent", run, "--episodes", "1", "--max-episode-steps", "25", "--quiet",
                      "--device", "cpu", "--out", tmp_path / "quiet")
     assert result.returncode == 0 and "evaluate:" not in result.stderr, result.stderr[-1500:]
