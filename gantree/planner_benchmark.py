@@ -596,15 +596,7 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
     values, which a later ``values_from`` reuses), and ``export``."""
     git_revision()  # the code as it starts, not as the checkout is when the benchmark ends
     out = Path(cfg.out)
-    if (out / "benchmark.json").exists() and not cfg.overwrite:
-        raise UsageError(f"{out} already holds benchmark.json; pass --overwrite or choose another --out")
-    if cfg.export is not None and Path(cfg.export).exists() and not cfg.overwrite:
-        raise UsageError(f"--export {cfg.export} exists; pass --overwrite to replace it")
-    if cfg.export is not None and (not cfg.dynamics or cfg.dynamics[0] in BUILT_IN_DYNAMICS):
-        raise UsageError("--export needs a dynamics checkpoint as the first --dynamics")
-    if cfg.export is not None and cfg.planner != "tree":
-        raise UsageError(f"--export stores the tree's planning defaults; it takes --planner tree, not {cfg.planner!r}")
-    refuse_bf16_without_learned(cfg.bf16, cfg.dynamics, f"--dynamics {' '.join(map(str, cfg.dynamics))} has none")
+    _check_outputs(cfg)
     options = planner_options(cfg)
     given = given_rules(cfg.rule)
     depths = [check_depth(d) for d in cfg.depth]
@@ -651,15 +643,34 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
     atomic_write_json(out / "benchmark.json", result)
     atomic_write_text(out / "benchmark.md", markdown_table(result))
     if cfg.export is not None:
-        first = [row for row in rows if row["dynamics"] == cfg.dynamics[0]]
-        export_planning(first[0]["dynamics"], cfg.export, {
-            "depth": first[0]["depth"], **first[0]["fitted"],
-            "by_depth": {str(row["depth"]): row["fitted"] for row in first},
-            "fitted_on": {"states": str(cfg.states), "agent": str(agent_path), "agent_sha1": states.meta["agent_sha1"],
-                          "game": states.meta["game"], "protocol": states.meta["protocol"],
-                          "test": {str(row["depth"]): row["test"]["fitted"] for row in first},
-                          "git_revision": result["git_revision"]}})
+        _export_fitted(cfg, result)
     return result
+
+
+def _check_outputs(cfg: EvalPlannerConfig) -> None:
+    """Refuse a run that would overwrite a benchmark or export file unasked, or an --export it cannot write."""
+    if (Path(cfg.out) / "benchmark.json").exists() and not cfg.overwrite:
+        raise UsageError(f"{cfg.out} already holds benchmark.json; pass --overwrite or choose another --out")
+    if cfg.export is not None and Path(cfg.export).exists() and not cfg.overwrite:
+        raise UsageError(f"--export {cfg.export} exists; pass --overwrite to replace it")
+    if cfg.export is not None and (not cfg.dynamics or cfg.dynamics[0] in BUILT_IN_DYNAMICS):
+        raise UsageError("--export needs a dynamics checkpoint as the first --dynamics")
+    if cfg.export is not None and cfg.planner != "tree":
+        raise UsageError(f"--export stores the tree's planning defaults; it takes --planner tree, not {cfg.planner!r}")
+    refuse_bf16_without_learned(cfg.bf16, cfg.dynamics, f"--dynamics {' '.join(map(str, cfg.dynamics))} has none")
+
+
+def _export_fitted(cfg: EvalPlannerConfig, result: dict[str, Any]) -> None:
+    """Write the first --dynamics to --export with the rules fitted for it (per depth) as planning defaults."""
+    meta = result["state_meta"]
+    first = [row for row in result["rows"] if row["dynamics"] == cfg.dynamics[0]]
+    export_planning(first[0]["dynamics"], cfg.export, {
+        "depth": first[0]["depth"], **first[0]["fitted"],
+        "by_depth": {str(row["depth"]): row["fitted"] for row in first},
+        "fitted_on": {"states": str(cfg.states), "agent": result["agent"], "agent_sha1": meta["agent_sha1"],
+                      "game": meta["game"], "protocol": meta["protocol"],
+                      "test": {str(row["depth"]): row["test"]["fitted"] for row in first},
+                      "git_revision": result["git_revision"]}})
 
 
 def export_planning(dynamics: str | Path, out: str | Path, planning: dict[str, Any]) -> Path:
