@@ -18,7 +18,8 @@ from pathlib import Path
 from scipy import stats
 
 ROOT = Path(__file__).resolve().parents[1]
-BENCH = {"breakout": "results/breakout/planner-benchmark", "pong": "results/pong/planner-benchmark"}
+BENCH = {"breakout": "results/breakout/planner-benchmark", "pong": "results/pong/planner-benchmark",
+         "beam_rider": "results/beam_rider/planner-benchmark"}
 
 # (game, rule, benchmark json, row (dynamics path, depth) or None for an ensemble json, rule key, state set,
 #  [(agent folder, DQN folder, protocol)])
@@ -76,12 +77,15 @@ def evaluation(game: str, folder: str) -> dict:
 
 
 def same_games_mean(played: dict, dqn: dict) -> float:
-    """The DQN's mean score over the games ``played`` holds: its first ``episodes`` games (game k of an
-    evaluation is a function of its number and seed), for a row stopped before the DQN's game count."""
-    if played["seed"] != dqn["seed"] or played["episodes"] > dqn["episodes"]:
-        raise SystemExit(f"the DQN row (seed {dqn['seed']}, {dqn['episodes']} games) does not hold games "
-                         f"0-{played['episodes'] - 1} of seed {played['seed']}")
-    return float(sum(dqn["scores"][:played["episodes"]]) / played["episodes"])
+    """The DQN's mean score over the games ``played`` holds, by env seed (game k of an evaluation with
+    ``--seed s`` is env seed s + k; a pooled row lists its env seeds in ``games``): for a row stopped before
+    the DQN's game count, or pooled from parts."""
+    seeds = played.get("games") or [played["seed"] + k for k in range(played["episodes"])]
+    index = [seed - dqn["seed"] for seed in seeds]
+    if min(index) < 0 or max(index) >= dqn["episodes"]:
+        raise SystemExit(f"the DQN row (seed {dqn['seed']}, {dqn['episodes']} games) does not hold env seeds "
+                         f"{seeds}")
+    return float(sum(dqn["scores"][i] for i in index) / len(index))
 
 
 def main() -> None:
