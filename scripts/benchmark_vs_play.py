@@ -60,6 +60,13 @@ PAIRS = [
     ("pong", "tree d=2 over cf-pair (250), fitted w 0.8, tau 0", "cf-pair/twenty-d2.json",
      ("/root/gantree-runs/exports/cfpair-250.pt", 2), "fitted", "20 games, every 2nd",
      [("tree-cfpair-d2-machado", "dqn-machado", "machado")]),
+    ("beam_rider", "tree d=1 over gan.pt, ties 0.02", "benchmark.json", ("pretrained/beam_rider/gan.pt", 1),
+     "tree_ties_0.02", "20 games", [("tree-gan-d1", "dqn", "paper")]),
+    # played in bf16 (a CPU with native bf16), benchmarked in fp32
+    ("beam_rider", "tree d=1 over gan-agent.pt, ties 0.02", "benchmark.json", ("pretrained/beam_rider/gan-agent.pt", 1),
+     "tree_ties_0.02", "20 games", [("tree-gan-agent-d1", "dqn", "paper")]),
+    ("beam_rider", "tree d=1 over gan.pt, fitted w 0.5, tau 0.001 (planner-benchmark/planning.pt)", "benchmark.json",
+     ("pretrained/beam_rider/gan.pt", 1), "fitted", "20 games", [("tree-fitted-d1-pooled", "dqn", "paper")]),
 ]
 
 
