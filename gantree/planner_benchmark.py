@@ -361,11 +361,10 @@ class EarlierValues:
             raise UsageError(f"--values-from {folder} was measured on another state set or --every "
                              f"({self.result.get('states')}, every {self.result.get('every')})")
 
-    def find(self, dynamics: str | Path, depth: int, planner: str, options: dict[str, Any],
+    def find(self, dynamics: str | Path, digest: str | None, depth: int, planner: str, options: dict[str, Any],
              precision: str | None) -> PlannerValues | None:
-        """The earlier values of this model file (by digest; a built-in by name), depth, planner, options and
-        precision, or ``None``."""
-        digest = model_digest(dynamics)
+        """The earlier values of this model file (by its ``digest``, :func:`model_digest`; a built-in by name),
+        depth, planner, options and precision, or ``None``."""
         for row in self.result["rows"]:
             same_model = row.get("dynamics_sha1") == digest if digest else row["dynamics"] == str(dynamics)
             if (same_model and row["depth"] == depth and row.get("planner", "tree") == planner
@@ -614,9 +613,10 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
     for dynamics in cfg.dynamics:
         defaults = None if dynamics in BUILT_IN_DYNAMICS else stored_planning_defaults(dynamics)
         precision = None if dynamics in BUILT_IN_DYNAMICS else "bf16" if resolve_bf16(cfg.bf16) else "fp32"
+        digest = model_digest(dynamics)  # once per file, not per depth
         for depth in depths:
             oracle = states.oracle[depth]
-            tree = None if earlier is None else earlier.find(dynamics, depth, cfg.planner, options, precision)
+            tree = None if earlier is None else earlier.find(dynamics, digest, depth, cfg.planner, options, precision)
             reused = tree is not None
             if tree is None:
                 tree = plan_states(states, qnet, dynamics, depth, cfg.planner, options, progress=not cfg.quiet,
@@ -624,7 +624,7 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
             fitted = fit_rule(states, tree, oracle, fit_index, cfg.min_override)
             stored = stored_rule(defaults, depth)
             values[f"row{len(rows)}"] = tree.values
-            rows.append({"dynamics": dynamics, "dynamics_sha1": model_digest(dynamics), "depth": depth,
+            rows.append({"dynamics": dynamics, "dynamics_sha1": digest, "depth": depth,
                          "planner": cfg.planner, "planner_options": options,
                          "planner_settings": tree.settings, "values": f"row{len(rows)}", "q_scale": tree.q_scale,
                          "values_from": str(cfg.values_from) if reused else None,
