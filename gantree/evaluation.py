@@ -24,6 +24,7 @@ from .files import atomic_write_json, atomic_write_text
 from .metrics import frame_metrics, psnr, sharpness_difference, summarise
 from .models.dynamics import CopyLastDynamics, open_loop_rollout
 from .models.kinds import SHUFFLED  # noqa: F401  (re-exported)
+from .progress import progress_bar
 from .provenance import command_line, git_revision  # noqa: F401  (git_revision: re-exported)
 
 
@@ -57,11 +58,7 @@ def evaluate_models(models: dict[str, Any], data: Path, split: str = "test", hor
         rng.choice(len(view), windows, replace=False))
     rgb = len(dataset.frame_shape) == 3
     collected: dict[str, list[dict[int, dict[str, np.ndarray]]]] = {name: [] for name in models}
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(indices), unit="window", desc=f"eval {split}", dynamic_ncols=True)
+    bar = progress_bar(len(indices), f"eval {split}", "window", enabled=progress)
     starts = list(range(0, len(indices), batch_size))
     if len(starts) > 1 and len(indices) % batch_size == 1:
         starts.pop()  # no batch of one window: ShuffledActions could give it no other window's actions
@@ -69,10 +66,8 @@ def evaluate_models(models: dict[str, Any], data: Path, split: str = "test", hor
         batch = view.batch(indices[start:end])
         for name, per_horizon in _score_batch(models, batch, horizon, rgb).items():
             collected[name].append(per_horizon)
-        if bar is not None:
-            bar.update(end - start)
-    if bar is not None:
-        bar.close()
+        bar.update(end - start)
+    bar.close()
     metrics = {name: {h: summarise({key: np.concatenate([part[h][key] for part in parts]) for key in parts[0][h]})
                       for h in range(1, horizon + 1)}
                for name, parts in collected.items()}

@@ -59,6 +59,7 @@ from .planning.rule import FLOAT_TIE, stored_rule_at
 from .planning.tree import check_depth, choose_actions, decision_scores
 from .playing import evaluation_settings
 from .precision import resolve_bf16
+from .progress import progress_bar
 from .provenance import git_revision
 
 STATES_FORMAT = 1
@@ -207,8 +208,6 @@ def _label_game(cfg: StateSetConfig, game: int, env: AtariEnv, qnet, planners: d
 def make_states(cfg: StateSetConfig, out: Path, progress: bool = True) -> StateSet:
     """Play the agent's epsilon-greedy games and label every kept state with the oracle tree (see the
     module docstring); writes ``out``/states.npz and ``out``/meta.json and returns the set."""
-    from tqdm import tqdm
-
     out = Path(out)
     if (out / "states.npz").exists():
         raise UsageError(f"{out} already holds a state set (states.npz): use it, or choose another folder")
@@ -227,7 +226,7 @@ def make_states(cfg: StateSetConfig, out: Path, progress: bool = True) -> StateS
         behaviour = load_agent(cfg.agent, planner="tree", dynamics=cfg.behaviour, env=env)
     records: dict[str, list] = {"frames": [], "actions": [], "q": [], "game": [], "step": []}
     labels: dict[int, list] = {d: [] for d in cfg.depths}
-    bar = tqdm(total=cfg.count, desc="labelling states", unit="state", disable=not progress)
+    bar = progress_bar(cfg.count, "labelling states", "state", enabled=progress)
     game, started = 0, time.perf_counter()
     while len(records["q"]) < cfg.count:
         _label_game(cfg, game, env, qnet, planners, records, labels, behaviour)
@@ -305,8 +304,6 @@ def plan_states(states: StateSet, qnet, dynamics, depth: int, planner: str = "tr
     state, discounting as the oracle labels were (the state set's gamma). ``agent_file``: the agent behind
     ``qnet``, checked against a model's value reader; ``bf16``: a learned model's precision (default: the
     device's native one)."""
-    from tqdm import tqdm
-
     if str(dynamics) == "oracle":
         raise UsageError("the oracle labels the states; it is not a model to benchmark")
     if not planner_entry(planner).needs_model:
@@ -327,12 +324,15 @@ def plan_states(states: StateSet, qnet, dynamics, depth: int, planner: str = "tr
         raise UsageError(f"the {name} model sees {search.model.action_history} actions; the state set keeps "
                          f"{states.actions.shape[1]} past ones")
     values, seconds, mode = [], [], "q"
-    for s in tqdm(range(len(states)), desc=f"{name} {search.describe()}", unit="state", disable=not progress):
+    bar = progress_bar(len(states), f"{name} {search.describe()}", "state", enabled=progress)
+    for s in range(len(states)):
         actions = states.actions[s, states.actions.shape[1] - search.actions_kept:] if search.actions_kept else None
         plan = search.plan(states.frames[s], actions)
         values.append(plan.root_values.numpy())
         seconds.append(plan.seconds)
         mode = plan.value_mode
+        bar.update(1)
+    bar.close()
     # The median: the first searches also pay for allocation and kernel selection.
     bf16 = getattr(model, "bf16", None)
     return PlannerValues(name, depth, np.stack(values), search.q_scale(mode), mode, 1e3 * float(np.median(seconds)),

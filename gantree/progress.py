@@ -1,6 +1,7 @@
-"""Progress of games being played, on stderr: games done of all, the current game's agent steps and score,
-and the time left (tqdm's estimate from the games done so far). Where stderr is not a terminal (a log file)
-it is a plain line every minute and one per finished game instead of a redrawn bar."""
+"""Progress of long work on stderr. :class:`GameProgress`: games being played (games done of all, the
+current game's agent steps and score, and the time left: tqdm's estimate from the games done so far).
+:func:`progress_bar`: any other count (training iterations, states labelled, windows scored). Where stderr
+is not a terminal (a log file) both write plain lines, at most one a minute, instead of a redrawn bar."""
 
 from __future__ import annotations
 
@@ -12,6 +13,40 @@ from tqdm import tqdm
 
 LOG_EVERY_S = 60.0
 """Seconds between the status lines written where stderr is not a terminal."""
+
+
+class _LogLines:
+    """A file for tqdm that turns its redraws (``\\r`` + the bar, padded) into one plain line each."""
+
+    def __init__(self, stream: IO[str]):
+        self.stream = stream
+
+    def write(self, text: str) -> None:
+        line = text.replace("\r", "").rstrip()
+        if line:
+            self.stream.write(line + "\n")
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+
+def progress_bar(total: int | None = None, desc: str = "", unit: str = "it", enabled: bool = True,
+                 stream: IO[str] | None = None, **options: Any) -> tqdm:
+    """A tqdm bar over ``total`` ``unit`` on ``stream`` (default stderr); ``options`` are tqdm's own
+    (``initial``, ``smoothing``). On a terminal it redraws in place (in a notebook it is tqdm's widget);
+    elsewhere, a log file, it writes a plain line at most every :data:`LOG_EVERY_S` seconds and one when
+    closed. ``enabled=False`` shows nothing."""
+    from tqdm.auto import tqdm as auto_tqdm
+
+    stream = sys.stderr if stream is None else stream
+    in_notebook = any(base.__module__ == "tqdm.notebook" for base in auto_tqdm.__mro__)
+    if in_notebook and stream is sys.stderr:  # its widget
+        return auto_tqdm(total=total, desc=desc, unit=unit, disable=not enabled, **options)
+    if stream.isatty():
+        return tqdm(total=total, desc=desc, unit=unit, disable=not enabled, dynamic_ncols=True, file=stream,
+                    **options)
+    return tqdm(total=total, desc=desc, unit=unit, disable=not enabled, file=_LogLines(stream), ncols=100,
+                mininterval=LOG_EVERY_S, maxinterval=LOG_EVERY_S, **options)
 
 
 class GameProgress:

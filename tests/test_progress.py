@@ -3,7 +3,7 @@
 import io
 
 import gantree.progress as progress_module
-from gantree.progress import LOG_EVERY_S, GameProgress
+from gantree.progress import LOG_EVERY_S, GameProgress, progress_bar
 
 
 class Clock:
@@ -36,4 +36,33 @@ def test_disabled_progress_writes_nothing():
     with GameProgress(2, enabled=False, stream=log) as progress:
         progress.step(0, 1, 0.0)
         progress.game_done({"episode": 0, "score": 1, "length": 5})
+    assert log.getvalue() == ""
+
+
+class Terminal(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_a_bar_in_a_log_file_is_plain_lines_not_redraws():
+    log = io.StringIO()
+    bar = progress_bar(500, "labelling states", "state", stream=log)
+    for _ in range(500):  # well within a minute: no line between the first and the last
+        bar.update(1)
+    bar.close()
+    lines = log.getvalue().splitlines()
+    assert "\r" not in log.getvalue()
+    assert len(lines) == 2, lines
+    assert lines[0].startswith("labelling states:   0%") and "0/500" in lines[0]
+    assert lines[1].startswith("labelling states: 100%") and "500/500" in lines[1]
+
+
+def test_a_bar_on_a_terminal_redraws_and_a_disabled_one_is_silent():
+    terminal = Terminal()
+    with progress_bar(3, "eval test", "window", stream=terminal) as bar:
+        bar.update(3)
+    assert "\r" in terminal.getvalue() and "3/3" in terminal.getvalue()
+    log = io.StringIO()
+    with progress_bar(3, "eval test", "window", enabled=False, stream=log) as bar:
+        bar.update(3)
     assert log.getvalue() == ""

@@ -32,6 +32,7 @@ from ..errors import UsageError
 from ..files import atomic_write_bytes, make_folder
 from ..locks import folder_entries, writer_lock
 from ..processes import die_with_parent
+from ..progress import progress_bar
 from .episodes import (
     EPISODES_DIR,
     FORMAT_VERSION,
@@ -409,10 +410,7 @@ def _collect_locked(settings: EnvSettings, out: Path, steps: int, policy: Policy
 
     bar = None
     if options.progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=steps, initial=steps_done, unit="step", desc=f"collect {settings.game}",
-                   dynamic_ncols=True, smoothing=0.1)
+        bar = progress_bar(steps, f"collect {settings.game}", "step", initial=steps_done, smoothing=0.1)
 
     def commit(index: int, data: bytes, length: int) -> bool:
         """Write episode ``index``; returns True when the target is reached."""

@@ -35,6 +35,7 @@ from PIL import Image, ImageDraw, ImageFont
 
 from ..files import atomic_write, atomic_write_text
 from ..models.dynamics import Dynamics, as_uint8_tensor, open_loop_rollout, to_uint8
+from ..progress import progress_bar
 from ..video import VideoWriter
 from .plots import draw_plan
 
@@ -414,12 +415,10 @@ def _widest_decision(agent, env, seed: int, decisions: int, screens=None,
     """Play up to ``decisions`` agent steps of game ``seed``; the (spread, agent step, plan) of the decision
     whose root values differ most. ``screens``: a VideoWriter given the RGB screen of every agent step;
     ``progress``: a bar over the decisions on stderr."""
-    from tqdm import tqdm
-
     observation, _ = env.reset(seed=seed)
     agent.reset()
     best = None
-    for step in tqdm(range(decisions), desc="plan", unit="decision", disable=not progress, dynamic_ncols=True):
+    for step in progress_bar(decisions, "plan", "decision", enabled=progress, iterable=range(decisions)):
         if screens is not None:
             screens.append(env.render())
         plan = agent.plan(observation)

@@ -25,6 +25,7 @@ from ..configs import mismatched_options
 from ..errors import UsageError, first_line
 from ..files import LineLog, atomic_write_json, drop_records_after
 from ..locks import run_lock
+from ..progress import progress_bar
 from ..provenance import command_line, git_revision
 from .checkpoint import CheckpointError, StopSignals, check_run_folder, load_checkpoint, save_checkpoint
 
@@ -346,8 +347,5 @@ def _agree(trainer: Trainable, *flags: bool) -> list[bool]:
 
 
 def _progress_bar(spec: RunSpec, initial: int):
-    from tqdm.auto import tqdm
-
     unit = "step" if spec.unit == "agent_steps" else "it"
-    return tqdm(total=spec.total, initial=initial, unit=unit, desc=spec.description, dynamic_ncols=True,
-                smoothing=0.05)
+    return progress_bar(spec.total, spec.description, unit, initial=initial, smoothing=0.05)
