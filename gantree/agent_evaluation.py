@@ -305,6 +305,16 @@ def _played_games(path: Path, recorded: dict[str, Any], lines: list[str] | None 
     return games
 
 
+DIGEST_KEYS = ("agent_sha1", "dynamics_sha1", "members_sha1")
+"""The model files' digests an evaluation records (evaluation.json, and its game log's head from when they
+were added)."""
+
+
+def _with_digests(header: dict[str, Any], result: dict[str, Any]) -> dict[str, Any]:
+    """A game log's settings with its evaluation.json's digests (the log's own where that lacks them)."""
+    return {**header, **{key: result.get(key) or header.get(key) for key in DIGEST_KEYS}}
+
+
 def _moved_files(header: dict[str, Any], recorded: dict[str, Any]) -> tuple[str, ...]:
     """The path settings whose files the digests show to be the same in ``header`` and ``recorded``: a
     model copied or moved elsewhere is still the model the games were played with."""
@@ -345,8 +355,8 @@ def pool_evaluations(folders: list[str | Path], ignore: tuple[str, ...] = ()) ->
     24``): their game logs' records pooled in game order. Refused where the logs' settings differ (apart
     from the seed, and the settings named in ``ignore``, e.g. ``dynamics`` for one model file at two
     paths where the evaluations predate its digest) or two folders played the same game (env seed = seed
-    + game number), or the agent or model files' digests differ (one path, retrained in between). Model
-    paths may differ where both evaluations recorded the same file digest. With
+    + game number), or the agent or model files' digests differ (one path, retrained in between). Agent and
+    model paths may differ where both evaluations recorded the same file digest. With
     epsilon 0 the pooled games are those of one evaluation from the lowest seed (game k of ``--seed s`` is
     env seed s + k); with epsilon > 0 the random actions of game k are drawn from (s, k), so they are other
     draws on the same env seeds."""
@@ -368,17 +378,13 @@ def pool_evaluations(folders: list[str | Path], ignore: tuple[str, ...] = ()) ->
                              f"{result['episodes']} (games 0-{result['episodes'] - 1})")
         if first is None:
             first, first_header = result, header
-        for key in ("agent_sha1", "dynamics_sha1", "members_sha1"):  # digests differ: other files, whatever their paths
-            digest, first_digest = result.get(key) or header.get(key), first.get(key) or first_header.get(key)
-            if digest and first_digest and digest != first_digest:
+        mine, theirs = _with_digests(header, result), _with_digests(first_header, first)
+        for key in DIGEST_KEYS:  # digests differ: other files, whatever their paths
+            if mine.get(key) and theirs.get(key) and mine[key] != theirs[key]:
                 raise UsageError(f"cannot pool {folder} with {folders[0]}: played with another model file "
-                                 f"({key} {digest} vs {first_digest})")
-        same_model = result.get("dynamics_sha1") is not None and result["dynamics_sha1"] == first.get("dynamics_sha1")
-        same_members = (result.get("members_sha1") is not None and result["members_sha1"] == first.get("members_sha1")
-                        and _without_members(header) == _without_members(first_header))
-        allowed = ("seed", "agent_sha1", "dynamics_sha1", "members_sha1", *ignore,  # the digests are checked above
-                   *(("dynamics",) if same_model else ()),  # one model file at two paths
-                   *(("planner_options",) if same_members else ()))  # the same members at other paths
+                                 f"({key} {mine[key]} vs {theirs[key]})")
+        # the digests are checked above; one file at two paths is one file
+        allowed = ("seed", *DIGEST_KEYS, *ignore, *_moved_files(mine, theirs))
         differ = sorted(k for k in set(header) | set(first_header) if k not in allowed
                         and header.get(k) != first_header.get(k)
                         and not (k in UNRECORDED_BEFORE and None in (header.get(k), first_header.get(k))))
