@@ -70,18 +70,19 @@ def random_policy(num_actions: int, seed: int):
     return lambda observation: int(rng.integers(num_actions))
 
 
-def dream_beside_real(model, video: str | Path, game: str, policy=None, agent_steps: int = 300, seed: int = 0,
-                      protocol: str = "paper", noop_max: int = 0, part_psnr: float = PART_PSNR_DB,
-                      scale: int = 3) -> dict[str, Any]:
-    """Play the real ``game`` and dream it in ``model`` side by side into the video ``video`` (see the
-    module docstring); returns what happened (per-step PSNR, the parting step, scores).
+def dream_beside_real(model, config, game: str, policy=None) -> dict[str, Any]:
+    """Play the real ``game`` and dream it in ``model`` side by side into the video ``config.out`` (see the
+    module docstring; ``config``: a :class:`gantree.configs.DreamConfig`, of which the real game's
+    protocol, no-ops and seed, the agent steps, the parting PSNR and the video's scale are read); returns
+    what happened (per-step PSNR, the parting step, scores).
 
-    Args:
-        policy: ``policy(real observation) -> action`` (e.g. an Agent's ``act``, reset); default random.
-        agent_steps: steps to play after the start; fewer when the real game ends or the model predicts a
-            game over.
-        seed: the real game is ``reset(seed=seed)``; the default policy's actions are seeded by it too.
+    ``policy``: ``policy(real observation) -> action`` (e.g. an Agent's ``act``, reset); default uniformly
+    random actions seeded by ``config.seed`` (the real game is ``reset(seed=config.seed)``). The game
+    plays ``config.agent_steps`` steps after the start, fewer when the real game ends or the model predicts
+    a game over.
     """
+    agent_steps, seed, part_psnr, scale, video = (config.agent_steps, config.seed, config.part_psnr, config.scale,
+                                                  config.out)
     if not (isinstance(agent_steps, int) and agent_steps >= 1):
         raise UsageError(f"--agent-steps must be an integer >= 1, got {agent_steps!r}")
     if not part_psnr > 0:
@@ -89,8 +90,8 @@ def dream_beside_real(model, video: str | Path, game: str, policy=None, agent_st
     if not (isinstance(scale, int) and 1 <= scale <= 8):
         raise UsageError(f"--scale must be an integer in 1..8, got {scale!r}")
     shape = getattr(model, "frame_shape", None)
-    real = make_env(game, protocol, frame_size=shape[-2:] if shape else 84,
-                    grayscale=shape is None or len(shape) == 2, noop_max=noop_max)
+    real = make_env(game, config.protocol, frame_size=shape[-2:] if shape else 84,
+                    grayscale=shape is None or len(shape) == 2, noop_max=config.noop_max)
     if policy is None:
         policy = random_policy(real.settings.num_actions, seed)
     observation, _ = real.reset(seed=seed)
@@ -157,8 +158,7 @@ def run_dream(config) -> int:
     if existing and not config.overwrite:
         raise UsageError(f"{' and '.join(existing)} already exist; pass --overwrite or choose another --out")
     model, game, policy = _model_and_policy(config)
-    record = dream_beside_real(model, out, game, policy, config.agent_steps, config.seed, config.protocol,
-                               config.noop_max, config.part_psnr, config.scale)
+    record = dream_beside_real(model, config, game, policy)
     record.update(dynamics=str(config.dynamics), agent=None if config.agent is None else str(config.agent),
                   command="gantree " + " ".join(sys.argv[1:]), git_revision=git_revision())
     atomic_write_json(summary, record)
