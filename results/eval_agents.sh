@@ -3,7 +3,7 @@
 # Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout, breakout2, machado, machado2,
 # planning, planning2, mcts, pong-mcts, four, four2, four3, four4, four5, four6, four7,
 # pong-planning-machado, pong-refit-machado, pong-cfpair-machado, beam_rider-fitted,
-# beam_rider-fitted-machado, beam_rider-fitted-machado2, breakout-eps, breakout-d2-eps, breakout-d2-machado
+# beam_rider-fitted-machado, beam_rider-fitted-machado2, ms_pacman-fitted, ms_pacman-fitted2, breakout-eps, breakout-d2-eps, breakout-d2-machado
 # (run two at a time, one per core). Skips evaluations already written, so it can
 # be rerun after a stop (a stopped row resumes: its finished games are in LABEL/episodes.jsonl);
 # after shipping a new DQN delete results/GAME/agents first.
@@ -125,6 +125,14 @@ beam_rider-fitted-machado)  # the same rule under sticky actions, games 0-4 (bes
 beam_rider-fitted-machado2)
   ev beam_rider tree-fitted-d1-machado-seed5 5 $sticky --seed 5 --planner tree --depth 1 \
     --dynamics results/beam_rider/planner-benchmark/planning.pt --bf16 False ;;
+ms_pacman-fitted)  # issue 15: the depth-2 tree over ms_pacman/gan.pt with the rule the planner benchmark fitted
+                   # (results/ms_pacman/planner-benchmark/: w 0.5, tau 0), fp32, ~1.8 s per decision on one AVX2 core
+                   # (~25 min a game); games 0-4 (beside ms_pacman-fitted2: games 5-9; pool as beam_rider-fitted-machado)
+  ev ms_pacman tree-fitted-d2 5 --planner tree --depth 2 --dynamics results/ms_pacman/planner-benchmark/planning.pt \
+    --bf16 False ;;
+ms_pacman-fitted2)
+  ev ms_pacman tree-fitted-d2-seed5 5 --seed 5 --planner tree --depth 2 \
+    --dynamics results/ms_pacman/planner-benchmark/planning.pt --bf16 False ;;
 breakout-eps)  # the rows for Breakout's >= 60 target (issue 13): the paper protocol replays a game whenever two
                # seeds draw the same serve (30 games were 4), so both agents act at epsilon 0.01; the DQN first
   ev breakout dqn-30-eps0.01 30 $cap --epsilon 0.01
@@ -138,6 +146,6 @@ breakout-d2-eps)  # the depth-2 tree over the Breakout GAN with the rule the ben
 breakout-d2-machado)  # the same under sticky actions (beside breakout-d2-eps)
   ev breakout tree-gan-blend-d2-machado 30 $cap $sticky --planner tree --depth 2 \
     --dynamics pretrained/breakout/gan.pt --blend 0.7 --tie-tolerance 0.01 --bf16 False ;;
-*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts|four|four2|four3|four4|four5|four6|four7|pong-planning-machado|pong-refit-machado|pong-cfpair-machado|beam_rider-fitted|beam_rider-fitted-machado|beam_rider-fitted-machado2|breakout-eps|breakout-d2-eps|breakout-d2-machado"; exit 2 ;;
+*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts|four|four2|four3|four4|four5|four6|four7|pong-planning-machado|pong-refit-machado|pong-cfpair-machado|beam_rider-fitted|beam_rider-fitted-machado|beam_rider-fitted-machado2|ms_pacman-fitted|ms_pacman-fitted2|breakout-eps|breakout-d2-eps|breakout-d2-machado"; exit 2 ;;
 esac
 echo "queue $1 done $(date)"
