@@ -66,7 +66,8 @@ PAIRS = [
     ("beam_rider", "tree d=1 over gan-agent.pt, ties 0.02", "benchmark.json", ("pretrained/beam_rider/gan-agent.pt", 1),
      "tree_ties_0.02", "20 games", [("tree-gan-agent-d1", "dqn", "paper")]),
     ("beam_rider", "tree d=1 over gan.pt, fitted w 0.5, tau 0.001 (planner-benchmark/planning.pt)", "benchmark.json",
-     ("pretrained/beam_rider/gan.pt", 1), "fitted", "20 games", [("tree-fitted-d1-pooled", "dqn", "paper")]),
+     ("pretrained/beam_rider/gan.pt", 1), "fitted", "20 games", [("tree-fitted-d1-pooled", "dqn", "paper"),
+                                                     ("tree-fitted-d1-machado-pooled", "dqn-machado", "machado")]),
 ]
 
 
