@@ -619,6 +619,14 @@ def test_evaluations_of_different_games_pool_into_one_row(pong_run, tmp_path):
     assert not (tmp_path / "other").exists()
     with pytest.raises(UsageError, match="pooled holds no game log"):  # a pooled row is not pooled again
         pool_evaluations([tmp_path / "pooled", tmp_path / "first"])
+    log = tmp_path / "second" / "episodes.jsonl"
+    played_log = log.read_text()
+    head, *games = played_log.splitlines()
+    header = json.loads(head)
+    header["settings"]["agent_path"] = "elsewhere/dqn.pt"  # the same agent file (by digest), moved: it pools
+    log.write_text("\n".join([json.dumps(header), *games]) + "\n")
+    assert pool_evaluations([tmp_path / "first", tmp_path / "second"])["scores"] == straight["scores"]
+    log.write_text(played_log)
     result = json.loads((tmp_path / "second" / "evaluation.json").read_text())
     (tmp_path / "second" / "evaluation.json").write_text(json.dumps({**result, "agent_sha1": "0" * 16}))
     with pytest.raises(UsageError, match="another model file"):
