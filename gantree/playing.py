@@ -175,7 +175,9 @@ def evaluate_agent(agent: Agent | AgentBatch, env: AtariEnv | list[AtariEnv], ep
 
 
 def summarise_games(agent: Agent, records: list[dict[str, Any]], seed: int, epsilon: float) -> dict[str, Any]:
-    """What :func:`evaluate_agent` returns, from the records of its games (as :func:`play_games` gives them)."""
+    """What :func:`evaluate_agent` returns, from the records of its games (as :func:`play_games` gives them):
+    ``planner`` is the planner's registry name (``none``: the DQN alone), ``model`` the name of the model it
+    plans over (``none``, ``oracle``, ``gan``...)."""
     settings = agent.planner.settings()
     options = {k: v for k, v in settings.items() if k not in ("depth", "tie_tolerance", "blend")}
     stats = game_statistics(records)
@@ -183,8 +185,8 @@ def summarise_games(agent: Agent, records: list[dict[str, Any]], seed: int, epsi
         "episodes": stats.pop("episodes"),
         "seed": seed,
         "epsilon": epsilon,
-        "planner": agent.model_name,
-        "search": agent.planner.name,
+        "planner": agent.planner.name,
+        "model": agent.model_name,
         "search_label": agent.planner.describe(),
         **({"planner_options": options} if options else {}),
         "depth": settings["depth"],

@@ -123,7 +123,7 @@ def test_train_agent_and_evaluate_commands(tmp_path):
                      "--epsilon", "0.2", "--out", out, "--video")
     assert result.returncode == 0, result.stderr[-1500:]
     saved = json.loads((out / "evaluation.json").read_text())
-    assert saved["planner"] == "oracle" and saved["depth"] == 1 and len(saved["scores"]) == 1
+    assert (saved["planner"], saved["model"]) == ("tree", "oracle") and saved["depth"] == 1 and len(saved["scores"]) == 1
     assert saved["game"] == "breakout" and saved["decisions"] == saved["lengths"][0]
     import imageio.v2 as imageio
 
@@ -156,7 +156,7 @@ def test_train_agent_and_evaluate_commands(tmp_path):
                      "--simulations", "6", "--depth", "3", "--max-episode-steps", "30", "--out", tmp_path / "mcts")
     assert result.returncode == 0, result.stderr[-1500:]
     mcts = json.loads((tmp_path / "mcts" / "evaluation.json").read_text())
-    assert (mcts["search"], mcts["depth"], mcts["planner_options"]["simulations"]) == ("mcts", 3, 6)
+    assert (mcts["planner"], mcts["depth"], mcts["planner_options"]["simulations"]) == ("mcts", 3, 6)
     assert "| DQN + MCTS 6 simulations, depth <= 3 over oracle (ties within 0.02) |" in result.stdout
     assert mcts["override_rate"] is not None
     one_line_error(gantree("evaluate", "--agent", run, "--planner", "tree", "--simulations", "6", "--out",

@@ -197,7 +197,7 @@ def test_tiny_experiment_runs_then_skips_everything(tmp_path, capsys):
     metrics = json.loads((out / "prediction/metrics.json").read_text())
     assert metrics["models"] == ["gan", "l2", "copy_last"] and set(metrics["metrics"]["gan"]) == {"1", "2"}
     evaluation = json.loads((out / "evaluation/tree-gan-d1/evaluation.json").read_text())
-    assert evaluation["planner"] == "gan" and evaluation["depth"] == 1 and evaluation["episodes"] == 1
+    assert (evaluation["planner"], evaluation["model"]) == ("tree", "gan") and evaluation["depth"] == 1 and evaluation["episodes"] == 1
     assert evaluation["command"] == f"gantree experiment {config} --only evaluate" and evaluation["git_revision"]
     figures = json.loads((out / "figures/figures.json").read_text())
     assert figures["checkpoint"] == str(out / "models/gan/model.pt") and figures["git_revision"]

@@ -392,12 +392,29 @@ def test_a_consensus_row_names_its_members():
     """An evaluation of the consensus planner is labelled by its members, not by the first member's rule."""
     from gantree.report.scan import Evaluation
 
-    data = {"planner": "gan", "depth": 1, "search_label": "consensus of 2 trees d=1", "tie_tolerance": 0.0,
+    data = {"planner": "consensus", "model": "gan", "depth": 1, "search_label": "consensus of 2 trees d=1", "tie_tolerance": 0.0,
             "planner_options": {"members": [{"model": "gan", "blend": 0.7, "tie_tolerance": 0.0},
                                             {"model": "l2", "blend": 0.8, "tie_tolerance": 0.005}]}}
     assert Evaluation(Path("e"), data).label == ("DQN + consensus of 2 trees d=1 over gan, l2 "
                                                  "(gan w 0.7, strict argmax; l2 w 0.8, ties within 0.005)")
-    tree = {"planner": "gan", "depth": 1, "search_label": "tree d=1", "tie_tolerance": 0.0}
+    tree = {"planner": "tree", "model": "gan", "depth": 1, "search_label": "tree d=1", "tie_tolerance": 0.0}
     assert Evaluation(Path("e"), tree).label == "DQN + tree d=1 over gan (strict argmax)"
     blended = {**tree, "blend": 0.5, "tie_tolerance": 0.02}  # two rules over one model: two labels
     assert Evaluation(Path("e"), blended).label == "DQN + tree d=1 over gan (w 0.5, ties within 0.02)"
+
+
+def test_evaluations_of_every_schema_name_planner_and_model():
+    """evaluation.json names the planner and its model under "planner" and "model"; files written before
+    (the model's name under "planner", the planner under "search", or no planner at all: the tree) read the same."""
+    from gantree.report.scan import Evaluation
+
+    rows = [({"planner": "mcts", "model": "gan", "depth": 2}, ("mcts", "gan")),
+            ({"planner": "gan", "search": "mcts", "depth": 2}, ("mcts", "gan")),
+            ({"planner": "gan", "depth": 2}, ("tree", "gan")),
+            ({"planner": "none", "model": "none", "depth": 0}, ("none", "none")),
+            ({"planner": "none", "search": "none", "depth": 0}, ("none", "none")),
+            ({"planner": "none", "depth": 0}, ("none", "none"))]
+    for data, expected in rows:
+        evaluation = Evaluation(Path("e"), data)
+        assert (evaluation.planner, evaluation.model) == expected, data
+    assert Evaluation(Path("e"), rows[3][0]).label == Evaluation(Path("e"), rows[5][0]).label == "DQN"

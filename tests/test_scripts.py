@@ -2,6 +2,7 @@
 
 import importlib.util
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ ROOT = Path(__file__).resolve().parent.parent
 def load_script(name: str):
     spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # where dataclasses look a module's classes up
     spec.loader.exec_module(module)
     return module
 
@@ -114,3 +116,37 @@ def test_benchmark_vs_play_reproduces_its_results_table(capsys):
     pong = script.benchmark_figures("pong", "twenty-games/benchmark.json", ("pretrained/pong/gan-agent.pt", 2), "fitted")
     breakout = script.benchmark_figures("breakout", "benchmark.json", ("pretrained/breakout/gan.pt", 1), "fitted")
     assert (pong["blend"], pong["tie_tolerance"], breakout["blend"], breakout["tie_tolerance"]) == (0.5, 0.001, 0.7, 0.0)
+
+
+def test_compare_agents_pairs_games_by_env_seed_and_refuses_other_games(tmp_path, capsys):
+    """Game k of --seed S is env seed S + k (a pooled row lists its game numbers): two evaluations pair on
+    the seeds they share; the tests' p-values are scipy's on those scores; another game is refused."""
+    from scipy import stats
+
+    script = load_script("compare_agents")
+
+    def evaluation(name, scores, seed=0, games=None, game="pong"):
+        folder = tmp_path / name
+        folder.mkdir()
+        data = {"game": game, "protocol": "paper", "seed": seed, "scores": scores, "distinct_games": len(scores)}
+        (folder / "evaluation.json").write_text(json.dumps({**data, **({"games": games} if games else {})}))
+        return folder
+
+    a = evaluation("a", [5.0, 7.0, 9.0, 4.0], seed=2)  # env seeds 2-5
+    b = evaluation("b", [1.0, 2.0, 3.0, 4.0, 6.0, 8.0], games=[0, 1, 2, 3, 4, 5])  # env seeds 0-5
+    result = script.compare(script.read_played(a), script.read_played(b))
+    assert result["paired"] == {"games": 4, "above": 3, "below": 1, "level": 0,  # against b's 3, 4, 6, 8
+                                "wilcoxon_p": stats.wilcoxon([2.0, 3.0, 3.0, -4.0]).pvalue}
+    assert result["welch_p"] == stats.ttest_ind([5, 7, 9, 4], [1, 2, 3, 4, 6, 8], equal_var=False).pvalue
+    assert result["difference"] == 6.25 - 4.0
+    apart = evaluation("c", [1.0, 2.0], seed=100)
+    assert "paired" not in script.compare(script.read_played(apart), script.read_played(b))
+    assert script.main([str(a), str(evaluation("breakout", [1.0, 2.0], game="breakout"))]) == 2
+    assert "compare agents on one game" in capsys.readouterr().err
+    assert script.main([str(a), str(tmp_path / "none")]) == 2
+    assert "no evaluation.json" in capsys.readouterr().err
+    # On the committed rows: BeamRider's fitted rule under sticky actions against the DQN (results/beam_rider/README.md)
+    assert script.main([str(ROOT / "results/beam_rider/agents/tree-fitted-d1-machado-pooled"),
+                        str(ROOT / "results/beam_rider/agents/dqn-machado")]) == 0
+    printed = capsys.readouterr().out
+    assert "Welch p = 0.00519" in printed and "below in 9" in printed

@@ -383,8 +383,9 @@ def _section_scores(found: Found) -> str:
                      f"{_num(latency.get('p50'))} / {_num(latency.get('p95'))}", _e(evaluation.path)])
         sources.append((str(evaluation.path), {
             "command": d.get("command"), "git revision": d.get("git_revision"),
-            "config": {k: d.get(k) for k in ("agent_path", "planner", "depth", "dynamics", "protocol", "noop_max",
-                                             "epsilon", "seed", "episodes") if k in d}}))
+            "config": {"agent_path": d.get("agent_path"), "planner": evaluation.planner, "model": evaluation.model,
+                       **{k: d.get(k) for k in ("depth", "dynamics", "protocol", "noop_max", "epsilon", "seed",
+                                                "episodes") if k in d}}}))
     table = _table(["game", "agent", "raw score (mean \u00b1 std over episodes)", "episodes",
                     "ms per decision (p50 / p95)", "source"], rows,
                    caption="Full games, raw (unclipped) scores. The oracle plans on the real emulator: an upper "

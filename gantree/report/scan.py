@@ -71,10 +71,24 @@ class Evaluation:
     data: dict[str, Any]
 
     @property
+    def planner(self) -> str:
+        """The planner's registry name (``none``: the DQN alone; ``tree``, ``mcts``, ``consensus``)."""
+        if "model" in self.data:
+            return str(self.data.get("planner", "none"))
+        if "search" in self.data:  # files before the model had its own key held its name under "planner"
+            return str(self.data["search"])
+        return "none" if str(self.data.get("planner", "none")) == "none" else "tree"  # files before MCTS
+
+    @property
+    def model(self) -> str:
+        """The name of the model the planner plans over (``none`` for the DQN alone; ``gan``, ``oracle``...)."""
+        return str(self.data["model"] if "model" in self.data else self.data.get("planner", "none"))
+
+    @property
     def label(self) -> str:
-        planner = str(self.data.get("planner", "none"))
-        label = agent_label(planner != "none", self.data.get("depth", 1), planner, self.data.get("search_label"))
-        if planner == "none":
+        planned = self.planner != "none"
+        label = agent_label(planned, self.data.get("depth", 1), self.model, self.data.get("search_label"))
+        if not planned:
             return label
         members = (self.data.get("planner_options") or {}).get("members")
         if members:  # a consensus: each member tree decides with its own rule
