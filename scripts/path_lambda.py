@@ -61,7 +61,7 @@ def plan_paths(states, qnet, dynamics: str, agent_file: str, bf16: bool) -> dict
     count, actions = len(states), qnet.cfg.num_actions
     leaves, first = np.zeros((count, actions, actions)), np.zeros((count, actions))
     seconds = []
-    bar = progress_bar(count, f"{Path(dynamics).stem} tree d=2 paths", "state", enabled=sys.stderr.isatty())
+    bar = progress_bar(count, f"{Path(dynamics).stem} tree d=2 paths", "state", enabled=True)
     for s in range(count):
         past = states.actions[s, states.actions.shape[1] - search.actions_kept:] if search.actions_kept else None
         plan = search.plan(states.frames[s], past)
