@@ -31,6 +31,7 @@ from .planning.rule import describe_member_rules, describe_rule
 from .playing import evaluate_agent, evaluation_settings, game_statistics, play_games
 from .processes import die_with_parent
 from .progress import GameProgress
+from .results import planner_and_model
 from .shipped import resolve_model_path
 from .video import VideoWriter
 
@@ -396,7 +397,8 @@ def pool_evaluations(folders: list[str | Path], ignore: tuple[str, ...] = ()) ->
                 raise UsageError(f"cannot pool {folder}: game {game} (env seed) is also in another folder")
             pooled[game] = record
     stats = game_statistics([pooled[game] for game in sorted(pooled)])
-    kept = {k: v for k, v in first.items() if k not in stats and k not in ("command", "git_revision")}
+    kept = {k: v for k, v in first.items() if k not in stats and k not in ("command", "git_revision", "search")}
+    kept["planner"], kept["model"] = planner_and_model(first)  # an older file's names as summarise_games writes them
     return {**kept, **stats, "seed": min(pooled), "games": sorted(pooled),
             "pooled_from": [str(folder) for folder in folders],
             "commands": [result.get("command") for result in results],

@@ -586,7 +586,7 @@ def test_evaluations_of_different_games_pool_into_one_row(pong_run, tmp_path):
     evaluate_in(pong_run, tmp_path / "second", episodes=2, seed=3, **options)
     pooled = pool_evaluations([tmp_path / "first", tmp_path / "second"])
     for key in ("scores", "lengths", "decisions", "score_mean", "score_sem", "episodes", "truncated_episodes",
-                "distinct_games", "seed"):
+                "distinct_games", "seed", "planner", "model"):
         assert pooled[key] == straight[key], key
     assert pooled["games"] == [1, 2, 3, 4] and len(pooled["commands"]) == 2
 

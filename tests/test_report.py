@@ -407,6 +407,7 @@ def test_evaluations_of_every_schema_name_planner_and_model():
     """evaluation.json names the planner and its model under "planner" and "model"; files written before
     (the model's name under "planner", the planner under "search", or no planner at all: the tree) read the same."""
     from gantree.report.scan import Evaluation
+    from gantree.results import planner_and_model
 
     rows = [({"planner": "mcts", "model": "gan", "depth": 2}, ("mcts", "gan")),
             ({"planner": "gan", "search": "mcts", "depth": 2}, ("mcts", "gan")),
@@ -418,3 +419,5 @@ def test_evaluations_of_every_schema_name_planner_and_model():
         evaluation = Evaluation(Path("e"), data)
         assert (evaluation.planner, evaluation.model) == expected, data
     assert Evaluation(Path("e"), rows[3][0]).label == Evaluation(Path("e"), rows[5][0]).label == "DQN"
+    old = {"planner": "gan", "search": "tree", "scores": [1.0]}  # a pooled older file is written in today's names
+    assert planner_and_model(old) == ("tree", "gan")

@@ -14,6 +14,7 @@ from typing import Any
 from ..files import read_json, read_json_lines
 from ..models.kinds import BUILT_IN_DYNAMICS, MODEL_KINDS, SHUFFLED
 from ..planning.rule import describe_member_rules, describe_rule
+from ..results import planner_and_model
 
 GAME_ORDER = ("pong", "breakout", "ms_pacman", "beam_rider")
 """The paper's games, in its order; other games follow alphabetically."""
@@ -73,16 +74,12 @@ class Evaluation:
     @property
     def planner(self) -> str:
         """The planner's registry name (``none``: the DQN alone; ``tree``, ``mcts``, ``consensus``)."""
-        if "model" in self.data:
-            return str(self.data.get("planner", "none"))
-        if "search" in self.data:  # files before the model had its own key held its name under "planner"
-            return str(self.data["search"])
-        return "none" if str(self.data.get("planner", "none")) == "none" else "tree"  # files before MCTS
+        return planner_and_model(self.data)[0]
 
     @property
     def model(self) -> str:
         """The name of the model the planner plans over (``none`` for the DQN alone; ``gan``, ``oracle``...)."""
-        return str(self.data["model"] if "model" in self.data else self.data.get("planner", "none"))
+        return planner_and_model(self.data)[1]
 
     @property
     def label(self) -> str:
