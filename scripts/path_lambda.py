@@ -45,6 +45,7 @@ from gantree.planner_benchmark import (
 )
 from gantree.planning.rule import choose_actions, decision_scores
 from gantree.progress import progress_bar
+from gantree.provenance import git_revision
 
 LAMBDAS = (0.0, 0.25, 0.5, 0.75, 1.0)
 """The grid of lambda, the weight of the depth-2 leaf against the depth-1 node."""
@@ -164,7 +165,8 @@ def main(argv: list[str]) -> int:
     atomic_write_json(args.out / "path-lambda.json", {"states": str(args.states), "every": args.every,
                                                       "dynamics": args.dynamics, "agent": agent_file,
                                                       "ms_per_decision": float(paths["ms"]), "rows": rows,
-                                                      "command": "python scripts/path_lambda.py " + " ".join(argv)})
+                                                      "command": "python scripts/path_lambda.py " + " ".join(argv),
+                                                      "git_revision": git_revision()})
     text = (f"{len(states.split('test'))} held-out states of {args.states} (every {args.every}; fit split: "
             f"{len(states.split('fit'))}), depth 2 over {args.dynamics}, agent {agent_file}, "
             f"{float(paths['ms']):.0f} ms per decision\n\n{table(rows)}\n")
