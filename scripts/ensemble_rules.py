@@ -3,7 +3,7 @@
     python scripts/ensemble_rules.py --states STATES --depth 1 --out OUT \
         --dynamics pretrained/breakout/planning.pt results/breakout/planner-benchmark/sibling-reader/model.pt
 
-Each model's tree is run alone from every state (w = 1, tau = 0, as ``gantree eval-planner`` does; the
+Each model's tree is run alone from every state (every n-th with ``--every``; w = 1, tau = 0, as ``gantree eval-planner`` does; the
 root values are kept in OUT/values-<model digest>-d<depth>.npz, so another run over some of the same models
 in the same OUT plans nothing again). Then,
 fitted on the fit split (even games) and reported on the test split (odd games), against the oracle tree
@@ -53,17 +53,17 @@ SPREADS = (0.0, 0.5, 1.0, 2.0, 4.0)
 """The grid of k, the disagreement multiplier of the widened rule."""
 
 
-def member_values(states, qnet, dynamics: str, depth: int, out: Path, agent_file: str) -> PlannerValues:
+def member_values(states, qnet, dynamics: str, depth: int, out: Path, agent_file: str, every: int = 1) -> PlannerValues:
     """The tree's root values over ``dynamics`` from every state (cached in ``out``, by the model's digest
-    and the depth)."""
-    key = {"dynamics_sha1": file_digest(dynamics), "depth": depth, "states": len(states)}
+    and the depth; ``every``: the states are every n-th of the set)."""
+    key = {"dynamics_sha1": file_digest(dynamics), "depth": depth, "states": len(states), **({"every": every} if every > 1 else {})}
     cache = out / f"values-{key['dynamics_sha1']}-d{depth}.npz"
     if cache.exists():
         stored = np.load(cache, allow_pickle=False)
         if json.loads(str(stored["key"])) == key:
             return PlannerValues(Path(dynamics).stem, depth, stored["values"], float(stored["q_scale"]),
                                  str(stored["mode"]), float(stored["ms"]))
-    values = plan_states(states, qnet, dynamics, depth, agent_file=Path(agent_file), progress=sys.stderr.isatty())
+    values = plan_states(states, qnet, dynamics, depth, agent_file=Path(agent_file), progress=True)
     np.savez(cache, key=json.dumps(key), values=values.values, q_scale=values.q_scale, mode=values.value_mode,
              ms=values.ms_per_decision)
     return values
@@ -138,19 +138,23 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--states", type=Path, required=True, help="a state set of gantree eval-planner")
     parser.add_argument("--dynamics", nargs="+", required=True, help="two or more dynamics checkpoints")
     parser.add_argument("--depth", type=int, default=1)
+    parser.add_argument("--every", type=int, default=1, help="every n-th state of the set (as eval-planner's)")
     parser.add_argument("--agent", help="the agent whose Q-network plans (default: the state set's)")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     try:
         if len(args.dynamics) < 2:
             raise UsageError("an ensemble needs two or more --dynamics")
+        if args.every < 1:
+            raise UsageError(f"--every must be >= 1, got {args.every}")
         states = load_states(args.states)
+        states = states.subset(np.arange(0, len(states), args.every))
         if args.depth not in states.oracle:
             raise UsageError(f"{args.states} is labelled at depths {sorted(states.oracle)}, not {args.depth}")
         agent_file = args.agent or states.meta["config"]["agent"]
         qnet = load_agent(agent_file).qnet
         args.out.mkdir(parents=True, exist_ok=True)
-        members = [member_values(states, qnet, d, args.depth, args.out, agent_file) for d in args.dynamics]
+        members = [member_values(states, qnet, d, args.depth, args.out, agent_file, args.every) for d in args.dynamics]
         rows = rules(states, members, states.oracle[args.depth])
     except GantreeError as error:
         print(f"error: {error}", file=sys.stderr)
