@@ -4,8 +4,8 @@
 # planning, planning2, mcts, pong-mcts, four, four2, four3, four4, four5, four6, four7,
 # pong-planning-machado, pong-refit-machado, pong-cfpair-machado, beam_rider-fitted,
 # beam_rider-fitted-machado, beam_rider-fitted-machado2, ms_pacman-fitted, ms_pacman-fitted2, breakout-eps, breakout-d2-eps, breakout-d2-machado
-# (run two at a time, one per core). Skips evaluations already written, so it can
-# be rerun after a stop (a stopped row resumes: its finished games are in LABEL/episodes.jsonl);
+# (run two at a time, one per core). Skips evaluations already written with as many games, so it can
+# be rerun after a stop (a stopped row resumes: its finished games are in LABEL/episodes.jsonl; one written out with fewer games is extended);
 # after shipping a new DQN delete results/GAME/agents first.
 # WORKERS=N plays N games at a time (one process each).
 cd "$(dirname "$0")/.."
@@ -15,7 +15,9 @@ sticky="--protocol machado"
 ev() { # game label episodes args...
   game=$1; label=$2; n=$3; shift 3
   R=results/$game/agents; mkdir -p $R
-  [ -f $R/$label/evaluation.json ] && return
+  # done when its evaluation.json holds n games or more; one of fewer (a stopped row written out) is extended
+  have=$(python3 -c "import json, sys; print(json.load(open(sys.argv[1]))['episodes'])" $R/$label/evaluation.json 2>/dev/null || echo 0)
+  [ "$have" -ge "$n" ] && return
   OMP_NUM_THREADS=1 .venv/bin/gantree evaluate --agent pretrained/$game/dqn.pt --episodes $n --out $R/$label \
     --resume ${WORKERS:+--workers $WORKERS} "$@" >> $R/$label.log 2>&1
 }
