@@ -96,8 +96,9 @@ def rules(states, paths: dict[str, np.ndarray]) -> list[dict]:
 
     def candidates(lams):
         for lam in lams:
+            values = root_values(paths, lam)[fit]  # once per lambda, not per blend
             for blend in BLENDS:
-                scores = decision_scores(q[fit], root_values(paths, lam)[fit], blend, q_scale)
+                scores = decision_scores(q[fit], values, blend, q_scale)
                 for tau in TOLERANCES:  # the setting's last entry: a tie prefers the larger lambda
                     yield (blend, tau, 1.0 - lam), choose_actions(scores, states.greedy[fit], tau)
 
