@@ -270,6 +270,19 @@ def load_states(folder: str | Path) -> StateSet:
     return states
 
 
+def select_states(states: StateSet, every: int, depths: Iterable[int], folder: str | Path) -> StateSet:
+    """Every ``every``-th state of ``states`` (read from ``folder``), checked to be labelled at ``depths``."""
+    if every < 1:
+        raise UsageError(f"--every must be >= 1, got {every}")
+    if every > 1:
+        states = states.subset(np.arange(0, len(states), every))
+    missing = [d for d in depths if d not in states.oracle]
+    if missing:
+        raise UsageError(f"{folder} is labelled at depths {sorted(states.oracle)}, not {missing}: make a state "
+                         "set with those depths in --label-depths")
+    return states
+
+
 # ---------------------------------------------------------------------------------------------
 # Planning from the states, and the metrics of a decision rule
 # ---------------------------------------------------------------------------------------------
@@ -296,19 +309,16 @@ class PlannerValues:
     """A learned model's: ``bf16`` or ``fp32`` (``None``: copy-last, no network)."""
 
 
-def plan_states(states: StateSet, qnet, dynamics, depth: int, planner: str = "tree",
-                options: dict[str, Any] | None = None, progress: bool = True,
-                agent_file: Path | None = None, bf16: bool | None = None) -> PlannerValues:
-    """Run planner ``planner`` alone (w = 1, tau = 0; the tree to ``depth``, MCTS to at most ``depth`` with
-    its own ``options``) over ``dynamics`` (a checkpoint path, ``copy`` or a Dynamics; never the oracle) from every
-    state, discounting as the oracle labels were (the state set's gamma). ``agent_file``: the agent behind
-    ``qnet``, checked against a model's value reader; ``bf16``: a learned model's precision (default: the
-    device's native one)."""
+def benchmark_planner(states: StateSet, qnet, dynamics, depth: int, planner: str = "tree",
+                      options: dict[str, Any] | None = None, agent_file: Path | None = None,
+                      bf16: bool | None = None) -> tuple[str, Any, Planner]:
+    """The model's name, the model, and planner ``planner`` alone (w = 1, tau = 0) over it, as
+    :func:`plan_states` plans with (its arguments), checked against the state set (the past actions the model
+    sees)."""
     if str(dynamics) == "oracle":
         raise UsageError("the oracle labels the states; it is not a model to benchmark")
     if not planner_entry(planner).needs_model:
         raise UsageError(f"planner {planner!r} plans over no model; the benchmark's DQN-alone row is the DQN")
-    gamma = states.meta["config"]["gamma"]
     if not isinstance(dynamics, str | Path):  # a Dynamics object
         name = getattr(dynamics, "name", type(dynamics).__name__)
     else:
@@ -318,11 +328,23 @@ def plan_states(states: StateSet, qnet, dynamics, depth: int, planner: str = "tr
     model = resolve_dynamics(dynamics, None, qnet.cfg, states.meta["game"], planner)
     if agent_file is not None:
         check_value_reader(model, agent_file)
-    search = build_planner(qnet, planner, depth, model, game=states.meta["game"], gamma=gamma,
+    search = build_planner(qnet, planner, depth, model, game=states.meta["game"], gamma=states.meta["config"]["gamma"],
                            tie_tolerance=0.0, blend=1.0, **(options or {}))
     if search.actions_kept > states.actions.shape[1]:
         raise UsageError(f"the {name} model sees {search.model.action_history} actions; the state set keeps "
                          f"{states.actions.shape[1]} past ones")
+    return name, model, search
+
+
+def plan_states(states: StateSet, qnet, dynamics, depth: int, planner: str = "tree",
+                options: dict[str, Any] | None = None, progress: bool = True,
+                agent_file: Path | None = None, bf16: bool | None = None) -> PlannerValues:
+    """Run planner ``planner`` alone (w = 1, tau = 0; the tree to ``depth``, MCTS to at most ``depth`` with
+    its own ``options``) over ``dynamics`` (a checkpoint path, ``copy`` or a Dynamics; never the oracle) from every
+    state, discounting as the oracle labels were (the state set's gamma). ``agent_file``: the agent behind
+    ``qnet``, checked against a model's value reader; ``bf16``: a learned model's precision (default: the
+    device's native one)."""
+    name, model, search = benchmark_planner(states, qnet, dynamics, depth, planner, options, agent_file, bf16)
     values, seconds, mode = [], [], "q"
     bar = progress_bar(len(states), f"{name} {search.describe()}", "state", enabled=progress)
     for s in range(len(states)):
@@ -525,15 +547,7 @@ def _benchmark_states(cfg: EvalPlannerConfig, depths: list[int]) -> StateSet:
     states = load_states(cfg.states)
     if not made_here:
         _check_state_flags(cfg, states.meta)
-    if cfg.every < 1:
-        raise UsageError(f"--every must be >= 1, got {cfg.every}")
-    if cfg.every > 1:
-        states = states.subset(np.arange(0, len(states), cfg.every))
-    missing = [d for d in depths if d not in states.oracle]
-    if missing:
-        raise UsageError(f"{cfg.states} is labelled at depths {sorted(states.oracle)}, not {missing}: make a state "
-                         "set with those depths in --label-depths")
-    return states
+    return select_states(states, cfg.every, depths, cfg.states)
 
 
 _STATE_FLAGS = {"num_states": "count", "state_protocol": "protocol", "state_seed": "seed",

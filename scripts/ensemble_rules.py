@@ -45,6 +45,7 @@ from gantree.planner_benchmark import (
     overrides_cell,
     plan_states,
     precision_cell,
+    select_states,
     share_cell,
 )
 from gantree.planning.rule import choose_actions, decision_scores
@@ -145,12 +146,7 @@ def main(argv: list[str]) -> int:
     try:
         if len(args.dynamics) < 2:
             raise UsageError("an ensemble needs two or more --dynamics")
-        if args.every < 1:
-            raise UsageError(f"--every must be >= 1, got {args.every}")
-        states = load_states(args.states)
-        states = states.subset(np.arange(0, len(states), args.every))
-        if args.depth not in states.oracle:
-            raise UsageError(f"{args.states} is labelled at depths {sorted(states.oracle)}, not {args.depth}")
+        states = select_states(load_states(args.states), args.every, [args.depth], args.states)
         agent_file = args.agent or states.meta["config"]["agent"]
         qnet = load_agent(agent_file).qnet
         args.out.mkdir(parents=True, exist_ok=True)

@@ -28,19 +28,20 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from gantree.agents import build_planner, check_value_reader, load_agent, resolve_dynamics
+from gantree.agents import load_agent
 from gantree.errors import GantreeError, UsageError
 from gantree.files import atomic_write, atomic_write_json, atomic_write_text, file_digest
-from gantree.models.learned import load_dynamics
 from gantree.planner_benchmark import (
     BLENDS,
     TOLERANCES,
+    benchmark_planner,
     best_rule,
     by_value_cell,
     decision_metrics,
     load_states,
     overrides_cell,
     precision_cell,
+    select_states,
     share_cell,
 )
 from gantree.planning.rule import choose_actions, decision_scores
@@ -54,15 +55,11 @@ DEPTH = 2
 
 def plan_paths(states, qnet, dynamics: str, agent_file: str, bf16: bool) -> dict[str, np.ndarray]:
     """Per state: the tree's leaf values float64 [S, A, A] and the depth-1 nodes' V1 float64 [S, A]."""
-    model = resolve_dynamics(load_dynamics(dynamics, bf16=bf16, device="cpu"), None, qnet.cfg, states.meta["game"],
-                             "tree")
-    check_value_reader(model, Path(agent_file))
-    search = build_planner(qnet, "tree", DEPTH, model, game=states.meta["game"],
-                           gamma=states.meta["config"]["gamma"], tie_tolerance=0.0, blend=1.0)
+    name, _, search = benchmark_planner(states, qnet, dynamics, DEPTH, agent_file=Path(agent_file), bf16=bf16)
     count, actions = len(states), qnet.cfg.num_actions
     leaves, first = np.zeros((count, actions, actions)), np.zeros((count, actions))
     seconds = []
-    bar = progress_bar(count, f"{Path(dynamics).stem} tree d=2 paths", "state", enabled=True)
+    bar = progress_bar(count, f"{name} tree d=2 paths", "state", enabled=True)
     for s in range(count):
         past = states.actions[s, states.actions.shape[1] - search.actions_kept:] if search.actions_kept else None
         plan = search.plan(states.frames[s], past)
@@ -142,12 +139,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     try:
-        if args.every < 1:
-            raise UsageError(f"--every must be >= 1, got {args.every}")
-        states = load_states(args.states)
-        if DEPTH not in states.oracle:
-            raise UsageError(f"{args.states} is labelled at depths {sorted(states.oracle)}, not {DEPTH}")
-        states = states.subset(np.arange(0, len(states), args.every))
+        states = select_states(load_states(args.states), args.every, [DEPTH], args.states)
         agent_file = args.agent or states.meta["config"]["agent"]
         key = json.dumps({"dynamics_sha1": file_digest(args.dynamics), "agent_sha1": file_digest(agent_file),
                           "states": str(args.states), "every": args.every, "count": len(states), "bf16": args.bf16})

@@ -23,6 +23,7 @@ from gantree.planner_benchmark import (
     overrides_cell,
     precision_cell,
     run_eval_planner,
+    select_states,
 )
 from gantree.planning.tree import TreeSearchConfig, choose_actions, decision_scores
 from tests.test_planning import VALUES, PathDynamics, PathQ, blank_history, planner
@@ -161,6 +162,18 @@ def test_state_set_holds_real_labelled_states(pong_states):
     with pytest.raises(UsageError, match="already holds a state set"):
         make_states(StateSetConfig(PONG_DQN, count=4, depths=(1,)), pong_states, progress=False)
 
+
+
+def test_select_states_takes_every_nth_and_checks_the_depths(pong_states):
+    states = load_states(pong_states)
+    third = select_states(states, 3, [1], pong_states)
+    assert len(third) == 8 and np.array_equal(third.frames, states.frames[::3])
+    assert np.array_equal(third.oracle[1], states.oracle[1][::3]) and np.array_equal(third.game, states.game[::3])
+    assert select_states(states, 1, [], pong_states) is states
+    with pytest.raises(UsageError, match="--every must be >= 1, got 0"):
+        select_states(states, 0, [1], pong_states)
+    with pytest.raises(UsageError, match=r"labelled at depths \[1\], not \[2\]"):
+        select_states(states, 2, [1, 2], pong_states)
 
 def test_eval_planner_end_to_end(pong_states, tmp_path, monkeypatch):
     cfg = EvalPlannerConfig(states=pong_states, out=tmp_path / "bench", dynamics=["copy", PONG_GAN], depth=[1],
