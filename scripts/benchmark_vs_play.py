@@ -19,7 +19,7 @@ from scipy import stats
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = {"breakout": "results/breakout/planner-benchmark", "pong": "results/pong/planner-benchmark",
-         "beam_rider": "results/beam_rider/planner-benchmark"}
+         "beam_rider": "results/beam_rider/planner-benchmark", "ms_pacman": "results/ms_pacman/planner-benchmark"}
 
 # (game, rule, benchmark json, row (dynamics path, depth) or None for an ensemble json, rule key, state set,
 #  [(agent folder, DQN folder, protocol)])
@@ -68,6 +68,12 @@ PAIRS = [
     ("beam_rider", "tree d=1 over gan.pt, fitted w 0.5, tau 0.001 (planner-benchmark/planning.pt)", "benchmark.json",
      ("pretrained/beam_rider/gan.pt", 1), "fitted", "20 games", [("tree-fitted-d1-pooled", "dqn", "paper"),
                                                      ("tree-fitted-d1-machado-pooled", "dqn-machado", "machado")]),
+    ("ms_pacman", "tree d=2 over gan.pt, ties 0.02", "benchmark.json", ("pretrained/ms_pacman/gan.pt", 2),
+     "tree_ties_0.02", "22 games, every 2nd", [("tree-gan-d2", "dqn", "paper")]),
+    ("ms_pacman", "tree d=2 over gan-agent.pt, ties 0.02", "benchmark.json", ("pretrained/ms_pacman/gan-agent.pt", 2),
+     "tree_ties_0.02", "22 games, every 2nd", [("tree-gan-agent-d2", "dqn", "paper")]),
+    ("ms_pacman", "tree d=2 over gan.pt, fitted w 0.5, tau 0 (planner-benchmark/planning.pt)", "benchmark.json",
+     ("pretrained/ms_pacman/gan.pt", 2), "fitted", "22 games, every 2nd", [("tree-fitted-d2-pooled", "dqn", "paper")]),
 ]
 
 
