@@ -341,6 +341,9 @@ def resolve_dynamics(dynamics, env=None, qnet_cfg: QNetConfig | None = None, gam
             raise UsageError(f"dynamics {type(model).__name__} is neither a Dynamics (history, action_history, "
                              "step) nor a TreeModel")
     name = getattr(model, "name", type(model).__name__)
+    model_game = getattr(model, "game", None)  # checked first: another game's model differs in everything else too
+    if game is not None and model_game is not None and model_game != game:
+        raise UsageError(f"the {name} dynamics was trained on {model_game}, the agent on {game}")
     if qnet_cfg is not None:
         shape = getattr(model, "frame_shape", None)
         if shape is not None and tuple(shape) != tuple(qnet_cfg.frame_shape):
@@ -349,9 +352,6 @@ def resolve_dynamics(dynamics, env=None, qnet_cfg: QNetConfig | None = None, gam
         actions = getattr(model, "num_actions", None)
         if actions is not None and actions != qnet_cfg.num_actions:
             raise UsageError(f"the {name} dynamics has {actions} actions, the agent {qnet_cfg.num_actions}")
-    model_game = getattr(model, "game", None)
-    if game is not None and model_game is not None and model_game != game:
-        raise UsageError(f"the {name} dynamics was trained on {model_game}, the agent on {game}")
     return model
 
 

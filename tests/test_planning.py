@@ -501,6 +501,14 @@ def test_bad_inputs():
         two_actions.plan(blank_history(), actions=[7])
 
 
+
+def test_a_model_of_another_game_is_refused_by_its_game():
+    """A Breakout model under the Pong agent: the error names the games, not only the action counts."""
+    from gantree.agents import load_agent
+
+    with pytest.raises(UsageError, match="the gan dynamics was trained on breakout, the agent on pong"):
+        load_agent("pretrained/pong/dqn.pt", planner="tree", dynamics="pretrained/breakout/gan.pt")
+
 def test_q_network_action_count_mismatch():
     with pytest.raises(UsageError, match=r"Q-network returned \(1, 4\) for 1 histories; expected \[1, 6\]"):
         planner(CopyLastDynamics(), constant_q(0, 4), 6).plan(blank_history())
