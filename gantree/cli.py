@@ -477,6 +477,19 @@ def repeated_flag(argv: list[str]) -> str | None:
     return None
 
 
+def unknown_command(args: list[str]) -> str | None:
+    """The error for a first argument that is no subcommand (tyro's own lists every later token as
+    misplaced), with the closest commands; ``None`` when it is one, or a flag."""
+    import difflib
+
+    if not args or args[0].startswith("-") or args[0] in SUBCOMMANDS:
+        return None
+    close = difflib.get_close_matches(args[0], SUBCOMMANDS, n=3)
+    hint = (f"did you mean {', '.join(close[:-1])} or {close[-1]}?" if len(close) > 1 else f"did you mean {close[0]}?"
+            if close else f"commands: {', '.join(SUBCOMMANDS)}")
+    return f"unknown command {args[0]!r}; {hint}"
+
+
 def one_line_error(box: str) -> str:
     """tyro's boxed parse error as one line: the message, and its "Perhaps you meant" flags or the
     subcommand closest to an unknown one as a "did you mean" hint."""
@@ -512,6 +525,10 @@ def parse(argv: list[str] | None) -> object:
     import io
     import os
 
+    unknown = unknown_command(list(argv if argv is not None else sys.argv[1:]))
+    if unknown is not None:
+        print(f"gantree: error: {unknown}", file=sys.stderr)
+        raise SystemExit(2)
     flag = repeated_flag(list(argv if argv is not None else sys.argv[1:]))
     if flag is not None:
         print(f"gantree: error: {flag} given twice; a list option takes all its values after one flag "

@@ -235,6 +235,8 @@ def test_cli_start_up_imports_neither_torch_nor_matplotlib(tmp_path, args):
     (["evalute"], "did you mean evaluate?"),
     (["train-agent", "--out", "x", "--gmae", "pong"], "did you mean --game?"),
     (["xyzzy"], "commands: games, collect, info"),
+    (["train-dqn", "--game", "pong", "--out", "x"], "unknown command 'train-dqn'; did you mean train-model, "
+                                                    "train-agent or train-reward?"),
 ])
 def test_parse_errors_keep_tyros_hints_on_one_line(args, hint):
     one_line_error(gantree(*args), 2, hint)
