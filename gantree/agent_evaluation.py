@@ -14,7 +14,6 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from .agents import Agent, AgentBatch, load_agent
@@ -31,7 +30,7 @@ from .planning.rule import describe_member_rules, describe_rule
 from .playing import evaluate_agent, evaluation_settings, game_statistics, play_games
 from .processes import die_with_parent
 from .progress import GameProgress
-from .results import planner_and_model
+from .results import games_played, override_share, planner_and_model, standard_error
 from .shipped import resolve_model_path
 from .video import VideoWriter
 
@@ -243,9 +242,8 @@ AGENT_TABLE_HEADER = ("| game | agent | raw score (mean ± std) | s.e. | episode
 
 def agent_table_row(result: dict[str, Any]) -> str:
     """The agent-table row of an evaluation (what evaluation.json holds; older files lack the blend, the
-    standard error and the override rate: the blend is then 1, the others are computed or shown as -). The
-    overrides column gives the share of planned decisions that override the DQN, and where the log counted
-    them the effective ones: overrides whose action leads the emulator elsewhere than the DQN's would."""
+    standard error and the override rate: the blend is then 1, the others are computed or shown as -); the
+    overrides column is :func:`gantree.results.override_share`."""
     planned = result.get("depth", 0) > 0
     what = "DQN"
     if planned:
@@ -258,21 +256,8 @@ def agent_table_row(result: dict[str, Any]) -> str:
     if result.get("epsilon"):  # random actions besides the agent's: another agent than the greedy one
         what += f", epsilon {result['epsilon']:g}"
     what += {"bf16": ", the model in bf16", "mixed": ", models in bf16 and fp32"}.get(result.get("dynamics_precision"), "")
-    notes, episodes = [], result["episodes"]
-    if result["truncated_episodes"]:
-        notes.append(f"{result['truncated_episodes']} cut at {result['max_episode_steps']:,} steps")
-    if result.get("distinct_games") is not None and result["distinct_games"] < episodes:
-        notes.append(f"{result['distinct_games']} distinct")
-    games = f"{episodes} ({'; '.join(notes)})" if notes else str(episodes)
-    scores = np.asarray(result["scores"], dtype=np.float64)
-    sem = result.get("score_sem")
-    if sem is None and len(scores) > 1:
-        sem = float(scores.std(ddof=1) / np.sqrt(len(scores)))
-    rate = result.get("override_rate")
-    overrides = "-" if not planned or rate is None else f"{100 * rate:.1f}%"
-    effective = result.get("effective_override_rate")
-    if planned and rate and effective is not None:  # overrides to a twin action change nothing
-        overrides += f" ({100 * effective:.1f}% effective)"
+    sem = standard_error(result)
+    games, overrides = games_played(result), override_share(result)
     return (f"| {result['game']} | {what} | {result['score_mean']:.1f} ± {result['score_std']:.1f} | "
             f"{'-' if sem is None else f'{sem:.1f}'} | {games} | {overrides} | {result['latency_ms']['mean']:.1f} ms |")
 

@@ -63,15 +63,17 @@ def write_metrics_json(folder: Path, game="pong", horizon=10) -> dict:
     return json.loads(text)
 
 
-def write_evaluation_json(folder: Path, planner="none", depth=0, dynamics=None, scores=(-21.0, -19.0)) -> None:
-    """An evaluation.json with the keys of ``evaluate_agent`` plus those ``gantree evaluate`` adds."""
+def write_evaluation_json(folder: Path, planner="none", depth=0, dynamics=None, scores=(-21.0, -19.0),
+                          **extra) -> None:
+    """An evaluation.json with the keys of ``evaluate_agent`` plus those ``gantree evaluate`` adds
+    (``extra``: more, or others)."""
     folder.mkdir(parents=True)
     result = {"episodes": len(scores), "seed": 0, "epsilon": 0.0, "planner": planner, "depth": depth,
               "scores": list(scores), "lengths": [800] * len(scores), "score_mean": float(np.mean(scores)),
               "score_std": float(np.std(scores)), "truncated_episodes": 0, "decisions": 1600,
               "latency_ms": {"mean": 1.2, "p50": 1.1, "p95": 2.5}, "game": "pong", "protocol": "paper",
               "noop_max": 30, "dynamics": dynamics, "agent_path": "runs/dqn0",
-              "command": f"gantree evaluate --agent runs/dqn0 --out {folder}", "git_revision": "def5678"}
+              "command": f"gantree evaluate --agent runs/dqn0 --out {folder}", "git_revision": "def5678", **extra}
     (folder / "evaluation.json").write_text(json.dumps(result, indent=2) + "\n")
 
 
@@ -123,6 +125,9 @@ def results(tmp_path_factory):
     write_evaluation_json(results / "eval" / "dqn", scores=(-21.0, -19.0))
     write_evaluation_json(results / "eval" / "oracle", planner="oracle", depth=1, dynamics="oracle",
                           scores=(15.0, 17.0))
+    write_evaluation_json(results / "eval" / "gan-machado", planner="tree", depth=2, dynamics="runs/gan/model.pt",
+                          scores=(5.0, 9.0, 9.0), model="gan", protocol="machado", blend=0.5, tie_tolerance=0.0,
+                          override_rate=0.4, effective_override_rate=0.3, distinct_games=2)
     runs = root / "runs"
     write_agent_run(runs / "dqn0", 0, [-21.0, -18.0, -15.0])
     write_agent_run(runs / "dqn1", 1, [-20.0, -16.0, -11.0], finished=False)
@@ -209,6 +214,11 @@ def test_figures_scores_curves_and_missing_parts(results):
     # Scores: DQN and the oracle labelled as the real emulator, with p50 / p95 latency.
     assert row_with(page, "Pong", "DQN", "-20.0 \u00b1 1.0", "1.10 / 2.50")
     assert row_with(page, f"DQN + tree d=1 over {ORACLE}", "16.0 \u00b1 1.0")
+    # A learned model's row names its file, the protocol, the standard error, distinct games and overrides.
+    learned = row_with(page, "DQN + tree d=2 over gan (w 0.5, strict argmax)", "runs/gan/model.pt", "machado")
+    assert "7.7 \u00b1 1.9" in learned and " 1.3 " in learned and "3 (2 distinct)" in learned
+    assert "40.0% (30.0% effective)" in learned
+    assert row_with(page, "Pong", "DQN", "paper", "-20.0 \u00b1 1.0", " 1.0 ", "\u2014")
     assert "def5678" in page
     # Curves: two DQN seeds (mean of their last evals -13.0, std 2.0), one oracle-tree run; the cut line is ignored.
     assert "Figure 5 (Pong)" in page and "band = its 95% stratified-bootstrap" in page

@@ -37,6 +37,7 @@ from ..errors import UsageError
 from ..evaluation import iqm_interval
 from ..files import atomic_write_text, read_json
 from ..models.kinds import SHUFFLED
+from ..results import games_played, override_share, protocol_played, standard_error
 from .plots import PLOT_DPI, agent_groups, curve_figure, draw_plan, finish_axes
 from .scan import (
     MODEL_NOTES,
@@ -378,18 +379,27 @@ def _section_scores(found: Found) -> str:
     for evaluation in found.evaluations:
         d = evaluation.data
         latency = d.get("latency_ms") if isinstance(d.get("latency_ms"), dict) else {}
-        rows.append([_e(game_name(str(d.get("game")))), _e(evaluation.label),
-                     f"{_num(d.get('score_mean'), 1)} \u00b1 {_num(d.get('score_std'), 1)}", _e(d.get("episodes", "?")),
-                     f"{_num(latency.get('p50'))} / {_num(latency.get('p95'))}", _e(evaluation.path)])
+        learned = d.get("dynamics") if evaluation.model not in ("copy", "oracle", "none") else None
+        rows.append([_e(game_name(str(d.get("game")))), _e(evaluation.label), _e(learned or "\u2014"),
+                     _e(protocol_played(d)),
+                     f"{_num(d.get('score_mean'), 1)} \u00b1 {_num(d.get('score_std'), 1)}",
+                     _num(standard_error(d), 1), _e(games_played(d) if "episodes" in d else "?"),
+                     _e("\u2014" if override_share(d) == "-" else override_share(d)),
+                     f"{_num(latency.get('p50'))} / {_num(latency.get('p95'))}",
+                     _e(evaluation.path)])
         sources.append((str(evaluation.path), {
             "command": d.get("command"), "git revision": d.get("git_revision"),
             "config": {"agent_path": d.get("agent_path"), "planner": evaluation.planner, "model": evaluation.model,
                        **{k: d.get(k) for k in ("depth", "dynamics", "protocol", "noop_max", "epsilon", "seed",
                                                 "episodes") if k in d}}}))
-    table = _table(["game", "agent", "raw score (mean \u00b1 std over episodes)", "episodes",
-                    "ms per decision (p50 / p95)", "source"], rows,
-                   caption="Full games, raw (unclipped) scores. The oracle plans on the real emulator: an upper "
-                           "bound for tree search, not a learned model.", classes={1: "t", 5: "t"})
+    table = _table(["game", "agent", "learned model", "protocol", "raw score (mean \u00b1 std over games)", "s.e.",
+                    "games", "overrides of the DQN", "ms per decision (p50 / p95)", "source"], rows,
+                   caption="Full games, raw (unclipped) scores; s.e.: the standard error of the mean; games: "
+                           "distinct ones where fewer (a deterministic protocol replays a game when two seeds draw "
+                           "the same no-op count); overrides: the share of decisions where the planner chose "
+                           "another action than the DQN's greedy one (effective: one that leads the emulator "
+                           "elsewhere). The oracle plans on the real emulator: an upper bound for tree search, "
+                           "not a learned model.", classes={1: "t", 2: "t", 9: "t"})
     return head + table + _provenance(sources)
 
 
