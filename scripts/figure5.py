@@ -46,8 +46,8 @@ def main() -> None:
             seed = run.config.get("seed")
             records.append({"game": game, "agent": run.label, "seed": seed, "folder": str(run.folder),
                             "finished": run.finished, "agent_steps_planned": run.config.get("agent_steps"),
-                            "evaluations": [{k: e.get(k) for k in ("agent_steps", "frames", "scores", "score_mean")}
-                                            for e in run.evals]})
+                            "evaluations": [{k: e[k] for k in ("agent_steps", "frames", "scores", "score_mean",
+                                                               "latency_ms_mean") if k in e} for e in run.evals]})
             for e in run.evals:
                 lines.append(f"| {game} | {run.label} | {seed} | {e['agent_steps']:,} | "
                              f"{', '.join(f'{s:g}' for s in e['scores'])} | {e['score_mean']:.1f} |")

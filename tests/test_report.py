@@ -10,6 +10,7 @@ import io
 import json
 import re
 import subprocess
+import sys
 from dataclasses import asdict
 from html.parser import HTMLParser
 from pathlib import Path
@@ -431,3 +432,29 @@ def test_evaluations_of_every_schema_name_planner_and_model():
     assert Evaluation(Path("e"), rows[3][0]).label == Evaluation(Path("e"), rows[5][0]).label == "DQN"
     old = {"planner": "gan", "search": "tree", "scores": [1.0]}  # a pooled older file is written in today's names
     assert planner_and_model(old) == ("tree", "gan")
+
+
+def test_figure5s_curves_json_stands_for_runs_no_longer_kept(tmp_path):
+    """scripts/figure5.py's curves.json alone gives the same Figure 5 table as its run folders; given beside
+    them, each run is shown once (from its folder)."""
+    runs = tmp_path / "runs"
+    write_agent_run(runs / "dqn0", 0, [-21.0, -18.0, -15.0])
+    write_agent_run(runs / "dqn1", 1, [-20.0, -16.0, -11.0], finished=False)
+    out = tmp_path / "figure5"
+    script = Path(__file__).resolve().parents[1] / "scripts" / "figure5.py"
+    done = subprocess.run([sys.executable, str(script), str(runs / "dqn0"), str(runs / "dqn1"), "--out", str(out)],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+
+    def figure5_rows(inputs):
+        page = build_report(inputs, tmp_path / f"r{len(list(tmp_path.glob('r*.html')))}.html").read_text()
+        section = page[page.index('id="curves"'):page.index('id="plan"')]
+        return [r for r in rows(section) if "seed 0:" in r], section
+
+    from_runs, _ = figure5_rows([runs])
+    from_record, section = figure5_rows([out])
+    assert from_record == from_runs and len(from_runs) == 1
+    assert "-13.0 \u00b1 2.0; IQM -13.0 [-15.0, -11.0]" in from_record[0] and "1 of 2" in from_record[0]
+    assert "1 agent step = 4 emulator frames" in section and "figure5.py kept this run" in section
+    both, section = figure5_rows([runs, out])
+    assert both == from_runs and "figure5.py kept this run" not in section

@@ -459,6 +459,9 @@ def _run_provenance(run: AgentRun) -> dict[str, Any]:
     before that file, the command rebuilt from its config.json."""
     c = run.config
     config = {k: v for k, v in c.items() if k not in ("env_settings", "qnet")}
+    if run.source is not None:
+        return {"command": f"not recorded: scripts/figure5.py kept this run's evaluations in {run.source}, not its "
+                           "command", "git revision": None, "config": config}
     if run.starts:
         def since(start):
             return f" (from agent step {int(start['agent_steps']):,}, {start.get('started', '?')})"

@@ -7,6 +7,7 @@ Nothing here imports torch or matplotlib.
 from __future__ import annotations
 
 import os
+import statistics
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -110,6 +111,9 @@ class AgentRun:
     starts: list[dict[str, Any]] = field(default_factory=list)
     """The records of provenance.jsonl: what trained the run from which agent step on (command, git
     revision, time); empty for runs from before the file existed."""
+    source: Path | None = None
+    """The ``curves.json`` of ``scripts/figure5.py`` the run was read from, where its own folder is not
+    among the inputs (``None``: read from the run folder)."""
 
 
 @dataclass
@@ -219,6 +223,8 @@ def scan(inputs: list[Path]) -> Found:
             _add(found, path, _evaluation)
         elif name == "metrics.jsonl":
             _add(found, path, _agent_run)
+        elif name == "curves.json":
+            _add(found, path, _curve_records)
         elif name == "plan.png":
             _add(found, path, _plan)
         elif name in ("figure3.png", "figure4.png", "rollout.gif"):
@@ -227,6 +233,9 @@ def scan(inputs: list[Path]) -> Found:
             if name == "figure4.png":
                 data = read_json(path.with_suffix(".json"))
                 figures.figure4_json = data if isinstance(data, dict) else None
+    folders = {(run.game, run.label, run.config.get("seed")) for run in found.runs if run.source is None}
+    found.runs = [run for run in found.runs if run.source is None  # a run folder given beside its record wins
+                  or (run.game, run.label, run.config.get("seed")) not in folders]
     found.figures = sorted(figure_sets.values(), key=lambda f: str(f.folder))
     found.predictions.sort(key=lambda p: (game_key(p.game), str(p.path)))
     found.evaluations.sort(key=lambda e: (game_key(str(e.data.get("game", ""))), label_key(e.label), str(e.path)))
@@ -308,3 +317,27 @@ def _plan(found: Found, path: Path) -> None:
     if not isinstance(data, dict):
         raise SkipFile("plan.png without a readable plan.json beside it")
     found.plans.append(PlanFile(png=path, data=data))
+
+
+def _curve_records(found: Found, path: Path) -> None:
+    """The runs a ``curves.json`` of ``scripts/figure5.py`` records (game, agent, seed, finished, and every
+    evaluation's agent steps, frames and game scores), for results that keep that file, not the runs."""
+    data = read_json(path)
+    keys = ("game", "agent", "seed", "folder", "finished", "evaluations")
+    if not isinstance(data, list) or not data or not all(isinstance(r, dict) and all(k in r for k in keys)
+                                                         for r in data):
+        raise SkipFile("not a curves.json of scripts/figure5.py (a list of runs with game, agent, seed, evaluations)")
+    for record in data:
+        evals = [{**e, "score_std": statistics.pstdev(e["scores"])} for e in record["evaluations"]
+                 if isinstance(e, dict) and is_number(e.get("score_mean")) and is_number(e.get("agent_steps"))
+                 and e.get("scores")]
+        if not evals:
+            continue
+        config = {"game": record["game"], "seed": record["seed"], "agent_steps": record.get("agent_steps_planned")}
+        frames, steps = evals[-1].get("frames"), evals[-1]["agent_steps"]
+        if is_number(frames) and steps > 0:
+            config["env_settings"] = {"frameskip": round(frames / steps)}
+        found.runs.append(AgentRun(folder=Path(str(record["folder"])), config=config,
+                                   evals=sorted(evals, key=lambda e: e["agent_steps"]), finished=bool(record["finished"]),
+                                   game=str(record["game"]), label=str(record["agent"]), source=path))
+
