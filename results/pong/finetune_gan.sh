@@ -7,16 +7,20 @@
 #   results/pong/finetune_gan.sh cfpair    the counterfactual pixel loss two steps off the path (--sibling-horizon 2)
 #                                          on the same games collected again with 2 action pairs per step (first
 #                                          run collects them: 254 s on one AVX2 core, 300,000 extra emulator steps)
+#   results/pong/finetune_gan.sh multistep multi-step training on the agent's play (--horizon 2: the model fed its
+#                                          own first prediction, its second judged too, as a depth-2 leaf is made),
+#                                          no counterfactual loss
 # Options after the lever go to train-model (e.g. --keep-checkpoints 40). Run from the repository root;
 # resumable (rerun it).
 set -e
-lever=${1:?usage: results/pong/finetune_gan.sh cfpixel|value|cfpair}
+lever=${1:?usage: results/pong/finetune_gan.sh cfpixel|value|cfpair|multistep}
 data=~/gantree-runs/data/pong-agent-30k-cf
 case $lever in
     cfpixel) loss=(--sibling-pixel-weight 1) ;;
     value) loss=(--value-weight 300 --value-agent pretrained/pong/dqn.pt) ;;
     cfpair) loss=(--sibling-pixel-weight 1 --sibling-horizon 2); data=~/gantree-runs/data/pong-agent-30k-cfpairs ;;
-    *) echo "finetune_gan.sh: unknown lever $lever (cfpixel, value or cfpair)" >&2; exit 2 ;;
+    multistep) loss=(--horizon 2) ;;
+    *) echo "finetune_gan.sh: unknown lever $lever (cfpixel, value, cfpair or multistep)" >&2; exit 2 ;;
 esac
 cd "$(dirname "$0")/../.."
 export PYTHONPATH=$PWD  # this checkout's code, even where .venv has another installed
