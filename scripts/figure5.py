@@ -17,6 +17,7 @@ import json
 import shutil
 from pathlib import Path
 
+from gantree.files import atomic_write_text
 from gantree.report.plots import PLOT_DPI, curve_figure
 from gantree.report.scan import game_key, scan
 
@@ -26,21 +27,14 @@ def mean_of_evaluations(record: dict) -> float:
     return sum(e["score_mean"] for e in record["evaluations"]) / len(record["evaluations"])
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("runs", nargs="+", type=Path)
-    parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--keep-runs", action="store_true", help="copy each run's config, metrics and summary to OUT/runs/")
-    args = parser.parse_args()
-    found = scan(args.runs)
-    if not found.runs:
-        raise SystemExit(f"error: no agent run with an evaluation under {', '.join(map(str, args.runs))}")
-    args.out.mkdir(parents=True, exist_ok=True)
+def draw_and_record(found, out: Path) -> tuple[list[dict], list[str]]:
+    """Figure 5 per game into ``out``; every run's record (curves.json) and every evaluation's table row."""
     records = []
     lines = ["| game | agent | seed | agent steps | raw score per evaluation game | mean |", "|---|---|---|---|---|---|"]
-    for game in sorted({r.game for r in found.runs}, key=game_key):
+    games = sorted({r.game for r in found.runs}, key=game_key)
+    for game in games:
         runs = sorted((r for r in found.runs if r.game == game), key=lambda r: (r.label, r.config.get("seed", 0)))
-        png = args.out / ("figure5.png" if len({r.game for r in found.runs}) == 1 else f"figure5-{game}.png")
+        png = out / ("figure5.png" if len(games) == 1 else f"figure5-{game}.png")
         curve_figure(game, runs).savefig(png, dpi=PLOT_DPI)
         for run in runs:
             seed = run.config.get("seed")
@@ -54,6 +48,11 @@ def main() -> None:
         latest = ", ".join(f"{r.evals[-1]['agent_steps']:,}" for r in runs)
         print(f"{png}: {len(runs)} runs ({sum(r.finished for r in runs)} finished, latest evaluations at "
               f"{latest} agent steps)")
+    return records, lines
+
+
+def summary_table(records: list[dict]) -> list[str]:
+    """One row per run: finished, evaluations, the last one and the mean of all."""
     summary = ["| game | agent | seed | finished | evaluations (agent steps) | last evaluation | mean of all evaluations |",
                "|---|---|---|---|---|---|---|"]
     for r in records:
@@ -61,6 +60,11 @@ def main() -> None:
         summary.append(f"| {r['game']} | {r['agent']} | {r['seed']} | {'yes' if r['finished'] else 'no'} | "
                        f"{len(r['evaluations'])} (to {last['agent_steps']:,}) | {last['score_mean']:.1f} | "
                        f"{mean_of_evaluations(r):.2f} |")
+    return summary
+
+
+def aggregate_table(records: list[dict]) -> list[str]:
+    """One row per game and agent: the means over its seeds."""
     aggregate = ["| game | agent | seeds | last evaluation, mean over seeds (each seed) | "
                  "mean of all evaluations, mean over seeds (each seed) |", "|---|---|---|---|---|"]
     for game, agent in sorted({(r["game"], r["agent"]) for r in records}):
@@ -70,15 +74,11 @@ def main() -> None:
         aggregate.append(f"| {game} | {agent} | {len(group)} | {sum(last) / len(last):.1f} "
                          f"({', '.join(f'{x:.1f}' for x in last)}) | {sum(overall) / len(overall):.2f} "
                          f"({', '.join(f'{x:.2f}' for x in overall)}) |")
-    if args.keep_runs:
-        for run in found.runs:
-            kept = args.out / "runs" / run.folder.name
-            if kept.resolve() == run.folder.resolve():
-                continue
-            kept.mkdir(parents=True, exist_ok=True)
-            for name in ("config.json", "metrics.jsonl", "summary.json"):
-                if (run.folder / name).is_file():
-                    shutil.copy2(run.folder / name, kept / name)
+    return aggregate
+
+
+def wide_table(records: list[dict]) -> list[str]:
+    """One row per evaluation step, one column per run."""
     steps = sorted({e["agent_steps"] for r in records for e in r["evaluations"]})
     columns = [f"{r['agent']} seed {r['seed']}" for r in records]
     wide = ["| agent steps | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns)]
@@ -86,11 +86,40 @@ def main() -> None:
         cells = []
         for r in records:
             score = next((e["score_mean"] for e in r["evaluations"] if e["agent_steps"] == step), None)
-            cells.append("—" if score is None else f"{score:.1f}")
+            cells.append("\u2014" if score is None else f"{score:.1f}")
         wide.append(f"| {step:,} | " + " | ".join(cells) + " |")
-    (args.out / "curves.json").write_text(json.dumps(records, indent=1) + "\n")
-    (args.out / "curves.md").write_text("\n".join(aggregate) + "\n\n" + "\n".join(wide) + "\n\n"
-                                        + "\n".join(summary) + "\n\n" + "\n".join(lines) + "\n")
+    return wide
+
+
+def keep_runs(found, out: Path) -> None:
+    """Copy each run folder's small files to OUT/runs/<its name>/ (runs read from a curves.json have none)."""
+    for run in found.runs:
+        kept = out / "runs" / run.folder.name
+        if run.source is not None or kept.resolve() == run.folder.resolve():
+            continue
+        kept.mkdir(parents=True, exist_ok=True)
+        for name in ("config.json", "metrics.jsonl", "summary.json"):
+            if (run.folder / name).is_file():
+                shutil.copy2(run.folder / name, kept / name)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", type=Path)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--keep-runs", action="store_true", help="copy each run's config, metrics and summary to OUT/runs/")
+    args = parser.parse_args()
+    found = scan(args.runs)
+    if not found.runs:
+        raise SystemExit(f"error: no agent run with an evaluation under {', '.join(map(str, args.runs))}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    records, lines = draw_and_record(found, args.out)
+    summary, aggregate = summary_table(records), aggregate_table(records)
+    if args.keep_runs:
+        keep_runs(found, args.out)
+    atomic_write_text(args.out / "curves.json", json.dumps(records, indent=1) + "\n")
+    atomic_write_text(args.out / "curves.md", "\n".join(aggregate) + "\n\n" + "\n".join(wide_table(records)) + "\n\n"
+                      + "\n".join(summary) + "\n\n" + "\n".join(lines) + "\n")
     print("\n".join(aggregate))
     print("\n".join(summary))
 
