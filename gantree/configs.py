@@ -438,7 +438,8 @@ class EvalPlannerConfig:
     states: Path
     """A state set folder (states.npz + meta.json); made first, from --agent's play, when it does not exist."""
     out: Path
-    """Folder for benchmark.json and benchmark.md."""
+    """Folder for benchmark.json and benchmark.md (a stopped run resumes from its partial/ subfolder: run the
+    same command again)."""
     dynamics: list[str] = field(default_factory=lambda: ["copy"])
     """Models to plan over: dynamics checkpoints, or copy (copy-last-frame)."""
     depth: list[int] = field(default_factory=lambda: [1])

@@ -11,6 +11,8 @@ decision-rule settings are fitted on one and reported on the other. A model that
 
 For a model and depth the benchmark plans from every state with the planner alone (w = 1, tau = 0) once,
 stores its per-action root values, and scores any decision rule from them without planning again. The
+values planned so far are kept in ``out/partial/`` every few minutes: a stopped benchmark, run again with
+the same command, plans only the states it had not reached. The
 planner is any model-based one of the registry (:mod:`gantree.planning.registry`): the tree to depth d,
 or MCTS to at most d steps down; either is judged by the oracle *tree* at depth d:
 
@@ -35,7 +37,10 @@ The emulator only labels the states here: it never feeds a learned model's decis
 
 from __future__ import annotations
 
+import hashlib
 import json
+import shutil
+import sys
 import time
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
@@ -336,25 +341,72 @@ def benchmark_planner(states: StateSet, qnet, dynamics, depth: int, planner: str
     return name, model, search
 
 
+class PartialValues:
+    """The root values planned so far by one :func:`plan_states` call, kept in a file every
+    ``every_seconds`` so that a stopped benchmark resumes where it stopped. The file is matched by a key of
+    everything the values depend on (the states, the model's digest, depth, planner, options, precision);
+    one made with another key is planned again from the start."""
+
+    def __init__(self, path: str | Path, key: dict[str, Any], every_seconds: float = 300.0):
+        self.path, self.key, self.every_seconds = Path(path), json.dumps(key, sort_keys=True, default=str), every_seconds
+        self.saved_at = time.monotonic()
+
+    def load(self) -> tuple[list[np.ndarray], list[float], str]:
+        """(root values, seconds per decision, value mode) of the states planned before, in state order."""
+        try:
+            with np.load(self.path) as data:
+                if str(data["key"]) != self.key:
+                    print(f"{self.path}: planned with other settings; planning again", file=sys.stderr)
+                    return [], [], "q"
+                return list(data["values"]), [float(x) for x in data["seconds"]], str(data["mode"])
+        except FileNotFoundError:
+            return [], [], "q"
+        except (OSError, ValueError, KeyError) as error:
+            print(f"{self.path}: unreadable ({type(error).__name__}); planning again", file=sys.stderr)
+            return [], [], "q"
+
+    def save(self, values: list[np.ndarray], seconds: list[float], mode: str, force: bool = False) -> None:
+        if not values or not (force or time.monotonic() - self.saved_at >= self.every_seconds):
+            return
+        make_folder(self.path.parent)
+        atomic_write(self.path, lambda handle: np.savez_compressed(
+            handle, key=self.key, values=np.stack(values), seconds=np.asarray(seconds), mode=mode))
+        self.saved_at = time.monotonic()
+
+
+def states_digest(states: StateSet) -> str:
+    """A digest of which states these are (their games, steps and Q-values): a subset differs from its set."""
+    digest = hashlib.sha1()
+    for array in (states.game, states.step, states.q):
+        digest.update(np.ascontiguousarray(array).tobytes())
+    return digest.hexdigest()[:16]
+
+
 def plan_states(states: StateSet, qnet, dynamics, depth: int, planner: str = "tree",
                 options: dict[str, Any] | None = None, progress: bool = True,
-                agent_file: Path | None = None, bf16: bool | None = None) -> PlannerValues:
+                agent_file: Path | None = None, bf16: bool | None = None,
+                partial: PartialValues | None = None) -> PlannerValues:
     """Run planner ``planner`` alone (w = 1, tau = 0; the tree to ``depth``, MCTS to at most ``depth`` with
     its own ``options``) over ``dynamics`` (a checkpoint path, ``copy`` or a Dynamics; never the oracle) from every
     state, discounting as the oracle labels were (the state set's gamma). ``agent_file``: the agent behind
     ``qnet``, checked against a model's value reader; ``bf16``: a learned model's precision (default: the
-    device's native one)."""
+    device's native one); ``partial``: where the values planned so far are kept (and resumed from)."""
     name, model, search = benchmark_planner(states, qnet, dynamics, depth, planner, options, agent_file, bf16)
-    values, seconds, mode = [], [], "q"
+    values, seconds, mode = partial.load() if partial is not None else ([], [], "q")
     bar = progress_bar(len(states), f"{name} {search.describe()}", "state", enabled=progress)
-    for s in range(len(states)):
+    bar.update(len(values))
+    for s in range(len(values), len(states)):
         actions = states.actions[s, states.actions.shape[1] - search.actions_kept:] if search.actions_kept else None
         plan = search.plan(states.frames[s], actions)
         values.append(plan.root_values.numpy())
         seconds.append(plan.seconds)
         mode = plan.value_mode
         bar.update(1)
+        if partial is not None:
+            partial.save(values, seconds, mode)
     bar.close()
+    if partial is not None:
+        partial.save(values, seconds, mode, force=True)  # a later row's stop keeps this one whole
     # The median: the first searches also pay for allocation and kernel selection.
     bf16 = getattr(model, "bf16", None)
     return PlannerValues(name, depth, np.stack(values), search.q_scale(mode), mode, 1e3 * float(np.median(seconds)),
@@ -623,7 +675,33 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
     if not len(fit_index) or not len(test_index):
         raise UsageError(f"{cfg.states}: the fit and test splits need states of at least two games")
     earlier = None if cfg.values_from is None else EarlierValues(cfg.values_from, states, cfg.every)
+    with writer_lock(out / PARTIAL_FOLDER, "eval-planner"):  # one run at a time resumes these
+        rows, values = _benchmark_rows(cfg, states, qnet, agent_file, earlier, depths, options, given)
+    result = {"states": str(cfg.states), "every": cfg.every, "state_meta": states.meta, "agent": str(agent_path),
+              "fit_states": int(len(fit_index)), "test_states": int(len(test_index)), "rows": rows,
+              "command": command, "git_revision": git_revision()}
+    make_folder(out)
+    atomic_write(out / "values.npz", lambda handle: np.savez_compressed(handle, **values))
+    atomic_write_json(out / "benchmark.json", result)
+    atomic_write_text(out / "benchmark.md", markdown_table(result))
+    if cfg.export is not None:
+        _export_fitted(cfg, result)
+    shutil.rmtree(out / PARTIAL_FOLDER, ignore_errors=True)  # every row is in values.npz now
+    return result
+
+
+PARTIAL_FOLDER = "partial"
+"""eval-planner's --out subfolder of the rows' values planned so far (removed when the benchmark is written)."""
+
+
+def _benchmark_rows(cfg: EvalPlannerConfig, states: StateSet, qnet, agent_file: Path,
+                    earlier: EarlierValues | None, depths: list[int], options: dict[str, Any],
+                    given: list[tuple[float, float]]) -> tuple[list[dict[str, Any]], dict[str, np.ndarray]]:
+    """Every model and depth's row of the benchmark and its root values (planned, resumed or reused)."""
+    fit_index, test_index = states.split("fit"), states.split("test")
     rows, values = [], {}
+    which = {"states": states_digest(states), "agent_sha1": file_digest(agent_file), "planner": cfg.planner,
+             "options": options}
     for dynamics in cfg.dynamics:
         defaults = None if dynamics in BUILT_IN_DYNAMICS else stored_planning_defaults(dynamics)
         precision = None if dynamics in BUILT_IN_DYNAMICS else "bf16" if resolve_bf16(cfg.bf16) else "fp32"
@@ -633,8 +711,11 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
             tree = None if earlier is None else earlier.find(dynamics, digest, depth, cfg.planner, options, precision)
             reused = tree is not None
             if tree is None:
+                partial = PartialValues(Path(cfg.out) / PARTIAL_FOLDER / f"row{len(rows)}.npz",
+                                        {**which, "dynamics": str(dynamics), "dynamics_sha1": digest, "depth": depth,
+                                         "precision": precision})
                 tree = plan_states(states, qnet, dynamics, depth, cfg.planner, options, progress=not cfg.quiet,
-                                   agent_file=agent_file, bf16=cfg.bf16)
+                                   agent_file=agent_file, bf16=cfg.bf16, partial=partial)
             fitted = fit_rule(states, tree, oracle, fit_index, cfg.min_override)
             stored = stored_rule(defaults, depth)
             values[f"row{len(rows)}"] = tree.values
@@ -649,16 +730,7 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
                          "fitted": {"blend": fitted[0], "tie_tolerance": fitted[1]},
                          "test": _rule_rows(states, tree, oracle, fitted, test_index, stored, given),
                          "fit": _rule_rows(states, tree, oracle, fitted, fit_index, stored, given)})
-    result = {"states": str(cfg.states), "every": cfg.every, "state_meta": states.meta, "agent": str(agent_path),
-              "fit_states": int(len(fit_index)), "test_states": int(len(test_index)), "rows": rows,
-              "command": command, "git_revision": git_revision()}
-    make_folder(out)
-    atomic_write(out / "values.npz", lambda handle: np.savez_compressed(handle, **values))
-    atomic_write_json(out / "benchmark.json", result)
-    atomic_write_text(out / "benchmark.md", markdown_table(result))
-    if cfg.export is not None:
-        _export_fitted(cfg, result)
-    return result
+    return rows, values
 
 
 def _check_outputs(cfg: EvalPlannerConfig) -> None:

@@ -175,6 +175,51 @@ def test_select_states_takes_every_nth_and_checks_the_depths(pong_states):
     with pytest.raises(UsageError, match=r"labelled at depths \[1\], not \[2\]"):
         select_states(states, 2, [1, 2], pong_states)
 
+
+def test_planning_the_states_resumes_where_it_stopped(pong_states, tmp_path, monkeypatch):
+    """A stopped plan_states resumes from its partial values: it plans only the states left, to the values an
+    unstopped run gives; a partial file made with other settings is planned again; a finished benchmark
+    leaves no partial values behind."""
+    import gantree.planner_benchmark as benchmark
+
+    states, qnet = load_states(pong_states), load_agent(PONG_DQN).qnet
+    whole = benchmark.plan_states(states, qnet, PONG_GAN, 1, progress=False, bf16=False)
+    real, planned, stop = benchmark.benchmark_planner, [], {"at": 10}
+
+    def counted(*args, **kwargs):
+        name, model, search = real(*args, **kwargs)
+        plan = search.plan
+
+        def plan_one(*a, **k):
+            if len(planned) == stop["at"]:
+                raise KeyboardInterrupt
+            planned.append(1)
+            return plan(*a, **k)
+
+        search.plan = plan_one
+        return name, model, search
+
+    monkeypatch.setattr(benchmark, "benchmark_planner", counted)
+    path = tmp_path / "partial" / "row0.npz"
+
+    def run(key):
+        return benchmark.plan_states(states, qnet, PONG_GAN, 1, progress=False, bf16=False,
+                                     partial=benchmark.PartialValues(path, key, every_seconds=0))
+
+    with pytest.raises(KeyboardInterrupt):
+        run({"model": "gan"})
+    stop["at"], planned[:] = None, []
+    resumed = run({"model": "gan"})
+    assert len(planned) == len(states) - 10
+    np.testing.assert_allclose(resumed.values, whole.values, atol=1e-6)
+    planned[:] = []
+    run({"model": "another"})
+    assert len(planned) == len(states)
+    monkeypatch.undo()
+    out = tmp_path / "bench"
+    run_eval_planner(EvalPlannerConfig(states=pong_states, out=out, depth=[1], quiet=True, dynamics=["copy"]))
+    assert (out / "benchmark.json").exists() and not (out / "partial").exists()
+
 def test_eval_planner_end_to_end(pong_states, tmp_path, monkeypatch):
     cfg = EvalPlannerConfig(states=pong_states, out=tmp_path / "bench", dynamics=["copy", PONG_GAN], depth=[1],
                             quiet=True, export=tmp_path / "planning.pt", bf16=False)
