@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from gantree.agents import load_agent
+from gantree.benchmark_table import by_value_cell, overrides_cell, precision_cell, share_cell
 from gantree.errors import GantreeError, UsageError
 from gantree.files import atomic_write_json, atomic_write_text, file_digest
 from gantree.planner_benchmark import (
@@ -38,15 +39,11 @@ from gantree.planner_benchmark import (
     TOLERANCES,
     PlannerValues,
     best_rule,
-    by_value_cell,
     decision_metrics,
     fit_rule,
     load_states,
-    overrides_cell,
     plan_states,
-    precision_cell,
     select_states,
-    share_cell,
 )
 from gantree.planning.rule import choose_actions, decision_scores
 

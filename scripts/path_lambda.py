@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from gantree.agents import load_agent
+from gantree.benchmark_table import by_value_cell, overrides_cell, precision_cell, share_cell
 from gantree.errors import GantreeError, UsageError
 from gantree.files import atomic_write, atomic_write_json, atomic_write_text, file_digest
 from gantree.planner_benchmark import (
@@ -36,13 +37,9 @@ from gantree.planner_benchmark import (
     TOLERANCES,
     benchmark_planner,
     best_rule,
-    by_value_cell,
     decision_metrics,
     load_states,
-    overrides_cell,
-    precision_cell,
     select_states,
-    share_cell,
 )
 from gantree.planning.rule import choose_actions, decision_scores
 from gantree.progress import progress_bar

@@ -9,19 +9,17 @@ import pytest
 import torch
 
 from gantree.agents import load_agent
+from gantree.benchmark_table import by_value_cell, overrides_cell, precision_cell
 from gantree.errors import GantreeError, UsageError
 from gantree.models.learned import load_dynamics
 from gantree.planner_benchmark import (
     EvalPlannerConfig,
     StateSetConfig,
-    by_value_cell,
     decision_metrics,
     export_planning,
     fit_rule,
     load_states,
     make_states,
-    overrides_cell,
-    precision_cell,
     run_eval_planner,
     select_states,
 )

@@ -458,3 +458,25 @@ def test_figure5s_curves_json_stands_for_runs_no_longer_kept(tmp_path):
     assert "1 agent step = 4 emulator frames" in section and "figure5.py kept this run" in section
     both, section = figure5_rows([runs, out])
     assert both == from_runs and "figure5.py kept this run" not in section
+
+
+def test_planner_benchmarks_are_found_by_content_and_tabled_as_their_markdown(tmp_path):
+    """A benchmark.json of eval-planner, under any name, is a table of the report with the cells of its
+    benchmark.md; other JSON files are left alone."""
+    from gantree.benchmark_table import benchmark_cells, markdown_table
+
+    source = Path(__file__).resolve().parents[1] / "results" / "ms_pacman" / "planner-benchmark" / "benchmark.json"
+    data = json.loads(source.read_text())
+    (tmp_path / "bench").mkdir()
+    (tmp_path / "bench" / "d2-gan.json").write_text(json.dumps(data))
+    (tmp_path / "bench" / "other.json").write_text(json.dumps({"rows": [1, 2]}))
+    page = build_report([tmp_path / "bench"], tmp_path / "r.html").read_text()
+    section = page[page.index('id="benchmark"'):]
+    assert "Ms.Pacman" in section and "d2-gan.json" in section and "other.json" not in page
+    cells = benchmark_cells(data)
+    assert len(cells) == 8 and all(f"| {' | '.join(row)} |" in markdown_table(data) for row in cells)
+    fitted = next(row for row in cells if row[0] == "gan" and row[2].startswith("fitted"))
+    assert row_with(section, *fitted)
+    assert fitted[2] == "fitted: w 0.5, tau 0" and fitted[4].endswith("(0.92x)")
+    empty = build_report([tmp_path / "bench" / "other.json"], tmp_path / "r2.html").read_text()
+    assert "not available: planner benchmarks (benchmark.json)" in empty

@@ -32,6 +32,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from .. import __version__
+from ..benchmark_table import BENCHMARK_COLUMNS, benchmark_cells, benchmark_intro
 from ..configs import ReportConfig as _ReportOptions
 from ..errors import UsageError
 from ..evaluation import iqm_interval
@@ -69,6 +70,7 @@ COMMANDS = {
                   "--dynamics GAN.pt|copy|oracle]",
     "curves": "gantree train-agent --game GAME --seed SEED --out runs/NAME [--planner tree --dynamics GAN.pt|oracle]"
               ", for each seed and agent",
+    "benchmark": "gantree eval-planner --states STATES --agent AGENT --dynamics MODEL.pt --depth 1 --out OUT",
     "plan": "gantree.report.plots.draw_plan(frames_per_action, leaf_values, chosen, action_meanings, 'plan.png'), "
             "which writes plan.png and plan.json",
 }
@@ -497,6 +499,36 @@ def _section_plan(found: Found) -> str:
     return "\n".join(parts)
 
 
+def _section_benchmark(found: Found) -> str:
+    head = ('<h2 id="benchmark">6. The planning benchmark</h2><p>How a planner over a model decides, offline, judged '
+            "by the tree over the emulator at the same depth on stored states of the agent's play "
+            "(<code>gantree eval-planner</code>): per model, depth and decision rule on the held-out games, the "
+            "share of states where it takes the oracle tree's action, its regret against that action (and "
+            "its ratio to the DQN alone's: below 1, the rule decides better than the DQN), the oracle's "
+            "action picked where the oracle and the DQN disagree (opportunity) and kept where they agree (risk), "
+            "how often it overrides the DQN and how often the oracle rates an override better.</p>")
+    if not found.benchmarks:
+        return head + _missing("planner benchmarks (benchmark.json)", COMMANDS["benchmark"])
+    parts = [head]
+    for game in sorted({b.game for b in found.benchmarks}, key=game_key):
+        parts.append(f"<h3>{_e(game_name(game))}</h3>")
+        for benchmark in (b for b in found.benchmarks if b.game == game):
+            try:
+                rows, intro = benchmark_cells(benchmark.data), benchmark_intro(benchmark.data)
+            except (KeyError, TypeError, ValueError) as error:  # a row without a figure this version writes
+                parts.append(f"<p><code>{_e(benchmark.path)}</code>: not readable as a benchmark "
+                             f"({_e(type(error).__name__)}: {_e(error)})</p>")
+                continue
+            table = _table(list(BENCHMARK_COLUMNS), [[_e(cell) for cell in row] for row in rows], caption=_e(intro),
+                           classes={0: "t", 2: "t"})
+            parts.append(f"<details><summary><code>{_e(benchmark.path)}</code>: {len(rows)} rows</summary>{table}"
+                         "</details>")
+            parts.append(_provenance([(str(benchmark.path), {
+                "command": benchmark.data.get("command"), "git revision": benchmark.data.get("git_revision"),
+                "config": {k: benchmark.data.get(k) for k in ("states", "every", "agent")}})]))
+    return "\n".join(parts)
+
+
 def _section_skipped(found: Found) -> str:
     if not found.skipped:
         return ""
@@ -527,13 +559,14 @@ footer { margin-top: 3em; color: #777; font-size: 0.85em; border-top: 1px solid 
 def render(found: Found, title: str | None, inputs: list[Path]) -> str:
     """The whole page."""
     games = sorted({p.game for p in found.predictions} | {str(e.data.get("game")) for e in found.evaluations}
-                   | {r.game for r in found.runs}, key=game_key)
+                   | {r.game for r in found.runs} | {b.game for b in found.benchmarks}, key=game_key)
     title = title or "gantree report" + (f": {', '.join(game_name(g) for g in games)}" if games else "")
     sections = [("table1", "1. Prediction quality: Table 1 regenerated", _section_table1(found)),
                 ("figures", "2. Prediction figures", _section_figures(found)),
                 ("scores", "3. Agent scores", _section_scores(found)),
                 ("curves", "4. Learning curves (Figure 5)", _section_curves(found)),
-                ("plan", "5. One planning decision", _section_plan(found))]
+                ("plan", "5. One planning decision", _section_plan(found)),
+                ("benchmark", "6. The planning benchmark", _section_benchmark(found))]
     skipped = _section_skipped(found)
     toc = "".join(f'<li><a href="#{anchor}">{_e(name)}</a></li>' for anchor, name, _ in sections)
     if skipped:
@@ -545,7 +578,7 @@ def render(found: Found, title: str | None, inputs: list[Path]) -> str:
         "Atari game's dynamics from frames, and a breadth-first tree search of depth <i>d</i> over that learned "
         "model, its leaves scored by a DQN's max<sub>a</sub> Q, picks the agent's actions. This page gathers the "
         "prediction metrics (the paper's Table 1), the prediction figures (Figures 3 and 4, an open-loop "
-        "rollout), agent scores and learning curves (Figure 5).</p>"
+        "rollout), agent scores, learning curves (Figure 5) and the offline planning benchmark.</p>"
         "<p>The <b>oracle</b> is the real emulator (exact ALE clone and restore), planned over by the same tree "
         "search: an upper bound on what any dynamics model can give the planner, <b>not a learned model</b>. "
         "(The paper's public code expanded its tree with a copy of the emulator; here the learned model and the "

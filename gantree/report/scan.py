@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..benchmark_table import is_benchmark
 from ..files import read_json, read_json_lines
 from ..models.kinds import BUILT_IN_DYNAMICS, MODEL_KINDS, SHUFFLED
 from ..planning.rule import describe_member_rules, describe_rule
@@ -125,6 +126,18 @@ class PlanFile:
 
 
 @dataclass
+class Benchmark:
+    """One benchmark.json of ``gantree eval-planner``, whatever its file name (its content says what it is)."""
+
+    path: Path
+    data: dict[str, Any]
+
+    @property
+    def game(self) -> str:
+        return str(self.data["state_meta"].get("game", "?"))
+
+
+@dataclass
 class Found:
     """Everything the scan found, and the files it could not use (with why)."""
 
@@ -133,6 +146,7 @@ class Found:
     evaluations: list[Evaluation] = field(default_factory=list)
     runs: list[AgentRun] = field(default_factory=list)
     plans: list[PlanFile] = field(default_factory=list)
+    benchmarks: list[Benchmark] = field(default_factory=list)
     skipped: list[tuple[Path, str]] = field(default_factory=list)
 
 
@@ -225,6 +239,8 @@ def scan(inputs: list[Path]) -> Found:
             _add(found, path, _agent_run)
         elif name == "curves.json":
             _add(found, path, _curve_records)
+        elif name.endswith(".json") and name not in NOT_BENCHMARKS:
+            _benchmark(found, path)
         elif name == "plan.png":
             _add(found, path, _plan)
         elif name in ("figure3.png", "figure4.png", "rollout.gif"):
@@ -240,6 +256,7 @@ def scan(inputs: list[Path]) -> Found:
     found.predictions.sort(key=lambda p: (game_key(p.game), str(p.path)))
     found.evaluations.sort(key=lambda e: (game_key(str(e.data.get("game", ""))), label_key(e.label), str(e.path)))
     found.runs.sort(key=lambda r: (game_key(r.game), label_key(r.label), str(r.config.get("seed")), str(r.folder)))
+    found.benchmarks.sort(key=lambda b: (game_key(b.game), str(b.path)))
     return found
 
 
@@ -317,6 +334,23 @@ def _plan(found: Found, path: Path) -> None:
     if not isinstance(data, dict):
         raise SkipFile("plan.png without a readable plan.json beside it")
     found.plans.append(PlanFile(png=path, data=data))
+
+
+NOT_BENCHMARKS = {"config.json", "summary.json", "meta.json", "figure4.json", "plan.json", "states-meta.json"}
+"""JSON files other commands write: never a benchmark, so not read to find out."""
+BENCHMARK_MAX_BYTES = 20_000_000
+
+
+def _benchmark(found: Found, path: Path) -> None:
+    """A JSON file that is a benchmark.json of eval-planner (any name) is kept; any other is left alone."""
+    try:
+        if path.stat().st_size > BENCHMARK_MAX_BYTES:
+            return
+    except OSError:
+        return
+    data = read_json(path)
+    if is_benchmark(data):
+        found.benchmarks.append(Benchmark(path=path, data=data))
 
 
 def _curve_records(found: Found, path: Path) -> None:
