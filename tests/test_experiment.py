@@ -98,11 +98,15 @@ def test_demo_config_plans_the_demo(monkeypatch, capsys):
     monkeypatch.chdir(REPO)
     exp = load_config("configs/demo.toml")
     assert exp.root == REPO / "runs/demo" and exp.evaluation_agent == REPO / "pretrained/pong/dqn.pt"
-    assert exp.model_names == ["gan", "shipped_gan"] and exp.checkpoint("shipped_gan") == REPO / "pretrained/pong/gan.pt"
+    assert exp.model_names == ["gan", "shipped_gan", "planning"]
+    assert exp.checkpoint("shipped_gan") == REPO / "pretrained/pong/gan.pt"
     steps = {s.name: s for s in plan_steps(exp)}
     assert list(steps) == ["collect", "train-model gan", "eval-model", "figures", "evaluate dqn",
-                           "evaluate tree-shipped_gan-d1", "evaluate tree-oracle-d1", "plan tree-shipped_gan-d1",
-                           "report"]
+                           "evaluate tree-shipped_gan-d1", "evaluate tree-planning-d2", "evaluate tree-oracle-d1",
+                           "plan tree-shipped_gan-d1", "report"]
+    # The shipped planning model plays with the rule it carries (no tie tolerance or blend given here).
+    assert steps["evaluate tree-planning-d2"].inputs == [REPO / "pretrained/pong/dqn.pt",
+                                                          REPO / "pretrained/pong/planning.pt"]
     assert not any(s.startswith("train-agent") for s in steps)  # the shipped DQN plays; none is trained
     assert REPO / "pretrained/pong/gan.pt" in steps["eval-model"].inputs
     assert steps["evaluate tree-shipped_gan-d1"].inputs == [REPO / "pretrained/pong/dqn.pt", REPO / "pretrained/pong/gan.pt"]
