@@ -3,6 +3,7 @@ them. Imports neither torch nor the planners, so the report can use it."""
 
 from __future__ import annotations
 
+import statistics
 from typing import Any
 
 
@@ -24,8 +25,7 @@ def standard_error(result: dict[str, Any]) -> float | None:
     sem = result.get("score_sem")
     scores = [float(score) for score in result.get("scores", [])]
     if sem is None and len(scores) > 1:
-        mean = sum(scores) / len(scores)
-        sem = (sum((s - mean) ** 2 for s in scores) / (len(scores) - 1) / len(scores)) ** 0.5
+        sem = statistics.stdev(scores) / len(scores) ** 0.5
     return sem
 
 

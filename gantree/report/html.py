@@ -382,11 +382,12 @@ def _section_scores(found: Found) -> str:
         d = evaluation.data
         latency = d.get("latency_ms") if isinstance(d.get("latency_ms"), dict) else {}
         learned = d.get("dynamics") if evaluation.model not in ("copy", "oracle", "none") else None
+        overrides = override_share(d)
         rows.append([_e(game_name(str(d.get("game")))), _e(evaluation.label), _e(learned or "\u2014"),
                      _e(protocol_played(d)),
                      f"{_num(d.get('score_mean'), 1)} \u00b1 {_num(d.get('score_std'), 1)}",
                      _num(standard_error(d), 1), _e(games_played(d) if "episodes" in d else "?"),
-                     _e("\u2014" if override_share(d) == "-" else override_share(d)),
+                     _e("\u2014" if overrides == "-" else overrides),
                      f"{_num(latency.get('p50'))} / {_num(latency.get('p95'))}",
                      _e(evaluation.path)])
         sources.append((str(evaluation.path), {
