@@ -10,21 +10,25 @@
 #   results/pong/finetune_gan.sh multistep multi-step training on the agent's play (--horizon 2: the model fed its
 #                                          own first prediction, its second judged too, as a depth-2 leaf is made),
 #                                          no counterfactual loss
+#   results/pong/finetune_gan.sh cfpair-multistep  both: cfpair's losses and data with --horizon 2
 # Options after the lever go to train-model (e.g. --keep-checkpoints 40). Run from the repository root;
 # resumable (rerun it).
 set -e
-lever=${1:?usage: results/pong/finetune_gan.sh cfpixel|value|cfpair|multistep}
+lever=${1:?usage: results/pong/finetune_gan.sh cfpixel|value|cfpair|multistep|cfpair-multistep}
 data=~/gantree-runs/data/pong-agent-30k-cf
+pairs=~/gantree-runs/data/pong-agent-30k-cfpairs  # the same games, 2 action pairs per step
 case $lever in
     cfpixel) loss=(--sibling-pixel-weight 1) ;;
     value) loss=(--value-weight 300 --value-agent pretrained/pong/dqn.pt) ;;
-    cfpair) loss=(--sibling-pixel-weight 1 --sibling-horizon 2); data=~/gantree-runs/data/pong-agent-30k-cfpairs ;;
+    cfpair) loss=(--sibling-pixel-weight 1 --sibling-horizon 2); data=$pairs ;;
     multistep) loss=(--horizon 2) ;;
-    *) echo "finetune_gan.sh: unknown lever $lever (cfpixel, value, cfpair or multistep)" >&2; exit 2 ;;
+    cfpair-multistep) loss=(--sibling-pixel-weight 1 --sibling-horizon 2 --horizon 2)
+        data=$pairs ;;
+    *) echo "finetune_gan.sh: unknown lever $lever (cfpixel, value, cfpair, multistep or cfpair-multistep)" >&2; exit 2 ;;
 esac
 cd "$(dirname "$0")/../.."
 export PYTHONPATH=$PWD  # this checkout's code, even where .venv has another installed
-if [ $lever = cfpair ]; then  # the planner benchmark README's counterfactual games (seed 7) again, with pairs
+if [ "$data" = "$pairs" ]; then  # the planner benchmark README's counterfactual games (seed 7) again, with pairs
     resume=(); [ -f $data/meta.json ] && resume=(--resume)  # a complete dataset: collect says so and stops
     OMP_NUM_THREADS=1 .venv/bin/gantree collect --game pong --policy agent --agent pretrained/pong/dqn.pt --epsilon 0.05 \
         --steps 30000 --seed 7 --envs 1 --noop-max 30 --counterfactual --counterfactual-pairs 2 --out $data \
