@@ -5,7 +5,8 @@
 
 Each model's tree is run alone from every state (every n-th with ``--every``; w = 1, tau = 0, as ``gantree eval-planner`` does; the
 root values are kept in OUT/values-<model digest>-d<depth>.npz, so another run over some of the same models
-in the same OUT plans nothing again). Then,
+in the same OUT plans nothing again; ``--values-from`` takes them from earlier ``gantree eval-planner`` outputs on
+the same state set and ``--every``, matched by model digest, depth and precision as eval-planner's own). Then,
 fitted on the fit split (even games) and reported on the test split (odd games), against the oracle tree
 at the same depth:
 
@@ -37,11 +38,13 @@ from gantree.files import atomic_write_json, atomic_write_text, file_digest
 from gantree.planner_benchmark import (
     BLENDS,
     TOLERANCES,
+    EarlierValues,
     PlannerValues,
     best_rule,
     decision_metrics,
     fit_rule,
     load_states,
+    model_digest,
     plan_states,
     select_states,
 )
@@ -51,9 +54,16 @@ SPREADS = (0.0, 0.5, 1.0, 2.0, 4.0)
 """The grid of k, the disagreement multiplier of the widened rule."""
 
 
-def member_values(states, qnet, dynamics: str, depth: int, out: Path, agent_file: str, every: int = 1) -> PlannerValues:
-    """The tree's root values over ``dynamics`` from every state (cached in ``out``, by the model's digest
-    and the depth; ``every``: the states are every n-th of the set)."""
+def member_values(states, qnet, dynamics: str, depth: int, out: Path, agent_file: str, every: int = 1,
+                  earlier: list[EarlierValues] = ()) -> PlannerValues:
+    """The tree's root values over ``dynamics`` from every state: from an ``earlier`` benchmark that planned
+    this model file at this depth in fp32, else cached in ``out``, by the model's digest and the depth
+    (``every``: the states are every n-th of the set)."""
+    digest = model_digest(dynamics)
+    for benchmark in earlier:  # the fp32 tree alone (w = 1, tau = 0), as planned below on a CPU without bf16
+        found = benchmark.find(dynamics, digest, depth, "tree", {}, "fp32")
+        if found is not None:
+            return found
     key = {"dynamics_sha1": file_digest(dynamics), "depth": depth, "states": len(states), **({"every": every} if every > 1 else {})}
     cache = out / f"values-{key['dynamics_sha1']}-d{depth}.npz"
     if cache.exists():
@@ -138,6 +148,9 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--depth", type=int, default=1)
     parser.add_argument("--every", type=int, default=1, help="every n-th state of the set (as eval-planner's)")
     parser.add_argument("--agent", help="the agent whose Q-network plans (default: the state set's)")
+    parser.add_argument("--values-from", type=Path, nargs="+", default=[],
+                        help="earlier gantree eval-planner --out folders on the same states and --every: their "
+                             "fp32 root values of a member are used instead of planning it")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     try:
@@ -146,8 +159,10 @@ def main(argv: list[str]) -> int:
         states = select_states(load_states(args.states), args.every, [args.depth], args.states)
         agent_file = args.agent or states.meta["config"]["agent"]
         qnet = load_agent(agent_file).qnet
+        earlier = [EarlierValues(folder, states, args.every) for folder in args.values_from]
         args.out.mkdir(parents=True, exist_ok=True)
-        members = [member_values(states, qnet, d, args.depth, args.out, agent_file, args.every) for d in args.dynamics]
+        members = [member_values(states, qnet, d, args.depth, args.out, agent_file, args.every, earlier)
+                   for d in args.dynamics]
         rows = rules(states, members, states.oracle[args.depth])
     except GantreeError as error:
         print(f"error: {error}", file=sys.stderr)

@@ -82,6 +82,21 @@ def test_ensemble_rules_by_hand_and_on_real_states(tmp_path):
     assert cached.shape == (len(states), 6) and np.isfinite(cached).all()
     assert ensemble.main(["--states", str(states_folder), "--dynamics", gan, "--out", str(out)]) == 2  # one model
 
+    # --values-from: an eval-planner's fp32 values of the member, nothing planned again, its fitted rule found.
+    from gantree.planner_benchmark import EvalPlannerConfig, run_eval_planner
+
+    bench = run_eval_planner(EvalPlannerConfig(states=states_folder, out=tmp_path / "bench", dynamics=[gan], depth=[1],
+                                               bf16=False, quiet=True))
+    fitted = bench["rows"][0]["test"]["fitted"]
+    reused = tmp_path / "reused"
+    assert ensemble.main(["--states", str(states_folder), "--dynamics", gan, gan, "--values-from",
+                          str(tmp_path / "bench"), "--out", str(reused)]) == 0
+    assert not list(reused.glob("values-*.npz"))
+    member = json.loads((reused / "ensemble.json").read_text())["rows"][1]
+    assert member["rule"].startswith("member 0") and member["regret"] == fitted["regret"]
+    assert ensemble.main(["--states", str(states_folder), "--dynamics", gan, gan, "--values-from",
+                          str(tmp_path / "nowhere"), "--out", str(reused)]) == 2
+
 
 def test_export_model_writes_the_generator_of_a_training_checkpoint(breakout_dataset, tmp_path):
     import pytest
