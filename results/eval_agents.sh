@@ -2,8 +2,8 @@
 # Agent tables: full games (seed 0, up to 30 no-ops), with the shipped DQNs.
 # Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout, breakout2, machado, machado2,
 # planning, planning2, mcts, pong-mcts, four, four2, four3, four4, four5, four6, four7,
-# pong-planning-machado, pong-refit-machado, pong-cfpair-machado, pong-multistep-machado, beam_rider-fitted,
-# beam_rider-fitted-machado, beam_rider-fitted-machado2, ms_pacman-fitted, ms_pacman-fitted2, breakout-eps, breakout-d2-eps, breakout-d2-machado
+# pong-planning-machado, pong-refit-machado, pong-cfpair-machado, pong-multistep-machado, pong-multistep-machado2,
+# beam_rider-fitted, beam_rider-fitted-machado, beam_rider-fitted-machado2, ms_pacman-fitted, ms_pacman-fitted2, breakout-eps, breakout-d2-eps, breakout-d2-machado
 # (run two at a time, one per core). Skips evaluations already written with as many games, so it can
 # be rerun after a stop (a stopped row resumes: its finished games are in LABEL/episodes.jsonl; one written out with fewer games is extended);
 # after shipping a new DQN delete results/GAME/agents first.
@@ -118,7 +118,10 @@ pong-cfpair-machado)  # the depth-2 tree over the counterfactual-pairs GAN (resu
 pong-multistep-machado)  # the depth-2 tree over the multi-step GAN (results/pong/planner-benchmark/multistep/, 250
                          # iterations) with pong/planning.pt's rule (w 0.5, tau 0.001: on the sticky-action states
                          # 0.77x with the most of the risk set kept), fp32; ~1 s per decision on one AVX2 core
-  ev pong tree-multistep-d2-machado 10 $sticky --planner tree --depth 2 \
+  ev pong tree-multistep-d2-machado 5 $sticky --planner tree --depth 2 \
+    --dynamics results/pong/planner-benchmark/multistep/model-250.pt --blend 0.5 --tie-tolerance 0.001 --bf16 False ;;
+pong-multistep-machado2)  # its env seeds 5-9, beside it (pooled: scripts/agents_table.py --pool)
+  ev pong tree-multistep-d2-machado-seed5 5 $sticky --seed 5 --planner tree --depth 2 \
     --dynamics results/pong/planner-benchmark/multistep/model-250.pt --blend 0.5 --tie-tolerance 0.001 --bf16 False ;;
 beam_rider-fitted)  # issue 15: the depth-1 tree over beam_rider/gan.pt with the rule the planner benchmark fitted
                     # (results/beam_rider/planner-benchmark/: w 0.5, tau 0.001), fp32, ~0.22 s per decision on AVX2
