@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -55,7 +56,7 @@ SPREADS = (0.0, 0.5, 1.0, 2.0, 4.0)
 
 
 def member_values(states, qnet, dynamics: str, depth: int, out: Path, agent_file: str, every: int = 1,
-                  earlier: list[EarlierValues] = ()) -> PlannerValues:
+                  earlier: Sequence[EarlierValues] = ()) -> PlannerValues:
     """The tree's root values over ``dynamics`` from every state: from an ``earlier`` benchmark that planned
     this model file at this depth in fp32, else cached in ``out``, by the model's digest and the depth
     (``every``: the states are every n-th of the set)."""
