@@ -60,11 +60,12 @@ def member_values(states, qnet, dynamics: str, depth: int, out: Path, agent_file
     """The tree's root values over ``dynamics`` from every state: from an ``earlier`` benchmark that planned
     this model file at this depth in fp32, else cached in ``out``, by the model's digest and the depth
     (``every``: the states are every n-th of the set)."""
-    digest = model_digest(dynamics)
-    for benchmark in earlier:  # the fp32 tree alone (w = 1, tau = 0), as planned below on a CPU without bf16
-        found = benchmark.find(dynamics, digest, depth, "tree", {}, "fp32")
-        if found is not None:
-            return found
+    if earlier:  # the fp32 tree alone (w = 1, tau = 0), as planned below on a CPU without bf16
+        digest = model_digest(dynamics)  # read only where there is somewhere to look it up
+        for benchmark in earlier:
+            found = benchmark.find(dynamics, digest, depth, "tree", {}, "fp32")
+            if found is not None:
+                return found
     key = {"dynamics_sha1": file_digest(dynamics), "depth": depth, "states": len(states), **({"every": every} if every > 1 else {})}
     cache = out / f"values-{key['dynamics_sha1']}-d{depth}.npz"
     if cache.exists():
