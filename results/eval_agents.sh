@@ -3,7 +3,7 @@
 # Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout, breakout2, machado, machado2,
 # planning, planning2, mcts, pong-mcts, four, four2, four3, four4, four5, four6, four7,
 # pong-planning-machado, pong-refit-machado, pong-cfpair-machado, pong-multistep-machado, pong-multistep-machado2,
-# pong-cfpair-multistep-machado, beam_rider-fitted, beam_rider-fitted-machado, beam_rider-fitted-machado2, ms_pacman-fitted,
+# pong-multistep-machado3, pong-cfpair-multistep-machado, beam_rider-fitted, beam_rider-fitted-machado, beam_rider-fitted-machado2, ms_pacman-fitted,
 # ms_pacman-fitted2, breakout-eps, breakout-d2-eps, breakout-d2-machado
 # (run two at a time, one per core). Skips evaluations already written with as many games, so it can
 # be rerun after a stop (a stopped row resumes: its finished games are in LABEL/episodes.jsonl; one written out with fewer games is extended);
@@ -123,6 +123,10 @@ pong-multistep-machado)  # the depth-2 tree over the multi-step GAN (results/pon
     --dynamics results/pong/planner-benchmark/multistep/model-250.pt --blend 0.5 --tie-tolerance 0.001 --bf16 False ;;
 pong-multistep-machado2)  # its env seeds 5-9, beside it (pooled: scripts/agents_table.py --pool)
   ev pong tree-multistep-d2-machado-seed5 5 $sticky --seed 5 --planner tree --depth 2 \
+    --dynamics results/pong/planner-benchmark/multistep/model-250.pt --blend 0.5 --tie-tolerance 0.001 --bf16 False ;;
+pong-multistep-machado3)  # its env seed 9 alone, on a core pong-multistep-machado has freed (stop pong-multistep-machado2
+                          # after seed 8; pool the three folders)
+  ev pong tree-multistep-d2-machado-seed9 1 $sticky --seed 9 --planner tree --depth 2 \
     --dynamics results/pong/planner-benchmark/multistep/model-250.pt --blend 0.5 --tie-tolerance 0.001 --bf16 False ;;
 pong-cfpair-multistep-machado)  # the depth-2 tree over cf-pair's losses with multi-step training
                                 # (results/pong/planner-benchmark/cfpair-multistep/, 250 iterations), w 0.7 tau 0
