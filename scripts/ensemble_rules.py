@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -50,6 +51,7 @@ from gantree.planner_benchmark import (
     select_states,
 )
 from gantree.planning.rule import choose_actions, decision_scores
+from gantree.provenance import git_revision
 
 SPREADS = (0.0, 0.5, 1.0, 2.0, 4.0)
 """The grid of k, the disagreement multiplier of the widened rule."""
@@ -170,7 +172,9 @@ def main(argv: list[str]) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     atomic_write_json(args.out / "ensemble.json", {"states": str(args.states), "depth": args.depth,
-                                                   "dynamics": args.dynamics, "agent": agent_file, "rows": rows})
+                                                   "dynamics": args.dynamics, "agent": agent_file, "rows": rows,
+                                                   "command": shlex.join(["python", "scripts/ensemble_rules.py", *argv]),
+                                                   "git_revision": git_revision()})
     text = (f"{len(states.split('test'))} held-out states of {args.states} (fit split: "
             f"{len(states.split('fit'))}), depth {args.depth}, agent {agent_file}, members: "
             f"{', '.join(args.dynamics)}\n\n{table(rows)}\n")

@@ -92,7 +92,9 @@ def test_ensemble_rules_by_hand_and_on_real_states(tmp_path):
     assert ensemble.main(["--states", str(states_folder), "--dynamics", gan, gan, "--values-from",
                           str(tmp_path / "bench"), "--out", str(reused)]) == 0
     assert not list(reused.glob("values-*.npz"))
-    member = json.loads((reused / "ensemble.json").read_text())["rows"][1]
+    saved = json.loads((reused / "ensemble.json").read_text())
+    assert saved["command"].startswith("python scripts/ensemble_rules.py --states") and saved["git_revision"]
+    member = saved["rows"][1]
     assert member["rule"].startswith("member 0") and member["regret"] == fitted["regret"]
     assert ensemble.main(["--states", str(states_folder), "--dynamics", gan, gan, "--values-from",
                           str(tmp_path / "nowhere"), "--out", str(reused)]) == 2
