@@ -57,7 +57,7 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None) -> tuple
     refuse_bf16_without_learned(cfg.bf16, [cfg.dynamics, *(cfg.members or [])] if tree else [],
                                 f"this planner has none (--planner {cfg.planner}, --dynamics {cfg.dynamics})")
     out, games_file = _check_evaluation_folder(cfg)
-    settings = load_agent(cfg.agent).settings
+    settings = load_agent(cfg.agent, device="cpu").settings  # only its env settings: no device to set up
     if settings is None:
         raise UsageError(f"{cfg.agent}: the agent checkpoint records no env settings")
     settings = evaluation_settings(settings, cfg.protocol, cfg.max_episode_steps)  # recorded as the agent's noop_max

@@ -181,6 +181,9 @@ def run_eval_model(cfg: EvalModelConfig) -> PredictionReport:
         raise UsageError(f"{out} already holds metrics.json/metrics.md; pass --overwrite or choose another --out")
     if cfg.batch_size < 1 or cfg.windows < 0:
         raise UsageError("--batch-size must be positive and --windows >= 0")
+    if cfg.action_shuffle and (cfg.batch_size < 2 or cfg.windows == 1):
+        raise UsageError("--action-shuffle gives each window another window's actions: it needs --batch-size >= 2 "
+                         "and --windows 0 or >= 2")
     if cfg.names is not None and (len(cfg.names) != len(cfg.checkpoint) or len(set(cfg.names)) != len(cfg.names)):
         raise UsageError(f"--names needs {len(cfg.checkpoint)} distinct names, one per --checkpoint")
     models = {}

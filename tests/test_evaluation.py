@@ -12,6 +12,7 @@ import torch
 
 from gantree import open_dataset
 from gantree.configs import EvalModelConfig
+from gantree.errors import UsageError
 from gantree.evaluation import SHUFFLED, ShuffledActions, evaluate_models, markdown_table, run_eval_model, shuffle_gains
 from gantree.models.dynamics import CopyLastDynamics, Step, open_loop_rollout
 from gantree.training.dynamics import TrainModelConfig, train_model
@@ -114,6 +115,16 @@ def test_action_shuffle_gain_is_zero_for_a_model_blind_to_actions(breakout_datas
     report = evaluate_models(models, breakout_dataset, "test", horizon=2, windows=30, batch_size=16)
     gains = shuffle_gains(report)
     assert set(gains) == {"blind"} and all(g == {"psnr": 0.0, "psnr_changed": 0.0} for g in gains["blind"].values())
+
+
+@pytest.mark.parametrize("batch_size, windows", [(1, 30), (16, 1)])
+def test_action_shuffle_refuses_batches_of_one_window(pong_dataset, tmp_path, batch_size, windows):
+    """A window alone in its batch has no other window's actions: refused, not reported as a 0 dB gain."""
+    cfg = EvalModelConfig(checkpoint=[Path("pretrained/pong/gan.pt")], data=pong_dataset, out=tmp_path / "eval",
+                          batch_size=batch_size, windows=windows, action_shuffle=True, progress=False)
+    with pytest.raises(UsageError, match="--action-shuffle .* needs --batch-size >= 2"):
+        run_eval_model(cfg)
+    assert not (tmp_path / "eval").exists()
 
 
 def test_the_shipped_pong_gan_gains_from_its_true_actions(pong_dataset, tmp_path):

@@ -161,7 +161,9 @@ class MCTSPlanner:
         return f"MCTS {self.config.simulations} simulations, depth <= {self.config.max_depth}"
 
     def q_scale(self, mode: str) -> float:
-        """1: a first action's value, r + gamma * V(child), is in Q's units in both value modes."""
+        """1: a first action's value, r + gamma * V(child), is in Q's units in both value modes (in ``q`` mode,
+        where r = 0, gamma^k max Q at depth k estimates Q(root, a) as far as the DQN's Q is Bellman-consistent
+        with the model's frames; the tree's leaves, all at depth d, are scaled by gamma^d instead)."""
         return 1.0
 
     @torch.no_grad()
@@ -304,7 +306,9 @@ MCTS_OPTIONS = ("simulations", "c_puct", "c_base", "temperature", "unvisited", "
 
 def build(request: PlannerRequest) -> MCTSPlanner:
     """The registry's builder: MCTS over ``request.model``; tie tolerance and blend left ``None`` come from
-    the model's checkpoint or the defaults, the maximum depth from ``request.depth`` or :class:`MCTSConfig`."""
+    the model's checkpoint or the defaults, the maximum depth from ``request.depth`` or :class:`MCTSConfig`.
+    A checkpoint's rule was fitted for the tree at its depth: give ``tie_tolerance`` and ``blend`` to MCTS
+    explicitly where that matters."""
     unknown = sorted(set(request.options) - set(MCTS_OPTIONS))
     if unknown:
         raise UsageError(f"MCTS takes no option {', '.join(unknown)} (its options: {', '.join(MCTS_OPTIONS)})")

@@ -44,7 +44,8 @@ class Plan:
     nodes_expanded: int
     """Tree nodes the model produced (one prediction each); A + A^2 + ... + A^d for an unmerged tree."""
     leaves_evaluated: int
-    """Nodes the Q-network scored (the root's greedy call not counted); A**d for an unmerged tree."""
+    """Nodes the Q-network scored below the root (the root's greedy call not counted); A**d for an unmerged
+    tree; the DQN alone: 1, the root's call, its only one."""
     merged_nodes: int = 0
     """Model predictions saved by merging identical nodes."""
     merged_leaves: int = 0
@@ -60,7 +61,8 @@ class Plan:
     """Q-network calls made (the root's greedy call included; shared by the roots of a batch)."""
     scores: torch.Tensor | None = None
     """float64 [A]: what the choice maximised: the root values blended with Q(root, .) (``blend``);
-    equal to ``root_values`` with the planner alone."""
+    equal to ``root_values`` with the planner alone; ``None`` for the DQN alone; a consensus: the mean of its
+    members' scores (its action is theirs where they agree, else the DQN's, not this mean's argmax)."""
     extras: dict[str, Any] = field(default_factory=dict)
     """What a planner adds (MCTS: ``visits``, int64 [A], simulations through each first action)."""
 

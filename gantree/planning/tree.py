@@ -192,7 +192,8 @@ class TreeSearchConfig:
     depth: int = 1
     """d: agent steps looked ahead, >= 1 (the paper used 1). There are A**d leaves."""
     gamma: float = 0.99
-    """Discount per agent step, used in ``return`` value mode."""
+    """Discount per agent step: of the rewards in ``return`` value mode; in ``q`` mode, gamma^d puts the leaves
+    in Q's units for the blend."""
     value_mode: Literal["auto", "q", "return"] = "auto"
     """How a leaf is scored. ``q``: max_a Q(leaf), the paper's V(s). ``return``: the discounted
     path reward sum_{k<d} gamma^k r_k + gamma^d max_a Q(leaf), where a path stops at predicted
