@@ -144,6 +144,8 @@ class TrainAgentConfig:
 
 # --- gantree train-model (gantree.training.dynamics) ----------------------------------------------
 MODEL_RESUME_MUST_MATCH = ("data", "model", "preset", "history", "action_history", "horizon", "seed", "batch_size",
+                           "crop", "movement", "movement_threshold", "lr_generator", "lr_discriminator",
+                           "adversarial_weight", "l2_weight", "gdl_weight", "gdl_start",
                            "value_weight", "value_agent", "sibling_pixel_weight", "sibling_horizon")
 """train-model's options that change what a run computes: a resumed run must have the same ones."""
 MODEL_RESUME_DEFAULTS = {"value_weight": 0.0, "value_agent": None, "sibling_pixel_weight": 0.0, "sibling_horizon": 1}

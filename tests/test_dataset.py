@@ -99,6 +99,24 @@ def test_corrupt_and_truncated_files_are_named(tmp_path):
         open_dataset(path, skip_corrupt=True).episode(1)
 
 
+def test_a_skipped_episode_moves_no_other_episodes_split(tmp_path):
+    """The split goes by each episode's number: with episode 2 of 12 corrupt, 8 is still val and 9 test."""
+    import shutil
+
+    path = make_dataset(tmp_path / "d", steps=400)
+    files = sorted((path / "episodes").glob("*.npz"))
+    for number in range(len(files), 12):  # copies of real episodes, numbered on
+        shutil.copy(files[number % len(files)], files[0].with_name(f"{number:0{len(files[0].stem)}d}.npz"))
+    files = sorted((path / "episodes").glob("*.npz"))
+    assert len(files) == 12 and open_dataset(path).splits == split_of_episodes(12)
+    files[2].write_bytes(files[2].read_bytes()[:100])
+    with pytest.warns(UserWarning, match=files[2].name):
+        dataset = open_dataset(path, skip_corrupt=True)
+    assert dataset.splits == [s for i, s in enumerate(split_of_episodes(12)) if i != 2]
+    assert [f.name for f, s in zip(dataset.files, dataset.splits, strict=True) if s != "train"] == [
+        files[8].name, files[9].name]
+
+
 def test_missing_dataset(tmp_path):
     with pytest.raises(DatasetError, match="no such dataset"):
         open_dataset(tmp_path / "nothing")

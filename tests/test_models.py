@@ -163,6 +163,10 @@ def test_exact_resume(breakout_dataset, tmp_path):
     assert all(torch.equal(a[k], c[k]) for k in a)
     with pytest.raises(UsageError, match="options differ"):
         train_model(tiny_config(breakout_dataset, tmp_path / "split", iterations=30, resume=True, seed=1))
+    # A loss weight or learning rate changed on resume would train another run under the same name.
+    with pytest.raises(UsageError, match=r"options differ from the run's \(lr_generator, gdl_weight\)"):
+        train_model(tiny_config(breakout_dataset, tmp_path / "split", iterations=30, resume=True, gdl_weight=0.5,
+                                lr_generator=2e-3))
 
 
 def test_two_seeded_runs_are_identical(breakout_dataset, tmp_path):

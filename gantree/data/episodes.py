@@ -329,7 +329,8 @@ class Dataset:
         files = list_episode_files(self.root)
         self.files: list[Path] = []
         self.summaries: list[dict[str, Any]] = []
-        for path in files:
+        kept: list[int] = []
+        for position, path in enumerate(files):
             try:
                 summary = read_episode_summary(path)
             except DatasetError as error:
@@ -354,7 +355,10 @@ class Dataset:
                 continue
             self.files.append(path)
             self.summaries.append(summary)
-        self.splits = split_of_episodes(len(self.files))
+            kept.append(position)
+        # By each episode's place in the folder: a skipped corrupt episode moves no other episode's split.
+        every_split = split_of_episodes(len(files))
+        self.splits = [every_split[position] for position in kept]
         self._cache: dict[int, Episode] = {}
 
     # --- what is in it ----------------------------------------------------------------------
