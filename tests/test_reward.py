@@ -58,6 +58,10 @@ def test_prior_shift_undoes_oversampling():
     np.testing.assert_allclose(shift[:3], np.log(true) - np.log(sampled), rtol=1e-5)
     # A classifier that learned the sampled frequencies exactly then predicts the true ones.
     np.testing.assert_allclose(np.exp(np.log(sampled) + shift[:3]), true, rtol=1e-5)
+    # A batch of 6 draws 2 of its windows from events (1/3, not a quarter): the shift undoes that share.
+    third = (2 / 3) * true + (1 / 3) * np.array([30, 0, 10]) / 40
+    np.testing.assert_allclose(np.exp(np.log(third) + prior_shift(rewards, dones, events, 1 / 3).numpy()[:3]), true,
+                               rtol=1e-5)
 
 
 def test_train_reward_adds_a_head_the_planner_uses(pong_dataset, pong_model, tmp_path):

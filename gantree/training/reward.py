@@ -44,13 +44,14 @@ def _sign_counts(rewards: np.ndarray) -> np.ndarray:
     return np.array([(np.sign(rewards) == value).sum() for value in REWARD_CLASSES], dtype=np.float64)
 
 
-def prior_shift(rewards: np.ndarray, dones: np.ndarray, events: np.ndarray) -> torch.Tensor:
+def prior_shift(rewards: np.ndarray, dones: np.ndarray, events: np.ndarray,
+                event_fraction: float = EVENT_FRACTION) -> torch.Tensor:
     """log(true class frequency / sampled class frequency) for the 3 reward classes and (not done, done),
-    for batches with ``EVENT_FRACTION`` drawn from ``events`` and the rest uniformly."""
+    for batches with ``event_fraction`` of their windows drawn from ``events`` and the rest uniformly."""
     def shift(true_counts: np.ndarray, event_counts: np.ndarray) -> np.ndarray:
         true = (true_counts + 0.5) / (true_counts + 0.5).sum()
         event = event_counts / max(event_counts.sum(), 1.0)
-        return np.log(true) - np.log((1 - EVENT_FRACTION) * true + EVENT_FRACTION * event)
+        return np.log(true) - np.log((1 - event_fraction) * true + event_fraction * event)
 
     done_counts = np.array([(~dones).sum(), dones.sum()], dtype=np.float64)
     done_events = np.array([(~dones[events]).sum(), dones[events].sum()], dtype=np.float64)
@@ -149,9 +150,11 @@ class RewardTrainer(OneNetworkState):
         self.events = np.flatnonzero((self.rewards != 0) | self.dones)
         if len(self.events) == 0:
             raise UsageError(f"{cfg.data}: the training episodes hold no reward and no game over to learn from")
-        self.head.prior_shift.copy_(prior_shift(self.rewards, self.dones, self.events))
-        self.optimizer = torch.optim.Adam(self.head.parameters(), cfg.lr)
         self.events_per_batch = max(1, round(EVENT_FRACTION * cfg.batch_size))
+        # The share a batch really has (1 of 6 is not a quarter): the correction undoes that share.
+        self.head.prior_shift.copy_(prior_shift(self.rewards, self.dones, self.events,
+                                                self.events_per_batch / cfg.batch_size))
+        self.optimizer = torch.optim.Adam(self.head.parameters(), cfg.lr)
         self.iteration = 0
         self.last: dict[str, Any] = {}
 
