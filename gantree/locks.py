@@ -91,6 +91,12 @@ def writer_lock(folder: str | Path, command: str) -> Iterator[Path]:
             except BlockingIOError:
                 raise LockedError(f"{folder} is being written by another gantree process ({_holder(path)}); "
                                   f"wait for it to end or stop it") from None
+            if not _still_named(descriptor, path):  # the holder whose block failed removed the file we opened: lock anew
+                os.close(descriptor)
+                descriptor = None
+                with writer_lock(folder, command) as again:
+                    yield again
+                return
         with contextlib.suppress(OSError):  # a full disk: the lock holds, only its note is missing
             os.ftruncate(descriptor, 0)
             os.write(descriptor, f"{os.getpid()} {command}\n".encode())
@@ -103,4 +109,13 @@ def writer_lock(folder: str | Path, command: str) -> Iterator[Path]:
                     folder.rmdir()
             raise
     finally:
-        os.close(descriptor)  # releases the lock
+        if descriptor is not None:
+            os.close(descriptor)  # releases the lock
+
+
+def _still_named(descriptor: int, path: Path) -> bool:
+    """Whether ``path`` still names the file open as ``descriptor`` (not unlinked or replaced since)."""
+    try:
+        return os.path.samestat(os.fstat(descriptor), os.stat(path))
+    except OSError:
+        return False

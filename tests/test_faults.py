@@ -90,6 +90,30 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path, breakout_dataset
         assert path.read_text().startswith(f"{os.getpid()} ")
 
 
+def test_a_lock_file_removed_before_it_was_locked_is_locked_anew(tmp_path, monkeypatch):
+    """A writer that opened the lock file just as a failed holder removed it locks the file by that name,
+    so a third writer is refused instead of writing beside it."""
+    import gantree.locks as locks
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / LOCK_FILE).write_text("")
+    real_flock, calls = locks.fcntl.flock, []
+
+    def flock_after_removal(descriptor, operation):
+        if not calls:  # the holder's failed block unlinks the file between our open and our lock
+            (run / LOCK_FILE).unlink()
+        calls.append(operation)
+        return real_flock(descriptor, operation)
+
+    monkeypatch.setattr(locks.fcntl, "flock", flock_after_removal)
+    with writer_lock(run, "test") as path:
+        assert path.exists() and len(calls) == 2
+        with pytest.raises(LockedError):
+            with writer_lock(run, "other"):
+                pass
+
+
 def test_readers_do_not_need_the_lock(tmp_path, breakout_dataset, capsys):
     with lock_held_elsewhere(breakout_dataset):
         assert len(open_dataset(breakout_dataset)) > 0
