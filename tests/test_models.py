@@ -169,6 +169,15 @@ def test_exact_resume(breakout_dataset, tmp_path):
                                 lr_generator=2e-3))
 
 
+def test_a_checkpoint_keeps_the_losses_a_divergence_is_judged_against(breakout_dataset, tmp_path):
+    trainer = Trainer(tiny_config(breakout_dataset, tmp_path / "a", iterations=5))
+    for _ in range(3):
+        trainer.recent_l2.append(trainer.train_step()["loss/l2"])
+    resumed = Trainer(tiny_config(breakout_dataset, tmp_path / "b", iterations=5))
+    resumed.load_state(trainer.state())
+    assert resumed.recent_l2 == trainer.recent_l2 and len(resumed.recent_l2) == 3
+
+
 def test_two_seeded_runs_are_identical(breakout_dataset, tmp_path):
     for name in ("a", "b"):
         train_model(tiny_config(breakout_dataset, tmp_path / name, iterations=5, model="l2"))

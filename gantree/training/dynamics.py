@@ -390,6 +390,7 @@ class Trainer:
             "d_optimizer": self.d_optimizer.state_dict() if self.d_optimizer else None,
             "iteration": self.iteration,
             "rollbacks": self.rollbacks,
+            "recent_l2": list(self.recent_l2),  # what an exploding loss is judged against, as if never stopped
             "rng": rng_state(self.rng),
             "gantree_version": __version__,
         }
@@ -431,6 +432,7 @@ class Trainer:
             self.d_optimizer.load_state_dict(state["d_optimizer"])
         self.iteration = state["iteration"]
         self.rollbacks = state["rollbacks"]
+        self.recent_l2 = list(state.get("recent_l2", []))  # none in checkpoints before 2026-12-24
         set_rng_state(state["rng"], self.rng)
         if self.rank > 0:  # only rank 0's RNG is saved: the others restart from a derived stream
             self.rng = np.random.default_rng([self.cfg.seed, self.rank, self.iteration])

@@ -279,13 +279,14 @@ class _Checkpoints:
     def __init__(self, trainer: Trainable, spec: RunSpec, out: Path):
         self.trainer, self.spec, self.out = trainer, spec, out
         self.last = time.monotonic()
-        self.saved_at: int | None = None
+        self.saved_at: tuple[int, int] | None = None
+        """(units done, rollbacks) of the state last written: a rollback to it changed it (halved rates)."""
 
     def due(self) -> bool:
         return time.monotonic() - self.last > self.spec.checkpoint_minutes * 60
 
     def save(self) -> None:
-        if self.saved_at == self.trainer.done:  # this state is on disk already
+        if self.saved_at == self._key():  # this state is on disk already
             self.last = time.monotonic()
             return
         state = self.trainer.state()
@@ -295,8 +296,11 @@ class _Checkpoints:
         checkpointed: Callable[[dict[str, Any]], None] | None = getattr(self.trainer, "checkpointed", None)
         if checkpointed is not None:
             checkpointed(state)
-        self.saved_at = self.trainer.done
+        self.saved_at = self._key()
         self.last = time.monotonic()
+
+    def _key(self) -> tuple[int, int]:
+        return self.trainer.done, getattr(self.trainer, "rollbacks", 0)
 
 
 class StatusLines:
