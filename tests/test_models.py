@@ -178,6 +178,19 @@ def test_a_checkpoint_keeps_the_losses_a_divergence_is_judged_against(breakout_d
     assert resumed.recent_l2 == trainer.recent_l2 and len(resumed.recent_l2) == 3
 
 
+def test_resume_refuses_a_dataset_grown_since(tmp_path):
+    import shutil
+
+    from .conftest import make_dataset
+
+    data = make_dataset(tmp_path / "data", steps=600)
+    train_model(tiny_config(data, tmp_path / "run", iterations=10))
+    files = sorted((data / "episodes").glob("*.npz"))
+    shutil.copy(files[0], files[0].with_name(f"{len(files):0{len(files[0].stem)}d}.npz"))  # as collect --resume adds
+    with pytest.raises(UsageError, match=f"now holds {len(files) + 1} episodes, the run trained on {len(files)}"):
+        train_model(tiny_config(data, tmp_path / "run", iterations=20, resume=True))
+
+
 def test_two_seeded_runs_are_identical(breakout_dataset, tmp_path):
     for name in ("a", "b"):
         train_model(tiny_config(breakout_dataset, tmp_path / name, iterations=5, model="l2"))

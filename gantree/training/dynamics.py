@@ -382,7 +382,8 @@ class Trainer:
             "kind": "dynamics",
             "model": {"kind": self.cfg.model, "generator": self.generator_cfg.to_dict(),
                       "discriminator": self.discriminator_cfg.to_dict() if self.discriminator_cfg else None},
-            "dataset": {k: self.dataset.meta.get(k) for k in ("game", "protocol", "frame_shape", "action_meanings")},
+            "dataset": {**{k: self.dataset.meta.get(k) for k in ("game", "protocol", "frame_shape", "action_meanings")},
+                        "episodes": len(self.dataset)},
             "train_config": json.dumps(asdict(self.cfg), default=str),
             "generator": self.generator.state_dict(),
             "discriminator": self.discriminator.state_dict() if self.discriminator else None,
@@ -423,6 +424,14 @@ class Trainer:
             self.discriminator.load_state_dict(state["discriminator"])
             loaded += " and discriminator"
         return f"{loaded} from {path} (iteration {state.get('iteration', '?')})"
+
+    def check_resume(self, state: dict[str, Any]) -> None:
+        """Refuse a checkpoint trained on the same dataset folder when it held another number of episodes."""
+        episodes = state.get("dataset", {}).get("episodes")  # none in checkpoints before 2026-12-24
+        if episodes is not None and episodes != len(self.dataset):
+            raise UsageError(f"cannot resume {self.cfg.out}: its dataset {self.cfg.data} now holds {len(self.dataset)} "
+                             f"episodes, the run trained on {episodes} (its windows and splits differ); train "
+                             f"into another --out, with --init-from {self.cfg.out} to start from its weights")
 
     def load_state(self, state: dict[str, Any]) -> None:
         self.generator.load_state_dict(state["generator"])

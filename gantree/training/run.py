@@ -256,6 +256,9 @@ def _resume(trainer: Trainable, spec: RunSpec, checkpoint: Path) -> dict[str, An
     differ = mismatched_options(saved, spec.config, spec.resume_keys, spec.resume_defaults)
     if differ:
         raise UsageError(f"cannot resume {out}: options differ from the run's ({', '.join(differ)})")
+    check_resume: Callable[[dict[str, Any]], None] | None = getattr(trainer, "check_resume", None)
+    if check_resume is not None:  # what the options do not name (a dataset grown since), the trainer checks
+        check_resume(state)
     try:
         trainer.load_state(state)
     except (KeyError, TypeError, ValueError, RuntimeError) as error:
