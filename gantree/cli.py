@@ -104,7 +104,8 @@ class Collect:
     """Show a progress bar."""
 
     def run(self) -> int:
-        from .data.collect import CollectOptions, collect, default_envs, make_policy
+        from .behaviour import make_policy
+        from .data.collect import CollectOptions, collect, default_envs
         from .data.episodes import open_dataset
         from .envs import env_settings, parse_frame_size
 

@@ -116,7 +116,8 @@ def test_killed_collection_leaves_whole_episodes_and_resumes(tmp_path):
 
 def test_agent_policy_collects_the_agents_play_deterministically(tmp_path):
     """--policy agent: the shipped Pong DQN, epsilon-greedy; identical for any worker count."""
-    from gantree.data.collect import CollectOptions, collect, make_policy
+    from gantree.behaviour import make_policy
+    from gantree.data.collect import CollectOptions, collect
     from gantree.data.episodes import open_dataset
     from gantree.envs import env_settings
 
@@ -141,7 +142,7 @@ def test_agent_policy_collects_the_agents_play_deterministically(tmp_path):
 
 
 def test_agent_policy_refuses_bad_options():
-    from gantree.data.collect import make_policy
+    from gantree.behaviour import make_policy
     from gantree.envs import env_settings
 
     with pytest.raises(UsageError, match="plays pong"):
