@@ -99,7 +99,9 @@ class Collect:
     arrays): the targets of depth-2 leaves off the path taken (train-model --sibling-horizon 2). Two
     emulator steps and one more frame on disk per pair."""
     resume: bool = False
-    """Add episodes to an existing dataset with the same settings until it holds --steps."""
+    """Add episodes to an existing dataset with the same settings until it holds --steps (a stopped collection
+    resumed is the uninterrupted one; a finished one grown to more --steps keeps its last episode as it was cut,
+    truncated, where one collection of the larger size plays it whole)."""
     progress: bool = True
     """Show a progress bar."""
 
