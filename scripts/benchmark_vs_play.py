@@ -60,6 +60,10 @@ PAIRS = [
     ("pong", "tree d=2 over cf-pair (250), fitted w 0.8, tau 0", "cf-pair/twenty-d2.json",
      ("/root/gantree-runs/exports/cfpair-250.pt", 2), "fitted", "20 games, every 2nd",
      [("tree-cfpair-d2-machado", "dqn-machado", "machado")]),
+    # benchmarked on the sticky-action state set (pong-machado-20), the rule given, not fitted there
+    ("pong", "tree d=2 over multistep (250), planning.pt's rule w 0.5, tau 0.001", "multistep/machado-d2-rules/benchmark.json",
+     ("results/pong/planner-benchmark/multistep/model-250.pt", 2), "given 1", "20 sticky games, every 2nd",
+     [("tree-multistep-d2-machado-pooled", "dqn-machado", "machado")]),
     ("beam_rider", "tree d=1 over gan.pt, ties 0.02", "benchmark.json", ("pretrained/beam_rider/gan.pt", 1),
      "tree_ties_0.02", "20 games", [("tree-gan-d1", "dqn", "paper")]),
     # played in bf16 (a CPU with native bf16), benchmarked in fp32
