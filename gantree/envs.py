@@ -266,6 +266,8 @@ class AtariEnv(gym.Env):
         if self._observation is None:
             raise RuntimeError("call reset() before step()")
         try:
+            if isinstance(action, (bool, np.bool_)):  # an index, not a truth value (True would press action 1)
+                raise TypeError
             action = operator.index(action)  # ints, numpy and torch integers; never a float
         except TypeError:
             raise UsageError(f"action must be an integer in 0..{len(self._actions) - 1}, got {action!r} "

@@ -279,3 +279,25 @@ def test_env_options_from_python_are_one_line_errors(bad):
         env_settings("pong", noop_max="3")
     assert env_settings("pong", frame_size="105x80").frame_shape == (105, 80)
     assert env_settings("pong", frame_size=(np.int64(84), 84)).frame_shape == (84, 84)
+
+
+@pytest.mark.parametrize("action,message", [
+    (6, "action 6 is out of range 0..5"),
+    (-1, "action -1 is out of range 0..5"),
+    (1.0, "action must be an integer in 0..5, got 1.0 (float)"),
+    (True, "action must be an integer in 0..5, got True (bool)"),
+    (np.bool_(True), "action must be an integer in 0..5, got np.True_ (bool)"),
+    ("1", "action must be an integer in 0..5, got '1' (str)"),
+])
+def test_step_refuses_actions_that_are_not_an_index(action, message):
+    """An action is an index into the game's action set: a float, a truth value or a string is refused with one
+    line, and the env still steps afterwards (integers of numpy and torch are indexes)."""
+    import torch
+
+    env = make_env("pong")
+    env.reset(seed=0)
+    with pytest.raises(UsageError, match=f"^{message.replace('(', '[(]').replace(')', '[)]')}$"):
+        env.step(action)
+    for ok in (np.int64(2), torch.tensor(3), 0):
+        observation, *_ = env.step(ok)
+        assert observation.shape == (84, 84)

@@ -607,6 +607,22 @@ def test_models_plan_in_bf16_only_where_it_is_native():
     assert load_dynamics(PONG_GAN, bf16=True).bf16 is True
 
 
+def test_native_bf16_is_read_from_the_cpus_own_flags():
+    """x86 needs AMX-BF16 or AVX512-BF16 in ``flags``; arm64 needs ``bf16`` in ``Features`` (a Graviton 2 or
+    Cortex-A72 has none: emulated, as slow as on an AVX2 x86)."""
+    from gantree.precision import cpuinfo_has_native_bf16
+
+    x86 = "processor\t: 0\nflags\t\t: fpu sse avx2 {}\n"
+    assert cpuinfo_has_native_bf16(x86.format("avx512_bf16"), "x86_64")
+    assert cpuinfo_has_native_bf16(x86.format("amx_bf16 amx_tile"), "x86_64")
+    assert not cpuinfo_has_native_bf16(x86.format("avx512f avx512_vnni"), "x86_64")
+    arm = "processor\t: 0\nFeatures\t: fp asimd {}\nCPU implementer\t: 0x41\n"
+    assert cpuinfo_has_native_bf16(arm.format("sve i8mm bf16"), "aarch64")
+    assert not cpuinfo_has_native_bf16(arm.format("atomics crc32"), "aarch64")
+    assert not cpuinfo_has_native_bf16(arm.format("bf16"), "x86_64")  # an arm feature on an x86 flags key: no
+    assert not cpuinfo_has_native_bf16("", "aarch64")
+
+
 def test_trainers_default_to_bf16_only_where_it_is_native(pong_dataset, tmp_path):
     """Emulated bf16 is many times slower than fp32: train-model (its preset's bf16), train-agent and
     train-reward use it by default only where the device computes it natively; an explicit flag wins."""
