@@ -25,7 +25,7 @@ RESUME_MUST_MATCH = (
     "train_every_agent_steps", "target_update_every_agent_steps", "batch_size", "lr", "gamma", "epsilon_start",
     "epsilon_end", "epsilon_fraction", "double_dqn", "n_step", "loss", "max_grad_norm", "clip_rewards",
     "end_of_life_terminal", "planner", "depth", "dynamics", "tie_tolerance", "simulations", "bf16", "init_agent",
-    "envs",
+    "envs", "eval_episodes", "eval_epsilon",  # the last two: one learning curve measures one thing
 )
 
 RESUME_DEFAULTS = {"n_step": 1, "tie_tolerance": 1e-6, "simulations": None, "envs": 1}
@@ -133,7 +133,8 @@ class TrainAgentConfig:
     checkpoint) instead of random weights: fine-tuning. Only the weights are taken (the target net
     starts as a copy, Adam and the counters start fresh); its game, frame size and actions must match."""
     resume: bool = False
-    """Continue the run in --out from its latest checkpoint (a larger --agent-steps trains on)."""
+    """Continue the run in --out from its latest checkpoint (a larger --agent-steps trains on; the options
+    that change training or what the learning curve measures must match the run's)."""
     progress: bool = True
     """Show a progress bar; without one (--no-progress), a status line on stdout every 5 minutes."""
     tensorboard: bool = True

@@ -306,6 +306,10 @@ def test_exact_resume_with_replay(tmp_path, capsys):
     assert [start["agent_steps"] for start in starts("extended")] == [0, 150, 300]  # not when already finished
     with pytest.raises(UsageError, match=r"options differ from the run's \(lr\)"):
         short_run(tmp_path / "extended", **{**options, "lr": 3e-4, "agent_steps": 400}, resume=True)
+    with pytest.raises(UsageError, match=r"options differ from the run's \(eval_episodes, eval_epsilon\)"):
+        # the learning curve's points would measure other games: refused, not mixed
+        short_run(tmp_path / "extended", **{**options, "eval_episodes": 5, "eval_epsilon": 0.05,
+                                            "agent_steps": 400}, resume=True)
     assert len(starts("extended")) == 3  # a refused resume records nothing
     with pytest.raises(UsageError, match="already holds a run"):
         short_run(tmp_path / "extended", **options)
