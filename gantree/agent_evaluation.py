@@ -132,6 +132,7 @@ def _open_game_log(cfg: EvaluateConfig, out: Path, games_file: Path, recorded: d
             raise
         print(f"{out}: {refused}; playing its games again")
         played = {}
+        cfg = replace(cfg, overwrite=True)  # the old evaluation's files go with its log
     out.mkdir(parents=True, exist_ok=True)
     if cfg.overwrite:  # a run stopped part way must not leave the old evaluation's row beside its new log
         for stale in ("evaluation.json", "evaluation.md", "episode0.mp4"):

@@ -12,7 +12,8 @@ with ``[evaluate] draw``) -> ``report``.
 A step is *skipped* when its output is complete, *resumed* (``resume=True`` of the underlying
 function) when a run of it was stopped part way, and *run* otherwise. Derived outputs (eval-model,
 figures, evaluate, report) are complete when they exist, were made with the config's settings, and
-are newer than their inputs; otherwise they are made again. A run folder made with other settings
+are newer than their inputs; otherwise they are made again (an evaluation asked for more games than it
+played keeps its games and plays only the new ones). A run folder made with other settings
 than the config's is never touched: that is an error naming the folder and the settings.
 
 Layout of the run root ``OUT``::
@@ -338,11 +339,11 @@ def evaluate_step(exp: Experiment, planner: PlannerSpec) -> PipelineStep:
         from .locks import writer_lock
 
         with writer_lock(out, "evaluate"):
-            partial = (out / "episodes.jsonl").exists() and not (out / "evaluation.json").exists()
+            resume = _resumable_evaluation(out, exp.config.evaluate.episodes)
             cfg = EvaluateConfig(agent, out, exp.config.evaluate.episodes, planner=planner.planner if tree else "none",
                                  depth=planner.depth, simulations=planner.simulations, dynamics=dynamics,
                                  seed=exp.config.seed,
-                                 overwrite=not partial, resume=partial,
+                                 overwrite=not resume, resume=resume,
                                  max_episode_steps=exp.config.evaluate.max_episode_steps,
                                  bf16=exp.config.evaluate.bf16 if model_files else None,  # a learned model only
                                  quiet=not sys.stderr.isatty())  # a bar only on a terminal, as the other steps
@@ -351,6 +352,19 @@ def evaluate_step(exp: Experiment, planner: PlannerSpec) -> PipelineStep:
 
     return PipelineStep("evaluate", f"evaluate {planner.label}", inputs, [out / "evaluation.json"], status, run,
                 depends=inputs)
+
+
+def _resumable_evaluation(out: Path, episodes: int) -> bool:
+    """Whether the evaluation in ``out`` goes on from its game log rather than starting again: a stopped one
+    (a log, no evaluation.json), or a finished one of fewer games than ``episodes`` (its games are kept and
+    only the new ones played). A log made with other settings is then started again (``restart_stale``)."""
+    if not (out / "episodes.jsonl").exists():
+        return False
+    finished = read_json(out / "evaluation.json")
+    if finished is None:
+        return True
+    played = finished.get("episodes")
+    return isinstance(played, int) and not isinstance(played, bool) and played < episodes
 
 
 PLAN_DECISIONS = 200

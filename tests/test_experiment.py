@@ -192,6 +192,17 @@ def test_experiment_with_pretrained_agent_and_model(tmp_path, capsys):
     assert main(["experiment", str(config), "--only", "evaluate"]) == 0
     assert "its games were played with other settings" in capsys.readouterr().out
     assert json.loads((dqn / "evaluation.json").read_text())["max_episode_steps"] == 30
+    # More [evaluate] episodes extend the finished evaluations: game 0 is kept as played, only game 1 is new.
+    first_game = (dqn / "episodes.jsonl").read_text().splitlines()[1]
+    more = write(tmp_path / "more.toml", PRETRAINED.format(out=out, repo=REPO).replace(
+        "[evaluate]\nepisodes = 1\n", "[evaluate]\nepisodes = 2\n"))
+    assert main(["experiment", str(more), "--only", "evaluate"]) == 0
+    printed = capsys.readouterr().out
+    assert printed.count("resuming, 1 of 2 games already played") == 2, printed  # the DQN's and the tree's
+    log = (dqn / "episodes.jsonl").read_text().splitlines()
+    assert len(log) == 3 and log[1] == first_game and json.loads(log[2])["episode"] == 1
+    extended = json.loads((dqn / "evaluation.json").read_text())
+    assert extended["episodes"] == 2 and extended["max_episode_steps"] == 30
 
 
 # --- (b) a tiny pipeline, end to end ------------------------------------------------------------------
