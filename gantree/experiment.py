@@ -405,17 +405,25 @@ def report_step(exp: Experiment, depends: list[Path]) -> PipelineStep:
     def present() -> list[Path]:
         return [f for f in folders if f.exists()] + exp.includes
 
+    title = exp.config.report.title or f"gantree experiment: {exp.game} ({exp.config.scale})"
+
     def status() -> Status:
+        from .report.html import report_settings
+
         inputs = [p for folder in present() for p in folder.rglob("*") if p.name in REPORT_INPUT_NAMES]
         if not inputs:
             raise GantreeError(f"report: nothing to report yet under {exp.root} (none of "
                                f"{', '.join(f.name for f in folders)} exists): run the other stages first")
-        return _derived_status([exp.report], inputs, {}, {})
+        recorded = report_settings(exp.report)
+        if recorded is None and exp.report.exists():  # [report] path names a file of the user's
+            raise GantreeError(f"report: {exp.report} exists and is not a gantree report; it is not replaced "
+                               f"(move it away or change [report] path in {exp.source})")
+        return _derived_status([exp.report], inputs, recorded,
+                               {"title": title, "sources": [str(p) for p in present()]})
 
     def run(st: Status) -> None:
         from .report.html import build_report
 
-        title = exp.config.report.title or f"gantree experiment: {exp.game} ({exp.config.scale})"
         print(f"wrote {build_report(present(), exp.report, title=title)}")
 
     return PipelineStep("report", "report", exp.includes, [exp.report], status, run, depends=depends)

@@ -177,7 +177,8 @@ class ReportSection:
     """``[report]``: the HTML page of everything above."""
 
     path: str | None = None
-    """The HTML file; default OUT/report.html. ``~`` is expanded, a relative path is from the current folder."""
+    """The HTML file (``.html``); default OUT/report.html. ``~`` is expanded, a relative path is from the current
+    folder. An existing file there that is not a gantree report is refused, never replaced."""
     title: str | None = None
     """Page title; default "gantree experiment: <game> (<scale>)"."""
     include: list[str] = field(default_factory=list)
@@ -314,6 +315,8 @@ def load_config(path: str | Path) -> Experiment:
         _check_models(config.models, preset)
         _check_agents(config, game)
         _check_evaluate(config, table.get("evaluate", {}).get("planners", []))
+        if config.report.path is not None and Path(config.report.path).suffix.lower() not in (".html", ".htm"):
+            raise UsageError(f"[report] path {config.report.path!r}: the page is HTML, name a .html file")
     except UsageError as error:
         raise UsageError(f"{source}: {error}") from None
     root = Path(config.out or f"~/gantree-runs/experiments/{game}-{config.scale}").expanduser().absolute()

@@ -248,6 +248,19 @@ def test_tiny_experiment_runs_then_skips_everything(tmp_path, capsys):
                  "--out", str(tmp_path / "again.html")]) == 0
     assert "DQN + tree d=1 over gan" in (tmp_path / "again.html").read_text()
 
+    # The page records its title and sources: a new [report] title makes it again; a [report] path naming a
+    # file of the user's is refused and the file kept.
+    retitled = write(tmp_path / "retitled.toml", TINY.format(out=out).replace('"tiny experiment"', '"renamed"'))
+    assert main(["experiment", str(retitled), "--only", "report", "--dry-run"]) == 0
+    assert status_of(step_lines(capsys.readouterr().out), "report") == \
+        "run: stale: made with other settings (title); making it again"
+    notes = write(tmp_path / "notes.html", "<html><body>my own notes</body></html>")
+    elsewhere = write(tmp_path / "elsewhere.toml", TINY.format(out=out) + f'path = "{notes}"\n')
+    assert main(["experiment", str(elsewhere), "--only", "report"]) == 1
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1 and f"{notes} exists and is not a gantree report" in error, error
+    assert notes.read_text() == "<html><body>my own notes</body></html>"
+
     # Plan logic on the finished run (dry runs only): a newer GAN makes what was made from it stale ...
     later = os.stat(out / "report.html").st_mtime + 10
     os.utime(out / "models/gan/model.pt", (later, later))
@@ -324,6 +337,7 @@ def test_missing_inputs_are_one_line_errors(tmp_path, capsys):
     ('game = "pong"\n[agents]\nvariants = []\n[evaluate]\nplanners = [{ dynamics = "none" }]\n',
      ["give [agents] pretrained"]),
     ('game = "pong"\n[evaluate]\nepisodes = 0\n', ["[evaluate] episodes must be >= 1"]),
+    ('game = "pong"\n[report]\npath = "data/meta.json"\n', ["[report] path 'data/meta.json'", "a .html file"]),
     ('scale = "cpu"\n', ["missing key 'game'"]),
     ('game = "pong\n', ["not valid TOML"]),
 ])

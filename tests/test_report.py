@@ -313,6 +313,24 @@ def test_report_config_parses_and_refuses_to_overwrite(results, tmp_path, capsys
     assert cfg.run() == 0
 
 
+def test_report_records_its_title_and_sources(results, tmp_path):
+    """A page says what it was built from (``gantree experiment`` compares it): a title with quotes and ``<``
+    survives the attribute; a page of someone else's, or no page, is not a gantree report."""
+    from gantree.report.html import report_settings
+
+    sources = [results["root"] / "results", results["root"] / "runs"]
+    page = build_report(sources, tmp_path / "r.html", title='Pong "v2" <draft> & more')
+    assert report_settings(page) == {"title": 'Pong "v2" <draft> & more', "sources": [str(p) for p in sources]}
+    old_page = tmp_path / "old.html"
+    old_page.write_text(re.sub(r'<meta name="gantree-report" content="[^"]*">\n', "", page.read_text(), count=1))
+    assert "gantree-report" not in old_page.read_text()
+    assert report_settings(old_page) == {}  # a gantree page from before the record: one to remake
+    mine = tmp_path / "mine.html"
+    mine.write_text("<html><title>notes</title></html>")
+    assert report_settings(mine) is None
+    assert report_settings(tmp_path / "absent.html") is None
+
+
 # --- in a browser ----------------------------------------------------------------------------------------
 def chromium(url: str, profile: Path, *flags: str) -> subprocess.CompletedProcess:
     """Headless Chromium on ``url``, logging to stderr; as root it needs --no-sandbox. Nothing goes on the net."""

@@ -24,6 +24,7 @@ import html
 import io
 import json
 import math
+import re
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -59,7 +60,7 @@ from .scan import (
     scan,
 )
 
-__all__ = ["ORACLE", "ReportConfig", "build_report", "curve_figure", "draw_plan", "render", "run_report", "scan"]
+__all__ = ["ORACLE", "ReportConfig", "build_report", "curve_figure", "draw_plan", "render", "report_settings", "run_report", "scan"]
 
 IMAGE_TYPES = {".png": "image/png", ".gif": "image/gif", ".jpg": "image/jpeg", ".jpeg": "image/jpeg"}
 
@@ -594,6 +595,7 @@ def render(found: Found, title: str | None, inputs: list[Path]) -> str:
 <meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
 <title>{_e(title)}</title>
+<meta name="{REPORT_META}" content="{_e(json.dumps({"title": title, "sources": [str(p) for p in inputs]}))}">
 <style>{STYLE}</style>
 </head>
 <body>
@@ -608,6 +610,27 @@ page loads nothing else.</p></footer>
 </body>
 </html>
 """
+
+
+REPORT_META = "gantree-report"
+"""The name of the ``<meta>`` tag in which a report records its title and sources (:func:`report_settings`)."""
+
+
+def report_settings(path: Path) -> dict[str, Any] | None:
+    """The title and sources a gantree report page at ``path`` was built with (``{}`` for a gantree page from
+    before they were recorded); ``None`` where ``path`` is not a gantree report (absent, unreadable, other)."""
+    try:
+        page = Path(path).read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return None
+    found = re.search(rf'<meta name="{REPORT_META}" content="([^"]*)">', page.split("<style>", 1)[0])
+    if found is None:
+        return {} if re.search(r'<p class="source">generated at [^<]* by gantree ', page) else None
+    try:
+        settings = json.loads(html.unescape(found.group(1)))
+    except ValueError:
+        return None
+    return settings if isinstance(settings, dict) else None
 
 
 def run_report(cfg: _ReportOptions) -> int:
