@@ -245,18 +245,20 @@ def test_counterfactual_pairs_hold_the_emulators_frame_two_steps_off_the_path(tm
 
 
 def test_episode_with_bad_sibling_arrays_is_refused(tmp_path):
-    from gantree.data.episodes import encode_episode, read_episode
+    from gantree.data.episodes import Episode, encode_episode, read_episode
 
     frames = np.zeros((4, 84, 84), np.uint8)
     actions, rewards = np.array([0, 1, 2]), np.zeros(3, np.float32)
+
+    def encode(*siblings, **arrays):
+        return encode_episode(Episode(frames, actions, rewards, True, False, *siblings, **arrays))
+
     with pytest.raises(ValueError, match="come together"):
-        encode_episode(frames, actions, rewards, True, False, sibling_frames=np.zeros((3, 4, 84, 84), np.uint8))
+        encode(sibling_frames=np.zeros((3, 4, 84, 84), np.uint8))
     with pytest.raises(ValueError, match="sibling_frames must be"):
-        encode_episode(frames, actions, rewards, True, False, np.zeros((2, 4, 84, 84), np.uint8),
-                       np.zeros((2, 4)), np.zeros((2, 4), bool))
+        encode(np.zeros((2, 4, 84, 84), np.uint8), np.zeros((2, 4)), np.zeros((2, 4), bool))
     with pytest.raises(ValueError, match="no sibling frame"):
-        encode_episode(frames, actions, rewards, True, False, np.zeros((3, 2, 84, 84), np.uint8),
-                       np.zeros((3, 2)), np.zeros((3, 2), bool))
+        encode(np.zeros((3, 2, 84, 84), np.uint8), np.zeros((3, 2)), np.zeros((3, 2), bool))
     path = tmp_path / "e.npz"  # written by hand with rewards of the wrong shape
     np.savez(path, frames=frames, actions=actions, rewards=rewards, terminated=True, truncated=False,
              sibling_frames=np.zeros((3, 4, 84, 84), np.uint8), sibling_rewards=np.zeros(3), sibling_dones=np.zeros((3, 4), bool))
@@ -268,18 +270,15 @@ def test_episode_with_bad_sibling_arrays_is_refused(tmp_path):
                     sibling_dones=np.zeros((3, 4), bool))
     pairs = dict(pair_actions=np.full((3, 2, 2), 3, np.int64), pair_frames=np.zeros((3, 2, 84, 84), np.uint8),
                  pair_dones=np.zeros((3, 2), bool))
-    encode_episode(frames, actions, rewards, True, False, **siblings, **pairs)  # consistent: accepted
+    encode(**siblings, **pairs)  # consistent: accepted
     with pytest.raises(ValueError, match="need the sibling arrays"):
-        encode_episode(frames, actions, rewards, True, False, **pairs)
+        encode(**pairs)
     with pytest.raises(ValueError, match="pair_frames must be"):
-        encode_episode(frames, actions, rewards, True, False, **siblings,
-                       **{**pairs, "pair_frames": np.zeros((3, 1, 84, 84), np.uint8)})
+        encode(**siblings, **{**pairs, "pair_frames": np.zeros((3, 1, 84, 84), np.uint8)})
     with pytest.raises(ValueError, match="pair_actions must be in"):
-        encode_episode(frames, actions, rewards, True, False, **siblings,
-                       **{**pairs, "pair_actions": np.full((3, 2, 2), 4, np.int64)})
+        encode(**siblings, **{**pairs, "pair_actions": np.full((3, 2, 2), 4, np.int64)})
     with pytest.raises(ValueError, match="must not be the action taken"):
-        encode_episode(frames, actions, rewards, True, False, **siblings,
-                       **{**pairs, "pair_actions": np.ones((3, 2, 2), np.int64)})  # a1 = 1 = actions[1]
+        encode(**siblings, **{**pairs, "pair_actions": np.ones((3, 2, 2), np.int64)})  # a1 = 1 = actions[1]
     np.savez(path, frames=frames, actions=actions, rewards=rewards, terminated=True, truncated=False, **siblings,
              **{**pairs, "pair_dones": np.zeros(3, bool)})
     with pytest.raises(DatasetError, match="pair_dones"):

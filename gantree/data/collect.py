@@ -38,6 +38,7 @@ from .episodes import (
     FORMAT_VERSION,
     PAIR_KEYS,
     SIBLING_KEYS,
+    Episode,
     encode_episode,
     episode_path,
     list_episode_files,
@@ -87,7 +88,7 @@ def episode_seed(seed: int, index: int) -> tuple[int, np.random.Generator]:
 
 
 def play_episode(env, policy: Policy, seed: int, index: int, counterfactual: bool = False,
-                 pairs: int = 0) -> dict[str, Any]:
+                 pairs: int = 0) -> Episode:
     """Play episode ``index`` to its end (game over or the protocol's time limit); with ``counterfactual``,
     before each step also every action's next frame, reward and game over from the same snapshot, and with
     ``pairs`` that many two-step action pairs off the taken path (:func:`pair_outcomes`)."""
@@ -109,21 +110,19 @@ def play_episode(env, policy: Policy, seed: int, index: int, counterfactual: boo
         frames.append(observation)
         actions.append(action)
         rewards.append(reward)
-    episode = {
-        "frames": np.stack(frames),
-        "actions": np.asarray(actions, np.int64),
-        "rewards": np.asarray(rewards, np.float32),
-        "terminated": terminated,
-        "truncated": truncated,
-    }
+    counterfactuals: dict[str, np.ndarray] = {}
     if counterfactual:
-        episode.update(sibling_frames=np.stack([f for f, _, _ in siblings]),
-                       sibling_rewards=np.asarray([r for _, r, _ in siblings], np.float32).reshape(len(siblings), -1),
-                       sibling_dones=np.asarray([d for _, _, d in siblings], bool).reshape(len(siblings), -1))
+        counterfactuals.update(
+            sibling_frames=np.stack([f for f, _, _ in siblings]),
+            sibling_rewards=np.asarray([r for _, r, _ in siblings], np.float32).reshape(len(siblings), -1),
+            sibling_dones=np.asarray([d for _, _, d in siblings], bool).reshape(len(siblings), -1))
     if pairs:
-        episode.update(pair_actions=np.stack([a for a, _, _ in pair_records]),
-                       pair_frames=np.stack([f for _, f, _ in pair_records]),
-                       pair_dones=np.stack([d for _, _, d in pair_records]))
+        counterfactuals.update(pair_actions=np.stack([a for a, _, _ in pair_records]),
+                               pair_frames=np.stack([f for _, f, _ in pair_records]),
+                               pair_dones=np.stack([d for _, _, d in pair_records]))
+    episode = Episode(frames=np.stack(frames), actions=np.asarray(actions, np.int64),
+                      rewards=np.asarray(rewards, np.float32), terminated=terminated, truncated=truncated,
+                      **counterfactuals)
     return episode
 
 
@@ -178,7 +177,7 @@ def _init_worker(settings: EnvSettings, policy: Policy, counterfactual: bool, pa
 
 def _worker_episode(seed: int, index: int) -> tuple[int, bytes, int]:
     episode = play_episode(_WORKER["env"], _WORKER["policy"], seed, index, _WORKER["counterfactual"], _WORKER["pairs"])
-    return index, encode_episode(**episode), len(episode["actions"])
+    return index, encode_episode(episode), episode.steps
 
 
 def _cut(data: bytes, steps: int) -> bytes:
@@ -187,10 +186,8 @@ def _cut(data: bytes, steps: int) -> bytes:
 
     with np.load(io.BytesIO(data)) as arrays:
         siblings = {key: arrays[key][:steps] for key in (*SIBLING_KEYS, *PAIR_KEYS) if key in arrays.files}
-        return encode_episode(
-            arrays["frames"][: steps + 1], arrays["actions"][:steps], arrays["rewards"][:steps],
-            terminated=False, truncated=True, **siblings,
-        )
+        return encode_episode(Episode(arrays["frames"][: steps + 1], arrays["actions"][:steps],
+                                      arrays["rewards"][:steps], terminated=False, truncated=True, **siblings))
 
 
 # Meta fields that define a dataset: resuming with any of them different is refused.
@@ -363,7 +360,7 @@ def _collect_locked(settings: EnvSettings, out: Path, steps: int, policy: Policy
             index = episodes_done
             while True:
                 episode = play_episode(env, policy, seed, index, counterfactual, pairs)
-                if commit(index, encode_episode(**episode), len(episode["actions"])):
+                if commit(index, encode_episode(episode), episode.steps):
                     break
                 index += 1
         else:

@@ -50,24 +50,43 @@ def episode_path(root: Path, index: int) -> Path:
     return Path(root) / EPISODES_DIR / f"{index:06d}.npz"
 
 
-def encode_episode(
-    frames: np.ndarray,
-    actions: np.ndarray,
-    rewards: np.ndarray,
-    terminated: bool,
-    truncated: bool,
-    sibling_frames: np.ndarray | None = None,
-    sibling_rewards: np.ndarray | None = None,
-    sibling_dones: np.ndarray | None = None,
-    pair_actions: np.ndarray | None = None,
-    pair_frames: np.ndarray | None = None,
-    pair_dones: np.ndarray | None = None,
-) -> bytes:
-    """One episode as the bytes of a compressed ``.npz`` (validated first); the sibling arrays all or none,
-    the pair arrays all or none and only beside the siblings."""
-    frames = np.asarray(frames)
-    actions = np.asarray(actions)
-    rewards = np.asarray(rewards)
+@dataclass(frozen=True)
+class Episode:
+    """One episode's arrays (see the module docstring for their meaning)."""
+
+    frames: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    terminated: bool
+    truncated: bool
+    sibling_frames: np.ndarray | None = None
+    sibling_rewards: np.ndarray | None = None
+    sibling_dones: np.ndarray | None = None
+    pair_actions: np.ndarray | None = None
+    pair_frames: np.ndarray | None = None
+    pair_dones: np.ndarray | None = None
+
+    @property
+    def counterfactual(self) -> bool:
+        """Whether the episode holds every action's next frame at every step (``sibling_*``)."""
+        return self.sibling_frames is not None
+
+    @property
+    def steps(self) -> int:
+        """Number of agent steps T (there are T+1 frames)."""
+        return len(self.actions)
+
+    @property
+    def episode_return(self) -> float:
+        return float(self.rewards.sum(dtype=np.float64))
+
+
+def encode_episode(episode: Episode) -> bytes:
+    """One episode as the bytes of a compressed ``.npz`` (validated first: ``ValueError`` naming the problem);
+    the sibling arrays all or none, the pair arrays all or none and only beside the siblings."""
+    frames = np.asarray(episode.frames)
+    actions = np.asarray(episode.actions)
+    rewards = np.asarray(episode.rewards)
     if frames.dtype != np.uint8 or frames.ndim not in (3, 4):
         raise ValueError(f"frames must be uint8 [T+1,H,W] or [T+1,C,H,W], got {frames.dtype} {frames.shape}")
     steps = len(actions)
@@ -76,6 +95,7 @@ def encode_episode(
             f"inconsistent episode: frames {frames.shape}, actions {actions.shape}, rewards {rewards.shape}"
         )
     siblings = {}
+    sibling_frames, sibling_rewards, sibling_dones = (getattr(episode, key) for key in SIBLING_KEYS)
     if any(a is not None for a in (sibling_frames, sibling_rewards, sibling_dones)):
         if any(a is None for a in (sibling_frames, sibling_rewards, sibling_dones)):
             raise ValueError("inconsistent episode: sibling_frames, sibling_rewards and sibling_dones come together")
@@ -84,6 +104,7 @@ def encode_episode(
         problem = _sibling_problem(frames, actions, **siblings)
         if problem:
             raise ValueError(f"inconsistent episode: {problem}")
+    pair_actions, pair_frames, pair_dones = (getattr(episode, key) for key in PAIR_KEYS)
     if any(a is not None for a in (pair_actions, pair_frames, pair_dones)):
         siblings.update(pair_actions=None if pair_actions is None else np.asarray(pair_actions, np.int64),
                         pair_frames=None if pair_frames is None else np.asarray(pair_frames),
@@ -98,8 +119,8 @@ def encode_episode(
         frames=frames,
         actions=actions.astype(np.int64),
         rewards=rewards.astype(np.float32),
-        terminated=np.bool_(terminated),
-        truncated=np.bool_(truncated),
+        terminated=np.bool_(episode.terminated),
+        truncated=np.bool_(episode.truncated),
         **siblings,
     )
     return buffer.getvalue()
@@ -145,37 +166,6 @@ def _pair_problem(frames: np.ndarray, actions: np.ndarray, sibling_frames: np.nd
     if num_actions > 1 and (pair_actions[:, :, 0] == actions[:, None]).any():
         return "a pair's first action must not be the action taken at that step"
     return None
-
-
-@dataclass(frozen=True)
-class Episode:
-    """One episode's arrays (see the module docstring for their meaning)."""
-
-    frames: np.ndarray
-    actions: np.ndarray
-    rewards: np.ndarray
-    terminated: bool
-    truncated: bool
-    sibling_frames: np.ndarray | None = None
-    sibling_rewards: np.ndarray | None = None
-    sibling_dones: np.ndarray | None = None
-    pair_actions: np.ndarray | None = None
-    pair_frames: np.ndarray | None = None
-    pair_dones: np.ndarray | None = None
-
-    @property
-    def counterfactual(self) -> bool:
-        """Whether the episode holds every action's next frame at every step (``sibling_*``)."""
-        return self.sibling_frames is not None
-
-    @property
-    def steps(self) -> int:
-        """Number of agent steps T (there are T+1 frames)."""
-        return len(self.actions)
-
-    @property
-    def episode_return(self) -> float:
-        return float(self.rewards.sum(dtype=np.float64))
 
 
 @contextlib.contextmanager
