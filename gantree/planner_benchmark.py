@@ -315,6 +315,16 @@ class PlannerValues:
     """A learned model's: ``bf16`` or ``fp32`` (``None``: copy-last, no network)."""
 
 
+BENCHMARK_DEVICE = "cpu"
+"""Where the benchmark's learned models plan (``resolve_dynamics`` loads a checkpoint path there too)."""
+
+
+def benchmark_precision(bf16: bool | None) -> str:
+    """The precision a learned model plans in on the benchmark: ``bf16`` as given, else the native one of
+    :data:`BENCHMARK_DEVICE` (not of a GPU the machine may also have: the rows' labels name what ran)."""
+    return "bf16" if resolve_bf16(bf16, BENCHMARK_DEVICE) else "fp32"
+
+
 def benchmark_planner(states: StateSet, qnet, dynamics, depth: int, planner: str = "tree",
                       options: dict[str, Any] | None = None, agent_file: Path | None = None,
                       bf16: bool | None = None) -> tuple[str, Any, Planner]:
@@ -330,8 +340,8 @@ def benchmark_planner(states: StateSet, qnet, dynamics, depth: int, planner: str
     else:
         name = "copy" if str(dynamics) == "copy" else Path(dynamics).stem
         if bf16 is not None and name != "copy":
-            dynamics = load_dynamics(dynamics, bf16=bf16, device="cpu")  # where resolve_dynamics loads it
-    model = resolve_dynamics(dynamics, None, qnet.cfg, states.meta["game"], planner)
+            dynamics = load_dynamics(dynamics, bf16=bf16, device=BENCHMARK_DEVICE)
+    model = resolve_dynamics(dynamics, None, qnet.cfg, states.meta["game"], planner, device=BENCHMARK_DEVICE)
     if agent_file is not None:
         check_value_reader(model, agent_file)
     search = build_planner(qnet, planner, depth, model, game=states.meta["game"], gamma=states.meta["config"]["gamma"],
@@ -551,10 +561,11 @@ def fit_rule(states: StateSet, tree: PlannerValues, oracle: np.ndarray, index: n
 # ---------------------------------------------------------------------------------------------
 
 
-def stored_rule(defaults: dict[str, Any] | None, depth: int) -> tuple[float, float] | None:
-    """The (w, tau) a model's planning defaults (a ``planning.pt`` of an earlier ``--export``) hold for
-    ``depth``, or ``None``: a rule fitted on one state set, measured on another."""
-    entry = stored_rule_at(defaults, depth)
+def stored_rule(defaults: dict[str, Any] | None, depth: int, planner: str = "tree") -> tuple[float, float] | None:
+    """The (w, tau) a model's planning defaults (a ``planning.pt`` of an earlier ``--export``) give planner
+    ``planner`` at ``depth``, as an agent would play it, or ``None``: a rule fitted on one state set, measured
+    on another. MCTS takes the rule of the defaults' own depth whatever its maximum depth (``mcts.build``)."""
+    entry = stored_rule_at(defaults, None if planner == "mcts" else depth)
     return (entry["blend"], entry["tie_tolerance"]) if "blend" in entry else None
 
 
@@ -566,8 +577,8 @@ def given_rules(flat: tuple[float, ...]) -> list[tuple[float, float]]:
     for blend, tau in pairs:
         if not 0.0 <= blend <= 1.0:
             raise UsageError(f"--rule {blend:g} {tau:g}: the blend weight W must be in [0, 1]")
-        if tau < 0:
-            raise UsageError(f"--rule {blend:g} {tau:g}: the trust margin TAU must be >= 0")
+        if not tau >= 0:  # NaN too: no score would be tied and every choice would be action 0
+            raise UsageError(f"--rule {blend:g} {tau:g}: the trust margin TAU must be a number >= 0")
     return pairs
 
 
@@ -705,7 +716,7 @@ def _benchmark_rows(cfg: EvalPlannerConfig, states: StateSet, qnet, agent_file: 
              "options": options}
     for dynamics in cfg.dynamics:
         defaults = None if dynamics in BUILT_IN_DYNAMICS else stored_planning_defaults(dynamics)
-        precision = None if dynamics in BUILT_IN_DYNAMICS else "bf16" if resolve_bf16(cfg.bf16) else "fp32"
+        precision = None if dynamics in BUILT_IN_DYNAMICS else benchmark_precision(cfg.bf16)
         digest = model_digest(dynamics)  # once per file, not per depth
         for depth in depths:
             oracle = states.oracle[depth]
@@ -718,7 +729,7 @@ def _benchmark_rows(cfg: EvalPlannerConfig, states: StateSet, qnet, agent_file: 
                 tree = plan_states(states, qnet, dynamics, depth, cfg.planner, options, progress=not cfg.quiet,
                                    agent_file=agent_file, bf16=cfg.bf16, partial=partial)
             fitted = fit_rule(states, tree, oracle, fit_index, cfg.min_override)
-            stored = stored_rule(defaults, depth)
+            stored = stored_rule(defaults, depth, cfg.planner)
             values[f"row{len(rows)}"] = tree.values
             rows.append({"dynamics": dynamics, "dynamics_sha1": digest, "depth": depth,
                          "planner": cfg.planner, "planner_options": options,

@@ -60,6 +60,8 @@ def test_choose_actions_by_hand():
     assert decision_scores(np.array([1.0]), np.array([2.0]), 0.25, 0.5).tolist() == [0.25 * 2 + 0.75 * 2.0]
     with pytest.raises(GantreeError, match="non-finite decision scores .* in 1 of 3 states"):
         choose_actions(np.where([[False, True, False], [False] * 3, [False] * 3], np.nan, scores), greedy, 0.0)
+    with pytest.raises(UsageError, match="tie tolerance must be a number >= 0, got nan"):
+        choose_actions(scores, greedy, float("nan"))  # it would tie nothing, not even the best: all action 0
 
 
 @pytest.mark.parametrize("options,message", [({"blend": 1.5}, "blend must be in"), ({"tie_tolerance": -1}, "tie_tolerance"),
@@ -91,6 +93,33 @@ def test_planning_defaults_are_stored_with_the_model_and_used_by_load_agent(tmp_
     assert (config.depth, config.blend, config.tie_tolerance) == (1, 0.6, 0.0)
     config = load_agent(PONG_DQN, planner="tree", dynamics=PONG_GAN).planner.config
     assert (config.depth, config.blend, config.tie_tolerance) == (1, 1.0, 0.02)  # the library's defaults
+
+
+def test_the_benchmarks_stored_rule_is_the_one_an_agent_plays(tmp_path):
+    """The "stored" row scores what load_agent would play: the tree the rule fitted at its depth, MCTS the
+    rule of the file's own depth at any maximum depth."""
+    from gantree.planner_benchmark import stored_planning_defaults, stored_rule
+
+    per_depth = export_planning(PONG_GAN, tmp_path / "per-depth.pt", {
+        "depth": 1, "blend": 0.3, "tie_tolerance": 0.0, "by_depth": {"2": {"blend": 0.9, "tie_tolerance": 0.1}}})
+    defaults = stored_planning_defaults(per_depth)
+    for name, depth in (("tree", 1), ("tree", 2), ("mcts", 1), ("mcts", 2)):
+        config = load_agent(PONG_DQN, planner=name, depth=depth, dynamics=per_depth).planner.config
+        assert stored_rule(defaults, depth, name) == (config.blend, config.tie_tolerance), (name, depth)
+    assert stored_rule(defaults, 2, "mcts") == (0.3, 0.0) and stored_rule(defaults, 2) == (0.9, 0.1)
+
+
+def test_benchmark_rows_name_the_precision_the_cpu_plans_in(monkeypatch):
+    """On a machine with a bf16 GPU and a CPU without native bf16, the benchmark (which plans on the CPU)
+    labels its rows fp32, as its models run: a later --values-from finds them."""
+    import gantree.planner_benchmark as benchmark
+    import gantree.precision as precision
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(precision, "native_bf16", lambda device: torch.device(device).type == "cuda")
+    assert precision.resolve_bf16(None) is True  # the trainers' default would pick the GPU's
+    assert benchmark.benchmark_precision(None) == "fp32"
+    assert benchmark.benchmark_precision(True) == "bf16" and benchmark.benchmark_precision(False) == "fp32"
 
 
 def test_malformed_planning_defaults_are_refused(tmp_path):
@@ -254,6 +283,9 @@ def test_eval_planner_end_to_end(pong_states, tmp_path, monkeypatch):
         run_eval_planner(again_cfg)
     again_cfg.rule = (1.5, 0.0)
     with pytest.raises(UsageError, match=r"--rule 1.5 0: the blend weight W must be in \[0, 1\]"):
+        run_eval_planner(again_cfg)
+    again_cfg.rule = (1.0, float("nan"))  # a NaN margin would tie nothing: every choice action 0
+    with pytest.raises(UsageError, match=r"--rule 1 nan: the trust margin TAU must be a number >= 0"):
         run_eval_planner(again_cfg)
     again_cfg.rule = given
     again = run_eval_planner(again_cfg)

@@ -603,3 +603,18 @@ def test_the_oracle_plans_one_root_at_a_time():
     assert search.plan_batch(history[None])[0].nodes_expanded == 6
     with pytest.raises(UsageError, match=r"the oracle model plans at most 1 root\(s\) at a time, got 2"):
         search.plan_batch(np.stack([history] * 2))
+
+
+def test_consensus_names_the_history_it_was_given():
+    """A history shorter than the members keep is refused with its own length (as a lone tree says it)."""
+    from gantree.planning.consensus import ConsensusPlanner
+
+    def q(frames):
+        return torch.zeros(len(frames), 3)
+
+    trees = [TreePlanner(CopyLastDynamics(), q, 3, TreeSearchConfig(depth=1, q_history=4))
+             for _ in range(2)]
+    with pytest.raises(UsageError, match="the history has 3 frames"):
+        trees[0].plan(blank_history(3))
+    with pytest.raises(UsageError, match="the history has 3 frames"):
+        ConsensusPlanner(trees).plan(blank_history(3))

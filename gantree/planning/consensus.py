@@ -78,10 +78,11 @@ class ConsensusPlanner:
 
     def _inputs(self, tree: TreePlanner, frames, actions):
         """The roots' histories cut to what ``tree`` keeps (the consensus keeps the most any member needs)."""
-        frames = frames[:, frames.shape[1] - tree.frames_kept:]
+        # a history shorter than a tree keeps is passed whole: the tree's own error then names its length
+        frames = frames[:, max(0, frames.shape[1] - tree.frames_kept):]
         if actions is None or tree.actions_kept == 0:
             return frames, None
-        return frames, actions[:, actions.shape[1] - tree.actions_kept:]
+        return frames, actions[:, max(0, actions.shape[1] - tree.actions_kept):]
 
 
 def build(request: PlannerRequest) -> ConsensusPlanner:

@@ -55,6 +55,8 @@ def choose_actions(scores: np.ndarray, greedy: np.ndarray, tie_tolerance: float)
     -> int64 [S]. Scores within ``tie_tolerance`` of the best (and always within :data:`FLOAT_TIE`) are
     tied; a tie goes to the DQN's action, else to the lowest tied index. Non-finite scores (a model that
     diverged) are an error: a NaN would silently lose every comparison."""
+    if not tie_tolerance >= 0:
+        raise UsageError(f"tie tolerance must be a number >= 0, got {tie_tolerance}")
     scores = np.asarray(scores, dtype=np.float64)
     greedy = np.asarray(greedy, dtype=np.int64)
     broken = ~np.isfinite(scores).all(axis=-1)
