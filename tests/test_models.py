@@ -82,8 +82,8 @@ def test_bad_generator_configs():
 
 
 def tiny_config(data, out, **overrides):
-    return TrainModelConfig(data=Path(data), out=Path(out), preset="tiny", eval_every=10, eval_windows=64,
-                            progress=False, **overrides)
+    return TrainModelConfig(data=Path(data), out=Path(out), preset="tiny", progress=False,
+                            **{"eval_every": 10, "eval_windows": 64, **overrides})
 
 
 def test_tiny_gan_overfits_a_tiny_dataset(breakout_dataset, tmp_path):
@@ -235,6 +235,32 @@ def test_divergence_rolls_back_then_stops(breakout_dataset, tmp_path, monkeypatc
     monkeypatch.setattr(Trainer, "train_step", poisoned)
     with pytest.raises(GantreeError, match="diverged"):
         train_model(tiny_config(breakout_dataset, tmp_path / "run", iterations=50))
+
+
+def test_each_rollback_halves_the_rates_again_and_its_records_are_made_once(breakout_dataset, tmp_path,
+                                                                             monkeypatch):
+    """Three divergences after the checkpoint at iteration 40: each retry starts from it with the rates halved
+    once more (1/2, 1/4, 1/8: never the same run replayed), and metrics.jsonl holds each iteration once."""
+    calls, rates = {"n": 0}, []
+    original = Trainer.train_step
+
+    def poisoned(self):
+        calls["n"] += 1
+        if calls["n"] in (57, 58, 59):  # the retries after the first rollback (and the first after the third)
+            rates.append(self.g_optimizer.param_groups[0]["lr"])
+        logs = original(self)
+        if calls["n"] in (56, 57, 58):  # iteration 56 diverges three times
+            logs["loss/generator"] = float("nan")
+        return logs
+
+    monkeypatch.setattr(Trainer, "train_step", poisoned)
+    cfg = tiny_config(breakout_dataset, tmp_path / "run", iterations=60, eval_every=40)
+    summary = train_model(cfg)
+    base = Trainer(tiny_config(breakout_dataset, tmp_path / "fresh", iterations=1)).g_optimizer.param_groups[0]["lr"]
+    assert rates == pytest.approx([base / 2, base / 4, base / 8])
+    assert summary["rollbacks"] == 3 and summary["iterations"] == 60
+    iterations = [json.loads(line)["iteration"] for line in (tmp_path / "run" / "metrics.jsonl").open()]
+    assert len(iterations) == len(set(iterations)) and 50 in iterations, iterations
 
 
 def test_bad_training_options(breakout_dataset, tmp_path):

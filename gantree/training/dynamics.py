@@ -358,6 +358,7 @@ class Trainer:
         self.iteration = 0
         self.rollbacks = 0
         self.good_state: dict[str, Any] | None = None  # the last checkpoint's state, for rollbacks
+        self.rollbacks_since_checkpoint = 0  # each one halves the good state's rates once more
         self.recent_l2: list[float] = []
         if cfg.sibling_pixel_weight > 0 and not self.dataset.counterfactual:
             raise UsageError(f"--sibling-pixel-weight needs every action's next frame: {cfg.data} holds none "
@@ -483,6 +484,7 @@ class Trainer:
 
     def checkpointed(self, state: dict[str, Any]) -> None:
         self.good_state = copy.deepcopy(state)  # what a rollback returns to
+        self.rollbacks_since_checkpoint = 0
 
     def step(self, run: RunLog) -> StepReport:
         """One iteration for the run loop (or, on a diverging loss, a rollback to the last checkpoint with
@@ -497,6 +499,7 @@ class Trainer:
         non_finite, exploding = self.agree(non_finite, exploding)
         if non_finite or exploding:
             self.roll_back("non-finite loss" if non_finite else f"L2 loss {l2:.3g} exploded")
+            run.rewind(self.iteration)  # the iterations after the checkpoint are trained (and logged) again
             return StepReport()
         self.recent_l2 = (self.recent_l2 + [l2])[-200:]
         self.iteration += 1
@@ -515,7 +518,8 @@ class Trainer:
         return report
 
     def roll_back(self, reason: str) -> None:
-        """Back to the last checkpoint's state with halved learning rates (after 3 rollbacks: give up)."""
+        """Back to the last checkpoint's state with its learning rates halved once per rollback since that
+        checkpoint (so a retry never replays the diverged one; after 3 rollbacks: give up)."""
         self.rollbacks += 1
         if self.rollbacks > 3:
             raise GantreeError(f"training diverged ({reason}) at iteration {self.iteration + 1} after 3 "
@@ -524,11 +528,12 @@ class Trainer:
             print(f"{reason} at iteration {self.iteration + 1}: rolling back to iteration "
                   f"{self.good_state['iteration']} and halving the learning rates")
         rollbacks = self.rollbacks
-        self.load_state(self.good_state)
+        self.load_state(self.good_state)  # the checkpoint's rates, too
         self.rollbacks = rollbacks
+        self.rollbacks_since_checkpoint += 1
         for optimizer in (self.g_optimizer, self.d_optimizer):
             for group in (optimizer.param_groups if optimizer else []):
-                group["lr"] *= 0.5
+                group["lr"] *= 0.5 ** self.rollbacks_since_checkpoint
         self.recent_l2.clear()
 
     def finish(self, run: RunLog, out: Path, seconds: float) -> dict[str, Any]:

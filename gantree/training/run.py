@@ -155,6 +155,16 @@ class RunLog:
                         self.spec.unit, "event", "frames"):
                     self.writer.add_scalar(prefix + key, value, step)
 
+    def rewind(self, last: int) -> None:
+        """Drop metrics.jsonl's records after unit ``last``: a rollback to the checkpoint at ``last`` makes
+        them again (TensorBoard keeps its points: a later one at the same step shows over it)."""
+        if self.metrics is None:
+            return
+        path = self.metrics.path
+        self.metrics.close()
+        drop_records_after(path, self.spec.unit, last)
+        self.metrics = LineLog(path)
+
     def image(self, tag: str, image, step: int) -> None:
         """A TensorBoard image (uint8 [H, W] or [C, H, W])."""
         if self.writer is not None and image is not None:
