@@ -79,7 +79,8 @@ class TrainAgentConfig:
     epsilon_end: float = 0.01
     """Exploration epsilon after the decay."""
     epsilon_fraction: float = 0.1
-    """Fraction of --agent-steps over which epsilon decays linearly from start to end."""
+    """Fraction of --agent-steps over which epsilon decays linearly from start to end (of the run's first
+    --agent-steps: a run resumed with a larger one keeps its schedule)."""
     double_dqn: bool = True
     """Double DQN targets (the online net picks the next action, the target net scores it)."""
     n_step: int = 1

@@ -268,7 +268,8 @@ def test_exact_resume_with_replay(tmp_path, capsys):
     assert straight["counters"]["episodes"] >= 1
     for run in ("killed", "extended"):
         other = load_checkpoint(tmp_path / run / "checkpoints" / "ckpt-0000000300.pt", kind="agent")
-        assert other["counters"] == straight["counters"]
+        decay = {"straight": 30, "killed": 30, "extended": 15}  # --epsilon-fraction of the first --agent-steps
+        assert other["counters"] == {**straight["counters"], "epsilon_decay_agent_steps": decay[run]}
         for key in ("weights", "target"):
             assert_same_tensors(straight[key], other[key])
         assert torch.equal(straight["env_state"][0]["ale"], other["env_state"][0]["ale"])
@@ -315,6 +316,19 @@ def test_exact_resume_with_replay(tmp_path, capsys):
         short_run(tmp_path / "extended", **options)
     with pytest.raises(UsageError, match="holds no run to resume"):
         short_run(tmp_path / "nothing", **options, resume=True)
+
+
+def test_a_run_resumed_to_more_agent_steps_keeps_its_exploration_schedule(tmp_path):
+    """Epsilon decays over --epsilon-fraction of the run's first --agent-steps: extending a finished run
+    from 150 to 300 agent steps goes on at epsilon_end, it does not climb back up the longer schedule."""
+    options = dict(game="pong", epsilon_start=1.0, epsilon_end=0.01, epsilon_fraction=1.0, log_every_agent_steps=50,
+                   eval_every_agent_steps=0)
+    short_run(tmp_path / "run", **{**options, "agent_steps": 150})
+    short_run(tmp_path / "run", **options, resume=True)  # to 300
+    records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").open()]
+    epsilons = {r["agent_steps"]: r["epsilon"] for r in records if r.get("event") == "train"}
+    assert all(epsilons[step] == pytest.approx(0.01) for step in (150, 200, 250, 300)), epsilons
+    assert epsilons[50] == pytest.approx(1.0 - 0.99 * 50 / 150, abs=1e-4)
 
 
 def test_resume_without_replay_refills_first(tmp_path, capsys):

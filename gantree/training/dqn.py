@@ -397,7 +397,8 @@ class DQNTrainer:
             "target": self.target.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "counters": {"agent_steps": self.agent_steps, "gradient_steps": self.gradient_steps,
-                         "episodes": self.episodes, "evaluations": self.evaluations, "train_from": self.train_from},
+                         "episodes": self.episodes, "evaluations": self.evaluations, "train_from": self.train_from,
+                         "epsilon_decay_agent_steps": self.epsilon_decay_agent_steps},
             # the TD loss and Q summed since the last train record: a resumed run logs what it would have
             "loss_sums": {"loss": self._loss_sum, "q": self._q_sum, "count": self._losses},
             "episode": [{"return": r, "length": n, "lives": lives} for r, n, lives in
@@ -420,6 +421,11 @@ class DQNTrainer:
         self.episodes = counters["episodes"]
         self.evaluations = counters["evaluations"]
         self.train_from = counters["train_from"]
+        # the schedule the run began with, whatever --agent-steps it is resumed to (older checkpoints: the one
+        # of the --agent-steps they were saved under)
+        saved_total = json.loads(state["train_config"]).get("agent_steps", self.cfg.agent_steps)
+        self.epsilon_decay_agent_steps = float(counters.get(
+            "epsilon_decay_agent_steps", max(1.0, self.cfg.epsilon_fraction * saved_total)))
         sums = state.get("loss_sums") or {"loss": 0.0, "q": 0.0, "count": 0}  # none in checkpoints before 2026-12-24
         self._loss_sum, self._q_sum, self._losses = float(sums["loss"]), float(sums["q"]), int(sums["count"])
         set_rng_state(state["rng"], self.rng)
