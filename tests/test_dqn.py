@@ -697,6 +697,18 @@ def test_training_with_the_tree_planner(tmp_path):
     assert summary["planner"] == "tree" and summary["gradient_steps"] == (120 - 60) // 4 + 1
 
 
+def test_a_tree_run_is_not_resumed_over_a_model_changed_since(tmp_path):
+    """The planner's model file trained on at the same path: resuming would plan over another model than
+    the run began with, so it is refused (the file's digest is in every checkpoint)."""
+    model = tmp_path / "gan.pt"
+    model.write_bytes(Path("pretrained/pong/gan-fast.pt").read_bytes())
+    options = dict(game="pong", planner="tree", dynamics=str(model), learning_starts_agent_steps=30, bf16=False)
+    short_run(tmp_path / "run", **options, agent_steps=40)
+    model.write_bytes(Path("pretrained/pong/gan.pt").read_bytes())
+    with pytest.raises(UsageError, match=f"--dynamics {model} changed since the run began"):
+        short_run(tmp_path / "run", **options, agent_steps=80, resume=True)
+
+
 # ---------------------------------------------------------------------------------------------
 # Errors
 # ---------------------------------------------------------------------------------------------

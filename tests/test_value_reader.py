@@ -2,6 +2,7 @@
 stored with the model and used by planners at the model's nodes only. Real Pong frames, shipped models."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -188,3 +189,20 @@ def test_resume_refuses_a_dataset_grown_since(pong_dataset, tmp_path):
     shutil.copy(files[0], files[0].with_name(f"{len(files):0{len(files[0].stem)}d}.npz"))  # as collect --resume adds
     with pytest.raises(UsageError, match=f"now holds {len(files) + 1} episodes, the run trained on {len(files)}"):
         train_value_reader(config(data, tmp_path / "run", iterations=4, resume=True))
+
+
+def test_resume_refuses_an_agent_file_changed_since(pong_dataset, tmp_path):
+    """The agent's file trained on at the same path (train-agent --resume rewrites RUN/model.pt): the reader's
+    resume is refused, naming the option and the file, rather than distilling another agent."""
+    agent = tmp_path / "agent.pt"
+    agent.write_bytes(Path(PONG_DQN).read_bytes())
+    train_value_reader(config(pong_dataset, tmp_path / "run", agent=agent, iterations=2))
+    state = load_checkpoint(agent)
+    name = next(iter(state["weights"]))
+    state["weights"][name] = state["weights"][name] + 1e-3
+    save_checkpoint(state, agent)
+    with pytest.raises(UsageError, match=f"--agent {agent} changed since the run began"):
+        train_value_reader(config(pong_dataset, tmp_path / "run", agent=agent, iterations=4, resume=True))
+    agent.write_bytes(Path(PONG_DQN).read_bytes())  # the file it began with: resumed
+    assert train_value_reader(config(pong_dataset, tmp_path / "run", agent=agent, iterations=4,
+                                     resume=True))["iterations"] == 4

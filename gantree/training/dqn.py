@@ -44,6 +44,7 @@ import torch.nn.functional as F
 
 from .. import __version__
 from ..agents import Agent, AgentBatch, build_planner, resolve_dynamics
+from ..checkpoints import checkpoint_file
 from ..configs import RESUME_DEFAULTS, RESUME_MUST_MATCH, TrainAgentConfig
 from ..cpu_memory import keep_large_allocations
 from ..devices import resolve_device
@@ -55,6 +56,7 @@ from ..planning.registry import PLANNERS, planner_entry
 from ..planning.rule import MAX_DEPTH
 from ..playing import evaluate_agent
 from ..precision import resolve_bf16
+from ..shipped import resolve_model_path
 from .checkpoint import (
     CheckpointError,
     check_device,
@@ -470,7 +472,15 @@ class DQNTrainer:
             extra_config={"env_settings": self.settings.to_dict(), "qnet": self.qnet_cfg.to_dict(),
                           "gantree_version": __version__},
             finish_hint="pass a larger --agent-steps to train on",
+            input_files=self.planned_model_file(),
             stop_note="" if cfg.save_replay else " (without --save-replay the replay buffer is refilled)")
+
+    def planned_model_file(self) -> dict[str, Path]:
+        """The planner's model checkpoint as a run input (none for the DQN alone, copy-last or the oracle)."""
+        cfg = self.cfg
+        if not planner_entry(cfg.planner).needs_model or cfg.dynamics in BUILT_IN_DYNAMICS:
+            return {}
+        return {"--dynamics": checkpoint_file(resolve_model_path(cfg.dynamics, "dynamics"))}
 
     def resumed(self, checkpoint: Path) -> str:
         replay = "with its replay buffer" if self.buffer.transitions else (

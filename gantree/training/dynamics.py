@@ -465,7 +465,8 @@ class Trainer:
             resume_defaults=MODEL_RESUME_DEFAULTS,
             checkpoint_minutes=cfg.checkpoint_minutes, keep_checkpoints=cfg.keep_checkpoints, checkpoint_digits=8,
             progress=cfg.progress, description=f"train {cfg.model}", extra_config={"world_size": self.world_size},
-            finish_hint="pass a larger --iterations to train on")
+            finish_hint="pass a larger --iterations to train on",
+            input_files={} if cfg.value_agent is None else {"--value-agent": checkpoint_file(cfg.value_agent)})
 
     def start(self) -> None:
         if self.cfg.init_from is not None:

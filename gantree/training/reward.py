@@ -171,7 +171,7 @@ class RewardTrainer(OneNetworkState):
                        progress=cfg.progress, tensorboard=cfg.tensorboard, description="train reward head",
                        extra_config={"head": self.head_cfg.to_dict(), "source": str(self.source),
                                      "gantree_version": __version__},
-                       finish_hint="pass a larger --iterations to train on")
+                       finish_hint="pass a larger --iterations to train on", input_files={"--dynamics": self.source})
 
     def start(self) -> None:
         pass

@@ -23,7 +23,7 @@ from typing import Any, Protocol
 from .. import __version__
 from ..configs import mismatched_options
 from ..errors import UsageError, first_line
-from ..files import LineLog, atomic_write_json, drop_records_after
+from ..files import LineLog, atomic_write_json, drop_records_after, file_digest
 from ..locks import run_lock
 from ..progress import progress_bar
 from ..provenance import command_line, git_revision
@@ -71,6 +71,9 @@ class RunSpec:
     """The progress bar's label."""
     extra_config: dict[str, Any] = field(default_factory=dict)
     """More entries of config.json (env settings, network configs, world size, ...)."""
+    input_files: dict[str, Path] = field(default_factory=dict)
+    """The files the run reads, by option (``{"--agent": path}``): their digests go into every checkpoint,
+    and a resume refuses one whose bytes changed since (a model trained on at the same path)."""
     finish_hint: str = "pass a larger total to train on"
     """What the message for an already finished run suggests."""
     stop_note: str = ""
@@ -189,8 +192,9 @@ def run_training(trainer: Trainable, spec: RunSpec, checkpoint: Path | None) -> 
     """Train ``trainer`` to ``spec.total`` from ``checkpoint`` (or from the start); returns the summary
     (also written to summary.json by the writing rank)."""
     out = Path(spec.out)
+    digests = {option: file_digest(path) for option, path in spec.input_files.items()}
     if checkpoint is not None:
-        finished = _resume(trainer, spec, checkpoint)
+        finished = _resume(trainer, spec, checkpoint, digests)
         if finished is not None:
             return finished
     else:
@@ -210,7 +214,7 @@ def run_training(trainer: Trainable, spec: RunSpec, checkpoint: Path | None) -> 
             bar.set_postfix(shown, refresh=False)
         if status is not None:
             status.postfix = dict(shown)
-    saver = _Checkpoints(trainer, spec, out)
+    saver = _Checkpoints(trainer, spec, out, digests)
     try:
         with StopSignals() as stop:
             while trainer.done < spec.total:
@@ -257,15 +261,21 @@ def record_start(out: Path, spec: RunSpec, done: int) -> None:
         log.close()
 
 
-def _resume(trainer: Trainable, spec: RunSpec, checkpoint: Path) -> dict[str, Any] | None:
-    """Load ``checkpoint`` into ``trainer`` after checking its options match; the saved summary when the
-    run had already finished (nothing to do), else ``None``."""
+def _resume(trainer: Trainable, spec: RunSpec, checkpoint: Path, digests: dict[str, str]) -> dict[str, Any] | None:
+    """Load ``checkpoint`` into ``trainer`` after checking its options and input files (``digests``) match;
+    the saved summary when the run had already finished (nothing to do), else ``None``."""
     out = Path(spec.out)
     state = load_checkpoint(checkpoint, kind=spec.kind)
     saved = json.loads(state["train_config"])
     differ = mismatched_options(saved, spec.config, spec.resume_keys, spec.resume_defaults)
     if differ:
         raise UsageError(f"cannot resume {out}: options differ from the run's ({', '.join(differ)})")
+    began = state.get(INPUT_DIGESTS) or {}  # none in checkpoints from before 2026-12-24: nothing to compare
+    changed = [option for option, digest in digests.items() if option in began and began[option] != digest]
+    if changed:
+        files = ", ".join(f"{option} {spec.input_files[option]}" for option in changed)
+        raise UsageError(f"cannot resume {out}: {files} changed since the run began (other bytes at the same "
+                         f"path); give the file it trained with, or start a new run")
     check_resume: Callable[[dict[str, Any]], None] | None = getattr(trainer, "check_resume", None)
     if check_resume is not None:  # what the options do not name (a dataset grown since), the trainer checks
         check_resume(state)
@@ -286,11 +296,15 @@ def _resume(trainer: Trainable, spec: RunSpec, checkpoint: Path) -> dict[str, An
     return None
 
 
+INPUT_DIGESTS = "input_digests"
+"""The checkpoint entry of the digests of the run's input files (:attr:`RunSpec.input_files`)."""
+
+
 class _Checkpoints:
     """Checkpoint files of a run: written by the writing rank, every ``checkpoint_minutes`` or on demand."""
 
-    def __init__(self, trainer: Trainable, spec: RunSpec, out: Path):
-        self.trainer, self.spec, self.out = trainer, spec, out
+    def __init__(self, trainer: Trainable, spec: RunSpec, out: Path, digests: dict[str, str]):
+        self.trainer, self.spec, self.out, self.digests = trainer, spec, out, digests
         self.last = time.monotonic()
         self.saved_at: tuple[int, int] | None = None
         """(units done, rollbacks) of the state last written: a rollback to it changed it (halved rates)."""
@@ -302,7 +316,7 @@ class _Checkpoints:
         if self.saved_at == self._key():  # this state is on disk already
             self.last = time.monotonic()
             return
-        state = self.trainer.state()
+        state = {**self.trainer.state(), INPUT_DIGESTS: self.digests}
         if self.trainer.writes:
             name = f"ckpt-{self.trainer.done:0{self.spec.checkpoint_digits}d}.pt"
             save_checkpoint(state, self.out / "checkpoints" / name, keep=self.spec.keep_checkpoints)

@@ -202,7 +202,8 @@ class ReaderTrainer(OneNetworkState):
                        description="train value reader",
                        extra_config={"qnet": self.agent.cfg.to_dict(), "source": str(self.source),
                                      "agent_sha1": file_digest(self.agent_file), "gantree_version": __version__},
-                       finish_hint="pass a larger --iterations to train on")
+                       finish_hint="pass a larger --iterations to train on",
+                       input_files={"--agent": self.agent_file, "--dynamics": self.source})
 
     def start(self) -> None:
         pass
