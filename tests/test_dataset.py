@@ -115,6 +115,11 @@ def test_a_skipped_episode_moves_no_other_episodes_split(tmp_path):
     assert dataset.splits == [s for i, s in enumerate(split_of_episodes(12)) if i != 2]
     assert [f.name for f, s in zip(dataset.files, dataset.splits, strict=True) if s != "train"] == [
         files[8].name, files[9].name]
+    files[2].unlink()  # removed by hand: the same splits, by file name
+    assert open_dataset(path).splits == [s for i, s in enumerate(split_of_episodes(12)) if i != 2]
+    files[11].unlink()
+    assert [f.name for f, s in zip(open_dataset(path).files, open_dataset(path).splits, strict=True)
+            if s != "train"] == [files[8].name, files[9].name]
 
 
 def test_missing_dataset(tmp_path):

@@ -346,9 +346,11 @@ class Dataset:
             self.files.append(path)
             self.summaries.append(summary)
             kept.append(position)
-        # By each episode's place in the folder: a skipped corrupt episode moves no other episode's split.
-        every_split = split_of_episodes(len(files))
-        self.splits = [every_split[position] for position in kept]
+        # By each episode's index (its file name): a skipped corrupt episode, or a file removed by hand, moves
+        # no other episode's split (a test episode never becomes a training one).
+        indexes = [int(files[position].stem) for position in kept]
+        every_split = split_of_episodes(int(files[-1].stem) + 1 if files else 0)
+        self.splits = [every_split[index] for index in indexes]
         self._cache: dict[int, Episode] = {}
 
     # --- what is in it ----------------------------------------------------------------------
