@@ -16,7 +16,7 @@ from typing import Any
 import torch
 
 from .errors import GantreeError, first_line
-from .files import atomic_write
+from .files import atomic_write, write_error
 
 CHECKPOINT_FORMAT = 1
 
@@ -33,7 +33,10 @@ def save_checkpoint(state: dict[str, Any], path: Path, keep: int | None = None) 
     if keep:
         old = sorted(path.parent.glob("ckpt-*.pt"))[:-keep]
         for stale in old:
-            stale.unlink()
+            try:
+                stale.unlink(missing_ok=True)  # another process may have pruned it already
+            except OSError as error:
+                raise write_error(stale, error) from None
     return path
 
 

@@ -124,9 +124,10 @@ class StateSetConfig:
             check_depth(depth)
         if not 0.0 <= self.epsilon <= 1.0:
             raise UsageError(f"--state-epsilon must be in [0, 1], got {self.epsilon}")
-        if self.stride < 1 or self.max_game_steps < 1 or self.states_per_game < 0:
-            raise UsageError(f"--state-stride must be >= 1 and --state-per-game >= 0 (got {self.stride} and "
-                             f"{self.states_per_game}; max_game_steps {self.max_game_steps})")
+        for name, value, least in (("--state-stride", self.stride, 1), ("--state-per-game", self.states_per_game, 0),
+                                   ("max_game_steps", self.max_game_steps, 1)):
+            if value < least:
+                raise UsageError(f"{name} must be >= {least}, got {value}")
 
 
 @dataclass

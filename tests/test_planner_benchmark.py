@@ -735,3 +735,13 @@ def test_state_behaviour_is_matched_by_file_digest(tmp_path, monkeypatch):
     with pytest.raises(UsageError, match="made with --state-behaviour .*other than the one it was made with"):
         _check_state_flags(same, meta)
     _check_state_flags(EvalPlannerConfig(states=tmp_path / "s", out=tmp_path / "b"), meta)  # not given: fine
+
+
+@pytest.mark.parametrize("options,message", [
+    (dict(stride=0), "--state-stride must be >= 1, got 0"),
+    (dict(states_per_game=-1), "--state-per-game must be >= 0, got -1"),
+    (dict(max_game_steps=0), "max_game_steps must be >= 1, got 0"),
+])
+def test_state_set_options_name_the_one_that_is_wrong(options, message):
+    with pytest.raises(UsageError, match=f"^{message}$"):
+        StateSetConfig(agent="pretrained/pong/dqn.pt", **options)
