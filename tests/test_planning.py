@@ -1,4 +1,5 @@
 import itertools
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -618,3 +619,19 @@ def test_consensus_names_the_history_it_was_given():
         trees[0].plan(blank_history(3))
     with pytest.raises(UsageError, match="the history has 3 frames"):
         ConsensusPlanner(trees).plan(blank_history(3))
+
+
+@pytest.mark.parametrize("returned,got", [(torch.zeros(1, 4), "(1, 4)"), (np.zeros((1, 3)), "ndarray")])
+def test_a_q_network_of_the_wrong_shape_is_named_by_every_planner(returned, got):
+    """A Q-network with another number of actions than the agent's (or not returning a tensor): the tree and
+    the DQN alone both refuse it in one line rather than planning over the wrong actions."""
+    from gantree.planning.greedy import GreedyPlanner
+
+    def q(frames):
+        return returned
+
+    message = rf"the Q-network returned {re.escape(got)} for 1 histories; expected \[1, 3\]"
+    with pytest.raises(UsageError, match=message):
+        GreedyPlanner(q, 3, 4).plan(blank_history())
+    with pytest.raises(UsageError, match=message):
+        planner(CopyLastDynamics(), q, 3, depth=1).plan(blank_history())

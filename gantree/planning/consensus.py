@@ -9,7 +9,9 @@ overrides for their precision: models that err differently rarely err alike.
 
 The first member is the planner's ``model`` (the evaluation's ``--dynamics``); the others arrive resolved
 in the ``members`` option. Every member sees the same histories, so ``frames_kept`` and ``actions_kept``
-are the largest any member needs.
+are the largest any member needs. A plan's root values and scores are the members' means (comparable
+only where the members share a value mode: all Q-valued leaves, or all backing up predicted rewards); its
+leaf values, value mode, ``q_scale`` and model name are the first member's.
 """
 
 from __future__ import annotations

@@ -46,6 +46,12 @@ class GreedyPlanner:
         if frames.ndim < 4 or frames.shape[1] < self.frames_kept:
             raise UsageError(f"the DQN needs histories [B, T >= {self.frames_kept}, ...], got shape {tuple(frames.shape)}")
         q = self.q_values(frames[:, frames.shape[1] - self.frames_kept:])
+        shape = (frames.shape[0], self.num_actions)
+        if not isinstance(q, torch.Tensor) or tuple(q.shape) != shape:  # as the tree checks its Q-network
+            got = tuple(q.shape) if isinstance(q, torch.Tensor) else type(q).__name__
+            raise UsageError(f"the Q-network returned {got} for {shape[0]} histories; expected {list(shape)} "
+                             f"(num_actions={self.num_actions})")
+        q = q.detach().float().cpu()
         seconds = (time.perf_counter() - started) / len(frames)
         plans = []
         for row in q:
