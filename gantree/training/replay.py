@@ -62,7 +62,8 @@ class ReplayBuffer:
     """A ring of single frames with their transitions (see the module docstring).
 
     Args:
-        capacity: slots, i.e. agent steps kept (plus one last frame per episode).
+        capacity: slots, one frame each: the agent steps kept, less one slot per episode held (each
+            episode's first frame takes a slot of its own).
         frame_shape: one frame, ``(H, W)`` gray or ``(C, H, W)`` RGB.
         history: frames per stack.
         num_actions: for checking actions (stored as uint8, so at most 255).
@@ -281,7 +282,7 @@ class ReplayBuffer:
 class ReplayBuffers:
     """One :class:`ReplayBuffer` per training environment (``train-agent --envs N``), sampled as one.
 
-    Each environment's episodes go to its own ring of ``capacity // N`` slots, so stacks and n-step
+    Each environment's episodes go to its own ring of ``capacity // N`` slots (``capacity % N`` go unused), so stacks and n-step
     paths never cross environments. A batch takes from ring ``i`` a share drawn multinomially in
     proportion to the valid transitions it holds, i.e. uniformly over all of them; with one ring it is
     exactly that ring's :meth:`ReplayBuffer.sample_n_step` (the same draws).
