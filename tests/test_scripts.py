@@ -196,3 +196,30 @@ def test_path_lambda_is_the_tree_at_one_and_the_depth_one_tree_at_zero(tmp_path)
     assert script.main(["--states", str(states_folder), "--dynamics", gan, "--out", str(out)]) == 0
     assert (out / "values.npz").stat().st_mtime_ns == stamp  # nothing planned again
     assert script.main(["--states", str(states_folder), "--dynamics", "pretrained/pong/gan.pt", "--out", str(out)]) == 2
+
+
+def test_confidence_gate_by_hand_and_on_a_real_benchmark(tmp_path):
+    """The gate keeps an override only where the DQN's own Q of it is within kappa of its best; with kappa inf
+    it is the plain fitted rule, whose figures it reproduces from a finished eval-planner folder."""
+    from gantree.planner_benchmark import EvalPlannerConfig, StateSetConfig, make_states, run_eval_planner
+
+    gate = load_script("confidence_gate")
+    q = np.array([[1.0, 0.9, 0.0], [1.0, 0.0, 0.5]])
+    chosen, greedy = np.array([1, 1]), np.array([0, 0])
+    assert gate.gated_actions(q, chosen, greedy, 0.2).tolist() == [1, 0]  # gaps 0.1 and 1.0
+    assert gate.gated_actions(q, chosen, greedy, float("inf")).tolist() == [1, 1]
+
+    states_folder = tmp_path / "states"
+    make_states(StateSetConfig("pretrained/pong/dqn.pt", count=8, depths=(1,), states_per_game=2, stride=3,
+                               seed=7000, max_game_steps=100), states_folder, progress=False)
+    bench = run_eval_planner(EvalPlannerConfig(states=states_folder, out=tmp_path / "bench", quiet=True, bf16=False,
+                                               dynamics=["pretrained/pong/gan-fast.pt"], depth=[1]))
+    out = tmp_path / "gate"
+    assert gate.main(["--benchmark", str(tmp_path / "bench"), "--out", str(out)]) == 0
+    saved = json.loads((out / "confidence-gate.json").read_text())
+    row = saved["rows"][0]
+    benchmark_figures = bench["rows"][0]["test"]["fitted"]  # beside its blend and tie_tolerance
+    assert row["test"]["fitted"] == {k: benchmark_figures[k] for k in row["test"]["fitted"]}
+    assert row["fit"]["gated"]["regret"] <= row["fit"]["fitted"]["regret"] + 1e-12  # the grid holds the plain rule
+    assert saved["command"].startswith("python scripts/confidence_gate.py --benchmark") and saved["git_revision"]
+    assert gate.main(["--benchmark", str(tmp_path / "nowhere")]) == 2
