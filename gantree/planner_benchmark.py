@@ -326,12 +326,27 @@ def benchmark_precision(bf16: bool | None) -> str:
     return "bf16" if resolve_bf16(bf16, BENCHMARK_DEVICE) else "fp32"
 
 
-def benchmark_planner(states: StateSet, qnet, dynamics, depth: int, planner: str = "tree",
-                      options: dict[str, Any] | None = None, agent_file: Path | None = None,
-                      bf16: bool | None = None) -> tuple[str, Any, Planner]:
-    """The model's name, the model, and planner ``planner`` alone (w = 1, tau = 0) over it, as
-    :func:`plan_states` plans with (its arguments), checked against the state set (the past actions the model
-    sees)."""
+@dataclass(frozen=True)
+class BenchmarkedSearch:
+    """A search the benchmark scores: planner ``planner`` alone (w = 1, tau = 0) over ``dynamics`` (a
+    checkpoint path, ``copy`` or a Dynamics; never the oracle) to ``depth`` (MCTS: at most ``depth``)."""
+
+    dynamics: Any
+    depth: int
+    planner: str = "tree"
+    options: dict[str, Any] | None = None
+    """The planner's own options (MCTS: ``simulations``, ...)."""
+    bf16: bool | None = None
+    """A learned model's precision (default: :data:`BENCHMARK_DEVICE`'s native one)."""
+
+
+def benchmark_planner(states: StateSet, qnet, searched: BenchmarkedSearch,
+                      agent_file: Path | None = None) -> tuple[str, Any, Planner]:
+    """The model's name, the model, and the planner of ``searched`` over it, as :func:`plan_states` plans,
+    checked against the state set (the past actions the model sees) and, with ``agent_file`` (the agent
+    behind ``qnet``), against a model's value reader."""
+    dynamics, depth, planner, options, bf16 = (searched.dynamics, searched.depth, searched.planner,
+                                               searched.options, searched.bf16)
     if str(dynamics) == "oracle":
         raise UsageError("the oracle labels the states; it is not a model to benchmark")
     if not planner_entry(planner).needs_model:
@@ -394,16 +409,12 @@ def states_digest(states: StateSet) -> str:
     return digest.hexdigest()[:16]
 
 
-def plan_states(states: StateSet, qnet, dynamics, depth: int, planner: str = "tree",
-                options: dict[str, Any] | None = None, progress: bool = True,
-                agent_file: Path | None = None, bf16: bool | None = None,
-                partial: PartialValues | None = None) -> PlannerValues:
-    """Run planner ``planner`` alone (w = 1, tau = 0; the tree to ``depth``, MCTS to at most ``depth`` with
-    its own ``options``) over ``dynamics`` (a checkpoint path, ``copy`` or a Dynamics; never the oracle) from every
-    state, discounting as the oracle labels were (the state set's gamma). ``agent_file``: the agent behind
-    ``qnet``, checked against a model's value reader; ``bf16``: a learned model's precision (default: the
-    device's native one); ``partial``: where the values planned so far are kept (and resumed from)."""
-    name, model, search = benchmark_planner(states, qnet, dynamics, depth, planner, options, agent_file, bf16)
+def plan_states(states: StateSet, qnet, searched: BenchmarkedSearch, agent_file: Path | None = None,
+                progress: bool = True, partial: PartialValues | None = None) -> PlannerValues:
+    """Run the search ``searched`` from every state, discounting as the oracle labels were (the state set's
+    gamma). ``agent_file``: the agent behind ``qnet``, checked against a model's value reader; ``partial``:
+    where the values planned so far are kept (and resumed from)."""
+    name, model, search = benchmark_planner(states, qnet, searched, agent_file)
     values, seconds, mode = partial.load() if partial is not None else ([], [], "q")
     bar = progress_bar(len(states), f"{name} {search.describe()}", "state", enabled=progress)
     bar.update(len(values))
@@ -421,8 +432,9 @@ def plan_states(states: StateSet, qnet, dynamics, depth: int, planner: str = "tr
         partial.save(values, seconds, mode, force=True)  # a later row's stop keeps this one whole
     # The median: the first searches also pay for allocation and kernel selection.
     bf16 = getattr(model, "bf16", None)
-    return PlannerValues(name, depth, np.stack(values), search.q_scale(mode), mode, 1e3 * float(np.median(seconds)),
-                         planner, search.settings(), None if bf16 is None else "bf16" if bf16 else "fp32")
+    return PlannerValues(name, searched.depth, np.stack(values), search.q_scale(mode), mode,
+                         1e3 * float(np.median(seconds)), searched.planner, search.settings(),
+                         None if bf16 is None else "bf16" if bf16 else "fp32")
 
 
 def model_digest(dynamics: str | Path) -> str | None:
@@ -727,8 +739,8 @@ def _benchmark_rows(cfg: EvalPlannerConfig, states: StateSet, qnet, agent_file: 
                 partial = PartialValues(Path(cfg.out) / PARTIAL_FOLDER / f"row{len(rows)}.npz",
                                         {**which, "dynamics": str(dynamics), "dynamics_sha1": digest, "depth": depth,
                                          "precision": precision})
-                tree = plan_states(states, qnet, dynamics, depth, cfg.planner, options, progress=not cfg.quiet,
-                                   agent_file=agent_file, bf16=cfg.bf16, partial=partial)
+                tree = plan_states(states, qnet, BenchmarkedSearch(dynamics, depth, cfg.planner, options, cfg.bf16),
+                                   agent_file, progress=not cfg.quiet, partial=partial)
             fitted = fit_rule(states, tree, oracle, fit_index, cfg.min_override)
             stored = stored_rule(defaults, depth, cfg.planner)
             values[f"row{len(rows)}"] = tree.values

@@ -40,6 +40,7 @@ from gantree.files import atomic_write_json, atomic_write_text, file_digest
 from gantree.planner_benchmark import (
     BLENDS,
     TOLERANCES,
+    BenchmarkedSearch,
     EarlierValues,
     PlannerValues,
     best_rule,
@@ -75,7 +76,7 @@ def member_values(states, qnet, dynamics: str, depth: int, out: Path, agent_file
         if json.loads(str(stored["key"])) == key:
             return PlannerValues(Path(dynamics).stem, depth, stored["values"], float(stored["q_scale"]),
                                  str(stored["mode"]), float(stored["ms"]))
-    values = plan_states(states, qnet, dynamics, depth, agent_file=Path(agent_file), progress=True)
+    values = plan_states(states, qnet, BenchmarkedSearch(dynamics, depth), Path(agent_file), progress=True)
     np.savez(cache, key=json.dumps(key), values=values.values, q_scale=values.q_scale, mode=values.value_mode,
              ms=values.ms_per_decision)
     return values

@@ -35,6 +35,7 @@ from gantree.files import atomic_write, atomic_write_json, atomic_write_text, fi
 from gantree.planner_benchmark import (
     BLENDS,
     TOLERANCES,
+    BenchmarkedSearch,
     benchmark_planner,
     best_rule,
     decision_metrics,
@@ -52,7 +53,7 @@ DEPTH = 2
 
 def plan_paths(states, qnet, dynamics: str, agent_file: str, bf16: bool) -> dict[str, np.ndarray]:
     """Per state: the tree's leaf values float64 [S, A, A] and the depth-1 nodes' V1 float64 [S, A]."""
-    name, _, search = benchmark_planner(states, qnet, dynamics, DEPTH, agent_file=Path(agent_file), bf16=bf16)
+    name, _, search = benchmark_planner(states, qnet, BenchmarkedSearch(dynamics, DEPTH, bf16=bf16), Path(agent_file))
     count, actions = len(states), qnet.cfg.num_actions
     leaves, first = np.zeros((count, actions, actions)), np.zeros((count, actions))
     seconds = []

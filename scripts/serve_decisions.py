@@ -20,7 +20,7 @@ import torch
 from gantree.agents import load_agent
 from gantree.checkpoints import checkpoint_file
 from gantree.errors import UsageError
-from gantree.planner_benchmark import load_states, plan_states, rule_actions
+from gantree.planner_benchmark import BenchmarkedSearch, load_states, plan_states, rule_actions
 
 RULES = (("tree, strict", 1.0, 0.0), ("tree, ties 0.02", 1.0, 0.02), ("blend w 0.7", 0.7, 0.0))
 
@@ -56,7 +56,7 @@ def main() -> None:
     print(f"DQN alone: FIRE in {np.mean(serves.greedy == fire):.0%}, regret {regret(serves.oracle[args.depth], serves.greedy):.4f}")
     for model in args.dynamics:
         try:
-            tree = plan_states(serves, qnet, model, args.depth, progress=False, agent_file=agent_file)
+            tree = plan_states(serves, qnet, BenchmarkedSearch(model, args.depth), agent_file, progress=False)
         except UsageError as error:
             raise SystemExit(f"error: {error}") from None
         for name, blend, tau in RULES:

@@ -13,6 +13,7 @@ from gantree.benchmark_table import by_value_cell, overrides_cell, precision_cel
 from gantree.errors import GantreeError, UsageError
 from gantree.models.learned import load_dynamics
 from gantree.planner_benchmark import (
+    BenchmarkedSearch,
     EvalPlannerConfig,
     StateSetConfig,
     decision_metrics,
@@ -210,7 +211,7 @@ def test_planning_the_states_resumes_where_it_stopped(pong_states, tmp_path, mon
     import gantree.planner_benchmark as benchmark
 
     states, qnet = load_states(pong_states), load_agent(PONG_DQN).qnet
-    whole = benchmark.plan_states(states, qnet, PONG_GAN, 1, progress=False, bf16=False)
+    whole = benchmark.plan_states(states, qnet, BenchmarkedSearch(PONG_GAN, 1, bf16=False), progress=False)
     real, planned, stop = benchmark.benchmark_planner, [], {"at": 10}
 
     def counted(*args, **kwargs):
@@ -230,7 +231,7 @@ def test_planning_the_states_resumes_where_it_stopped(pong_states, tmp_path, mon
     path = tmp_path / "partial" / "row0.npz"
 
     def run(key):
-        return benchmark.plan_states(states, qnet, PONG_GAN, 1, progress=False, bf16=False,
+        return benchmark.plan_states(states, qnet, BenchmarkedSearch(PONG_GAN, 1, bf16=False), progress=False,
                                      partial=benchmark.PartialValues(path, key, every_seconds=0))
 
     with pytest.raises(KeyboardInterrupt):
@@ -327,7 +328,7 @@ def test_eval_planner_scores_mcts_through_the_registry(pong_states, tmp_path):
     states = load_states(pong_states)
     agent = load_agent(PONG_DQN, planner="mcts", dynamics=PONG_GAN, depth=1, simulations=8, tie_tolerance=0.0,
                        blend=1.0)
-    values = plan_states(states, agent.qnet, PONG_GAN, 1, "mcts", {"simulations": 8}, progress=False)
+    values = plan_states(states, agent.qnet, BenchmarkedSearch(PONG_GAN, 1, "mcts", {"simulations": 8}), progress=False)
     assert values.planner == "mcts" and values.values.shape == (24, 6) and values.q_scale == 1.0
     # The benchmark's MCTS is the agent's: the same root values from the same state.
     plan = agent.planner.plan(states.frames[5], states.actions[5, 3 - agent.planner.actions_kept:])

@@ -176,7 +176,7 @@ def test_path_lambda_is_the_tree_at_one_and_the_depth_one_tree_at_zero(tmp_path)
     """On real Pong states: lambda 1 gives the depth-2 tree's root values (what eval-planner plans), lambda 0
     the depth-1 tree's over the same model (in the depth-2 tree's units); the values are planned once per OUT."""
     from gantree.agents import load_agent
-    from gantree.planner_benchmark import StateSetConfig, load_states, make_states, plan_states
+    from gantree.planner_benchmark import BenchmarkedSearch, StateSetConfig, load_states, make_states, plan_states
 
     script = load_script("path_lambda")
     states_folder = tmp_path / "states"
@@ -187,8 +187,8 @@ def test_path_lambda_is_the_tree_at_one_and_the_depth_one_tree_at_zero(tmp_path)
     paths = dict(np.load(out / "values.npz"))
     states, qnet = load_states(states_folder), load_agent("pretrained/pong/dqn.pt").qnet
     assert paths["leaves"].shape == (8, 6, 6) and paths["first"].shape == (8, 6)
-    assert np.array_equal(script.root_values(paths, 1.0), plan_states(states, qnet, gan, 2, progress=False).values)
-    depth_one = plan_states(states, qnet, gan, 1, progress=False).values
+    assert np.array_equal(script.root_values(paths, 1.0), plan_states(states, qnet, BenchmarkedSearch(gan, 2), progress=False).values)
+    depth_one = plan_states(states, qnet, BenchmarkedSearch(gan, 1), progress=False).values
     np.testing.assert_allclose(script.root_values(paths, 0.0) * paths["gamma"], depth_one, rtol=1e-6, atol=1e-6)
     rows = json.loads((out / "path-lambda.json").read_text())["rows"]
     assert [row["lambda"] for row in rows[:-1]] == list(script.LAMBDAS) and rows[-1]["lambda"] in script.LAMBDAS
