@@ -6,15 +6,19 @@ Each pair below names one decision rule as the benchmark measured it (a ``gantre
 its row: model, depth, rule; or a rule of ``scripts/ensemble_rules.py``'s json) and the ``gantree evaluate``
 folders that played the same rule, with the DQN's folder on the same games and protocol. The table gives,
 per pair, the held-out regret (x the DQN's) and override rate offline, and the score, its gain over the DQN
-and the override rate in play; then, per game, Spearman's rank correlation between the regret and the gain
-over the rows of that game (a benchmark that predicts play has it strongly negative).
+and the override rate in play; then, per game and protocol, Spearman's rank correlation between the regret
+and the gain over those rows (a benchmark that predicts play has it strongly negative). Within one game and
+protocol each rule is one point, measured against one DQN row; rows of other protocols are not pooled (a rule
+played under two protocols would count twice with one regret).
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
+import numpy as np
 from scipy import stats
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -99,24 +103,34 @@ def same_games_mean(played: dict, dqn: dict) -> float:
     ``--seed s`` is env seed s + k; a pooled row lists its env seeds in ``games``): for a row stopped before
     the DQN's game count, or pooled from parts."""
     seeds = played.get("games") or [played["seed"] + k for k in range(played["episodes"])]
-    index = [seed - dqn["seed"] for seed in seeds]
-    if min(index) < 0 or max(index) >= dqn["episodes"]:
-        raise SystemExit(f"the DQN row (seed {dqn['seed']}, {dqn['episodes']} games) does not hold env seeds "
-                         f"{seeds}")
-    return float(sum(dqn["scores"][i] for i in index) / len(index))
+    dqn_seeds = dqn.get("games") or [dqn["seed"] + k for k in range(dqn["episodes"])]
+    missing = sorted(set(seeds) - set(dqn_seeds))
+    if missing:
+        raise SystemExit(f"the DQN row (env seeds {dqn_seeds[0]}..{dqn_seeds[-1]}, {dqn['episodes']} games) does "
+                         f"not hold env seeds {missing}")
+    return float(sum(dqn["scores"][dqn_seeds.index(seed)] for seed in seeds) / len(seeds))
+
+
+def spearman_exact(x, y) -> tuple[float, float]:
+    """Spearman's rho of ``x`` and ``y`` and its exact two-sided permutation p-value (every ordering of ``y``:
+    the t approximation of scipy's is far off at a handful of points, e.g. p = 0 for rho = 1 over 3)."""
+    rho = float(stats.spearmanr(x, y).statistic)
+    ranks_x, ranks_y = stats.rankdata(x), stats.rankdata(y)
+    perms = [float(np.corrcoef(ranks_x, np.asarray(order))[0, 1]) for order in itertools.permutations(ranks_y)]
+    return rho, float(np.mean([abs(r) >= abs(rho) - 1e-12 for r in perms]))
 
 
 def main() -> None:
     lines = ["| game | rule | benchmark states | regret (x DQN) | overrides offline | protocol | games (distinct) "
              "| score (s.e.) | DQN, same games | gain | overrides in play |", "|" + "---|" * 11]
-    by_game: dict[str, list[tuple[float, float]]] = {}
+    by_game: dict[tuple[str, str], list[tuple[float, float]]] = {}
     for game, name, file, row, rule, states, plays in PAIRS:
         figures = benchmark_figures(game, file, row, rule)
         for folder, dqn_folder, protocol in plays:
             played, dqn = evaluation(game, folder), evaluation(game, dqn_folder)
             dqn_mean = same_games_mean(played, dqn)
             gain = played["score_mean"] - dqn_mean
-            by_game.setdefault(game, []).append((figures["regret_ratio"], gain))
+            by_game.setdefault((game, protocol), []).append((figures["regret_ratio"], gain))
             rate = played.get("override_rate")
             sem = stats.sem(played["scores"])  # older files do not record it
             distinct = played.get("distinct_games", "not counted")
@@ -125,10 +139,14 @@ def main() -> None:
                 f"| {protocol} | {played['episodes']} ({distinct}) | {played['score_mean']:.1f} ({sem:.1f}) "
                 f"| {dqn_mean:.1f} | {gain:+.1f} | {'-' if rate is None else f'{100 * rate:.1f}%'} |")
     print("\n".join(lines) + "\n")
-    for game, points in by_game.items():
+    for (game, protocol), points in by_game.items():
+        if len(points) < 3:
+            print(f"- {game}, {protocol}: {len(points)} row{'s' * (len(points) > 1)}, too few for a rank correlation")
+            continue
         regret, gain = zip(*points)
-        rho, p = stats.spearmanr(regret, gain)
-        print(f"- {game}: Spearman rho(regret, gain) = {rho:.2f} over {len(points)} rows (p = {p:.2f})")
+        rho, p = spearman_exact(regret, gain)
+        print(f"- {game}, {protocol}: Spearman rho(regret, gain) = {rho:.2f} over {len(points)} rules "
+              f"(exact two-sided p = {p:.2f})")
 
 
 if __name__ == "__main__":
