@@ -8,7 +8,9 @@ standard errors with Welch's t-test and the Mann-Whitney U test (two-sided); and
 on the same env seeds (game ``k`` of ``--seed S`` is ``env.reset(seed=S + k)``), the games paired by seed:
 A above, below and level with B, and the Wilcoxon signed-rank test on the paired differences. The games are
 two agents' full games from the same start, so the pairs share the no-op start and nothing after it.
-Refused, with a one-line error, where the two are on different games or protocols.
+Refused, with a one-line error, where the two are on different games or protocols or were played under
+other conditions (no-op limit, epsilon, step cap). Where a row replays games (fewer distinct than played)
+the tests still count every game: a caution line says so.
 """
 
 from __future__ import annotations
@@ -35,6 +37,9 @@ class Played:
     env_seeds: list[int]
     """The env seed each game reset with, in the same order."""
     distinct: int | None
+    conditions: dict
+    """What the games were played under besides the game and protocol (noop_max, epsilon, max_episode_steps;
+    ``None`` where an older file does not record one)."""
 
     @property
     def sem(self) -> float:
@@ -56,7 +61,11 @@ def read_played(folder: str | Path) -> Played:
     if len(scores) < 2 or len(seeds) != len(scores):
         raise ValueError(f"{path}: {len(scores)} game(s); a comparison needs two or more")
     return Played(Path(folder), str(data.get("game")), str(data.get("protocol", "paper")), scores, seeds,
-                  data.get("distinct_games"))
+                  data.get("distinct_games"), {key: data.get(key) for key in CONDITIONS})
+
+
+CONDITIONS = ("noop_max", "epsilon", "max_episode_steps")
+"""The evaluation settings two compared rows must share (where both record them)."""
 
 
 def compare(a: Played, b: Played) -> dict:
@@ -64,6 +73,11 @@ def compare(a: Played, b: Played) -> dict:
     if (a.game, a.protocol) != (b.game, b.protocol):
         raise ValueError(f"{a.folder} is {a.game} ({a.protocol} protocol), {b.folder} {b.game} ({b.protocol}): "
                          "compare agents on one game and protocol")
+    differ = [f"{key} {a.conditions[key]} / {b.conditions[key]}" for key in CONDITIONS
+              if a.conditions[key] is not None and b.conditions[key] is not None and a.conditions[key] != b.conditions[key]]
+    if differ:
+        raise ValueError(f"{a.folder} and {b.folder} were played under other conditions ({', '.join(differ)}): "
+                         "compare games played alike")
     difference = float(a.scores.mean() - b.scores.mean())
     combined = float(np.hypot(a.sem, b.sem))
     result = {"difference": difference, "combined_sem": combined,
@@ -100,6 +114,10 @@ def main(argv: list[str]) -> int:
     ratio = result["difference"] / result["combined_sem"] if result["combined_sem"] > 0 else float("nan")
     print(f"A - B: {result['difference']:+,.1f} ({ratio:+.1f} combined s.e.); Welch p = {result['welch_p']:.3g}, "
           f"Mann-Whitney p = {result['mann_whitney_p']:.3g}")
+    for played in (a, b):
+        if played.distinct is not None and played.distinct < len(played.scores):
+            print(f"caution: {played.folder} holds {played.distinct} distinct games of {len(played.scores)}; the "
+                  "tests count the replayed ones as independent (the evidence is weaker than the p-values say)")
     paired = result.get("paired")
     if paired:
         print(f"paired by env seed ({paired['games']} games): A above B in {paired['above']}, below in "

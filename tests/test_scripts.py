@@ -142,10 +142,11 @@ def test_compare_agents_pairs_games_by_env_seed_and_refuses_other_games(tmp_path
 
     script = load_script("compare_agents")
 
-    def evaluation(name, scores, seed=0, games=None, game="pong"):
+    def evaluation(name, scores, seed=0, games=None, game="pong", noop_max=30, distinct=None):
         folder = tmp_path / name
         folder.mkdir()
-        data = {"game": game, "protocol": "paper", "seed": seed, "scores": scores, "distinct_games": len(scores)}
+        data = {"game": game, "protocol": "paper", "seed": seed, "scores": scores, "noop_max": noop_max,
+                "distinct_games": len(scores) if distinct is None else distinct}
         (folder / "evaluation.json").write_text(json.dumps({**data, **({"games": games} if games else {})}))
         return folder
 
@@ -165,6 +166,12 @@ def test_compare_agents_pairs_games_by_env_seed_and_refuses_other_games(tmp_path
     assert "compare agents on one game" in capsys.readouterr().err
     assert script.main([str(a), str(tmp_path / "none")]) == 2
     assert "no evaluation.json" in capsys.readouterr().err
+    # Games played under other conditions do not pair, whatever their seeds: refused.
+    assert script.main([str(a), str(evaluation("no-noops", [1.0, 2.0, 3.0], noop_max=0))]) == 2
+    assert "other conditions (noop_max 30 / 0)" in capsys.readouterr().err
+    # A row that replays games: compared, with a caution that its tests count the replays.
+    assert script.main([str(evaluation("replayed", [3.0, 3.0, 3.0, 5.0], distinct=2)), str(b)]) == 0
+    assert "holds 2 distinct games of 4" in capsys.readouterr().out
     # On the committed rows: BeamRider's fitted rule under sticky actions against the DQN (results/beam_rider/README.md)
     assert script.main([str(ROOT / "results/beam_rider/agents/tree-fitted-d1-machado-pooled"),
                         str(ROOT / "results/beam_rider/agents/dqn-machado")]) == 0
