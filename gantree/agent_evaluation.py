@@ -396,8 +396,10 @@ def pool_evaluations(folders: list[str | Path], ignore: tuple[str, ...] = ()) ->
     stats = game_statistics([pooled[game] for game in sorted(pooled)])
     kept = {k: v for k, v in first.items() if k not in stats and k not in ("command", "git_revision", "search")}
     kept["planner"], kept["model"] = planner_and_model(first)  # an older file's names as summarise_games writes them
+    recorded = {result.get("dynamics_precision") for result in results} - {None}  # logs before it match any
+    kept["dynamics_precision"] = recorded.pop() if len(recorded) == 1 else first.get("dynamics_precision")
     return {**kept, **stats, "seed": min(pooled), "games": sorted(pooled),
-            "pooled_from": [str(folder) for folder in folders],
+            "pooled_from": [str(folder) for folder in folders], "pooled_ignoring": list(ignore),
             "commands": [result.get("command") for result in results],
             "git_revisions": [result.get("git_revision") for result in results]}
 

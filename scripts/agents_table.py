@@ -25,9 +25,10 @@ from gantree.errors import GantreeError, UsageError
 from gantree.files import atomic_write_json, atomic_write_text
 from gantree.locks import writer_lock
 
-POOL_SETTINGS = {"agent_path", "planner", "depth", "dynamics", "tie_tolerance", "blend", "settings", "noop_max",
-                 "epsilon", "planner_options"}
-"""The game-log settings ``--ignore`` may name (the seed always differs; digests never may)."""
+POOL_SETTINGS = {"agent_path", "dynamics"}
+"""The game-log settings ``--ignore`` may name: the files' paths, for one file at two paths in logs from before
+their digests were recorded (the seed always differs; digests, the rule, the env settings, epsilon and the
+no-op limit never may: those games were not played alike)."""
 
 
 def _pool(out: Path, folders: list[str], ignore: tuple[str, ...]) -> str:
@@ -38,7 +39,8 @@ def _pool(out: Path, folders: list[str], ignore: tuple[str, ...]) -> str:
             raise UsageError(f"{out} already holds {name}; remove it or choose another folder")
     unknown = sorted(set(ignore) - POOL_SETTINGS)
     if unknown:
-        raise UsageError(f"--ignore {', '.join(unknown)}: not a game-log setting (one of {', '.join(sorted(POOL_SETTINGS))})")
+        raise UsageError(f"--ignore {', '.join(unknown)}: not a setting that may differ in a pool (only the files' "
+                         f"paths may: {', '.join(sorted(POOL_SETTINGS))})")
     result = pool_evaluations(folders, ignore=ignore)
     line = agent_table_row(result)
     out.mkdir(parents=True, exist_ok=True)
@@ -53,7 +55,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("folders", nargs="+", help="evaluation folders")
     parser.add_argument("--pool", type=Path, help="pool the folders' games into one row written here")
     parser.add_argument("--ignore", action="append", default=[],
-                        help="with --pool: a game-log setting allowed to differ (repeatable)")
+                        help="with --pool: agent_path or dynamics, a file path allowed to differ in logs from before "
+                             "the files' digests were recorded (repeatable)")
     args = parser.parse_args(argv)
     if args.pool is not None:
         try:

@@ -639,7 +639,11 @@ def test_evaluations_of_different_games_pool_into_one_row(pong_run, tmp_path):
     typo = subprocess.run([sys.executable, "scripts/agents_table.py", "--pool", str(tmp_path / "other"), "--ignore",
                            "dynamic", str(tmp_path / "first"), str(tmp_path / "second")], capture_output=True,
                           text=True, cwd=root, env={**os.environ, "PYTHONPATH": str(root)})
-    assert typo.returncode == 2 and "--ignore dynamic: not a game-log setting" in typo.stderr
+    assert typo.returncode == 2 and "--ignore dynamic: not a setting that may differ in a pool" in typo.stderr
+    other_protocol = subprocess.run([sys.executable, "scripts/agents_table.py", "--pool", str(tmp_path / "other"),
+                                     "--ignore", "settings", str(tmp_path / "first"), str(tmp_path / "second")],
+                                    capture_output=True, text=True, cwd=root, env={**os.environ, "PYTHONPATH": str(root)})
+    assert other_protocol.returncode == 2 and "--ignore settings: not a setting that may differ in a pool" in other_protocol.stderr
     assert not (tmp_path / "other").exists()
     with pytest.raises(UsageError, match="pooled holds no game log"):  # a pooled row is not pooled again
         pool_evaluations([tmp_path / "pooled", tmp_path / "first"])
