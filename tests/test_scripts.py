@@ -230,3 +230,22 @@ def test_confidence_gate_by_hand_and_on_a_real_benchmark(tmp_path):
     assert row["fit"]["gated"]["regret"] <= row["fit"]["fitted"]["regret"] + 1e-12  # the grid holds the plain rule
     assert saved["command"].startswith("python scripts/confidence_gate.py --benchmark") and saved["git_revision"]
     assert gate.main(["--benchmark", str(tmp_path / "nowhere")]) == 2
+
+
+def test_partial_games_pairs_with_the_dqn_by_env_seed(tmp_path, capsys):
+    """A row played from --seed 8 is compared with the DQN's games of env seeds 8 and 9, not its games 0 and 1;
+    a seed the DQN row lacks is a one-line error."""
+    script = load_script("partial_games")
+    row = tmp_path / "row"
+    row.mkdir()
+    games = [{"episode": k, "score": 21.0, "length": 100, "truncated": False, "game_sha1": f"g{k}",
+              "planned_decisions": 100, "overrides": 10} for k in range(2)]
+    (row / "episodes.jsonl").write_text("\n".join(json.dumps(r) for r in [{"settings": {"seed": 8}}, *games]) + "\n")
+    dqn = tmp_path / "dqn"
+    dqn.mkdir()
+    (dqn / "evaluation.json").write_text(json.dumps({"seed": 0, "scores": [21.0] * 8 + [19.0, 20.0]}))
+    assert script.main([str(row), "--dqn", str(dqn)]) == 0
+    assert "the DQN on the same env seeds 19.5" in capsys.readouterr().out
+    (dqn / "evaluation.json").write_text(json.dumps({"seed": 0, "scores": [21.0] * 9}))
+    assert script.main([str(row), "--dqn", str(dqn)]) == 2
+    assert "holds no game of env seed 9 (game 1 of" in capsys.readouterr().err
