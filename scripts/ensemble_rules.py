@@ -43,6 +43,7 @@ from gantree.planner_benchmark import (
     BenchmarkedSearch,
     EarlierValues,
     PlannerValues,
+    benchmark_precision,
     best_rule,
     decision_metrics,
     fit_rule,
@@ -50,6 +51,7 @@ from gantree.planner_benchmark import (
     model_digest,
     plan_states,
     select_states,
+    states_digest,
 )
 from gantree.planning.rule import choose_actions, decision_scores
 from gantree.provenance import git_revision
@@ -61,15 +63,17 @@ SPREADS = (0.0, 0.5, 1.0, 2.0, 4.0)
 def member_values(states, qnet, dynamics: str, depth: int, out: Path, agent_file: str, every: int = 1,
                   earlier: Sequence[EarlierValues] = ()) -> PlannerValues:
     """The tree's root values over ``dynamics`` from every state: from an ``earlier`` benchmark that planned
-    this model file at this depth in fp32, else cached in ``out``, by the model's digest and the depth
-    (``every``: the states are every n-th of the set)."""
+    this model file at this depth in fp32, else cached in ``out``, by the model's and the agent's digests, the
+    state set's, the depth and the precision (``every``: the states are every n-th of the set)."""
     if earlier:  # the fp32 tree alone (w = 1, tau = 0), as planned below on a CPU without bf16
         digest = model_digest(dynamics)  # read only where there is somewhere to look it up
         for benchmark in earlier:
             found = benchmark.find(dynamics, digest, depth, "tree", {}, "fp32")
             if found is not None:
                 return found
-    key = {"dynamics_sha1": file_digest(dynamics), "depth": depth, "states": len(states), **({"every": every} if every > 1 else {})}
+    key = {"dynamics_sha1": file_digest(dynamics), "depth": depth, "states": states_digest(states),
+           "agent_sha1": file_digest(agent_file), "precision": benchmark_precision(None),
+           **({"every": every} if every > 1 else {})}  # another agent, state set or precision plans again
     cache = out / f"values-{key['dynamics_sha1']}-d{depth}.npz"
     if cache.exists():
         stored = np.load(cache, allow_pickle=False)
