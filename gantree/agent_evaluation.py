@@ -347,6 +347,12 @@ def _log_settings(path: Path, lines: list[str] | None = None) -> dict[str, Any]:
     return header
 
 
+POOL_IGNORABLE = ("agent_path", "dynamics")
+"""The game-log settings a pool may be told to ignore: the files' paths, for one file at two paths in logs from
+before their digests were recorded (the seed always differs; digests, the rule, the env settings, epsilon and
+the no-op limit never may: those games were not played alike)."""
+
+
 def pool_evaluations(folders: list[str | Path], ignore: tuple[str, ...] = ()) -> dict[str, Any]:
     """One result (as evaluation.json holds) from the games of several finished evaluations of one agent
     with one rule, played on different games (e.g. ``--seed 0 --episodes 6`` and ``--seed 6 --episodes
@@ -360,6 +366,10 @@ def pool_evaluations(folders: list[str | Path], ignore: tuple[str, ...] = ()) ->
     draws on the same env seeds."""
     if len(folders) < 2:
         raise UsageError("pooling needs at least two evaluation folders")
+    unknown = sorted(set(ignore) - set(POOL_IGNORABLE))
+    if unknown:
+        raise UsageError(f"--ignore {', '.join(unknown)}: not a setting that may differ in a pool (only the files' "
+                         f"paths may: {', '.join(POOL_IGNORABLE)})")
     pooled: dict[int, dict[str, Any]] = {}
     results: list[dict[str, Any]] = []
     first, first_header = None, None

@@ -119,8 +119,8 @@ class TrainAgentConfig:
     """With --planner tree: root values within this of the best are ties, and ties go to the DQN's
     greedy action (0: the paper's strict argmax; see gantree.planning.rule.DEFAULT_TIE_TOLERANCE)."""
     bf16: bool | None = None
-    """bf16 autocast for the gradient steps; default: where the device computes bf16 natively (AMX or
-    AVX512-BF16 on CPU, compute capability >= 8 on GPU), else fp32. Acting stays fp32."""
+    """bf16 autocast for the gradient steps; default: where the device computes bf16 natively (AMX,
+    AVX512-BF16 or FEAT_BF16 on CPU, compute capability >= 8 on GPU), else fp32. Acting stays fp32."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """Where the Q-networks run."""
     checkpoint_minutes: float = 10.0
@@ -219,8 +219,8 @@ class TrainModelConfig:
     200 iterations; with 0 it fell 16%), so the cpu preset switches it on once L2 has taught the
     net where things move."""
     bf16: bool | None = None
-    """bf16 autocast; default: the preset's where the device computes bf16 natively (AMX or AVX512-BF16 on
-    CPU, compute capability >= 8 on GPU), else fp32 (emulated bf16 is many times slower)."""
+    """bf16 autocast; default: the preset's where the device computes bf16 natively (AMX, AVX512-BF16 or
+    FEAT_BF16 on CPU, compute capability >= 8 on GPU), else fp32 (emulated bf16 is many times slower)."""
     device: str = "auto"
     """cpu, cuda, or auto."""
     seed: int = 0
@@ -267,8 +267,8 @@ class TrainRewardConfig:
     seed: int = 0
     """Seeds the head's weights and the batches."""
     bf16: bool | None = None
-    """bf16 autocast; default: where the device computes bf16 natively (AMX or AVX512-BF16 on CPU, compute
-    capability >= 8 on GPU), else fp32."""
+    """bf16 autocast; default: where the device computes bf16 natively (AMX, AVX512-BF16 or FEAT_BF16 on CPU,
+    compute capability >= 8 on GPU), else fp32."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """Where the head trains: auto takes a CUDA GPU when present, else the CPU."""
     checkpoint_minutes: float = 10.0
@@ -430,8 +430,8 @@ class EvaluateConfig:
     """With --planner consensus: the further models (checkpoints or shipped names) beside --dynamics."""
     bf16: bool | None = None
     """With a learned model (and --members): bf16 autocast for its predictions; default: where the device
-    computes bf16 natively (AMX or AVX512-BF16 on CPU), else fp32. Recorded with the games (a row is not
-    resumed in another precision): pass it to continue a row begun on another kind of CPU. Refused where the
+    computes bf16 natively (AMX, AVX512-BF16 or FEAT_BF16 on CPU), else fp32. Recorded with the games (a row is
+    not resumed in another precision): pass it to continue a row begun on another kind of CPU. Refused where the
     planner has no learned model (the DQN alone, the oracle, copy)."""
 
 
@@ -496,8 +496,8 @@ class EvalPlannerConfig:
     pretrained/pong/planning.pt): the first --depth and its (w, tau) by default, and (w, tau) per depth."""
     bf16: bool | None = None
     """bf16 autocast for the learned models' predictions; default: where the device computes bf16 natively
-    (AMX or AVX512-BF16 on CPU), else fp32. Each row records its precision. Refused where no --dynamics is a
-    learned model."""
+    (AMX, AVX512-BF16 or FEAT_BF16 on CPU), else fp32. Each row records its precision. Refused where no
+    --dynamics is a learned model."""
     overwrite: bool = False
     """Replace an existing benchmark.json in --out (and an existing --export file)."""
     quiet: bool = False

@@ -266,7 +266,8 @@ class AtariEnv(gym.Env):
         if self._observation is None:
             raise RuntimeError("call reset() before step()")
         try:
-            if isinstance(action, (bool, np.bool_)):  # an index, not a truth value (True would press action 1)
+            # an index, not a truth value (True would press action 1): Python, numpy and torch bools refused
+            if isinstance(action, (bool, np.bool_)) or str(getattr(action, "dtype", "")) in ("bool", "torch.bool"):
                 raise TypeError
             action = operator.index(action)  # ints, numpy and torch integers; never a float
         except TypeError:

@@ -356,15 +356,25 @@ def evaluate_step(exp: Experiment, planner: PlannerSpec) -> PipelineStep:
 
 def _resumable_evaluation(out: Path, episodes: int) -> bool:
     """Whether the evaluation in ``out`` goes on from its game log rather than starting again: a stopped one
-    (a log, no evaluation.json), or a finished one of fewer games than ``episodes`` (its games are kept and
-    only the new ones played). A log made with other settings is then started again (``restart_stale``)."""
-    if not (out / "episodes.jsonl").exists():
+    (a log, no evaluation.json), or a finished one of fewer games than ``episodes`` whose log records its model
+    files' digests (its games are kept and only the new ones played; an older log could not tell a retrained
+    agent from the one it played). A log made with other settings is then started again (``restart_stale``)."""
+    log = out / "episodes.jsonl"
+    if not log.exists():
         return False
-    finished = read_json(out / "evaluation.json")
-    if finished is None:
+    if not (out / "evaluation.json").exists():
         return True
+    finished = read_json(out / "evaluation.json")
+    if not isinstance(finished, dict):  # unreadable: made again
+        return False
     played = finished.get("episodes")
-    return isinstance(played, int) and not isinstance(played, bool) and played < episodes
+    if not (isinstance(played, int) and not isinstance(played, bool) and played < episodes):
+        return False
+    try:
+        header = json.loads(log.read_text().split("\n", 1)[0]).get("settings", {})
+    except (OSError, ValueError, AttributeError):
+        return False
+    return isinstance(header, dict) and "agent_sha1" in header
 
 
 PLAN_DECISIONS = 200

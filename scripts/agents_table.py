@@ -25,11 +25,6 @@ from gantree.errors import GantreeError, UsageError
 from gantree.files import atomic_write_json, atomic_write_text
 from gantree.locks import writer_lock
 
-POOL_SETTINGS = {"agent_path", "dynamics"}
-"""The game-log settings ``--ignore`` may name: the files' paths, for one file at two paths in logs from before
-their digests were recorded (the seed always differs; digests, the rule, the env settings, epsilon and the
-no-op limit never may: those games were not played alike)."""
-
 
 def _pool(out: Path, folders: list[str], ignore: tuple[str, ...]) -> str:
     """Write the pooled row of ``folders`` to ``out`` (refused where ``out`` holds an evaluation, finished
@@ -37,11 +32,7 @@ def _pool(out: Path, folders: list[str], ignore: tuple[str, ...]) -> str:
     for name in ("evaluation.json", "episodes.jsonl"):
         if (out / name).exists():
             raise UsageError(f"{out} already holds {name}; remove it or choose another folder")
-    unknown = sorted(set(ignore) - POOL_SETTINGS)
-    if unknown:
-        raise UsageError(f"--ignore {', '.join(unknown)}: not a setting that may differ in a pool (only the files' "
-                         f"paths may: {', '.join(sorted(POOL_SETTINGS))})")
-    result = pool_evaluations(folders, ignore=ignore)
+    result = pool_evaluations(folders, ignore=ignore)  # checked before anything is written
     line = agent_table_row(result)
     out.mkdir(parents=True, exist_ok=True)
     with writer_lock(out, "agents_table --pool"):

@@ -43,6 +43,8 @@ from gantree.planner_benchmark import (
 from gantree.planning.rule import choose_actions, decision_scores
 from gantree.provenance import git_revision
 
+STATE_IDENTITY = ("config", "agent_sha1", "game", "protocol", "states")
+"""The state-set meta a benchmark records and the set given must share (how it was made, by which agent)."""
 GATE_QUANTILES = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
 """kappa candidates: these quantiles of the DQN's own gap max Q - second Q on the fit states (and inf)."""
 
@@ -131,6 +133,11 @@ def main(argv: list[str]) -> int:
         folder = args.states or Path(bench["states"])
         depths = sorted({row["depth"] for row in bench["rows"]})
         states = select_states(load_states(folder), int(bench.get("every", 1)), depths, folder)
+        made = bench.get("state_meta") or {}
+        if {k: made.get(k) for k in STATE_IDENTITY} != {k: states.meta.get(k) for k in STATE_IDENTITY} or \
+                (len(states.split("fit")), len(states.split("test"))) != (bench["fit_states"], bench["test_states"]):
+            raise UsageError(f"{folder} is not the state set the benchmark {args.benchmark} was measured on "
+                             f"(its meta or size differs): give that set with --states")
         rows = [gate_row(row, values[row["values"]].astype(np.float64), states, row["depth"], args.min_override)
                 for row in bench["rows"] if row["dynamics"] != "copy"]
     except GantreeError as error:

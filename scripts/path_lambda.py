@@ -30,6 +30,7 @@ import torch
 
 from gantree.agents import load_agent
 from gantree.benchmark_table import by_value_cell, overrides_cell, precision_cell, share_cell
+from gantree.checkpoints import checkpoint_file
 from gantree.errors import GantreeError, UsageError
 from gantree.files import atomic_write, atomic_write_json, atomic_write_text, file_digest
 from gantree.planner_benchmark import (
@@ -41,10 +42,12 @@ from gantree.planner_benchmark import (
     decision_metrics,
     load_states,
     select_states,
+    states_digest,
 )
 from gantree.planning.rule import choose_actions, decision_scores
 from gantree.progress import progress_bar
 from gantree.provenance import git_revision
+from gantree.shipped import resolve_model_path
 
 LAMBDAS = (0.0, 0.25, 0.5, 0.75, 1.0)
 """The grid of lambda, the weight of the depth-2 leaf against the depth-1 node."""
@@ -139,8 +142,9 @@ def main(argv: list[str]) -> int:
     try:
         states = select_states(load_states(args.states), args.every, [DEPTH], args.states)
         agent_file = args.agent or states.meta["config"]["agent"]
-        key = json.dumps({"dynamics_sha1": file_digest(args.dynamics), "agent_sha1": file_digest(agent_file),
-                          "states": str(args.states), "every": args.every, "count": len(states), "bf16": args.bf16})
+        key = json.dumps({"dynamics_sha1": file_digest(checkpoint_file(resolve_model_path(args.dynamics, "dynamics"))),
+                          "agent_sha1": file_digest(checkpoint_file(resolve_model_path(agent_file, "agent"))),
+                          "states": states_digest(states), "every": args.every, "bf16": args.bf16})
         cache = args.out / "values.npz"
         paths = dict(np.load(cache)) if cache.exists() else None
         if paths is not None and str(paths.pop("key")) != key:

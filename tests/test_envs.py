@@ -287,6 +287,7 @@ def test_env_options_from_python_are_one_line_errors(bad):
     (1.0, "action must be an integer in 0..5, got 1.0 (float)"),
     (True, "action must be an integer in 0..5, got True (bool)"),
     (np.bool_(True), "action must be an integer in 0..5, got np.True_ (bool)"),
+    (np.array(True), "action must be an integer in 0..5, got array(True) (ndarray)"),
     ("1", "action must be an integer in 0..5, got '1' (str)"),
 ])
 def test_step_refuses_actions_that_are_not_an_index(action, message):
@@ -298,6 +299,8 @@ def test_step_refuses_actions_that_are_not_an_index(action, message):
     env.reset(seed=0)
     with pytest.raises(UsageError, match=f"^{message.replace('(', '[(]').replace(')', '[)]')}$"):
         env.step(action)
+    with pytest.raises(UsageError, match="action must be an integer in 0..5, got tensor[(]True[)] [(]Tensor[)]"):
+        env.step(torch.tensor(True))
     for ok in (np.int64(2), torch.tensor(3), 0):
         observation, *_ = env.step(ok)
         assert observation.shape == (84, 84)

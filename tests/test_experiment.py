@@ -353,3 +353,24 @@ def test_bad_config_exits_2_with_one_line(tmp_path, capsys, text, needles):
 def test_missing_config_file_exits_2(tmp_path, capsys):
     assert main(["experiment", str(tmp_path / "nope.toml")]) == 2
     assert "no such config file" in capsys.readouterr().err
+
+
+def test_which_evaluations_the_experiment_extends(tmp_path):
+    """A stopped evaluation resumes; a finished one asked for more games is extended only where its log records
+    the model files' digests (an older log could not tell a retrained agent); an unreadable one is made again."""
+    from gantree.experiment import _resumable_evaluation
+
+    out = tmp_path / "evaluation"
+    out.mkdir()
+    assert not _resumable_evaluation(out, 2)  # nothing played
+    header = {"settings": {"seed": 0, "agent_sha1": "abc", "dynamics_sha1": None}}
+    (out / "episodes.jsonl").write_text(json.dumps(header) + "\n" + json.dumps({"episode": 0}) + "\n")
+    assert _resumable_evaluation(out, 2)  # stopped: resumed
+    (out / "evaluation.json").write_text(json.dumps({"episodes": 1}))
+    assert _resumable_evaluation(out, 2) and not _resumable_evaluation(out, 1)
+    (out / "episodes.jsonl").write_text(json.dumps({"settings": {"seed": 0}}) + "\n")  # before the digests
+    assert not _resumable_evaluation(out, 2)
+    (out / "episodes.jsonl").write_text(json.dumps(header) + "\n")
+    for unreadable in ("{not json", "[1, 2]"):
+        (out / "evaluation.json").write_text(unreadable)
+        assert not _resumable_evaluation(out, 2)

@@ -249,7 +249,7 @@ def test_each_rollback_halves_the_rates_again_and_its_records_are_made_once(brea
         if calls["n"] in (57, 58, 59):  # the retries after the first rollback (and the first after the third)
             rates.append(self.g_optimizer.param_groups[0]["lr"])
         logs = original(self)
-        if calls["n"] in (56, 57, 58):  # iteration 56 diverges three times
+        if calls["n"] in (56, 57, 58):  # iteration 56, then twice iteration 41 (retried from the checkpoint at 40)
             logs["loss/generator"] = float("nan")
         return logs
 

@@ -230,6 +230,10 @@ def test_confidence_gate_by_hand_and_on_a_real_benchmark(tmp_path):
     assert row["fit"]["gated"]["regret"] <= row["fit"]["fitted"]["regret"] + 1e-12  # the grid holds the plain rule
     assert saved["command"].startswith("python scripts/confidence_gate.py --benchmark") and saved["git_revision"]
     assert gate.main(["--benchmark", str(tmp_path / "nowhere")]) == 2
+    other = tmp_path / "other-states"  # same size, other games: not the set the benchmark measured
+    make_states(StateSetConfig("pretrained/pong/dqn.pt", count=8, depths=(1,), states_per_game=2, stride=3,
+                               seed=8000, max_game_steps=100), other, progress=False)
+    assert gate.main(["--benchmark", str(tmp_path / "bench"), "--states", str(other)]) == 2
 
 
 def test_partial_games_pairs_with_the_dqn_by_env_seed(tmp_path, capsys):

@@ -346,11 +346,15 @@ class Dataset:
             self.files.append(path)
             self.summaries.append(summary)
             kept.append(position)
-        # By each episode's index (its file name): a skipped corrupt episode, or a file removed by hand, moves
-        # no other episode's split (a test episode never becomes a training one).
-        indexes = [int(files[position].stem) for position in kept]
-        every_split = split_of_episodes(int(files[-1].stem) + 1 if files else 0)
-        self.splits = [every_split[index] for index in indexes]
+        # By each episode's index (its file name): from 10 files on, a skipped corrupt episode or a file removed
+        # by hand moves no other episode's split (a test episode never becomes a training one). Fewer files
+        # follow split_of_episodes' small-dataset rule over the files there (its last two as test and val).
+        if len(files) >= 10:
+            every_split = split_of_episodes(int(files[-1].stem) + 1)
+            self.splits = [every_split[int(files[position].stem)] for position in kept]
+        else:
+            every_split = split_of_episodes(len(files))
+            self.splits = [every_split[position] for position in kept]
         self._cache: dict[int, Episode] = {}
 
     # --- what is in it ----------------------------------------------------------------------

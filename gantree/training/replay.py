@@ -63,7 +63,7 @@ class ReplayBuffer:
 
     Args:
         capacity: slots, one frame each: the agent steps kept, less one slot per episode held (each
-            episode's first frame takes a slot of its own).
+            episode's last observation takes a slot of its own, ``valid`` False: module docstring).
         frame_shape: one frame, ``(H, W)`` gray or ``(C, H, W)`` RGB.
         history: frames per stack.
         num_actions: for checking actions (stored as uint8, so at most 255).
