@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -17,6 +18,20 @@ from .kinds import MODEL_KINDS, model_kind
 from .qnet import QNetConfig, QNetwork
 
 
+@dataclass
+class CarriedParts:
+    """What a dynamics checkpoint may carry beside its generator (each ``None`` where it carries none)."""
+
+    reward_head: torch.nn.Module | None = None
+    """A :class:`~gantree.models.reward.RewardHead` (``gantree train-reward``)."""
+    value_reader: torch.nn.Module | None = None
+    """A :class:`~gantree.models.qnet.QNetwork` distilled to read the model's frames (``gantree train-value-reader``)."""
+    value_reader_info: dict | None = None
+    """How the reader was made (its agent and training options)."""
+    planning_defaults: dict | None = None
+    """The decision rule fitted for the model (a ``planning.pt`` of ``gantree eval-planner --export``)."""
+
+
 class GeneratorDynamics:
     """A trained generator (the GAN, Mathieu net or L2 multi-scale G, or the Oh et al. model) as a ``Dynamics``.
 
@@ -24,9 +39,10 @@ class GeneratorDynamics:
     """
 
     def __init__(self, generator: torch.nn.Module, name: str, game: str | None = None,
-                 bf16: bool = True, device: str | torch.device = "cpu", reward_head: torch.nn.Module | None = None,
-                 planning_defaults: dict | None = None, value_reader: torch.nn.Module | None = None,
-                 value_reader_info: dict | None = None):
+                 bf16: bool = True, device: str | torch.device = "cpu", carried: CarriedParts | None = None):
+        carried = carried or CarriedParts()
+        reward_head, value_reader = carried.reward_head, carried.value_reader
+        planning_defaults, value_reader_info = carried.planning_defaults, carried.value_reader_info
         keep_large_allocations()  # batched tree searches reuse the same large activations
         flush_denormals()  # a trained net's near-zero predicted changes would hit slow denormal arithmetic
         # channels_last: the same outputs, ~2x faster batched inference on the AMX CPU (measured, batch 36).
@@ -135,10 +151,10 @@ def load_dynamics(path: str | Path, bf16: bool | None = None, device: str | torc
             value_reader_info = dict(state["value_reader"]["info"])
     except (KeyError, TypeError, ValueError, RuntimeError) as error:
         raise CheckpointError(f"{path}: mismatched or incomplete dynamics checkpoint ({first_line(error)})") from None
+    carried = CarriedParts(reward_head=reward_head, value_reader=value_reader, value_reader_info=value_reader_info,
+                           planning_defaults=_planning_defaults(state.get("planning"), path))
     return GeneratorDynamics(generator, name=state["model"]["kind"], game=state.get("dataset", {}).get("game"),
-                             bf16=bf16, device=device, reward_head=reward_head,
-                             planning_defaults=_planning_defaults(state.get("planning"), path),
-                             value_reader=value_reader, value_reader_info=value_reader_info)
+                             bf16=bf16, device=device, carried=carried)
 
 
 def stored_planning_defaults(path: str | Path) -> dict | None:
