@@ -331,6 +331,19 @@ def test_a_run_resumed_to_more_agent_steps_keeps_its_exploration_schedule(tmp_pa
     assert epsilons[50] == pytest.approx(1.0 - 0.99 * 50 / 150, abs=1e-4)
 
 
+def test_a_resumed_run_keeps_its_precision_on_another_kind_of_cpu(tmp_path, monkeypatch):
+    """Begun in fp32 (a CPU without native bf16), resumed without --bf16 where bf16 would be the default: it
+    trains on in fp32, as it began, rather than refused or switched; an explicit --bf16 is still compared."""
+    import gantree.training.dqn as dqn
+
+    short_run(tmp_path / "run", game="pong", agent_steps=150, bf16=False)  # as on a CPU without native bf16
+    monkeypatch.setattr(dqn, "resolve_bf16", lambda bf16, device="auto": True if bf16 is None else bool(bf16))
+    assert short_run(tmp_path / "run", game="pong", agent_steps=300, resume=True)["agent_steps"] == 300
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["bf16"] is False
+    with pytest.raises(UsageError, match=r"options differ from the run's \(bf16\)"):
+        short_run(tmp_path / "run", game="pong", agent_steps=400, resume=True, bf16=True)
+
+
 def test_resume_without_replay_refills_first(tmp_path, capsys):
     short_run(tmp_path / "run", game="pong", agent_steps=150)
     capsys.readouterr()

@@ -191,6 +191,14 @@ def test_resume_refuses_a_dataset_grown_since(tmp_path):
         train_model(tiny_config(data, tmp_path / "run", iterations=20, resume=True))
 
 
+def test_a_resumed_run_keeps_the_precision_it_began_with(breakout_dataset, tmp_path):
+    """--bf16 given when the run began, left out on resume: the run goes on in bf16 (the preset's default, here
+    fp32, would change its arithmetic half way)."""
+    train_model(tiny_config(breakout_dataset, tmp_path / "run", iterations=2, bf16=True))
+    train_model(tiny_config(breakout_dataset, tmp_path / "run", iterations=4, resume=True))
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["bf16"] is True
+
+
 def test_two_seeded_runs_are_identical(breakout_dataset, tmp_path):
     for name in ("a", "b"):
         train_model(tiny_config(breakout_dataset, tmp_path / name, iterations=5, model="l2"))

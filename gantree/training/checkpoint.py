@@ -162,3 +162,18 @@ class OneNetworkState:
         self.iteration = int(state["iteration"])
         set_rng_state(state["rng"], self.rng)
         self.last = json.loads(state["last"])
+
+
+def with_run_precision(cfg, checkpoint: Path | None):
+    """``cfg`` resuming from ``checkpoint`` with ``bf16`` left to its default: the run's own precision (its
+    config.json), not the one this machine would pick, so a run moved to another kind of CPU trains on as it
+    began. An explicit ``bf16``, or a new run, is kept as it is."""
+    from dataclasses import replace
+
+    if checkpoint is None or getattr(cfg, "bf16", True) is not None:
+        return cfg
+    try:
+        saved = json.loads((Path(cfg.out) / "config.json").read_text()).get("bf16")
+    except (OSError, ValueError, AttributeError):
+        return cfg
+    return replace(cfg, bf16=saved) if isinstance(saved, bool) else cfg

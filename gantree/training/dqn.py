@@ -65,6 +65,7 @@ from .checkpoint import (
     rng_state,
     save_checkpoint,
     set_rng_state,
+    with_run_precision,
 )
 from .replay import ReplayBuffers, replay_bytes_per_step
 from .run import RunLog, RunSpec, StepReport, run_folder, run_training
@@ -557,7 +558,7 @@ def _as_list(saved) -> list:
 def train_agent(cfg: TrainAgentConfig) -> dict[str, Any]:
     """Train to ``cfg.agent_steps``; returns the final summary (also written to summary.json)."""
     with run_folder(cfg.out, "train-agent", cfg.resume) as checkpoint:
-        trainer = DQNTrainer(cfg)
+        trainer = DQNTrainer(with_run_precision(cfg, checkpoint))
         return run_training(trainer, trainer.run_spec(), checkpoint)
 
 

@@ -50,6 +50,7 @@ from .checkpoint import (
     rng_state,
     save_checkpoint,
     set_rng_state,
+    with_run_precision,
 )
 from .run import RunLog, RunSpec, StepReport, run_folder, run_training
 
@@ -745,7 +746,7 @@ def train_model(cfg: TrainModelConfig) -> dict[str, Any]:
     try:
         # Every rank checks the folder before any rank writes; only rank 0 locks it.
         with run_folder(cfg.out, "train-model", cfg.resume) as checkpoint:
-            trainer = Trainer(cfg)
+            trainer = Trainer(with_run_precision(cfg, checkpoint))
             if trainer.world_size > 1:
                 dist.barrier()
             return run_training(trainer, trainer.run_spec(), checkpoint)

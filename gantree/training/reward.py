@@ -33,7 +33,7 @@ from ..errors import GantreeError, UsageError, require
 from ..models.dynamics import to_unit
 from ..models.reward import REWARD_CLASSES, RewardHead, RewardHeadConfig, reward_class
 from ..precision import resolve_bf16
-from .checkpoint import OneNetworkState, flush_denormals, load_checkpoint, save_checkpoint
+from .checkpoint import OneNetworkState, flush_denormals, load_checkpoint, save_checkpoint, with_run_precision
 from .run import RunLog, RunSpec, StepReport, run_folder, run_training
 
 EVENT_FRACTION = 0.25
@@ -100,7 +100,7 @@ def train_reward(cfg: TrainRewardConfig) -> dict[str, Any]:
     """Train the head to ``cfg.iterations``; writes ``cfg.out/model.pt`` (the dynamics checkpoint plus the
     head) and returns the summary (also summary.json)."""
     with run_folder(cfg.out, "train-reward", cfg.resume) as checkpoint:
-        trainer = RewardTrainer(cfg)
+        trainer = RewardTrainer(with_run_precision(cfg, checkpoint))
         return run_training(trainer, trainer.run_spec(), checkpoint)
 
 
