@@ -68,6 +68,9 @@ PAIRS = [
     ("pong", "tree d=2 over multistep (250), planning.pt's rule w 0.5, tau 0.001", "multistep/machado-d2-rules/benchmark.json",
      ("results/pong/planner-benchmark/multistep/model-250.pt", 2), "given 1", "20 sticky games, every 2nd",
      [("tree-multistep-d2-machado-pooled", "dqn-machado", "machado")]),
+    ("pong", "tree d=2 over cf-pair + multistep (250), w 0.7, tau 0", "cfpair-multistep/machado-d2-rules/benchmark.json",
+     ("results/pong/planner-benchmark/cfpair-multistep/model-250.pt", 2), "given 3", "20 sticky games, every 2nd",
+     [("tree-cfpair-multistep-d2-machado-pooled", "dqn-machado", "machado")]),
     ("beam_rider", "tree d=1 over gan.pt, ties 0.02", "benchmark.json", ("pretrained/beam_rider/gan.pt", 1),
      "tree_ties_0.02", "20 games", [("tree-gan-d1", "dqn", "paper")]),
     # played in bf16 (a CPU with native bf16), benchmarked in fp32
