@@ -285,7 +285,7 @@ def _played_games(path: Path, recorded: dict[str, Any], lines: list[str] | None 
     by the digests the log records, so a model moved or copied to another path resumes. ``lines``: the
     log's lines, already read."""
     lines = _log_lines(path) if lines is None else lines
-    header = _log_settings(path, lines)
+    header = log_settings(path, lines)
     moved = _moved_files(header, recorded)  # before the defaults: a log without digests proves no move
     for key in ("agent_sha1", "dynamics_sha1", *UNRECORDED_BEFORE):  # logs from before these keys
         header.setdefault(key, recorded.get(key))
@@ -334,7 +334,7 @@ def _log_lines(path: Path) -> list[str]:
         raise UsageError(f"{path} is not a gantree evaluation's game log; remove it or pass --overwrite") from None
 
 
-def _log_settings(path: Path, lines: list[str] | None = None) -> dict[str, Any]:
+def log_settings(path: Path, lines: list[str] | None = None) -> dict[str, Any]:
     """The settings line at the head of game log ``path`` (``lines``: its lines, already read)."""
     lines = _log_lines(path) if lines is None else lines
     try:
@@ -379,7 +379,7 @@ def pool_evaluations(folders: list[str | Path], ignore: tuple[str, ...] = ()) ->
         result = json.loads((folder / "evaluation.json").read_text())
         results.append(result)
         lines = _log_lines(folder / "episodes.jsonl")
-        header = _log_settings(folder / "episodes.jsonl", lines)
+        header = log_settings(folder / "episodes.jsonl", lines)
         games = _played_games(folder / "episodes.jsonl", header, lines)
         if sorted(games) != list(range(result["episodes"])):
             raise UsageError(f"{folder}: its game log holds games {_span(games)}, its evaluation.json "

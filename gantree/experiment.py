@@ -370,11 +370,12 @@ def _resumable_evaluation(out: Path, episodes: int) -> bool:
     played = finished.get("episodes")
     if not (isinstance(played, int) and not isinstance(played, bool) and played < episodes):
         return False
+    from .agent_evaluation import log_settings
+
     try:
-        header = json.loads(log.read_text().split("\n", 1)[0]).get("settings", {})
-    except (OSError, ValueError, AttributeError):
+        return "agent_sha1" in log_settings(log)
+    except UsageError:
         return False
-    return isinstance(header, dict) and "agent_sha1" in header
 
 
 PLAN_DECISIONS = 200

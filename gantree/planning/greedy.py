@@ -8,7 +8,7 @@ from typing import Any
 import torch
 
 from ..errors import UsageError
-from .planner import Plan, PlannerRequest, QValues
+from .planner import Plan, PlannerRequest, QValues, checked_q
 from .tree import _as_frames
 
 
@@ -45,13 +45,7 @@ class GreedyPlanner:
         frames = _as_frames(frames)
         if frames.ndim < 4 or frames.shape[1] < self.frames_kept:
             raise UsageError(f"the DQN needs histories [B, T >= {self.frames_kept}, ...], got shape {tuple(frames.shape)}")
-        q = self.q_values(frames[:, frames.shape[1] - self.frames_kept:])
-        shape = (frames.shape[0], self.num_actions)
-        if not isinstance(q, torch.Tensor) or tuple(q.shape) != shape:  # as the tree checks its Q-network
-            got = tuple(q.shape) if isinstance(q, torch.Tensor) else type(q).__name__
-            raise UsageError(f"the Q-network returned {got} for {shape[0]} histories; expected {list(shape)} "
-                             f"(num_actions={self.num_actions})")
-        q = q.detach().float().cpu()
+        q = checked_q(self.q_values(frames[:, frames.shape[1] - self.frames_kept:]), frames.shape[0], self.num_actions)
         seconds = (time.perf_counter() - started) / len(frames)
         plans = []
         for row in q:

@@ -15,6 +15,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import torch
 
+from ..errors import UsageError
+
 QValues = Callable[[torch.Tensor], torch.Tensor]
 """A Q-network: frames uint8 [B, q_history, H, W] (or [B, q_history, C, H, W]) -> float [B, A]."""
 
@@ -130,3 +132,14 @@ class PlannerRequest:
     """Discount per agent step."""
     options: Mapping[str, Any] = field(default_factory=dict)
     """The planner's own options by name (MCTS: ``simulations``, ``c_puct``, ...); unknown ones are refused."""
+
+
+def checked_q(q, count: int, num_actions: int) -> torch.Tensor:
+    """A Q-network's output for ``count`` histories as float32 [count, num_actions] on the CPU, or a one-line
+    UsageError naming what it returned (a network with another number of actions, or not a tensor)."""
+    shape = (count, num_actions)
+    if not isinstance(q, torch.Tensor) or tuple(q.shape) != shape:
+        got = tuple(q.shape) if isinstance(q, torch.Tensor) else type(q).__name__
+        raise UsageError(f"the Q-network returned {got} for {count} histories; expected {list(shape)} "
+                         f"(num_actions={num_actions})")
+    return q.detach().float().cpu()

@@ -28,7 +28,7 @@ import torch
 
 from ..errors import UsageError
 from ..models.dynamics import Dynamics
-from .planner import Plan, PlannerRequest, QValues
+from .planner import Plan, PlannerRequest, QValues, checked_q
 from .rule import (
     DEFAULT_TIE_TOLERANCE,
     MAX_DEPTH,
@@ -343,12 +343,7 @@ class SearchInputs:
         """Q-values float32 [B, A] (CPU) of nodes' frame histories uint8 [B, K, ...]; ``predicted``: nodes
         the model made (scored by its value reader where it has one), else the real root."""
         q = (self.node_q_values if predicted else self.q_values)(frames[:, -self.q_history:])
-        shape = (frames.shape[0], self.num_actions)
-        if not isinstance(q, torch.Tensor) or tuple(q.shape) != shape:
-            got = tuple(q.shape) if isinstance(q, torch.Tensor) else type(q).__name__
-            raise UsageError(f"the Q-network returned {got} for {shape[0]} histories; expected {list(shape)} "
-                             f"(num_actions={self.num_actions})")
-        return q.detach().float().cpu()
+        return checked_q(q, frames.shape[0], self.num_actions)
 
     def expand(self, nodes: Nodes, actions: torch.Tensor) -> Expansion:
         """The model's expansion of ``nodes`` by ``actions`` (int64 [B]), checked."""
