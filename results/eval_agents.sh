@@ -3,7 +3,7 @@
 # Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout, breakout2, machado, machado2,
 # planning, planning2, mcts, pong-mcts, four, four2, four3, four4, four5, four6, four7,
 # pong-planning-machado, pong-refit-machado, pong-cfpair-machado, pong-multistep-machado, pong-multistep-machado2,
-# pong-multistep-machado3, pong-cfpair-multistep-machado, pong-cfpair-multistep-machado2,
+# pong-multistep-machado3, pong-multistep-paper, pong-cfpair-multistep-machado, pong-cfpair-multistep-machado2,
 # beam_rider-fitted, beam_rider-fitted-machado, beam_rider-fitted-machado2, ms_pacman-fitted,
 # ms_pacman-fitted2, breakout-eps, breakout-d2-eps, breakout-d2-machado
 # (run two at a time, one per core). Skips evaluations already written with as many games, so it can
@@ -129,6 +129,10 @@ pong-multistep-machado3)  # its env seed 9 alone, on a core pong-multistep-macha
                           # after seed 8; pool the three folders)
   ev pong tree-multistep-d2-machado-seed9 1 $sticky --seed 9 --planner tree --depth 2 \
     --dynamics results/pong/planner-benchmark/multistep/model-250.pt --blend 0.5 --tie-tolerance 0.001 --bf16 False ;;
+pong-multistep-paper)  # the multi-step GAN's paper-protocol row with the same rule (w 0.5, tau 0.001), fp32, before it
+                      # can ship as pong/planning.pt (~2,000 agent steps per game at ~1 s per decision: WORKERS=2)
+  ev pong tree-multistep-d2 10 --planner tree --depth 2 \
+    --dynamics results/pong/planner-benchmark/multistep/model-250.pt --blend 0.5 --tie-tolerance 0.001 --bf16 False ;;
 pong-cfpair-multistep-machado)  # the depth-2 tree over cf-pair's losses with multi-step training
                                 # (results/pong/planner-benchmark/cfpair-multistep/, 250 iterations), w 0.7 tau 0
                                 # (sticky-action states: 0.68x with 44% overrides), fp32; env seeds 0-4 (beside
@@ -171,6 +175,6 @@ breakout-d2-eps)  # the depth-2 tree over the Breakout GAN with the rule the ben
 breakout-d2-machado)  # the same under sticky actions (beside breakout-d2-eps)
   ev breakout tree-gan-blend-d2-machado 30 $cap $sticky --planner tree --depth 2 \
     --dynamics pretrained/breakout/gan.pt --blend 0.7 --tie-tolerance 0.01 --bf16 False ;;
-*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts|four|four2|four3|four4|four5|four6|four7|pong-planning-machado|pong-refit-machado|pong-cfpair-machado|pong-multistep-machado|pong-multistep-machado2|pong-multistep-machado3|pong-cfpair-multistep-machado|pong-cfpair-multistep-machado2|beam_rider-fitted|beam_rider-fitted-machado|beam_rider-fitted-machado2|ms_pacman-fitted|ms_pacman-fitted2|breakout-eps|breakout-d2-eps|breakout-d2-machado"; exit 2 ;;
+*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts|four|four2|four3|four4|four5|four6|four7|pong-planning-machado|pong-refit-machado|pong-cfpair-machado|pong-multistep-machado|pong-multistep-machado2|pong-multistep-machado3|pong-multistep-paper|pong-cfpair-multistep-machado|pong-cfpair-multistep-machado2|beam_rider-fitted|beam_rider-fitted-machado|beam_rider-fitted-machado2|ms_pacman-fitted|ms_pacman-fitted2|breakout-eps|breakout-d2-eps|breakout-d2-machado"; exit 2 ;;
 esac
 echo "queue $1 done $(date)"
