@@ -17,12 +17,11 @@ from typing import Any
 import torch
 
 from .agents import Agent, AgentBatch, load_agent
-from .checkpoints import checkpoint_file
 from .configs import EvaluateConfig
 from .devices import resolve_device
 from .envs import AtariEnv, EnvSettings
 from .errors import UsageError
-from .files import atomic_write_json, atomic_write_text, file_digest
+from .files import atomic_write_json, atomic_write_text
 from .models.kinds import BUILT_IN_DYNAMICS, refuse_bf16_without_learned
 from .models.learned import load_dynamics
 from .planning.registry import planner_entry
@@ -31,7 +30,7 @@ from .playing import evaluate_agent, evaluation_settings, game_statistics, play_
 from .processes import die_with_parent
 from .progress import GameProgress
 from .results import games_played, override_share, planner_and_model, standard_error
-from .shipped import resolve_model_path
+from .shipped import model_file_digest
 from .video import VideoWriter
 
 __all__ = ["AGENT_TABLE_HEADER", "agent_table_row", "evaluate_to_folder", "pool_evaluations"]
@@ -182,9 +181,7 @@ def _check_evaluation_folder(cfg: EvaluateConfig) -> tuple[Path, Path]:
 
 def _model_digest(path: str | Path | None, kind: str) -> str | None:
     """The file digest of a checkpoint given by path or shipped name (``None`` for copy / oracle)."""
-    if path is None or str(path) in BUILT_IN_DYNAMICS:
-        return None
-    return file_digest(checkpoint_file(resolve_model_path(path, kind)))  # a run folder: its model.pt
+    return None if path is None or str(path) in BUILT_IN_DYNAMICS else model_file_digest(path, kind)
 
 
 def _finished_games(path: Path) -> int:

@@ -51,7 +51,7 @@ import numpy as np
 
 from .agents import Agent, build_planner, check_value_reader, load_agent, qnet_from_state, resolve_dynamics
 from .benchmark_table import markdown_table
-from .checkpoints import checkpoint_file, load_checkpoint, save_checkpoint
+from .checkpoints import load_checkpoint, save_checkpoint
 from .configs import EvalPlannerConfig
 from .envs import AtariEnv
 from .errors import UsageError
@@ -67,6 +67,7 @@ from .playing import evaluation_settings
 from .precision import resolve_bf16
 from .progress import progress_bar
 from .provenance import git_revision
+from .shipped import model_file, model_file_digest
 
 STATES_FORMAT = 1
 BLENDS = tuple(round(0.1 * k, 1) for k in range(11))
@@ -244,7 +245,7 @@ def make_states(cfg: StateSetConfig, out: Path, progress: bool = True) -> StateS
     arrays["q"] = arrays["q"].astype(np.float32)
     for depth, values in labels.items():
         arrays[f"oracle_d{depth}"] = np.stack(values).astype(np.float64)
-    agent_file = checkpoint_file(cfg.agent)
+    agent_file = model_file(cfg.agent, "agent")
     meta = {"format": STATES_FORMAT, "config": {**asdict(cfg), "depths": list(cfg.depths)},
             "agent_sha1": file_digest(agent_file), "game": settings.game, "protocol": settings.protocol,
             "action_meanings": list(settings.action_meanings), "games_played": game, "states": cfg.count,
@@ -439,7 +440,7 @@ def plan_states(states: StateSet, qnet, searched: BenchmarkedSearch, agent_file:
 
 def model_digest(dynamics: str | Path) -> str | None:
     """A learned model's file digest (what a reuse of its values is matched by); ``None`` for a built-in."""
-    return None if str(dynamics) in BUILT_IN_DYNAMICS else file_digest(checkpoint_file(dynamics))
+    return None if str(dynamics) in BUILT_IN_DYNAMICS else model_file_digest(dynamics, "dynamics")
 
 
 class EarlierValues:
@@ -692,7 +693,7 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
     depths = [check_depth(d) for d in cfg.depth]
     states = _benchmark_states(cfg, depths)
     agent_path = cfg.agent if cfg.agent is not None else Path(states.meta["config"]["agent"])
-    agent_file = checkpoint_file(agent_path)
+    agent_file = model_file(agent_path, "agent")
     if file_digest(agent_file) != states.meta["agent_sha1"]:
         raise UsageError(f"{agent_path} is not the agent that labelled {cfg.states} (its Q-values are the labels)")
     qnet = qnet_from_state(load_checkpoint(agent_file, kind="agent"), agent_file)

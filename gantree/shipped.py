@@ -11,7 +11,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from .checkpoints import CheckpointError
+from .checkpoints import CheckpointError, checkpoint_file
+from .files import file_digest
 
 SHIPPED = Path(__file__).resolve().parent / "pretrained"
 """The folder of the shipped models."""
@@ -43,3 +44,13 @@ def resolve_model_path(path: str | Path, kind: Literal["agent", "dynamics"]) -> 
         return shipped
     names = ", ".join(n for n in shipped_models() if (n.endswith("/dqn") if kind == "agent" else not n.endswith("/dqn")))
     raise CheckpointError(f"{path}: no such checkpoint, nor a shipped {kind} (shipped: {names})")
+
+
+def model_file(path: str | Path, kind: Literal["agent", "dynamics"]) -> Path:
+    """The checkpoint file that ``path`` (a file, a run folder or a shipped name) loads."""
+    return checkpoint_file(resolve_model_path(path, kind))  # a run folder: its model.pt
+
+
+def model_file_digest(path: str | Path, kind: Literal["agent", "dynamics"]) -> str:
+    """The file digest of the checkpoint that ``path`` loads: what a run or a cache is matched by."""
+    return file_digest(model_file(path, kind))

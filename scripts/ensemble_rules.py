@@ -35,9 +35,8 @@ import numpy as np
 
 from gantree.agents import load_agent
 from gantree.benchmark_table import by_value_cell, overrides_cell, precision_cell, share_cell
-from gantree.checkpoints import checkpoint_file
 from gantree.errors import GantreeError, UsageError
-from gantree.files import atomic_write_json, atomic_write_text, file_digest
+from gantree.files import atomic_write_json, atomic_write_text
 from gantree.planner_benchmark import (
     BLENDS,
     TOLERANCES,
@@ -56,7 +55,7 @@ from gantree.planner_benchmark import (
 )
 from gantree.planning.rule import choose_actions, decision_scores
 from gantree.provenance import git_revision
-from gantree.shipped import resolve_model_path
+from gantree.shipped import model_file_digest
 
 SPREADS = (0.0, 0.5, 1.0, 2.0, 4.0)
 """The grid of k, the disagreement multiplier of the widened rule."""
@@ -73,8 +72,8 @@ def member_values(states, qnet, dynamics: str, depth: int, out: Path, agent_file
             found = benchmark.find(dynamics, digest, depth, "tree", {}, "fp32")
             if found is not None:
                 return found
-    key = {"dynamics_sha1": file_digest(checkpoint_file(resolve_model_path(dynamics, "dynamics"))), "depth": depth,
-           "states": states_digest(states), "agent_sha1": file_digest(checkpoint_file(resolve_model_path(agent_file, "agent"))), "precision": benchmark_precision(None),
+    key = {"dynamics_sha1": model_file_digest(dynamics, "dynamics"), "depth": depth,
+           "states": states_digest(states), "agent_sha1": model_file_digest(agent_file, "agent"), "precision": benchmark_precision(None),
            **({"every": every} if every > 1 else {})}  # another agent, state set or precision plans again
     cache = out / f"values-{key['dynamics_sha1']}-d{depth}.npz"
     if cache.exists():

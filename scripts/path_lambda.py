@@ -30,9 +30,8 @@ import torch
 
 from gantree.agents import load_agent
 from gantree.benchmark_table import by_value_cell, overrides_cell, precision_cell, share_cell
-from gantree.checkpoints import checkpoint_file
 from gantree.errors import GantreeError, UsageError
-from gantree.files import atomic_write, atomic_write_json, atomic_write_text, file_digest
+from gantree.files import atomic_write, atomic_write_json, atomic_write_text
 from gantree.planner_benchmark import (
     BLENDS,
     TOLERANCES,
@@ -47,7 +46,7 @@ from gantree.planner_benchmark import (
 from gantree.planning.rule import choose_actions, decision_scores
 from gantree.progress import progress_bar
 from gantree.provenance import git_revision
-from gantree.shipped import resolve_model_path
+from gantree.shipped import model_file_digest
 
 LAMBDAS = (0.0, 0.25, 0.5, 0.75, 1.0)
 """The grid of lambda, the weight of the depth-2 leaf against the depth-1 node."""
@@ -142,8 +141,8 @@ def main(argv: list[str]) -> int:
     try:
         states = select_states(load_states(args.states), args.every, [DEPTH], args.states)
         agent_file = args.agent or states.meta["config"]["agent"]
-        key = json.dumps({"dynamics_sha1": file_digest(checkpoint_file(resolve_model_path(args.dynamics, "dynamics"))),
-                          "agent_sha1": file_digest(checkpoint_file(resolve_model_path(agent_file, "agent"))),
+        key = json.dumps({"dynamics_sha1": model_file_digest(args.dynamics, "dynamics"),
+                          "agent_sha1": model_file_digest(agent_file, "agent"),
                           "states": states_digest(states), "every": args.every, "bf16": args.bf16})
         cache = args.out / "values.npz"
         paths = dict(np.load(cache)) if cache.exists() else None

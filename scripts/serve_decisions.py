@@ -18,9 +18,9 @@ import numpy as np
 import torch
 
 from gantree.agents import load_agent
-from gantree.checkpoints import checkpoint_file
 from gantree.errors import UsageError
 from gantree.planner_benchmark import BenchmarkedSearch, load_states, plan_states, rule_actions
+from gantree.shipped import model_file
 
 RULES = (("tree, strict", 1.0, 0.0), ("tree, ties 0.02", 1.0, 0.02), ("blend w 0.7", 0.7, 0.0))
 
@@ -51,7 +51,7 @@ def main() -> None:
     if not len(index):
         return
     serves = states.subset(index)
-    agent_file = checkpoint_file(states.meta["config"]["agent"])
+    agent_file = model_file(states.meta["config"]["agent"], "agent")
     qnet = load_agent(agent_file).qnet
     print(f"DQN alone: FIRE in {np.mean(serves.greedy == fire):.0%}, regret {regret(serves.oracle[args.depth], serves.greedy):.4f}")
     for model in args.dynamics:

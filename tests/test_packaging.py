@@ -60,3 +60,26 @@ def test_the_shipped_models_are_package_data_and_load_by_name_from_anywhere(tmp_
     assert gantree.load_dynamics("pong/gan").game == "pong"
     with pytest.raises(CheckpointError, match="tetris: no such checkpoint, nor a shipped agent .*pong/dqn"):
         gantree.load_agent("tetris")
+
+
+def test_a_shipped_name_a_run_folder_and_a_path_digest_the_file_they_load(tmp_path, monkeypatch):
+    """Every command matches a model by the digest of the file it loads: a shipped name, a run folder
+    (its model.pt) and the file's path give one digest; an unknown name is refused in one line."""
+    import shutil
+
+    import pytest
+
+    from gantree.checkpoints import CheckpointError
+    from gantree.files import file_digest
+    from gantree.shipped import SHIPPED, model_file, model_file_digest
+
+    run = tmp_path / "run"
+    run.mkdir()
+    shutil.copy(SHIPPED / "pong" / "gan.pt", run / "model.pt")
+    monkeypatch.chdir(tmp_path)
+    assert model_file("pong", "agent") == SHIPPED / "pong" / "dqn.pt"
+    assert model_file(run, "dynamics") == run / "model.pt"
+    digest = file_digest(SHIPPED / "pong" / "gan.pt")
+    assert model_file_digest("pong/gan", "dynamics") == model_file_digest(run, "dynamics") == digest
+    with pytest.raises(CheckpointError, match="^pong/nothing: no such checkpoint, nor a shipped dynamics"):
+        model_file_digest("pong/nothing", "dynamics")

@@ -409,6 +409,15 @@ def test_eval_planner_refuses_bad_planner_options(pong_states, tmp_path, options
         run_eval_planner(cfg)
 
 
+def test_eval_planner_takes_a_shipped_agent_by_name(pong_states, tmp_path):
+    cfg = EvalPlannerConfig(states=pong_states, out=tmp_path / "bench", dynamics=["copy"], depth=[1], agent="pong",
+                            quiet=True)
+    run_eval_planner(cfg)
+    bench = json.loads((tmp_path / "bench" / "benchmark.json").read_text())
+    assert bench["agent"] == "pong" and [row["dynamics"] for row in bench["rows"]] == ["copy"]
+    assert bench["rows"][0]["test"]["tree"]["override_rate"] == 0.0  # copy-last: every action the same future
+
+
 def test_eval_planner_refuses_bf16_without_a_learned_model(pong_states, tmp_path):
     cfg = EvalPlannerConfig(states=pong_states, out=tmp_path / "bench", dynamics=["copy"], quiet=True, bf16=True)
     with pytest.raises(UsageError, match="--bf16 sets a learned model's precision; --dynamics copy has none"):

@@ -44,7 +44,6 @@ import torch.nn.functional as F
 
 from .. import __version__
 from ..agents import Agent, AgentBatch, build_planner, resolve_dynamics
-from ..checkpoints import checkpoint_file
 from ..configs import RESUME_DEFAULTS, RESUME_MUST_MATCH, TrainAgentConfig
 from ..cpu_memory import keep_large_allocations
 from ..devices import resolve_device
@@ -56,7 +55,7 @@ from ..planning.registry import PLANNERS, planner_entry
 from ..planning.rule import MAX_DEPTH
 from ..playing import evaluate_agent
 from ..precision import resolve_bf16
-from ..shipped import resolve_model_path
+from ..shipped import model_file
 from .checkpoint import (
     CheckpointError,
     check_device,
@@ -481,7 +480,7 @@ class DQNTrainer:
         cfg = self.cfg
         if not planner_entry(cfg.planner).needs_model or cfg.dynamics in BUILT_IN_DYNAMICS:
             return {}
-        return {"--dynamics": checkpoint_file(resolve_model_path(cfg.dynamics, "dynamics"))}
+        return {"--dynamics": model_file(cfg.dynamics, "dynamics")}
 
     def resumed(self, checkpoint: Path) -> str:
         replay = "with its replay buffer" if self.buffer.transitions else (

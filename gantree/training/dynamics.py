@@ -40,10 +40,10 @@ from ..models.multiscale import (
     targets_at_scales,
 )
 from ..precision import resolve_bf16
+from ..shipped import model_file
 from .checkpoint import (
     check_dataset_episodes,
     check_device,
-    checkpoint_file,
     flush_denormals,
     latest_checkpoint,
     load_checkpoint,
@@ -291,7 +291,7 @@ def load_value_qnet(cfg: TrainModelConfig, meta: dict[str, Any], device):
         return None
     from ..agents import qnet_from_state
 
-    path = checkpoint_file(cfg.value_agent)
+    path = model_file(cfg.value_agent, "agent")
     state = load_checkpoint(path, kind="agent")
     qnet = qnet_from_state(state, path).to(device)
     frame_shape = tuple(meta["frame_shape"])
@@ -467,7 +467,7 @@ class Trainer:
             checkpoint_minutes=cfg.checkpoint_minutes, keep_checkpoints=cfg.keep_checkpoints, checkpoint_digits=8,
             progress=cfg.progress, description=f"train {cfg.model}", extra_config={"world_size": self.world_size},
             finish_hint="pass a larger --iterations to train on",
-            input_files={} if cfg.value_agent is None else {"--value-agent": checkpoint_file(cfg.value_agent)})
+            input_files={} if cfg.value_agent is None else {"--value-agent": model_file(cfg.value_agent, "agent")})
 
     def start(self) -> None:
         if self.cfg.init_from is not None:

@@ -52,10 +52,9 @@ from ..errors import GantreeError, UsageError, require
 from ..files import file_digest
 from ..models.dynamics import open_loop_rollout
 from ..models.learned import load_dynamics
-from ..shipped import resolve_model_path
+from ..shipped import model_file, resolve_model_path
 from .checkpoint import (
     OneNetworkState,
-    checkpoint_file,
     flush_denormals,
     load_checkpoint,
     save_checkpoint,
@@ -145,7 +144,7 @@ class ReaderTrainer(OneNetworkState):
         ])
         self.cfg = cfg = replace(cfg, out=Path(cfg.out))
         self.device = resolve_device(cfg.device)
-        self.agent_file = checkpoint_file(resolve_model_path(cfg.agent, "agent"))  # a path or a shipped name
+        self.agent_file = model_file(cfg.agent, "agent")  # a path or a shipped name
         agent_state = load_checkpoint(self.agent_file, kind="agent")
         self.agent = qnet_from_state(agent_state, self.agent_file).to(self.device)
         self.agent.requires_grad_(False)
