@@ -213,6 +213,33 @@ def drop_records_after(path: str | Path, key: str, last: int) -> None:
     atomic_write_text(path, "".join(kept))
 
 
+def keep_records(path: str | Path, count: int) -> None:
+    """On resume: keep the first ``count`` whole records of ``path``, the ones a run had written when it
+    saved the checkpoint it resumes from (those after it, even at the checkpoint's own step, are written again)."""
+    path = Path(path)
+    if not path.exists():
+        return
+    kept = []
+    for line in path.read_text().splitlines(keepends=True):
+        if len(kept) == count:
+            break
+        try:
+            json.loads(line)
+        except ValueError:  # a line cut short by a kill
+            continue
+        kept.append(line if line.endswith("\n") else line + "\n")
+    atomic_write_text(path, "".join(kept))
+
+
+def count_records(path: str | Path) -> int:
+    """The whole JSON records in ``path`` (0 when it does not exist)."""
+    try:
+        text = Path(path).read_text()
+    except FileNotFoundError:
+        return 0
+    return sum(line.endswith("\n") for line in text.splitlines(keepends=True))
+
+
 def file_digest(path: str | Path) -> str:
     """The first 16 hex digits of a file's SHA-1 (names a checkpoint's exact bytes in records)."""
     digest = hashlib.sha1()

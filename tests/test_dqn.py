@@ -318,6 +318,26 @@ def test_exact_resume_with_replay(tmp_path, capsys):
         short_run(tmp_path / "nothing", **options, resume=True)
 
 
+def test_a_run_killed_after_its_final_evaluation_logs_it_once(tmp_path):
+    """Killed after the final evaluation's record, before model.pt and summary.json: the resumed run
+    evaluates again and metrics.jsonl still holds one final evaluation."""
+    import shutil
+
+    options = dict(game="pong", agent_steps=150, eval_episodes=1, eval_every_agent_steps=1_000)
+    short_run(tmp_path / "straight", **options)
+    shutil.copytree(tmp_path / "straight", tmp_path / "finishing")
+    for name in ("model.pt", "summary.json"):
+        (tmp_path / "finishing" / name).unlink()
+    short_run(tmp_path / "finishing", **options, resume=True)
+
+    def events(run):
+        return [(r["event"], r["agent_steps"]) for r in map(json.loads, (tmp_path / run / "metrics.jsonl").open())]
+
+    assert events("finishing") == events("straight") and [e for e in events("straight") if e[0] == "eval"] == [
+        ("eval", 150)]
+    assert (tmp_path / "finishing" / "summary.json").exists()
+
+
 def test_a_run_resumed_to_more_agent_steps_keeps_its_exploration_schedule(tmp_path):
     """Epsilon decays over --epsilon-fraction of the run's first --agent-steps: extending a finished run
     from 150 to 300 agent steps goes on at epsilon_end, it does not climb back up the longer schedule."""

@@ -592,3 +592,32 @@ def test_status_lines_replace_the_bar_without_one(breakout_dataset, tmp_path, ca
     train_model(tiny_config(breakout_dataset, tmp_path / "run", iterations=5, resume=True))
     resumed = [line for line in capsys.readouterr().out.splitlines() if line.startswith("train gan: iteration")]
     assert resumed[0].startswith("train gan: iteration 4 of 5") and resumed[0].endswith("; " + shown)
+
+
+def test_a_resumed_runs_log_holds_each_step_once_in_metrics_and_tensorboard(tmp_path):
+    """Records written after the checkpoint a run resumes from are dropped: from metrics.jsonl (by the
+    count the checkpoint kept) and from TensorBoard (its purge step), so each step shows one value."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from gantree.training import run as run_loop
+
+    spec = run_loop.RunSpec(out=tmp_path, command="train-model", kind="dynamics", config=None, unit="iteration",
+                            unit_name="iteration", total=6)
+    first = run_loop.RunLog(tmp_path, spec, 0)
+    for step in range(1, 6):
+        first.log({"iteration": step, "loss": float(step)})
+        if step == 3:
+            kept = first.records  # what a checkpoint at iteration 3 stores
+    first.close()
+    assert kept == 3
+    run_loop.keep_records(tmp_path / "metrics.jsonl", kept)  # what resuming from it does
+    again = run_loop.RunLog(tmp_path, spec, 3, resumed=True)
+    assert again.records == 3
+    for step in (4, 5):
+        again.log({"iteration": step, "loss": 10.0 * step})
+    again.close()
+    records = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert [(r["iteration"], r["loss"]) for r in records] == [(1, 1.0), (2, 2.0), (3, 3.0), (4, 40.0), (5, 50.0)]
+    events = EventAccumulator(str(tmp_path / "tensorboard"))
+    events.Reload()
+    assert [(e.step, e.value) for e in events.Scalars("loss")] == [(1, 1.0), (2, 2.0), (3, 3.0), (4, 40.0), (5, 50.0)]

@@ -70,11 +70,13 @@ def set_rng_state(state: dict[str, Any], generator: np.random.Generator) -> None
     random.setstate((version, tuple(internal), gauss))
 
 
-def tensorboard_writer(out: Path):
-    """A TensorBoard writer for a run folder's ``tensorboard/`` (tensorboard is a dependency)."""
+def tensorboard_writer(out: Path, resumed_at: int | None = None):
+    """A TensorBoard writer for a run folder's ``tensorboard/`` (tensorboard is a dependency). A run
+    resumed from the checkpoint at step ``resumed_at`` hides the points its earlier process wrote after it
+    (TensorBoard's purge step), as metrics.jsonl drops them."""
     from torch.utils.tensorboard import SummaryWriter  # here: a second of imports, paid only by runs that log
 
-    return SummaryWriter(str(Path(out) / "tensorboard"))
+    return SummaryWriter(str(Path(out) / "tensorboard"), purge_step=None if resumed_at is None else resumed_at + 1)
 
 
 class StopSignals:

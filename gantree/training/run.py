@@ -23,11 +23,18 @@ from typing import Any, Protocol
 from .. import __version__
 from ..configs import mismatched_options
 from ..errors import UsageError, first_line
-from ..files import LineLog, atomic_write_json, drop_records_after, file_digest
+from ..files import LineLog, atomic_write_json, count_records, drop_records_after, file_digest, keep_records
 from ..locks import run_lock
 from ..progress import progress_bar
 from ..provenance import command_line, git_revision
-from .checkpoint import CheckpointError, StopSignals, check_run_folder, load_checkpoint, save_checkpoint
+from .checkpoint import (
+    CheckpointError,
+    StopSignals,
+    check_run_folder,
+    load_checkpoint,
+    save_checkpoint,
+    tensorboard_writer,
+)
 
 
 @dataclass
@@ -127,18 +134,18 @@ class Trainable(Protocol):
 
 class RunLog:
     """The records of a run: metrics.jsonl and TensorBoard scalars (on the writing rank; elsewhere
-    nothing), and the time since this process started training."""
+    nothing), how many records metrics.jsonl holds (a checkpoint keeps the count), and the time since
+    this process started training."""
 
-    def __init__(self, out: Path | None, spec: RunSpec, units_at_start: int):
+    def __init__(self, out: Path | None, spec: RunSpec, units_at_start: int, resumed: bool = False):
         self.spec = spec
         self.units_at_start = units_at_start
         self.started = time.perf_counter()
         self.metrics = LineLog(out / "metrics.jsonl") if out is not None else None
+        self.records = count_records(self.metrics.path) if self.metrics is not None else 0
         self.writer = None
         if out is not None and spec.tensorboard:
-            from .checkpoint import tensorboard_writer
-
-            self.writer = tensorboard_writer(out)
+            self.writer = tensorboard_writer(out, units_at_start if resumed else None)
 
     def seconds(self) -> float:
         """Seconds since this process started training."""
@@ -150,6 +157,7 @@ class RunLog:
         if self.metrics is None:
             return
         self.metrics.write(record)
+        self.records += 1
         if self.writer is not None:
             step = record[self.spec.unit]
             prefix = f"{record['event']}/" if "event" in record else ""
@@ -159,14 +167,18 @@ class RunLog:
                     self.writer.add_scalar(prefix + key, value, step)
 
     def rewind(self, last: int) -> None:
-        """Drop metrics.jsonl's records after unit ``last``: a rollback to the checkpoint at ``last`` makes
-        them again (TensorBoard keeps its points: a later one at the same step shows over it)."""
+        """Drop the records after unit ``last`` (metrics.jsonl's, TensorBoard's hidden by a purge step): a
+        rollback to the checkpoint at ``last`` makes them again."""
         if self.metrics is None:
             return
         path = self.metrics.path
         self.metrics.close()
         drop_records_after(path, self.spec.unit, last)
         self.metrics = LineLog(path)
+        self.records = count_records(path)
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = tensorboard_writer(path.parent, last)
 
     def image(self, tag: str, image, step: int) -> None:
         """A TensorBoard image (uint8 [H, W] or [C, H, W])."""
@@ -204,7 +216,7 @@ def run_training(trainer: Trainable, spec: RunSpec, checkpoint: Path | None) -> 
         config = {**asdict(spec.config), **spec.extra_config}
         atomic_write_json(out / "config.json", config, default=str)
         record_start(out, spec, trainer.done)
-    run = RunLog(out if writes else None, spec, trainer.done)
+    run = RunLog(out if writes else None, spec, trainer.done, resumed=checkpoint is not None)
     bar = _progress_bar(spec, trainer.done) if writes and spec.progress else None
     status = StatusLines(spec, trainer.done) if writes and bar is None else None
     # A resumed run shows its last evaluation's figures until it evaluates again.
@@ -214,7 +226,7 @@ def run_training(trainer: Trainable, spec: RunSpec, checkpoint: Path | None) -> 
             bar.set_postfix(shown, refresh=False)
         if status is not None:
             status.postfix = dict(shown)
-    saver = _Checkpoints(trainer, spec, out, digests)
+    saver = _Checkpoints(trainer, spec, run, digests)
     try:
         with StopSignals() as stop:
             while trainer.done < spec.total:
@@ -276,6 +288,7 @@ def _resume(trainer: Trainable, spec: RunSpec, checkpoint: Path, digests: dict[s
         files = ", ".join(f"{option} {spec.input_files[option]}" for option in changed)
         raise UsageError(f"cannot resume {out}: {files} changed since the run began (other bytes at the same "
                          f"path); give the file it trained with, or start a new run")
+    records = state.get(METRICS_RECORDS)
     check_resume: Callable[[dict[str, Any]], None] | None = getattr(trainer, "check_resume", None)
     if check_resume is not None:  # what the options do not name (a dataset grown since), the trainer checks
         check_resume(state)
@@ -291,20 +304,26 @@ def _resume(trainer: Trainable, spec: RunSpec, checkpoint: Path, digests: dict[s
             print(f"{out}: run already finished at {unit} {trainer.done:,}; nothing to do ({spec.finish_hint})")
         return json.loads((out / "summary.json").read_text())
     if trainer.writes:
-        drop_records_after(out / "metrics.jsonl", spec.unit, trainer.done)
+        if records is None:  # a checkpoint from before 2026-12-24: the records by step
+            drop_records_after(out / "metrics.jsonl", spec.unit, trainer.done)
+        else:  # exactly those written before it (a final evaluation logged after it is made again)
+            keep_records(out / "metrics.jsonl", records)
         print(trainer.resumed(checkpoint))
     return None
 
 
 INPUT_DIGESTS = "input_digests"
 """The checkpoint entry of the digests of the run's input files (:attr:`RunSpec.input_files`)."""
+METRICS_RECORDS = "metrics_records"
+"""The checkpoint entry of how many records metrics.jsonl held when it was saved."""
 
 
 class _Checkpoints:
     """Checkpoint files of a run: written by the writing rank, every ``checkpoint_minutes`` or on demand."""
 
-    def __init__(self, trainer: Trainable, spec: RunSpec, out: Path, digests: dict[str, str]):
-        self.trainer, self.spec, self.out, self.digests = trainer, spec, out, digests
+    def __init__(self, trainer: Trainable, spec: RunSpec, run: RunLog, digests: dict[str, str]):
+        self.trainer, self.spec, self.run, self.digests = trainer, spec, run, digests
+        self.out = Path(spec.out)
         self.last = time.monotonic()
         self.saved_at: tuple[int, int] | None = None
         """(units done, rollbacks) of the state last written: a rollback to it changed it (halved rates)."""
@@ -316,7 +335,7 @@ class _Checkpoints:
         if self.saved_at == self._key():  # this state is on disk already
             self.last = time.monotonic()
             return
-        state = {**self.trainer.state(), INPUT_DIGESTS: self.digests}
+        state = {**self.trainer.state(), INPUT_DIGESTS: self.digests, METRICS_RECORDS: self.run.records}
         if self.trainer.writes:
             name = f"ckpt-{self.trainer.done:0{self.spec.checkpoint_digits}d}.pt"
             save_checkpoint(state, self.out / "checkpoints" / name, keep=self.spec.keep_checkpoints)
