@@ -490,6 +490,16 @@ def test_figure5s_curves_json_stands_for_runs_no_longer_kept(tmp_path):
     assert both == from_runs and "figure5.py kept this run" not in section
 
 
+def test_figure5s_final_scores_compare_the_seeds_at_one_agent_step(tmp_path):
+    """A seed still training holds the agent's final-score row at the last step every seed has reached."""
+    runs = tmp_path / "runs"
+    write_agent_run(runs / "dqn0", 0, [-21.0, -18.0, -15.0])
+    write_agent_run(runs / "dqn1", 1, [-20.0, -16.0], finished=False)
+    page = build_report([runs], tmp_path / "r.html").read_text()
+    row = row_with(page[page.index('id="curves"'):page.index('id="plan"')], "DQN", "seed 0:")
+    assert " 2  2,000 " in row and "-17.0 \u00b1 1.0" in row and "seed 0: -18.0" in row and "3,000" not in row
+
+
 def test_planner_benchmarks_are_found_by_content_and_tabled_as_their_markdown(tmp_path):
     """A benchmark.json of eval-planner, under any name, is a table of the report with the cells of its
     benchmark.md; other JSON files are left alone."""

@@ -438,7 +438,7 @@ def _curve_plot(game: str, runs: list[AgentRun]) -> str:
 def _final_table(game: str, runs: list[AgentRun]) -> str:
     rows, sources = [], []
     for label, group in agent_groups(runs).items():
-        finals = [run.evals[-1] for run in group]
+        finals = _common_finals(group)
         means = np.array([float(f["score_mean"]) for f in finals])
         per_seed = ", ".join(f"seed {run.config.get('seed', '?')}: {_num(f['score_mean'], 1)} \u00b1 "
                              f"{_num(f.get('score_std'), 1)}" for run, f in zip(group, finals))
@@ -455,9 +455,16 @@ def _final_table(game: str, runs: list[AgentRun]) -> str:
     table = _table(["agent", "seeds", "agent steps at the last evaluation", "final raw score (mean \u00b1 std over "
                     "seeds; IQM [95% CI])", "per seed (mean \u00b1 std over evaluation games)", "ms per decision (mean)",
                     "runs finished"], rows,
-                   caption=f"{_e(game_name(game))}: the last evaluation of each run (a run still training shows "
-                           "its latest)", classes={4: "t"})
+                   caption=f"{_e(game_name(game))}: each run's last evaluation at or before the last agent step "
+                           "every seed of the agent has reached (a seed still training holds the others at its "
+                           "step, so the seeds are compared at one budget)", classes={4: "t"})
     return table + _provenance(sources)
+
+
+def _common_finals(group: list[AgentRun]) -> list[dict[str, Any]]:
+    """Each run's last evaluation at or before the latest agent step all of ``group`` has reached."""
+    common = min(int(run.evals[-1]["agent_steps"]) for run in group)
+    return [([e for e in run.evals if int(e["agent_steps"]) <= common] or run.evals[:1])[-1] for run in group]
 
 
 def _run_provenance(run: AgentRun) -> dict[str, Any]:
