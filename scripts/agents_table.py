@@ -11,6 +11,9 @@ With ``--pool OUT`` the folders are one agent's evaluations on different games (
 OUT/evaluation.json and OUT/evaluation.md (with the folders, commands and revisions it came from).
 Folders played with other settings, or holding the same game twice, are refused; ``--ignore dynamics``
 accepts one model file found at two paths.
+
+With ``--write-md`` each folder's evaluation.md is written again from its evaluation.json (the row as the
+current code renders it: files written before a column or label existed gain it; no number changes).
 """
 
 from __future__ import annotations
@@ -48,7 +51,12 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--ignore", action="append", default=[],
                         help="with --pool: agent_path or dynamics, a file path allowed to differ in logs from before "
                              "the files' digests were recorded (repeatable)")
+    parser.add_argument("--write-md", action="store_true",
+                        help="write each folder's evaluation.md again from its evaluation.json")
     args = parser.parse_args(argv)
+    if args.write_md and args.pool is not None:
+        print("error: --write-md and --pool are two jobs; run them one at a time", file=sys.stderr)
+        return 2
     if args.pool is not None:
         try:
             line = _pool(args.pool, args.folders, tuple(args.ignore))
@@ -57,8 +65,12 @@ def main(argv: list[str]) -> int:
             return 2
         print(AGENT_TABLE_HEADER + line)
         return 0
-    rows = [agent_table_row(json.loads((Path(f) / "evaluation.json").read_text()))
-            for f in args.folders if (Path(f) / "evaluation.json").is_file()]
+    folders = [Path(f) for f in args.folders if (Path(f) / "evaluation.json").is_file()]
+    rows = [agent_table_row(json.loads((f / "evaluation.json").read_text())) for f in folders]
+    if args.write_md:
+        for folder, row in zip(folders, rows):
+            with writer_lock(folder, "agents_table --write-md"):
+                atomic_write_text(folder / "evaluation.md", AGENT_TABLE_HEADER + row + "\n")
     if not rows:
         print("no evaluation.json in the folders given", file=sys.stderr)
         return 1

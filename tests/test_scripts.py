@@ -253,3 +253,26 @@ def test_partial_games_pairs_with_the_dqn_by_env_seed(tmp_path, capsys):
     (dqn / "evaluation.json").write_text(json.dumps({"seed": 0, "scores": [21.0] * 9}))
     assert script.main([str(row), "--dqn", str(dqn)]) == 2
     assert "holds no game of env seed 9 (game 1 of" in capsys.readouterr().err
+
+
+def test_every_committed_evaluation_md_is_the_row_of_its_evaluation_json(tmp_path, capsys):
+    """results/*/agents/*/evaluation.md is what the code renders from the evaluation.json beside it
+    (``scripts/agents_table.py --write-md`` writes them again); a stale one names itself."""
+    from gantree.agent_evaluation import AGENT_TABLE_HEADER, agent_table_row
+
+    folders = sorted(path.parent for path in ROOT.glob("results/*/agents/*/evaluation.json"))
+    assert len(folders) > 50
+    stale = [str(f.relative_to(ROOT)) for f in folders if (f / "evaluation.md").read_text()
+             != AGENT_TABLE_HEADER + agent_table_row(json.loads((f / "evaluation.json").read_text())) + "\n"]
+    assert stale == [], f"stale: run python scripts/agents_table.py --write-md {' '.join(stale)}"
+    # --write-md rewrites a copy's stale row (and only the row: the numbers are the json's).
+    copy = tmp_path / "dqn"
+    copy.mkdir()
+    source = ROOT / "results" / "pong" / "agents" / "dqn"
+    (copy / "evaluation.json").write_text((source / "evaluation.json").read_text())
+    (copy / "evaluation.md").write_text("| old |\n")
+    tool = load_script("agents_table")
+    assert tool.main(["--write-md", str(copy)]) == 0
+    assert (copy / "evaluation.md").read_text() == (source / "evaluation.md").read_text()
+    assert tool.main(["--write-md", "--pool", str(tmp_path / "p"), str(copy)]) == 2
+    capsys.readouterr()
