@@ -5,9 +5,10 @@ processes (``--workers``); and the agent tables' rows.
 
 from __future__ import annotations
 
-import functools
 import json
 import multiprocessing
+import queue
+import time
 from collections.abc import Callable
 from concurrent import futures
 from dataclasses import replace
@@ -236,9 +237,18 @@ def _play_in_workers(loader: dict[str, Any], cfg: EvaluateConfig, played: dict[i
     game log stays in order)."""
     missing = [k for k in range(cfg.episodes) if k not in played]
     context = multiprocessing.get_context("spawn")  # safe whatever the parent has imported
+    steps = context.Queue()  # the workers' games in progress, for the parent's bar or status lines
+    every_s = progress.every_s if progress.enabled else None
     with futures.ProcessPoolExecutor(min(cfg.workers, len(missing)), mp_context=context, initializer=_init_worker,
-                                     initargs=(loader,)) as pool:
-        for record in pool.map(functools.partial(_worker_game, seed=cfg.seed, video=video_path), missing):
+                                     initargs=(loader, steps, every_s)) as pool:
+        games = [pool.submit(_worker_game, episode, cfg.seed, video_path) for episode in missing]
+        for game in games:
+            while not game.done():
+                try:
+                    progress.step(*steps.get(timeout=1.0))
+                except queue.Empty:
+                    pass
+            record = game.result()
             played[record["episode"]] = record
             keep(record)
             progress.game_done(record)
@@ -428,19 +438,38 @@ _WORKER: dict[str, Any] = {}
 """A worker process's agent and env (``evaluate --workers``)."""
 
 
-def _init_worker(loader: dict[str, Any]) -> None:
+class _WorkerProgress:
+    """A worker's game in progress, sent to the parent (``evaluate --workers``) at most every ``every_s``
+    seconds; the parent counts the finished games itself, as it writes them."""
+
+    def __init__(self, steps, every_s: float):
+        self.steps, self.every_s = steps, every_s
+        self.sent = time.monotonic()
+
+    def step(self, episode: int, agent_steps: int, score: float) -> None:
+        now = time.monotonic()
+        if now - self.sent >= self.every_s:
+            self.sent = now
+            self.steps.put((episode, agent_steps, score))
+
+    def game_done(self, record: dict[str, Any]) -> None:
+        pass
+
+
+def _init_worker(loader: dict[str, Any], steps=None, every_s: float | None = None) -> None:
     die_with_parent()  # a killed evaluate leaves no worker playing on
     torch.set_num_threads(1)  # workers run side by side, one per core
     env = AtariEnv(loader["settings"])
     agent = _load_evaluated_agent(loader, env)
     agent.epsilon = float(loader["epsilon"])
-    _WORKER.update(batch=AgentBatch(agent, 1, rngs=[agent.rng]), env=env)
+    progress = None if steps is None or every_s is None else _WorkerProgress(steps, every_s)
+    _WORKER.update(batch=AgentBatch(agent, 1, rngs=[agent.rng]), env=env, progress=progress)
 
 
 def _worker_game(episode: int, seed: int, video: Path | None) -> dict[str, Any]:
-    env, batch = _WORKER["env"], _WORKER["batch"]
+    env, batch, progress = _WORKER["env"], _WORKER["batch"], _WORKER.get("progress")
     if video is None or episode != 0:
-        return play_games(batch, [env], [episode], seed)[episode]
+        return play_games(batch, [env], [episode], seed, progress=progress)[episode]
     with VideoWriter(video, fps=60 / env.settings.frameskip) as screens:
-        return play_games(batch, [env], [episode], seed, screens=screens)[episode]
+        return play_games(batch, [env], [episode], seed, screens=screens, progress=progress)[episode]
 

@@ -469,7 +469,7 @@ def evaluate_in(agent, out, **options):
     from gantree.agent_evaluation import evaluate_to_folder
     from gantree.configs import EvaluateConfig
 
-    return evaluate_to_folder(EvaluateConfig(agent, out, quiet=True, **options))
+    return evaluate_to_folder(EvaluateConfig(agent, out, **{"quiet": True, **options}))
 
 
 def test_evaluation_counts_the_distinct_games(pong_run, tmp_path):
@@ -726,6 +726,19 @@ def test_evaluation_in_worker_processes(pong_run, tmp_path):
     assert len(oracle["scores"]) == 2 and oracle["decisions"] == sum(oracle["lengths"])
     with pytest.raises(UsageError, match="--workers"):
         evaluate_in(pong_run, tmp_path / "bad", episodes=2, workers=0)
+
+
+def test_evaluation_in_worker_processes_shows_the_games_in_progress(pong_run, tmp_path, monkeypatch, capsys):
+    """--workers: the workers' games in progress reach the parent's status lines (a long game is never
+    silent), beside one line per finished game."""
+    from gantree import progress
+
+    monkeypatch.setattr(progress, "LOG_EVERY_S", 0.0)  # status lines every second, not every minute
+    evaluate_in(pong_run, tmp_path / "two", episodes=2, planner="tree", dynamics="oracle", seed=2, workers=2,
+                max_episode_steps=600, quiet=False)
+    lines = capsys.readouterr().err.splitlines()
+    assert any(line.startswith("evaluate: 0 of 2 games done; game ") and ": step " in line for line in lines), lines
+    assert any("2 of 2 games done; game 1 scored" in line for line in lines)
 
 
 def test_training_with_the_tree_planner(tmp_path):
