@@ -79,11 +79,11 @@ def write_evaluation_json(folder: Path, planner="none", depth=0, dynamics=None, 
 
 
 def write_agent_run(folder: Path, seed: int, scores: list[float], planner="none", dynamics="copy",
-                    finished=True) -> None:
+                    finished=True, protocol="paper") -> None:
     """A train-agent run folder: config.json as ``train_agent`` writes it and metrics.jsonl records."""
     cfg = TrainAgentConfig(out=folder, game="pong", seed=seed, agent_steps=1000 * len(scores), planner=planner,
-                           dynamics=dynamics, eval_every_agent_steps=1000)
-    settings = env_settings("pong")
+                           dynamics=dynamics, eval_every_agent_steps=1000, protocol=protocol)
+    settings = env_settings("pong", protocol=protocol)
     folder.mkdir(parents=True)
     config = {**asdict(cfg), "env_settings": settings.to_dict(), "qnet": {"channels": [32, 64, 64]},
               "gantree_version": __version__}
@@ -498,6 +498,36 @@ def test_figure5s_final_scores_compare_the_seeds_at_one_agent_step(tmp_path):
     page = build_report([runs], tmp_path / "r.html").read_text()
     row = row_with(page[page.index('id="curves"'):page.index('id="plan"')], "DQN", "seed 0:")
     assert " 2  2,000 " in row and "-17.0 \u00b1 1.0" in row and "seed 0: -18.0" in row and "3,000" not in row
+
+
+def test_figure5_keeps_a_recorded_run_beside_other_runs_and_never_pools_protocols(tmp_path):
+    """A curves.json record gives way only to its own run folder, not to another run with the same agent
+    and seed; a sticky-action run is another agent than a paper one; a seed given twice is said."""
+    from gantree.report.scan import label_key, scan
+
+    kept = tmp_path / "kept"
+    write_agent_run(kept / "dqn0", 0, [-21.0, -18.0, -15.0])
+    script = Path(__file__).resolve().parents[1] / "scripts" / "figure5.py"
+    done = subprocess.run([sys.executable, str(script), str(kept / "dqn0"), "--out", str(tmp_path / "figure5")],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    import shutil
+
+    shutil.rmtree(kept)  # only its record is left
+    mine = tmp_path / "mine"
+    write_agent_run(mine / "dqn0", 0, [-21.0, -21.0])  # another run of the same agent and seed
+    write_agent_run(mine / "sticky0", 1, [-20.0, -19.0], protocol="machado")
+    runs = scan([tmp_path / "figure5", mine]).runs
+    assert sorted((r.label, r.config.get("seed"), len(r.evals)) for r in runs) == [
+        ("DQN", 0, 2), ("DQN", 0, 3), ("DQN, machado protocol", 1, 2)]
+    page = build_report([tmp_path / "figure5", mine], tmp_path / "r.html").read_text()
+    section = page[page.index('id="curves"'):page.index('id="plan"')]
+    assert "2 (seed 0 repeated: other runs of one seed)" in row_with(section, "DQN", "seed 0:")
+    assert row_with(section, "DQN, machado protocol", "seed 1: -19.0")
+    labels = ["DQN + tree d=1 over oracle (real emulator, upper bound) (ties within 0.02)",
+              "DQN + tree d=1 over copy (ties within 0.02)", "DQN + tree d=2 over gan (w 0.5, strict argmax)",
+              "DQN, machado protocol", "DQN"]
+    assert sorted(labels, key=label_key) == [labels[4], labels[3], labels[2], labels[1], labels[0]]
 
 
 def test_planner_benchmarks_are_found_by_content_and_tabled_as_their_markdown(tmp_path):

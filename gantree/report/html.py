@@ -40,7 +40,7 @@ from ..evaluation import iqm_interval
 from ..files import atomic_write_text, read_json
 from ..models.kinds import SHUFFLED
 from ..results import games_played, override_share, protocol_played, standard_error
-from .plots import PLOT_DPI, agent_groups, curve_figure, draw_plan, finish_axes
+from .plots import PLOT_DPI, agent_groups, curve_figure, draw_plan, finish_axes, shared_steps
 from .scan import (
     MODEL_NOTES,
     MODEL_ORDER,
@@ -448,23 +448,29 @@ def _final_table(game: str, runs: list[AgentRun]) -> str:
         across = (f"{_num(means.mean(), 1)} \u00b1 {_num(means.std(), 1)}; IQM {_num(estimate['iqm'], 1)} "
                   f"[{_num(estimate['low'], 1)}, {_num(estimate['high'], 1)}]") if len(group) > 1 else \
             f"{_num(means[0], 1)} (one seed)"
-        rows.append([_e(label), str(len(group)), _e(", ".join(f"{s:,}" for s in steps)), across, _e(per_seed),
+        seeds = [run.config.get("seed") for run in group]
+        repeated = sorted({str(s) for s in seeds if seeds.count(s) > 1})
+        count = str(len(group)) + (f" (seed {', '.join(repeated)} repeated: other runs of one seed)" if repeated else "")
+        rows.append([_e(label), _e(count), _e(", ".join(f"{s:,}" for s in steps)), across, _e(per_seed),
                      _num(float(np.mean([f.get("latency_ms_mean", math.nan) for f in finals]))),
                      f"{done} of {len(group)}"])
         sources += [(str(run.folder), _run_provenance(run)) for run in group]
     table = _table(["agent", "seeds", "agent steps at the last evaluation", "final raw score (mean \u00b1 std over "
                     "seeds; IQM [95% CI])", "per seed (mean \u00b1 std over evaluation games)", "ms per decision (mean)",
                     "runs finished"], rows,
-                   caption=f"{_e(game_name(game))}: each run's last evaluation at or before the last agent step "
-                           "every seed of the agent has reached (a seed still training holds the others at its "
-                           "step, so the seeds are compared at one budget)", classes={4: "t"})
+                   caption=f"{_e(game_name(game))}: each run's evaluation at the last agent step every seed of the "
+                           "agent was evaluated at (a seed still training holds the others at its step, so the "
+                           "seeds are compared at one budget)", classes={4: "t"})
     return table + _provenance(sources)
 
 
 def _common_finals(group: list[AgentRun]) -> list[dict[str, Any]]:
-    """Each run's last evaluation at or before the latest agent step all of ``group`` has reached."""
-    common = min(int(run.evals[-1]["agent_steps"]) for run in group)
-    return [([e for e in run.evals if int(e["agent_steps"]) <= common] or run.evals[:1])[-1] for run in group]
+    """Each run's evaluation at the latest agent step every run of ``group`` was evaluated at; each run's
+    last where their schedules never meet (the steps column then shows them all)."""
+    shared = shared_steps(group)
+    if not shared:
+        return [run.evals[-1] for run in group]
+    return [next(e for e in run.evals if int(e["agent_steps"]) == shared[-1]) for run in group]
 
 
 def _run_provenance(run: AgentRun) -> dict[str, Any]:

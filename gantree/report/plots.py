@@ -27,6 +27,13 @@ def finish_axes(figure: Figure, ax, xlabel: str, ylabel: str, title: str) -> Non
     figure.tight_layout()
 
 
+def shared_steps(group: list[AgentRun]) -> list[int]:
+    """The agent steps at which every run of ``group`` was evaluated (all of one run's for a single run),
+    so that each point of a curve and the final scores compare the same seeds."""
+    steps = set.intersection(*({int(e["agent_steps"]) for e in run.evals} for run in group))
+    return sorted(steps)
+
+
 def agent_groups(runs: list[AgentRun]) -> dict[str, list[AgentRun]]:
     groups: dict[str, list[AgentRun]] = {}
     for run in runs:
@@ -36,17 +43,22 @@ def agent_groups(runs: list[AgentRun]) -> dict[str, list[AgentRun]]:
 
 def curve_figure(game: str, runs: list[AgentRun]) -> Figure:
     """Figure 5 of one game: raw evaluation score against agent steps, one line per agent (IQM over its
-    seeds at each evaluation step) with a 95% bootstrap band when there are several seeds."""
+    seeds at each evaluation step all of them reached: :func:`shared_steps`) with a 95% bootstrap band when
+    there are several seeds."""
     figure = Figure(figsize=(7.2, 4.0), dpi=PLOT_DPI)
     ax = figure.add_subplot()
     for label, group in agent_groups(runs).items():
+        shared = set(shared_steps(group))
         by_step: dict[int, list[float]] = {}
         for run in group:
             for record in run.evals:
-                by_step.setdefault(int(record["agent_steps"]), []).append(float(record["score_mean"]))
+                if int(record["agent_steps"]) in shared:
+                    by_step.setdefault(int(record["agent_steps"]), []).append(float(record["score_mean"]))
+        if not by_step:  # seeds evaluated on schedules that never meet: nothing to average
+            continue
         steps = np.array(sorted(by_step))
         estimates = [iqm_interval(by_step[s]) for s in steps]
-        style = "--" if label.endswith(ORACLE) else "-"
+        style = "--" if ORACLE in label else "-"
         training = sum(not run.finished for run in group)
         unfinished = f", {training} unfinished" if training else ""  # its points: the evaluations so far
         line, = ax.plot(steps, [e["iqm"] for e in estimates], style, marker="o", markersize=3,

@@ -186,11 +186,12 @@ def agent_label(tree: bool, depth: Any, model: str, search: str | None = None) -
 
 def label_key(label: str) -> tuple[int, str]:
     """DQN first, then trees over learned models, copy-last, and the oracle last (it bounds the others)."""
-    if label == "DQN":
+    if label == "DQN" or label.startswith("DQN, "):
         return 0, label
-    if label.endswith(ORACLE):
+    model = label.split(" over ", 1)[1] if " over " in label else ""  # "copy (ties within 0.02), ..."
+    if model.startswith(ORACLE):
         return 3, label
-    return (2 if label.endswith(" over copy") else 1), label
+    return (2 if model == "copy" or model.startswith(("copy ", "copy,")) else 1), label
 
 
 def dynamics_name(dynamics: Any, run_folder: Path) -> str:
@@ -255,15 +256,24 @@ def scan(inputs: list[Path]) -> Found:
             if name == "figure4.png":
                 data = read_json(path.with_suffix(".json"))
                 figures.figure4_json = data if isinstance(data, dict) else None
-    folders = {(run.game, run.label, run.config.get("seed")) for run in found.runs if run.source is None}
+    folders = {run.folder.resolve() for run in found.runs if run.source is None}
     found.runs = [run for run in found.runs if run.source is None  # a run folder given beside its record wins
-                  or (run.game, run.label, run.config.get("seed")) not in folders]
+                  or not _recorded_folders(run) & folders]
     found.figures = sorted(figure_sets.values(), key=lambda f: str(f.folder))
     found.predictions.sort(key=lambda p: (game_key(p.game), str(p.path)))
     found.evaluations.sort(key=lambda e: (game_key(str(e.data.get("game", ""))), label_key(e.label), str(e.path)))
     found.runs.sort(key=lambda r: (game_key(r.game), label_key(r.label), str(r.config.get("seed")), str(r.folder)))
     found.benchmarks.sort(key=lambda b: (game_key(b.game), str(b.path)))
     return found
+
+
+def _recorded_folders(run: AgentRun) -> set[Path]:
+    """Where the run folder a curves.json record names may lie: as recorded (from where figure5.py ran,
+    or absolute), or relative to a folder above the curves.json."""
+    recorded = run.folder.expanduser()
+    if recorded.is_absolute() or run.source is None:
+        return {recorded.resolve()}
+    return {recorded.resolve()} | {(above / recorded).resolve() for above in run.source.resolve().parents}
 
 
 def _add(found: Found, path: Path, parse) -> None:
@@ -324,6 +334,9 @@ def _agent_run(found: Found, path: Path) -> None:
     search = None if planner == "tree" else f"{planner.upper()} depth <= {config.get('depth', 1)}"
     label = agent_label(planner != "none", config.get("depth", 1), dynamics_name(config.get("dynamics"), path.parent),
                         search)
+    protocol = (config.get("env_settings") or {}).get("protocol", "paper")
+    if protocol != "paper":  # another game than the paper's: another agent, never pooled with it
+        label += f", {protocol} protocol"
     starts = [r for r in read_json_lines(path.parent / "provenance.jsonl") if is_number(r.get("agent_steps"))]
     found.runs.append(AgentRun(folder=path.parent, config=config, evals=evals,
                                finished=(path.parent / "summary.json").exists(), game=game, label=label,
