@@ -22,7 +22,7 @@ from .data.episodes import open_dataset
 from .errors import UsageError
 from .files import atomic_write_json, atomic_write_text
 from .locks import output_lock
-from .metrics import frame_metrics, psnr, sharpness_difference, summarise
+from .metrics import MAX_DB, cap_db, frame_metrics, psnr, sharpness_difference, summarise
 from .models.dynamics import CopyLastDynamics, open_loop_rollout
 from .models.kinds import SHUFFLED  # noqa: F401  (re-exported)
 from .progress import progress_bar
@@ -63,7 +63,11 @@ def evaluate_models(models: dict[str, Any], data: Path, split: str = "test", hor
     starts = list(range(0, len(indices), batch_size))
     if len(starts) > 1 and len(indices) % batch_size == 1:
         starts.pop()  # no batch of one window: ShuffledActions could give it no other window's actions
-    for start, end in zip(starts, [*starts[1:], len(indices)], strict=True):
+    ends = [*starts[1:], len(indices)]
+    if any(isinstance(m, ShuffledActions) for m in models.values()) and min(e - s for s, e in zip(starts, ends)) < 2:
+        raise UsageError(f"--action-shuffle gives each window another window's actions: it needs --batch-size >= 2 "
+                         f"and at least 2 windows, got {len(indices)} {split} window(s) with --batch-size {batch_size}")
+    for start, end in zip(starts, ends, strict=True):
         batch = view.batch(indices[start:end])
         for name, per_horizon in _score_batch(models, batch, horizon, rgb).items():
             collected[name].append(per_horizon)
@@ -120,7 +124,10 @@ class ShuffledActions:
         self._orders: dict[int, torch.Tensor] = {}
 
     def order(self, count: int) -> torch.Tensor:
-        """int64 [count]: whose actions each window gets (never its own, for count >= 2)."""
+        """int64 [count]: whose actions each window gets (never its own); ``count`` must be at least 2."""
+        if count < 2:
+            raise ValueError(f"ShuffledActions needs a batch of at least 2 windows to give each another's actions, "
+                             f"got {count}")
         if count not in self._orders:
             cycle = np.random.default_rng([self.seed, count]).permutation(count)
             order = np.empty(count, np.int64)
@@ -152,16 +159,20 @@ def markdown_table(report: PredictionReport, horizons: list[int] | None = None) 
         f"{report.game}, {report.split} split, {report.windows} windows, open loop with the true actions. "
         "PSNR and Sharp.Diff. in dB on uint8 frames (peak 255); *paper*: on [-1, 1] frames with peak 1, "
         "the convention the paper's Table 1 most likely used; *changed*: PSNR on the pixels where the true "
-        "frame differs from the last input frame.",
+        "frame differs from the last input frame. *exact*: frames predicted exactly (PSNR +inf) / frames with "
+        "Sharp.Diff. +inf (the same gradients); the means count +inf as "
+        f"{cap_db('psnr', MAX_DB):g} dB (paper: PSNR {cap_db('psnr_paper', MAX_DB):.2f} dB, "
+        f"Sharp.Diff. {cap_db('sharp_diff_paper', MAX_DB):.2f} dB).",
         "",
-        "| model | horizon | PSNR | PSNR changed | Sharp.Diff. | SSIM | PSNR (paper) | Sharp.Diff. (paper) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| model | horizon | PSNR | PSNR changed | Sharp.Diff. | SSIM | PSNR (paper) | Sharp.Diff. (paper) | exact |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for name in report.models:
         for h in horizons:
             m = report.metrics[name][h]
             lines.append(f"| {name} | {h} | {m['psnr']:.2f} | {m['psnr_changed']:.2f} | {m['sharp_diff']:.2f} | "
-                         f"{m['ssim']:.4f} | {m['psnr_paper']:.2f} | {m['sharp_diff_paper']:.2f} |")
+                         f"{m['ssim']:.4f} | {m['psnr_paper']:.2f} | {m['sharp_diff_paper']:.2f} | "
+                         f"{m['psnr_inf']} / {m['sharp_diff_inf']} |")
     gains = shuffle_gains(report)
     if gains:
         lines += ["", "Action-shuffle gain: PSNR with the true actions minus PSNR with another window's (dB).", "",

@@ -13,14 +13,16 @@ Conventions (the ``convention`` argument):
 - ``"paper"``: the paper's normalisation ``x -> x / 127.5 - 1`` onto [-1, 1], with peak 1. Paper-convention
   PSNR = uint8 PSNR - 20 log10(2) (about -6.02 dB), because the error shrinks by 127.5 but the peak by 255.
   Sharpness Difference shifts by -10 log10(510) (about -27.08 dB) instead: its denominator is a mean
-  *absolute* difference, so it scales like the peak, not like the peak squared. SSIM depends on the
-  convention only slightly (through its luminance term; see :func:`ssim`).
+  *absolute* difference, so it scales like the peak, not like the peak squared. :func:`offset_db` gives both
+  offsets. SSIM is not shifted by a constant: the two conventions can give quite different values (see
+  :func:`ssim`); eval-model reports the uint8 one.
 
 Exact predictions. When the error is 0, PSNR (and Sharpness Difference) are +inf; nothing is clamped per frame.
 PSNR on changed pixels is NaN for a frame whose mask is empty (no pixel changed). :func:`summarise` averages
-per-frame values over frames, counting +inf as ``max_db`` (100 dB by default) and skipping NaNs, and reports how
-many frames were infinite or NaN. With 8-bit frames a finite PSNR is at most 10 log10(255^2 N) dB for N values
-(86.6 dB for one 84x84 gray frame), below the default cap.
+per-frame values over frames, counting +inf as ``max_db`` (:data:`MAX_DB`, 100 dB, by default) in the uint8 convention and as
+``max_db`` plus the offset in the paper's, so that the paper-convention means keep their exact offset from the
+uint8 ones; it skips NaNs and reports how many frames were infinite or NaN. With 8-bit frames a finite PSNR is at
+most 10 log10(255^2 N) dB for N values (86.6 dB for one 84x84 gray frame), below the default cap.
 
 Changed pixels. On Atari few pixels change from one frame to the next (under 1% in Pong), so full-frame PSNR is
 dominated by static background that copying the last frame gets right. :func:`changed_mask` marks the pixels
@@ -39,6 +41,19 @@ import torch
 CONVENTIONS = ("uint8", "paper")
 """Accepted values of ``convention``: see the module docstring."""
 
+PAPER_SCALE = 127.5
+"""uint8 levels per unit of the paper convention: ``x -> x / PAPER_SCALE - 1``."""
+
+DB_METRICS = {"psnr": "psnr", "psnr_changed": "psnr", "sharp_diff": "sharp_diff"}
+"""The per-frame metrics in dB (which can be +inf), by the equation that gives them: ``"psnr"`` (eq. 4) or
+``"sharp_diff"`` (eq. 5). The suffix :data:`PAPER_SUFFIX` names the same metric in the paper convention."""
+
+MAX_DB = 100.0
+"""The dB a +inf (exact) uint8-convention frame counts as in :func:`summarise`'s means, by default."""
+
+PAPER_SUFFIX = "_paper"
+"""Suffix of a metric's name in the paper convention beside its uint8 value, e.g. ``psnr_paper``."""
+
 SSIM_SIGMA = 1.5
 """Standard deviation of SSIM's Gaussian window, in pixels (Wang et al. 2004)."""
 SSIM_RADIUS = 5
@@ -56,6 +71,29 @@ def _peak_and_range(convention: str) -> tuple[float, float]:
     if convention == "paper":
         return 1.0, 2.0
     raise ValueError(f"convention must be one of {CONVENTIONS}, got {convention!r}")
+
+
+def _scale(convention: str) -> float:
+    """Convention units per uint8 level: 1, or 1 / PAPER_SCALE for the paper's [-1, 1]."""
+    _peak_and_range(convention)  # validates it
+    return 1.0 / PAPER_SCALE if convention == "paper" else 1.0
+
+
+def offset_db(equation: str, convention: str) -> float:
+    """dB to add to a uint8-convention value of eq. (4) (``"psnr"``) or eq. (5) (``"sharp_diff"``) for its value
+    in ``convention``: 0 for ``"uint8"``; -20 log10(2) (-6.02 dB) and -10 log10(510) (-27.08 dB) for ``"paper"``.
+
+    Values scale by s = :func:`_scale` and the peak becomes ``max``: eq. (4)'s squared error scales by s^2,
+    eq. (5)'s absolute gradient difference by s, so the offsets are 10 log10(max^2 / (s^2 255^2)) and
+    10 log10(max^2 / (s 255^2)).
+    """
+    peak, _ = _peak_and_range(convention)
+    scale = _scale(convention)
+    if equation == "psnr":
+        return 10.0 * math.log10(peak**2 / (scale**2 * 255.0**2))
+    if equation == "sharp_diff":
+        return 10.0 * math.log10(peak**2 / (scale * 255.0**2))
+    raise ValueError(f"equation must be 'psnr' or 'sharp_diff', got {equation!r}")
 
 
 def _as_tensor(x, name: str, dtype: torch.dtype, numpy_dtype: type) -> torch.Tensor:
@@ -93,7 +131,7 @@ def _pair(a, b, names: tuple[str, str], channels: bool) -> tuple[torch.Tensor, t
 def _to_float(x: torch.Tensor, convention: str) -> torch.Tensor:
     """uint8 -> float64 in the convention's units: [0, 255], or [-1, 1] for the paper's."""
     x = x.to(torch.float64)
-    return x / 127.5 - 1.0 if convention == "paper" else x
+    return x / PAPER_SCALE - 1.0 if convention == "paper" else x
 
 
 def _chunked(fn: Callable[..., torch.Tensor], *tensors: torch.Tensor) -> torch.Tensor:
@@ -214,9 +252,17 @@ def ssim(pred, true, convention: str = "uint8", channels: bool = False) -> np.nd
     frames in [-1, 1]). The SSIM map is averaged over the (H-10)x(W-10) positions where the window fits, which is
     what ``skimage.metrics.structural_similarity(true, pred, gaussian_weights=True, sigma=1.5,
     use_sample_covariance=False, data_range=L)`` computes on the frames in the convention's units; colour frames
-    average the per-channel values, as skimage does with ``channel_axis``. The two conventions give slightly
-    different values: SSIM's luminance term (2 mu_x mu_y + C1) / (mu_x^2 + mu_y^2 + C1) is not invariant to the
-    shift of [0, 255] onto [-1, 1]. Frames need H, W >= 11. Returns float64 [...].
+    average the per-channel values, as skimage does with ``channel_axis``.
+
+    The two conventions can give quite different values. The contrast-structure term (2 s_xy + C2) /
+    (s_x^2 + s_y^2 + C2) is the same in both (the variances and C2 scale alike), but the luminance term
+    (2 mu_x mu_y + C1) / (mu_x^2 + mu_y^2 + C1) is not invariant to the shift of [0, 255] onto [-1, 1]: it is
+    sensitive where the local means are near 0. Mid-grey is about 128 in uint8, where mu^2 dwarfs C1 and small
+    differences of the means leave the term near 1, but about 0 in [-1, 1], where the same differences are large
+    beside mu^2 + C1. So on frames near mid-grey the paper convention's SSIM is much lower (0.08 lower for grey 128
+    with noise of s.d. 4 on truth and prediction: about 0.85 against 0.77), and on frames near black slightly higher.
+    eval-model reports the uint8 convention only: the paper's Table 1 has no SSIM to compare with, and it is
+    skimage's value on the frames as stored. Frames need H, W >= 11. Returns float64 [...].
     """
     _, data_range = _peak_and_range(convention)
     pred, true, leading = _pair(pred, true, ("pred", "true"), channels)
@@ -273,21 +319,24 @@ def frame_metrics(pred, true, last_frame, convention: str = "uint8", channels: b
     }
 
 
-def summarise(metrics: Mapping[str, np.ndarray | torch.Tensor], max_db: float | None = 100.0) -> dict[str, float | int]:
+def summarise(metrics: Mapping[str, np.ndarray | torch.Tensor], max_db: float | None = MAX_DB,
+              convention: str = "uint8") -> dict[str, float | int]:
     """Mean over frames of each per-frame metric, robust to +inf (exact predictions) and NaN (empty masks).
 
     ``metrics`` maps names to per-frame values of any shape (e.g. :func:`frame_metrics` of the whole test set;
     concatenate batches first). For each name ``k`` the result holds
 
-    - ``k``: the mean over the non-NaN frames, with +inf counted as ``max_db`` (dB); NaN if every frame is NaN.
-      ``max_db=None`` keeps +inf, so any exact frame makes the mean +inf.
+    - ``k``: the mean over the non-NaN frames, with +inf counted as the cap :func:`cap_db` ``(k, max_db,
+      convention)``; NaN if every frame is NaN. ``max_db=None`` keeps +inf, so any exact frame makes the mean +inf.
     - ``k_frames``: how many frames the mean is over (the non-NaN ones);
     - ``k_inf``: how many of those were +inf; ``k_nan``: how many frames were skipped as NaN.
 
-    Only +inf is replaced; finite values are left as they are.
+    ``convention`` is that of the metrics named in :data:`DB_METRICS`; those with :data:`PAPER_SUFFIX` are in the
+    paper's. Only +inf is replaced; finite values are left as they are.
     """
     if max_db is not None and not max_db > 0:
         raise ValueError(f"max_db must be a positive number of dB or None, got {max_db}")
+    _peak_and_range(convention)  # validates it
     summary: dict[str, float | int] = {}
     for name, values in metrics.items():
         if isinstance(values, torch.Tensor):
@@ -296,9 +345,22 @@ def summarise(metrics: Mapping[str, np.ndarray | torch.Tensor], max_db: float | 
         nan, inf = np.isnan(values), np.isposinf(values)
         kept = values[~nan]
         if max_db is not None:
-            kept = np.where(np.isposinf(kept), max_db, kept)
+            kept = np.where(np.isposinf(kept), cap_db(name, max_db, convention), kept)
         summary[name] = float(kept.mean()) if kept.size else math.nan
         summary[f"{name}_frames"] = int(kept.size)
         summary[f"{name}_inf"] = int(inf.sum())
         summary[f"{name}_nan"] = int(nan.sum())
     return summary
+
+
+def cap_db(name: str, max_db: float, convention: str = "uint8") -> float:
+    """The value :func:`summarise` counts a +inf frame of metric ``name`` as: ``max_db`` (dB, uint8 convention)
+    plus :func:`offset_db` of the metric's equation and convention, so that means with exact frames keep the
+    conventions' exact offset. A dB metric of :data:`DB_METRICS` is in ``convention``, or in the paper's with
+    :data:`PAPER_SUFFIX`; any other name gets ``max_db``.
+    """
+    _peak_and_range(convention)  # validates it
+    base = name.removesuffix(PAPER_SUFFIX)
+    if base not in DB_METRICS:
+        return max_db
+    return max_db + offset_db(DB_METRICS[base], "paper" if base != name else convention)

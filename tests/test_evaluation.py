@@ -58,11 +58,22 @@ def test_copy_last_scores_and_real_model(breakout_dataset, tmp_path):
     error = (batch["frames"][:, -1].double() - batch["next_frames"][:, 0].double()) ** 2
     by_hand = np.mean([10 * np.log10(255**2 / e.mean().item()) if e.mean() > 0 else 100.0 for e in error])
     assert copy1["psnr"] == pytest.approx(by_hand, rel=1e-9)
-    assert copy1["psnr_paper_inf"] == copy1["psnr_inf"]  # identical frames count as the cap in both
+    assert copy1["psnr_paper_inf"] == copy1["psnr_inf"]  # identical frames: +inf in both conventions
     assert copy1["psnr_paper"] < copy1["psnr"]
     assert report.metrics["copy_last"][3]["psnr"] < copy1["psnr"]  # further ahead, more has changed
     table = markdown_table(report)
     assert "| copy_last | 1 |" in table and "| gan | 3 |" in table
+
+
+def test_paper_convention_means_keep_their_offset_with_exact_frames(breakout_dataset):
+    """Copy-last on Breakout repeats some frames exactly (+inf dB): the paper-convention means stay exactly
+    20 log10(2) (PSNR) and 10 log10(510) (Sharp.Diff.) dB below the uint8 ones, and the table shows the count."""
+    report = evaluate_models({}, breakout_dataset, "test", horizon=1, windows=0, batch_size=64)
+    m = report.metrics["copy_last"][1]
+    assert 0 < m["psnr_inf"] == m["psnr_paper_inf"] < m["psnr_frames"]
+    assert m["psnr_paper"] == pytest.approx(m["psnr"] - 20 * np.log10(2), abs=1e-9)
+    assert m["sharp_diff_paper"] == pytest.approx(m["sharp_diff"] - 10 * np.log10(510), abs=1e-9)
+    assert f"| {m['sharp_diff_paper']:.2f} | {m['psnr_inf']} / {m['sharp_diff_inf']} |" in markdown_table(report)
 
 
 def test_eval_model_cli(breakout_dataset, tmp_path):
@@ -104,6 +115,8 @@ def test_shuffled_actions_give_each_window_another_windows_actions_at_every_step
     order = shuffled.order(7)
     assert sorted(order.tolist()) == list(range(7)) and (order != torch.arange(7)).all()
     assert torch.equal(shuffled.order(7), order)  # fixed for a batch size: the same at every rollout step
+    with pytest.raises(ValueError, match="at least 2 windows"):
+        shuffled.order(1)  # a window alone has no other window's actions
     frames = torch.zeros(7, 2, 4, 4, dtype=torch.uint8)
     actions = torch.randint(0, 4, (7, 3), generator=torch.Generator().manual_seed(0))
     expected = open_loop_rollout(ShiftDynamics(), frames, actions[order], 3)
@@ -125,6 +138,17 @@ def test_action_shuffle_refuses_batches_of_one_window(pong_dataset, tmp_path, ba
     with pytest.raises(UsageError, match="--action-shuffle .* needs --batch-size >= 2"):
         run_eval_model(cfg)
     assert not (tmp_path / "eval").exists()
+
+
+@pytest.mark.parametrize("windows, batch_size", [(1, 16), (30, 1)])
+def test_action_shuffle_refuses_fewer_than_two_windows_a_batch(breakout_dataset, windows, batch_size):
+    """Whatever the options (a split of one window, --windows 0 on it), a shuffled model that would see a batch of
+    one window is refused once the windows are known, not reported as a 0 dB gain."""
+    models = {"blind": ActionBlind(), "blind" + SHUFFLED: ShuffledActions(ActionBlind())}
+    with pytest.raises(UsageError, match=f"at least 2 windows, got {windows} test window.* --batch-size {batch_size}"):
+        evaluate_models(models, breakout_dataset, "test", horizon=1, windows=windows, batch_size=batch_size)
+    assert evaluate_models({"blind": ActionBlind()}, breakout_dataset, "test", horizon=1, windows=windows,
+                           batch_size=batch_size).windows == windows  # without shuffling, one window is fine
 
 
 def test_the_shipped_pong_gan_gains_from_its_true_actions(pong_dataset, tmp_path):

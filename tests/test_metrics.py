@@ -5,7 +5,17 @@ import numpy as np
 import pytest
 import torch
 
-from gantree.metrics import changed_mask, frame_metrics, mse, psnr, sharpness_difference, ssim, summarise
+from gantree.metrics import (
+    cap_db,
+    changed_mask,
+    frame_metrics,
+    mse,
+    offset_db,
+    psnr,
+    sharpness_difference,
+    ssim,
+    summarise,
+)
 
 
 @pytest.fixture
@@ -87,11 +97,21 @@ def test_ssim_matches_skimage(rng, skimage_metrics):
         np.testing.assert_allclose(ssim(pred, true), expected, atol=1e-8)
         paper = [skimage_ssim(skimage_metrics, to_paper(t), to_paper(p), 2.0) for t, p in zip(true, pred)]
         np.testing.assert_allclose(ssim(pred, true, "paper"), paper, atol=1e-8)
-    # Not square, and the convention matters a little (SSIM's luminance term is not shift-invariant).
+    # Not square.
     true, pred = noise_true[:, :50, :70], noise_pred[:, :50, :70]
     expected = [skimage_ssim(skimage_metrics, t, p, 255) for t, p in zip(true, pred)]
     np.testing.assert_allclose(ssim(pred, true), expected, atol=1e-8)
-    assert not np.allclose(ssim(pred, true), ssim(pred, true, "paper"), atol=1e-4)
+
+
+def test_ssim_conventions_differ_near_mid_grey(rng):
+    # SSIM's luminance term is not shift-invariant: mid-grey is 128 in uint8 but about 0 in [-1, 1], where the
+    # same differences of the local means weigh far more. Grey 128 with noise of s.d. 4: 0.85 against 0.77.
+    true = np.clip(128 + rng.normal(0, 4, (2, 84, 84)), 0, 255).astype(np.uint8)
+    pred = np.clip(true + rng.normal(0, 4, true.shape), 0, 255).astype(np.uint8)
+    uint8, paper = ssim(pred, true), ssim(pred, true, "paper")
+    np.testing.assert_allclose(uint8, 0.85, atol=0.02)
+    np.testing.assert_allclose(paper, 0.77, atol=0.02)
+    assert np.all(uint8 - paper > 0.05)
 
 
 def test_rgb_frames(rng, skimage_metrics):
@@ -118,6 +138,10 @@ def test_paper_convention_offsets(rng):
     np.testing.assert_allclose(sharpness_difference(pred, true, "paper"),
                                sharpness_difference(pred, true) - 10 * math.log10(510), rtol=1e-12)
     np.testing.assert_allclose(mse(pred, true, "paper"), mse(pred, true) / 127.5**2, rtol=1e-12)
+    assert offset_db("psnr", "paper") == pytest.approx(-20 * math.log10(2), abs=1e-12)
+    assert offset_db("sharp_diff", "paper") == pytest.approx(-10 * math.log10(510), abs=1e-12)
+    assert 10 * math.log10(510) == pytest.approx(27.0757, abs=1e-4)
+    assert offset_db("psnr", "uint8") == offset_db("sharp_diff", "uint8") == 0
 
 
 @pytest.mark.parametrize("convention", ["uint8", "paper"])
@@ -199,6 +223,43 @@ def test_summarise():
     assert math.isnan(empty["psnr_changed"]) and empty["psnr_changed_nan"] == 2 and empty["psnr_changed_frames"] == 0
 
 
+def test_summarise_keeps_the_paper_offset_with_exact_frames():
+    # Per frame [+inf, 30] dB in uint8. +inf counts as 100 dB, so the uint8 mean is 65; the paper's frames are
+    # [+inf, 30 - 6.0206] for PSNR and [+inf, 30 - 27.0757] for Sharp.Diff., their +inf counting as 100 - 6.0206 and
+    # 100 - 27.0757: means 58.9794 and 37.9243, exactly 6.0206 and 27.0757 dB below (not (100 + 23.98) / 2 = 61.99).
+    psnr_offset, sharp_offset = 20 * math.log10(2), 10 * math.log10(510)
+    values = {"psnr": np.array([np.inf, 30.0]), "sharp_diff": np.array([np.inf, 30.0]),
+              "psnr_paper": np.array([np.inf, 30.0 - psnr_offset]),
+              "sharp_diff_paper": np.array([np.inf, 30.0 - sharp_offset])}
+    summary = summarise(values)
+    assert summary["psnr"] == summary["sharp_diff"] == 65.0
+    assert summary["psnr_paper"] == pytest.approx(58.9794, abs=1e-4)
+    assert summary["sharp_diff_paper"] == pytest.approx(37.9243, abs=1e-4)
+    assert all(summary[f"{k}_inf"] == 1 and summary[f"{k}_frames"] == 2 for k in values)
+    assert cap_db("psnr_paper", 100.0) == pytest.approx(93.9794, abs=1e-4)
+    assert cap_db("sharp_diff_paper", 100.0) == pytest.approx(72.9243, abs=1e-4)
+    assert cap_db("psnr_changed", 100.0, "paper") == cap_db("psnr_paper", 100.0)
+    assert cap_db("ssim", 100.0, "paper") == cap_db("sharp_diff", 100.0) == 100.0
+
+
+def test_summarise_paper_offset_on_frames_with_an_exact_one(rng):
+    true = atari_like(rng, 4)
+    pred = atari_like(rng, 4)
+    pred[0] = true[0]  # one exact frame: +inf in both conventions
+    frames = {"psnr": psnr(pred, true), "psnr_paper": psnr(pred, true, "paper"),
+              "sharp_diff": sharpness_difference(pred, true),
+              "sharp_diff_paper": sharpness_difference(pred, true, "paper")}
+    summary = summarise(frames)
+    assert summary["psnr_inf"] == summary["psnr_paper_inf"] == summary["sharp_diff_paper_inf"] == 1
+    assert summary["psnr_paper"] == pytest.approx(summary["psnr"] - 20 * math.log10(2), abs=1e-9)
+    assert summary["sharp_diff_paper"] == pytest.approx(summary["sharp_diff"] - 10 * math.log10(510), abs=1e-9)
+    # frame_metrics in the paper convention, summarised in it, keeps the same offsets.
+    uint8 = summarise(frame_metrics(pred, true, true))
+    paper = summarise(frame_metrics(pred, true, true, convention="paper"), convention="paper")
+    assert paper["psnr"] == pytest.approx(uint8["psnr"] - 20 * math.log10(2), abs=1e-9)
+    assert paper["sharp_diff"] == pytest.approx(uint8["sharp_diff"] - 10 * math.log10(510), abs=1e-9)
+
+
 def test_inputs_and_shapes(rng):
     true = rng.integers(0, 256, (2, 3, 16, 16), dtype=np.uint8)
     pred = rng.integers(0, 256, (2, 3, 16, 16), dtype=np.uint8)
@@ -228,6 +289,8 @@ def test_inputs_and_shapes(rng):
         (lambda f: changed_mask(f, f[:, :8]), "last_frame and true_next must have the same shape"),
         (lambda f: frame_metrics(f, f, f[:1]), "last_frame and true must have the same shape"),
         (lambda f: summarise({"psnr": np.zeros(2)}, max_db=0), "max_db must be a positive number"),
+        (lambda f: summarise({"psnr": np.zeros(2)}, convention="unit"), "convention must be one of"),
+        (lambda f: offset_db("ssim", "paper"), "equation must be 'psnr' or 'sharp_diff', got 'ssim'"),
     ],
 )
 def test_errors_name_the_problem(call, message):
