@@ -7,8 +7,9 @@ flicker), resized to ``frame_size`` with area interpolation, gray (``[H, W]``) o
 (``[3, H, W]``, channels first). Observations are single frames: stacking is the consumer's job.
 
 ``env.clone_state()`` / ``env.restore_state(state)`` snapshot the whole env (emulator, its RNG
-for sticky actions, the step counter and the last observation), so restoring and replaying the
-same actions gives byte-identical observations. The emulator oracle of the planner builds on it.
+for sticky actions, the step counter, the last observation and the screen ``render()`` shows), so
+restoring and replaying the same actions gives byte-identical observations. The emulator oracle of
+the planner builds on it.
 
 Importing this module registers ``gantree/<Game>-v0`` with Gymnasium for every game
 (:func:`register_gym_ids`), so ``gymnasium.make("gantree/Pong-v0", protocol="machado")`` works.
@@ -211,6 +212,9 @@ class AtariEnv(gym.Env):
         self._last_action = self._actions[0]  # what a sticky frame repeats (NOOP after reset)
         self._steps = 0
         self._observation: np.ndarray | None = None
+        # The RGB screen of a gray env's current state where ALE's own screen is not it (after
+        # restore_state: ALE snapshots hold no screen); None: ALE's screen is. An RGB env's is _raw[1].
+        self._screen: np.ndarray | None = None
 
     def __str__(self) -> str:
         s = self.settings
@@ -240,11 +244,13 @@ class AtariEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Start a new game. ``seed`` reseeds the emulator (sticky actions) and the no-op starts."""
+        if seed is not None:
+            seed = check_seed(seed)  # numpy integers too, which Gymnasium's reset refuses
         super().reset(seed=seed)
         if seed is not None:
             # The generator is derived from the seed as recorded datasets and runs derive it
             # (a SeedSequence spawn), not as Gymnasium derives its own, so their seeds replay.
-            seq = np.random.SeedSequence(check_seed(seed))
+            seq = np.random.SeedSequence(seed)
             self._np_random = np.random.default_rng(seq.spawn(1)[0])
             self._ale.setInt("random_seed", int(seq.generate_state(1)[0] % (2**31 - 1)))
             self._ale.loadROM(self._rom)  # ALE applies a new seed only on ROM load
@@ -258,6 +264,7 @@ class AtariEnv(gym.Env):
         self._raw[1][...] = self._raw[0]
         self._last_action = self._actions[0]
         self._steps = 0
+        self._screen = None
         self._observation = self._make_observation()
         return self._observation, self._info()
 
@@ -295,17 +302,22 @@ class AtariEnv(gym.Env):
                     self._raw[1][...] = self._raw[0]
                 break
         self._steps += 1
+        self._screen = None
         terminated = bool(self._ale.game_over())
         truncated = not terminated and self._steps >= self.settings.max_episode_steps
         self._observation = self._make_observation()
         return self._observation, float(reward), terminated, truncated, self._info()
 
     def render(self) -> np.ndarray | None:
-        """The current full-size RGB screen, [210, 160, 3], in render mode rgb_array; else None
-        (in human mode ALE draws each frame as it is emulated)."""
-        if self.render_mode == "rgb_array":
-            return self._ale.getScreenRGB()
-        return None
+        """The current full-size RGB screen, [210, 160, 3] (after ``restore_state``, the restored state's),
+        in render mode rgb_array; else None (in human mode ALE draws each frame as it is emulated)."""
+        if self.render_mode != "rgb_array":
+            return None
+        if self._observation is not None and not self.settings.grayscale:
+            return self._raw[1].copy()  # the last screen of the step (or of the reset)
+        if self._screen is not None:
+            return self._screen.copy()
+        return self._ale.getScreenRGB()
 
     def close(self) -> None:
         pass
@@ -313,22 +325,34 @@ class AtariEnv(gym.Env):
     # Emulator snapshots ----------------------------------------------------------------------
     def clone_state(self) -> tuple:
         """A snapshot of the whole env (emulator, RNG of sticky actions and no-ops, the last applied
-        action, step counter, observation); ``restore_state`` brings it back exactly."""
+        action, step counter, observation, screen); ``restore_state`` brings it back exactly.
+
+        Its fourth entry is the list of the two raw screens the observation was pooled from, and in a
+        gray env rendering rgb_array a third: the RGB screen ``render()`` shows (an RGB env's is the second
+        raw screen)."""
         if self._observation is None:
             raise RuntimeError("call reset() before clone_state()")
+        screens = [r.copy() for r in self._raw]
+        if self.settings.grayscale and self.render_mode == "rgb_array":  # only a rendering env pays for it
+            if self._screen is None:
+                self._screen = self._ale.getScreenRGB()  # kept: the next clone of this state reuses it
+            screens.append(self._screen.copy())
         return (
             self._ale.cloneState(include_rng=True),
             self._steps,
             self._observation.copy(),
-            [r.copy() for r in self._raw],
+            screens,
             self._np_random.bit_generator.state,
             self._last_action,
         )
 
     def restore_state(self, state: tuple) -> None:
-        """Bring back a snapshot taken by :meth:`clone_state` (of an env with the same settings)."""
+        """Bring back a snapshot taken by :meth:`clone_state` (of an env with the same settings). A gray
+        env's snapshot of the two raw screens alone (no RGB screen) restores all but that screen:
+        ``render()`` shows ALE's last emulated one until the next step."""
         if not (isinstance(state, tuple) and len(state) == 6 and isinstance(state[2], np.ndarray)
-                and state[2].shape == self.settings.frame_shape):
+                and state[2].shape == self.settings.frame_shape and isinstance(state[3], list | tuple)
+                and len(state[3]) in (2, 3)):
             what = f"a {type(state).__name__}" if state is not None else "None"
             raise UsageError(f"restore_state needs a snapshot from clone_state() of an env with these settings, "
                              f"got {what}")
@@ -336,8 +360,9 @@ class AtariEnv(gym.Env):
         self._ale.restoreState(ale_state)
         self._steps = steps
         self._observation = observation.copy()
-        for buffer, saved in zip(self._raw, raw):
+        for buffer, saved in zip(self._raw, raw[:2]):
             buffer[...] = saved
+        self._screen = np.array(raw[2], np.uint8) if self.settings.grayscale and len(raw) == 3 else None
         self._np_random.bit_generator.state = rng_state
         self._last_action = last_action
 
@@ -435,7 +460,7 @@ def make_env(
             window) or None.
     """
     if seed is not None:
-        check_seed(seed)  # before the emulator is built
+        seed = check_seed(seed)  # before the emulator is built
     spec = env_settings(game, protocol, frame_size, grayscale, full_action_space, noop_max)
     env = AtariEnv(spec, render_mode=render_mode)
     if seed is not None:

@@ -10,12 +10,15 @@ import torch
 from gymnasium.utils.env_checker import check_env
 
 import gantree
-from gantree.dream.compare import compose, psnr
-from gantree.dream.env import DreamEnv, DreamStart, start_from_dataset, start_from_env
-from gantree.envs import make_env
+from gantree.configs import DreamConfig
+from gantree.dream.compare import compose, dream_beside_real, psnr
+from gantree.dream.env import DreamEnv, DreamStart, real_game, start_from_dataset, start_from_env
+from gantree.envs import action_meanings, make_env
 from gantree.errors import UsageError
+from gantree.games import FULL_ACTION_SET
 from gantree.models.dynamics import Step
 
+from .conftest import make_dataset
 from .test_cli import gantree as run_gantree
 from .test_cli import one_line_error
 
@@ -47,6 +50,16 @@ class ShiftDynamics:
         nxt = torch.roll(frames[:, -1], shifts=int(actions[0, -1]), dims=-1)
         nxt = (nxt.int() + int(actions[0, 0]) + 1).clamp(0, 255).to(torch.uint8)
         return Step(next_frame=nxt, reward=(actions[:, -1] == 5).float(), done=actions[:, -1] == 5)
+
+
+class WideCopy:
+    """Copy-last-frame over the full 18-action set, as a model of ``collect --full-action-space`` data."""
+
+    history, action_history, num_actions, frame_shape, name = 1, 1, 18, (84, 84), "wide"
+
+    def step(self, frames, actions):
+        assert 0 <= int(actions.min()) and int(actions.max()) < 18
+        return Step(next_frame=frames[:, -1].clone())
 
 
 def real_history(game="pong", history=4, seed=0):
@@ -146,6 +159,69 @@ def test_starts_from_a_dataset_a_snapshot_and_a_history(pong_dataset):
     assert np.array_equal(observation, frame) and np.array_equal(env._frames, np.stack([frame] * 3))
 
 
+def test_a_start_from_a_dataset_says_which_episode_it_took(pong_dataset, tmp_path):
+    """The first test-split episode; a dataset with no test split (one or two episodes) starts from its first."""
+    tested = gantree.open_dataset(pong_dataset).episode_indices("test")[0]
+    start = start_from_dataset(pong_dataset, history=3)
+    assert start.description == f"{pong_dataset} episode {tested}, the first of the test split: frames 0..2"
+    small = make_dataset(tmp_path / "small", game="pong", steps=40)
+    assert gantree.open_dataset(small).episode_indices("test") == []
+    start = start_from_dataset(small, history=3)
+    assert start.description == f"{small} episode 0; the dataset has no test split: frames 0..2"
+    assert np.array_equal(start.frames, gantree.open_dataset(small).episode(0).frames[:3])
+
+
+def test_dream_resets_take_numpy_integer_seeds():
+    env = gantree.dream_env(ShiftDynamics(), game="pong", noop_max=30)
+    observation, _ = env.reset(seed=np.int64(3))
+    assert np.array_equal(observation, env.reset(seed=3)[0])
+    with pytest.raises(UsageError, match="^seed must be a non-negative integer, got -1$"):
+        env.reset(seed=-1)
+
+
+def test_the_real_game_beside_a_dream_has_the_models_action_set(tmp_path):
+    """An action index must press the same buttons in the dream and in the real game: the real game takes
+    the model's recorded action set, and a model of another action count than the game's is refused."""
+    config = DreamConfig(dynamics="wide", out=tmp_path / "d.gif", agent_steps=12)
+    with pytest.raises(UsageError, match=re.escape("the model takes 18 actions, pong's minimal action set has 6")
+                       ) as error:
+        dream_beside_real(WideCopy(), config, "pong")
+    assert "\n" not in str(error.value) and not config.out.exists()
+    record = dream_beside_real(WideCopy(), config, "pong", actions={"action_meanings": FULL_ACTION_SET})
+    assert record["action_meanings"] == list(FULL_ACTION_SET) and record["agent_steps"] == 12
+    assert max(record["actions"]) >= 6  # random actions of all 18 (uint8 frames: the real game took them too)
+    assert record["psnr_db"][0] is None  # the same start
+    with pytest.raises(UsageError, match=re.escape("the model takes 6 actions, pong's full action set has 18")):
+        real_game(ShiftDynamics(), "pong", action_meanings=FULL_ACTION_SET)
+    with pytest.raises(UsageError, match="neither pong's minimal set"):
+        real_game(ShiftDynamics(), "pong", action_meanings=("NOOP", "FIRE", "UP", "DOWN", "UPFIRE", "DOWNFIRE"))
+    assert real_game(ShiftDynamics(), "pong").settings.action_meanings == action_meanings("pong")
+
+
+def test_dream_command_takes_the_action_set_the_checkpoints_record(tmp_path):
+    """The dynamics checkpoint's dataset meta and the agent's env settings say which action set their indices
+    mean; the real game is built with it, and a net of another action count is refused."""
+    from gantree.checkpoints import load_checkpoint, save_checkpoint
+
+    full = list(FULL_ACTION_SET)
+    model = load_checkpoint(PONG_GAN)
+    model.pop("format")
+    model["dataset"] = {**model["dataset"], "action_meanings": full}
+    save_checkpoint(model, tmp_path / "wide-gan.pt")
+    agent = load_checkpoint(PONG_DQN)
+    agent.pop("format")
+    agent["env"] = {**agent["env"], "full_action_space": True, "action_meanings": full}
+    save_checkpoint(agent, tmp_path / "wide-dqn.pt")
+    out = tmp_path / "d.mp4"
+    one_line_error(run_gantree("dream", "--dynamics", tmp_path / "wide-gan.pt", "--out", out), 2,
+                   "the model takes 6 actions, pong's full action set has 18")
+    one_line_error(run_gantree("dream", "--dynamics", "copy", "--game", "pong", "--agent", tmp_path / "wide-dqn.pt",
+                               "--out", out), 2, "the agent takes 6 actions, pong's full action set has 18")
+    one_line_error(run_gantree("dream", "--dynamics", PONG_GAN, "--agent", tmp_path / "wide-dqn.pt", "--out", out),
+                   2, "the agent plays the actions ['NOOP', 'FIRE', 'UP'")
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("make,needle", [
     (lambda: gantree.dream_env(gantree.copy_dynamics()), "pass game="),
     (lambda: gantree.dream_env(gantree.load_dynamics(PONG_GAN), game="breakout"), "dreams pong, not breakout"),
@@ -194,6 +270,7 @@ def test_dream_command_writes_the_video_and_where_they_part(tmp_path):
     assert result.returncode == 0, result.stderr[-1500:]
     record = json.loads(out.with_suffix(".json").read_text())
     assert record["agent_steps"] == len(record["actions"]) == 24 and record["frames"] == 25
+    assert record["action_meanings"] == list(action_meanings("pong"))  # what the GAN's dataset recorded
     assert record["psnr_db"][0] is None  # the same start: equal frames
     parted = record["parted_at_agent_step"]  # (the shipped GAN loses Pong's ball within 24 steps)
     assert parted is not None and record["psnr_db"][parted] < 40 and all(p >= 40 for p in record["psnr_db"][1:parted])

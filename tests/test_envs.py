@@ -1,3 +1,4 @@
+import re
 import subprocess
 import sys
 import warnings
@@ -208,6 +209,70 @@ def test_seeded_resets_are_reproducible_and_sticky_actions_differ():
     np.testing.assert_array_equal(run(5, "machado"), run(5, "machado"))
     assert not np.array_equal(run(5, "machado"), run(6, "machado"))  # sticky actions follow the seed
     np.testing.assert_array_equal(run(5, "paper"), run(6, "paper"))  # the paper protocol is deterministic
+
+
+@pytest.mark.parametrize("grayscale", [True, False])
+def test_render_after_restore_shows_the_restored_screen(grayscale):
+    """ALE snapshots hold no screen: render() after restore_state shows the restored state's, in this env
+    and in another one (as the planner's oracle restores into its twin)."""
+    env = make_env("pong", grayscale=grayscale)
+    env.reset(seed=0)
+    for _ in range(60):
+        env.step(2)
+    screen, state = env.render(), env.clone_state()
+    for _ in range(30):
+        env.step(3)
+    assert not np.array_equal(env.render(), screen)  # the game moved on
+    env.restore_state(state)
+    np.testing.assert_array_equal(env.render(), screen)
+    twin = make_env("pong", grayscale=grayscale)
+    twin.reset(seed=1)
+    twin.restore_state(state)
+    np.testing.assert_array_equal(twin.render(), screen)
+    for player in (env, twin):  # and play on from there alike, render() following the emulator again
+        player.step(3)
+    np.testing.assert_array_equal(env.render(), twin.render())
+    np.testing.assert_array_equal(env.render(), env._ale.getScreenRGB())
+    assert not np.array_equal(env.render(), screen)
+
+
+def test_render_after_restoring_a_serialized_state():
+    """The snapshots a DQN run saves to resume (env_state) keep the screen; one saved without it restores
+    all the rest."""
+    from gantree.training.dqn import env_state, restore_env_state
+
+    env = make_env("pong")
+    env.reset(seed=0)
+    for _ in range(60):
+        env.step(2)
+    screen, saved = env.render(), env_state(env)
+    after = [env.step(0)[0] for _ in range(3)]
+    restore_env_state(env, saved)
+    np.testing.assert_array_equal(env.render(), screen)
+    for _ in range(30):
+        env.step(3)
+    restore_env_state(env, {**saved, "raw": saved["raw"][:2]})  # no RGB screen in it
+    np.testing.assert_array_equal(env.observation, saved["observation"].numpy())
+    np.testing.assert_array_equal(np.stack([env.step(0)[0] for _ in range(3)]), np.stack(after))
+
+
+def test_numpy_integer_seeds_and_bad_seeds():
+    """A numpy integer seeds as the same Python integer does; a bad seed is gantree's one-line UsageError,
+    checked before Gymnasium's reset sees it."""
+    def run(env, seed):
+        env.reset(seed=seed)
+        return np.stack([env.step(i % 4)[0] for i in range(60)])
+
+    made, plain = make_env("breakout", protocol="machado", seed=np.int64(5)), make_env("breakout", protocol="machado")
+    np.testing.assert_array_equal(made.observation, plain.reset(seed=5)[0])
+    np.testing.assert_array_equal(run(made, np.int64(7)), run(plain, 7))
+    np.testing.assert_array_equal(run(made, np.uint32(7)), run(plain, 7))
+    for bad, needle in ((-1, "got -1"), (1.5, "got 1.5 (float)"), (True, "got True")):
+        with pytest.raises(UsageError, match=f"^seed must be a non-negative integer, {re.escape(needle)}") as error:
+            made.reset(seed=bad)
+        assert "\n" not in str(error.value)
+    with pytest.raises(UsageError, match="seed must be a non-negative integer, got -1"):
+        make_env("pong", seed=np.int64(-1))
 
 
 def test_time_limit_truncates():

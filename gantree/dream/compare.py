@@ -19,11 +19,13 @@ from typing import Any
 
 import numpy as np
 
-from ..envs import make_env, resolve_game
+from ..checkpoints import load_checkpoint
+from ..envs import resolve_game
 from ..errors import UsageError
 from ..files import atomic_write_json
+from ..shipped import model_file
 from ..video import VideoWriter
-from .env import DreamEnv, as_rgb, start_from_env
+from .env import DreamEnv, as_rgb, real_game, start_from_env
 
 PART_PSNR_DB = 40.0
 """Default threshold of parting, in dB (see the module docstring)."""
@@ -70,7 +72,7 @@ def random_policy(num_actions: int, seed: int):
     return lambda observation: int(rng.integers(num_actions))
 
 
-def dream_beside_real(model, config, game: str, policy=None) -> dict[str, Any]:
+def dream_beside_real(model, config, game: str, policy=None, actions: dict | None = None) -> dict[str, Any]:
     """Play the real ``game`` and dream it in ``model`` side by side into the video ``config.out`` (see the
     module docstring; ``config``: a :class:`gantree.configs.DreamConfig`, of which the real game's
     protocol, no-ops and seed, the agent steps, the parting PSNR and the video's scale are read); returns
@@ -79,7 +81,9 @@ def dream_beside_real(model, config, game: str, policy=None) -> dict[str, Any]:
     ``policy``: ``policy(real observation) -> action`` (e.g. an Agent's ``act``, reset); default uniformly
     random actions seeded by ``config.seed`` (the real game is ``reset(seed=config.seed)``). The game
     plays ``config.agent_steps`` steps after the start, fewer when the real game ends or the model predicts
-    a game over.
+    a game over. ``actions``: the action set's options of :func:`~gantree.dream.env.real_game` (the
+    recorded ``action_meanings``, ``num_actions``, ``who``); default the game's minimal set, refused where
+    the model takes another number of actions.
     """
     agent_steps, seed, part_psnr, scale, video = (config.agent_steps, config.seed, config.part_psnr, config.scale,
                                                   config.out)
@@ -89,9 +93,7 @@ def dream_beside_real(model, config, game: str, policy=None) -> dict[str, Any]:
         raise UsageError(f"--part-psnr must be > 0 dB, got {part_psnr}")
     if not (isinstance(scale, int) and 1 <= scale <= 8):
         raise UsageError(f"--scale must be an integer in 1..8, got {scale!r}")
-    shape = getattr(model, "frame_shape", None)
-    real = make_env(game, config.protocol, frame_size=shape[-2:] if shape else 84,
-                    grayscale=shape is None or len(shape) == 2, noop_max=config.noop_max)
+    real = real_game(model, game, config.protocol, config.noop_max, **(actions or {}))
     if policy is None:
         policy = random_policy(real.settings.num_actions, seed)
     observation, _ = real.reset(seed=seed)
@@ -119,8 +121,9 @@ def dream_beside_real(model, config, game: str, policy=None) -> dict[str, Any]:
                 record["ended"] = ("real game over" if terminated else "real game cut" if truncated
                                    else "the model predicted game over")
             step += 1
-    record.update(game=real.settings.game, model=name, agent_steps=len(record["actions"]), seed=seed,
-                  part_psnr_db=part_psnr, video=str(video), frames=writer.frames)
+    record.update(game=real.settings.game, action_meanings=list(real.settings.action_meanings), model=name,
+                  agent_steps=len(record["actions"]), seed=seed, part_psnr_db=part_psnr, video=str(video),
+                  frames=writer.frames)
     return record
 
 
@@ -157,8 +160,8 @@ def run_dream(config) -> int:
     existing = [str(p) for p in (out, summary) if p.exists()]
     if existing and not config.overwrite:
         raise UsageError(f"{' and '.join(existing)} already exist; pass --overwrite or choose another --out")
-    model, game, policy = _model_and_policy(config)
-    record = dream_beside_real(model, config, game, policy)
+    model, game, policy, actions = _model_and_policy(config)
+    record = dream_beside_real(model, config, game, policy, actions)
     record.update(dynamics=str(config.dynamics), agent=None if config.agent is None else str(config.agent),
                   command="gantree " + " ".join(sys.argv[1:]), git_revision=git_revision())
     atomic_write_json(summary, record)
@@ -178,13 +181,24 @@ def _serve(config) -> int:
         raise UsageError("--serve is played with the keyboard: --agent is for the video")
     if not 0 <= config.port <= 65535:
         raise UsageError(f"--port must be in 0..65535, got {config.port}")
-    model, game, _ = _model_and_policy(config)
-    serve(model, game, config.seed, config.port)
+    model, game, _, actions = _model_and_policy(config)
+    serve(model, game, config.seed, config.port, actions)
     return 0
 
 
+def recorded_action_meanings(dynamics) -> tuple[str, ...] | None:
+    """The action names of the data a dynamics checkpoint (a path or shipped name) was trained on, as its
+    dataset meta records them; None for copy, a model object, or a checkpoint that records none."""
+    if not isinstance(dynamics, str | Path) or str(dynamics) in ("copy", "oracle"):
+        return None
+    names = (load_checkpoint(model_file(dynamics, "dynamics"), kind="dynamics").get("dataset") or {}).get(
+        "action_meanings")
+    return None if names is None else tuple(names)
+
+
 def _model_and_policy(config):
-    """The dream's model, the game and the policy (an agent's act, or random) of ``gantree dream``."""
+    """The dream's model, the game, the policy (an agent's act, or random) of ``gantree dream`` and the
+    options of the real game's action set (:func:`~gantree.dream.env.real_game`)."""
     from ..agents import load_agent, resolve_dynamics
 
     if str(config.dynamics) == "oracle":
@@ -200,12 +214,20 @@ def _model_and_policy(config):
     for what, other in (("the model dreams", getattr(model, "game", None)), ("the agent plays", agent_game)):
         if other is not None and other != game:
             raise UsageError(f"{what} {other}, not {game}")
+    meanings = recorded_action_meanings(config.dynamics)
     if agent is None:
-        return model, game, None
+        return model, game, None, {"action_meanings": meanings}
+    agent_meanings = agent.settings.action_meanings if agent.settings is not None else None
+    if meanings is not None and agent_meanings is not None and tuple(agent_meanings) != meanings:
+        raise UsageError(f"the agent plays the actions {list(agent_meanings)}, the model was trained on "
+                         f"{list(meanings)}")
     shape, actions = getattr(model, "frame_shape", None), getattr(model, "num_actions", None)
     if shape is not None and tuple(agent.frame_shape) != tuple(shape):
         raise UsageError(f"the agent sees frames {tuple(agent.frame_shape)}, the model predicts {tuple(shape)}")
     if actions is not None and agent.num_actions != actions:
         raise UsageError(f"the agent has {agent.num_actions} actions, the model {actions}")
     agent.reset()
-    return model, game, agent.act
+    real = {"action_meanings": agent_meanings or meanings}
+    if actions is None:  # a model of no action count (copy): the agent's must be the real game's
+        real.update(num_actions=agent.num_actions, who="the agent")
+    return model, game, agent.act, real

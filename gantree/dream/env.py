@@ -13,7 +13,8 @@ Where a dream starts (``start``):
   (:func:`gantree.make_env` with the model's game and frame size) and plays ``history - 1`` NOOP agent
   steps, so the model starts from a real history of real frames and the actions that made them.
 - a :class:`~gantree.data.episodes.Dataset` (or a dataset folder): a frame history of a recorded
-  episode (:func:`start_from_dataset`; by default its first test-split episode, at its first full history).
+  episode (:func:`start_from_dataset`; by default its first test-split episode, or its first episode
+  where it has no test split, at its first full history).
 - a live :class:`~gantree.envs.AtariEnv`: a snapshot of its current state (:func:`start_from_snapshot`;
   the env itself is left as it was).
 - a :class:`DreamStart`: any frame and action history.
@@ -25,7 +26,7 @@ the seed fix the whole episode: the same seed and actions give the same observat
 from __future__ import annotations
 
 import operator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -33,8 +34,9 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from ..envs import PROTOCOLS, AtariEnv, make_env, resolve_game
+from ..envs import PROTOCOLS, AtariEnv, check_seed, make_env, resolve_game
 from ..errors import GantreeError, UsageError
+from ..games import FULL_ACTION_SET
 from ..models.dynamics import Dynamics
 
 NOOP = 0
@@ -55,6 +57,8 @@ class DreamStart:
     """uint8 [n, *frame_shape], oldest first; the dream's first observation is ``frames[-1]``."""
     actions: np.ndarray
     """int64 [m]: the actions taken before the last frame, oldest first (``actions[-1]`` led to ``frames[-1]``)."""
+    description: str = field(default="", compare=False)
+    """Where the history is from, in words (e.g. the dataset episode and its frames), or empty."""
 
     def __post_init__(self):
         frames, actions = np.asarray(self.frames), np.asarray(self.actions)
@@ -93,6 +97,31 @@ def start_from_env(env: AtariEnv, history: int, policy=None) -> DreamStart:
     return DreamStart(np.stack(frames), np.asarray(actions, np.int64))
 
 
+def real_game(model, game: str, protocol: str = "paper", noop_max: int = 0,
+              action_meanings: tuple[str, ...] | None = None, num_actions: int | None = None,
+              who: str = "the model") -> AtariEnv:
+    """The real ``game`` to play beside a dream of ``model``: at the model's frame size, with the action set
+    whose indices the model (or agent) was trained on, so that an action index presses the same buttons in
+    both. ``action_meanings``: that set's names where recorded (a dynamics checkpoint's dataset, an agent's
+    env settings); the full 18-action set or, by default, the game's minimal set. ``num_actions`` (default
+    the model's): the action count ``who`` takes; another count than the set's is a one-line UsageError."""
+    shape = getattr(model, "frame_shape", None)
+    full = action_meanings is not None and tuple(action_meanings) == FULL_ACTION_SET
+    real = make_env(game, protocol, frame_size=shape[-2:] if shape else 84,
+                    grayscale=shape is None or len(shape) == 2, full_action_space=full, noop_max=noop_max)
+    names = real.settings.action_meanings
+    if action_meanings is not None and tuple(action_meanings) != names:
+        raise UsageError(f"{who} was trained on the actions {list(action_meanings)}: neither {real.settings.game}'s "
+                         f"minimal set {list(names)} nor the full 18")
+    if num_actions is None:
+        num_actions = getattr(model, "num_actions", None)
+    if num_actions is not None and num_actions != len(names):
+        kind = "full" if full else "minimal"
+        raise UsageError(f"{who} takes {num_actions} actions, {real.settings.game}'s {kind} action set has "
+                         f"{len(names)}: its action indices would press other buttons")
+    return real
+
+
 def start_from_snapshot(env: AtariEnv, history: int, state: tuple | None = None) -> DreamStart:
     """A start from a live env's snapshot (``state`` from ``env.clone_state()``; default: its state now):
     :func:`start_from_env` played on it, then ``env`` is restored to the state it was in."""
@@ -112,15 +141,18 @@ def start_from_dataset(dataset, history: int, episode: int | None = None,
     """A start from a recorded episode: its frames up to ``agent_step`` (the frame index; default
     ``history - 1``, the first full history, or the episode's last frame when it is shorter) and the
     actions between them. ``dataset``: a Dataset or a dataset folder; ``episode``: its position in the
-    dataset (default: the first test-split episode)."""
+    dataset (default: the first test-split episode, or episode 0 where the dataset has no test split, as
+    one of one or two episodes has none). The start's ``description`` says which episode it took."""
     from ..data.episodes import Dataset, open_dataset
 
     if not isinstance(dataset, Dataset):
         dataset = open_dataset(dataset)
     if len(dataset) == 0:
         raise UsageError(f"{dataset.root}: the dataset has no episodes to start a dream from")
+    note = ""
     if episode is None:
-        episode = (dataset.episode_indices("test") or [0])[0]
+        tests = dataset.episode_indices("test")
+        episode, note = (tests[0], ", the first of the test split") if tests else (0, "; the dataset has no test split")
     if not 0 <= episode < len(dataset):
         raise UsageError(f"episode {episode} is out of range: the dataset has {len(dataset)} episodes")
     recorded = dataset.episode(episode)
@@ -128,7 +160,8 @@ def start_from_dataset(dataset, history: int, episode: int | None = None,
     if not 0 <= step <= recorded.steps:
         raise UsageError(f"agent step {step} is out of range: episode {episode} has frames 0..{recorded.steps}")
     first = max(0, step - history + 1)
-    return DreamStart(recorded.frames[first:step + 1], recorded.actions[first:step])
+    return DreamStart(recorded.frames[first:step + 1], recorded.actions[first:step],
+                      description=f"{dataset.root} episode {episode}{note}: frames {first}..{step}")
 
 
 class DreamEnv(gym.Env):
@@ -167,6 +200,8 @@ class DreamEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Back to the start (a new real game with ``seed`` when the dream starts from one)."""
+        if seed is not None:
+            seed = check_seed(seed)  # numpy integers too, which Gymnasium's reset refuses
         super().reset(seed=seed)
         start = self.start
         if self.real is not None:

@@ -23,18 +23,17 @@ from urllib.parse import parse_qs, urlparse
 
 import numpy as np
 
-from ..envs import make_env
 from ..errors import UsageError
-from .env import DreamEnv, as_rgb, start_from_env
+from .env import DreamEnv, as_rgb, real_game, start_from_env
 
 
 class PlaySession:
-    """The dream and the real game of one player, from the same start; ``world`` says which the keys drive."""
+    """The dream and the real game of one player, from the same start; ``world`` says which the keys drive.
+    ``actions``: the options of the real game's action set (:func:`~gantree.dream.env.real_game`)."""
 
-    def __init__(self, model, game: str, seed: int = 0, scale: int = 4):
-        shape = getattr(model, "frame_shape", None)
+    def __init__(self, model, game: str, seed: int = 0, scale: int = 4, actions: dict | None = None):
         self.model, self.seed, self.scale = model, seed, scale
-        self.real = make_env(game, frame_size=shape[-2:] if shape else 84, grayscale=shape is None or len(shape) == 2)
+        self.real = real_game(model, game, **(actions or {}))
         self.action_meanings = list(self.real.settings.action_meanings)
         self.world = "dream"
         self.lock = threading.Lock()  # one step at a time, whatever the browser sends
@@ -195,9 +194,9 @@ if (keys !== null) {
 """
 
 
-def serve(model, game: str, seed: int = 0, port: int = 8000) -> None:
-    """Serve the play page until Ctrl-C."""
-    server = make_server(PlaySession(model, game, seed), port)
+def serve(model, game: str, seed: int = 0, port: int = 8000, actions: dict | None = None) -> None:
+    """Serve the play page until Ctrl-C (``actions``: as :class:`PlaySession`'s)."""
+    server = make_server(PlaySession(model, game, seed, actions=actions), port)
     print(f"play inside the model at http://127.0.0.1:{server.server_address[1]}/  (Ctrl-C stops)", flush=True)
     try:
         server.serve_forever()

@@ -42,7 +42,7 @@ class OracleDynamics:
         if not isinstance(env, AtariEnv):
             raise UsageError(f"the oracle needs a gantree AtariEnv (make_env), got {type(env).__name__}")
         self.env = env
-        self._twin = AtariEnv(env.settings)
+        self._twin = AtariEnv(env.settings, render_mode=None)  # it never renders: its snapshots skip the screen
         self.num_actions = env.settings.num_actions
         self.frame_shape = env.settings.frame_shape
 
