@@ -330,6 +330,8 @@ def evaluate_step(exp: Experiment, planner: PlannerSpec) -> PipelineStep:
     # the cap the games were played with: the config's, else the protocol's, as evaluation.json records it
     expected["max_episode_steps"] = (exp.config.evaluate.max_episode_steps
                                      or resolve_protocol(exp.config.collect.protocol).max_episode_steps)
+    if model_files and exp.config.evaluate.bf16 is not None:  # a precision asked for: the games played in it
+        expected["dynamics_precision"] = "bf16" if exp.config.evaluate.bf16 else "fp32"
 
     def status() -> Status:
         return _derived_status([out / "evaluation.json"], inputs, read_json(out / "evaluation.json"), expected)
@@ -405,11 +407,6 @@ def plan_step(exp: Experiment, planner: PlannerSpec) -> PipelineStep:
     return PipelineStep("plan", f"plan {planner.label}", inputs, outputs, status, run, depends=inputs)
 
 
-REPORT_INPUT_NAMES = {"metrics.json", "metrics.jsonl", "config.json", "summary.json", "evaluation.json",
-                      "figure3.png", "figure4.png", "figure4.json", "rollout.gif", "plan.png", "plan.json"}
-"""The files ``gantree report`` reads: a report older than any of them is stale."""
-
-
 def report_step(exp: Experiment, depends: list[Path]) -> PipelineStep:
     folders = [exp.prediction, exp.figures, exp.root / "agents", exp.root / "evaluation", exp.plan]
 
@@ -420,8 +417,9 @@ def report_step(exp: Experiment, depends: list[Path]) -> PipelineStep:
 
     def status() -> Status:
         from .report.html import report_settings
+        from .report.scan import report_inputs
 
-        inputs = [p for folder in present() for p in folder.rglob("*") if p.name in REPORT_INPUT_NAMES]
+        inputs = report_inputs(present())
         if not inputs:
             raise GantreeError(f"report: nothing to report yet under {exp.root} (none of "
                                f"{', '.join(f.name for f in folders)} exists): run the other stages first")
@@ -430,7 +428,7 @@ def report_step(exp: Experiment, depends: list[Path]) -> PipelineStep:
             raise GantreeError(f"report: {exp.report} exists and is not a gantree report; it is not replaced "
                                f"(move it away or change [report] path in {exp.source})")
         return _derived_status([exp.report], inputs, recorded,
-                               {"title": title, "sources": [str(p) for p in present()]})
+                               {"title": title, "sources": [str(p) for p in present()], "files": len(inputs)})
 
     def run(st: Status) -> None:
         from .report.html import build_report

@@ -295,7 +295,7 @@ def input_path(path: str) -> Path:
 
 def load_config(path: str | Path) -> Experiment:
     """Read and check a config file; every problem is a one-line ``UsageError`` naming the file and key."""
-    from .envs import resolve_game
+    from .envs import check_seed, resolve_game
 
     source = Path(path)
     try:
@@ -310,6 +310,7 @@ def load_config(path: str | Path) -> Experiment:
     try:
         config: ExperimentConfig = parse_table(ExperimentConfig, table, "")
         game = _checked("game", lambda: resolve_game(config.game))
+        _checked("seed", lambda: check_seed(config.seed))
         preset = config.models.preset or config.scale
         _check_collect(config.collect, game)
         _check_models(config.models, preset)
@@ -391,8 +392,21 @@ def _check_evaluate(config: ExperimentConfig, raw_planners: list) -> None:
                              f"{', '.join(choices)} (the models are those of [models] train and pretrained)")
         if not 1 <= planner.depth <= 10:
             raise UsageError(f"[evaluate] planners[{k}] depth must be in 1..10, got {planner.depth}")
-        if planner.dynamics != "none" and not planner_entry(planner.planner).needs_model:
+        entry = planner_entry(planner.planner)
+        if planner.dynamics != "none" and not entry.needs_model:
             raise UsageError(f"[evaluate] planners[{k}] planner {planner.planner!r} plans over no dynamics")
+        if planner.dynamics == "none" and "planner" in given and entry.needs_model:
+            raise UsageError(f"[evaluate] planners[{k}]: planner {planner.planner!r} needs a model; dynamics = "
+                             f"\"none\" is the DQN alone")
+        if entry.model_options:
+            raise UsageError(f"[evaluate] planners[{k}]: planner {planner.planner!r} needs "
+                             f"{', '.join(entry.model_options)}, which [evaluate] cannot give; play it with "
+                             f"gantree evaluate --planner {planner.planner}")
+        if planner.simulations is not None and planner.planner != "mcts":
+            raise UsageError(f"[evaluate] planners[{k}]: simulations is an option of planner = \"mcts\", not "
+                             f"{planner.planner!r}")
+        if planner.simulations is not None and planner.simulations < 1:
+            raise UsageError(f"[evaluate] planners[{k}] simulations must be >= 1, got {planner.simulations}")
     labels = [p.label for p in evaluate.planners]
     if len(set(labels)) != len(labels):
         raise UsageError(f"[evaluate] planners lists one planner twice: {labels}")

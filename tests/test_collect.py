@@ -57,6 +57,15 @@ def test_same_seed_identical_for_any_worker_count(tmp_path):
     assert (tmp_path / "a" / "meta.json").read_text() == (tmp_path / "b" / "meta.json").read_text()
 
 
+def test_a_negative_seed_is_refused_before_anything_is_written(tmp_path, capsys):
+    from gantree.cli import main
+
+    out = tmp_path / "d"
+    assert main(["collect", "--game", "pong", "--seed", "-1", "--steps", "10", "--envs", "1", "--out", str(out)]) == 2
+    error = capsys.readouterr().err.strip()
+    assert error == "gantree: error: --seed must be a non-negative integer, got -1" and not out.exists()
+
+
 def test_refuses_existing_dataset_without_resume(tmp_path):
     path = make_dataset(tmp_path / "d", steps=300)
     before = episode_bytes(path), (path / "meta.json").read_bytes()

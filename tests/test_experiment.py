@@ -182,6 +182,13 @@ def test_experiment_with_pretrained_agent_and_model(tmp_path, capsys):
     assert main(["experiment", str(uncapped), "--dry-run"]) == 0
     lines = step_lines(capsys.readouterr().out)
     assert status_of(lines, "evaluate dqn") == "run: stale: made with other settings (max_episode_steps); making it again"
+    # Another precision asked for the learned model: its games are played again, the DQN's are not.
+    in_bf16 = write(tmp_path / "bf16.toml", PRETRAINED.format(out=out, repo=REPO).replace("bf16 = false", "bf16 = true"))
+    assert main(["experiment", str(in_bf16), "--dry-run"]) == 0
+    lines = step_lines(capsys.readouterr().out)
+    assert status_of(lines, "evaluate tree-shipped-d1") == (
+        "run: stale: made with other settings (dynamics_precision); making it again")
+    assert status_of(lines, "evaluate dqn").startswith("skip: complete")
     # A stopped evaluation whose settings have changed since is played again, not refused (no --overwrite here).
     dqn = out / "evaluation/dqn"
     (dqn / "evaluation.json").unlink()
@@ -337,6 +344,15 @@ def test_missing_inputs_are_one_line_errors(tmp_path, capsys):
     ('game = "pong"\n[agents]\nvariants = []\n[evaluate]\nplanners = [{ dynamics = "none" }]\n',
      ["give [agents] pretrained"]),
     ('game = "pong"\n[evaluate]\nepisodes = 0\n', ["[evaluate] episodes must be >= 1"]),
+    ('game = "pong"\n[evaluate]\nplanners = [{ dynamics = "gan", simulations = 8 }]\n',
+     ["planners[0]: simulations is an option of planner = \"mcts\", not 'tree'"]),
+    ('game = "pong"\n[evaluate]\nplanners = [{ dynamics = "gan", planner = "mcts", simulations = 0 }]\n',
+     ["planners[0] simulations must be >= 1, got 0"]),
+    ('game = "pong"\n[evaluate]\nplanners = [{ dynamics = "gan", planner = "consensus" }]\n',
+     ["planner 'consensus' needs members", "gantree evaluate --planner consensus"]),
+    ('game = "pong"\n[evaluate]\nplanners = [{ dynamics = "none", planner = "mcts" }]\n',
+     ["planner 'mcts' needs a model; dynamics = \"none\" is the DQN alone"]),
+    ('game = "pong"\nseed = -1\n', ["seed: seed must be a non-negative integer, got -1"]),
     ('game = "pong"\n[report]\npath = "data/meta.json"\n', ["[report] path 'data/meta.json'", "a .html file"]),
     ('scale = "cpu"\n', ["missing key 'game'"]),
     ('game = "pong\n', ["not valid TOML"]),
@@ -374,3 +390,36 @@ def test_which_evaluations_the_experiment_extends(tmp_path):
     for unreadable in ("{not json", "[1, 2]"):
         (out / "evaluation.json").write_text(unreadable)
         assert not _resumable_evaluation(out, 2)
+
+
+def test_the_report_stage_reads_what_the_report_reads(tmp_path, capsys):
+    """The report is stale when any file it reads changes (a curves.json of an [report] include here) or
+    is removed, and a folder of nothing but a curves.json is something to report."""
+    import shutil
+    import time
+
+    from gantree.experiment import report_step
+
+    include = tmp_path / "kept"
+    include.mkdir()
+    evaluations = [{"agent_steps": 1000 * k, "frames": 4000 * k, "score_mean": -21.0 + k, "scores": [-21.0 + k]}
+                   for k in (1, 2)]
+    curves = include / "curves.json"
+    curves.write_text(json.dumps([{"game": "pong", "agent": "DQN", "seed": 0, "folder": "gone/dqn-seed0",
+                                   "finished": True, "evaluations": evaluations}]))
+    text = f'game = "pong"\nout = "{tmp_path / "run"}"\n[report]\ninclude = ["{include}"]\n'
+    exp = load_config(write(tmp_path / "report.toml", text))
+    step = report_step(exp, [])
+    assert step.status().action == "run"
+    step.run(step.status())
+    capsys.readouterr()
+    assert step.status().action == "skip"
+    time.sleep(0.01)
+    curves.write_text(curves.read_text().replace("-20.0", "-19.0"))
+    assert step.status().reason == f"stale: {curves} is newer; making it again"
+    step.run(step.status())
+    shutil.copy(REPO / "results/pong/agents/dqn/evaluation.json", include / "evaluation.json")
+    step.run(step.status())
+    assert step.status().action == "skip"
+    (include / "evaluation.json").unlink()
+    assert step.status().reason == "stale: made with other settings (files); making it again"

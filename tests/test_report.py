@@ -320,7 +320,10 @@ def test_report_records_its_title_and_sources(results, tmp_path):
 
     sources = [results["root"] / "results", results["root"] / "runs"]
     page = build_report(sources, tmp_path / "r.html", title='Pong "v2" <draft> & more')
-    assert report_settings(page) == {"title": 'Pong "v2" <draft> & more', "sources": [str(p) for p in sources]}
+    from gantree.report.scan import report_inputs
+
+    assert report_settings(page) == {"title": 'Pong "v2" <draft> & more', "sources": [str(p) for p in sources],
+                                     "files": len(report_inputs(sources))}
     old_page = tmp_path / "old.html"
     old_page.write_text(re.sub(r'<meta name="gantree-report" content="[^"]*">\n', "", page.read_text(), count=1))
     assert "gantree-report" not in old_page.read_text()

@@ -27,7 +27,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from .. import __version__
-from ..envs import AtariEnv, EnvSettings
+from ..envs import AtariEnv, EnvSettings, check_seed
 from ..errors import UsageError
 from ..files import atomic_write_bytes, make_folder
 from ..locks import folder_entries, writer_lock
@@ -286,6 +286,13 @@ class CollectOptions:
     """Two-step action pairs off the taken path per step (needs ``counterfactual``; 2 emulator steps each)."""
 
 
+def _checked_seed(seed) -> int:
+    try:
+        return check_seed(seed)
+    except UsageError as error:
+        raise UsageError(f"--{error}") from None  # "--seed must be a non-negative integer, got -1"
+
+
 def collect(settings: EnvSettings, out: str | Path, steps: int, policy: Policy | None = None,
             options: CollectOptions | None = None) -> CollectResult:
     """Collect episodes until the dataset at ``out`` holds ``steps`` agent steps (``policy``: uniform
@@ -302,6 +309,7 @@ def collect(settings: EnvSettings, out: str | Path, steps: int, policy: Policy |
         raise UsageError(f"--steps {steps} is absurd (more than 100M agent steps)")
     if not 1 <= envs <= 256:
         raise UsageError(f"--envs must be in 1..256, got {envs}")
+    _checked_seed(options.seed)
     if pairs and not counterfactual:
         raise UsageError("--counterfactual-pairs needs --counterfactual (a pair's first frame is a sibling frame)")
     if not 0 <= pairs <= 64:

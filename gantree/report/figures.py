@@ -387,11 +387,13 @@ def make_prediction_figures(model, data_path, out_dir, split: str = "test", seed
     ``{"figure3", "figure4", "figure4_json", "rollout"}`` -> path.
     """
     from ..data.episodes import open_dataset
+    from ..envs import check_seed
     from ..errors import UsageError
     from ..models.learned import load_dynamics
 
     if steps < 1:
         raise UsageError(f"steps must be >= 1, got {steps}")
+    check_seed(seed)
     dynamics = model if hasattr(model, "step") else load_dynamics(model)
     dataset = open_dataset(data_path)
     meanings = list(dataset.meta["action_meanings"])

@@ -608,7 +608,7 @@ def render(found: Found, title: str | None, inputs: list[Path]) -> str:
 <meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
 <title>{_e(title)}</title>
-<meta name="{REPORT_META}" content="{_e(json.dumps({"title": title, "sources": [str(p) for p in inputs]}))}">
+<meta name="{REPORT_META}" content="{_e(json.dumps({"title": title, "sources": [str(p) for p in inputs], "files": found.read}))}">
 <style>{STYLE}</style>
 </head>
 <body>
@@ -626,7 +626,8 @@ page loads nothing else.</p></footer>
 
 
 REPORT_META = "gantree-report"
-"""The name of the ``<meta>`` tag in which a report records its title and sources (:func:`report_settings`)."""
+"""The name of the ``<meta>`` tag in which a report records its title, sources and how many files it read
+(:func:`report_settings`)."""
 
 
 def report_settings(path: Path) -> dict[str, Any] | None:

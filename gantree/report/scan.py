@@ -150,6 +150,9 @@ class Found:
     plans: list[PlanFile] = field(default_factory=list)
     benchmarks: list[Benchmark] = field(default_factory=list)
     skipped: list[tuple[Path, str]] = field(default_factory=list)
+    read: int = 0
+    """How many files under the inputs the report reads (:func:`report_inputs`): a file removed since a page
+    was made changes it."""
 
 
 # --- labels and order -------------------------------------------------------------------------------------
@@ -228,9 +231,18 @@ def _files(inputs: list[Path]) -> list[Path]:
     return list(seen.values())
 
 
+READ_IMAGES = ("figure3.png", "figure4.png", "rollout.gif", "plan.png")
+"""The images a report embeds; of the other files it reads only JSON (``.json``, ``.jsonl``)."""
+
+
+def report_inputs(inputs: list[Path]) -> list[Path]:
+    """Every file under ``inputs`` that the report may read: a page older than any of them is stale."""
+    return [p for p in _files(inputs) if p.suffix in (".json", ".jsonl") or p.name in READ_IMAGES]
+
+
 def scan(inputs: list[Path]) -> Found:
     """Find and parse the report's inputs under ``inputs``; never raises for a malformed file."""
-    found = Found()
+    found = Found(read=len(report_inputs(inputs)))
     figure_sets: dict[Path, FigureSet] = {}
     for path in _files(inputs):
         name = path.name
