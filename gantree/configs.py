@@ -494,6 +494,9 @@ class EvalPlannerConfig:
     export: Path | None = None
     """Write the first --dynamics checkpoint here with its fitted rules stored as planning defaults (e.g.
     pretrained/pong/planning.pt): the first --depth and its (w, tau) by default, and (w, tau) per depth."""
+    export_rule: Literal["fitted", "given"] = "fitted"
+    """The rule --export stores: the one fitted here, or the first --rule pair (a rule fitted elsewhere, e.g. on
+    another model, with its figures measured here) at every depth."""
     bf16: bool | None = None
     """bf16 autocast for the learned models' predictions; default: where the device computes bf16 natively
     (AMX, AVX512-BF16 or FEAT_BF16 on CPU), else fp32. Each row records its precision. Refused where no

@@ -767,21 +767,30 @@ def _check_outputs(cfg: EvalPlannerConfig) -> None:
         raise UsageError(f"--export {cfg.export} exists; pass --overwrite to replace it")
     if cfg.export is not None and (not cfg.dynamics or cfg.dynamics[0] in BUILT_IN_DYNAMICS):
         raise UsageError("--export needs a dynamics checkpoint as the first --dynamics")
+    if cfg.export is not None and cfg.export_rule == "given" and not cfg.rule:
+        raise UsageError("--export-rule given stores the first --rule pair; give one (--rule W TAU)")
     if cfg.export is not None and cfg.planner != "tree":
         raise UsageError(f"--export stores the tree's planning defaults; it takes --planner tree, not {cfg.planner!r}")
     refuse_bf16_without_learned(cfg.bf16, cfg.dynamics, f"--dynamics {' '.join(map(str, cfg.dynamics))} has none")
 
 
 def _export_fitted(cfg: EvalPlannerConfig, result: dict[str, Any]) -> None:
-    """Write the first --dynamics to --export with the rules fitted for it (per depth) as planning defaults."""
+    """Write the first --dynamics to --export with its rules (per depth) as planning defaults: the ones fitted
+    for it, or with ``--export-rule given`` the first --rule pair."""
     meta = result["state_meta"]
     first = [row for row in result["rows"] if row["dynamics"] == cfg.dynamics[0]]
+    name = "fitted" if cfg.export_rule == "fitted" else "given 1"
+
+    def rule(row: dict[str, Any]) -> dict[str, float]:
+        return {key: row["test"][name][key] for key in ("blend", "tie_tolerance")}
+
     export_planning(first[0]["dynamics"], cfg.export, {
-        "depth": first[0]["depth"], **first[0]["fitted"],
-        "by_depth": {str(row["depth"]): row["fitted"] for row in first},
+        "depth": first[0]["depth"], **rule(first[0]),
+        "by_depth": {str(row["depth"]): rule(row) for row in first},
         "fitted_on": {"states": str(cfg.states), "agent": result["agent"], "agent_sha1": meta["agent_sha1"],
                       "game": meta["game"], "protocol": meta["protocol"],
-                      "test": {str(row["depth"]): row["test"]["fitted"] for row in first},
+                      **({} if name == "fitted" else {"rule": "given (--rule): not fitted on these states"}),
+                      "test": {str(row["depth"]): row["test"][name] for row in first},
                       "git_revision": result["git_revision"]}})
 
 

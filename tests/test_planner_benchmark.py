@@ -309,6 +309,16 @@ def test_eval_planner_end_to_end(pong_states, tmp_path, monkeypatch):
     row = rescored["rows"][0]
     assert row["values_from"] == str(tmp_path / "again") and row["fitted"] == again["rows"][0]["fitted"]
     assert row["test"]["stored"] == again["rows"][0]["test"]["stored"] and "given 1" in row["test"]
+    # --export-rule given ships the first --rule pair (fitted elsewhere) with its figures measured here.
+    run_eval_planner(EvalPlannerConfig(states=pong_states, out=tmp_path / "given", depth=[1], quiet=True,
+                                       dynamics=[str(tmp_path / "planning.pt")], bf16=False, rule=(0.3, 0.0, 1.0, 0.02),
+                                       values_from=tmp_path / "again", export=tmp_path / "given.pt",
+                                       export_rule="given"))
+    shipped = load_dynamics(tmp_path / "given.pt")
+    assert shipped.planning_defaults == {"depth": 1, "blend": 0.3, "tie_tolerance": 0.0,
+                                         "by_depth": {1: {"blend": 0.3, "tie_tolerance": 0.0}}}
+    fitted_on = torch.load(tmp_path / "given.pt", weights_only=True)["planning"]["fitted_on"]
+    assert fitted_on["test"]["1"] == row["test"]["given 1"] and fitted_on["rule"].startswith("given (--rule)")
     with pytest.raises(UsageError, match="another state set or --every"):
         run_eval_planner(EvalPlannerConfig(states=pong_states, out=tmp_path / "other", depth=[1], quiet=True, every=2,
                                            dynamics=[PONG_GAN], bf16=False, values_from=tmp_path / "again"))
@@ -399,6 +409,7 @@ def test_consensus_members_load_where_the_agent_runs(monkeypatch):
     ({"simulations": 8}, "--simulations is an option of --planner mcts"),
     ({"unvisited": "q"}, "--unvisited is an option of --planner mcts"),
     ({"planner": "mcts", "export": "x.pt"}, "--export stores the tree's planning defaults"),
+    ({"export": "x.pt", "export_rule": "given"}, "--export-rule given stores the first --rule pair; give one"),
     ({"planner": "none"}, "plans over no model"),
 ])
 def test_eval_planner_refuses_bad_planner_options(pong_states, tmp_path, options, message):
