@@ -301,9 +301,10 @@ class EvalPlanner:
         result = run_eval_planner(self.config, command=command_line())
         print((self.config.out / "benchmark.md").read_text(), end="")
         if self.config.export is not None:
-            fitted = result["rows"][0]["fitted"]
-            print(f"wrote {self.config.export} (depth {result['rows'][0]['depth']}, w {fitted['blend']:g}, "
-                  f"tau {fitted['tie_tolerance']:g})")
+            row = result["rows"][0]
+            rule = row["test"]["fitted" if self.config.export_rule == "fitted" else "given 1"]
+            print(f"wrote {self.config.export} (depth {row['depth']}, w {rule['blend']:g}, "
+                  f"tau {rule['tie_tolerance']:g}; {self.config.export_rule})")
         return 0
 
 

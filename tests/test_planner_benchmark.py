@@ -766,3 +766,13 @@ def test_state_behaviour_is_matched_by_file_digest(tmp_path, monkeypatch):
 def test_state_set_options_name_the_one_that_is_wrong(options, message):
     with pytest.raises(UsageError, match=f"^{message}$"):
         StateSetConfig(agent="pretrained/pong/dqn.pt", **options)
+
+
+def test_eval_planner_says_which_rule_it_exported(pong_states, tmp_path, capsys):
+    from gantree.cli import main
+
+    base = ["eval-planner", "--states", str(pong_states), "--dynamics", PONG_GAN, "--depth", "1", "--bf16", "False",
+            "--quiet", "--rule", "0.3", "0"]
+    assert main([*base, "--out", str(tmp_path / "a"), "--export", str(tmp_path / "a.pt"), "--export-rule", "given"]) == 0
+    assert capsys.readouterr().out.splitlines()[-1] == f"wrote {tmp_path / 'a.pt'} (depth 1, w 0.3, tau 0; given)"
+    assert load_dynamics(tmp_path / "a.pt").planning_defaults["blend"] == 0.3
