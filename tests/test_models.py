@@ -249,13 +249,15 @@ def test_each_rollback_halves_the_rates_again_and_its_records_are_made_once(brea
                                                                              monkeypatch):
     """Three divergences after the checkpoint at iteration 40: each retry starts from it with the rates halved
     once more (1/2, 1/4, 1/8: never the same run replayed), and metrics.jsonl holds each iteration once."""
-    calls, rates = {"n": 0}, []
+    calls, rates, moments = {"n": 0}, [], []
     original = Trainer.train_step
 
     def poisoned(self):
         calls["n"] += 1
         if calls["n"] in (57, 58, 59):  # the retries after the first rollback (and the first after the third)
             rates.append(self.g_optimizer.param_groups[0]["lr"])
+            state = self.g_optimizer.state_dict()["state"]
+            moments.append({k: v["exp_avg"].clone() for k, v in state.items()})
         logs = original(self)
         if calls["n"] in (56, 57, 58):  # iteration 56, then twice iteration 41 (retried from the checkpoint at 40)
             logs["loss/generator"] = float("nan")
@@ -266,6 +268,8 @@ def test_each_rollback_halves_the_rates_again_and_its_records_are_made_once(brea
     summary = train_model(cfg)
     base = Trainer(tiny_config(breakout_dataset, tmp_path / "fresh", iterations=1)).g_optimizer.param_groups[0]["lr"]
     assert rates == pytest.approx([base / 2, base / 4, base / 8])
+    # Every retry starts from the checkpoint's Adam moments, not from those a retry left behind.
+    assert all(torch.equal(moments[0][k], later[k]) for later in moments[1:] for k in moments[0])
     assert summary["rollbacks"] == 3 and summary["iterations"] == 60
     iterations = [json.loads(line)["iteration"] for line in (tmp_path / "run" / "metrics.jsonl").open()]
     assert len(iterations) == len(set(iterations)) and 50 in iterations, iterations

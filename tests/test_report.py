@@ -415,7 +415,7 @@ def test_table1_shows_one_row_per_paper_row_and_the_legend_says_what_each_model_
     run = tmp_path / "runs" / "beam_rider-crop32"
     run.mkdir(parents=True)
     (run / "config.json").write_text(json.dumps({"model": "l2"}))
-    assert model_description("crop32", str(run / "model.pt")).startswith("the GAN's generator trained with the L2")
+    assert model_description("crop32", str(run / "model.pt")).startswith("the GAN's generator without the adversarial loss")
     assert model_description("early", str(run / "checkpoints" / "ckpt-00000500.pt")).startswith("the GAN's generator")
     assert model_description("crop32", "runs/beam_rider-gan-crop32/model.pt").startswith("action-conditional")
     shuffled = model_description("crop32 (shuffled actions)", "runs/beam_rider-gan-crop32/model.pt")

@@ -81,9 +81,9 @@ MODEL_KINDS: dict[str, ModelKind] = {
                          "the same generator without action input, after Mathieu et al. 2016 "
                          "(the paper's \u201cnon-action\u201d)", adversarial=True, takes_actions=False),
     "l2": ModelKind("gantree.models.multiscale", "GeneratorConfig",
-                    "the GAN's generator trained with the L2 loss only", adversarial=False, takes_actions=True),
+                    "the GAN's generator without the adversarial loss (L2, + GDL from --gdl-start)", adversarial=False, takes_actions=True),
     "oh": ModelKind("gantree.models.oh2015", "OhConfig",
-                    "Oh et al. 2015 encoder, multiplicative action transform, decoder (L2)",
+                    "Oh et al. 2015 encoder, multiplicative action transform, decoder (L2, + GDL from --gdl-start)",
                     adversarial=False, takes_actions=True, crops=False),
 }
 """Name -> :class:`ModelKind` (config class, builder module, discriminator or not, actions or not, description)."""

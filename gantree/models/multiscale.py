@@ -69,8 +69,8 @@ class DiscriminatorConfig:
     """Shape and size of the multi-scale discriminator (its frame/action fields follow G's)."""
 
     feature_maps: tuple[tuple[int, ...], ...] = ((32,), (32, 64), (32, 64, 64))
-    """Channels of the convolutions of D_k, per scale (each followed by ReLU; 2x2 max-pool after
-    all but the first)."""
+    """Channels of the convolutions of D_k, per scale (each followed by ReLU; a 2x2 max-pool before
+    every convolution but the first)."""
     kernel_sizes: tuple[tuple[int, ...], ...] = ((3,), (3, 3), (5, 5, 5))
     fully_connected: tuple[tuple[int, ...], ...] = ((128,), (128,), (128,))
     """Hidden sizes of the fully connected layers of D_k before its single logit, per scale."""

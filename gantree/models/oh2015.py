@@ -27,7 +27,8 @@ Output, in the frame convention [-1, 1]:
 
 ``OhModel`` has the interface of ``MultiScaleGenerator`` (``cfg``, ``forward`` returning a list of
 per-scale predictions, here one, and ``sizes_for``), so the dynamics Trainer trains it unchanged
-with L2, including the multi-step (``horizon``) objective of Oh's curriculum.
+with L2 (and the GDL from ``--gdl-start`` on, as every kind; Oh et al. used L2 alone: ``--gdl-weight 0``),
+including the multi-step (``horizon``) objective of Oh's curriculum.
 """
 
 from __future__ import annotations

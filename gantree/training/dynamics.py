@@ -117,7 +117,7 @@ PRESETS: dict[str, Preset] = {
         crop=32,
         movement_threshold=100.0,
         lr_generator=4e-5,
-        lr_discriminator=2e-5,
+        lr_discriminator=2e-5,  # Adam (betas 0.5, 0.999) as the other presets; Mathieu et al. used SGD at 0.02
         bf16=True,
     ),
 }
@@ -530,7 +530,9 @@ class Trainer:
             print(f"{reason} at iteration {self.iteration + 1}: rolling back to iteration "
                   f"{self.good_state['iteration']} and halving the learning rates")
         rollbacks = self.rollbacks
-        self.load_state(self.good_state)  # the checkpoint's rates, too
+        # A copy: the optimisers keep the tensors they load, so the next steps would change the checkpoint's
+        # moments in place and a second rollback to it would bring back the diverged ones.
+        self.load_state(copy.deepcopy(self.good_state))  # the checkpoint's rates, too
         self.rollbacks = rollbacks
         self.rollbacks_since_checkpoint += 1
         for optimizer in (self.g_optimizer, self.d_optimizer):
