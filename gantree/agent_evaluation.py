@@ -233,25 +233,26 @@ def _load_evaluated_agent(loader: dict[str, Any], env: AtariEnv) -> Agent:
 
 def _play_in_workers(loader: dict[str, Any], cfg: EvaluateConfig, played: dict[int, dict[str, Any]],
                      video_path: Path | None, keep: Callable[[dict[str, Any]], None], progress: GameProgress) -> None:
-    """Play the games missing from ``played`` in ``cfg.workers`` processes, adding each in game order (so the
-    game log stays in order)."""
+    """Play the games missing from ``played`` in ``cfg.workers`` processes, adding each to the game log as it
+    ends (a stopped evaluation keeps every finished game; readers key the games by number)."""
     missing = [k for k in range(cfg.episodes) if k not in played]
     context = multiprocessing.get_context("spawn")  # safe whatever the parent has imported
     steps = context.Queue()  # the workers' games in progress, for the parent's bar or status lines
     every_s = progress.every_s if progress.enabled else None
     with futures.ProcessPoolExecutor(min(cfg.workers, len(missing)), mp_context=context, initializer=_init_worker,
                                      initargs=(loader, steps, every_s)) as pool:
-        games = [pool.submit(_worker_game, episode, cfg.seed, video_path) for episode in missing]
-        for game in games:
-            while not game.done():
-                try:
-                    progress.step(*steps.get(timeout=1.0))
-                except queue.Empty:
-                    pass
-            record = game.result()
-            played[record["episode"]] = record
-            keep(record)
-            progress.game_done(record)
+        pending = {pool.submit(_worker_game, episode, cfg.seed, video_path): episode for episode in missing}
+        while pending:
+            try:
+                progress.step(*steps.get(timeout=1.0))
+            except queue.Empty:
+                pass
+            for game in sorted((g for g in pending if g.done()), key=pending.get):
+                del pending[game]
+                record = game.result()
+                played[record["episode"]] = record
+                keep(record)
+                progress.game_done(record)
 
 
 AGENT_TABLE_HEADER = ("| game | agent | raw score (mean ± std) | s.e. | episodes | overrides | ms per decision |\n"

@@ -492,8 +492,9 @@ class EvalPlannerConfig:
     and depth it planned (same file by digest, planner, options and precision) from its values.npz instead of
     planning again, e.g. to score more --rule pairs in seconds; the others are planned."""
     export: Path | None = None
-    """Write the first --dynamics checkpoint here with its fitted rules stored as planning defaults (e.g.
-    pretrained/pong/planning.pt): the first --depth and its (w, tau) by default, and (w, tau) per depth."""
+    """Write the first --dynamics checkpoint here with its rules stored as planning defaults (e.g.
+    pretrained/pong/planning.pt): the first --depth and its (w, tau) by default, and (w, tau) per depth; the
+    rules fitted here, or the first --rule with --export-rule given."""
     export_rule: Literal["fitted", "given"] = "fitted"
     """The rule --export stores: the one fitted here, or the first --rule pair (a rule fitted elsewhere, e.g. on
     another model, with its figures measured here) at every depth."""

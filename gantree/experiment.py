@@ -330,11 +330,15 @@ def evaluate_step(exp: Experiment, planner: PlannerSpec) -> PipelineStep:
     # the cap the games were played with: the config's, else the protocol's, as evaluation.json records it
     expected["max_episode_steps"] = (exp.config.evaluate.max_episode_steps
                                      or resolve_protocol(exp.config.collect.protocol).max_episode_steps)
-    if model_files and exp.config.evaluate.bf16 is not None:  # a precision asked for: the games played in it
-        expected["dynamics_precision"] = "bf16" if exp.config.evaluate.bf16 else "fp32"
+    precision = None if not model_files or exp.config.evaluate.bf16 is None else (
+        "bf16" if exp.config.evaluate.bf16 else "fp32")  # a precision asked for: the games played in it
 
     def status() -> Status:
-        return _derived_status([out / "evaluation.json"], inputs, read_json(out / "evaluation.json"), expected)
+        recorded = read_json(out / "evaluation.json")
+        wanted = dict(expected)
+        if precision is not None and isinstance(recorded, dict) and "dynamics_precision" in recorded:
+            wanted["dynamics_precision"] = precision  # files from before it was recorded match any
+        return _derived_status([out / "evaluation.json"], inputs, recorded, wanted)
 
     def run(st: Status) -> None:
         from .agent_evaluation import evaluate_to_folder

@@ -68,9 +68,13 @@ def main(argv: list[str]) -> int:
     folders = [Path(f) for f in args.folders if (Path(f) / "evaluation.json").is_file()]
     rows = [agent_table_row(json.loads((f / "evaluation.json").read_text())) for f in folders]
     if args.write_md:
-        for folder, row in zip(folders, rows):
-            with writer_lock(folder, "agents_table --write-md"):
-                atomic_write_text(folder / "evaluation.md", AGENT_TABLE_HEADER + row + "\n")
+        try:
+            for folder, row in zip(folders, rows):
+                with writer_lock(folder, "agents_table --write-md"):
+                    atomic_write_text(folder / "evaluation.md", AGENT_TABLE_HEADER + row + "\n")
+        except GantreeError as error:  # another writer (an evaluation still running there), or a full disk
+            print(f"error: {error}", file=sys.stderr)
+            return 2
     if not rows:
         print("no evaluation.json in the folders given", file=sys.stderr)
         return 1

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -336,6 +337,9 @@ def test_a_run_killed_after_its_final_evaluation_logs_it_once(tmp_path):
     assert events("finishing") == events("straight") and [e for e in events("straight") if e[0] == "eval"] == [
         ("eval", 150)]
     assert (tmp_path / "finishing" / "summary.json").exists()
+    # A finished run extended to more agent steps keeps the final evaluation it made at 150.
+    short_run(tmp_path / "straight", **{**options, "agent_steps": 200}, resume=True)
+    assert [e for e in events("straight") if e[0] == "eval"] == [("eval", 150), ("eval", 200)]
 
 
 def test_a_run_resumed_to_more_agent_steps_keeps_its_exploration_schedule(tmp_path):
@@ -709,7 +713,7 @@ def test_evaluations_of_different_games_pool_into_one_row(pong_run, tmp_path):
 
 
 def test_evaluation_in_worker_processes(pong_run, tmp_path):
-    """--workers 2: every game played once, in order in episodes.jsonl, the scores of one process
+    """--workers 2: every game played once in episodes.jsonl (as each ends), the scores of one process
     (this tiny agent's Q-values are far from near-ties), the first game's video, and the oracle tree
     works in a worker."""
     one, _ = evaluate_in(pong_run, tmp_path / "one", episodes=3, epsilon=0.05, seed=2)
@@ -720,7 +724,7 @@ def test_evaluation_in_worker_processes(pong_run, tmp_path):
     with imageio.get_reader(tmp_path / "two" / "episode0.mp4", format="FFMPEG") as video:  # written by a worker
         assert sum(1 for _ in video.iter_data()) == two["lengths"][0]
     games = [json.loads(line) for line in (tmp_path / "two" / "episodes.jsonl").read_text().splitlines()[1:]]
-    assert [game["episode"] for game in games] == [0, 1, 2]
+    assert sorted(game["episode"] for game in games) == [0, 1, 2]
     oracle, _ = evaluate_in(pong_run, tmp_path / "oracle", episodes=2, planner="tree", dynamics="oracle",
                                    seed=2, workers=2, max_episode_steps=300)
     assert len(oracle["scores"]) == 2 and oracle["decisions"] == sum(oracle["lengths"])
@@ -735,9 +739,9 @@ def test_evaluation_in_worker_processes_shows_the_games_in_progress(pong_run, tm
 
     monkeypatch.setattr(progress, "LOG_EVERY_S", 0.0)  # status lines every second, not every minute
     evaluate_in(pong_run, tmp_path / "two", episodes=2, planner="tree", dynamics="oracle", seed=2, workers=2,
-                max_episode_steps=600, quiet=False)
+                max_episode_steps=1500, quiet=False)
     lines = capsys.readouterr().err.splitlines()
-    assert any(line.startswith("evaluate: 0 of 2 games done; game ") and ": step " in line for line in lines), lines
+    assert any(re.match(r"evaluate: [01] of 2 games done; game [01]: step [\d,]+, score ", line) for line in lines), lines
     assert any("2 of 2 games done; game 1 scored" in line for line in lines)
 
 

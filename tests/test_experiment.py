@@ -189,6 +189,11 @@ def test_experiment_with_pretrained_agent_and_model(tmp_path, capsys):
     assert status_of(lines, "evaluate tree-shipped-d1") == (
         "run: stale: made with other settings (dynamics_precision); making it again")
     assert status_of(lines, "evaluate dqn").startswith("skip: complete")
+    tree_json = out / "evaluation/tree-shipped-d1/evaluation.json"  # as written before the precision was recorded
+    older = {k: v for k, v in json.loads(tree_json.read_text()).items() if k != "dynamics_precision"}
+    tree_json.write_text(json.dumps(older))
+    assert main(["experiment", str(in_bf16), "--dry-run"]) == 0
+    assert status_of(step_lines(capsys.readouterr().out), "evaluate tree-shipped-d1").startswith("skip: complete")
     # A stopped evaluation whose settings have changed since is played again, not refused (no --overwrite here).
     dqn = out / "evaluation/dqn"
     (dqn / "evaluation.json").unlink()

@@ -527,6 +527,14 @@ def test_figure5_keeps_a_recorded_run_beside_other_runs_and_never_pools_protocol
     section = page[page.index('id="curves"'):page.index('id="plan"')]
     assert "2 (seed 0 repeated: other runs of one seed)" in row_with(section, "DQN", "seed 0:")
     assert row_with(section, "DQN, machado protocol", "seed 1: -19.0")
+    # figure5.py --keep-runs: each record and its kept copy are one run.
+    kept_out = tmp_path / "kept-out"
+    write_agent_run(tmp_path / "k" / "dqn0", 0, [-21.0, -18.0])
+    write_agent_run(tmp_path / "k" / "dqn1", 1, [-20.0, -17.0])
+    done = subprocess.run([sys.executable, str(script), str(tmp_path / "k" / "dqn0"), str(tmp_path / "k" / "dqn1"),
+                           "--out", str(kept_out), "--keep-runs"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert sorted(r.config.get("seed") for r in scan([kept_out]).runs) == [0, 1]
     labels = ["DQN + tree d=1 over oracle (real emulator, upper bound) (ties within 0.02)",
               "DQN + tree d=1 over copy (ties within 0.02)", "DQN + tree d=2 over gan (w 0.5, strict argmax)",
               "DQN, machado protocol", "DQN"]

@@ -256,11 +256,11 @@ def test_partial_games_pairs_with_the_dqn_by_env_seed(tmp_path, capsys):
 
 
 def test_every_committed_evaluation_md_is_the_row_of_its_evaluation_json(tmp_path, capsys):
-    """results/*/agents/*/evaluation.md is what the code renders from the evaluation.json beside it
+    """Every committed evaluation.md is what the code renders from the evaluation.json beside it
     (``scripts/agents_table.py --write-md`` writes them again); a stale one names itself."""
     from gantree.agent_evaluation import AGENT_TABLE_HEADER, agent_table_row
 
-    folders = sorted(path.parent for path in ROOT.glob("results/*/agents/*/evaluation.json"))
+    folders = sorted(path.parent for path in ROOT.glob("results/**/evaluation.json"))
     assert len(folders) > 50
     stale = [str(f.relative_to(ROOT)) for f in folders if (f / "evaluation.md").read_text()
              != AGENT_TABLE_HEADER + agent_table_row(json.loads((f / "evaluation.json").read_text())) + "\n"]

@@ -470,7 +470,7 @@ def _common_finals(group: list[AgentRun]) -> list[dict[str, Any]]:
     shared = shared_steps(group)
     if not shared:
         return [run.evals[-1] for run in group]
-    return [next(e for e in run.evals if int(e["agent_steps"]) == shared[-1]) for run in group]
+    return [[e for e in run.evals if int(e["agent_steps"]) == shared[-1]][-1] for run in group]
 
 
 def _run_provenance(run: AgentRun) -> dict[str, Any]:

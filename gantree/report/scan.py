@@ -281,11 +281,15 @@ def scan(inputs: list[Path]) -> Found:
 
 def _recorded_folders(run: AgentRun) -> set[Path]:
     """Where the run folder a curves.json record names may lie: as recorded (from where figure5.py ran,
-    or absolute), or relative to a folder above the curves.json."""
+    or absolute), relative to a folder above the curves.json, or as ``figure5.py --keep-runs`` copied it
+    (``runs/<name>`` beside the curves.json)."""
     recorded = run.folder.expanduser()
-    if recorded.is_absolute() or run.source is None:
+    if run.source is None:
         return {recorded.resolve()}
-    return {recorded.resolve()} | {(above / recorded).resolve() for above in run.source.resolve().parents}
+    kept = (run.source.parent / "runs" / recorded.name).resolve()
+    if recorded.is_absolute():
+        return {recorded.resolve(), kept}
+    return {recorded.resolve(), kept} | {(above / recorded).resolve() for above in run.source.resolve().parents}
 
 
 def _add(found: Found, path: Path, parse) -> None:

@@ -18,7 +18,6 @@ from ..checkpoints import (  # noqa: F401  (re-exported: the trainers' one impor
     CHECKPOINT_FORMAT,
     REQUIRED_FIELDS,
     CheckpointError,
-    checkpoint_file,
     latest_checkpoint,
     load_checkpoint,
     save_checkpoint,
@@ -72,8 +71,9 @@ def set_rng_state(state: dict[str, Any], generator: np.random.Generator) -> None
 
 def tensorboard_writer(out: Path, resumed_at: int | None = None):
     """A TensorBoard writer for a run folder's ``tensorboard/`` (tensorboard is a dependency). A run
-    resumed from the checkpoint at step ``resumed_at`` hides the points its earlier process wrote after it
-    (TensorBoard's purge step), as metrics.jsonl drops them."""
+    resumed from the checkpoint at step ``resumed_at`` hides the points its earlier process wrote at later
+    steps (TensorBoard's purge step); points at that step itself stay (those before the checkpoint are
+    among them), so one made again there shows beside the first."""
     from torch.utils.tensorboard import SummaryWriter  # here: a second of imports, paid only by runs that log
 
     return SummaryWriter(str(Path(out) / "tensorboard"), purge_step=None if resumed_at is None else resumed_at + 1)

@@ -304,7 +304,9 @@ def _resume(trainer: Trainable, spec: RunSpec, checkpoint: Path, digests: dict[s
             print(f"{out}: run already finished at {unit} {trainer.done:,}; nothing to do ({spec.finish_hint})")
         return json.loads((out / "summary.json").read_text())
     if trainer.writes:
-        if records is None:  # a checkpoint from before 2026-12-24: the records by step
+        if records is None or (out / "summary.json").exists():
+            # A checkpoint from before 2026-12-24, or a finished run extended: its final evaluation, logged after
+            # the last checkpoint, is not made again; the records by step.
             drop_records_after(out / "metrics.jsonl", spec.unit, trainer.done)
         else:  # exactly those written before it (a final evaluation logged after it is made again)
             keep_records(out / "metrics.jsonl", records)
