@@ -235,16 +235,21 @@ READ_IMAGES = ("figure3.png", "figure4.png", "rollout.gif", "plan.png")
 """The images a report embeds; of the other files it reads only JSON (``.json``, ``.jsonl``)."""
 
 
+def _is_read(path: Path) -> bool:
+    return path.suffix in (".json", ".jsonl") or path.name in READ_IMAGES
+
+
 def report_inputs(inputs: list[Path]) -> list[Path]:
     """Every file under ``inputs`` that the report may read: a page older than any of them is stale."""
-    return [p for p in _files(inputs) if p.suffix in (".json", ".jsonl") or p.name in READ_IMAGES]
+    return [p for p in _files(inputs) if _is_read(p)]
 
 
 def scan(inputs: list[Path]) -> Found:
     """Find and parse the report's inputs under ``inputs``; never raises for a malformed file."""
-    found = Found(read=len(report_inputs(inputs)))
+    files = _files(inputs)  # walked once: the files parsed and the count of those read
+    found = Found(read=sum(map(_is_read, files)))
     figure_sets: dict[Path, FigureSet] = {}
-    for path in _files(inputs):
+    for path in files:
         name = path.name
         if name == "metrics.json":
             _add(found, path, _prediction)
