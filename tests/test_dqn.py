@@ -742,7 +742,7 @@ def test_evaluation_in_worker_processes_shows_the_games_in_progress(pong_run, tm
                 max_episode_steps=1500, quiet=False)
     lines = capsys.readouterr().err.splitlines()
     assert any(re.match(r"evaluate: [01] of 2 games done; game [01]: step [\d,]+, score ", line) for line in lines), lines
-    assert any("2 of 2 games done; game 1 scored" in line for line in lines)
+    assert any(re.match(r"evaluate: 2 of 2 games done; game [01] scored ", line) for line in lines)  # as they end
 
 
 def test_training_with_the_tree_planner(tmp_path):
