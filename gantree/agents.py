@@ -33,6 +33,7 @@ their roots in one call (playing games with them: :mod:`gantree.playing`; traini
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -53,7 +54,7 @@ from .planning.rule import PLANNING_DEFAULTS, check_depth, describe_rule, planni
 from .shipped import resolve_model_path, shipped_path
 
 __all__ = ["PLANNERS", "PLANNING_DEFAULTS", "Agent", "AgentBatch", "History", "build_planner", "load_agent",
-           "planning_settings", "resolve_dynamics"]
+           "planning_settings", "resolve_dynamics", "trained_gamma"]
 
 
 class History:
@@ -391,9 +392,20 @@ def qnet_from_state(state: dict[str, Any], path: Path | str = "checkpoint") -> Q
     return qnet.eval()
 
 
+def trained_gamma(state: dict[str, Any], default: float = 0.99) -> float:
+    """The discount an agent checkpoint was trained with (its train config's ``gamma``), else ``default``."""
+    try:
+        gamma = json.loads(state["train_config"])["gamma"]
+    except (KeyError, TypeError, ValueError):
+        return default
+    # gamma 0 trains a one-step agent, but a planner's discount must be positive: such an agent plans at default.
+    return float(gamma) if isinstance(gamma, int | float) and 0.0 < gamma <= 1.0 else default
+
+
 def load_agent(path: str | Path, planner: str | None = None, depth: int | None = None, dynamics=None, env=None,
                epsilon: float = 0.0, seed: int | None = None, tie_tolerance: float | None = None,
-               blend: float | None = None, device: str | torch.device = "auto", **options) -> Agent:
+               blend: float | None = None, device: str | torch.device = "auto", gamma: float | None = None,
+               **options) -> Agent:
     """An :class:`Agent` from an agent checkpoint (a run folder, its ``model.pt`` or a ``ckpt-*.pt``).
 
     Args:
@@ -412,6 +424,9 @@ def load_agent(path: str | Path, planner: str | None = None, depth: int | None =
             (default: the checkpoint's, else 1, the tree alone; see ``TreeSearchConfig.blend``).
         device: where the Q-network and a learned model loaded from a path run: ``auto`` (a CUDA GPU when
             present, else the CPU), ``cpu`` or ``cuda``.
+        gamma: the planner's discount per agent step (default: the one the agent was trained with, from its
+            checkpoint's train config; 0.99 where it records none): it weighs path rewards and the gamma^d of
+            the leaves, so a decision rule fitted for this agent is applied at the discount it was fitted at.
         options: the planner's own, e.g. ``simulations=64`` for MCTS (see ``MCTSConfig``).
     """
     device = resolve_device(device)
@@ -437,6 +452,8 @@ def load_agent(path: str | Path, planner: str | None = None, depth: int | None =
             options[name] = [resolve_dynamics(m, env, qnet.cfg, game, planner, device=device) for m in options[name]]
             for member in options[name]:
                 check_value_reader(member, path)
-    search = build_planner(qnet, planner, depth, dynamics, env, game, tie_tolerance=tie_tolerance, blend=blend,
-                           **options)
+    if gamma is None:
+        gamma = trained_gamma(state)
+    search = build_planner(qnet, planner, depth, dynamics, env, game, gamma=gamma, tie_tolerance=tie_tolerance,
+                           blend=blend, **options)
     return Agent(qnet, search, epsilon=epsilon, rng=np.random.default_rng(seed), settings=settings)

@@ -24,9 +24,9 @@ from .files import atomic_write_json, atomic_write_text
 from .locks import output_lock
 from .metrics import MAX_DB, cap_db, frame_metrics, psnr, sharpness_difference, summarise
 from .models.dynamics import CopyLastDynamics, open_loop_rollout
-from .models.kinds import SHUFFLED  # noqa: F401  (re-exported)
+from .models.kinds import SHUFFLED
 from .progress import progress_bar
-from .provenance import command_line, git_revision  # noqa: F401  (git_revision: re-exported)
+from .provenance import command_line, git_revision
 
 
 @dataclass

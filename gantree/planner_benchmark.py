@@ -43,13 +43,21 @@ import shutil
 import sys
 import time
 from collections.abc import Iterable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .agents import Agent, build_planner, check_value_reader, load_agent, qnet_from_state, resolve_dynamics
+from .agents import (
+    Agent,
+    build_planner,
+    check_value_reader,
+    load_agent,
+    qnet_from_state,
+    resolve_dynamics,
+    trained_gamma,
+)
 from .benchmark_table import markdown_table
 from .checkpoints import load_checkpoint, save_checkpoint
 from .configs import EvalPlannerConfig
@@ -108,8 +116,9 @@ class StateSetConfig:
     """Up to this many random no-op frames at each reset."""
     max_game_steps: int = 5000
     """Cut a game after this many agent steps (Breakout's trees can stall without serving)."""
-    gamma: float = 0.99
-    """Discount of the oracle tree's path rewards and leaves."""
+    gamma: float | None = None
+    """Discount of the oracle tree's path rewards and leaves (``None``: the agent's own, from its train
+    config; recorded resolved in the set's meta.json, and every planner scored on the set plans at it)."""
     behaviour: str | None = None
     """The play that visits the states: ``None``, the agent's epsilon-greedy DQN; or a model (a dynamics
     checkpoint, ``copy`` or ``oracle``) the agent plans over with the tree at that model's planning
@@ -222,6 +231,8 @@ def make_states(cfg: StateSetConfig, out: Path, progress: bool = True) -> StateS
     greedy_agent = load_agent(cfg.agent)
     if greedy_agent.settings is None:
         raise UsageError(f"{cfg.agent}: the agent checkpoint records no env settings")
+    if cfg.gamma is None:
+        cfg = replace(cfg, gamma=trained_gamma(load_checkpoint(model_file(cfg.agent, "agent"), kind="agent")))
     settings = evaluation_settings(greedy_agent.settings, cfg.protocol, cfg.max_game_steps, cfg.noop_max)
     env = AtariEnv(settings)
     qnet = greedy_agent.qnet

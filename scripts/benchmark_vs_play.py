@@ -9,7 +9,8 @@ per pair, the held-out regret (x the DQN's) and override rate offline, and the s
 and the override rate in play; then, per game and protocol, Spearman's rank correlation between the regret
 and the gain over those rows (a benchmark that predicts play has it strongly negative). Within one game and
 protocol each rule is one point, measured against one DQN row; rows of other protocols are not pooled (a rule
-played under two protocols would count twice with one regret).
+played under two protocols would count twice with one regret), nor are regrets measured on state sets of
+another protocol (a sticky-action set's regrets and a paper-protocol set's are not on one scale).
 """
 
 from __future__ import annotations
@@ -117,13 +118,30 @@ def same_games_mean(played: dict, dqn: dict) -> float:
     return float(sum(dqn["scores"][dqn_seeds.index(seed)] for seed in seeds) / len(seeds))
 
 
+EXACT_UP_TO = 8
+"""Points up to which the permutation p-value enumerates every ordering (8! = 40,320); above, 100,000 random
+orderings of a fixed generator estimate it."""
+
+
 def spearman_exact(x, y) -> tuple[float, float]:
-    """Spearman's rho of ``x`` and ``y`` and its exact two-sided permutation p-value (every ordering of ``y``:
-    the t approximation of scipy's is far off at a handful of points, e.g. p = 0 for rho = 1 over 3)."""
+    """Spearman's rho of ``x`` and ``y`` and its two-sided permutation p-value: exact over every ordering of ``y``
+    up to :data:`EXACT_UP_TO` points (the t approximation of scipy's is far off at a handful of points, e.g.
+    p = 0 for rho = 1 over 3), sampled above."""
     rho = float(stats.spearmanr(x, y).statistic)
     ranks_x, ranks_y = stats.rankdata(x), stats.rankdata(y)
-    perms = [float(np.corrcoef(ranks_x, np.asarray(order))[0, 1]) for order in itertools.permutations(ranks_y)]
-    return rho, float(np.mean([abs(r) >= abs(rho) - 1e-12 for r in perms]))
+    if len(ranks_y) <= EXACT_UP_TO:
+        orders = np.array(list(itertools.permutations(ranks_y)))
+    else:
+        orders = np.random.default_rng(0).permuted(np.tile(ranks_y, (100_000, 1)), axis=1)
+    # Pearson's r of the ranks with every ordering at once (each ordering has the same mean and spread)
+    centred_x, centred = ranks_x - ranks_x.mean(), orders - ranks_y.mean()
+    perms = centred @ centred_x / (np.linalg.norm(centred_x) * np.linalg.norm(ranks_y - ranks_y.mean()))
+    return rho, float(np.mean(np.abs(perms) >= abs(rho) - 1e-12))
+
+
+def state_protocol(states: str) -> str:
+    """The protocol of the play a pair's state set was collected from (its label says "sticky" for machado)."""
+    return "machado" if "sticky" in states else "paper"
 
 
 def main() -> None:
@@ -136,7 +154,7 @@ def main() -> None:
             played, dqn = evaluation(game, folder), evaluation(game, dqn_folder)
             dqn_mean = same_games_mean(played, dqn)
             gain = played["score_mean"] - dqn_mean
-            by_game.setdefault((game, protocol), []).append((figures["regret_ratio"], gain))
+            by_game.setdefault((game, protocol, state_protocol(states)), []).append((figures["regret_ratio"], gain))
             rate = played.get("override_rate")
             sem = stats.sem(played["scores"])  # older files do not record it
             distinct = played.get("distinct_games", "not counted")
@@ -145,14 +163,16 @@ def main() -> None:
                 f"| {protocol} | {played['episodes']} ({distinct}) | {played['score_mean']:.1f} ({sem:.1f}) "
                 f"| {dqn_mean:.1f} | {gain:+.1f} | {'-' if rate is None else f'{100 * rate:.1f}%'} |")
     print("\n".join(lines) + "\n")
-    for (game, protocol), points in by_game.items():
+    for (game, protocol, states), points in by_game.items():
+        where = f"{game}, {protocol}, regrets on {'sticky-action' if states == 'machado' else 'paper-protocol'} states"
         if len(points) < 3:
-            print(f"- {game}, {protocol}: {len(points)} row{'s' * (len(points) > 1)}, too few for a rank correlation")
+            print(f"- {where}: {len(points)} row{'s' * (len(points) > 1)}, too few for a rank correlation")
             continue
         regret, gain = zip(*points)
         rho, p = spearman_exact(regret, gain)
-        print(f"- {game}, {protocol}: Spearman rho(regret, gain) = {rho:.2f} over {len(points)} rules "
-              f"(exact two-sided p = {p:.2f})")
+        exact = "exact" if len(points) <= EXACT_UP_TO else "sampled"
+        print(f"- {where}: Spearman rho(regret, gain) = {rho:.2f} over {len(points)} rules "
+              f"({exact} two-sided p = {p:.2f})")
 
 
 if __name__ == "__main__":

@@ -80,8 +80,10 @@ def compare(a: Played, b: Played) -> dict:
                          "compare games played alike")
     difference = float(a.scores.mean() - b.scores.mean())
     combined = float(np.hypot(a.sem, b.sem))
-    result = {"difference": difference, "combined_sem": combined,
-              "welch_p": float(stats.ttest_ind(a.scores, b.scores, equal_var=False).pvalue),
+    constant = a.scores.std() == 0 and b.scores.std() == 0  # e.g. two rows of all-21 Pong games
+    result = {"difference": difference, "combined_sem": combined, "no_variance": bool(constant),
+              # Welch's t is 0/0 without variance in either row: no test rather than nan
+              "welch_p": None if constant else float(stats.ttest_ind(a.scores, b.scores, equal_var=False).pvalue),
               "mann_whitney_p": float(stats.mannwhitneyu(a.scores, b.scores, alternative="two-sided").pvalue)}
     by_seed = dict(zip(b.env_seeds, b.scores, strict=True))
     pairs = [(score, by_seed[seed]) for seed, score in zip(a.env_seeds, a.scores, strict=True) if seed in by_seed]
@@ -111,9 +113,14 @@ def main(argv: list[str]) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     print(f"A {describe(a)}\nB {describe(b)}")
-    ratio = result["difference"] / result["combined_sem"] if result["combined_sem"] > 0 else float("nan")
-    print(f"A - B: {result['difference']:+,.1f} ({ratio:+.1f} combined s.e.); Welch p = {result['welch_p']:.3g}, "
-          f"Mann-Whitney p = {result['mann_whitney_p']:.3g}")
+    if result["no_variance"]:  # no noise to weigh the difference by: said, not printed as nan
+        x, y = a.scores[0], b.scores[0]
+        same = f"both rows score {x:g}" if x == y else f"A scores {x:g} and B {y:g}"
+        print(f"A - B: {result['difference']:+,.1f}: {same} in every game (no variance): no standard error or "
+              f"Welch test to weigh the difference by; Mann-Whitney p = {result['mann_whitney_p']:.3g}")
+    else:
+        print(f"A - B: {result['difference']:+,.1f} ({result['difference'] / result['combined_sem']:+.1f} combined "
+              f"s.e.); Welch p = {result['welch_p']:.3g}, Mann-Whitney p = {result['mann_whitney_p']:.3g}")
     for played in (a, b):
         if played.distinct is not None and played.distinct < len(played.scores):
             print(f"caution: {played.folder} holds {played.distinct} distinct games of {len(played.scores)}; the "

@@ -113,6 +113,42 @@ def table(rows: list[dict]) -> str:
     return head + "\n".join(lines) + "\n"
 
 
+ROW_FIELDS = ("dynamics", "depth", "values", "q_scale", "fitted")
+"""What :func:`gate_row` reads of a benchmark row (and ``fitted``'s blend and tie_tolerance); a copy row is
+skipped, so only its first two are read."""
+
+
+def benchmark_field(bench, key: str, bench_file: Path):
+    """``bench[key]``, or a one-line UsageError naming the field a hand-edited or foreign json lacks."""
+    try:
+        return bench[key]
+    except (KeyError, TypeError, IndexError):
+        raise UsageError(f"{bench_file}: not a finished eval-planner benchmark (no {key!r})") from None
+
+
+def gated_rows(bench, values, bench_file: Path, values_file: Path) -> list[tuple[dict, np.ndarray]]:
+    """The benchmark's rows over a model (not copy-last) with their root values, each field checked up front so
+    that malformed input is a one-line UsageError rather than a KeyError part way through."""
+    rows = benchmark_field(bench, "rows", bench_file)
+    if not isinstance(rows, list) or not all(isinstance(row, dict) for row in rows):
+        raise UsageError(f"{bench_file}: not a finished eval-planner benchmark (its rows are not a list of rows)")
+    kept = []
+    for k, row in enumerate(rows):
+        for key in ROW_FIELDS[:2]:  # every row's depth is needed (the oracle's labels), the rest of kept rows only
+            benchmark_field(row, key, f"{bench_file} row {k}")
+        if row["dynamics"] == "copy":
+            continue
+        for key in ROW_FIELDS[2:]:
+            benchmark_field(row, key, f"{bench_file} row {k}")
+        for key in ("blend", "tie_tolerance"):
+            benchmark_field(row["fitted"], key, f"{bench_file} row {k} fitted")
+        if row["values"] not in getattr(values, "files", ()):  # a .npy (one array) names none
+            raise UsageError(f"{values_file} holds no values {row['values']!r} (row {k} of {bench_file}, "
+                             f"{row['dynamics']} at depth {row['depth']}): not this benchmark's values")
+        kept.append((row, values[row["values"]].astype(np.float64)))
+    return kept
+
+
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--benchmark", type=Path, required=True, help="a gantree eval-planner --out folder")
@@ -130,16 +166,17 @@ def main(argv: list[str]) -> int:
             values = np.load(values_file)
         except (OSError, ValueError) as error:
             raise UsageError(f"{args.benchmark}: not a finished eval-planner folder ({error})") from None
-        folder = args.states or Path(bench["states"])
-        depths = sorted({row["depth"] for row in bench["rows"]})
+        folder = args.states or Path(benchmark_field(bench, "states", bench_file))
+        kept = gated_rows(bench, values, bench_file, values_file)
+        depths = sorted({row["depth"] for row in benchmark_field(bench, "rows", bench_file)})
+        sizes = (benchmark_field(bench, "fit_states", bench_file), benchmark_field(bench, "test_states", bench_file))
         states = select_states(load_states(folder), int(bench.get("every", 1)), depths, folder)
         made = bench.get("state_meta") or {}
         if {k: made.get(k) for k in STATE_IDENTITY} != {k: states.meta.get(k) for k in STATE_IDENTITY} or \
-                (len(states.split("fit")), len(states.split("test"))) != (bench["fit_states"], bench["test_states"]):
+                (len(states.split("fit")), len(states.split("test"))) != sizes:
             raise UsageError(f"{folder} is not the state set the benchmark {args.benchmark} was measured on "
                              f"(its meta or size differs): give that set with --states")
-        rows = [gate_row(row, values[row["values"]].astype(np.float64), states, row["depth"], args.min_override)
-                for row in bench["rows"] if row["dynamics"] != "copy"]
+        rows = [gate_row(row, row_values, states, row["depth"], args.min_override) for row, row_values in kept]
     except GantreeError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -6,7 +6,7 @@
 import sys
 from pathlib import Path
 
-from gantree.errors import UsageError
+from gantree.errors import GantreeError, UsageError
 from gantree.training.checkpoint import load_checkpoint, save_checkpoint
 from gantree.training.dynamics import generator_only
 
@@ -27,6 +27,6 @@ def main(argv: list[str]) -> int:
 if __name__ == "__main__":
     try:
         sys.exit(main(sys.argv[1:]))
-    except UsageError as error:
+    except GantreeError as error:  # a UsageError, or load_checkpoint's CheckpointError for a missing file
         print(f"export_model: error: {error}", file=sys.stderr)
         sys.exit(2)

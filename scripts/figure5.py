@@ -16,9 +16,10 @@ import argparse
 import json
 import shutil
 from pathlib import Path
+from types import SimpleNamespace
 
 from gantree.files import atomic_write_text
-from gantree.report.plots import PLOT_DPI, curve_figure
+from gantree.report.plots import PLOT_DPI, curve_figure, shared_steps
 from gantree.report.scan import game_key, scan
 
 
@@ -63,15 +64,29 @@ def summary_table(records: list[dict]) -> list[str]:
     return summary
 
 
+def last_shared(group: list[dict]) -> tuple[list[dict], int | None]:
+    """Each record's evaluation at the last agent step every record of ``group`` reached (the plot's and the
+    report's), and that step where some seed went further (None where all stop there); each one's last where
+    their schedules never meet."""
+    shared = shared_steps([SimpleNamespace(evals=r["evaluations"]) for r in group])  # it reads run.evals alone
+    if not shared:
+        return [r["evaluations"][-1] for r in group], None
+    finals = [[e for e in r["evaluations"] if int(e["agent_steps"]) == shared[-1]][-1] for r in group]
+    beyond = any(int(r["evaluations"][-1]["agent_steps"]) != shared[-1] for r in group)
+    return finals, shared[-1] if beyond else None
+
+
 def aggregate_table(records: list[dict]) -> list[str]:
-    """One row per game and agent: the means over its seeds."""
+    """One row per game and agent: the means over its seeds (the last evaluation's at one agent step)."""
     aggregate = ["| game | agent | seeds | last evaluation, mean over seeds (each seed) | "
                  "mean of all evaluations, mean over seeds (each seed) |", "|---|---|---|---|---|"]
     for game, agent in sorted({(r["game"], r["agent"]) for r in records}):
         group = [r for r in records if r["game"] == game and r["agent"] == agent]
-        last = [r["evaluations"][-1]["score_mean"] for r in group]
+        finals, step = last_shared(group)  # a seed still training would mix budgets into the mean
+        last = [e["score_mean"] for e in finals]
+        at = "" if step is None else f" at {step:,} agent steps"
         overall = [mean_of_evaluations(r) for r in group]
-        aggregate.append(f"| {game} | {agent} | {len(group)} | {sum(last) / len(last):.1f} "
+        aggregate.append(f"| {game} | {agent} | {len(group)} | {sum(last) / len(last):.1f}{at} "
                          f"({', '.join(f'{x:.1f}' for x in last)}) | {sum(overall) / len(overall):.2f} "
                          f"({', '.join(f'{x:.2f}' for x in overall)}) |")
     return aggregate

@@ -5,7 +5,9 @@
 Prints one line per finished game (score, length, cut at the cap or not, override rate) and the mean of
 both rows over those games. The games are paired by env seed (game k of an evaluation with ``--seed S`` resets
 with env seed S + k; a pooled DQN row lists its games' env seeds), so the two rows' games are played from the
-same start; a game the DQN row did not play is an error naming its env seed.
+same start; a game the DQN row did not play is an error naming its env seed. A DQN row played under other
+conditions (game, protocol, no-op limit, epsilon, step cap: compare_agents.py's) is refused: its env seeds start
+other games.
 """
 
 from __future__ import annotations
@@ -17,9 +19,34 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # its sibling compare_agents.py, also when loaded by path
+from compare_agents import CONDITIONS, Played, read_played  # noqa: E402
+
+
+def log_lines(folder: Path) -> list[str]:
+    """The lines of the game log of ``folder``, or a one-line ValueError."""
+    try:
+        return (folder / "episodes.jsonl").read_text().splitlines()
+    except FileNotFoundError:
+        raise ValueError(f"{folder} holds no game log (episodes.jsonl)") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise ValueError(f"{folder / 'episodes.jsonl'}: not a game log of gantree evaluate ({error})") from None
+
+
+def log_settings(folder: Path) -> dict:
+    """The settings line at the head of the game log of ``folder``, or a one-line ValueError."""
+    lines = log_lines(folder)
+    try:
+        head = json.loads(lines[0])["settings"]
+    except (IndexError, ValueError, KeyError, TypeError):
+        head = None
+    if not isinstance(head, dict):
+        raise ValueError(f"{folder / 'episodes.jsonl'}: no settings line (not a game log of gantree evaluate)")
+    return head
+
 
 def finished_games(folder: Path) -> dict[int, dict]:
-    lines = (folder / "episodes.jsonl").read_text().splitlines()[1:]
+    lines = log_lines(folder)[1:]
     games = {}
     for line in lines:
         try:
@@ -32,15 +59,22 @@ def finished_games(folder: Path) -> dict[int, dict]:
 
 def row_seed(folder: Path) -> int:
     """The ``--seed`` of a (partial) evaluation: its game log's settings line."""
-    head = json.loads((folder / "episodes.jsonl").read_text().splitlines()[0])
-    return int(head["settings"].get("seed", 0))
+    return int(log_settings(folder).get("seed", 0))
 
 
-def dqn_scores_by_seed(folder: Path) -> dict[int, float]:
-    """A finished DQN row's scores by env seed (a pooled row's ``games`` are its env seeds)."""
-    data = json.loads((folder / "evaluation.json").read_text())
-    seeds = data.get("games") or [int(data.get("seed", 0)) + k for k in range(len(data["scores"]))]
-    return dict(zip(seeds, data["scores"], strict=True))
+def check_alike(folder: Path, dqn: Played) -> None:
+    """A one-line ValueError where the DQN row's games were played otherwise than the row's (compare_agents.py's
+    checks: the game and protocol, and each of its CONDITIONS where both record it)."""
+    head = log_settings(folder)
+    env = head.get("settings") if isinstance(head.get("settings"), dict) else {}
+    mine = {"game": env.get("game"), "protocol": env.get("protocol"), "noop_max": head.get("noop_max"),
+            "epsilon": head.get("epsilon"), "max_episode_steps": env.get("max_episode_steps")}
+    theirs = {"game": dqn.game, "protocol": dqn.protocol, **dqn.conditions}
+    differ = [f"{key} {mine[key]} / {theirs[key]}" for key in ("game", "protocol", *CONDITIONS)
+              if mine[key] is not None and theirs[key] is not None and mine[key] != theirs[key]]
+    if differ:
+        raise ValueError(f"{folder} and {dqn.folder} were played under other conditions ({', '.join(differ)}): "
+                         "their env seeds start other games")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -48,9 +82,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("row", type=Path)
     parser.add_argument("--dqn", type=Path, default=None, help="a finished DQN row (evaluation.json) to compare with")
     args = parser.parse_args(argv)
-    games = finished_games(args.row)
-    seed = row_seed(args.row)
-    dqn = dqn_scores_by_seed(args.dqn) if args.dqn else None
+    try:
+        games = finished_games(args.row)
+        seed = row_seed(args.row)
+        dqn = None
+        if args.dqn:
+            played = read_played(args.dqn)
+            check_alike(args.row, played)
+            dqn = dict(zip(played.env_seeds, played.scores.tolist(), strict=True))
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     missing = [seed + k for k in sorted(games) if dqn is not None and seed + k not in dqn]
     if missing:
         print(f"error: {args.dqn} holds no game of env seed {missing[0]} (game {missing[0] - seed} of {args.row})",

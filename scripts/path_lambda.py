@@ -53,6 +53,12 @@ LAMBDAS = (0.0, 0.25, 0.5, 0.75, 1.0)
 DEPTH = 2
 
 
+def past_frames(frames: np.ndarray, q_history: int) -> np.ndarray:
+    """The last ``q_history - 1`` of a state's real frames: the Q-network's input before a predicted frame."""
+    keep = q_history - 1
+    return frames[len(frames) - keep:]  # explicit: frames[-keep:] would be every frame at keep 0
+
+
 def plan_paths(states, qnet, dynamics: str, agent_file: str, bf16: bool) -> dict[str, np.ndarray]:
     """Per state: the tree's leaf values float64 [S, A, A] and the depth-1 nodes' V1 float64 [S, A]."""
     name, _, search = benchmark_planner(states, qnet, BenchmarkedSearch(dynamics, DEPTH, bf16=bf16), Path(agent_file))
@@ -66,7 +72,7 @@ def plan_paths(states, qnet, dynamics: str, agent_file: str, bf16: bool) -> dict
         if plan.value_mode != "q":
             raise UsageError(f"{dynamics} predicts rewards: this script scores the nodes by Q alone (value mode q)")
         leaves[s] = plan.leaf_values.view(actions, actions).numpy()
-        history = torch.from_numpy(states.frames[s][-(search.config.q_history - 1):])
+        history = torch.from_numpy(past_frames(states.frames[s], search.config.q_history))
         stacks = torch.cat([history[None].expand(actions, *history.shape), plan.first_frames[:, None]], dim=1)
         first[s] = search.inputs.q(stacks, predicted=True).double().amax(dim=1).numpy()
         seconds.append(plan.seconds)

@@ -781,6 +781,20 @@ class FakeDynamics:
         return Step(frames[:, -1].clone())
 
 
+def test_load_agent_plans_at_the_discount_the_agent_was_trained_with(tmp_path, pong_run):
+    """A rule fitted for an agent weighs gamma^d at that agent's gamma: load_agent reads it from the checkpoint."""
+    assert load_agent(pong_run, planner="tree", dynamics="copy").planner.config.gamma == 0.99
+    state = load_checkpoint(pong_run / "model.pt", kind="agent")
+    train_config = json.loads(state["train_config"])
+    state["train_config"] = json.dumps({**train_config, "gamma": 0.9})
+    torch.save(state, tmp_path / "model.pt")
+    assert load_agent(tmp_path / "model.pt", planner="tree", dynamics="copy").planner.config.gamma == 0.9
+    assert load_agent(tmp_path / "model.pt", planner="tree", dynamics="copy", gamma=0.5).planner.config.gamma == 0.5
+    del state["train_config"]
+    torch.save(state, tmp_path / "model.pt")
+    assert load_agent(tmp_path / "model.pt", planner="tree", dynamics="copy").planner.config.gamma == 0.99
+
+
 @pytest.mark.parametrize(
     "options,message",
     [
@@ -792,6 +806,8 @@ class FakeDynamics:
         (dict(planner="mcts"), "planner 'mcts' needs dynamics"),
         (dict(planner="tree", dynamics="copy", simulations=8), "the tree planner takes no option simulations"),
         (dict(simulations=8), "the DQN alone takes no option simulations"),
+        (dict(depth=3), "the DQN alone takes no option depth"),
+        (dict(tie_tolerance=0.5, blend=0.5), "the DQN alone takes no option tie_tolerance, blend"),
         (dict(planner="mcts", dynamics="copy", simulations=0), "simulations must be an integer >= 1"),
         (dict(dynamics="copy"), "without a planner"),
         (dict(planner="tree", dynamics=FakeDynamics(frame_shape=(64, 64))), r"frames \(64, 64\), the agent on frames \(84, 84\)"),
@@ -830,6 +846,7 @@ def test_agent_and_evaluation_errors(pong_run):
         (dict(frame_size="big"), "--frame-size"),
         (dict(game="pongg"), "unknown game"),
         (dict(buffer_agent_steps=10**9, frame_size="full"), "lower --buffer-agent-steps"),
+        (dict(planner="consensus"), "--planner consensus plans over several models"),
     ],
 )
 def test_train_agent_errors(tmp_path, options, message):

@@ -181,6 +181,7 @@ def test_state_set_holds_real_labelled_states(pong_states):
     assert states.frames.shape == (24, 4, 84, 84) and states.frames.dtype == np.uint8
     assert states.actions.shape == (24, 3) and states.q.shape == (24, 6) and states.oracle[1].shape == (24, 6)
     assert sorted(set(states.game.tolist())) == [0, 1, 2, 3]
+    assert states.meta["config"]["gamma"] == 0.99  # the agent's own discount, recorded resolved
     assert len(states.split("fit")) == len(states.split("test")) == 12
     # The stored Q is the agent's on the stored frames.
     qnet = load_agent(PONG_DQN).qnet

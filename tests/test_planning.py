@@ -500,6 +500,8 @@ def test_bad_inputs():
         two_actions.plan(blank_history())
     with pytest.raises(UsageError, match=r"past actions \[7\] are out of range 0..2"):
         two_actions.plan(blank_history(), actions=[7])
+    with pytest.raises(UsageError, match=r"a history's past actions must be \[J\], got shape \(2, 1\)"):
+        two_actions.plan(blank_history(), actions=[[1], [2]])  # a batch's actions: not one long history
 
 
 

@@ -561,3 +561,29 @@ def test_planner_benchmarks_are_found_by_content_and_tabled_as_their_markdown(tm
     assert fitted[2] == "fitted: w 0.5, tau 0" and fitted[4].endswith("(0.92x)")
     empty = build_report([tmp_path / "bench" / "other.json"], tmp_path / "r2.html").read_text()
     assert "not available: planner benchmarks (benchmark.json)" in empty
+
+
+def test_figure5s_aggregate_compares_the_seeds_at_one_agent_step():
+    """The curves.md aggregate's last-evaluation column averages the seeds at the last agent step every seed
+    reached (as the plot and the report do), not a running seed's later evaluation with a finished one's; the
+    committed curves.md files are the script's aggregate of their curves.json."""
+    import importlib.util
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("figure5", root / "scripts" / "figure5.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+
+    def record(seed, scores):
+        return {"game": "pong", "agent": "DQN", "seed": seed, "evaluations": [
+            {"agent_steps": 1000 * (k + 1), "score_mean": score} for k, score in enumerate(scores)]}
+
+    row = script.aggregate_table([record(0, [-21.0, -18.0, -15.0]), record(1, [-20.0, -16.0])])[2]
+    assert "| -17.0 at 2,000 agent steps (-18.0, -16.0) |" in row  # not (-15.0 + -16.0) / 2
+    alike = script.aggregate_table([record(0, [-21.0, -18.0]), record(1, [-20.0, -16.0])])[2]
+    assert "| -17.0 (-18.0, -16.0) |" in alike
+    committed = sorted(root.glob("results/**/curves.md"))
+    assert committed
+    for md in committed:
+        lines = script.aggregate_table(json.loads((md.parent / "curves.json").read_text()))
+        assert all(line in md.read_text().splitlines() for line in lines), md

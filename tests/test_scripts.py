@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -101,7 +102,6 @@ def test_ensemble_rules_by_hand_and_on_real_states(tmp_path):
 
 
 def test_export_model_writes_the_generator_of_a_training_checkpoint(breakout_dataset, tmp_path):
-    import pytest
     import torch
 
     from gantree.errors import UsageError
@@ -133,6 +133,20 @@ def test_benchmark_vs_play_reproduces_its_results_table(capsys):
     pong = script.benchmark_figures("pong", "twenty-games/benchmark.json", ("pretrained/pong/gan-agent.pt", 2), "fitted")
     breakout = script.benchmark_figures("breakout", "benchmark.json", ("pretrained/breakout/gan.pt", 1), "fitted")
     assert (pong["blend"], pong["tie_tolerance"], breakout["blend"], breakout["tie_tolerance"]) == (0.5, 0.001, 0.7, 0.0)
+
+
+def test_benchmark_vs_play_ranks_regrets_of_one_state_protocol_and_samples_p_above_eight_points():
+    """Regrets from sticky-action state sets are not ranked with paper-protocol ones; the permutation p-value
+    is exact up to 8 points (rho 1 over 4: 2 of 24 orderings) and sampled above (rho 1 over 10: ~2 / 10!)."""
+    script = load_script("benchmark_vs_play")
+    assert script.state_protocol("20 sticky games, every 2nd") == "machado"
+    assert script.state_protocol("20 games, every 2nd") == script.state_protocol("DQN's play") == "paper"
+    rho, p = script.spearman_exact([1, 2, 3, 4], [10, 20, 30, 40])
+    assert rho == pytest.approx(1.0) and p == pytest.approx(2 / 24)
+    rho, p = script.spearman_exact(list(range(10)), list(range(10)))
+    assert rho == pytest.approx(1.0) and p < 1e-3
+    rho, p = script.spearman_exact(list(range(9)), [3, 1, 4, 1, 5, 9, 2, 6, 5])
+    assert 0.1 < p <= 1.0
 
 
 def test_compare_agents_pairs_games_by_env_seed_and_refuses_other_games(tmp_path, capsys):
@@ -194,8 +208,10 @@ def test_path_lambda_is_the_tree_at_one_and_the_depth_one_tree_at_zero(tmp_path)
     paths = dict(np.load(out / "values.npz"))
     states, qnet = load_states(states_folder), load_agent("pretrained/pong/dqn.pt").qnet
     assert paths["leaves"].shape == (8, 6, 6) and paths["first"].shape == (8, 6)
-    assert np.array_equal(script.root_values(paths, 1.0), plan_states(states, qnet, BenchmarkedSearch(gan, 2), progress=False).values)
-    depth_one = plan_states(states, qnet, BenchmarkedSearch(gan, 1), progress=False).values
+    # bf16=False: the script's default precision (None would be the CPU's native one, bf16 on some)
+    tree = plan_states(states, qnet, BenchmarkedSearch(gan, 2, bf16=False), progress=False).values
+    assert np.array_equal(script.root_values(paths, 1.0), tree)
+    depth_one = plan_states(states, qnet, BenchmarkedSearch(gan, 1, bf16=False), progress=False).values
     np.testing.assert_allclose(script.root_values(paths, 0.0) * paths["gamma"], depth_one, rtol=1e-6, atol=1e-6)
     rows = json.loads((out / "path-lambda.json").read_text())["rows"]
     assert [row["lambda"] for row in rows[:-1]] == list(script.LAMBDAS) and rows[-1]["lambda"] in script.LAMBDAS
@@ -276,3 +292,139 @@ def test_every_committed_evaluation_md_is_the_row_of_its_evaluation_json(tmp_pat
     assert (copy / "evaluation.md").read_text() == (source / "evaluation.md").read_text()
     assert tool.main(["--write-md", "--pool", str(tmp_path / "p"), str(copy)]) == 2
     capsys.readouterr()
+
+
+def fake_agent_checkpoint(path: Path, agent_steps: int) -> Path:
+    """A minimal agent training checkpoint (what export_agent.py reads of one), without training an agent."""
+    import torch
+
+    from gantree.envs import env_settings
+    from gantree.training.checkpoint import save_checkpoint
+
+    return save_checkpoint({"kind": "agent", "qnet": {}, "weights": {"w": torch.zeros(2)},
+                            "env": env_settings("pong").to_dict(), "train_config": {}, "gantree_version": "test",
+                            "counters": {"agent_steps": agent_steps, "gradient_steps": 7}}, path)
+
+
+def test_export_agent_names_the_evaluation_steps_for_a_checkpoint_between_them(tmp_path, capsys):
+    """A checkpoint of the 10-minute timer (no evaluation at its step), missing arguments and a missing file
+    are one-line errors with exit 2, not tracebacks; a checkpoint taken at an evaluation is exported."""
+    from gantree.training.checkpoint import load_checkpoint
+
+    script = load_script("export_agent")
+    metrics = tmp_path / "metrics.jsonl"
+    metrics.write_text("\n".join(json.dumps(r) for r in [
+        {"event": "train", "agent_steps": 50}, {"event": "eval", "agent_steps": 100, "score_mean": -20.0},
+        {"event": "eval", "agent_steps": 200, "score_mean": -19.0}]) + "\n")
+    between = fake_agent_checkpoint(tmp_path / "ckpt-150.pt", 150)
+    assert script.main([str(between), str(metrics), str(tmp_path / "out.pt")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "error:" in err and "150" in err and "100, 200" in err
+    assert script.main([str(tmp_path / "none.pt"), str(metrics), str(tmp_path / "out.pt")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no such checkpoint" in err
+    with pytest.raises(SystemExit) as exit_:
+        script.main([str(between)])
+    assert exit_.value.code == 2 and "required: metrics, out" in capsys.readouterr().err
+    at_eval = fake_agent_checkpoint(tmp_path / "ckpt-200.pt", 200)
+    assert script.main([str(at_eval), str(metrics), str(tmp_path / "out.pt")]) == 0
+    assert json.loads(load_checkpoint(tmp_path / "out.pt", kind="agent")["final_eval"])["score_mean"] == -19.0
+    assert script.main([str(at_eval), str(tmp_path / "none.jsonl"), str(tmp_path / "again.pt")]) == 2
+    assert "none.jsonl: cannot read the run's metrics" in capsys.readouterr().err
+
+
+def test_export_model_missing_checkpoint_is_a_one_line_error(tmp_path):
+    """load_checkpoint's CheckpointError (a GantreeError, not a UsageError) is a one-line error, exit 2."""
+    import subprocess
+
+    done = subprocess.run([sys.executable, str(ROOT / "scripts" / "export_model.py"), str(tmp_path / "none.pt"),
+                           str(tmp_path / "out.pt")], capture_output=True, text=True)
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert done.stderr == f"export_model: error: {tmp_path / 'none.pt'}: no such checkpoint\n"
+
+
+def test_partial_games_refuses_a_dqn_row_played_otherwise_and_a_folder_without_a_game_log(tmp_path, capsys):
+    """A DQN row of another game, protocol, epsilon or no-op limit is refused (its env seeds do not start the same
+    games), as compare_agents.py refuses it; a folder without episodes.jsonl is a one-line error."""
+    script = load_script("partial_games")
+    row = tmp_path / "row"
+    row.mkdir()
+    env = {"game": "pong", "protocol": "paper", "max_episode_steps": 27000}
+    games = [{"episode": k, "score": 21.0, "length": 100, "truncated": False, "game_sha1": f"g{k}",
+              "planned_decisions": 100, "overrides": 10} for k in range(2)]
+    head = {"settings": {"seed": 0, "noop_max": 30, "epsilon": 0.0, "settings": env}}
+    (row / "episodes.jsonl").write_text("\n".join(json.dumps(r) for r in [head, *games]) + "\n")
+    alike = {"game": "pong", "protocol": "paper", "seed": 0, "scores": [20.0, 19.0, 18.0], "noop_max": 30,
+             "epsilon": 0.0, "max_episode_steps": 27000}
+    for name, change, named in [("same", {}, None), ("breakout", {"game": "breakout"}, "breakout"),
+                                ("machado", {"protocol": "machado"}, "machado"), ("eps", {"epsilon": 0.01}, "epsilon"),
+                                ("noops", {"noop_max": 0}, "noop_max 30 / 0")]:
+        dqn = tmp_path / name
+        dqn.mkdir()
+        (dqn / "evaluation.json").write_text(json.dumps({**alike, **change}))
+        code = script.main([str(row), "--dqn", str(dqn)])
+        printed = capsys.readouterr()
+        if named is None:
+            assert code == 0 and "the DQN on the same env seeds 19.5" in printed.out
+        else:
+            assert code == 2 and named in printed.err and printed.err.count("\n") == 1, name
+    assert script.main([str(tmp_path / "same")]) == 2  # a DQN folder: no game log
+    assert capsys.readouterr().err == f"error: {tmp_path / 'same'} holds no game log (episodes.jsonl)\n"
+    assert script.main([str(row), "--dqn", str(tmp_path / "nowhere")]) == 2
+    assert "no evaluation.json" in capsys.readouterr().err
+
+
+def test_path_lambda_q_history_of_one_keeps_no_past_frame():
+    """The depth-1 node's Q input is the last q_history - 1 real frames and the predicted one: none of the real
+    frames for a Q-network of history 1 (``frames[-0:]`` would be all of them)."""
+    script = load_script("path_lambda")
+    frames = np.arange(4 * 2 * 2, dtype=np.uint8).reshape(4, 2, 2)
+    assert script.past_frames(frames, 1).shape == (0, 2, 2)
+    assert np.array_equal(script.past_frames(frames, 4), frames[1:])
+    assert np.array_equal(script.past_frames(frames, 2), frames[3:])
+
+
+def test_compare_agents_says_so_where_both_rows_have_no_variance(tmp_path, capsys):
+    """Two rows of one score each (all-21 Pong games) have no noise to weigh their difference against: said in
+    words, not as nan."""
+    script = load_script("compare_agents")
+
+    def evaluation(name, scores):
+        folder = tmp_path / name
+        folder.mkdir()
+        (folder / "evaluation.json").write_text(json.dumps({"game": "pong", "protocol": "paper", "seed": 0,
+                                                            "scores": scores}))
+        return folder
+
+    a, b, c = evaluation("a", [21.0] * 4), evaluation("b", [21.0] * 3), evaluation("c", [20.0] * 3)
+    assert script.main([str(a), str(b)]) == 0
+    printed = capsys.readouterr().out
+    assert "nan" not in printed and "A - B: +0.0: both rows score 21 in every game (no variance)" in printed
+    assert script.main([str(a), str(c)]) == 0
+    printed = capsys.readouterr().out
+    assert "nan" not in printed and "A - B: +1.0: A scores 21 and B 20 in every game (no variance" in printed
+    assert script.compare(script.read_played(a), script.read_played(c))["welch_p"] is None
+
+
+def test_confidence_gate_malformed_benchmark_is_a_one_line_error(tmp_path, capsys):
+    """A benchmark json without its states, rows or a row's fields, or whose values file lacks a row's values,
+    is a one-line error naming what is missing (exit 2), not a KeyError traceback."""
+    gate = load_script("confidence_gate")
+    row = {"dynamics": "gan.pt", "depth": 1, "values": "gan-d1", "q_scale": 0.99,
+           "fitted": {"blend": 0.5, "tie_tolerance": 0.0}}
+    whole = {"states": str(tmp_path / "states"), "rows": [row], "fit_states": 4, "test_states": 4}
+    np.savez(tmp_path / "b-values.npz", other=np.zeros((8, 6)))
+    for change, named in [({"states": None}, "'states'"), ({"rows": None}, "'rows'"),
+                          ({"rows": [{**row, "q_scale": None}]}, "'q_scale'"),
+                          ({"rows": [{k: v for k, v in row.items() if k != "fitted"}]}, "'fitted'"),
+                          ({}, "holds no values 'gan-d1'")]:
+        bench = {k: v for k, v in {**whole, **change}.items() if v is not None}
+        if "rows" in bench:
+            bench["rows"] = [{k: v for k, v in r.items() if v is not None} for r in bench["rows"]]
+        (tmp_path / "b.json").write_text(json.dumps(bench))
+        assert gate.main(["--benchmark", str(tmp_path / "b.json")]) == 2, named
+        err = capsys.readouterr().err
+        assert err.startswith("error: ") and err.count("\n") == 1 and named in err, err
+    (tmp_path / "b.json").write_text("[1, 2]")
+    assert gate.main(["--benchmark", str(tmp_path / "b.json")]) == 2
+    assert "not a finished eval-planner benchmark" in capsys.readouterr().err

@@ -61,6 +61,8 @@ def build(request: PlannerRequest) -> GreedyPlanner:
     if request.model is not None:
         raise UsageError(f"dynamics {getattr(request.model, 'name', request.model)!r} given without a planner: "
                          "pass planner='tree' or 'mcts'")
-    if request.options:
-        raise UsageError(f"the DQN alone takes no option {', '.join(sorted(request.options))}")
+    given = sorted(request.options) + [name for name in ("depth", "tie_tolerance", "blend")
+                                       if getattr(request, name) is not None]
+    if given:  # a setting that would be ignored is refused: the user meant a planner
+        raise UsageError(f"the DQN alone takes no option {', '.join(given)}: pass planner='tree' or 'mcts'")
     return GreedyPlanner(request.q_values, request.num_actions, request.q_history)

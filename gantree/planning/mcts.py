@@ -76,7 +76,8 @@ class MCTSConfig:
     seed: int = 0
     """Seeds the tie-breaks (with a digest of each root)."""
     device: str = "cpu"
-    """Where node histories live and the model and Q-network are called."""
+    """Where node histories live (the model and the Q-network move their inputs to their own device; the
+    registry's builders leave this on the CPU)."""
 
     def __post_init__(self):
         if isinstance(self.simulations, bool) or not isinstance(self.simulations, int) or self.simulations < 1:

@@ -220,7 +220,8 @@ class TreeSearchConfig:
     are undiscounted max Q at the leaves) and 1 in ``return`` mode. 1 is Algorithm 1 (the tree alone),
     0 the DQN alone."""
     device: str = "cpu"
-    """Where node histories live and the model and Q-network are called."""
+    """Where node histories live (the model and the Q-network move their inputs to their own device; the
+    registry's builders leave this on the CPU)."""
 
     def __post_init__(self):
         check_depth(self.depth)
@@ -270,7 +271,7 @@ class SearchInputs:
         q_values: the Q-network, frames uint8 [B, q_history, ...] -> float [B, num_actions].
         num_actions: A, the actions tried at every node.
         q_history: frames the Q-network stacks.
-        device: where node histories live and the model and Q-network are called.
+        device: where node histories live (the model and the Q-network move their inputs to their own device).
     """
 
     def __init__(self, model: TreeModel | Dynamics, q_values: QValues, num_actions: int, q_history: int,
@@ -305,7 +306,12 @@ class SearchInputs:
                 raise UsageError(f"frames must be a history [T, H, W] (gray) or [T, C, H, W] (RGB), got shape "
                                  f"{tuple(frames.shape)}")
             frames = frames[None]
-            actions = None if actions is None else np.asarray(actions).reshape(1, -1)
+            if actions is not None:
+                actions = np.asarray(actions)
+                if actions.ndim != 1:  # a batch's [B, J] given to plan() would be read as one long history
+                    raise UsageError(f"a history's past actions must be [J], got shape {actions.shape}: "
+                                     "plan_batch takes a batch")
+                actions = actions.reshape(1, -1)
         elif frames.ndim not in (4, 5):
             raise UsageError(f"frames must be a batch of histories [B, T, H, W] (gray) or [B, T, C, H, W] (RGB), "
                              f"got shape {tuple(frames.shape)}")

@@ -94,6 +94,8 @@ def resolve_config(cfg: TrainAgentConfig) -> TrainAgentConfig:
         (cfg.eval_every_agent_steps >= 0 and cfg.eval_episodes >= 0,
          "--eval-every-agent-steps and --eval-episodes must be >= 0"),
         (cfg.planner in PLANNERS, f"--planner must be one of {', '.join(PLANNERS)}, got {cfg.planner!r}"),
+        (not planner_entry(cfg.planner).model_options if cfg.planner in PLANNERS else True,
+         f"--planner {cfg.planner} plans over several models, which train-agent has no option for"),
         (isinstance(cfg.depth, int) and not isinstance(cfg.depth, bool) and 1 <= cfg.depth <= MAX_DEPTH,
          f"--depth must be an integer in 1..{MAX_DEPTH}, got {str(cfg.depth)[:20]} (no planning is --planner none)"),
         (cfg.checkpoint_minutes > 0 and cfg.keep_checkpoints >= 1, "checkpoint options must be positive"),
@@ -262,6 +264,8 @@ class DQNTrainer:
         cfg, game = self.cfg, self.settings.game
 
         def planner(env: AtariEnv):
+            if not planner_entry(cfg.planner).needs_model:  # the DQN alone: depth and tau would be refused
+                return build_planner(self.qnet, cfg.planner, game=game)
             return build_planner(self.qnet, cfg.planner, cfg.depth, self.dynamics, env, game, cfg.gamma,
                                  cfg.tie_tolerance, simulations=cfg.simulations)
 
