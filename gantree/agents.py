@@ -42,8 +42,8 @@ import torch
 
 from .checkpoints import CheckpointError, load_checkpoint
 from .devices import resolve_device
-from .envs import AtariEnv, EnvSettings
-from .errors import UsageError
+from .envs import AtariEnv, EnvSettings, check_seed
+from .errors import UsageError, check_number
 from .files import file_digest
 from .models.dynamics import Dynamics
 from .models.qnet import QNetConfig, QNetwork
@@ -127,7 +127,7 @@ class Agent:
 
     def __init__(self, qnet: QNetwork, planner: Planner | None = None, epsilon: float = 0.0,
                  rng: np.random.Generator | None = None, settings: EnvSettings | None = None):
-        if not 0.0 <= epsilon <= 1.0:
+        if not 0.0 <= check_number("epsilon", epsilon) <= 1.0:
             raise UsageError(f"epsilon must be in [0, 1], got {epsilon}")
         self.qnet = qnet
         self.planner = planner or GreedyPlanner(qnet.q_values, qnet.cfg.num_actions, qnet.cfg.history)
@@ -429,6 +429,8 @@ def load_agent(path: str | Path, planner: str | None = None, depth: int | None =
             the leaves, so a decision rule fitted for this agent is applied at the discount it was fitted at.
         options: the planner's own, e.g. ``simulations=64`` for MCTS (see ``MCTSConfig``).
     """
+    if "game" in options:  # build_planner's own argument, filled in from the checkpoint
+        raise UsageError("load_agent takes the game from the agent checkpoint; pass env=... to check it against one")
     device = resolve_device(device)
     path = resolve_model_path(path, "agent")
     if path.is_dir():
@@ -456,4 +458,5 @@ def load_agent(path: str | Path, planner: str | None = None, depth: int | None =
         gamma = trained_gamma(state)
     search = build_planner(qnet, planner, depth, dynamics, env, game, gamma=gamma, tie_tolerance=tie_tolerance,
                            blend=blend, **options)
-    return Agent(qnet, search, epsilon=epsilon, rng=np.random.default_rng(seed), settings=settings)
+    rng = np.random.default_rng(None if seed is None else check_seed(seed))
+    return Agent(qnet, search, epsilon=epsilon, rng=rng, settings=settings)

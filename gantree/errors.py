@@ -5,6 +5,9 @@ printing only the message (no traceback).
 """
 
 
+import numbers
+
+
 class GantreeError(Exception):
     """A problem the user can fix; the message says what it is."""
 
@@ -15,6 +18,15 @@ class UsageError(GantreeError, ValueError):
 
 class DatasetError(GantreeError):
     """A dataset on disk is missing, truncated, corrupt or does not match what was asked for."""
+
+
+def check_number(name: str, value) -> float:
+    """``value`` as a float when it is a real number (``bool`` and strings are not), or a one-line UsageError:
+    a later comparison of a string would raise a bare TypeError."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        shown = repr(value) if len(repr(value)) <= 20 else repr(value)[:17] + "..."
+        raise UsageError(f"{name} must be a number, got {shown} ({type(value).__name__})")
+    return float(value)
 
 
 def require(checks, error: type[Exception] = UsageError) -> None:

@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 
 from .agents import Agent, AgentBatch
-from .envs import AtariEnv, EnvSettings, resolve_protocol
-from .errors import UsageError
+from .envs import AtariEnv, EnvSettings, check_seed, resolve_protocol
+from .errors import UsageError, check_number
 from .progress import GameProgress
 from .video import VideoWriter
 
@@ -147,14 +147,15 @@ def evaluate_agent(agent: Agent | AgentBatch, env: AtariEnv | list[AtariEnv], ep
     them), not played again; ``on_episode`` is called with each new game's record (``gantree evaluate
     --resume`` keeps them); ``progress`` shows each step and game (:class:`~gantree.progress.GameProgress`).
     """
-    if episodes < 1:
-        raise UsageError(f"episodes must be >= 1, got {episodes}")
+    if isinstance(episodes, bool) or not isinstance(episodes, int | np.integer) or episodes < 1:
+        raise UsageError(f"episodes must be an integer >= 1, got {episodes!r}")
+    seed = check_seed(seed)
     envs = list(env) if isinstance(env, list | tuple) else [env]
     batch = agent if isinstance(agent, AgentBatch) else AgentBatch(agent, len(envs), rngs=[agent.rng] * len(envs))
     if batch.count != len(envs):
         raise UsageError(f"an agent batch of {batch.count} for {len(envs)} envs")
     _check_oracles(batch, envs)
-    if epsilon is not None and not 0.0 <= epsilon <= 1.0:
+    if epsilon is not None and not 0.0 <= check_number("epsilon", epsilon) <= 1.0:
         raise UsageError(f"epsilon must be in [0, 1], got {epsilon}")
     if video is not None and video_every < 1:
         raise UsageError(f"video_every must be >= 1, got {video_every}")

@@ -808,6 +808,12 @@ def test_load_agent_plans_at_the_discount_the_agent_was_trained_with(tmp_path, p
         (dict(simulations=8), "the DQN alone takes no option simulations"),
         (dict(depth=3), "the DQN alone takes no option depth"),
         (dict(tie_tolerance=0.5, blend=0.5), "the DQN alone takes no option tie_tolerance, blend"),
+        (dict(planner="tree", dynamics="copy", tie_tolerance="0.1"), r"tie_tolerance must be a number, got '0.1' \(str\)"),
+        (dict(planner="tree", dynamics="copy", blend="0.5"), r"blend must be a number, got '0.5'"),
+        (dict(planner="mcts", dynamics="copy", c_puct="x"), "c_puct must be a number"),
+        (dict(epsilon="0.1"), "epsilon must be a number"),
+        (dict(seed=-1), "seed must be a non-negative integer, got -1"),
+        (dict(game="pong"), "load_agent takes the game from the agent checkpoint"),
         (dict(planner="mcts", dynamics="copy", simulations=0), "simulations must be an integer >= 1"),
         (dict(dynamics="copy"), "without a planner"),
         (dict(planner="tree", dynamics=FakeDynamics(frame_shape=(64, 64))), r"frames \(64, 64\), the agent on frames \(84, 84\)"),
@@ -834,6 +840,12 @@ def test_agent_and_evaluation_errors(pong_run):
     oracle_agent = load_agent(pong_run, planner="tree", dynamics="oracle", env=oracle_env)
     with pytest.raises(UsageError, match="oracle plans on another env"):
         evaluate_agent(oracle_agent, other_env, episodes=1)
+    for options, message in ((dict(episodes=1.5), "episodes must be an integer >= 1, got 1.5"),
+                             (dict(episodes="2"), "episodes must be an integer >= 1, got '2'"),
+                             (dict(episodes=1, seed=-1), "seed must be a non-negative integer, got -1"),
+                             (dict(episodes=1, epsilon="0.1"), "epsilon must be a number")):
+        with pytest.raises(UsageError, match=message):
+            evaluate_agent(agent, other_env, **options)
 
 
 @pytest.mark.parametrize(

@@ -33,7 +33,7 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
-from ..errors import UsageError
+from ..errors import UsageError, check_number
 from .planner import Plan, PlannerRequest, QValues
 from .rule import DEFAULT_TIE_TOLERANCE, check_depth, choose_actions, decision_scores, planning_settings
 from .tree import Nodes, SearchInputs, TreeModel
@@ -83,6 +83,8 @@ class MCTSConfig:
         if isinstance(self.simulations, bool) or not isinstance(self.simulations, int) or self.simulations < 1:
             raise UsageError(f"simulations must be an integer >= 1, got {self.simulations!r}")
         check_depth(self.max_depth)
+        for name in ("c_puct", "c_base", "temperature", "gamma", "tie_tolerance", "blend"):
+            check_number(name, getattr(self, name))
         checks = [(self.c_puct >= 0, f"c_puct must be >= 0, got {self.c_puct}"),
                   (self.c_base > 0, f"c_base must be > 0, got {self.c_base}"),
                   (self.temperature > 0, f"temperature must be > 0, got {self.temperature}"),

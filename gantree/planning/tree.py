@@ -26,7 +26,7 @@ from typing import Any, Literal, Protocol, runtime_checkable
 import numpy as np
 import torch
 
-from ..errors import UsageError
+from ..errors import UsageError, check_number
 from ..models.dynamics import Dynamics
 from .planner import Plan, PlannerRequest, QValues, checked_q
 from .rule import (
@@ -225,6 +225,8 @@ class TreeSearchConfig:
 
     def __post_init__(self):
         check_depth(self.depth)
+        for name in ("gamma", "tie_tolerance", "blend"):
+            check_number(name, getattr(self, name))
         if not 0.0 < self.gamma <= 1.0:
             raise UsageError(f"gamma must be in (0, 1], got {self.gamma}")
         if self.value_mode not in ("auto", "q", "return"):
