@@ -25,6 +25,7 @@ from .errors import UsageError
 from .files import atomic_write_json, atomic_write_text
 from .models.kinds import BUILT_IN_DYNAMICS, refuse_bf16_without_learned
 from .models.learned import load_dynamics
+from .planning.mcts import MCTSConfig
 from .planning.registry import planner_entry
 from .planning.rule import describe_member_rules, describe_rule
 from .playing import evaluate_agent, evaluation_settings, game_statistics, play_games
@@ -66,7 +67,10 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None,
     settings = evaluation_settings(settings, cfg.protocol, cfg.max_episode_steps)  # recorded as the agent's noop_max
     played_settings = replace(settings, noop_max=cfg.noop_max)
     env = AtariEnv(played_settings)
-    options = {name: value for name, value in (("simulations", cfg.simulations), ("members", cfg.members))
+    # --simulations at MCTS's default is recorded as left out: a resume with it spelled out plays the same games
+    at_default = cfg.planner == "mcts" and cfg.simulations == MCTSConfig.simulations
+    simulations = None if at_default else cfg.simulations
+    options = {name: value for name, value in (("simulations", simulations), ("members", cfg.members))
                if value is not None}
     loader = dict(path=cfg.agent, planner=cfg.planner, depth=cfg.depth, dynamics=cfg.dynamics if tree else None,
                   tie_tolerance=cfg.tie_tolerance, blend=cfg.blend, device=cfg.device, options=options,

@@ -516,6 +516,17 @@ def test_evaluation_resumes_a_stopped_one_and_refuses_other_settings(pong_run, t
         evaluate_in(pong_run, stopped, **options, resume=True)
 
 
+def test_an_mcts_evaluation_resumes_with_its_default_simulations_spelled_out(pong_run, tmp_path):
+    """--simulations 64 is MCTS's default: a row played without it resumes with it (the same games)."""
+    options = dict(planner="mcts", dynamics="copy", max_episode_steps=4, seed=0)
+    straight, _ = evaluate_in(pong_run, tmp_path / "straight", episodes=2, **options)
+    evaluate_in(pong_run, tmp_path / "grown", episodes=1, **options)
+    grown, _ = evaluate_in(pong_run, tmp_path / "grown", episodes=2, simulations=64, resume=True, **options)
+    assert grown["scores"] == straight["scores"] and grown["decisions"] == straight["decisions"]
+    with pytest.raises(UsageError, match=r"other settings \(planner_options\)"):
+        evaluate_in(pong_run, tmp_path / "grown", episodes=3, simulations=8, resume=True, **options)
+
+
 def test_evaluation_extends_a_finished_one(pong_run, tmp_path):
     """--resume with more --episodes than a finished evaluation plays only the new games and gives the
     result of playing them all at once; fewer than its log holds is refused (the log is left whole)."""
