@@ -347,7 +347,8 @@ def evaluate_step(exp: Experiment, planner: PlannerSpec) -> PipelineStep:
         with writer_lock(out, "evaluate"):
             resume = _resumable_evaluation(out, exp.config.evaluate.episodes)
             cfg = EvaluateConfig(agent, out, exp.config.evaluate.episodes, planner=planner.planner if tree else "none",
-                                 depth=planner.depth, simulations=planner.simulations, dynamics=dynamics,
+                                 depth=planner.depth if tree else None, simulations=planner.simulations,
+                                 dynamics=dynamics,
                                  seed=exp.config.seed,
                                  overwrite=not resume, resume=resume,
                                  max_episode_steps=exp.config.evaluate.max_episode_steps,
