@@ -26,7 +26,7 @@ from .files import atomic_write_json, atomic_write_text
 from .models.kinds import BUILT_IN_DYNAMICS, refuse_bf16_without_learned
 from .models.learned import load_dynamics
 from .planning.mcts import MCTSConfig
-from .planning.registry import planner_entry
+from .planning.registry import PLANNERS, planner_entry
 from .planning.rule import describe_member_rules, describe_rule
 from .playing import evaluate_agent, evaluation_settings, game_statistics, play_games
 from .processes import die_with_parent
@@ -67,11 +67,7 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None,
     settings = evaluation_settings(settings, cfg.protocol, cfg.max_episode_steps)  # recorded as the agent's noop_max
     played_settings = replace(settings, noop_max=cfg.noop_max)
     env = AtariEnv(played_settings)
-    # --simulations at MCTS's default is recorded as left out: a resume with it spelled out plays the same games
-    at_default = cfg.planner == "mcts" and cfg.simulations == MCTSConfig.simulations
-    simulations = None if at_default else cfg.simulations
-    options = {name: value for name, value in (("simulations", simulations), ("members", cfg.members))
-               if value is not None}
+    options = _planner_options(cfg)
     loader = dict(path=cfg.agent, planner=cfg.planner, depth=cfg.depth, dynamics=cfg.dynamics if tree else None,
                   tie_tolerance=cfg.tie_tolerance, blend=cfg.blend, device=cfg.device, options=options,
                   bf16=cfg.bf16)
@@ -102,6 +98,15 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None,
     return result, line
 
 
+def _planner_options(cfg: EvaluateConfig) -> dict[str, Any]:
+    """The planner's own options an evaluation passes and records; ``--simulations`` at MCTS's default is
+    recorded as left out (a resume with it spelled out plays the same games)."""
+    at_default = cfg.planner == "mcts" and cfg.simulations == MCTSConfig.simulations
+    simulations = None if at_default else cfg.simulations
+    return {name: value for name, value in (("simulations", simulations), ("members", cfg.members))
+            if value is not None}
+
+
 def _recorded_settings(cfg: EvaluateConfig, agent: Agent, settings: EnvSettings, options: dict[str, Any],
                        tree: bool) -> tuple[dict[str, Any], dict[str, Any]]:
     """What the game log's head records of an evaluation (resume compares it), and the files' digests
@@ -113,7 +118,8 @@ def _recorded_settings(cfg: EvaluateConfig, agent: Agent, settings: EnvSettings,
                **({"members_sha1": [_model_digest(m, "dynamics") for m in cfg.members]} if cfg.members else {})}
     recorded = {"agent_path": str(cfg.agent), "planner": cfg.planner, "depth": rule.get("depth", 0),
                 "dynamics": cfg.dynamics if tree else None, "tie_tolerance": rule.get("tie_tolerance"),
-                "blend": rule.get("blend"), "settings": settings.to_dict(), "noop_max": cfg.noop_max,
+                "blend": rule.get("blend"), **({"gamma": agent.planner.gamma} if tree else {}),
+                "settings": settings.to_dict(), "noop_max": cfg.noop_max,
                 "epsilon": float(cfg.epsilon), "seed": cfg.seed, **digests,
                 **({"planner_options": options} if options else {}),
                 **({"dynamics_precision": precision} if precision is not None else {})}
@@ -290,6 +296,26 @@ UNRECORDED_BEFORE = ("dynamics_precision",)
 """Settings that game logs written before they were recorded lack: such a log matches any value of them
 (resumed, its header then records the value it was resumed with)."""
 
+PLAYED_BEFORE = {"gamma": 0.99}
+"""Settings that game logs written before they were recorded lack, with the value every such log was played
+at (planners discounted at 0.99 whatever the agent's own gamma)."""
+
+
+def _normalised_header(header: dict[str, Any]) -> dict[str, Any]:
+    """A game log's settings as the current code records them: the settings of :data:`PLAYED_BEFORE` filled
+    in where a planner's log lacks them, and an MCTS log's ``--simulations`` at the default left out."""
+    if header.get("planner") in PLANNERS and planner_entry(header["planner"]).needs_model:
+        for key, value in PLAYED_BEFORE.items():
+            header.setdefault(key, value)
+    options = header.get("planner_options")
+    if header.get("planner") == "mcts" and isinstance(options, dict) \
+            and options.get("simulations") == MCTSConfig.simulations:
+        options = {k: v for k, v in options.items() if k != "simulations"}
+        header["planner_options"] = options
+        if not options:
+            del header["planner_options"]
+    return header
+
 
 def _played_games(path: Path, recorded: dict[str, Any], lines: list[str] | None = None) -> dict[int, dict[str, Any]]:
     """The finished games of a partial evaluation, after checking it was made with ``recorded``'s
@@ -356,7 +382,7 @@ def log_settings(path: Path, lines: list[str] | None = None) -> dict[str, Any]:
     if not isinstance(header, dict):
         raise UsageError(f"{path} is not a gantree evaluation's game log; remove it or pass --overwrite")
     header.setdefault("blend", 1.0 if header.get("planner") == "tree" else None)  # logs from before the blend
-    return header
+    return _normalised_header(header)
 
 
 POOL_IGNORABLE = ("agent_path", "dynamics")

@@ -454,6 +454,8 @@ def load_agent(path: str | Path, planner: str | None = None, depth: int | None =
             options[name] = [resolve_dynamics(m, env, qnet.cfg, game, planner, device=device) for m in options[name]]
             for member in options[name]:
                 check_value_reader(member, path)
+    if gamma is not None and not entry.needs_model:
+        raise UsageError("the DQN alone (planner none) plans nothing to discount: gamma is a planner's option")
     if gamma is None:
         gamma = trained_gamma(state)
     search = build_planner(qnet, planner, depth, dynamics, env, game, gamma=gamma, tie_tolerance=tie_tolerance,

@@ -242,7 +242,7 @@ def make_states(cfg: StateSetConfig, out: Path, progress: bool = True) -> StateS
     behaviour = None
     if cfg.behaviour is not None:
         # An oracle behaviour plans on the same env: every plan restores the emulator's state, as labelling does.
-        behaviour = load_agent(cfg.agent, planner="tree", dynamics=cfg.behaviour, env=env)
+        behaviour = load_agent(cfg.agent, planner="tree", dynamics=cfg.behaviour, env=env, gamma=cfg.gamma)
     records: dict[str, list] = {"frames": [], "actions": [], "q": [], "game": [], "step": []}
     labels: dict[int, list] = {d: [] for d in cfg.depths}
     bar = progress_bar(cfg.count, "labelling states", "state", enabled=progress)

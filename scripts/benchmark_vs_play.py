@@ -92,9 +92,13 @@ PAIRS = [
 ]
 
 
+def benchmark_json(game: str, file: str) -> dict:
+    return json.loads((ROOT / BENCH[game] / file).read_text())
+
+
 def benchmark_figures(game: str, file: str, row: tuple[str, int] | None, rule: str) -> dict:
     """The held-out figures of one rule in a benchmark json."""
-    result = json.loads((ROOT / BENCH[game] / file).read_text())
+    result = benchmark_json(game, file)
     if row is None:  # scripts/ensemble_rules.py: one row per rule, by name
         return next(r for r in result["rows"] if r["rule"] == rule)
     found = next(r for r in result["rows"] if (r["dynamics"], r["depth"]) == row)
@@ -120,7 +124,7 @@ def same_games_mean(played: dict, dqn: dict) -> float:
 
 EXACT_UP_TO = 8
 """Points up to which the permutation p-value enumerates every ordering (8! = 40,320); above, 100,000 random
-orderings of a fixed generator estimate it."""
+orderings of a fixed generator estimate it, the observed ordering counted among them ((k + 1) / (N + 1))."""
 
 
 def spearman_exact(x, y) -> tuple[float, float]:
@@ -136,12 +140,17 @@ def spearman_exact(x, y) -> tuple[float, float]:
     # Pearson's r of the ranks with every ordering at once (each ordering has the same mean and spread)
     centred_x, centred = ranks_x - ranks_x.mean(), orders - ranks_y.mean()
     perms = centred @ centred_x / (np.linalg.norm(centred_x) * np.linalg.norm(ranks_y - ranks_y.mean()))
-    return rho, float(np.mean(np.abs(perms) >= abs(rho) - 1e-12))
+    extreme = np.abs(perms) >= abs(rho) - 1e-12
+    if len(ranks_y) <= EXACT_UP_TO:
+        return rho, float(extreme.mean())
+    return rho, float((extreme.sum() + 1) / (len(extreme) + 1))  # the observed order counts: never p = 0
 
 
-def state_protocol(states: str) -> str:
-    """The protocol of the play a pair's state set was collected from (its label says "sticky" for machado)."""
-    return "machado" if "sticky" in states else "paper"
+def state_protocol(game: str, file: str, states: str) -> str:
+    """The protocol of the play a pair's state set was collected from: the benchmark json's record of its
+    state set, else (an ensemble json records none) its label's ("sticky" for machado)."""
+    meta = benchmark_json(game, file).get("state_meta") or {}
+    return meta.get("protocol") or ("machado" if "sticky" in states else "paper")
 
 
 def main() -> None:
@@ -154,7 +163,7 @@ def main() -> None:
             played, dqn = evaluation(game, folder), evaluation(game, dqn_folder)
             dqn_mean = same_games_mean(played, dqn)
             gain = played["score_mean"] - dqn_mean
-            by_game.setdefault((game, protocol, state_protocol(states)), []).append((figures["regret_ratio"], gain))
+            by_game.setdefault((game, protocol, state_protocol(game, file, states)), []).append((figures["regret_ratio"], gain))
             rate = played.get("override_rate")
             sem = stats.sem(played["scores"])  # older files do not record it
             distinct = played.get("distinct_games", "not counted")

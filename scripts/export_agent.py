@@ -34,8 +34,11 @@ def main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     try:
         state = load_checkpoint(args.checkpoint, kind="agent")
+        if "counters" not in state:  # an exported model.pt keeps its step, not the run's counters
+            raise UsageError(f"{args.checkpoint} is no training checkpoint (no counters): pass a "
+                             "RUN/checkpoints/ckpt-N.pt")
         steps = state["counters"]["agent_steps"]
-        evals = evaluations(args.metrics)
+        evals = [e for e in evaluations(args.metrics) if "agent_steps" in e]
         final = next((e for e in evals if e["agent_steps"] == steps), None)
         if final is None:  # checkpoints are also written on a 10-minute timer, between evaluations
             taken = ", ".join(f"{e['agent_steps']}" for e in evals) or "none"

@@ -521,6 +521,14 @@ def test_an_mcts_evaluation_resumes_with_its_default_simulations_spelled_out(pon
     options = dict(planner="mcts", dynamics="copy", max_episode_steps=4, seed=0)
     straight, _ = evaluate_in(pong_run, tmp_path / "straight", episodes=2, **options)
     evaluate_in(pong_run, tmp_path / "grown", episodes=1, **options)
+    log = tmp_path / "grown" / "episodes.jsonl"
+    head, *games = log.read_text().splitlines()
+    settings = json.loads(head)
+    assert settings["settings"]["gamma"] == 0.99  # the planner's discount, the agent's own
+    # A log from before the discount was recorded, played with --simulations 64 spelled out, resumes too.
+    settings["settings"] = {**{k: v for k, v in settings["settings"].items() if k != "gamma"},
+                            "planner_options": {"simulations": 64}}
+    log.write_text("\n".join([json.dumps(settings), *games]) + "\n")
     grown, _ = evaluate_in(pong_run, tmp_path / "grown", episodes=2, simulations=64, resume=True, **options)
     assert grown["scores"] == straight["scores"] and grown["decisions"] == straight["decisions"]
     with pytest.raises(UsageError, match=r"other settings \(planner_options\)"):
@@ -816,9 +824,10 @@ def test_load_agent_plans_at_the_discount_the_agent_was_trained_with(tmp_path, p
         (dict(planner="beam", dynamics="copy"), "unknown planner 'beam'; choose one of None, 'none', 'tree', 'mcts'"),
         (dict(planner="mcts"), "planner 'mcts' needs dynamics"),
         (dict(planner="tree", dynamics="copy", simulations=8), "the tree planner takes no option simulations"),
-        (dict(simulations=8), "the DQN alone takes no option simulations"),
-        (dict(depth=3), "the DQN alone takes no option depth"),
-        (dict(tie_tolerance=0.5, blend=0.5), "the DQN alone takes no option tie_tolerance, blend"),
+        (dict(simulations=8), r"the DQN alone \(planner none\) takes no option simulations"),
+        (dict(depth=3), r"the DQN alone \(planner none\) takes no option depth"),
+        (dict(tie_tolerance=0.5, blend=0.5), r"the DQN alone \(planner none\) takes no option tie_tolerance, blend"),
+        (dict(gamma=0.9), "gamma is a planner's option"),
         (dict(planner="tree", dynamics="copy", tie_tolerance="0.1"), r"tie_tolerance must be a number, got '0.1' \(str\)"),
         (dict(planner="tree", dynamics="copy", blend="0.5"), r"blend must be a number, got '0.5'"),
         (dict(planner="mcts", dynamics="copy", c_puct="x"), "c_puct must be a number"),
@@ -870,6 +879,7 @@ def test_agent_and_evaluation_errors(pong_run):
         (dict(game="pongg"), "unknown game"),
         (dict(buffer_agent_steps=10**9, frame_size="full"), "lower --buffer-agent-steps"),
         (dict(planner="consensus"), "--planner consensus plans over several models"),
+        (dict(simulations=8), "--simulations is MCTS's option, not --planner none's"),
     ],
 )
 def test_train_agent_errors(tmp_path, options, message):

@@ -193,6 +193,21 @@ def test_state_set_holds_real_labelled_states(pong_states):
 
 
 
+def test_a_state_set_is_labelled_at_the_agents_own_discount(tmp_path):
+    """An agent trained at gamma 0.9 gets its states labelled at 0.9 (recorded), not at 0.99."""
+    from gantree.checkpoints import load_checkpoint
+
+    state = load_checkpoint(PONG_DQN, kind="agent")
+    state["train_config"] = json.dumps({**json.loads(state["train_config"]), "gamma": 0.9})
+    torch.save(state, tmp_path / "dqn-0.9.pt")
+    settings = dict(count=2, depths=(1,), states_per_game=2, stride=1, seed=7000, max_game_steps=20)
+    low = make_states(StateSetConfig(str(tmp_path / "dqn-0.9.pt"), **settings), tmp_path / "low", progress=False)
+    usual = make_states(StateSetConfig(PONG_DQN, **settings), tmp_path / "usual", progress=False)
+    assert low.meta["config"]["gamma"] == 0.9 and usual.meta["config"]["gamma"] == 0.99
+    assert np.array_equal(low.frames, usual.frames)  # the same play, labelled at another discount
+    assert not np.allclose(low.oracle[1], usual.oracle[1])
+
+
 def test_select_states_takes_every_nth_and_checks_the_depths(pong_states):
     states = load_states(pong_states)
     third = select_states(states, 3, [1], pong_states)

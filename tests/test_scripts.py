@@ -139,12 +139,14 @@ def test_benchmark_vs_play_ranks_regrets_of_one_state_protocol_and_samples_p_abo
     """Regrets from sticky-action state sets are not ranked with paper-protocol ones; the permutation p-value
     is exact up to 8 points (rho 1 over 4: 2 of 24 orderings) and sampled above (rho 1 over 10: ~2 / 10!)."""
     script = load_script("benchmark_vs_play")
-    assert script.state_protocol("20 sticky games, every 2nd") == "machado"
-    assert script.state_protocol("20 games, every 2nd") == script.state_protocol("DQN's play") == "paper"
+    # the state set's own record: its label is only read for an ensemble json, which keeps none
+    assert script.state_protocol("pong", "multistep/machado-d2-rules/benchmark.json", "any label") == "machado"
+    assert script.state_protocol("pong", "twenty-games/benchmark.json", "20 sticky games") == "paper"
+    assert script.state_protocol("breakout", "ensemble/pair.json", "DQN's play") == "paper"
     rho, p = script.spearman_exact([1, 2, 3, 4], [10, 20, 30, 40])
     assert rho == pytest.approx(1.0) and p == pytest.approx(2 / 24)
     rho, p = script.spearman_exact(list(range(10)), list(range(10)))
-    assert rho == pytest.approx(1.0) and p < 1e-3
+    assert rho == pytest.approx(1.0) and p == pytest.approx(1 / 100_001, rel=0.5)  # ~2 / 10! + the observed one
     rho, p = script.spearman_exact(list(range(9)), [3, 1, 4, 1, 5, 9, 2, 6, 5])
     assert 0.1 < p <= 1.0
 
@@ -331,6 +333,9 @@ def test_export_agent_names_the_evaluation_steps_for_a_checkpoint_between_them(t
     assert json.loads(load_checkpoint(tmp_path / "out.pt", kind="agent")["final_eval"])["score_mean"] == -19.0
     assert script.main([str(at_eval), str(tmp_path / "none.jsonl"), str(tmp_path / "again.pt")]) == 2
     assert "none.jsonl: cannot read the run's metrics" in capsys.readouterr().err
+    # the exported model.pt itself (no run counters) is named for what it is
+    assert script.main([str(tmp_path / "out.pt"), str(metrics), str(tmp_path / "again.pt")]) == 2
+    assert "no training checkpoint (no counters)" in capsys.readouterr().err
 
 
 def test_export_model_missing_checkpoint_is_a_one_line_error(tmp_path):

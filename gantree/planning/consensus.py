@@ -48,6 +48,11 @@ class ConsensusPlanner:
         first = self.trees[0].settings()
         return {**first, "members": [{"model": tree.model.name, **tree.settings()} for tree in self.trees]}
 
+    @property
+    def gamma(self) -> float:
+        """The discount per agent step the trees plan at (one request builds them all)."""
+        return self.trees[0].config.gamma
+
     def describe(self) -> str:
         return f"consensus of {len(self.trees)} trees d={self.trees[0].config.depth}"
 

@@ -64,5 +64,6 @@ def build(request: PlannerRequest) -> GreedyPlanner:
     given = sorted(request.options) + [name for name in ("depth", "tie_tolerance", "blend")
                                        if getattr(request, name) is not None]
     if given:  # a setting that would be ignored is refused: the user meant a planner
-        raise UsageError(f"the DQN alone takes no option {', '.join(given)}: pass planner='tree' or 'mcts'")
+        raise UsageError(f"the DQN alone (planner none) takes no option {', '.join(given)}: choose a planner "
+                         "(tree or mcts) for it")
     return GreedyPlanner(request.q_values, request.num_actions, request.q_history)

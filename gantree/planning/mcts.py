@@ -160,6 +160,11 @@ class MCTSPlanner:
                 "simulations": c.simulations, "c_puct": c.c_puct, "temperature": c.temperature, "backup": c.backup,
                 "unvisited": c.unvisited, **({"value_reader": True} if self.inputs.value_reader else {})}
 
+    @property
+    def gamma(self) -> float:
+        """The discount per agent step the search plans at."""
+        return self.config.gamma
+
     def describe(self) -> str:
         return f"MCTS {self.config.simulations} simulations, depth <= {self.config.max_depth}"
 

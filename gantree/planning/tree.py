@@ -423,6 +423,11 @@ class TreePlanner:
             settings["value_reader"] = True
         return settings
 
+    @property
+    def gamma(self) -> float:
+        """The discount per agent step the tree plans at."""
+        return self.config.gamma
+
     def describe(self) -> str:
         return f"tree d={self.config.depth}"
 

@@ -96,6 +96,7 @@ def resolve_config(cfg: TrainAgentConfig) -> TrainAgentConfig:
         (cfg.planner in PLANNERS, f"--planner must be one of {', '.join(PLANNERS)}, got {cfg.planner!r}"),
         (not planner_entry(cfg.planner).model_options if cfg.planner in PLANNERS else True,
          f"--planner {cfg.planner} plans over several models, which train-agent has no option for"),
+        (cfg.simulations is None or cfg.planner == "mcts", f"--simulations is MCTS's option, not --planner {cfg.planner}'s"),
         (isinstance(cfg.depth, int) and not isinstance(cfg.depth, bool) and 1 <= cfg.depth <= MAX_DEPTH,
          f"--depth must be an integer in 1..{MAX_DEPTH}, got {str(cfg.depth)[:20]} (no planning is --planner none)"),
         (cfg.checkpoint_minutes > 0 and cfg.keep_checkpoints >= 1, "checkpoint options must be positive"),
