@@ -22,33 +22,26 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # its sibling compare_agents.py, also when loaded by path
 from compare_agents import CONDITIONS, Played, read_played  # noqa: E402
 
+from gantree.agent_evaluation import log_settings  # noqa: E402
+from gantree.errors import UsageError  # noqa: E402
+
 
 def log_lines(folder: Path) -> list[str]:
-    """The lines of the game log of ``folder``, or a one-line ValueError."""
+    """The lines of the game log of ``folder``, or a one-line UsageError (a ValueError)."""
+    path = folder / "episodes.jsonl"
     try:
-        return (folder / "episodes.jsonl").read_text().splitlines()
+        lines = path.read_text().splitlines()
     except FileNotFoundError:
-        raise ValueError(f"{folder} holds no game log (episodes.jsonl)") from None
+        raise UsageError(f"{folder} holds no game log (episodes.jsonl)") from None
     except (OSError, UnicodeDecodeError) as error:
-        raise ValueError(f"{folder / 'episodes.jsonl'}: not a game log of gantree evaluate ({error})") from None
+        raise UsageError(f"{path}: not a game log of gantree evaluate ({error})") from None
+    return lines
 
 
-def log_settings(folder: Path) -> dict:
-    """The settings line at the head of the game log of ``folder``, or a one-line ValueError."""
-    lines = log_lines(folder)
-    try:
-        head = json.loads(lines[0])["settings"]
-    except (IndexError, ValueError, KeyError, TypeError):
-        head = None
-    if not isinstance(head, dict):
-        raise ValueError(f"{folder / 'episodes.jsonl'}: no settings line (not a game log of gantree evaluate)")
-    return head
-
-
-def finished_games(folder: Path) -> dict[int, dict]:
-    lines = log_lines(folder)[1:]
+def finished_games(lines: list[str]) -> dict[int, dict]:
+    """The finished games of a game log's ``lines``, by game number."""
     games = {}
-    for line in lines:
+    for line in lines[1:]:
         try:
             record = json.loads(line)
         except ValueError:
@@ -57,15 +50,10 @@ def finished_games(folder: Path) -> dict[int, dict]:
     return games
 
 
-def row_seed(folder: Path) -> int:
-    """The ``--seed`` of a (partial) evaluation: its game log's settings line."""
-    return int(log_settings(folder).get("seed", 0))
-
-
-def check_alike(folder: Path, dqn: Played) -> None:
-    """A one-line ValueError where the DQN row's games were played otherwise than the row's (compare_agents.py's
-    checks: the game and protocol, and each of its CONDITIONS where both record it)."""
-    head = log_settings(folder)
+def check_alike(folder: Path, head: dict, dqn: Played) -> None:
+    """A one-line ValueError where the DQN row's games were played otherwise than the row's (``head``: its game
+    log's settings; compare_agents.py's checks: the game and protocol, and each of its CONDITIONS where both
+    record it)."""
     env = head.get("settings") if isinstance(head.get("settings"), dict) else {}
     mine = {"game": env.get("game"), "protocol": env.get("protocol"), "noop_max": head.get("noop_max"),
             "epsilon": head.get("epsilon"), "max_episode_steps": env.get("max_episode_steps")}
@@ -83,12 +71,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dqn", type=Path, default=None, help="a finished DQN row (evaluation.json) to compare with")
     args = parser.parse_args(argv)
     try:
-        games = finished_games(args.row)
-        seed = row_seed(args.row)
+        lines = log_lines(args.row)
+        head = log_settings(args.row / "episodes.jsonl", lines)
+        games, seed = finished_games(lines), int(head.get("seed", 0))
         dqn = None
         if args.dqn:
             played = read_played(args.dqn)
-            check_alike(args.row, played)
+            check_alike(args.row, head, played)
             dqn = dict(zip(played.env_seeds, played.scores.tolist(), strict=True))
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
