@@ -3,7 +3,7 @@
 # Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout, breakout2, machado, machado2,
 # planning, planning2, mcts, pong-mcts, four, four2, four3, four4, four5, four6, four7,
 # pong-planning-machado, pong-refit-machado, pong-cfpair-machado, pong-multistep-machado, pong-multistep-machado2,
-# pong-multistep-machado3, pong-multistep-machado-more, pong-multistep-paper, pong-cfpair-multistep-machado, pong-cfpair-multistep-machado2,
+# pong-multistep-machado3, pong-multistep-machado-more, pong-planning-machado-more, pong-multistep-paper, pong-cfpair-multistep-machado, pong-cfpair-multistep-machado2,
 # beam_rider-fitted, beam_rider-fitted-machado, beam_rider-fitted-machado2, ms_pacman-fitted,
 # ms_pacman-fitted2, breakout-eps, breakout-d2-eps, breakout-d2-machado
 # (run two at a time, one per core). Skips evaluations already written with as many games, so it can
@@ -128,6 +128,12 @@ pong-multistep-machado2)  # its env seeds 5-9, beside it (pooled: scripts/agents
 pong-multistep-machado-more)  # ten more sticky games (env seeds 10-19) of the DQN and of the multi-step tree, to pool
                              # with seeds 0-9 (WORKERS=2: ~25 min per tree game per core)
   ev pong dqn-machado-seed10 10 $sticky --seed 10
+  ev pong tree-multistep-d2-machado-seed10 10 $sticky --seed 10 --planner tree --depth 2 \
+    --dynamics results/pong/planner-benchmark/multistep/model-250.pt --blend 0.5 --tie-tolerance 0.001 --bf16 False ;;
+pong-planning-machado-more)  # ten more sticky games (env seeds 10-19) of the tree over pretrained/pong/planning.pt, to pool
+                            # with its seeds 0-9 against the DQN's 20 (dqn-machado-pooled20); then the multi-step
+                            # tree's last game (seed 19). WORKERS=2: ~20 min per tree game per core with AVX512-BF16
+  ev pong tree-planning-d2-machado-seed10 10 $sticky --seed 10 --planner tree --dynamics pretrained/pong/planning.pt --bf16 False
   ev pong tree-multistep-d2-machado-seed10 10 $sticky --seed 10 --planner tree --depth 2 \
     --dynamics results/pong/planner-benchmark/multistep/model-250.pt --blend 0.5 --tie-tolerance 0.001 --bf16 False ;;
 pong-multistep-machado3)  # its env seed 9 alone, on a core pong-multistep-machado has freed (stop pong-multistep-machado2
