@@ -46,8 +46,9 @@ class Played:
         return float(self.scores.std(ddof=1) / np.sqrt(len(self.scores))) if len(self.scores) > 1 else float("nan")
 
 
-def read_played(folder: str | Path) -> Played:
-    """The games of the evaluation in ``folder`` (its evaluation.json), or a one-line ValueError."""
+def read_played(folder: str | Path, minimum: int = 2) -> Played:
+    """The games of the evaluation in ``folder`` (its evaluation.json), or a one-line ValueError (also where it
+    holds fewer than ``minimum`` games: a comparison of rows needs two each)."""
     path = Path(folder) / "evaluation.json"
     try:
         data = json.loads(path.read_text())
@@ -58,8 +59,10 @@ def read_played(folder: str | Path) -> Played:
         raise ValueError(f"{folder}: no evaluation.json (a finished gantree evaluate folder?)") from None
     except (ValueError, KeyError, TypeError) as error:
         raise ValueError(f"{path}: not an evaluation of gantree evaluate ({error})") from None
-    if len(scores) < 2 or len(seeds) != len(scores):
-        raise ValueError(f"{path}: {len(scores)} game(s); a comparison needs two or more")
+    if len(seeds) != len(scores):
+        raise ValueError(f"{path}: not an evaluation of gantree evaluate ({len(seeds)} env seeds for {len(scores)} games)")
+    if len(scores) < minimum:
+        raise ValueError(f"{path}: {len(scores)} game(s); a comparison needs {minimum} or more")
     return Played(Path(folder), str(data.get("game")), str(data.get("protocol", "paper")), scores, seeds,
                   data.get("distinct_games"), {key: data.get(key) for key in CONDITIONS})
 

@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         games, seed = finished_games(lines), int(head.get("seed", 0))
         dqn = None
         if args.dqn:
-            played = read_played(args.dqn)
+            played = read_played(args.dqn, minimum=1)  # games are paired one by one
             check_alike(args.row, head, played)
             dqn = dict(zip(played.env_seeds, played.scores.tolist(), strict=True))
     except ValueError as error:
@@ -99,8 +99,8 @@ def main(argv: list[str] | None = None) -> int:
         line = f"mean {np.mean(scores):.1f} over games {sorted(games)}"
         if dqn is not None:
             line += f"; the DQN on the same env seeds {np.mean([dqn[seed + k] for k in sorted(games)]):.1f}"
-        distinct = len({games[k]["game_sha1"] for k in games})
-        print(line + f"; {distinct} distinct")
+        fingerprints = [games[k].get("game_sha1") for k in games]  # logs from before fingerprints lack them
+        print(line + (f"; {len(set(fingerprints))} distinct" if None not in fingerprints else ""))
     return 0
 
 

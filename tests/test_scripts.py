@@ -273,6 +273,25 @@ def test_partial_games_pairs_with_the_dqn_by_env_seed(tmp_path, capsys):
     assert "holds no game of env seed 9 (game 1 of" in capsys.readouterr().err
 
 
+def test_partial_games_takes_a_one_game_dqn_row_and_a_log_without_fingerprints(tmp_path, capsys):
+    """Games are paired one by one: a DQN row of one game is enough; a game log from before the game_sha1
+    fingerprint prints no distinct count rather than a KeyError."""
+    script = load_script("partial_games")
+    row = tmp_path / "row"
+    row.mkdir()
+    games = [{"episode": 0, "score": 21.0, "length": 100, "truncated": False, "planned_decisions": 100, "overrides": 10}]
+    (row / "episodes.jsonl").write_text("\n".join(json.dumps(r) for r in [{"settings": {"seed": 3}}, *games]) + "\n")
+    dqn = tmp_path / "dqn"
+    dqn.mkdir()
+    (dqn / "evaluation.json").write_text(json.dumps({"seed": 3, "scores": [19.0]}))
+    assert script.main([str(row), "--dqn", str(dqn)]) == 0
+    out = capsys.readouterr().out
+    assert "the DQN on the same env seeds 19.0" in out and "distinct" not in out
+    compare = load_script("compare_agents")
+    with pytest.raises(ValueError, match="1 game\\(s\\); a comparison needs 2 or more"):
+        compare.read_played(dqn)
+
+
 def test_every_committed_evaluation_md_is_the_row_of_its_evaluation_json(tmp_path, capsys):
     """Every committed evaluation.md is what the code renders from the evaluation.json beside it
     (``scripts/agents_table.py --write-md`` writes them again); a stale one names itself."""
