@@ -16,6 +16,7 @@ import numpy as np
 from .data.collect import Policy, RandomPolicy
 from .envs import EnvSettings
 from .errors import UsageError
+from .shipped import model_file_digest
 
 
 @dataclass
@@ -43,7 +44,10 @@ class AgentPolicy:
         return {"agent": self.agent, "epsilon": self.epsilon, "_agent": None}
 
     def describe(self) -> dict[str, Any]:
-        return {"name": "agent", "agent": self.agent, "epsilon": self.epsilon}
+        # The checkpoint's digest is what a resume matches: the same agent by another path string is accepted,
+        # another agent retrained at the same path refused.
+        return {"name": "agent", "agent": self.agent, "epsilon": self.epsilon,
+                "agent_sha1": model_file_digest(self.agent, "agent")}
 
     def load(self):
         if self._agent is None:

@@ -374,7 +374,8 @@ class PlanCommand:
         check_decision_rule(self.depth, self.tie_tolerance, self.blend)
         video = self.out / "plan.mp4" if self.video else None
         tree = TreeChoice(self.dynamics, self.depth, self.tie_tolerance, self.blend, self.device)
-        with output_lock(self.out, "plan", ("plan.mp4", "plan.png", "plan.json"), self.overwrite):
+        with output_lock(self.out, "plan", ("plan.mp4", "plan.png", "plan.json"), self.overwrite,
+                         stale=() if self.video else ("plan.mp4",)):
             path = draw_decision(self.agent, self.out, tree, self.decisions, self.seed, progress=not self.quiet,
                                  video=video, info={"command": command_line(), "git_revision": git_revision()})
         print(f"plan          {path}\nplan data     {path.with_suffix('.json')}" + (f"\nvideo         {video}" if video else ""))

@@ -23,7 +23,7 @@ from .errors import UsageError
 from .files import atomic_write_json, atomic_write_text
 from .locks import output_lock
 from .metrics import MAX_DB, cap_db, frame_metrics, psnr, sharpness_difference, summarise
-from .models.dynamics import CopyLastDynamics, open_loop_rollout
+from .models.dynamics import CopyLastDynamics, check_fits_dataset, open_loop_rollout
 from .models.kinds import SHUFFLED
 from .progress import progress_bar
 from .provenance import command_line, git_revision
@@ -81,13 +81,9 @@ def evaluate_models(models: dict[str, Any], data: Path, split: str = "test", hor
 
 
 def _check_models_fit(models: dict[str, Any], dataset) -> None:
-    """Every model predicts the dataset's frame shape for its number of actions (else a UsageError)."""
+    """Every model fits the dataset (:func:`check_fits_dataset`), else a UsageError."""
     for name, model in models.items():
-        shape = getattr(model, "frame_shape", None)
-        if shape is not None and tuple(shape) != tuple(dataset.frame_shape):
-            raise UsageError(f"model {name} predicts frames {tuple(shape)}, the dataset has {tuple(dataset.frame_shape)}")
-        if getattr(model, "num_actions", dataset.num_actions) != dataset.num_actions:
-            raise UsageError(f"model {name} has {model.num_actions} actions, the dataset {dataset.num_actions}")
+        check_fits_dataset(model, dataset, name)
 
 
 def _score_batch(models: dict[str, Any], batch: dict[str, torch.Tensor], horizon: int,
@@ -228,33 +224,3 @@ def _scored_models(cfg: EvalModelConfig) -> dict[str, Any]:
             if model.action_history > 0:
                 models[name + SHUFFLED] = ShuffledActions(model, cfg.seed)
     return models
-
-
-def iqm_interval(run_scores, reps: int = 2_000, seed: int = 0, confidence: float = 0.95) -> dict[str, float]:
-    """Interquartile mean over runs with a stratified-bootstrap percentile confidence interval.
-
-    ``run_scores``: one score per run (e.g. each seed's mean raw score over its evaluation games), or
-    [runs, games] for several games. The IQM is the 25% trimmed mean over all scores, and the
-    interval the percentile stratified bootstrap (runs resampled with replacement within each
-    game), both as rliable computes them (Agarwal et al. 2021, "Deep Reinforcement Learning at the
-    Edge of the Statistical Precipice", https://arxiv.org/abs/2108.13264), with the resamples drawn
-    from ``numpy.random.default_rng(seed)`` so that the same seed gives the same interval. Returns
-    ``iqm``, ``low``, ``high`` and ``runs``; with one run the interval is that run's score."""
-    from scipy.stats import trim_mean
-
-    scores = np.asarray(run_scores, dtype=np.float64)
-    if scores.ndim == 1:
-        scores = scores[:, None]
-    if scores.ndim != 2 or scores.shape[0] < 1 or not np.isfinite(scores).all():
-        raise ValueError(f"run_scores must be finite [runs] or [runs, games], got shape {scores.shape}")
-    iqm = float(trim_mean(scores, 0.25, axis=None))
-    runs, games = scores.shape
-    if runs == 1:
-        return {"iqm": iqm, "low": iqm, "high": iqm, "runs": 1}
-    rng = np.random.default_rng(seed)
-    picks = rng.integers(0, runs, size=(reps, runs, games))
-    resampled = np.take_along_axis(np.broadcast_to(scores, (reps, runs, games)), picks, axis=1)
-    iqms = trim_mean(resampled.reshape(reps, -1), 0.25, axis=1)
-    tail = 100 * (1 - confidence) / 2
-    low, high = np.percentile(iqms, [tail, 100 - tail])
-    return {"iqm": iqm, "low": float(low), "high": float(high), "runs": int(runs)}

@@ -115,11 +115,13 @@ def writer_lock(folder: str | Path, command: str) -> Iterator[Path]:
 
 
 @contextlib.contextmanager
-def output_lock(folder: str | Path, command: str, outputs: tuple[str, ...], overwrite: bool) -> Iterator[Path]:
+def output_lock(folder: str | Path, command: str, outputs: tuple[str, ...], overwrite: bool,
+                stale: tuple[str, ...] = ()) -> Iterator[Path]:
     """:func:`writer_lock` on a command's output folder, refusing (under the lock, so two runs cannot both
     pass) when it already holds one of ``outputs`` and ``overwrite`` is off. With ``overwrite`` the old
     ``outputs[-1]`` (the provenance file, written last) is removed first: a run that fails part-way leaves
-    no record naming the old inputs beside new files."""
+    no record naming the old inputs beside new files; so are the ``stale`` outputs, those of ``outputs``
+    this run will not write again (an earlier run's video beside a plan made without one)."""
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise UsageError(f"--out {folder} is a file, not a folder")
@@ -128,7 +130,8 @@ def output_lock(folder: str | Path, command: str, outputs: tuple[str, ...], over
         if present and not overwrite:
             raise UsageError(f"{folder} already holds {', '.join(present)}; pass --overwrite or choose another --out")
         if overwrite:
-            (folder / outputs[-1]).unlink(missing_ok=True)
+            for name in (outputs[-1], *stale):
+                (folder / name).unlink(missing_ok=True)
         yield lock
 
 

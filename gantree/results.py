@@ -1,10 +1,13 @@
 """What the evaluation files of ``gantree evaluate`` name, read the same whatever version of gantree wrote
-them. Imports neither torch nor the planners, so the report can use it."""
+them, and the interquartile mean over runs the report draws. Imports neither torch nor the planners, so the
+report can use it."""
 
 from __future__ import annotations
 
 import statistics
 from typing import Any
+
+import numpy as np
 
 
 def planner_and_model(result: dict[str, Any]) -> tuple[str, str]:
@@ -34,7 +37,8 @@ def games_played(result: dict[str, Any]) -> str:
     (a deterministic protocol replays a game when two seeds draw the same no-op count)."""
     notes, episodes = [], result["episodes"]
     if result.get("truncated_episodes"):
-        notes.append(f"{result['truncated_episodes']} cut at {result['max_episode_steps']:,} steps")
+        cap = result.get("max_episode_steps")
+        notes.append(f"{result['truncated_episodes']} cut at " + (f"{cap:,} steps" if isinstance(cap, int) else "the step cap"))
     if result.get("distinct_games") is not None and result["distinct_games"] < episodes:
         notes.append(f"{result['distinct_games']} distinct")
     return f"{episodes} ({'; '.join(notes)})" if notes else str(episodes)
@@ -59,3 +63,33 @@ def protocol_played(result: dict[str, Any]) -> str:
     epsilon of random actions where there were any."""
     protocol = str(result.get("protocol") or "paper")
     return protocol + (f", epsilon {result['epsilon']:g}" if result.get("epsilon") else "")
+
+
+def iqm_interval(run_scores, reps: int = 2_000, seed: int = 0, confidence: float = 0.95) -> dict[str, float]:
+    """Interquartile mean over runs with a stratified-bootstrap percentile confidence interval.
+
+    ``run_scores``: one score per run (e.g. each seed's mean raw score over its evaluation games), or
+    [runs, games] for several games. The IQM is the 25% trimmed mean over all scores, and the
+    interval the percentile stratified bootstrap (runs resampled with replacement within each
+    game), both as rliable computes them (Agarwal et al. 2021, "Deep Reinforcement Learning at the
+    Edge of the Statistical Precipice", https://arxiv.org/abs/2108.13264), with the resamples drawn
+    from ``numpy.random.default_rng(seed)`` so that the same seed gives the same interval. Returns
+    ``iqm``, ``low``, ``high`` and ``runs``; with one run the interval is that run's score."""
+    from scipy.stats import trim_mean
+
+    scores = np.asarray(run_scores, dtype=np.float64)
+    if scores.ndim == 1:
+        scores = scores[:, None]
+    if scores.ndim != 2 or scores.shape[0] < 1 or not np.isfinite(scores).all():
+        raise ValueError(f"run_scores must be finite [runs] or [runs, games], got shape {scores.shape}")
+    iqm = float(trim_mean(scores, 0.25, axis=None))
+    runs, games = scores.shape
+    if runs == 1:
+        return {"iqm": iqm, "low": iqm, "high": iqm, "runs": 1}
+    rng = np.random.default_rng(seed)
+    picks = rng.integers(0, runs, size=(reps, runs, games))
+    resampled = np.take_along_axis(np.broadcast_to(scores, (reps, runs, games)), picks, axis=1)
+    iqms = trim_mean(resampled.reshape(reps, -1), 0.25, axis=1)
+    tail = 100 * (1 - confidence) / 2
+    low, high = np.percentile(iqms, [tail, 100 - tail])
+    return {"iqm": iqm, "low": float(low), "high": float(high), "runs": int(runs)}

@@ -138,7 +138,10 @@ def test_agent_policy_collects_the_agents_play_deterministically(tmp_path):
         collect(settings, paths[-1], 400, policy, CollectOptions(seed=3, envs=envs, progress=False))
     assert episode_bytes(paths[0]) == episode_bytes(paths[1])
     meta = open_dataset(paths[0]).meta
-    assert meta["policy"] == {"name": "agent", "agent": "pretrained/pong/dqn.pt", "epsilon": 0.5}
+    from gantree.files import file_digest
+
+    assert meta["policy"] == {"name": "agent", "agent": "pretrained/pong/dqn.pt", "epsilon": 0.5,
+                              "agent_sha1": file_digest("pretrained/pong/dqn.pt")}
     # Not random play: with epsilon 0 the same agent repeats its greedy choice for a given history.
     greedy = make_policy("agent", settings, "pretrained/pong/dqn.pt", epsilon=0.0)
     collect(settings, tmp_path / "greedy", 200, greedy, CollectOptions(seed=3, envs=1, progress=False))
@@ -148,6 +151,48 @@ def test_agent_policy_collects_the_agents_play_deterministically(tmp_path):
     agent.reset()
     replayed = [agent.act(frame) for frame in frames[: len(actions)]]
     assert replayed == actions.tolist()
+
+
+def test_a_resumed_agent_collection_is_matched_by_the_checkpoint_not_its_path(tmp_path):
+    """The same agent named by another path resumes; another agent retrained at the same path is refused (its
+    play would be mixed into the dataset); a dataset from before the digest resumes by its path."""
+    import shutil
+
+    import torch
+
+    from gantree.behaviour import make_policy
+    from gantree.data.collect import CollectOptions, collect
+    from gantree.envs import env_settings
+
+    settings = env_settings("pong")
+    agent = tmp_path / "agents" / "dqn.pt"
+    agent.parent.mkdir()
+    shutil.copy("pretrained/pong/dqn.pt", agent)
+    out = tmp_path / "data"
+
+    def run(path, steps, resume):
+        policy = make_policy("agent", settings, str(path), epsilon=0.5)
+        collect(settings, out, steps, policy, CollectOptions(seed=3, envs=1, progress=False, resume=resume))
+
+    run(agent, 60, False)
+    run(tmp_path / "agents" / ".." / "agents" / "dqn.pt", 120, True)  # the meta now names this path
+    meta_file = out / "meta.json"
+    meta = json.loads(meta_file.read_text())
+    state = torch.load(agent, weights_only=False)
+    for value in state.values():  # "retrained": one weight changed
+        if isinstance(value, dict):
+            tensors = [v for v in value.values() if isinstance(v, torch.Tensor) and v.is_floating_point()]
+            if tensors:
+                tensors[0].add_(1.0)
+                break
+    torch.save(state, agent)
+    with pytest.raises(UsageError, match="cannot resume .*policy"):
+        run(agent, 180, True)
+    del meta["policy"]["agent_sha1"]  # as a dataset collected before the digest was recorded
+    meta_file.write_text(json.dumps(meta))
+    with pytest.raises(UsageError, match="cannot resume .*policy"):
+        run(agent, 180, True)  # by path: another string
+    run(tmp_path / "agents" / ".." / "agents" / "dqn.pt", 180, True)
 
 
 def test_agent_policy_refuses_bad_options():

@@ -248,9 +248,52 @@ def test_bad_actions_are_usage_errors():
     with pytest.raises(RuntimeError, match="reset"):
         env.step(0)
     env.reset(seed=0)
-    for action, needle in ((6, "out of range 0..5"), (-1, "out of range"), (1.5, "must be an integer")):
+    for action, needle in ((6, "out of range 0..5"), (-1, "out of range"), (1.5, "must be an integer"),
+                           (True, "got True"), (np.True_, "must be an integer")):
         with pytest.raises(UsageError, match=needle):
             env.step(action)
+
+
+class LongActionHistory(ShiftDynamics):
+    """History 2, action history 4: a start needs 4 frames for its 3 past actions."""
+
+    history, action_history = 2, 4
+
+    def step(self, frames, actions):
+        self.seen = actions.clone()
+        return Step(next_frame=frames[:, -1].clone())
+
+
+def test_a_start_keeps_every_real_past_action_a_long_action_history_needs(pong_dataset):
+    """A model whose action history is longer than its frame history gets the real past actions, not NOOPs."""
+    start = DreamStart(np.zeros((3, 84, 84), np.uint8), np.array([4, 5]))
+    assert start.history(3, 3)[1].tolist() == [0, 4, 5]
+    assert DreamStart(np.zeros((4, 84, 84), np.uint8), np.array([1, 2, 3])).history(2, 5)[1].tolist() == [0, 0, 1, 2, 3]
+    dataset = gantree.open_dataset(pong_dataset)
+    episode = dataset.episode(dataset.episode_indices("test")[0])
+    model = LongActionHistory()
+    env = gantree.dream_env(model, start=dataset)
+    observation, _ = env.reset()
+    assert np.array_equal(observation, episode.frames[3])  # four frames of context, the last one shown
+    env.step(2)
+    assert model.seen[0].tolist() == [*episode.actions[:3].tolist(), 2]
+
+
+def test_dream_env_takes_num_actions_where_the_model_does_not_say():
+    class Blind:
+        history, action_history = 1, 1
+
+        def step(self, frames, actions):
+            return Step(next_frame=frames[:, -1].clone())
+
+    start = DreamStart(np.zeros((1, 84, 84), np.uint8), np.zeros(0, np.int64))
+    with pytest.raises(UsageError, match="pass num_actions"):
+        gantree.dream_env(Blind(), start=start)
+    assert gantree.dream_env(Blind(), start=start, num_actions=9).action_space.n == 9
+    with pytest.raises(UsageError, match="the model takes 6 actions"):
+        gantree.dream_env(ShiftDynamics(), start=start, num_actions=9)
+    with pytest.raises(UsageError, match="pong has 6 actions"):
+        gantree.dream_env(Blind(), game="pong", num_actions=9)
 
 
 def test_compose_puts_real_dream_and_difference_side_by_side():

@@ -93,7 +93,7 @@ def test_eval_model_cli(breakout_dataset, tmp_path):
 
 
 def test_iqm_interval_over_runs():
-    from gantree.evaluation import iqm_interval
+    from gantree.results import iqm_interval
 
     # IQM of 1..8 drops the lowest and highest quarter: mean of 3..6.
     estimate = iqm_interval(np.arange(1.0, 9.0))

@@ -26,7 +26,7 @@ from gantree.data.episodes import open_dataset
 from gantree.envs import env_settings
 from gantree.errors import DatasetError
 from gantree.files import WriteError
-from gantree.locks import LOCK_FILE, LockedError, writer_lock
+from gantree.locks import LOCK_FILE, LockedError, output_lock, writer_lock
 from gantree.training.checkpoint import CheckpointError, load_checkpoint
 
 from .conftest import episode_bytes
@@ -112,6 +112,20 @@ def test_a_lock_file_removed_before_it_was_locked_is_locked_anew(tmp_path, monke
         with pytest.raises(LockedError):
             with writer_lock(run, "other"):
                 pass
+
+
+def test_overwrite_removes_the_provenance_and_the_outputs_a_run_will_not_write_again(tmp_path):
+    """`plan --overwrite` without --video: the earlier plan.mp4 goes with plan.json, never left beside a new
+    plan it did not show; without --overwrite nothing is touched."""
+    for name in ("plan.mp4", "plan.png", "plan.json"):
+        (tmp_path / name).write_text("old")
+    outputs = ("plan.mp4", "plan.png", "plan.json")
+    with pytest.raises(ValueError, match="already holds plan.mp4, plan.png, plan.json"):
+        with output_lock(tmp_path, "plan", outputs, overwrite=False, stale=("plan.mp4",)):
+            pass
+    assert all((tmp_path / name).exists() for name in outputs)
+    with output_lock(tmp_path, "plan", outputs, overwrite=True, stale=("plan.mp4",)):
+        assert sorted(p.name for p in tmp_path.iterdir() if p.name != LOCK_FILE) == ["plan.png"]
 
 
 def test_readers_do_not_need_the_lock(tmp_path, breakout_dataset, capsys):

@@ -266,3 +266,21 @@ def test_a_model_without_actions_steps_on_none_and_one_with_actions_refuses_it(g
     assert torch.equal(blind.step(history, None).next_frame, blind.step(history, torch.zeros((1, 0), dtype=torch.int64)).next_frame)
     with pytest.raises(UsageError, match=r"actions must be int64 \[B, >=2\], got None"):
         load_dynamics(gan).step(history, None)
+
+
+def test_figures_and_eval_model_refuse_a_model_of_another_game(gan, data, tmp_path):
+    """A model is never drawn or scored on another game's frames: another game of the same action count (as
+    Ms. Pac-Man and BeamRider, 9 each) is a one-line error, as another action count is."""
+    from gantree.errors import UsageError
+    from gantree.evaluation import _check_models_fit
+
+    dynamics = load_dynamics(gan)
+    dynamics.game = "pong"
+    with pytest.raises(UsageError, match="trained on pong, the dataset is breakout"):
+        figures.make_prediction_figures(dynamics, data, tmp_path / "figs", steps=3)
+    with pytest.raises(UsageError, match="trained on pong, the dataset is breakout"):
+        _check_models_fit({"gan": dynamics}, open_dataset(data))
+    assert not (tmp_path / "figs").exists()
+    dynamics.game, dynamics.num_actions = "breakout", 6
+    with pytest.raises(UsageError, match="has 6 actions, the dataset 4"):
+        figures.make_prediction_figures(dynamics, data, tmp_path / "figs", steps=3)

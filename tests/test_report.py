@@ -28,7 +28,7 @@ from gantree.evaluation import EvalModelConfig, PredictionReport
 from gantree.metrics import frame_metrics, psnr, sharpness_difference, summarise
 from gantree.report.html import ReportConfig, build_report
 from gantree.report.plots import draw_plan
-from gantree.report.scan import ORACLE
+from gantree.report.scan import ORACLE, scan
 from gantree.training.dqn import TrainAgentConfig
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -275,6 +275,26 @@ def test_odd_and_partial_files_do_not_crash(tmp_path):
     assert "not available: the per-action differences of Figure 4 (figure4.json)" in page
     assert row_with(page, "Breakout", "DQN", "\u2014 \u00b1 \u2014")
     assert row_with(page, "DQN + tree d=2 over l2_run", "2.0 (one seed)")
+
+
+def test_fields_of_another_type_skip_their_file_and_a_cut_without_its_cap_still_renders(tmp_path):
+    """A curves.json whose scores are a string and a metrics.json whose models hold a list are listed as files
+    not used (the rest of the page is built); an evaluation.json with cut games but no step cap renders."""
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / "curves.json").write_text(json.dumps([{"game": "pong", "agent": "DQN", "seed": 0, "folder": "x",
+                                                             "finished": True, "evaluations": [
+                                                                 {"agent_steps": 10, "score_mean": 1.0, "scores": "abc"}]}]))
+    (tmp_path / "m").mkdir()
+    (tmp_path / "m" / "metrics.json").write_text(json.dumps({"game": "pong", "models": [["gan"]],
+                                                             "metrics": {"gan": {"1": {"psnr": 30.0}}}}))
+    (tmp_path / "e").mkdir()
+    (tmp_path / "e" / "evaluation.json").write_text(json.dumps({"game": "pong", "score_mean": 3.0, "episodes": 2,
+                                                                "scores": [2.0, 4.0], "truncated_episodes": 1}))
+    found = scan([tmp_path])
+    assert sorted(path.parent.name for path, _ in found.skipped) == ["c", "m"]
+    assert all("malformed field" in why for _, why in found.skipped)
+    page = build_report([tmp_path], tmp_path / "r.html").read_text()
+    assert "1 cut at the step cap" in page
 
 
 def test_figure4_provenance_is_what_figures_json_records(tmp_path):
@@ -587,3 +607,13 @@ def test_figure5s_aggregate_compares_the_seeds_at_one_agent_step():
     for md in committed:
         lines = script.aggregate_table(json.loads((md.parent / "curves.json").read_text()))
         assert all(line in md.read_text().splitlines() for line in lines), md
+
+
+def test_the_report_modules_import_no_torch():
+    """A report is built from JSON, JSONL and images alone: its modules (and the IQM interval they draw) load
+    no torch."""
+    code = ("import sys\nimport gantree.report.html, gantree.report.plots, gantree.report.scan\n"
+            "print('torch' in sys.modules)")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "False"

@@ -205,6 +205,17 @@ def field_of(meta: dict[str, Any], key: str) -> Any:
     return meta.get(key, IDENTITY_DEFAULTS.get(key))
 
 
+def same_field(old: dict[str, Any], new: dict[str, Any], key: str) -> bool:
+    """Whether two dataset metas agree on the identity field ``key``. An agent policy is matched by its
+    checkpoint's digest where both record one (not by the path it was named by), else by that path."""
+    a, b = field_of(old, key), field_of(new, key)
+    if key == "policy" and isinstance(a, dict) and isinstance(b, dict) and "agent_sha1" in a and "agent_sha1" in b:
+        return {k: v for k, v in a.items() if k != "agent"} == {k: v for k, v in b.items() if k != "agent"}
+    if key == "policy" and isinstance(a, dict) and isinstance(b, dict):  # a dataset from before the digest
+        return {k: v for k, v in a.items() if k != "agent_sha1"} == {k: v for k, v in b.items() if k != "agent_sha1"}
+    return a == b
+
+
 def dataset_meta(settings: EnvSettings, policy: Policy, seed: int, target_steps: int,
                  counterfactual: bool = False, pairs: int = 0) -> dict[str, Any]:
     meta = settings.to_dict()
@@ -256,7 +267,7 @@ def _check_existing(out: Path, meta: dict[str, Any], resume: bool) -> tuple[int,
     if not resume:
         raise UsageError(f"{out} already holds a dataset; pass --resume to add to it, or choose another --out")
     old = read_meta(out)
-    differ = [k for k in IDENTITY_FIELDS if field_of(old, k) != field_of(meta, k)]
+    differ = [k for k in IDENTITY_FIELDS if not same_field(old, meta, k)]
     if differ:
         detail = ", ".join(f"{k}: {field_of(old, k)!r} vs {field_of(meta, k)!r}" for k in differ)
         raise UsageError(f"cannot resume {out}: its dataset differs ({detail})")

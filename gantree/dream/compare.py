@@ -25,7 +25,7 @@ from ..errors import UsageError
 from ..files import atomic_write_json
 from ..shipped import model_file
 from ..video import VideoWriter
-from .env import DreamEnv, as_rgb, real_game, start_from_env
+from .env import DreamEnv, as_rgb, context_frames, real_game, start_from_env
 
 PART_PSNR_DB = 40.0
 """Default threshold of parting, in dB (see the module docstring)."""
@@ -97,7 +97,7 @@ def dream_beside_real(model, config, game: str, policy=None, actions: dict | Non
     if policy is None:
         policy = random_policy(real.settings.num_actions, seed)
     observation, _ = real.reset(seed=seed)
-    dream = DreamEnv(model, start=start_from_env(real, model.history, policy), num_actions=real.settings.num_actions,
+    dream = DreamEnv(model, start=start_from_env(real, context_frames(model), policy), num_actions=real.settings.num_actions,
                      max_episode_steps=agent_steps)
     dreamt, _ = dream.reset(seed=seed)
     observation = real.observation

@@ -75,9 +75,15 @@ class DreamStart:
         stack = self.frames[-frames:]
         if len(stack) < frames:
             stack = np.concatenate([np.repeat(stack[:1], frames - len(stack), axis=0), stack])
-        past = self.actions[len(self.actions) - actions:] if actions else self.actions[:0]
+        past = self.actions[max(0, len(self.actions) - actions):] if actions else self.actions[:0]
         past = np.concatenate([np.full(actions - len(past), NOOP, np.int64), past])
         return stack.copy(), past
+
+
+def context_frames(model: Dynamics) -> int:
+    """The frames a dream start of ``model`` needs: its history i, or j where its action history is longer
+    (a start of n frames holds the n - 1 actions between them, and the model takes j - 1 past actions)."""
+    return max(model.history, model.action_history, 1)
 
 
 def start_from_env(env: AtariEnv, history: int, policy=None) -> DreamStart:
@@ -206,7 +212,7 @@ class DreamEnv(gym.Env):
         start = self.start
         if self.real is not None:
             self.real.reset(seed=seed)
-            start = start_from_env(self.real, self.model.history)
+            start = start_from_env(self.real, context_frames(self.model))
         self._frames, self._past = start.history(self.model.history, len(self._past))
         self._steps = 0
         self._observation = self._frames[-1].copy()
@@ -217,6 +223,8 @@ class DreamEnv(gym.Env):
         if self._observation is None:
             raise RuntimeError("call reset() before step()")
         try:
+            if isinstance(action, bool | np.bool_):
+                raise TypeError  # True is 1 to operator.index, but not an action (AtariEnv.step refuses it too)
             action = operator.index(action)
         except TypeError:
             raise UsageError(f"action must be an integer in 0..{self.action_space.n - 1}, got {action!r} "
@@ -262,7 +270,8 @@ def as_rgb(frame: np.ndarray) -> np.ndarray:
 
 
 def dream_env(model, start=None, game: str | None = None, protocol: str = "paper", noop_max: int = 0,
-              max_episode_steps: int = MAX_EPISODE_STEPS, render_mode: str | None = "rgb_array") -> DreamEnv:
+              max_episode_steps: int = MAX_EPISODE_STEPS, render_mode: str | None = "rgb_array",
+              num_actions: int | None = None) -> DreamEnv:
     """A Gymnasium env inside ``model`` (see the module docstring).
 
     Args:
@@ -274,6 +283,8 @@ def dream_env(model, start=None, game: str | None = None, protocol: str = "paper
         protocol, noop_max: of that real game (``noop_max`` random no-op frames at each reset vary it).
         max_episode_steps: truncate an episode after this many agent steps.
         render_mode: ``"rgb_array"`` (``render()`` returns the dreamt frame as RGB) or None.
+        num_actions: the dream's action count where neither the model nor the start says (a DreamStart for
+            a model without ``num_actions``, such as ``copy_dynamics()``).
     """
     if isinstance(model, str | Path):
         from ..models.learned import load_dynamics
@@ -282,6 +293,9 @@ def dream_env(model, start=None, game: str | None = None, protocol: str = "paper
     if not isinstance(model, Dynamics):
         raise UsageError(f"a dream needs a Dynamics model (history, action_history, step), got {type(model).__name__}")
     shape = getattr(model, "frame_shape", None)
+    model_actions = getattr(model, "num_actions", None)
+    if num_actions is not None and model_actions is not None and num_actions != model_actions:
+        raise UsageError(f"num_actions {num_actions}: the model takes {model_actions} actions")
     if start is None:
         model_game = getattr(model, "game", None)
         if game is not None and model_game is not None and resolve_game(game) != model_game:
@@ -291,9 +305,12 @@ def dream_env(model, start=None, game: str | None = None, protocol: str = "paper
             raise UsageError("the model does not say which game it dreams: pass game= (or a start)")
         real = make_env(game, protocol, frame_size=shape[-2:] if shape else 84,
                         grayscale=shape is None or len(shape) == 2, noop_max=noop_max)
-        return DreamEnv(model, real=real, num_actions=getattr(model, "num_actions", None),
+        if num_actions is not None and num_actions != real.settings.num_actions:
+            raise UsageError(f"num_actions {num_actions}: {real.settings.game} has {real.settings.num_actions} actions")
+        return DreamEnv(model, real=real, num_actions=model_actions,
                         max_episode_steps=max_episode_steps, render_mode=render_mode)
-    start, num_actions, start_game = _resolve_start(model, start)
+    start, resolved, start_game = _resolve_start(model, start)
+    num_actions = num_actions if num_actions is not None else resolved
     model_game = getattr(model, "game", None)
     if model_game is not None and start_game is not None and start_game != model_game:
         raise UsageError(f"the model dreams {model_game}, the start is from {start_game}")
@@ -310,11 +327,11 @@ def _resolve_start(model: Dynamics, start) -> tuple[DreamStart, int | None, str 
 
     num_actions = getattr(model, "num_actions", None)
     if isinstance(start, AtariEnv):
-        return start_from_snapshot(start, model.history), num_actions or start.settings.num_actions, start.settings.game
+        return start_from_snapshot(start, context_frames(model)), num_actions or start.settings.num_actions, start.settings.game
     if isinstance(start, str | Path):
         start = open_dataset(start)
     if isinstance(start, Dataset):
-        return start_from_dataset(start, model.history), num_actions or start.num_actions, start.game
+        return start_from_dataset(start, context_frames(model)), num_actions or start.num_actions, start.game
     if isinstance(start, DreamStart):
         return start, num_actions, None
     raise UsageError(f"a dream starts from None, a Dataset or its folder, a live AtariEnv or a DreamStart, "

@@ -24,7 +24,7 @@ from urllib.parse import parse_qs, urlparse
 import numpy as np
 
 from ..errors import UsageError
-from .env import DreamEnv, as_rgb, real_game, start_from_env
+from .env import DreamEnv, as_rgb, context_frames, real_game, start_from_env
 
 
 class PlaySession:
@@ -42,7 +42,7 @@ class PlaySession:
     def reset(self) -> dict:
         """Both worlds back to the same start: a real reset with the seed, then the model's history."""
         self.real.reset(seed=self.seed)
-        start = start_from_env(self.real, self.model.history)
+        start = start_from_env(self.real, context_frames(self.model))
         self.start_state = self.real.clone_state()
         self.dream = DreamEnv(self.model, start=start, num_actions=len(self.action_meanings))
         self.dream.reset(seed=self.seed)

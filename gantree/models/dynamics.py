@@ -16,6 +16,19 @@ import torch
 from ..errors import UsageError
 
 
+def check_fits_dataset(model, dataset, name: str) -> None:
+    """A UsageError unless ``model`` predicts ``dataset``'s frame shape for its number of actions and, where both
+    say, its game (a model is never scored or drawn on another game's frames)."""
+    shape = getattr(model, "frame_shape", None)
+    if shape is not None and tuple(shape) != tuple(dataset.frame_shape):
+        raise UsageError(f"model {name} predicts frames {tuple(shape)}, the dataset has {tuple(dataset.frame_shape)}")
+    if getattr(model, "num_actions", dataset.num_actions) != dataset.num_actions:
+        raise UsageError(f"model {name} has {model.num_actions} actions, the dataset {dataset.num_actions}")
+    game = getattr(model, "game", None)
+    if game is not None and dataset.game is not None and game != dataset.game:
+        raise UsageError(f"model {name} was trained on {game}, the dataset is {dataset.game}")
+
+
 @dataclass
 class Step:
     """What a dynamics model predicts for a batch of B histories."""

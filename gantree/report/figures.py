@@ -33,8 +33,9 @@ from matplotlib import colormaps
 from matplotlib.figure import Figure
 from PIL import Image, ImageDraw, ImageFont
 
+from ..errors import UsageError
 from ..files import atomic_write, atomic_write_text
-from ..models.dynamics import Dynamics, as_uint8_tensor, open_loop_rollout, to_uint8
+from ..models.dynamics import Dynamics, as_uint8_tensor, check_fits_dataset, open_loop_rollout, to_uint8
 from ..progress import progress_bar
 from ..video import VideoWriter
 from .plots import draw_plan
@@ -74,7 +75,7 @@ def _int_actions(actions, name: str) -> torch.Tensor:
     if tensor.numel() == 0:  # an empty list arrives as float64; there is no value to misread
         tensor = tensor.to(torch.int64)
     if tensor.dtype.is_floating_point or tensor.dtype.is_complex or tensor.dtype == torch.bool:
-        raise ValueError(f"{name} must be integers, got {tensor.dtype}")
+        raise UsageError(f"{name} must be integers, got {tensor.dtype}")
     return tensor.to(torch.int64)
 
 
@@ -82,9 +83,9 @@ def _history(dynamics: Dynamics, frames, name: str = "frames") -> torch.Tensor:
     """The last ``dynamics.history`` frames of a history ``[n, H, W]`` or ``[n, C, H, W]``."""
     frames = as_uint8_tensor(frames, name)
     if frames.ndim not in (3, 4):
-        raise ValueError(f"{name} must be a history [n, H, W] or [n, C, H, W], got shape {tuple(frames.shape)}")
+        raise UsageError(f"{name} must be a history [n, H, W] or [n, C, H, W], got shape {tuple(frames.shape)}")
     if len(frames) < dynamics.history:
-        raise ValueError(f"{name} holds {len(frames)} frames, the model needs a history of {dynamics.history}")
+        raise UsageError(f"{name} holds {len(frames)} frames, the model needs a history of {dynamics.history}")
     return frames[len(frames) - dynamics.history:]
 
 
@@ -94,7 +95,7 @@ def _true_next(true_next, frame_shape: tuple[int, ...]) -> torch.Tensor | None:
         return None
     true_next = as_uint8_tensor(true_next, "true_next")
     if tuple(true_next.shape) != frame_shape:
-        raise ValueError(f"true_next must be one frame {frame_shape}, got {tuple(true_next.shape)}")
+        raise UsageError(f"true_next must be one frame {frame_shape}, got {tuple(true_next.shape)}")
     return true_next
 
 
@@ -191,7 +192,7 @@ def figure_scales(dynamics: Dynamics, frames, actions, out_png, true_next=None,
     actions = _int_actions(actions, "actions")
     j = dynamics.action_history
     if actions.ndim != 1 or len(actions) < j:
-        raise ValueError(f"actions must be a 1-d sequence of at least {j} actions, got shape {tuple(actions.shape)}")
+        raise UsageError(f"actions must be a 1-d sequence of at least {j} actions, got shape {tuple(actions.shape)}")
     actions = _last(actions, j)
     frame_shape = tuple(history.shape[1:])
     true_next = _true_next(true_next, frame_shape)
@@ -222,12 +223,12 @@ def _check_action_inputs(dynamics: Dynamics, past: torch.Tensor, count: int, tru
     j = dynamics.action_history
     model_actions = getattr(dynamics, "num_actions", count)
     if count < 1 or model_actions != count:
-        raise ValueError(f"action_meanings lists {count} actions, the model has {model_actions}")
+        raise UsageError(f"action_meanings lists {count} actions, the model has {model_actions}")
     if past.ndim != 1 or len(past) < max(j - 1, 0):
-        raise ValueError(f"past_actions must be a 1-d sequence of at least j - 1 = {j - 1} actions (those before "
+        raise UsageError(f"past_actions must be a 1-d sequence of at least j - 1 = {j - 1} actions (those before "
                          f"a_t), got shape {tuple(past.shape)}")
     if true_action is not None and not 0 <= true_action < count:
-        raise ValueError(f"true_action {true_action} is not an action (0..{count - 1})")
+        raise UsageError(f"true_action {true_action} is not an action (0..{count - 1})")
 
 
 def figure_actions(dynamics: Dynamics, frames, past_actions, out_png, action_meanings: list[str],
@@ -304,11 +305,11 @@ def rollout(dynamics: Dynamics, episode_frames, episode_actions, start: int, ste
     actions = _int_actions(episode_actions, "episode_actions")
     i, j = dynamics.history, dynamics.action_history
     if actions.ndim != 1 or len(frames) != len(actions) + 1:
-        raise ValueError(f"an episode has one frame more than actions, got {len(frames)} frames "
+        raise UsageError(f"an episode has one frame more than actions, got {len(frames)} frames "
                          f"and actions of shape {tuple(actions.shape)}")
     first, last = max(i, j, 1) - 1, len(actions) - steps
     if steps < 1 or not first <= start <= last:
-        raise ValueError(f"a {steps}-step rollout of this model (history {i}, action history {j}) in an episode of "
+        raise UsageError(f"a {steps}-step rollout of this model (history {i}, action history {j}) in an episode of "
                          f"{len(actions)} steps needs {first} <= start <= {last}, got start {start}")
     history = frames[start - i + 1:start + 1]
     context = actions[start - j + 1:start + steps]  # a_(t-j+1..t) and the steps - 1 actions after a_t
@@ -364,7 +365,7 @@ def rollout_gif(dynamics: Dynamics, episode_frames, episode_actions, start: int,
 def movement_start(frames: np.ndarray, first: int, last: int) -> int:
     """The ``t`` in ``first..last`` whose next frame differs from ``frames[t]`` in the most pixels (earliest on ties)."""
     if not 0 <= first <= last < len(frames) - 1:
-        raise ValueError(f"need 0 <= first <= last < {len(frames) - 1}, got {first}, {last}")
+        raise UsageError(f"need 0 <= first <= last < {len(frames) - 1}, got {first}, {last}")
     now, following = frames[first:last + 1], frames[first + 1:last + 2]
     changed = now != following
     if changed.ndim == 4:  # a colour pixel changed if any channel did
@@ -388,7 +389,6 @@ def make_prediction_figures(model, data_path, out_dir, split: str = "test", seed
     """
     from ..data.episodes import open_dataset
     from ..envs import check_seed
-    from ..errors import UsageError
     from ..models.learned import load_dynamics
 
     if steps < 1:
@@ -396,6 +396,7 @@ def make_prediction_figures(model, data_path, out_dir, split: str = "test", seed
     check_seed(seed)
     dynamics = model if hasattr(model, "step") else load_dynamics(model)
     dataset = open_dataset(data_path)
+    check_fits_dataset(dynamics, dataset, str(model) if dynamics is not model else getattr(model, "name", "given"))
     meanings = list(dataset.meta["action_meanings"])
     i, j = dynamics.history, dynamics.action_history
     first = max(i, j, 1) - 1
@@ -469,7 +470,6 @@ def draw_decision(agent_path: str | Path, out: str | Path, tree: TreeChoice = Tr
     emulator's RGB screen at every agent step, encoded as it plays). Returns the PNG's path."""
     from ..agents import load_agent
     from ..envs import AtariEnv
-    from ..errors import UsageError
 
     if decisions < 1:
         raise UsageError(f"--decisions must be >= 1, got {decisions}")

@@ -36,10 +36,9 @@ from .. import __version__
 from ..benchmark_table import BENCHMARK_COLUMNS, benchmark_cells, benchmark_intro
 from ..configs import ReportConfig as _ReportOptions
 from ..errors import UsageError
-from ..evaluation import iqm_interval
 from ..files import atomic_write_text, read_json
 from ..models.kinds import SHUFFLED
-from ..results import games_played, override_share, protocol_played, standard_error
+from ..results import games_played, iqm_interval, override_share, protocol_played, standard_error
 from .plots import PLOT_DPI, agent_groups, curve_figure, draw_plan, finish_axes, shared_steps
 from .scan import (
     MODEL_NOTES,

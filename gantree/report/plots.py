@@ -10,8 +10,8 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
-from ..evaluation import iqm_interval
 from ..files import atomic_write, atomic_write_text
+from ..results import iqm_interval
 from .scan import ORACLE, AgentRun, game_name, label_key
 
 PLOT_DPI = 100

@@ -303,6 +303,8 @@ def _add(found: Found, path: Path, parse) -> None:
         parse(found, path)
     except SkipFile as why:
         found.skipped.append((path, str(why)))
+    except (TypeError, KeyError, ValueError, AttributeError) as error:  # a field of another type than written
+        found.skipped.append((path, f"a malformed field ({type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''})"))
 
 
 class SkipFile(Exception):
