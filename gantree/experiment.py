@@ -281,7 +281,12 @@ def train_agent_step(exp: Experiment, variant: str, seed: int, progress: bool) -
     inputs = [gan] if variant == "dqn+tree" else []
 
     def config(resume: bool = False) -> TrainAgentConfig:
-        return agent_run_config(exp.config, exp.game, folder, variant, seed, gan, resume, progress)
+        cfg = agent_run_config(exp.config, exp.game, folder, variant, seed, gan, resume, progress)
+        saved = read_json(folder / "config.json")
+        if cfg.bf16 is None and isinstance(saved, dict) and isinstance(saved.get("bf16"), bool):
+            # auto precision: a run goes on (or stands) in the one it began in, on whichever machine
+            cfg = replace(cfg, bf16=saved["bf16"])
+        return cfg
 
     def status() -> Status:
         expected = config()

@@ -59,8 +59,8 @@ class PretrainedModel:
     name: str
     """Its name in eval-model's table and in ``[evaluate] planners``' dynamics (letters, digits, ``_``, ``-``)."""
     path: str
-    """Its checkpoint (a run's model.pt or a shipped file). ``~`` is expanded, a relative path is from the
-    current folder."""
+    """Its checkpoint (a run's model.pt, a shipped file, or a shipped model's name: ``pong/gan``). ``~`` is
+    expanded, a relative path is from the current folder."""
 
 
 @dataclass
@@ -119,8 +119,9 @@ class AgentsSection:
     eval_episodes: int = _agent_default("eval_episodes")
     """Full games per evaluation during training."""
     pretrained: str | None = None
-    """A trained agent checkpoint (e.g. ``pretrained/pong/dqn.pt``) that [evaluate] plays instead of the first
-    seed's dqn run (variants listed still train). ``~`` is expanded, a relative path is from the current folder."""
+    """A trained agent checkpoint (e.g. ``pretrained/pong/dqn.pt``, or a shipped agent's name: ``pong``) that
+    [evaluate] plays instead of the first seed's dqn run (variants listed still train). ``~`` is expanded, a
+    relative path is from the current folder."""
 
 
 @dataclass
@@ -132,7 +133,8 @@ class PlannerSpec:
     dynamics: str
     """none (the DQN alone), copy (copy-last-frame), oracle (the real emulator), or a model of [models] train."""
     depth: int = 1
-    """Tree depth d, MCTS's maximum depth (not given with dynamics = "none")."""
+    """Tree depth d, MCTS's maximum depth (not given with dynamics = "none"); 1 for both unless given
+    (`gantree evaluate --planner mcts` defaults to 8)."""
     planner: PlannerName = "tree"
     """The planner over the dynamics (gantree.planning.PLANNERS): tree or mcts."""
     simulations: int | None = None
@@ -243,7 +245,7 @@ class Experiment:
 
     def checkpoint(self, name: str) -> Path:
         """The model.pt of a model of [models] train, or the file of one of [models] pretrained."""
-        shipped = {m.name: input_path(m.path) for m in self.config.models.pretrained}
+        shipped = {m.name: input_path(m.path, "dynamics") for m in self.config.models.pretrained}
         return shipped[name] if name in shipped else self.model(name) / "model.pt"
 
     @property
@@ -255,7 +257,7 @@ class Experiment:
     def evaluation_agent(self) -> Path:
         """The agent [evaluate] plays: [agents] pretrained, else the first seed's dqn run."""
         pretrained = self.config.agents.pretrained
-        return input_path(pretrained) if pretrained else self.agent("dqn", self.config.agents.seeds[0]) / "model.pt"
+        return input_path(pretrained, "agent") if pretrained else self.agent("dqn", self.config.agents.seeds[0]) / "model.pt"
 
     def evaluation(self, planner: PlannerSpec) -> Path:
         return self.root / "evaluation" / planner.label
@@ -288,9 +290,17 @@ def _checked(where: str, check: Callable[[], Any]) -> Any:
         raise UsageError(f"{where}: {message}") from None
 
 
-def input_path(path: str) -> Path:
-    """A path the config reads (not one it writes): ``~`` expanded, relative ones from the current folder."""
-    return Path(path).expanduser().absolute()
+def input_path(path: str, shipped: Literal["agent", "dynamics"] | None = None) -> Path:
+    """A path the config reads (not one it writes): ``~`` expanded, relative ones from the current folder;
+    with ``shipped``, a name of a shipped model of that kind (``pong``, ``pong/gan``) where no such file is."""
+    given = Path(path).expanduser().absolute()
+    if shipped is not None and not given.exists():
+        from .shipped import shipped_path  # here: it imports torch, which reading a config does not need
+
+        found = shipped_path(path, shipped)
+        if found is not None:
+            return found.absolute()
+    return given
 
 
 def load_config(path: str | Path) -> Experiment:

@@ -37,9 +37,9 @@ The emulator only labels the states here: it never feeds a learned model's decis
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
-import shutil
 import sys
 import time
 from collections.abc import Iterable
@@ -59,12 +59,12 @@ from .agents import (
     trained_gamma,
 )
 from .benchmark_table import markdown_table
-from .checkpoints import load_checkpoint, save_checkpoint
+from .checkpoints import CheckpointError, load_checkpoint, save_checkpoint
 from .configs import EvalPlannerConfig
 from .envs import AtariEnv
 from .errors import UsageError
-from .files import atomic_write, atomic_write_json, atomic_write_text, file_digest, make_folder
-from .locks import writer_lock
+from .files import atomic_write, atomic_write_json, atomic_write_text, file_digest, make_folder, read_json
+from .locks import LOCK_FILE, writer_lock
 from .models.kinds import BUILT_IN_DYNAMICS, refuse_bf16_without_learned
 from .models.learned import load_dynamics, stored_planning_defaults
 from .planning.planner import Planner
@@ -228,6 +228,7 @@ def make_states(cfg: StateSetConfig, out: Path, progress: bool = True) -> StateS
     out = Path(out)
     if (out / "states.npz").exists():
         raise UsageError(f"{out} already holds a state set (states.npz): use it, or choose another folder")
+    _refuse_other_meta(out)
     greedy_agent = load_agent(cfg.agent)
     if greedy_agent.settings is None:
         raise UsageError(f"{cfg.agent}: the agent checkpoint records no env settings")
@@ -270,6 +271,18 @@ def make_states(cfg: StateSetConfig, out: Path, progress: bool = True) -> StateS
     atomic_write_json(out / "meta.json", meta)
     atomic_write(out / "states.npz", lambda handle: np.savez_compressed(handle, **arrays))
     return load_states(out)
+
+
+def _refuse_other_meta(out: Path) -> None:
+    """A UsageError where ``out`` holds a meta.json that is not a state set's (a dataset's, say): making a set
+    there would replace it. A state set's own meta.json without states.npz (a stopped labelling) may go."""
+    path = out / "meta.json"
+    if not path.exists():
+        return
+    meta = read_json(path)
+    if not (isinstance(meta, dict) and meta.get("format") == STATES_FORMAT and "agent_sha1" in meta):
+        raise UsageError(f"{out} holds a meta.json that is not a state set's (a dataset?): a state set there would "
+                         "replace it; choose another --states")
 
 
 def load_states(folder: str | Path) -> StateSet:
@@ -631,7 +644,9 @@ def _benchmark_states(cfg: EvalPlannerConfig, depths: list[int]) -> StateSet:
             raise UsageError(f"{cfg.states} holds no state set; pass --agent to make one there")
         label = tuple(sorted(set(cfg.label_depths or StateSetConfig.depths) | set(depths)))
         given = {name: getattr(cfg, option) for option, name in _STATE_FLAGS.items() if getattr(cfg, option) is not None}
-        with writer_lock(cfg.states, "eval-planner"):
+        # --states inside --out's own folder is already locked by this run
+        same = Path(cfg.states).resolve() == Path(cfg.out).resolve()
+        with contextlib.nullcontext() if same else writer_lock(cfg.states, "eval-planner"):
             make_states(StateSetConfig(str(cfg.agent), depths=label, **given), cfg.states, progress=not cfg.quiet)
     states = load_states(cfg.states)
     if not made_here:
@@ -698,33 +713,44 @@ def run_eval_planner(cfg: EvalPlannerConfig, command: str | None = None) -> dict
     values, which a later ``values_from`` reuses), and ``export``."""
     git_revision()  # the code as it starts, not as the checkout is when the benchmark ends
     out = Path(cfg.out)
-    _check_outputs(cfg)
-    options = planner_options(cfg)
-    given = given_rules(cfg.rule)
-    depths = [check_depth(d) for d in cfg.depth]
-    states = _benchmark_states(cfg, depths)
-    agent_path = cfg.agent if cfg.agent is not None else Path(states.meta["config"]["agent"])
-    agent_file = model_file(agent_path, "agent")
-    if file_digest(agent_file) != states.meta["agent_sha1"]:
-        raise UsageError(f"{agent_path} is not the agent that labelled {cfg.states} (its Q-values are the labels)")
-    qnet = qnet_from_state(load_checkpoint(agent_file, kind="agent"), agent_file)
-    fit_index, test_index = states.split("fit"), states.split("test")
-    if not len(fit_index) or not len(test_index):
-        raise UsageError(f"{cfg.states}: the fit and test splits need states of at least two games")
-    earlier = None if cfg.values_from is None else EarlierValues(cfg.values_from, states, cfg.every)
-    with writer_lock(out / PARTIAL_FOLDER, "eval-planner"):  # one run at a time resumes these
+    _check_outputs(cfg)  # before the lock makes --out
+    with writer_lock(out, "eval-planner"):  # one run per --out: its partial rows, its files and the export
+        _check_outputs(cfg)  # again, held: a run that ended meanwhile may have written benchmark.json
+        options = planner_options(cfg)
+        given = given_rules(cfg.rule)
+        depths = [check_depth(d) for d in cfg.depth]
+        states = _benchmark_states(cfg, depths)
+        agent_path = cfg.agent if cfg.agent is not None else Path(states.meta["config"]["agent"])
+        agent_file = model_file(agent_path, "agent")
+        if file_digest(agent_file) != states.meta["agent_sha1"]:
+            raise UsageError(f"{agent_path} is not the agent that labelled {cfg.states} (its Q-values are the labels)")
+        qnet = qnet_from_state(load_checkpoint(agent_file, kind="agent"), agent_file)
+        fit_index, test_index = states.split("fit"), states.split("test")
+        if not len(fit_index) or not len(test_index):
+            raise UsageError(f"{cfg.states}: the fit and test splits need states of at least two games")
+        earlier = None if cfg.values_from is None else EarlierValues(cfg.values_from, states, cfg.every)
         rows, values = _benchmark_rows(cfg, states, qnet, agent_file, earlier, depths, options, given)
-    result = {"states": str(cfg.states), "every": cfg.every, "state_meta": states.meta, "agent": str(agent_path),
-              "fit_states": int(len(fit_index)), "test_states": int(len(test_index)), "rows": rows,
-              "command": command, "git_revision": git_revision()}
-    make_folder(out)
+        result = {"states": str(cfg.states), "every": cfg.every, "state_meta": states.meta, "agent": str(agent_path),
+                  "fit_states": int(len(fit_index)), "test_states": int(len(test_index)), "rows": rows,
+                  "command": command, "git_revision": git_revision()}
+        _write_benchmark(cfg, out, result, values)
+    return result
+
+
+def _write_benchmark(cfg: EvalPlannerConfig, out: Path, result: dict[str, Any], values: dict[str, np.ndarray]) -> None:
+    """values.npz, benchmark.md, then benchmark.json (a later --values-from pairs the two, so an old
+    benchmark.json never stands beside new values), the export; then the partial rows go."""
+    (out / "benchmark.json").unlink(missing_ok=True)
     atomic_write(out / "values.npz", lambda handle: np.savez_compressed(handle, **values))
-    atomic_write_json(out / "benchmark.json", result)
     atomic_write_text(out / "benchmark.md", markdown_table(result))
+    atomic_write_json(out / "benchmark.json", result)
     if cfg.export is not None:
         _export_fitted(cfg, result)
-    shutil.rmtree(out / PARTIAL_FOLDER, ignore_errors=True)  # every row is in values.npz now
-    return result
+    partial = out / PARTIAL_FOLDER  # every row is in values.npz now; only our own files are removed
+    for path in [*partial.glob("row*.npz"), partial / LOCK_FILE]:  # (a lock file of runs that locked it)
+        path.unlink(missing_ok=True)
+    with contextlib.suppress(OSError):  # a folder of the user's own files stays
+        partial.rmdir()
 
 
 PARTIAL_FOLDER = "partial"
@@ -782,6 +808,15 @@ def _check_outputs(cfg: EvalPlannerConfig) -> None:
         raise UsageError("--export-rule given stores the first --rule pair; give one (--rule W TAU)")
     if cfg.export is not None and cfg.planner != "tree":
         raise UsageError(f"--export stores the tree's planning defaults; it takes --planner tree, not {cfg.planner!r}")
+    if cfg.export is not None:
+        try:
+            model_file(cfg.dynamics[0], "dynamics")  # found now, not after every row is planned
+        except CheckpointError as error:
+            raise UsageError(f"--export: {error}") from None
+    if not (isinstance(cfg.every, int) and cfg.every >= 1):
+        raise UsageError(f"--every must be an integer >= 1, got {cfg.every}")
+    if not 0.0 <= cfg.min_override <= 1.0:  # NaN too: no rate is below it, so it would bound nothing
+        raise UsageError(f"--min-override must be a share in [0, 1], got {cfg.min_override}")
     refuse_bf16_without_learned(cfg.bf16, cfg.dynamics, f"--dynamics {' '.join(map(str, cfg.dynamics))} has none")
 
 
@@ -808,7 +843,7 @@ def _export_fitted(cfg: EvalPlannerConfig, result: dict[str, Any]) -> None:
 def export_planning(dynamics: str | Path, out: str | Path, planning: dict[str, Any]) -> Path:
     """A copy of the dynamics checkpoint ``dynamics`` carrying ``planning`` (depth, blend, tie_tolerance
     and how they were fitted) as its planning defaults: ``load_agent(..., dynamics=out)`` uses them."""
-    state = load_checkpoint(dynamics, kind="dynamics")
+    state = load_checkpoint(model_file(dynamics, "dynamics"), kind="dynamics")  # a shipped name or run folder too
     state.pop("format", None)
     state["planning"] = planning
     return save_checkpoint(state, Path(out))

@@ -254,6 +254,15 @@ def test_tiny_experiment_runs_then_skips_everything(tmp_path, capsys):
     assert main(["experiment", str(config)]) == 0
     second = step_lines(capsys.readouterr().out)
     assert len(second) == 10 and all(" skipped: complete (" in line for line in second), second
+    # Runs trained where bf16 resolved otherwise (another CPU or a GPU): with the config's auto precision
+    # they stand in the one they began in, not refused.
+    run_config = out / "agents/dqn-seed0/config.json"
+    original = run_config.read_text()
+    saved = json.loads(original)
+    run_config.write_text(json.dumps({**saved, "bf16": not saved["bf16"]}))
+    assert main(["experiment", str(config), "--only", "train-agent", "--dry-run"]) == 0
+    assert status_of(step_lines(capsys.readouterr().out), "train-agent dqn-seed0").startswith("skip: complete")
+    run_config.write_text(original)
 
     # `gantree report` reads what the experiment wrote.
     assert main(["report", str(out / "prediction"), str(out / "evaluation"), str(out / "agents"),
@@ -428,3 +437,19 @@ def test_the_report_stage_reads_what_the_report_reads(tmp_path, capsys):
     assert step.status().action == "skip"
     (include / "evaluation.json").unlink()
     assert step.status().reason == "stale: made with other settings (files); making it again"
+
+
+def test_pretrained_paths_take_shipped_names_as_the_commands_do(tmp_path, monkeypatch):
+    """[agents] pretrained = "pong" and a [models] pretrained path "pong/gan" name the shipped files; a file of
+    that name in the current folder is still the file."""
+    from gantree.experiment_config import input_path
+    from gantree.files import file_digest
+
+    monkeypatch.chdir(tmp_path)
+    for name, kind, file in (("pong", "agent", "dqn.pt"), ("pong/gan", "dynamics", "gan.pt")):
+        found = input_path(name, kind)
+        assert found.is_absolute() and file_digest(found) == file_digest(REPO / "pretrained" / "pong" / file)
+    assert input_path("pong") == tmp_path / "pong"  # a path the config reads, not a model
+    (tmp_path / "pong").write_text("mine")
+    assert input_path("pong", "agent") == tmp_path / "pong"
+

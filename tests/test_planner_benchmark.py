@@ -427,13 +427,43 @@ def test_consensus_members_load_where_the_agent_runs(monkeypatch):
     ({"planner": "mcts", "export": "x.pt"}, "--export stores the tree's planning defaults"),
     ({"export": "x.pt", "export_rule": "given"}, "--export-rule given stores the first --rule pair; give one"),
     ({"planner": "none"}, "plans over no model"),
+    ({"min_override": 1.5}, "--min-override must be a share in"),
+    ({"min_override": float("nan")}, "--min-override must be a share in"),
+    ({"every": 0}, "--every must be an integer >= 1"),
+    ({"export": "x.pt", "dynamics": ["pong/nothing"]}, "--export: pong/nothing: no such checkpoint"),
 ])
 def test_eval_planner_refuses_bad_planner_options(pong_states, tmp_path, options, message):
     if "export" in options:
         options["export"] = tmp_path / options["export"]
-    cfg = EvalPlannerConfig(states=pong_states, out=tmp_path / "bench", dynamics=[PONG_GAN], quiet=True, **options)
+    options = {"dynamics": [PONG_GAN], **options}
+    cfg = EvalPlannerConfig(states=pong_states, out=tmp_path / "bench", quiet=True, **options)
     with pytest.raises(UsageError, match=message):
         run_eval_planner(cfg)
+    assert not (tmp_path / "bench").exists()  # refused before anything is made
+
+
+def test_eval_planner_refuses_a_second_writer_on_its_out_and_exports_a_shipped_model(pong_states, tmp_path):
+    """One run per --out (its rows, files and export under one lock); --export takes a shipped model's name;
+    a --states folder holding another command's meta.json (a dataset's) is refused, not overwritten."""
+    from gantree.locks import LockedError, writer_lock
+
+    out = tmp_path / "bench"
+    cfg = EvalPlannerConfig(states=pong_states, out=out, dynamics=["pong/gan"], depth=[1], quiet=True, bf16=False,
+                            export=tmp_path / "planning.pt")
+    with writer_lock(out, "another eval-planner"), pytest.raises(LockedError, match="another gantree process"):
+        run_eval_planner(cfg)
+    assert not (out / "benchmark.json").exists()
+    run_eval_planner(cfg)
+    assert load_dynamics(tmp_path / "planning.pt").planning_defaults["depth"] == 1
+    assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == ["benchmark.json", "benchmark.md",
+                                                                                    "values.npz"]
+    dataset = tmp_path / "dataset"
+    (dataset / "episodes").mkdir(parents=True)
+    (dataset / "meta.json").write_text('{"game": "pong"}')
+    with pytest.raises(UsageError, match="holds a meta.json that is not a state set's"):
+        run_eval_planner(EvalPlannerConfig(states=dataset, agent=PONG_DQN, out=tmp_path / "b2", dynamics=["copy"],
+                                           quiet=True))
+    assert (dataset / "meta.json").read_text() == '{"game": "pong"}'
 
 
 def test_eval_planner_takes_a_shipped_agent_by_name(pong_states, tmp_path):
