@@ -128,3 +128,9 @@ def test_missing_dataset(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(DatasetError, match="not a gantree dataset"):
         open_dataset(tmp_path / "empty")
+
+
+def test_open_dataset_expands_the_home_folder(breakout_dataset, monkeypatch):
+    """`open_dataset("~/gantree-runs/...")` as README writes it: ``~`` is the home folder, as a shell reads it."""
+    monkeypatch.setenv("HOME", str(breakout_dataset.parent))
+    assert len(open_dataset(f"~/{breakout_dataset.name}")) == len(open_dataset(breakout_dataset))

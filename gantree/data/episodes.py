@@ -477,7 +477,7 @@ def open_dataset(path: str | Path, skip_corrupt: bool = False) -> Dataset:
     Raises ``DatasetError`` naming the file for a missing meta or a truncated/corrupt episode,
     unless ``skip_corrupt`` is set, in which case bad episodes are skipped with a warning.
     """
-    path = Path(path)
+    path = Path(path).expanduser()  # "~/gantree-runs/..." as a shell would read it
     if not path.exists():
         raise DatasetError(f"{path}: no such dataset folder")
     return Dataset(path, skip_corrupt=skip_corrupt)
