@@ -17,9 +17,7 @@ def gantree(*args, cwd=None):
 def one_line_error(result, code, *needles):
     assert result.returncode == code, (result.returncode, result.stdout, result.stderr)
     lines = [line for line in result.stderr.strip().splitlines() if line.strip()]
-    error_lines = [line for line in lines if "error" in line.lower()]
-    assert error_lines, result.stderr
-    assert "Traceback" not in result.stderr
+    assert len(lines) == 1 and lines[0].startswith("gantree: error: "), result.stderr
     for needle in needles:
         assert needle in result.stderr, result.stderr
 
@@ -35,7 +33,7 @@ def one_line_error(result, code, *needles):
         (["--envs", "1000"], ["--envs must be in 1..256"]),
         (["--frame-size", "4"], ["out of range"]),
         (["--frame-size", "abc"], ["--frame-size 'abc'"]),
-        (["--protocol", "v5"], []),
+        (["--protocol", "v5"], ["invalid choice 'v5'"]),
         (["--noop-max", "-1"], ["noop_max"]),
         (["--resume"], ["--resume given but"]),
     ],

@@ -123,12 +123,30 @@ def test_the_gan_dream_is_deterministic_given_a_seed_and_passes_check_env():
     assert not np.array_equal(runs[0][1], runs[0][0])  # and they are predictions, not copies
 
 
-def test_a_reward_head_gives_the_dream_rewards_and_game_overs():
-    env = gantree.dream_env(PONG_REWARD_GAN, max_episode_steps=2)
-    assert env.model.reward_head is not None
-    env.reset(seed=0)
-    _, reward, terminated, truncated, _ = env.step(0)
-    assert reward in (-1.0, 0.0, 1.0) and isinstance(terminated, bool) and not truncated
+def test_a_reward_head_gives_the_dream_rewards_and_game_overs(pong_dataset):
+    """At the real steps where a point was scored, the dream's reward and game over are the head's predictions
+    on the same frames and actions, and the head names the point's sign at some of them."""
+    model = gantree.load_dynamics(PONG_REWARD_GAN)
+    assert model.reward_head is not None
+    dataset = gantree.open_dataset(pong_dataset)
+    i, j = model.history, model.action_history
+    context = max(i, j)
+    checked, right = 0, 0
+    for index in range(len(dataset)):
+        episode = dataset.episode(index)
+        for t in np.flatnonzero(episode.rewards)[:4]:
+            if t < context - 1:
+                continue
+            start = DreamStart(episode.frames[t - context + 1:t + 1], episode.actions[t - context + 1:t])
+            env = gantree.dream_env(model, start=start, max_episode_steps=2)
+            env.reset()
+            _, reward, terminated, truncated, _ = env.step(int(episode.actions[t]))
+            predicted = model.step(torch.from_numpy(episode.frames[None, t - i + 1:t + 1]),
+                                   torch.from_numpy(episode.actions[None, t - j + 1:t + 1]))
+            assert reward == float(predicted.reward[0]) and terminated == bool(predicted.done[0]) and not truncated
+            checked += 1
+            right += reward == np.sign(episode.rewards[t])
+    assert checked >= 3 and right >= 1, (checked, right)
 
 
 def test_starts_from_a_dataset_a_snapshot_and_a_history(pong_dataset):

@@ -161,10 +161,12 @@ def test_unknown_game_names_closest():
         make_env("pongg")
 
 
-@pytest.mark.parametrize("bad", [dict(protocol="v5"), dict(frame_size=4), dict(frame_size=(300, 80)),
-                                 dict(frame_size="big"), dict(noop_max=-1)])
-def test_bad_env_options(bad):
-    with pytest.raises(UsageError):
+@pytest.mark.parametrize("bad,needle", [
+    (dict(protocol="v5"), "unknown protocol 'v5'"), (dict(frame_size=4), "frame size 4x4 is out of range"),
+    (dict(frame_size=(300, 80)), "frame size 300x80 is out of range"), (dict(frame_size="big"), "'big': use N, HxW"),
+    (dict(noop_max=-1), "noop_max must be an integer in 0..1000, got -1")])
+def test_bad_env_options(bad, needle):
+    with pytest.raises(UsageError, match=re.escape(needle)):
         make_env("pong", **bad)
 
 

@@ -193,6 +193,19 @@ def test_rollout_gif_frames_show_truth_prediction_and_difference(episode, tmp_pa
     with Image.open(path) as gif:
         assert gif.format == "GIF" and gif.n_frames == 6 and gif.info["duration"] == 200
         assert gif.size == (3 * 84 * zoom + 2 * figures.GIF_GAP, figures.GIF_HEADER + 84 * zoom)
+        for k in range(gif.n_frames):
+            gif.seek(k)
+            canvas = np.asarray(gif.convert("RGB")).astype(int)[figures.GIF_HEADER:]
+            # Each panel back at frame size; labels are drawn over its top rows: compare below them.
+            truth_panel, prediction_panel, heat_panel = (
+                canvas[:, p * (84 * zoom + figures.GIF_GAP):][:, :84 * zoom][::zoom, ::zoom][10:] for p in range(3))
+            truth, copied = episode.frames[5 + k + 1].astype(int)[10:], episode.frames[5].astype(int)[10:]
+            differ = np.abs(truth - copied) > 40
+            assert differ.any()  # the ball moved: the panels can tell truth from prediction
+            assert np.abs(truth_panel[..., 0] - truth).mean() < 4 < np.abs(truth_panel[..., 0] - copied)[differ].mean()
+            assert np.abs(prediction_panel[..., 0] - copied).mean() < 4  # copy-last: the start frame, every step
+            brightness = heat_panel.sum(axis=-1)
+            assert brightness[~differ & (truth == copied)].mean() < 30 < brightness[differ].mean()
 
 
 def test_colour_frames(tmp_path):

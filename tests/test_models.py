@@ -145,10 +145,14 @@ def test_rollout_image_shows_real_frames_above_open_loop_predictions(breakout_da
     assert trainer.generator.training  # back in training mode
 
 
-def test_exact_resume(breakout_dataset, tmp_path):
+def test_exact_resume(breakout_dataset, tmp_path, monkeypatch):
     train_model(tiny_config(breakout_dataset, tmp_path / "straight", iterations=20))
     train_model(tiny_config(breakout_dataset, tmp_path / "split", iterations=10))
+    steps, step = [], Trainer.step
+    monkeypatch.setattr(Trainer, "step", lambda self, run: steps.append(1) or step(self, run))
     train_model(tiny_config(breakout_dataset, tmp_path / "split", iterations=20, resume=True))
+    monkeypatch.undo()
+    assert len(steps) == 10  # resumed from its checkpoint at 10, not trained again from the seed
     a = torch.load(tmp_path / "straight" / "model.pt", weights_only=True)["generator"]
     b = torch.load(tmp_path / "split" / "model.pt", weights_only=True)["generator"]
     for key in a:
@@ -200,11 +204,12 @@ def test_a_resumed_run_keeps_the_precision_it_began_with(breakout_dataset, tmp_p
 
 
 def test_two_seeded_runs_are_identical(breakout_dataset, tmp_path):
-    for name in ("a", "b"):
-        train_model(tiny_config(breakout_dataset, tmp_path / name, iterations=5, model="l2"))
-    a = torch.load(tmp_path / "a" / "model.pt", weights_only=True)["generator"]
-    b = torch.load(tmp_path / "b" / "model.pt", weights_only=True)["generator"]
+    """One seed, the same weights; another seed, other weights (the seed is used)."""
+    for name, seed in (("a", 0), ("b", 0), ("c", 1)):
+        train_model(tiny_config(breakout_dataset, tmp_path / name, iterations=5, model="l2", seed=seed))
+    a, b, c = (torch.load(tmp_path / name / "model.pt", weights_only=True)["generator"] for name in "abc")
     assert all(torch.equal(a[k], b[k]) for k in a)
+    assert any(not torch.equal(a[k], c[k]) for k in a)
 
 
 def test_corrupt_and_mismatched_checkpoints(breakout_dataset, tmp_path):
@@ -479,12 +484,28 @@ def test_adversarial_logits_freeze_the_discriminator_only_while_building_the_gra
         torch.testing.assert_close(frozen, plain, rtol=0, atol=0)
 
 
-def test_keep_large_allocations_is_set_once_and_changes_no_value():
-    """glibc's thresholds are raised (Linux), repeat calls are no-ops, and the generator's outputs are the same."""
+def test_keep_large_allocations_is_set_once_and_changes_no_value(monkeypatch):
+    """glibc's two thresholds are raised once (Linux: mallopt called twice, with glibc's parameters, then never
+    again), and the generator's outputs are the same."""
     import sys
 
-    from gantree.cpu_memory import keep_large_allocations
+    from gantree import cpu_memory
 
+    if not sys.platform.startswith("linux"):
+        assert not cpu_memory.keep_large_allocations()
+        return
+    calls = []
+
+    class FakeLibc:
+        def mallopt(self, parameter, value):
+            calls.append((parameter, value))
+            return 1
+
+    monkeypatch.setattr(cpu_memory, "_done", False)
+    monkeypatch.setattr(cpu_memory.ctypes, "CDLL", lambda name: FakeLibc())
+    assert cpu_memory.keep_large_allocations() and cpu_memory.keep_large_allocations()
+    assert calls == [(-3, cpu_memory.MMAP_THRESHOLD_BYTES), (-1, cpu_memory.TRIM_BYTES)]  # M_MMAP_, M_TRIM_THRESHOLD
+    monkeypatch.undo()
     torch.manual_seed(0)
     generator = MultiScaleGenerator(GeneratorConfig(frame_height=32, frame_width=32, scales=(2, 1),
                                                     feature_maps=((8,), (8,)), kernel_sizes=((3, 3),) * 2,
@@ -492,9 +513,7 @@ def test_keep_large_allocations_is_set_once_and_changes_no_value():
     frames, actions = torch.rand(2, 4, 32, 32) * 2 - 1, torch.randint(0, 6, (2, 2))
     with torch.no_grad():
         before = generator(frames, actions)[-1]
-        assert keep_large_allocations() == keep_large_allocations()
-        if sys.platform.startswith("linux"):
-            assert keep_large_allocations()
+        assert cpu_memory.keep_large_allocations()  # the real glibc
         torch.testing.assert_close(generator(frames, actions)[-1], before, rtol=0, atol=0)
 
 

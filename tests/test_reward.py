@@ -92,7 +92,7 @@ def test_train_reward_refuses_a_mismatched_dataset(breakout_dataset, pong_model,
         train_reward(TrainRewardConfig(data=breakout_dataset, dynamics=pong_model, out=tmp_path / "y", iterations=0))
 
 
-def test_train_reward_is_a_resumable_run(pong_dataset, pong_model, tmp_path):
+def test_train_reward_is_a_resumable_run(pong_dataset, pong_model, tmp_path, monkeypatch):
     """train-reward runs in the one run loop: config.json and checkpoints, and 10 + 10 iterations resumed
     give the head of 20 straight (the same batches, the same Adam state)."""
     from gantree.checkpoints import load_checkpoint
@@ -104,8 +104,12 @@ def test_train_reward_is_a_resumable_run(pong_dataset, pong_model, tmp_path):
     assert (tmp_path / "stopped" / "config.json").exists() and list((tmp_path / "stopped" / "checkpoints").glob("*.pt"))
     with pytest.raises(UsageError, match=r"options differ from the run's \(lr\)"):
         train_reward(TrainRewardConfig(out=tmp_path / "stopped", iterations=20, resume=True, **{**options, "lr": 0.1}))
+    from gantree.training.reward import RewardTrainer
+
+    steps, step = [], RewardTrainer.step
+    monkeypatch.setattr(RewardTrainer, "step", lambda self, run: steps.append(1) or step(self, run))
     summary = train_reward(TrainRewardConfig(out=tmp_path / "stopped", iterations=20, resume=True, **options))
-    assert summary["iterations"] == 20
+    assert summary["iterations"] == 20 and len(steps) == 10  # from its checkpoint at 10, not from the seed
     straight = load_checkpoint(tmp_path / "straight" / "model.pt")["reward_head"]["weights"]
     resumed = load_checkpoint(tmp_path / "stopped" / "model.pt")["reward_head"]["weights"]
     assert straight.keys() == resumed.keys() and all(torch.equal(straight[k], resumed[k]) for k in straight)

@@ -129,7 +129,7 @@ def test_benchmark_vs_play_reproduces_its_results_table(capsys):
     script.main()
     printed = capsys.readouterr().out.strip().splitlines()
     recorded = (ROOT / "results" / "benchmark-vs-play.md").read_text()
-    assert len(printed) > 10 and all(line in recorded for line in printed)
+    assert len(printed) > 10 and "\n".join(printed) in recorded  # the whole output, in order, as one block
     pong = script.benchmark_figures("pong", "twenty-games/benchmark.json", ("pretrained/pong/gan-agent.pt", 2), "fitted")
     breakout = script.benchmark_figures("breakout", "benchmark.json", ("pretrained/breakout/gan.pt", 1), "fitted")
     assert (pong["blend"], pong["tie_tolerance"], breakout["blend"], breakout["tie_tolerance"]) == (0.5, 0.001, 0.7, 0.0)

@@ -57,14 +57,23 @@ def test_agent_batch_plans_all_roots_in_one_model_call(agent_path):
     batch = AgentBatch(agent, 4)
     envs = [make_env("pong") for _ in range(4)]
     observations = [env.reset(seed=k)[0] for k, env in enumerate(envs)]
+    for k, env in enumerate(envs):  # four different screens (the ball and paddles elsewhere), so that a root's
+        for _ in range(60 + 15 * k):  # values mixed up with another's would show
+            observations[k] = env.step(2 + k % 2)[0]
     actions = batch.act(observations)
     plans = batch.last_plans
     assert len(actions) == 4 and all(0 <= a < 6 for a in actions)
     assert all(plan.model_calls == 2 for plan in plans)  # depth 2: two expand calls shared by the 4 roots
-    for index in range(len(envs)):  # the same decision as the agent alone at each root
+    alone_values = []
+    for index in range(len(envs)):  # the same decision and root values as the agent alone at each root
         alone = load_agent(agent_path, planner="tree", depth=2, dynamics="copy")
         alone.reset()
         assert alone.act(observations[index]) == actions[index]
+        torch.testing.assert_close(plans[index].root_values, alone.last_plan.root_values, rtol=0, atol=1e-7)
+        torch.testing.assert_close(plans[index].root_q, alone.last_plan.root_q, rtol=0, atol=1e-7)
+        alone_values.append(alone.last_plan.root_values)
+    gaps = [float((a - b).abs().max()) for n, a in enumerate(alone_values) for b in alone_values[n + 1:]]
+    assert min(gaps) > 1e-6  # the roots are told apart, by far more than the tolerance above
     assert torch.equal(torch.from_numpy(batch.histories[2].frames[-1]), torch.from_numpy(observations[2]))
     following = [envs[i].step(actions[i])[0] for i in (1, 2)]
     before = [h.frames.copy() for h in batch.histories]

@@ -163,7 +163,7 @@ def test_the_sibling_loss_fits_the_differences_between_actions(pong_counterfactu
     assert after["agent_sibling_error"] == pytest.approx(before["agent_sibling_error"])
 
 
-def test_a_stopped_reader_run_resumes_to_the_same_reader(pong_counterfactual, tmp_path):
+def test_a_stopped_reader_run_resumes_to_the_same_reader(pong_counterfactual, tmp_path, monkeypatch):
     """2 + 2 iterations resumed give the reader of 4 straight (sibling loss on); another --sibling-weight is
     refused on resume."""
     options = dict(horizon=1, sibling_weight=10.0, eval_every=2, eval_windows=4)
@@ -172,8 +172,13 @@ def test_a_stopped_reader_run_resumes_to_the_same_reader(pong_counterfactual, tm
     with pytest.raises(UsageError, match="sibling_weight"):
         train_value_reader(config(pong_counterfactual, tmp_path / "stopped", resume=True,
                                   **{**options, "sibling_weight": 1.0}))
+    from gantree.training.value_reader import ReaderTrainer
+
+    steps, step = [], ReaderTrainer.step
+    monkeypatch.setattr(ReaderTrainer, "step", lambda self, run: steps.append(1) or step(self, run))
     summary = train_value_reader(config(pong_counterfactual, tmp_path / "stopped", resume=True, **options))
     assert summary["iterations"] == 4 and summary["data_sibling_steps"] == 600 * 6
+    assert len(steps) == 2  # from its checkpoint at 2, not trained again from the seed
     straight = load_checkpoint(tmp_path / "straight" / "model.pt")["value_reader"]["weights"]
     resumed = load_checkpoint(tmp_path / "stopped" / "model.pt")["value_reader"]["weights"]
     assert straight.keys() == resumed.keys() and all(torch.equal(straight[k], resumed[k]) for k in straight)

@@ -64,7 +64,7 @@ def test_gif_streams_too(screens, tmp_path):
 def test_failure_leaves_no_file_and_keeps_an_earlier_one(screens, tmp_path):
     path = tmp_path / "game.mp4"
     path.write_bytes(b"earlier")
-    with pytest.raises(RuntimeError), VideoWriter(path) as video:
+    with pytest.raises(RuntimeError, match="the game crashed"), VideoWriter(path) as video:
         video.append(screens[0])
         raise RuntimeError("the game crashed")
     assert path.read_bytes() == b"earlier" and [p.name for p in tmp_path.iterdir()] == ["game.mp4"]
