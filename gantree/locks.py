@@ -1,6 +1,6 @@
 """One writer per run folder and per dataset: an advisory lock that dies with its process.
 
-A writer (collect, train-model, train-agent, train-reward, evaluate, eval-planner, and through
+A writer (collect, train-model, train-agent, train-reward, train-value-reader, evaluate, eval-planner, and through
 :func:`output_lock` eval-model, figures and plan) holds an exclusive ``flock`` on ``FOLDER/.gantree.lock``
 for as long as it runs. The kernel drops the lock when the process ends, however it ends (SIGKILL
 included), so a lock is never stale; the PID and command written into the file only name the holder in

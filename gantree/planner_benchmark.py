@@ -644,7 +644,7 @@ def _benchmark_states(cfg: EvalPlannerConfig, depths: list[int]) -> StateSet:
             raise UsageError(f"{cfg.states} holds no state set; pass --agent to make one there")
         label = tuple(sorted(set(cfg.label_depths or StateSetConfig.depths) | set(depths)))
         given = {name: getattr(cfg, option) for option, name in _STATE_FLAGS.items() if getattr(cfg, option) is not None}
-        # --states inside --out's own folder is already locked by this run
+        # --states equal to --out: its folder is already locked by this run
         same = Path(cfg.states).resolve() == Path(cfg.out).resolve()
         with contextlib.nullcontext() if same else writer_lock(cfg.states, "eval-planner"):
             make_states(StateSetConfig(str(cfg.agent), depths=label, **given), cfg.states, progress=not cfg.quiet)
@@ -747,7 +747,8 @@ def _write_benchmark(cfg: EvalPlannerConfig, out: Path, result: dict[str, Any], 
     if cfg.export is not None:
         _export_fitted(cfg, result)
     partial = out / PARTIAL_FOLDER  # every row is in values.npz now; only our own files are removed
-    for path in [*partial.glob("row*.npz"), partial / LOCK_FILE]:  # (a lock file of runs that locked it)
+    # rows, a killed save's temporary file, and the lock file of older runs that locked this folder
+    for path in [*partial.glob("row*.npz"), *partial.glob(".row*.npz.tmp-*"), partial / LOCK_FILE]:
         path.unlink(missing_ok=True)
     with contextlib.suppress(OSError):  # a folder of the user's own files stays
         partial.rmdir()

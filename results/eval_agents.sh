@@ -186,6 +186,6 @@ breakout-d2-eps)  # the depth-2 tree over the Breakout GAN with the rule the ben
 breakout-d2-machado)  # the same under sticky actions (beside breakout-d2-eps)
   ev breakout tree-gan-blend-d2-machado 30 $cap $sticky --planner tree --depth 2 \
     --dynamics pretrained/breakout/gan.pt --blend 0.7 --tie-tolerance 0.01 --bf16 False ;;
-*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts|four|four2|four3|four4|four5|four6|four7|pong-planning-machado|pong-refit-machado|pong-cfpair-machado|pong-multistep-machado|pong-multistep-machado2|pong-multistep-machado3|pong-multistep-machado-more|pong-multistep-paper|pong-cfpair-multistep-machado|pong-cfpair-multistep-machado2|beam_rider-fitted|beam_rider-fitted-machado|beam_rider-fitted-machado2|ms_pacman-fitted|ms_pacman-fitted2|breakout-eps|breakout-d2-eps|breakout-d2-machado"; exit 2 ;;
+*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts|four|four2|four3|four4|four5|four6|four7|pong-planning-machado|pong-refit-machado|pong-cfpair-machado|pong-multistep-machado|pong-multistep-machado2|pong-multistep-machado3|pong-multistep-machado-more|pong-planning-machado-more|pong-multistep-paper|pong-cfpair-multistep-machado|pong-cfpair-multistep-machado2|beam_rider-fitted|beam_rider-fitted-machado|beam_rider-fitted-machado2|ms_pacman-fitted|ms_pacman-fitted2|breakout-eps|breakout-d2-eps|breakout-d2-machado"; exit 2 ;;
 esac
 echo "queue $1 done $(date)"

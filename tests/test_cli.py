@@ -180,6 +180,7 @@ def test_train_agent_and_evaluate_commands(tmp_path):
     result = gantree("plan", "--agent", run, "--dynamics", "oracle", "--decisions", "5", "--out", tmp_path / "plan",
                      "--overwrite")
     assert result.returncode == 0 and json.loads((tmp_path / "plan" / "plan.json").read_text())["info"]["agent_step"] < 5
+    assert not (tmp_path / "plan" / "plan.mp4").exists()  # the earlier game's video went with its plan
 
 
 def test_a_flag_given_twice_is_an_error(tmp_path):

@@ -193,6 +193,7 @@ def test_a_resumed_agent_collection_is_matched_by_the_checkpoint_not_its_path(tm
     with pytest.raises(UsageError, match="cannot resume .*policy"):
         run(agent, 180, True)  # by path: another string
     run(tmp_path / "agents" / ".." / "agents" / "dqn.pt", 180, True)
+    assert "agent_sha1" not in json.loads(meta_file.read_text())["policy"]  # no digest vouches for its first play
 
 
 def test_agent_policy_refuses_bad_options():

@@ -312,6 +312,10 @@ def test_dream_env_takes_num_actions_where_the_model_does_not_say():
         gantree.dream_env(ShiftDynamics(), start=start, num_actions=9)
     with pytest.raises(UsageError, match="pong has 6 actions"):
         gantree.dream_env(Blind(), game="pong", num_actions=9)
+    live = make_env("pong")
+    live.reset(seed=0)
+    with pytest.raises(UsageError, match="the start's game has 6 actions"):
+        gantree.dream_env(Blind(), start=live, num_actions=9)
 
 
 def test_compose_puts_real_dream_and_difference_side_by_side():

@@ -290,9 +290,18 @@ def test_fields_of_another_type_skip_their_file_and_a_cut_without_its_cap_still_
     (tmp_path / "e").mkdir()
     (tmp_path / "e" / "evaluation.json").write_text(json.dumps({"game": "pong", "score_mean": 3.0, "episodes": 2,
                                                                 "scores": [2.0, 4.0], "truncated_episodes": 1}))
+    for name, fields in (("s", {"scores": "ab"}), ("n", {"episodes": "2", "distinct_games": 1})):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "evaluation.json").write_text(json.dumps({"game": "pong", "score_mean": 3.0, "episodes": 2,
+                                                                     "scores": [2.0, 4.0], **fields}))
+    half = [{"game": "pong", "agent": "DQN", "seed": s, "folder": f"x{s}", "finished": True,
+             "evaluations": [{"agent_steps": 10, "score_mean": 1.0, "scores": [1.0] if s == 0 else "abc"}]} for s in (0, 1)]
+    (tmp_path / "h").mkdir()
+    (tmp_path / "h" / "curves.json").write_text(json.dumps(half))
     found = scan([tmp_path])
-    assert sorted(path.parent.name for path, _ in found.skipped) == ["c", "m"]
+    assert sorted(path.parent.name for path, _ in found.skipped) == ["c", "h", "m", "n", "s"]
     assert all("malformed field" in why for _, why in found.skipped)
+    assert not found.runs  # a curves.json is used whole or not at all
     page = build_report([tmp_path], tmp_path / "r.html").read_text()
     assert "1 cut at the step cap" in page
 

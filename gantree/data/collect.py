@@ -255,7 +255,9 @@ class CollectResult:
 
 
 def _check_existing(out: Path, meta: dict[str, Any], resume: bool) -> tuple[int, int]:
-    """Validate an existing ``out`` for resuming; returns (episodes, steps) already there."""
+    """Validate an existing ``out`` for resuming; returns (episodes, steps) already there. A dataset collected
+    before agent digests were recorded keeps its policy as recorded (``meta`` takes it): the file at that path
+    now cannot vouch for the episodes already there."""
     if not out.exists() or (out.is_dir() and not folder_entries(out)):
         if resume:
             raise UsageError(f"--resume given but {out} holds no dataset to resume")
@@ -271,6 +273,9 @@ def _check_existing(out: Path, meta: dict[str, Any], resume: bool) -> tuple[int,
     if differ:
         detail = ", ".join(f"{k}: {field_of(old, k)!r} vs {field_of(meta, k)!r}" for k in differ)
         raise UsageError(f"cannot resume {out}: its dataset differs ({detail})")
+    before, now = old.get("policy"), meta.get("policy")
+    if isinstance(before, dict) and isinstance(now, dict) and "agent_sha1" in now and "agent_sha1" not in before:
+        meta["policy"] = before
     files = list_episode_files(out)
     expected = [episode_path(out, i).name for i in range(len(files))]
     if [p.name for p in files] != expected:

@@ -310,6 +310,8 @@ def dream_env(model, start=None, game: str | None = None, protocol: str = "paper
         return DreamEnv(model, real=real, num_actions=model_actions,
                         max_episode_steps=max_episode_steps, render_mode=render_mode)
     start, resolved, start_game = _resolve_start(model, start)
+    if num_actions is not None and resolved is not None and num_actions != resolved:
+        raise UsageError(f"num_actions {num_actions}: the start's game has {resolved} actions")
     num_actions = num_actions if num_actions is not None else resolved
     model_game = getattr(model, "game", None)
     if model_game is not None and start_game is not None and start_game != model_game:

@@ -337,6 +337,12 @@ def _evaluation(found: Found, path: Path) -> None:
     data = read_json(path)
     if not isinstance(data, dict) or "score_mean" not in data or "game" not in data:
         raise SkipFile("not a gantree evaluate evaluation.json (no game and score_mean)")
+    # the fields the page reads later: of another type, the file is not used (rather than a failing page)
+    counts = [data.get(key) for key in ("episodes", "truncated_episodes", "distinct_games", "max_episode_steps")]
+    scores = data.get("scores", [])
+    if not all(c is None or (isinstance(c, int) and not isinstance(c, bool)) for c in counts) or \
+            not (isinstance(scores, list) and all(is_number(x) for x in scores)):
+        raise SkipFile("evaluation.json with a malformed field (episodes, scores, truncated or distinct games)")
     found.evaluations.append(Evaluation(path=path, data=data))
 
 
@@ -404,6 +410,7 @@ def _curve_records(found: Found, path: Path) -> None:
     if not isinstance(data, list) or not data or not all(isinstance(r, dict) and all(k in r for k in keys)
                                                          for r in data):
         raise SkipFile("not a curves.json of scripts/figure5.py (a list of runs with game, agent, seed, evaluations)")
+    runs = []  # added once every record is read: a file is used whole or not at all
     for record in data:
         evals = [{**e, "score_std": statistics.pstdev(e["scores"])} for e in record["evaluations"]
                  if isinstance(e, dict) and is_number(e.get("score_mean")) and is_number(e.get("agent_steps"))
@@ -414,7 +421,8 @@ def _curve_records(found: Found, path: Path) -> None:
         frames, steps = evals[-1].get("frames"), evals[-1]["agent_steps"]
         if is_number(frames) and steps > 0:
             config["env_settings"] = {"frameskip": round(frames / steps)}
-        found.runs.append(AgentRun(folder=Path(str(record["folder"])), config=config,
-                                   evals=sorted(evals, key=lambda e: e["agent_steps"]), finished=bool(record["finished"]),
-                                   game=str(record["game"]), label=str(record["agent"]), source=path))
+        runs.append(AgentRun(folder=Path(str(record["folder"])), config=config,
+                             evals=sorted(evals, key=lambda e: e["agent_steps"]), finished=bool(record["finished"]),
+                             game=str(record["game"]), label=str(record["agent"]), source=path))
+    found.runs.extend(runs)
 
