@@ -186,8 +186,36 @@ def test_state_set_holds_real_labelled_states(pong_states):
     # The stored Q is the agent's on the stored frames.
     qnet = load_agent(PONG_DQN).qnet
     assert np.allclose(qnet.q_values(torch.from_numpy(states.frames)).numpy(), states.q, atol=1e-5)
-    # The oracle labels are r + gamma max Q(next frame): finite and of the Q-values' size.
-    assert np.isfinite(states.oracle[1]).all() and np.abs(states.oracle[1] - states.q).max() < 1.0
+    # The oracle labels are r + gamma max Q(next stack), by hand on the emulator: game 0 replayed as the set
+    # played it (its env seed and epsilon-greedy draws), each action tried from a snapshot at every kept state.
+    from gantree.envs import AtariEnv
+    from gantree.playing import evaluation_settings
+
+    cfg = StateSetConfig(**{k: v for k, v in states.meta["config"].items() if k in ("agent", "count", "seed",
+                            "stride", "states_per_game", "epsilon", "max_game_steps", "protocol", "noop_max")})
+    agent = load_agent(PONG_DQN)
+    env = AtariEnv(evaluation_settings(agent.settings, cfg.protocol, cfg.max_game_steps, cfg.noop_max))
+    rng, kept = np.random.default_rng([cfg.seed, 0]), np.flatnonzero(states.game == 0)
+    observation, _ = env.reset(seed=cfg.seed)
+    frames = np.repeat(observation[None], 4, axis=0)
+    for step in range(int(states.step[kept[-1]]) + 1):
+        q = qnet.q_values(torch.from_numpy(frames[None]))[0].float().numpy()
+        if step % cfg.stride == 0:
+            index = kept[step // cfg.stride]
+            assert np.array_equal(states.frames[index], frames)  # the same game, state for state
+            snapshot, by_hand = env.clone_state(), []
+            for action in range(6):
+                env.restore_state(snapshot)
+                following, reward, terminated, _, _ = env.step(action)
+                after = np.concatenate([frames[1:], following[None]])
+                future = 0.0 if terminated else float(qnet.q_values(torch.from_numpy(after[None]))[0].max())
+                by_hand.append(reward + 0.99 * future)
+            env.restore_state(snapshot)
+            np.testing.assert_allclose(states.oracle[1][index], by_hand, rtol=0, atol=1e-5)
+        action = int(rng.integers(6)) if rng.random() < cfg.epsilon else int(q.argmax())
+        observation = env.step(action)[0]
+        frames = np.concatenate([frames[1:], observation[None]])
+    assert len(kept) == 6 and np.abs(states.oracle[1] - states.q).max() > 1e-4  # labels are not the Q-values
     with pytest.raises(UsageError, match="already holds a state set"):
         make_states(StateSetConfig(PONG_DQN, count=4, depths=(1,)), pong_states, progress=False)
 
