@@ -209,11 +209,10 @@ def same_field(old: dict[str, Any], new: dict[str, Any], key: str) -> bool:
     """Whether two dataset metas agree on the identity field ``key``. An agent policy is matched by its
     checkpoint's digest where both record one (not by the path it was named by), else by that path."""
     a, b = field_of(old, key), field_of(new, key)
-    if key == "policy" and isinstance(a, dict) and isinstance(b, dict) and "agent_sha1" in a and "agent_sha1" in b:
-        return {k: v for k, v in a.items() if k != "agent"} == {k: v for k, v in b.items() if k != "agent"}
-    if key == "policy" and isinstance(a, dict) and isinstance(b, dict):  # a dataset from before the digest
-        return {k: v for k, v in a.items() if k != "agent_sha1"} == {k: v for k, v in b.items() if k != "agent_sha1"}
-    return a == b
+    if key != "policy" or not (isinstance(a, dict) and isinstance(b, dict)):
+        return a == b
+    ignored = "agent" if "agent_sha1" in a and "agent_sha1" in b else "agent_sha1"  # else: a pre-digest dataset
+    return {k: v for k, v in a.items() if k != ignored} == {k: v for k, v in b.items() if k != ignored}
 
 
 def dataset_meta(settings: EnvSettings, policy: Policy, seed: int, target_steps: int,

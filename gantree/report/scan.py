@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from ..benchmark_table import is_benchmark
+from ..errors import first_line
 from ..files import read_json, read_json_lines
 from ..models.kinds import BUILT_IN_DYNAMICS, MODEL_KINDS, SHUFFLED
 from ..planning.rule import describe_member_rules, describe_rule
@@ -304,7 +305,7 @@ def _add(found: Found, path: Path, parse) -> None:
     except SkipFile as why:
         found.skipped.append((path, str(why)))
     except (TypeError, KeyError, ValueError, AttributeError) as error:  # a field of another type than written
-        found.skipped.append((path, f"a malformed field ({type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''})"))
+        found.skipped.append((path, f"a malformed field ({type(error).__name__}: {first_line(error)})"))
 
 
 class SkipFile(Exception):
