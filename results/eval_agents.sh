@@ -3,7 +3,7 @@
 # Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout, breakout2, machado, machado2,
 # planning, planning2, mcts, pong-mcts, four, four2, four3, four4, four5, four6, four7,
 # pong-planning-machado, pong-refit-machado, pong-cfpair-machado, pong-multistep-machado, pong-multistep-machado2,
-# pong-multistep-machado3, pong-multistep-machado-more, pong-planning-machado-more, pong-multistep-paper, pong-cfpair-multistep-machado, pong-cfpair-multistep-machado2,
+# pong-multistep-machado3, pong-multistep-machado-more, pong-planning-machado-more, pong-multistep-machado-20, pong-multistep-paper, pong-cfpair-multistep-machado, pong-cfpair-multistep-machado2,
 # beam_rider-fitted, beam_rider-fitted-machado, beam_rider-fitted-machado2, ms_pacman-fitted,
 # ms_pacman-fitted2, breakout-eps, breakout-d2-eps, breakout-d2-machado
 # (run two at a time, one per core). Skips evaluations already written with as many games, so it can
@@ -136,6 +136,13 @@ pong-planning-machado-more)  # ten more sticky games (env seeds 10-19) of the tr
   ev pong tree-planning-d2-machado-seed10 10 $sticky --seed 10 --planner tree --dynamics pretrained/pong/planning.pt --bf16 False
   ev pong tree-multistep-d2-machado-seed10 10 $sticky --seed 10 --planner tree --depth 2 \
     --dynamics results/pong/planner-benchmark/multistep/model-250.pt --blend 0.5 --tie-tolerance 0.001 --bf16 False ;;
+pong-multistep-machado-20)  # the multi-step tree's seed 19 (the last of pong-multistep-machado-more), then env seeds
+                           # 20-29 of the DQN and of the multi-step tree, to pool (~25 min per tree game per core)
+  ev pong tree-multistep-d2-machado-seed10 10 $sticky --seed 10 --planner tree --depth 2 \
+    --dynamics results/pong/planner-benchmark/multistep/model-250.pt --blend 0.5 --tie-tolerance 0.001 --bf16 False
+  ev pong dqn-machado-seed20 10 $sticky --seed 20
+  ev pong tree-multistep-d2-machado-seed20 10 $sticky --seed 20 --planner tree --depth 2 \
+    --dynamics results/pong/planner-benchmark/multistep/model-250.pt --blend 0.5 --tie-tolerance 0.001 --bf16 False ;;
 pong-multistep-machado3)  # its env seed 9 alone, on a core pong-multistep-machado has freed (stop pong-multistep-machado2
                           # after seed 8; pool the three folders)
   ev pong tree-multistep-d2-machado-seed9 1 $sticky --seed 9 --planner tree --depth 2 \
@@ -186,6 +193,6 @@ breakout-d2-eps)  # the depth-2 tree over the Breakout GAN with the rule the ben
 breakout-d2-machado)  # the same under sticky actions (beside breakout-d2-eps)
   ev breakout tree-gan-blend-d2-machado 30 $cap $sticky --planner tree --depth 2 \
     --dynamics pretrained/breakout/gan.pt --blend 0.7 --tie-tolerance 0.01 --bf16 False ;;
-*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts|four|four2|four3|four4|four5|four6|four7|pong-planning-machado|pong-refit-machado|pong-cfpair-machado|pong-multistep-machado|pong-multistep-machado2|pong-multistep-machado3|pong-multistep-machado-more|pong-planning-machado-more|pong-multistep-paper|pong-cfpair-multistep-machado|pong-cfpair-multistep-machado2|beam_rider-fitted|beam_rider-fitted-machado|beam_rider-fitted-machado2|ms_pacman-fitted|ms_pacman-fitted2|breakout-eps|breakout-d2-eps|breakout-d2-machado"; exit 2 ;;
+*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts|four|four2|four3|four4|four5|four6|four7|pong-planning-machado|pong-refit-machado|pong-cfpair-machado|pong-multistep-machado|pong-multistep-machado2|pong-multistep-machado3|pong-multistep-machado-more|pong-planning-machado-more|pong-multistep-machado-20|pong-multistep-paper|pong-cfpair-multistep-machado|pong-cfpair-multistep-machado2|beam_rider-fitted|beam_rider-fitted-machado|beam_rider-fitted-machado2|ms_pacman-fitted|ms_pacman-fitted2|breakout-eps|breakout-d2-eps|breakout-d2-machado"; exit 2 ;;
 esac
 echo "queue $1 done $(date)"
