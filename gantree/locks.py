@@ -2,7 +2,8 @@
 
 A writer (collect, train-model, train-agent, train-reward, train-value-reader, evaluate, eval-planner, and through
 :func:`output_lock` eval-model, figures and plan) holds an exclusive ``flock`` on ``FOLDER/.gantree.lock``
-for as long as it runs. The kernel drops the lock when the process ends, however it ends (SIGKILL
+for as long as it runs; a command whose output is one file (dream: a video and its .json) locks that file
+through :func:`file_lock`. The kernel drops the lock when the process ends, however it ends (SIGKILL
 included), so a lock is never stale; the PID and command written into the file only name the holder in
 the refusal message. Readers (info, report's reading of runs) never take it. Where ``fcntl`` is missing
 (Windows) nothing is locked.
@@ -68,8 +69,9 @@ def run_lock(folder: str | Path, command: str) -> Iterator[Path | None]:
 
 
 @contextlib.contextmanager
-def writer_lock(folder: str | Path, command: str) -> Iterator[Path]:
-    """Hold the writer lock of ``folder`` (made if missing) for the ``with`` block.
+def writer_lock(folder: str | Path, command: str, name: str = LOCK_FILE) -> Iterator[Path]:
+    """Hold the writer lock of ``folder`` (made if missing) for the ``with`` block: the lock file ``name``
+    in it.
 
     Raises :class:`LockedError` at once, naming the holder's PID, when another process holds it,
     and :class:`~gantree.files.WriteError` when the folder or its lock file cannot be made. When
@@ -77,7 +79,7 @@ def writer_lock(folder: str | Path, command: str) -> Iterator[Path]:
     refused command leaves nothing behind.
     """
     folder = Path(folder)
-    path = folder / LOCK_FILE
+    path = folder / name
     made_folder = not folder.exists()
     make_folder(folder)
     try:
@@ -95,7 +97,7 @@ def writer_lock(folder: str | Path, command: str) -> Iterator[Path]:
             if not _still_named(descriptor, path):  # the holder whose block failed removed the file we opened: lock anew
                 os.close(descriptor)
                 descriptor = None
-                with writer_lock(folder, command) as again:
+                with writer_lock(folder, command, name) as again:
                     yield again
                 return
         with contextlib.suppress(OSError):  # a full disk: the lock holds, only its note is missing
@@ -112,6 +114,19 @@ def writer_lock(folder: str | Path, command: str) -> Iterator[Path]:
     finally:
         if descriptor is not None:
             os.close(descriptor)  # releases the lock
+
+
+@contextlib.contextmanager
+def file_lock(path: str | Path, command: str) -> Iterator[Path]:
+    """:func:`writer_lock` for a command whose output is one file: the lock file is ``.NAME.gantree.lock``
+    beside ``path``, held while the command runs and removed when it ends. Two runs writing one file are
+    refused; runs writing other files of the same folder are not."""
+    path = Path(path)
+    with writer_lock(path.parent, command, name=f".{path.name}{LOCK_FILE}") as lock:
+        try:
+            yield lock
+        finally:
+            lock.unlink(missing_ok=True)  # still ours; a writer waiting on this file locks anew
 
 
 @contextlib.contextmanager

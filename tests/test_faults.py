@@ -90,6 +90,27 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path, breakout_dataset
         assert path.read_text().startswith(f"{os.getpid()} ")
 
 
+def test_a_second_dream_of_one_video_is_refused_and_other_videos_are_not(tmp_path, capsys):
+    """`gantree dream` writes one file and its .json: it locks that file, not the folder, and leaves no lock."""
+    video = tmp_path / "dream.mp4"
+    code = ("import sys, time\nfrom gantree.locks import file_lock\n"
+            "with file_lock(sys.argv[1], 'dream'):\n    print('held', flush=True)\n    time.sleep(120)\n")
+    holder = subprocess.Popen([sys.executable, "-c", code, str(video)], stdout=subprocess.PIPE, text=True, env=ENV)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        dream = ["dream", "--dynamics", "copy", "--game", "pong", "--agent-steps", "2"]
+        assert_one_line(*run_cli(capsys, *dream, "--out", video), 1, f"PID {holder.pid}", "being written")
+        assert not video.exists() and not video.with_suffix(".json").exists()
+        code, _ = run_cli(capsys, *dream, "--out", tmp_path / "other.mp4")  # the same folder, another video
+        assert code == 0 and (tmp_path / "other.json").exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    code, _ = run_cli(capsys, *dream, "--out", video)
+    assert code == 0 and sorted(p.name for p in tmp_path.iterdir()) == ["dream.json", "dream.mp4", "other.json",
+                                                                        "other.mp4"]
+
+
 def test_a_lock_file_removed_before_it_was_locked_is_locked_anew(tmp_path, monkeypatch):
     """A writer that opened the lock file just as a failed holder removed it locks the file by that name,
     so a third writer is refused instead of writing beside it."""

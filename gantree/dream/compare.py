@@ -23,6 +23,7 @@ from ..checkpoints import load_checkpoint
 from ..envs import resolve_game
 from ..errors import UsageError
 from ..files import atomic_write_json
+from ..locks import file_lock
 from ..shipped import model_file
 from ..video import VideoWriter
 from .env import DreamEnv, as_rgb, context_frames, real_game, start_from_env
@@ -157,14 +158,16 @@ def run_dream(config) -> int:
     out, summary = Path(config.out), summary_path(config.out)
     if out.suffix.lower() not in (".mp4", ".gif"):
         raise UsageError(f"--out {out}: the video must end in .mp4 or .gif")
-    existing = [str(p) for p in (out, summary) if p.exists()]
-    if existing and not config.overwrite:
-        raise UsageError(f"{' and '.join(existing)} already exist; pass --overwrite or choose another --out")
-    model, game, policy, actions = _model_and_policy(config)
-    record = dream_beside_real(model, config, game, policy, actions)
-    record.update(dynamics=str(config.dynamics), agent=None if config.agent is None else str(config.agent),
-                  command="gantree " + " ".join(sys.argv[1:]), git_revision=git_revision())
-    atomic_write_json(summary, record)
+    with file_lock(out, "dream"):  # checked under the lock: two dreams of one video cannot both pass
+        existing = [str(p) for p in (out, summary) if p.exists()]
+        if existing and not config.overwrite:
+            raise UsageError(f"{' and '.join(existing)} already exist; pass --overwrite or choose another --out")
+        model, game, policy, actions = _model_and_policy(config)
+        summary.unlink(missing_ok=True)  # the numbers are written last: never an old .json beside a new video
+        record = dream_beside_real(model, config, game, policy, actions)
+        record.update(dynamics=str(config.dynamics), agent=None if config.agent is None else str(config.agent),
+                      command="gantree " + " ".join(sys.argv[1:]), git_revision=git_revision())
+        atomic_write_json(summary, record)
     parted = record["parted_at_agent_step"]
     print(f"video         {out} ({record['frames']} frames, {record['agent_steps']} agent steps, ended: "
           f"{record['ended']})\nparted        "
