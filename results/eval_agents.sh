@@ -1,7 +1,7 @@
 #!/bin/bash
 # Agent tables: full games (seed 0, up to 30 no-ops), with the shipped DQNs.
 # Usage, from anywhere: results/eval_agents.sh QUEUE, QUEUE one of pong, pong2, pong3, breakout, breakout2, machado, machado2,
-# planning, planning2, mcts, pong-mcts, four, four2, four3, four4, four5, four6, four7,
+# planning, planning2, mcts, pong-mcts, four, four2, four3, four4, four5, four6, four7, four8,
 # pong-planning-machado, pong-refit-machado, pong-cfpair-machado, pong-multistep-machado, pong-multistep-machado2,
 # pong-multistep-machado3, pong-multistep-machado-more, pong-planning-machado-more, pong-multistep-machado-20, pong-multistep-paper, pong-cfpair-multistep-machado, pong-cfpair-multistep-machado2,
 # beam_rider-fitted, beam_rider-fitted-machado, beam_rider-fitted-machado2, ms_pacman-fitted,
@@ -102,6 +102,9 @@ four6)  # the BeamRider GAN fine-tuned on the DQN's play at depth 1 (~0.1 s per 
   ev beam_rider tree-gan-agent-d1 10 --planner tree --depth 1 --dynamics pretrained/beam_rider/gan-agent.pt ;;
 four7)  # the Ms. Pac-Man GAN fine-tuned on the DQN's play at depth 2 (~0.5-1 s per decision, ~1-2 h on one core)
   ev ms_pacman tree-gan-agent-d2 10 --planner tree --depth 2 --dynamics pretrained/ms_pacman/gan-agent.pt ;;
+four8)  # BeamRider's best tree (the depth-2 oracle tree, paper protocol: 17,532) under sticky actions
+       # (~80 ms per decision, games of up to ~9,000 agent steps: ~2 h on one core)
+  ev beam_rider tree-oracle-d2-machado 10 $sticky --planner tree --depth 2 --dynamics oracle ;;
 pong-planning-machado)  # the depth-2 tree over pretrained/pong/planning.pt under sticky actions (issue 13's Pong
                         # target: above the DQN's 10.3), in fp32 as its paper-protocol row; ~0.5 s per decision
   ev pong tree-planning-d2-machado 10 $sticky --planner tree --dynamics pretrained/pong/planning.pt --bf16 False ;;
@@ -193,6 +196,6 @@ breakout-d2-eps)  # the depth-2 tree over the Breakout GAN with the rule the ben
 breakout-d2-machado)  # the same under sticky actions (beside breakout-d2-eps)
   ev breakout tree-gan-blend-d2-machado 30 $cap $sticky --planner tree --depth 2 \
     --dynamics pretrained/breakout/gan.pt --blend 0.7 --tie-tolerance 0.01 --bf16 False ;;
-*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts|four|four2|four3|four4|four5|four6|four7|pong-planning-machado|pong-refit-machado|pong-cfpair-machado|pong-multistep-machado|pong-multistep-machado2|pong-multistep-machado3|pong-multistep-machado-more|pong-planning-machado-more|pong-multistep-machado-20|pong-multistep-paper|pong-cfpair-multistep-machado|pong-cfpair-multistep-machado2|beam_rider-fitted|beam_rider-fitted-machado|beam_rider-fitted-machado2|ms_pacman-fitted|ms_pacman-fitted2|breakout-eps|breakout-d2-eps|breakout-d2-machado"; exit 2 ;;
+*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts|four|four2|four3|four4|four5|four6|four7|four8|pong-planning-machado|pong-refit-machado|pong-cfpair-machado|pong-multistep-machado|pong-multistep-machado2|pong-multistep-machado3|pong-multistep-machado-more|pong-planning-machado-more|pong-multistep-machado-20|pong-multistep-paper|pong-cfpair-multistep-machado|pong-cfpair-multistep-machado2|beam_rider-fitted|beam_rider-fitted-machado|beam_rider-fitted-machado2|ms_pacman-fitted|ms_pacman-fitted2|breakout-eps|breakout-d2-eps|breakout-d2-machado"; exit 2 ;;
 esac
 echo "queue $1 done $(date)"
