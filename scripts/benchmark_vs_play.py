@@ -60,7 +60,7 @@ PAIRS = [
     ("pong", "tree d=2 over gan-agent.pt, fitted w 0.5, tau 0.001 (planning.pt)", "twenty-games/benchmark.json",
      ("pretrained/pong/gan-agent.pt", 2), "fitted", "20 games, every 2nd",
      [("tree-planning-d2-games-0-9", "dqn", "paper"),
-      ("tree-planning-d2-machado-games-0-9", "dqn-machado", "machado")]),
+      ("tree-planning-d2-machado-pooled20", "dqn-machado-pooled20", "machado")]),
     # its benchmark and games ran on a copy of cf-pair/model-250.pt under ~/gantree-runs, the path the json holds
     ("pong", "tree d=2 over cf-pair (250), fitted w 0.8, tau 0", "cf-pair/twenty-d2.json",
      ("/root/gantree-runs/exports/cfpair-250.pt", 2), "fitted", "20 games, every 2nd",
@@ -68,7 +68,7 @@ PAIRS = [
     # benchmarked on the sticky-action state set (pong-machado-20), the rule given, not fitted there
     ("pong", "tree d=2 over multistep (250), planning.pt's rule w 0.5, tau 0.001", "multistep/machado-d2-rules/benchmark.json",
      ("results/pong/planner-benchmark/multistep/model-250.pt", 2), "given 1", "20 sticky games, every 2nd",
-     [("tree-multistep-d2-machado-pooled", "dqn-machado", "machado")]),
+     [("tree-multistep-d2-machado-pooled20", "dqn-machado-pooled20", "machado")]),
     ("pong", "tree d=2 over multistep (250), planning.pt's rule w 0.5, tau 0.001", "multistep/twenty-d2-rules/benchmark.json",
      ("results/pong/planner-benchmark/multistep/model-250.pt", 2), "given 1", "20 games, every 2nd",
      [("tree-multistep-d2", "dqn", "paper")]),
