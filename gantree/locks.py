@@ -3,7 +3,7 @@
 A writer (collect, train-model, train-agent, train-reward, train-value-reader, evaluate, eval-planner, and through
 :func:`output_lock` eval-model, figures and plan) holds an exclusive ``flock`` on ``FOLDER/.gantree.lock``
 for as long as it runs; a command whose output is one file (dream: a video and its .json) locks that file
-through :func:`file_lock`. The kernel drops the lock when the process ends, however it ends (SIGKILL
+(the .json) through :func:`file_lock`. The kernel drops the lock when the process ends, however it ends (SIGKILL
 included), so a lock is never stale; the PID and command written into the file only name the holder in
 the refusal message. Readers (info, report's reading of runs) never take it. Where ``fcntl`` is missing
 (Windows) nothing is locked.
@@ -28,7 +28,7 @@ except ImportError:  # not POSIX
 
 
 class LockedError(GantreeError):
-    """Another gantree process is writing the same run folder or dataset (exit 1)."""
+    """Another gantree process is writing the same run folder, dataset or output file (exit 1)."""
 
 
 def folder_entries(folder: Path) -> list[Path]:
@@ -69,18 +69,18 @@ def run_lock(folder: str | Path, command: str) -> Iterator[Path | None]:
 
 
 @contextlib.contextmanager
-def writer_lock(folder: str | Path, command: str, name: str = LOCK_FILE) -> Iterator[Path]:
+def writer_lock(folder: str | Path, command: str, name: str = LOCK_FILE, what: str | Path | None = None) -> Iterator[Path]:
     """Hold the writer lock of ``folder`` (made if missing) for the ``with`` block: the lock file ``name``
-    in it.
+    in it; ``what`` is what the refusal says is being written (default the folder).
 
     Raises :class:`LockedError` at once, naming the holder's PID, when another process holds it,
     and :class:`~gantree.files.WriteError` when the folder or its lock file cannot be made. When
-    the block fails and the lock file or the folder were made for it, they are removed again, so a
+    the block fails and the lock file or the folders were made for it, they are removed again, so a
     refused command leaves nothing behind.
     """
     folder = Path(folder)
     path = folder / name
-    made_folder = not folder.exists()
+    made = [parent for parent in (folder, *folder.parents) if not parent.exists()]  # innermost first
     make_folder(folder)
     try:
         made_file = not path.exists()
@@ -92,12 +92,12 @@ def writer_lock(folder: str | Path, command: str, name: str = LOCK_FILE) -> Iter
             try:
                 fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
-                raise LockedError(f"{folder} is being written by another gantree process ({_holder(path)}); "
+                raise LockedError(f"{what or folder} is being written by another gantree process ({_holder(path)}); "
                                   f"wait for it to end or stop it") from None
             if not _still_named(descriptor, path):  # the holder whose block failed removed the file we opened: lock anew
                 os.close(descriptor)
                 descriptor = None
-                with writer_lock(folder, command, name) as again:
+                with writer_lock(folder, command, name, what) as again:
                     yield again
                 return
         with contextlib.suppress(OSError):  # a full disk: the lock holds, only its note is missing
@@ -108,8 +108,10 @@ def writer_lock(folder: str | Path, command: str, name: str = LOCK_FILE) -> Iter
         except BaseException:
             if made_file:  # still ours: we hold the lock
                 path.unlink(missing_ok=True)
-                if made_folder and not any(folder.iterdir()):
-                    folder.rmdir()
+                for parent in made:
+                    if any(parent.iterdir()):
+                        break
+                    parent.rmdir()
             raise
     finally:
         if descriptor is not None:
@@ -117,12 +119,13 @@ def writer_lock(folder: str | Path, command: str, name: str = LOCK_FILE) -> Iter
 
 
 @contextlib.contextmanager
-def file_lock(path: str | Path, command: str) -> Iterator[Path]:
+def file_lock(path: str | Path, command: str, what: str | Path | None = None) -> Iterator[Path]:
     """:func:`writer_lock` for a command whose output is one file: the lock file is ``.NAME.gantree.lock``
-    beside ``path``, held while the command runs and removed when it ends. Two runs writing one file are
-    refused; runs writing other files of the same folder are not."""
+    beside ``path``, held while the command runs and removed when it ends (a killed run leaves it, unlocked:
+    harmless). Two runs writing one file are refused, the refusal naming ``what`` (default ``path``); runs
+    writing other files of the same folder are not."""
     path = Path(path)
-    with writer_lock(path.parent, command, name=f".{path.name}{LOCK_FILE}") as lock:
+    with writer_lock(path.parent, command, name=f".{path.name}{LOCK_FILE}", what=what or path) as lock:
         try:
             yield lock
         finally:

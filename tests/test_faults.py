@@ -91,15 +91,19 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path, breakout_dataset
 
 
 def test_a_second_dream_of_one_video_is_refused_and_other_videos_are_not(tmp_path, capsys):
-    """`gantree dream` writes one file and its .json: it locks that file, not the folder, and leaves no lock."""
+    """`gantree dream` writes a video and its .json: it locks that pair (by the .json, which a .mp4 and a .gif of one
+    stem share), not the folder, names the video when it refuses, and leaves no lock behind."""
     video = tmp_path / "dream.mp4"
     code = ("import sys, time\nfrom gantree.locks import file_lock\n"
             "with file_lock(sys.argv[1], 'dream'):\n    print('held', flush=True)\n    time.sleep(120)\n")
-    holder = subprocess.Popen([sys.executable, "-c", code, str(video)], stdout=subprocess.PIPE, text=True, env=ENV)
+    holder = subprocess.Popen([sys.executable, "-c", code, str(video.with_suffix(".json"))], stdout=subprocess.PIPE,
+                              text=True, env=ENV)
+    dream = ["dream", "--dynamics", "copy", "--game", "pong", "--agent-steps", "2"]
     try:
         assert holder.stdout.readline().strip() == "held"
-        dream = ["dream", "--dynamics", "copy", "--game", "pong", "--agent-steps", "2"]
-        assert_one_line(*run_cli(capsys, *dream, "--out", video), 1, f"PID {holder.pid}", "being written")
+        for refused in (video, video.with_suffix(".gif")):
+            assert_one_line(*run_cli(capsys, *dream, "--out", refused), 1, f"{refused} is being written",
+                            f"PID {holder.pid}")
         assert not video.exists() and not video.with_suffix(".json").exists()
         code, _ = run_cli(capsys, *dream, "--out", tmp_path / "other.mp4")  # the same folder, another video
         assert code == 0 and (tmp_path / "other.json").exists()
@@ -109,6 +113,33 @@ def test_a_second_dream_of_one_video_is_refused_and_other_videos_are_not(tmp_pat
     code, _ = run_cli(capsys, *dream, "--out", video)
     assert code == 0 and sorted(p.name for p in tmp_path.iterdir()) == ["dream.json", "dream.mp4", "other.json",
                                                                         "other.mp4"]
+
+
+def test_a_dream_that_fails_part_way_leaves_the_earlier_video_and_its_numbers(tmp_path, capsys, monkeypatch):
+    import gantree.video as video_module
+
+    video = tmp_path / "dream.mp4"
+    dream = ["dream", "--dynamics", "copy", "--game", "pong", "--agent-steps", "4", "--out", video]
+    assert run_cli(capsys, *dream)[0] == 0
+    before = {name: (tmp_path / name).read_bytes() for name in ("dream.mp4", "dream.json")}
+    real_append = video_module.VideoWriter.append
+
+    def append_then_fill_the_disk(writer, frame):
+        if writer.frames == 3:
+            raise WriteError("cannot write dream.mp4: No space left on device")
+        real_append(writer, frame)
+
+    monkeypatch.setattr(video_module.VideoWriter, "append", append_then_fill_the_disk)
+    assert_one_line(*run_cli(capsys, *dream, "--overwrite"), 1, "No space left on device")
+    assert {p.name for p in tmp_path.iterdir()} == set(before)  # no staged video, no lock file
+    assert all((tmp_path / name).read_bytes() == data for name, data in before.items())
+
+
+def test_a_failed_writer_removes_every_folder_it_made(tmp_path):
+    with pytest.raises(RuntimeError):
+        with writer_lock(tmp_path / "a" / "b" / "c", "test"):
+            raise RuntimeError("refused")
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_a_lock_file_removed_before_it_was_locked_is_locked_anew(tmp_path, monkeypatch):

@@ -14,6 +14,8 @@ score about 48 dB, and the copy-last-frame model about 38.
 
 from __future__ import annotations
 
+import dataclasses
+import os
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +24,7 @@ import numpy as np
 from ..checkpoints import load_checkpoint
 from ..envs import resolve_game
 from ..errors import UsageError
-from ..files import atomic_write_json
+from ..files import WriteError, atomic_write_json, describe_os_error
 from ..locks import file_lock
 from ..shipped import model_file
 from ..video import VideoWriter
@@ -158,13 +160,14 @@ def run_dream(config) -> int:
     out, summary = Path(config.out), summary_path(config.out)
     if out.suffix.lower() not in (".mp4", ".gif"):
         raise UsageError(f"--out {out}: the video must end in .mp4 or .gif")
-    with file_lock(out, "dream"):  # checked under the lock: two dreams of one video cannot both pass
+    # Locked by the .json, the name a .mp4 and a .gif of one stem share; checked under the lock, so two
+    # dreams of one video cannot both pass.
+    with file_lock(summary, "dream", what=out):
         existing = [str(p) for p in (out, summary) if p.exists()]
         if existing and not config.overwrite:
             raise UsageError(f"{' and '.join(existing)} already exist; pass --overwrite or choose another --out")
         model, game, policy, actions = _model_and_policy(config)
-        summary.unlink(missing_ok=True)  # the numbers are written last: never an old .json beside a new video
-        record = dream_beside_real(model, config, game, policy, actions)
+        record = _dream_into(out, summary, model, config, game, policy, actions)
         record.update(dynamics=str(config.dynamics), agent=None if config.agent is None else str(config.agent),
                       command="gantree " + " ".join(sys.argv[1:]), git_revision=git_revision())
         atomic_write_json(summary, record)
@@ -174,6 +177,23 @@ def run_dream(config) -> int:
           + (f"at agent step {parted} (PSNR < {config.part_psnr:g} dB)" if parted is not None else "never")
           + f"\nnumbers       {summary}")
     return 0
+
+
+def _dream_into(out: Path, summary: Path, model, config, game: str, policy, actions) -> dict[str, Any]:
+    """:func:`dream_beside_real` into a hidden video beside ``out``, given ``out``'s name only once it is
+    whole, the old ``summary`` removed just before: a run that fails part-way leaves an earlier video and its
+    numbers as they were, and an old .json never stands beside a new video."""
+    staged = out.with_name(f".{out.stem}.dream-{os.getpid()}{out.suffix}")
+    try:
+        record = dream_beside_real(model, dataclasses.replace(config, out=staged), game, policy, actions)
+        summary.unlink(missing_ok=True)  # the numbers are written last, after the video
+        os.replace(staged, out)
+    except OSError as error:
+        raise WriteError(f"cannot write {describe_os_error(error, out)}") from None
+    finally:
+        staged.unlink(missing_ok=True)
+    record["video"] = str(out)
+    return record
 
 
 def _serve(config) -> int:
