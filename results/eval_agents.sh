@@ -103,7 +103,7 @@ four6)  # the BeamRider GAN fine-tuned on the DQN's play at depth 1 (~0.1 s per 
 four7)  # the Ms. Pac-Man GAN fine-tuned on the DQN's play at depth 2 (~0.5-1 s per decision, ~1-2 h on one core)
   ev ms_pacman tree-gan-agent-d2 10 --planner tree --depth 2 --dynamics pretrained/ms_pacman/gan-agent.pt ;;
 four8)  # BeamRider's best tree (the depth-2 oracle tree, paper protocol: 17,532) under sticky actions
-       # (~80 ms per decision, games of up to ~9,000 agent steps: ~2 h on one core)
+       # (~80 ms per decision; the paper row's games averaged 9,100 agent steps, up to 15,257: 2-3 h on one core)
   ev beam_rider tree-oracle-d2-machado 10 $sticky --planner tree --depth 2 --dynamics oracle ;;
 pong-planning-machado)  # the depth-2 tree over pretrained/pong/planning.pt under sticky actions (issue 13's Pong
                         # target: above the DQN's 10.3), in fp32 as its paper-protocol row; ~0.5 s per decision

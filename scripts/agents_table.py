@@ -12,6 +12,9 @@ OUT/evaluation.json and OUT/evaluation.md (with the folders, commands and revisi
 Folders played with other settings, or holding the same game twice, are refused; ``--ignore dynamics``
 accepts one model file found at two paths.
 
+With ``--name-folders`` each row's agent cell ends in its folder's name in brackets (parts of a pooled row and
+the pool itself otherwise read alike).
+
 With ``--write-md`` each folder's evaluation.md is written again from its evaluation.json (the row as the
 current code renders it: files written before a column or label existed gain it; no number changes).
 """
@@ -51,6 +54,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--ignore", action="append", default=[],
                         help="with --pool: agent_path or dynamics, a file path allowed to differ in logs from before "
                              "the files' digests were recorded (repeatable)")
+    parser.add_argument("--name-folders", action="store_true",
+                        help="end each row's agent cell with its folder's name in brackets")
     parser.add_argument("--write-md", action="store_true",
                         help="write each folder's evaluation.md again from its evaluation.json")
     args = parser.parse_args(argv)
@@ -78,8 +83,17 @@ def main(argv: list[str]) -> int:
     if not rows:
         print("no evaluation.json in the folders given", file=sys.stderr)
         return 1
+    if args.name_folders:
+        rows = [_name_folder(row, folder) for row, folder in zip(rows, folders)]
     print(AGENT_TABLE_HEADER + "\n".join(rows))
     return 0
+
+
+def _name_folder(row: str, folder: Path) -> str:
+    """``row`` (``| game | agent | ...``) with ``[folder name]`` at the end of its agent cell."""
+    cells = row.split(" | ")
+    cells[1] += f" [{folder.name}]"
+    return " | ".join(cells)
 
 
 if __name__ == "__main__":

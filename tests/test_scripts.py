@@ -315,6 +315,18 @@ def test_every_committed_evaluation_md_is_the_row_of_its_evaluation_json(tmp_pat
     capsys.readouterr()
 
 
+def test_agents_table_names_each_rows_folder_on_request(capsys):
+    tool = load_script("agents_table")
+    agents = ROOT / "results" / "pong" / "agents"
+    assert tool.main(["--name-folders", str(agents / "dqn-machado"), str(agents / "dqn-machado-pooled20")]) == 0
+    rows = capsys.readouterr().out.strip().splitlines()[2:]
+    assert [row.split(" | ")[1] for row in rows] == ["DQN, machado protocol [dqn-machado]",
+                                                     "DQN, machado protocol [dqn-machado-pooled20]"]
+    unnamed = [(agents / name / "evaluation.md").read_text().strip().splitlines()[2]
+               for name in ("dqn-machado", "dqn-machado-pooled20")]
+    assert [row.split(" | ")[2:] for row in rows] == [line.split(" | ")[2:] for line in unnamed]  # the same numbers
+
+
 def fake_agent_checkpoint(path: Path, agent_steps: int) -> Path:
     """A minimal agent training checkpoint (what export_agent.py reads of one), without training an agent."""
     import torch
