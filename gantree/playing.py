@@ -139,7 +139,7 @@ def evaluate_agent(agent: Agent | AgentBatch, env: AtariEnv | list[AtariEnv], ep
     ``env`` is one env, or N envs to play N games at a time with ``agent`` an :class:`AgentBatch` of N
     (or an :class:`Agent` whose planner plans several roots: then one is made). Game ``k`` is the same
     whatever N (module docstring), so the result is a function of the agent, the env settings and
-    ``seed`` (the agent's own generator is left as it was). ``epsilon`` overrides the agent's for the
+    ``seed`` (the agent's own generator, or an agent batch's, is left as it was). ``epsilon`` overrides the agent's for the
     evaluation. Returns scores, lengths (agent steps), their mean/std, and decision latency (wall time of
     each decision) in ms: mean, p50, p95. ``video``: write game 0 as a video (``.mp4`` or ``.gif``,
     encoded as it plays) of the emulator's RGB screen, every ``video_every``-th agent step, in real time
@@ -161,7 +161,7 @@ def evaluate_agent(agent: Agent | AgentBatch, env: AtariEnv | list[AtariEnv], ep
         raise UsageError(f"video_every must be >= 1, got {video_every}")
     games = dict(played or {})
     missing = [k for k in range(episodes) if k not in games]
-    saved_epsilon = batch.epsilon
+    saved_epsilon, saved_rngs = batch.epsilon, list(batch.rngs)  # each game draws from its own generator
     batch.epsilon = batch.epsilon if epsilon is None else float(epsilon)
     try:
         if video is not None and 0 in missing:
@@ -171,7 +171,7 @@ def evaluate_agent(agent: Agent | AgentBatch, env: AtariEnv | list[AtariEnv], ep
             games.update(play_games(batch, envs, missing, seed, on_episode, progress))
         used = batch.epsilon
     finally:
-        batch.epsilon = saved_epsilon
+        batch.epsilon, batch.rngs = saved_epsilon, saved_rngs
     return summarise_games(batch.agent, [games[k] for k in range(episodes)], seed, used)
 
 

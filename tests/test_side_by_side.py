@@ -10,9 +10,9 @@ import torch
 from gantree.agent_evaluation import evaluate_to_folder
 from gantree.agents import AgentBatch, load_agent
 from gantree.configs import EvaluateConfig
-from gantree.envs import make_env
+from gantree.envs import AtariEnv, make_env
 from gantree.errors import UsageError
-from gantree.playing import evaluate_agent
+from gantree.playing import evaluate_agent, evaluation_settings
 from gantree.training.checkpoint import load_checkpoint
 from gantree.training.dqn import TrainAgentConfig, train_agent
 from gantree.training.replay import ReplayBuffers
@@ -166,3 +166,17 @@ def test_train_agent_envs_errors(tmp_path):
         run(tmp_path / "bad", envs=0)
     with pytest.raises(UsageError, match="leaves under 16 per env"):
         run(tmp_path / "bad2", envs=200, buffer_agent_steps=2000)
+
+
+def test_evaluating_an_agent_batch_leaves_its_generators_as_they_were(agent_path):
+    """Each game draws its random actions from a generator of its own: the caller's batch keeps its generators
+    (and what they would draw next), as a single agent keeps its own."""
+    agent = load_agent(agent_path)
+    batch = AgentBatch(agent, 2)
+    before = list(batch.rngs)
+    states = [rng.bit_generator.state for rng in before]
+    settings = evaluation_settings(agent.settings, "paper", max_episode_steps=20)
+    envs = [AtariEnv(settings) for _ in range(2)]
+    evaluate_agent(batch, envs, episodes=2, epsilon=0.5)
+    assert all(a is b for a, b in zip(batch.rngs, before, strict=True))
+    assert [rng.bit_generator.state for rng in batch.rngs] == states
