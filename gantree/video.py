@@ -36,10 +36,14 @@ class VideoWriter:
             real time at 60 / 4 = 15).
         scale: each pixel becomes a ``scale`` x ``scale`` block (nearest neighbour; 84x84 frames are
             small on a screen, and a video codec would blur an upscale done by the player).
+        stale: files removed just before the finished video takes its name (an earlier record of the
+            video it replaces, so an old record never stands beside a new video; a failed run leaves them).
     """
 
-    def __init__(self, path: str | Path, fps: float = 15.0, scale: int = 1):
+    def __init__(self, path: str | Path, fps: float = 15.0, scale: int = 1, stale: tuple[Path, ...] = ()):
         self.path = Path(path)
+        self.stale = tuple(Path(p) for p in stale)
+        """Files removed just before the finished video takes its name (a record of the video it replaces)."""
         suffix = self.path.suffix.lower()
         if suffix not in FORMATS:
             raise UsageError(f"{self.path}: a video must end in {' or '.join(FORMATS)}")
@@ -101,6 +105,8 @@ class VideoWriter:
         writer, self._writer = self._writer, None
         try:
             writer.close()
+            for stale in self.stale:
+                stale.unlink(missing_ok=True)
             os.replace(self._temporary, self.path)
         except OSError as error:
             self._temporary.unlink(missing_ok=True)

@@ -14,8 +14,6 @@ score about 48 dB, and the copy-last-frame model about 38.
 
 from __future__ import annotations
 
-import dataclasses
-import os
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +22,7 @@ import numpy as np
 from ..checkpoints import load_checkpoint
 from ..envs import resolve_game
 from ..errors import UsageError
-from ..files import WriteError, atomic_write_json, describe_os_error
+from ..files import atomic_write_json
 from ..locks import file_lock
 from ..shipped import model_file
 from ..video import VideoWriter
@@ -75,7 +73,8 @@ def random_policy(num_actions: int, seed: int):
     return lambda observation: int(rng.integers(num_actions))
 
 
-def dream_beside_real(model, config, game: str, policy=None, actions: dict | None = None) -> dict[str, Any]:
+def dream_beside_real(model, config, game: str, policy=None, actions: dict | None = None,
+                      stale: tuple[Path, ...] = ()) -> dict[str, Any]:
     """Play the real ``game`` and dream it in ``model`` side by side into the video ``config.out`` (see the
     module docstring; ``config``: a :class:`gantree.configs.DreamConfig`, of which the real game's
     protocol, no-ops and seed, the agent steps, the parting PSNR and the video's scale are read); returns
@@ -86,7 +85,8 @@ def dream_beside_real(model, config, game: str, policy=None, actions: dict | Non
     plays ``config.agent_steps`` steps after the start, fewer when the real game ends or the model predicts
     a game over. ``actions``: the action set's options of :func:`~gantree.dream.env.real_game` (the
     recorded ``action_meanings``, ``num_actions``, ``who``); default the game's minimal set, refused where
-    the model takes another number of actions.
+    the model takes another number of actions. ``stale``: files removed just before the finished video takes
+    its name (:class:`~gantree.video.VideoWriter`'s).
     """
     agent_steps, seed, part_psnr, scale, video = (config.agent_steps, config.seed, config.part_psnr, config.scale,
                                                   config.out)
@@ -108,7 +108,7 @@ def dream_beside_real(model, config, game: str, policy=None, actions: dict | Non
     labels = (f"real {real.settings.game}", f"dream ({name})", "|real - dream|")
     record: dict[str, Any] = {"psnr_db": [], "actions": [], "parted_at_agent_step": None, "real_score": 0.0,
                               "dream_reward": 0.0, "ended": "agent steps"}
-    with VideoWriter(video, fps=60 / real.settings.frameskip) as writer:
+    with VideoWriter(video, fps=60 / real.settings.frameskip, stale=stale) as writer:
         step = 0
         while True:
             writer.append(_frame(record, step, observation, dreamt, labels, part_psnr, scale))
@@ -167,7 +167,7 @@ def run_dream(config) -> int:
         if existing and not config.overwrite:
             raise UsageError(f"{' and '.join(existing)} already exist; pass --overwrite or choose another --out")
         model, game, policy, actions = _model_and_policy(config)
-        record = _dream_into(out, summary, model, config, game, policy, actions)
+        record = dream_beside_real(model, config, game, policy, actions, stale=(summary,))
         record.update(dynamics=str(config.dynamics), agent=None if config.agent is None else str(config.agent),
                       command="gantree " + " ".join(sys.argv[1:]), git_revision=git_revision())
         atomic_write_json(summary, record)
@@ -177,23 +177,6 @@ def run_dream(config) -> int:
           + (f"at agent step {parted} (PSNR < {config.part_psnr:g} dB)" if parted is not None else "never")
           + f"\nnumbers       {summary}")
     return 0
-
-
-def _dream_into(out: Path, summary: Path, model, config, game: str, policy, actions) -> dict[str, Any]:
-    """:func:`dream_beside_real` into a hidden video beside ``out``, given ``out``'s name only once it is
-    whole, the old ``summary`` removed just before: a run that fails part-way leaves an earlier video and its
-    numbers as they were, and an old .json never stands beside a new video."""
-    staged = out.with_name(f".{out.stem}.dream-{os.getpid()}{out.suffix}")
-    try:
-        record = dream_beside_real(model, dataclasses.replace(config, out=staged), game, policy, actions)
-        summary.unlink(missing_ok=True)  # the numbers are written last, after the video
-        os.replace(staged, out)
-    except OSError as error:
-        raise WriteError(f"cannot write {describe_os_error(error, out)}") from None
-    finally:
-        staged.unlink(missing_ok=True)
-    record["video"] = str(out)
-    return record
 
 
 def _serve(config) -> int:
