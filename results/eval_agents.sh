@@ -5,7 +5,7 @@
 # pong-planning-machado, pong-refit-machado, pong-cfpair-machado, pong-multistep-machado, pong-multistep-machado2,
 # pong-multistep-machado3, pong-multistep-machado-more, pong-planning-machado-more, pong-multistep-machado-20, pong-multistep-paper, pong-cfpair-multistep-machado, pong-cfpair-multistep-machado2,
 # beam_rider-fitted, beam_rider-fitted-machado, beam_rider-fitted-machado2, ms_pacman-fitted,
-# ms_pacman-fitted2, breakout-eps, breakout-d2-eps, breakout-d2-machado
+# ms_pacman-fitted2, ms_pacman-fitted-machado, breakout-eps, breakout-d2-eps, breakout-d2-machado
 # (run two at a time, one per core). Skips evaluations already written with as many games, so it can
 # be rerun after a stop (a stopped row resumes: its finished games are in LABEL/episodes.jsonl; one written out with fewer games is extended);
 # after shipping a new DQN delete results/GAME/agents first.
@@ -183,6 +183,10 @@ ms_pacman-fitted)  # issue 15: the depth-2 tree over ms_pacman/gan.pt with the r
 ms_pacman-fitted2)
   ev ms_pacman tree-fitted-d2-seed5 5 --seed 5 --planner tree --depth 2 \
     --dynamics results/ms_pacman/planner-benchmark/planning.pt --bf16 False ;;
+ms_pacman-fitted-machado)  # issue 15: Ms. Pac-Man's best tree (the fitted blend above, paper protocol 1,828) under
+                           # sticky actions; bf16 where the CPU has native bf16 (~1,100 decisions a game)
+  ev ms_pacman tree-fitted-d2-machado 10 $sticky --planner tree --depth 2 \
+    --dynamics results/ms_pacman/planner-benchmark/planning.pt ;;
 breakout-eps)  # the rows for Breakout's >= 60 target (issue 13): the paper protocol replays a game whenever two
                # seeds draw the same serve (30 games were 4), so both agents act at epsilon 0.01; the DQN first
   ev breakout dqn-30-eps0.01 30 $cap --epsilon 0.01
@@ -196,6 +200,6 @@ breakout-d2-eps)  # the depth-2 tree over the Breakout GAN with the rule the ben
 breakout-d2-machado)  # the same under sticky actions (beside breakout-d2-eps)
   ev breakout tree-gan-blend-d2-machado 30 $cap $sticky --planner tree --depth 2 \
     --dynamics pretrained/breakout/gan.pt --blend 0.7 --tie-tolerance 0.01 --bf16 False ;;
-*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts|four|four2|four3|four4|four5|four6|four7|four8|pong-planning-machado|pong-refit-machado|pong-cfpair-machado|pong-multistep-machado|pong-multistep-machado2|pong-multistep-machado3|pong-multistep-machado-more|pong-planning-machado-more|pong-multistep-machado-20|pong-multistep-paper|pong-cfpair-multistep-machado|pong-cfpair-multistep-machado2|beam_rider-fitted|beam_rider-fitted-machado|beam_rider-fitted-machado2|ms_pacman-fitted|ms_pacman-fitted2|breakout-eps|breakout-d2-eps|breakout-d2-machado"; exit 2 ;;
+*) echo "usage: results/eval_agents.sh pong|pong2|pong3|breakout|breakout2|machado|machado2|planning|planning2|mcts|pong-mcts|four|four2|four3|four4|four5|four6|four7|four8|pong-planning-machado|pong-refit-machado|pong-cfpair-machado|pong-multistep-machado|pong-multistep-machado2|pong-multistep-machado3|pong-multistep-machado-more|pong-planning-machado-more|pong-multistep-machado-20|pong-multistep-paper|pong-cfpair-multistep-machado|pong-cfpair-multistep-machado2|beam_rider-fitted|beam_rider-fitted-machado|beam_rider-fitted-machado2|ms_pacman-fitted|ms_pacman-fitted2|ms_pacman-fitted-machado|breakout-eps|breakout-d2-eps|breakout-d2-machado"; exit 2 ;;
 esac
 echo "queue $1 done $(date)"
