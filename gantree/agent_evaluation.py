@@ -35,7 +35,7 @@ from .results import games_played, override_share, planner_and_model, standard_e
 from .shipped import model_file_digest
 from .video import VideoWriter
 
-__all__ = ["AGENT_TABLE_HEADER", "agent_table_row", "evaluate_to_folder", "pool_evaluations"]
+__all__ = ["AGENT_TABLE_HEADER", "agent_table_row", "evaluate_to_folder", "game_revisions", "pool_evaluations"]
 
 
 def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None,
@@ -76,6 +76,7 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None,
     played = _open_game_log(cfg, out, games_file, recorded, restart_stale)
 
     def keep(record: dict[str, Any]) -> None:
+        record["git_revision"] = git_revision()  # a resumed row's games may come from several revisions
         with games_file.open("a") as handle:
             handle.write(json.dumps(record) + "\n")
 
@@ -91,11 +92,28 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None,
     result.update(game=settings.game, protocol=settings.protocol, noop_max=cfg.noop_max,
                   max_episode_steps=settings.max_episode_steps, dynamics=cfg.dynamics if tree else None,
                   dynamics_precision=recorded.get("dynamics_precision"),
-                  **digests, agent_path=str(cfg.agent), command=command, git_revision=git_revision())
+                  **digests, agent_path=str(cfg.agent), command=command, git_revision=git_revision(),
+                  game_revisions=_revisions_of(games_file, recorded))
     atomic_write_json(out / "evaluation.json", result)
     line = agent_table_row(result)
     atomic_write_text(out / "evaluation.md", AGENT_TABLE_HEADER + line + "\n")
     return result, line
+
+
+def game_revisions(records) -> dict[str, int]:
+    """How many of the games ``records`` (in game order) were played under each git revision, in order of
+    first game (``unrecorded``: games logged before each game kept its revision)."""
+    counts: dict[str, int] = {}
+    for record in records:
+        revision = record.get("git_revision", "unrecorded")
+        counts[revision] = counts.get(revision, 0) + 1
+    return counts
+
+
+def _revisions_of(games_file: Path, recorded: dict[str, Any]) -> dict[str, int]:
+    """:func:`game_revisions` of the games in an evaluation's log."""
+    games = _played_games(games_file, recorded)
+    return game_revisions([games[k] for k in sorted(games)])
 
 
 def _planner_options(cfg: EvaluateConfig) -> dict[str, Any]:
@@ -449,7 +467,8 @@ def pool_evaluations(folders: list[str | Path], ignore: tuple[str, ...] = ()) ->
     return {**kept, **stats, "seed": min(pooled), "games": sorted(pooled),
             "pooled_from": [str(folder) for folder in folders], "pooled_ignoring": list(ignore),
             "commands": [result.get("command") for result in results],
-            "git_revisions": [result.get("git_revision") for result in results]}
+            "git_revisions": [result.get("git_revision") for result in results],
+            "game_revisions": game_revisions([pooled[game] for game in sorted(pooled)])}
 
 
 def _without_members(header: dict[str, Any]) -> dict[str, Any]:

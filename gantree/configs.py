@@ -414,7 +414,8 @@ class EvaluateConfig:
     resume: bool = False
     """Finish an evaluation stopped part way, or extend a finished one to more --episodes: every
     finished game is kept in OUT/episodes.jsonl, and only the missing ones are played (same options
-    required; each game depends only on --seed and its number)."""
+    required; each game depends only on --seed and its number). Each game keeps the git revision it was
+    played under; evaluation.json counts the games per revision (game_revisions)."""
     workers: int = 1
     """Play the games in this many processes at once (one thread each; e.g. one per core). Games are
     the same as with one process up to floating-point near-ties, which can differ with thread counts."""

@@ -516,6 +516,25 @@ def test_evaluation_resumes_a_stopped_one_and_refuses_other_settings(pong_run, t
         evaluate_in(pong_run, stopped, **options, resume=True)
 
 
+def test_a_resumed_evaluation_records_the_revision_of_each_game(pong_run, tmp_path):
+    """Each game in the log keeps the revision it was played under, and evaluation.json counts the games per
+    revision (a row resumed across commits says so; games logged before this was kept are unrecorded)."""
+    from gantree.provenance import git_revision
+
+    options = dict(episodes=3, max_episode_steps=60, quiet=True)
+    out = tmp_path / "resumed"
+    evaluate_in(pong_run, out, **{**options, "episodes": 2})
+    lines = (out / "episodes.jsonl").read_text().splitlines()
+    games = [json.loads(line) for line in lines[1:]]
+    assert [game["git_revision"] for game in games] == [git_revision()] * 2
+    del games[0]["git_revision"]  # a game logged by older code
+    games[1]["git_revision"] = "abc1234"  # and one played at another commit
+    (out / "episodes.jsonl").write_text("\n".join([lines[0], *map(json.dumps, games)]) + "\n")
+    resumed, _ = evaluate_in(pong_run, out, **options, resume=True)
+    assert resumed["game_revisions"] == {"unrecorded": 1, "abc1234": 1, git_revision(): 1}
+    assert json.loads((out / "evaluation.json").read_text())["game_revisions"] == resumed["game_revisions"]
+
+
 def test_an_mcts_evaluation_resumes_with_its_default_simulations_spelled_out(pong_run, tmp_path):
     """--simulations 64 is MCTS's default: a row played without it resumes with it (the same games)."""
     options = dict(planner="mcts", dynamics="copy", max_episode_steps=4, seed=0)
@@ -669,6 +688,7 @@ def test_evaluations_of_different_games_pool_into_one_row(pong_run, tmp_path):
                 "distinct_games", "seed", "planner", "model"):
         assert pooled[key] == straight[key], key
     assert pooled["games"] == [1, 2, 3, 4] and len(pooled["commands"]) == 2
+    assert pooled["game_revisions"] == straight["game_revisions"] == {straight["git_revision"]: 4}
 
     def game_hashes(*folders):
         return [json.loads(g)["game_sha1"] for f in folders for g in (f / "episodes.jsonl").read_text().splitlines()[1:]]
