@@ -409,8 +409,8 @@ def test_renders_in_chromium_without_console_errors(results, tmp_path):
 
 
 def test_table1_shows_one_row_per_paper_row_and_the_legend_says_what_each_model_is(tmp_path):
-    """With several eval-model results for Pong's gan, the side-by-side row is the shipped model's (then the
-    result that scored the most models); the legend names each row's kind and where its weights came from."""
+    """With several eval-model results for Pong's gan, the side-by-side row is the one in a prediction/ folder,
+    then the shipped model's (then the result that scored the most models); the legend names each row's kind and where its weights came from."""
     from gantree.report.html import model_description, table1_source
     from gantree.report.scan import Found, Prediction
 
@@ -427,6 +427,10 @@ def test_table1_shows_one_row_per_paper_row_and_the_legend_says_what_each_model_
     found = Found(predictions=[main, shipped])
     assert table1_source(found, "pong", "gan") is shipped and table1_source(found, "pong", "mathieu") is main
     assert table1_source(found, "breakout", "gan") is None
+    # each game's main comparison (a folder named prediction, as gantree experiment writes) comes first: the
+    # shipped model scored elsewhere may be on other data (the agent's play)
+    canonical = prediction("prediction", ["gan", "copy_last"], {"gan": "runs/pong-gan/model.pt"})
+    assert table1_source(Found(predictions=[main, shipped, canonical]), "pong", "gan") is canonical
     page = (tmp_path / "r.html")
     from gantree.report.html import build_report
 

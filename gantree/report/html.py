@@ -242,12 +242,15 @@ def _is_shipped(prediction: Prediction, model: str) -> bool:
 
 
 def table1_source(found: Found, game: str, model: str) -> Prediction | None:
-    """The one eval-model result a Table 1 row shows: the shipped model of that kind where one was
-    measured, then the result that scored the most models (the main comparison), then the first."""
+    """The one eval-model result a Table 1 row shows: one in a folder named ``prediction`` (each game's main
+    comparison, on the data its models were trained on: the folder ``gantree experiment`` writes, and
+    results/GAME/prediction), then the shipped model of that kind where one was measured (another folder may
+    score it on other data, e.g. the agent's play), then the result that scored the most models, then the first."""
     ours = [p for p in found.predictions if p.game == game and 1 in p.metrics.get(model, {})]
     if not ours:
         return None
-    return max(ours, key=lambda p: (_is_shipped(p, model), len(p.models), -ours.index(p)))
+    return max(ours, key=lambda p: (Path(p.path).parent.name == "prediction", _is_shipped(p, model), len(p.models),
+                                    -ours.index(p)))
 
 
 def _table1_side_by_side(found: Found) -> str:
