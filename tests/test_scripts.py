@@ -464,3 +464,25 @@ def test_confidence_gate_malformed_benchmark_is_a_one_line_error(tmp_path, capsy
     (tmp_path / "b.json").write_text("[1, 2]")
     assert gate.main(["--benchmark", str(tmp_path / "b.json")]) == 2
     assert "not a finished eval-planner benchmark" in capsys.readouterr().err
+
+
+def test_movement_sampler_measures_real_pong_frames_and_draws_its_crops(pong_dataset, tmp_path):
+    """On Pong's random play little of the frame moves, no clip changes half the screen, the per-game threshold
+    accepts a tenth of the crops and returns crops that move more than random ones; a screen-wide flip is a
+    fully changed clip, a still one none; the crops are drawn."""
+    from gantree.data import open_dataset
+    from gantree.data.windows import Windows
+
+    sampler = load_script("movement_sampler")
+    windows = Windows(open_dataset(pong_dataset), "train", history=4, action_history=0)
+    row = sampler.measure(windows, 400, 0)
+    assert 0 < row["moving px"] < 0.05 and row["half-frame clips"] == 0.0
+    assert abs(row["32x32, game's p90: accept"] - 0.1) < 0.02 and row["32x32, game's p90: focus"] > 1.5
+    still = np.zeros((2, 4, 8, 8), dtype=np.uint8)
+    flipped = still.copy()
+    flipped[1, 2:] = 255  # the second clip's screen changes at its third frame
+    assert sampler.changed_share(flipped, flipped[:, -1]).tolist() == [0.0, 1.0]
+    sampler.draw_crops(windows, str(tmp_path / "pong-crops.png"), "pong", count=4, scored=400)
+    from PIL import Image
+
+    assert Image.open(tmp_path / "pong-crops.png").size[0] > 300
