@@ -486,3 +486,30 @@ def test_movement_sampler_measures_real_pong_frames_and_draws_its_crops(pong_dat
     from PIL import Image
 
     assert Image.open(tmp_path / "pong-crops.png").size[0] > 300
+
+
+def test_flash_error_splits_the_error_by_screen_change_and_band_by_hand_and_on_real_frames(breakout_dataset, tmp_path,
+                                                                                           capsys):
+    """By hand: a window whose screen changed (all its error) and one that did not (error only in the ship rows);
+    on real frames the copy-last reference's groups add up to the whole error and the files are written."""
+    flash = load_script("flash_error")
+    last = np.zeros((2, 84, 84), np.uint8)
+    truth = last.copy()
+    truth[0] = 200  # the screen flashed
+    truth[1, 80:] = 10
+    assert flash.changed_share(last, truth).tolist() == [1.0, pytest.approx(4 * 84 / 84**2)]
+    figures = flash.group_errors(last, truth, np.array([True, False]))
+    squared = 200.0**2 * 84 * 84, 100.0 * 4 * 84
+    assert figures["screen change"]["error_share"] == pytest.approx(squared[0] / sum(squared))
+    assert figures["the rest"]["psnr_pooled"] == pytest.approx(10 * np.log10(255**2 / (squared[1] / 84**2)))
+    assert figures["ship rows"]["error_share"] == pytest.approx(squared[1] / sum(squared))
+    assert figures["score rows"]["psnr_pooled"] == flash.EXACT_DB
+    out = tmp_path / "flash"
+    assert flash.main([str(ROOT / "pretrained" / "breakout" / "l2.pt"), "--names", "l2", "--data", str(breakout_dataset),
+                       "--windows", "40", "--out", str(out)]) == 0
+    result = json.loads((out / "flash-error.json").read_text())
+    for name in ("l2", "copy_last"):
+        groups = result["errors"][name]
+        assert sum(groups[g]["error_share"] for g in flash.GROUPS) == pytest.approx(1.0)
+        assert sum(groups[g]["window_share"] for g in flash.GROUPS) == pytest.approx(1.0)
+    assert (out / "flash-error.md").read_text() in capsys.readouterr().out

@@ -1,0 +1,137 @@
+"""Where is a model's 1-step error on BeamRider: in the steps where the screen flashes, or elsewhere?
+
+BeamRider's screen brightens as a whole for a few frames (results/movement-sampler.md: in 10% of random
+play's clips half the frame or more changes). On random test windows of a dataset this splits the steps by
+how much of the true next frame differs from the last frame the model saw: *screen change* where half the
+pixels or more differ (``--threshold``), *the rest* otherwise. Per model (and copy-last, the reference) and
+group it prints the group's share of windows, the PSNR of the group's pooled squared error (uint8, peak 255),
+the mean per-window PSNR as eval-model averages it (exact frames counted as 100 dB) and the group's share of
+all the squared error; a last row gives the pixels of the rest's windows by screen band (``--bands``: the
+score rows at the top, the play field, the ship's rows at the bottom).
+
+    python scripts/flash_error.py MODEL.pt [MODEL.pt ...] --data DATA [--names gan] [--split test]
+        [--windows 500] [--seed 0] [--threshold 0.5] [--out results/beam_rider/flash-error]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from gantree.data import open_dataset
+from gantree.data.windows import Windows
+from gantree.files import atomic_write_json, atomic_write_text, make_folder
+from gantree.models.dynamics import copy_dynamics, open_loop_rollout
+from gantree.models.learned import load_dynamics
+from gantree.provenance import git_revision
+
+BANDS = {"score rows": (0, 14), "play field": (14, 70), "ship rows": (70, 84)}
+"""Row spans of an 84x84 BeamRider frame: the score and sector line, the beams, the ship and the lives."""
+EXACT_DB = 100.0
+GROUPS = ("screen change", "the rest")
+
+
+def changed_share(last: np.ndarray, following: np.ndarray) -> np.ndarray:
+    """Per window: the share of pixels where ``following`` [B, H, W] differs from ``last`` [B, H, W]."""
+    return (last != following).reshape(len(last), -1).mean(axis=1)
+
+
+def psnr(mse) -> np.ndarray:
+    """PSNR (dB, uint8 peak 255) of mean squared errors; an exact prediction is :data:`EXACT_DB`."""
+    mse = np.asarray(mse, dtype=np.float64)
+    with np.errstate(divide="ignore"):
+        return np.where(mse > 0, 10 * np.log10(255.0**2 / np.maximum(mse, 1e-300)), EXACT_DB)
+
+
+def group_errors(predicted: np.ndarray, truth: np.ndarray, groups: np.ndarray) -> dict[str, dict[str, float]]:
+    """Per group (``groups``: bool [B], True for a screen change): window share, pooled PSNR, mean per-window
+    PSNR and share of the squared error; then, for the rest's windows, each screen band's pooled PSNR and share."""
+    squared = (predicted.astype(np.float64) - truth.astype(np.float64)) ** 2
+    total = squared.sum()
+    figures: dict[str, dict[str, float]] = {}
+    for name, members in zip(GROUPS, (groups, ~groups), strict=True):
+        if not members.any():
+            figures[name] = {"window_share": 0.0, "error_share": 0.0}
+            continue
+        part = squared[members]
+        figures[name] = {"window_share": float(members.mean()), "psnr_pooled": float(psnr(part.mean())),
+                         "psnr_mean": float(psnr(part.reshape(len(part), -1).mean(axis=1)).mean()),
+                         "error_share": float(part.sum() / total) if total else 0.0}
+    rest = squared[~groups]
+    for band, (top, bottom) in BANDS.items():
+        part = rest[:, top:bottom]
+        figures[band] = {"psnr_pooled": float(psnr(part.mean())) if part.size else float("nan"),
+                         "error_share": float(part.sum() / total) if total else 0.0}
+    return figures
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("models", nargs="+", help="dynamics checkpoints")
+    parser.add_argument("--data", required=True, help="a dataset folder (gantree collect)")
+    parser.add_argument("--names", nargs="*", help="their names in the table (default: file stems)")
+    parser.add_argument("--split", default="test", choices=("train", "val", "test"))
+    parser.add_argument("--windows", type=int, default=500)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threshold", type=float, default=0.5, help="a screen change: this share of pixels or more")
+    parser.add_argument("--batch", type=int, default=50)
+    parser.add_argument("--out", type=Path, help="write flash-error.json and flash-error.md here")
+    args = parser.parse_args(argv)
+    names = args.names or [Path(path).stem for path in args.models]
+    if len(names) != len(args.models):
+        parser.error(f"{len(args.models)} models but {len(names)} --names")
+    models = {name: load_dynamics(path) for name, path in zip(names, args.models, strict=True)}
+    models["copy_last"] = copy_dynamics()
+    learned = [model for name, model in models.items() if name != "copy_last"]
+    windows = Windows(open_dataset(args.data), args.split, history=max(m.history for m in learned),
+                      action_history=max(max(m.action_history for m in learned), 1))
+    rng = np.random.default_rng(args.seed)
+    picked = np.sort(rng.choice(windows.positions, min(args.windows, len(windows)), replace=False))
+    data = windows.gather(picked)
+    truth = data["next_frame"].numpy()
+    if truth.ndim != 3:
+        parser.error(f"{args.data}: gray frames [H, W] expected, got frames of shape {truth.shape[1:]}")
+    share = changed_share(data["frames"][:, -1].numpy(), truth)
+    groups = share >= args.threshold
+    result: dict = {"models": dict(zip(names, map(str, args.models), strict=True)), "data": str(args.data),
+                    "split": args.split, "windows": len(picked), "seed": args.seed, "threshold": args.threshold,
+                    "git_revision": git_revision(), "errors": {}}
+    for name, model in models.items():
+        predicted = torch.cat([open_loop_rollout(model, data["frames"][i : i + args.batch],
+                                                 data["actions"][i : i + args.batch], 1)[:, 0]
+                               for i in range(0, len(picked), args.batch)]).numpy()
+        result["errors"][name] = group_errors(predicted, truth, groups)
+    table = markdown(result)
+    print(table, end="")
+    if args.out is not None:
+        make_folder(args.out)
+        atomic_write_json(args.out / "flash-error.json", result)
+        atomic_write_text(args.out / "flash-error.md", table)
+    return 0
+
+
+def markdown(result: dict) -> str:
+    lines = [f"{result['windows']} windows of the {result['split']} split ({result['data']}), 1 step; a screen change: "
+             f"{result['threshold']:.0%} of the pixels or more differ from the last input frame. PSNR in dB (uint8): "
+             "of the group's pooled squared error, and the mean per-window PSNR (exact frames 100 dB).", "",
+             "| model | group | windows | PSNR (pooled) | PSNR (mean per window) | share of the squared error |",
+             "|---|---|---|---|---|---|"]
+    for name, figures in result["errors"].items():
+        for group in GROUPS:
+            f = figures[group]
+            if not f["window_share"]:
+                lines.append(f"| {name} | {group} | 0% | - | - | 0% |")
+                continue
+            lines.append(f"| {name} | {group} | {f['window_share']:.1%} | {f['psnr_pooled']:.2f} | {f['psnr_mean']:.2f} | "
+                         f"{f['error_share']:.1%} |")
+        for band in BANDS:
+            f = figures[band]
+            lines.append(f"| {name} | the rest: {band} | | {f['psnr_pooled']:.2f} | | {f['error_share']:.1%} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
