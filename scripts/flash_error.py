@@ -7,7 +7,8 @@ pixels or more differ (``--threshold``), *the rest* otherwise. Per model (and co
 group it prints the group's share of windows, the PSNR of the group's pooled squared error (uint8, peak 255),
 the mean per-window PSNR as eval-model averages it (exact frames counted as 100 dB) and the group's share of
 all the squared error; a last row gives the pixels of the rest's windows by screen band (``--bands``: the
-score rows at the top, the play field, the ship's rows at the bottom).
+score rows at the top, the play field, the ship's rows at the bottom). Last, the share of the train split's steps
+whose next frame is a screen change, per action (whether the action brings it on).
 
     python scripts/flash_error.py MODEL.pt [MODEL.pt ...] --data DATA [--names gan] [--split test]
         [--windows 500] [--seed 0] [--threshold 0.5] [--out results/beam_rider/flash-error]
@@ -68,6 +69,16 @@ def group_errors(predicted: np.ndarray, truth: np.ndarray, groups: np.ndarray) -
     return figures
 
 
+def screen_changes_by_action(windows: Windows, threshold: float) -> list[float]:
+    """Over every window of ``windows``: the share of steps whose next frame is a screen change, per action a_t
+    (does the action bring the flash on?)."""
+    t = windows.positions
+    share = changed_share(windows.frames[t], windows.frames[t + 1]) >= threshold
+    actions = windows.actions[t]
+    return [float(share[actions == a].mean()) if (actions == a).any() else float("nan")
+            for a in range(int(windows.actions.max()) + 1)]
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("models", nargs="+", help="dynamics checkpoints")
@@ -104,6 +115,8 @@ def main(argv=None) -> int:
                                                  data["actions"][i : i + args.batch], 1)[:, 0]
                                for i in range(0, len(picked), args.batch)]).numpy()
         result["errors"][name] = group_errors(predicted, truth, groups)
+    train = Windows(open_dataset(args.data), "train", history=1, action_history=1)
+    result["screen_change_by_action"] = screen_changes_by_action(train, args.threshold)
     table = markdown(result)
     print(table, end="")
     if args.out is not None:
@@ -130,6 +143,8 @@ def markdown(result: dict) -> str:
         for band in BANDS:
             f = figures[band]
             lines.append(f"| {name} | the rest: {band} | | {f['psnr_pooled']:.2f} | | {f['error_share']:.1%} |")
+    by_action = ", ".join(f"{a}: {share:.1%}" for a, share in enumerate(result["screen_change_by_action"]))
+    lines += ["", f"Screen-change steps per action a_t over the train split's windows: {by_action}."]
     return "\n".join(lines) + "\n"
 
 

@@ -513,3 +513,5 @@ def test_flash_error_splits_the_error_by_screen_change_and_band_by_hand_and_on_r
         assert sum(groups[g]["error_share"] for g in flash.GROUPS) == pytest.approx(1.0)
         assert sum(groups[g]["window_share"] for g in flash.GROUPS) == pytest.approx(1.0)
     assert (out / "flash-error.md").read_text() in capsys.readouterr().out
+    by_action = result["screen_change_by_action"]  # Breakout's 4 actions, all played at random
+    assert len(by_action) == 4 and all(0.0 <= share <= 1.0 for share in by_action)
