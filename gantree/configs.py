@@ -357,7 +357,8 @@ class EvalModelConfig:
     derangement of the batch), and report the true actions' PSNR gain over those (dB): how much the
     model uses the action."""
     bf16: bool | None = None
-    """bf16 autocast for the models; default: where the device computes bf16 natively, else fp32."""
+    """bf16 autocast for the models; default: where the device computes bf16 natively, else fp32 (metrics.json
+    records each model's: info.precision)."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """Where the models run: auto takes a CUDA GPU when present, else the CPU."""
     overwrite: bool = False

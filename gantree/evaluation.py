@@ -200,6 +200,8 @@ def run_eval_model(cfg: EvalModelConfig) -> PredictionReport:
             "command": command_line(),
             "config": json.loads(json.dumps(asdict(cfg), default=str)),
             "checkpoints": {name: str(path) for name, path in zip(models, cfg.checkpoint)},
+            "precision": {name: "bf16" if model.bf16 else "fp32" for name, model in models.items()
+                          if isinstance(getattr(model, "bf16", None), bool)},
             "git_revision": git_revision(),
             "seconds": time.perf_counter() - started,
         }

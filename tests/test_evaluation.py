@@ -81,11 +81,12 @@ def test_eval_model_cli(breakout_dataset, tmp_path):
                                  eval_every=2, eval_windows=16, progress=False))
     command = [sys.executable, "-m", "gantree.cli", "eval-model", "--checkpoint", str(tmp_path / "run" / "model.pt"),
                "--data", str(breakout_dataset), "--horizon", "2", "--windows", "20", "--out", str(tmp_path / "eval"),
-               "--no-progress"]
+               "--no-progress", "--bf16", "False"]
     result = subprocess.run(command, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     saved = json.loads((tmp_path / "eval" / "metrics.json").read_text())
     assert saved["windows"] == 20 and set(saved["metrics"]) == {"gan", "copy_last"}
+    assert saved["info"]["precision"] == {"gan": "fp32"}  # the learned models' resolved precision
     assert saved["info"]["git_revision"]
     assert saved["info"]["command"] == "gantree " + shlex.join(command[3:])  # as the user would type it
     again = subprocess.run(command, capture_output=True, text=True)
