@@ -17,10 +17,11 @@ whose next frame is a screen change, per action (whether the action brings it on
 from __future__ import annotations
 
 import argparse
+import shlex
+import sys
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from gantree.data import open_dataset
 from gantree.data.windows import Windows
@@ -109,11 +110,10 @@ def main(argv=None) -> int:
     groups = share >= args.threshold
     result: dict = {"models": dict(zip(names, map(str, args.models), strict=True)), "data": str(args.data),
                     "split": args.split, "windows": len(picked), "seed": args.seed, "threshold": args.threshold,
+                    "command": shlex.join(["python", "scripts/flash_error.py", *(sys.argv[1:] if argv is None else argv)]),
                     "git_revision": git_revision(), "errors": {}}
     for name, model in models.items():
-        predicted = torch.cat([open_loop_rollout(model, data["frames"][i : i + args.batch],
-                                                 data["actions"][i : i + args.batch], 1)[:, 0]
-                               for i in range(0, len(picked), args.batch)]).numpy()
+        predicted = open_loop_rollout(model, data["frames"], data["actions"], 1, batch_size=args.batch)[:, 0].numpy()
         result["errors"][name] = group_errors(predicted, truth, groups)
     train = Windows(open_dataset(args.data), "train", history=1, action_history=1)
     result["screen_change_by_action"] = screen_changes_by_action(train, args.threshold)

@@ -183,9 +183,7 @@ def main(argv=None) -> int:
                     "games": args.games, "seed": args.seed, "game_steps": [len(g["actions"]) for g in played],
                     "git_revision": git_revision(), "errors": {}}
     for name, model in models.items():
-        predicted = torch.cat([open_loop_rollout(model, data["frames"][i : i + args.batch],
-                                                 data["actions"][i : i + args.batch], args.horizon)
-                               for i in range(0, len(data["frames"]), args.batch)])
+        predicted = open_loop_rollout(model, data["frames"], data["actions"], args.horizon, batch_size=args.batch)
         result["errors"][name] = {h: class_errors(predicted[:, h - 1], data["truth"][:, h - 1],
                                                   step_masks(data["masks"], h)) for h in horizons}
         if args.action_effect and model.action_history:

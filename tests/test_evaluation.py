@@ -39,6 +39,10 @@ def test_open_loop_rollout_feeds_back_predictions():
     assert (copied == 7).all()
     with pytest.raises(ValueError, match="past actions"):
         open_loop_rollout(ShiftDynamics(), frames, actions[:, :2], 3)
+    # in batches of one history: the same rollouts
+    assert torch.equal(open_loop_rollout(ShiftDynamics(), frames, actions, 3, batch_size=1), predicted)
+    with pytest.raises(ValueError, match="batch_size must be an integer >= 1"):
+        open_loop_rollout(ShiftDynamics(), frames, actions, 3, batch_size=0)
 
 
 def test_copy_last_scores_and_real_model(breakout_dataset, tmp_path):

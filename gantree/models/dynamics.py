@@ -92,9 +92,9 @@ def copy_dynamics() -> CopyLastDynamics:
 
 
 @torch.no_grad()
-def open_loop_rollout(dynamics: Dynamics, frames, actions, steps: int) -> torch.Tensor:
+def open_loop_rollout(dynamics: Dynamics, frames, actions, steps: int, batch_size: int | None = None) -> torch.Tensor:
     """Open-loop rollouts of B histories: ``dynamics`` is fed its own predictions for ``steps`` steps
-    under the given true actions.
+    under the given true actions (``batch_size``: that many histories at a time, to bound memory).
 
     ``frames``: uint8 ``[B, n, H, W]`` or ``[B, n, C, H, W]`` ending at ``x_t`` (the last ``i`` are used);
     ``actions``: ``[B, m]`` ending at ``a_{t+steps-1}``, i.e. ``a_{t-j+1..t}`` followed by the ``steps - 1``
@@ -103,6 +103,12 @@ def open_loop_rollout(dynamics: Dynamics, frames, actions, steps: int) -> torch.
     """
     if not isinstance(steps, int) or steps < 1:
         raise UsageError(f"steps must be an integer >= 1, got {steps!r}")
+    if batch_size is not None:
+        if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+            raise UsageError(f"batch_size must be an integer >= 1, got {batch_size!r}")
+        return torch.cat([open_loop_rollout(dynamics, frames[start : start + batch_size],
+                                            actions[start : start + batch_size], steps)
+                          for start in range(0, max(len(frames), 1), batch_size)])
     frames = as_uint8_tensor(frames)
     if frames.ndim not in (4, 5):
         raise UsageError(f"frames must be [B, n, H, W] or [B, n, C, H, W], got shape {tuple(frames.shape)}")
