@@ -358,7 +358,7 @@ class EvalModelConfig:
     model uses the action."""
     bf16: bool | None = None
     """bf16 autocast for the models; default: where the device computes bf16 natively, else fp32 (metrics.json
-    records each model's: info.precision)."""
+    records it per model: info.precision)."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """Where the models run: auto takes a CUDA GPU when present, else the CPU."""
     overwrite: bool = False

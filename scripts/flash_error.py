@@ -7,7 +7,7 @@ pixels or more differ (``--threshold``), *the rest* otherwise. Per model (and co
 group it prints the group's share of windows, the PSNR of the group's pooled squared error (uint8, peak 255),
 the mean per-window PSNR as eval-model averages it (exact frames counted as 100 dB) and the group's share of
 all the squared error; a last row gives the pixels of the rest's windows by screen band (``--bands``: the
-score rows at the top, the play field, the ship's rows at the bottom). Last, the share of the train split's steps
+score rows at the top, the play field, the ship's rows, the lives' rows at the bottom). Last, the share of the train split's steps
 whose next frame is a screen change, per action (whether the action brings it on).
 
     python scripts/flash_error.py MODEL.pt [MODEL.pt ...] --data DATA [--names gan] [--split test]
@@ -30,8 +30,9 @@ from gantree.models.dynamics import copy_dynamics, open_loop_rollout
 from gantree.models.learned import load_dynamics
 from gantree.provenance import git_revision
 
-BANDS = {"score rows": (0, 14), "play field": (14, 70), "ship rows": (70, 84)}
-"""Row spans of an 84x84 BeamRider frame: the score and sector line, the beams, the ship and the lives."""
+BANDS = {"score rows": (0, 17), "play field": (17, 66), "ship rows": (66, 72), "lives rows": (72, 84)}
+"""Row spans of an 84x84 BeamRider frame (read off the test frames' bright pixels per row): the score, sector and
+enemies-left lines; the beams; the ship (rows 66-71); the lives and the black border below."""
 EXACT_DB = 100.0
 GROUPS = ("screen change", "the rest")
 
@@ -70,14 +71,15 @@ def group_errors(predicted: np.ndarray, truth: np.ndarray, groups: np.ndarray) -
     return figures
 
 
-def screen_changes_by_action(windows: Windows, threshold: float) -> list[float]:
+def screen_changes_by_action(windows: Windows, threshold: float, actions_count: int) -> list[float]:
     """Over every window of ``windows``: the share of steps whose next frame is a screen change, per action a_t
-    (does the action bring the flash on?)."""
+    (does the action at that step bring the flash on?), for each of the game's ``actions_count`` actions."""
     t = windows.positions
-    share = changed_share(windows.frames[t], windows.frames[t + 1]) >= threshold
+    changes = np.concatenate([changed_share(windows.frames[chunk], windows.frames[chunk + 1]) >= threshold
+                              for chunk in np.array_split(t, max(1, len(t) // 4096))])  # bounded memory
     actions = windows.actions[t]
-    return [float(share[actions == a].mean()) if (actions == a).any() else float("nan")
-            for a in range(int(windows.actions.max()) + 1)]
+    return [float(changes[actions == a].mean()) if (actions == a).any() else float("nan")
+            for a in range(actions_count)]
 
 
 def main(argv=None) -> int:
@@ -93,8 +95,8 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, help="write flash-error.json and flash-error.md here")
     args = parser.parse_args(argv)
     names = args.names or [Path(path).stem for path in args.models]
-    if len(names) != len(args.models):
-        parser.error(f"{len(args.models)} models but {len(names)} --names")
+    if len(names) != len(args.models) or len(set(names)) != len(names) or "copy_last" in names:
+        parser.error(f"{len(args.models)} models need as many distinct --names, none of them copy_last (the reference)")
     models = {name: load_dynamics(path) for name, path in zip(names, args.models, strict=True)}
     models["copy_last"] = copy_dynamics()
     learned = [model for name, model in models.items() if name != "copy_last"]
@@ -115,8 +117,9 @@ def main(argv=None) -> int:
     for name, model in models.items():
         predicted = open_loop_rollout(model, data["frames"], data["actions"], 1, batch_size=args.batch)[:, 0].numpy()
         result["errors"][name] = group_errors(predicted, truth, groups)
-    train = Windows(open_dataset(args.data), "train", history=1, action_history=1)
-    result["screen_change_by_action"] = screen_changes_by_action(train, args.threshold)
+    dataset = open_dataset(args.data)
+    train = Windows(dataset, "train", history=1, action_history=1)
+    result["screen_change_by_action"] = screen_changes_by_action(train, args.threshold, dataset.num_actions)
     table = markdown(result)
     print(table, end="")
     if args.out is not None:
@@ -144,7 +147,8 @@ def markdown(result: dict) -> str:
             f = figures[band]
             lines.append(f"| {name} | the rest: {band} | | {f['psnr_pooled']:.2f} | | {f['error_share']:.1%} |")
     by_action = ", ".join(f"{a}: {share:.1%}" for a, share in enumerate(result["screen_change_by_action"]))
-    lines += ["", f"Screen-change steps per action a_t over the train split's windows: {by_action}."]
+    lines += ["", f"Screen-change steps per action a_t over the train split's windows: {by_action}. The test windows' "
+              "share of screen changes is a sample of those in this table."]
     return "\n".join(lines) + "\n"
 
 

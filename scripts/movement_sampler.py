@@ -34,7 +34,8 @@ import numpy as np
 from gantree.data import open_dataset
 from gantree.data.windows import Windows
 
-SETTINGS = {"full, 10 (cpu)": (None, 10.0), "32x32, 100 (paper)": (32, 100.0), "32x32, game's p90": (32, None)}
+PER_GAME = "32x32, game's p90"
+SETTINGS = {"full, 10 (cpu)": (None, 10.0), "32x32, 100 (paper)": (32, 100.0), PER_GAME: (32, None)}
 """Label -> (crop, movement_threshold) of the two presets' samplers (gantree/training/dynamics.py), and 32x32
 crops at a threshold that 10% of the game's random crops pass (so the games compare at one acceptance)."""
 
@@ -71,8 +72,9 @@ def measure(windows: Windows, count: int, seed: int) -> dict[str, float]:
         sampled_share = moving_share(sampled["frames"].numpy(), sampled["next_frame"].numpy()).mean()
         row[f"{label}: accept"] = float((score > threshold).mean())
         row[f"{label}: focus"] = float(sampled_share / max(random_share, 1e-12))
-    whole = changed_share(sampled["frames"].numpy(), sampled["next_frame"].numpy()) >= 0.8  # the last setting's
-    row["p90 crops >= 80% changed"] = float(whole.mean())
+        if label == PER_GAME:
+            whole = changed_share(sampled["frames"].numpy(), sampled["next_frame"].numpy()) >= 0.8
+            row["p90 crops >= 80% changed"] = float(whole.mean())
     return row
 
 

@@ -43,6 +43,8 @@ def test_open_loop_rollout_feeds_back_predictions():
     assert torch.equal(open_loop_rollout(ShiftDynamics(), frames, actions, 3, batch_size=1), predicted)
     with pytest.raises(ValueError, match="batch_size must be an integer >= 1"):
         open_loop_rollout(ShiftDynamics(), frames, actions, 3, batch_size=0)
+    with pytest.raises(ValueError, match=r"actions must be \[B=2"):  # one more action row than histories
+        open_loop_rollout(ShiftDynamics(), frames, torch.cat([actions, actions[:1]]), 3, batch_size=1)
 
 
 def test_copy_last_scores_and_real_model(breakout_dataset, tmp_path):
@@ -85,12 +87,16 @@ def test_eval_model_cli(breakout_dataset, tmp_path):
                                  eval_every=2, eval_windows=16, progress=False))
     command = [sys.executable, "-m", "gantree.cli", "eval-model", "--checkpoint", str(tmp_path / "run" / "model.pt"),
                "--data", str(breakout_dataset), "--horizon", "2", "--windows", "20", "--out", str(tmp_path / "eval"),
-               "--no-progress", "--bf16", "False"]
+               "--no-progress"]
     result = subprocess.run(command, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     saved = json.loads((tmp_path / "eval" / "metrics.json").read_text())
     assert saved["windows"] == 20 and set(saved["metrics"]) == {"gan", "copy_last"}
-    assert saved["info"]["precision"] == {"gan": "fp32"}  # the learned models' resolved precision
+    from gantree.precision import native_bf16
+
+    # the learned models' precision as resolved (--bf16 left to the CPU), not the option echoed back
+    assert saved["info"]["config"]["bf16"] is None
+    assert saved["info"]["precision"] == {"gan": "bf16" if native_bf16("cpu") else "fp32"}
     assert saved["info"]["git_revision"]
     assert saved["info"]["command"] == "gantree " + shlex.join(command[3:])  # as the user would type it
     again = subprocess.run(command, capture_output=True, text=True)

@@ -496,14 +496,14 @@ def test_flash_error_splits_the_error_by_screen_change_and_band_by_hand_and_on_r
     last = np.zeros((2, 84, 84), np.uint8)
     truth = last.copy()
     truth[0] = 200  # the screen flashed
-    truth[1, 80:] = 10
-    assert flash.changed_share(last, truth).tolist() == [1.0, pytest.approx(4 * 84 / 84**2)]
+    truth[1, 66:72] = 10  # the ship's rows
+    assert flash.changed_share(last, truth).tolist() == [1.0, pytest.approx(6 * 84 / 84**2)]
     figures = flash.group_errors(last, truth, np.array([True, False]))
-    squared = 200.0**2 * 84 * 84, 100.0 * 4 * 84
+    squared = 200.0**2 * 84 * 84, 100.0 * 6 * 84
     assert figures["screen change"]["error_share"] == pytest.approx(squared[0] / sum(squared))
     assert figures["the rest"]["psnr_pooled"] == pytest.approx(10 * np.log10(255**2 / (squared[1] / 84**2)))
     assert figures["ship rows"]["error_share"] == pytest.approx(squared[1] / sum(squared))
-    assert figures["score rows"]["psnr_pooled"] == flash.EXACT_DB
+    assert figures["score rows"]["psnr_pooled"] == figures["lives rows"]["psnr_pooled"] == flash.EXACT_DB
     out = tmp_path / "flash"
     assert flash.main([str(ROOT / "pretrained" / "breakout" / "l2.pt"), "--names", "l2", "--data", str(breakout_dataset),
                        "--windows", "40", "--out", str(out)]) == 0

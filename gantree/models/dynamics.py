@@ -103,12 +103,8 @@ def open_loop_rollout(dynamics: Dynamics, frames, actions, steps: int, batch_siz
     """
     if not isinstance(steps, int) or steps < 1:
         raise UsageError(f"steps must be an integer >= 1, got {steps!r}")
-    if batch_size is not None:
-        if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
-            raise UsageError(f"batch_size must be an integer >= 1, got {batch_size!r}")
-        return torch.cat([open_loop_rollout(dynamics, frames[start : start + batch_size],
-                                            actions[start : start + batch_size], steps)
-                          for start in range(0, max(len(frames), 1), batch_size)])
+    if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1):
+        raise UsageError(f"batch_size must be an integer >= 1, got {batch_size!r}")
     frames = as_uint8_tensor(frames)
     if frames.ndim not in (4, 5):
         raise UsageError(f"frames must be [B, n, H, W] or [B, n, C, H, W], got shape {tuple(frames.shape)}")
@@ -126,6 +122,15 @@ def open_loop_rollout(dynamics: Dynamics, frames, actions, steps: int, batch_siz
                          f"actions, then {steps - 1} future ones), got shape {tuple(actions.shape)}")
     actions = actions[:, actions.shape[1] - needed:].to(torch.int64)
     history = frames[:, frames.shape[1] - i:]
+    if batch_size is not None and len(history) > batch_size:
+        return torch.cat([_rollout(dynamics, history[start : start + batch_size], actions[start : start + batch_size],
+                                   steps) for start in range(0, len(history), batch_size)])
+    return _rollout(dynamics, history, actions, steps)
+
+
+def _rollout(dynamics: Dynamics, history: torch.Tensor, actions: torch.Tensor, steps: int) -> torch.Tensor:
+    """:func:`open_loop_rollout` of checked inputs: ``history`` [B, i, ...] uint8, ``actions`` [B, j + steps - 1]."""
+    j = dynamics.action_history
     predictions = []
     for step in range(steps):
         next_frame = dynamics.step(history, actions[:, step:step + j]).next_frame.to(history.device)
