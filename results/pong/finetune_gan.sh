@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Pong, issue 13: pretrained/pong/gan-agent.pt fine-tuned with one joint-training lever on the DQN's play with
-# every action's next frame (results/pong/planner-benchmark/README.md gives the collect command), 1,500
+# every action's next frame (collected on the first run if missing: results/pong/planner-benchmark/README.md), 1,500
 # iterations, one thread, the same data and budget for both levers:
 #   results/pong/finetune_gan.sh cfpixel   the counterfactual pixel loss (--sibling-pixel-weight 1; lever 2d)
 #   results/pong/finetune_gan.sh value     the value-consistency loss (--value-weight 300, the frozen DQN; 2a)
@@ -28,12 +28,12 @@ case $lever in
 esac
 cd "$(dirname "$0")/../.."
 export PYTHONPATH=$PWD  # this checkout's code, even where .venv has another installed
-if [ "$data" = "$pairs" ]; then  # the planner benchmark README's counterfactual games (seed 7) again, with pairs
-    resume=(); [ -f $data/meta.json ] && resume=(--resume)  # a complete dataset: collect says so and stops
-    OMP_NUM_THREADS=1 .venv/bin/gantree collect --game pong --policy agent --agent pretrained/pong/dqn.pt --epsilon 0.05 \
-        --steps 30000 --seed 7 --envs 1 --noop-max 30 --counterfactual --counterfactual-pairs 2 --out $data \
-        --no-progress "${resume[@]}"
-fi
+# the planner benchmark README's counterfactual games (seed 7; 530 s), with 2 action pairs per step for the pair levers
+withpairs=(); [ "$data" = "$pairs" ] && withpairs=(--counterfactual-pairs 2)
+resume=(); [ -f $data/meta.json ] && resume=(--resume)  # a complete dataset: collect says so and stops
+OMP_NUM_THREADS=1 .venv/bin/gantree collect --game pong --policy agent --agent pretrained/pong/dqn.pt --epsilon 0.05 \
+    --steps 30000 --seed 7 --envs 1 --noop-max 30 --counterfactual "${withpairs[@]}" --out $data \
+    --no-progress "${resume[@]}"
 R=~/gantree-runs/models/pong-gan-$lever
 extra=(--init-from pretrained/pong/gan-agent.pt); [ -f $R/config.json ] && extra=(--resume)
 OMP_NUM_THREADS=1 .venv/bin/gantree train-model --data $data --out $R \
