@@ -68,7 +68,9 @@ def load_checkpoint(path: str | Path, kind: str | None = None) -> dict[str, Any]
         found = f"format {str(state.get('format'))[:20]}" if isinstance(state, dict) else f"a {type(state).__name__}"
         raise CheckpointError(f"{path}: not a gantree checkpoint ({found})")
     if kind is not None and state.get("kind") != kind:
-        raise CheckpointError(f"{path}: is a {str(state.get('kind'))[:40]!r} checkpoint, expected {kind!r}")
+        found = str(state.get("kind"))[:40]
+        raise CheckpointError(f"{path}: {'an' if found[:1] in 'aeiou' else 'a'} {found} checkpoint, expected "
+                              f"{'an' if kind[:1] in 'aeiou' else 'a'} {kind} one")
     missing = _malformed_fields(state)
     if missing:
         raise CheckpointError(f"{path}: incomplete {state.get('kind')} checkpoint ({missing})")

@@ -33,6 +33,13 @@ from .files import atomic_write_json
 from .provenance import command_line, git_revision
 
 
+def _collect_envs(envs: int, default_envs) -> int:
+    """``--envs``: 0 is one per core (``default_envs()``), 1..256 that many."""
+    if not 0 <= envs <= 256:
+        raise UsageError(f"--envs must be in 0..256 (0 = one per core), got {envs}")
+    return envs or default_envs()
+
+
 @dataclass
 class Games:
     """List the Atari games ale-py ships, with their action meanings."""
@@ -114,7 +121,7 @@ class Collect:
         settings = env_settings(self.game, self.protocol, parse_frame_size(self.frame_size), not self.rgb,
                                 self.full_action_space, self.noop_max)
         policy = make_policy(self.policy, settings, self.agent, self.epsilon)
-        options = CollectOptions(seed=self.seed, envs=self.envs or default_envs(), resume=self.resume,
+        options = CollectOptions(seed=self.seed, envs=_collect_envs(self.envs, default_envs), resume=self.resume,
                                  progress=self.progress, counterfactual=self.counterfactual,
                                  pairs=self.counterfactual_pairs)
         result = collect(settings, self.out, self.steps, policy, options)

@@ -183,8 +183,10 @@ def run_eval_model(cfg: EvalModelConfig) -> PredictionReport:
     git_revision()  # the code as it starts
 
     out = Path(cfg.out)
-    if cfg.batch_size < 1 or cfg.windows < 0:
-        raise UsageError("--batch-size must be positive and --windows >= 0")
+    if cfg.batch_size < 1:
+        raise UsageError(f"--batch-size must be >= 1, got {cfg.batch_size}")
+    if cfg.windows < 0:
+        raise UsageError(f"--windows must be >= 0 (0 = every window), got {cfg.windows}")
     if cfg.action_shuffle and (cfg.batch_size < 2 or cfg.windows == 1):
         raise UsageError("--action-shuffle gives each window another window's actions: it needs --batch-size >= 2 "
                          "and --windows 0 or >= 2")

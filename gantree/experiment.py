@@ -474,6 +474,8 @@ def plan_steps(exp: Experiment, progress: bool = False) -> list[PipelineStep]:
 def run_experiment(config_path: str | Path, only: tuple[str, ...] | list[str] = (), dry_run: bool = False) -> int:
     """Run (or with ``dry_run`` print) the steps of ``config_path``'s pipeline, of the ``only`` stages if given."""
     exp = load_config(config_path)
+    _check_out_folder(exp)
+    _check_pretrained(exp)
     unknown = [s for s in only if s not in STAGES]
     if unknown:
         raise UsageError(f"--only {unknown[0]!r}: not a stage; stages are {', '.join(STAGES)}")
@@ -516,6 +518,38 @@ def run_experiment(config_path: str | Path, only: tuple[str, ...] | list[str] = 
     record_config()
     print(f"experiment done in {time.perf_counter() - started_all:.1f} s; report: {exp.report}")
     return 0
+
+
+def _check_out_folder(exp: Experiment) -> None:
+    """``out`` is this experiment's folder or a new one: not a file, not another command's output."""
+    root = exp.root
+    if root.exists() and not root.is_dir():
+        raise UsageError(f"{exp.source}: out {root} is a file, not a folder")
+    if root.is_dir() and not (root / "experiment.toml").exists() and any(root.iterdir()):
+        raise UsageError(f"{exp.source}: out {root} is not empty and holds no experiment (no experiment.toml): "
+                         "choose a new folder")
+
+
+def _check_pretrained(exp: Experiment) -> None:
+    """Each ``pretrained`` file of the config that exists is a checkpoint of its kind and of the config's game
+    (checked before any step runs, and in a dry run)."""
+    from .checkpoints import load_checkpoint  # here: it imports torch
+
+    config = exp.config
+    files = [(f"[models] pretrained {m.name!r}", exp.checkpoint(m.name), "dynamics", "a model")
+             for m in config.models.pretrained]
+    if config.agents.pretrained:
+        files.append(("[agents] pretrained", exp.evaluation_agent, "agent", "an agent"))
+    for key, path, kind, what in files:
+        if not path.is_file():
+            continue  # a missing input is reported with the step that reads it
+        try:
+            state = load_checkpoint(path, kind=kind)
+        except GantreeError as error:
+            raise UsageError(f"{exp.source}: {key}: {error}") from None
+        game = state.get("dataset" if kind == "dynamics" else "env", {}).get("game")
+        if game is not None and game != exp.game:
+            raise UsageError(f"{exp.source}: {key} {path} is {what} of {game}, the config's game is {exp.game}")
 
 
 @dataclass

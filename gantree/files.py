@@ -13,11 +13,16 @@ import errno
 import hashlib
 import json
 import os
+import zipfile
+import zlib
 from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
 from .errors import GantreeError
+
+ARCHIVE_READ_ERRORS = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error)
+"""What reading a truncated or corrupt ``.npz`` (a zip archive) can raise, beside ``FileNotFoundError``."""
 
 
 class WriteError(GantreeError):
@@ -40,6 +45,8 @@ def write_error(path: str | Path, error: OSError) -> WriteError:
 def make_folder(folder: str | Path) -> Path:
     """``mkdir -p folder``, or a :class:`WriteError` naming the folder and the cause."""
     folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise WriteError(f"cannot make the folder {folder}: a file of that name is there")
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as error:

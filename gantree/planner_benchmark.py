@@ -63,7 +63,15 @@ from .checkpoints import CheckpointError, load_checkpoint, save_checkpoint
 from .configs import EvalPlannerConfig
 from .envs import AtariEnv
 from .errors import UsageError
-from .files import atomic_write, atomic_write_json, atomic_write_text, file_digest, make_folder, read_json
+from .files import (
+    ARCHIVE_READ_ERRORS,
+    atomic_write,
+    atomic_write_json,
+    atomic_write_text,
+    file_digest,
+    make_folder,
+    read_json,
+)
 from .locks import LOCK_FILE, writer_lock
 from .models.kinds import BUILT_IN_DYNAMICS, refuse_bf16_without_learned
 from .models.learned import load_dynamics, stored_planning_defaults
@@ -295,7 +303,7 @@ def load_states(folder: str | Path) -> StateSet:
         oracle = {int(name.removeprefix("oracle_d")): arrays[name] for name in arrays if name.startswith("oracle_d")}
         states = StateSet(arrays["frames"], arrays["actions"], arrays["q"], oracle, arrays["game"], arrays["step"],
                           meta)
-    except (OSError, ValueError, KeyError) as error:
+    except ARCHIVE_READ_ERRORS as error:
         raise UsageError(f"{folder}: not a readable state set ({type(error).__name__}: {str(error)[:120]})") from None
     if meta.get("format") != STATES_FORMAT:
         raise UsageError(f"{folder}: state set format {meta.get('format')!r}, expected {STATES_FORMAT}")
@@ -413,7 +421,7 @@ class PartialValues:
                 return list(data["values"]), [float(x) for x in data["seconds"]], str(data["mode"])
         except FileNotFoundError:
             return [], [], "q"
-        except (OSError, ValueError, KeyError) as error:
+        except ARCHIVE_READ_ERRORS as error:
             print(f"{self.path}: unreadable ({type(error).__name__}); planning again", file=sys.stderr)
             return [], [], "q"
 
@@ -478,7 +486,7 @@ class EarlierValues:
         except FileNotFoundError as missing:
             raise UsageError(f"--values-from {folder}: no {Path(missing.filename).name} there (values.npz is written "
                              "by eval-planner from this version on)") from None
-        except (ValueError, OSError) as error:
+        except ARCHIVE_READ_ERRORS as error:
             raise UsageError(f"--values-from {folder}: unreadable ({error})") from None
         if self.result.get("state_meta") != states.meta or self.result.get("every") != every:
             raise UsageError(f"--values-from {folder} was measured on another state set or --every "

@@ -30,7 +30,8 @@ def one_line_error(result, code, *needles):
         (["--steps", "0"], ["--steps must be positive"]),
         (["--steps", "-5"], ["--steps must be positive"]),
         (["--steps", "1000000000"], ["absurd"]),
-        (["--envs", "1000"], ["--envs must be in 1..256"]),
+        (["--envs", "1000"], ["--envs must be in 0..256 (0 = one per core)"]),
+        (["--envs", "-1"], ["--envs must be in 0..256"]),
         (["--frame-size", "4"], ["out of range"]),
         (["--frame-size", "abc"], ["--frame-size 'abc'"]),
         (["--protocol", "v5"], ["invalid choice 'v5'"]),
@@ -181,6 +182,41 @@ def test_train_agent_and_evaluate_commands(tmp_path):
                      "--overwrite")
     assert result.returncode == 0 and json.loads((tmp_path / "plan" / "plan.json").read_text())["info"]["agent_step"] < 5
     assert not (tmp_path / "plan" / "plan.mp4").exists()  # the earlier game's video went with its plan
+
+
+def test_inputs_of_another_game_or_unused_are_refused_in_one_line(pong_dataset, tmp_path):
+    """A model or agent of another game, and a --dynamics no planner reads, are refused, not trained or played
+    with; so are a negative count, a folder where a file is meant and a file where a folder is."""
+    import torch
+
+    state = torch.load("pretrained/pong/gan.pt", weights_only=True)
+    state["dataset"]["game"] = "breakout"  # Pong's frames and actions, but recorded as another game's model
+    torch.save(state, tmp_path / "other-game-gan.pt")
+    other = tmp_path / "other-game-gan.pt"
+    one_line_error(gantree("train-model", "--data", pong_dataset, "--out", tmp_path / "m", "--iterations", "1",
+                           "--init-from", other, "--no-progress"), 2, "a model of breakout, this run's data is pong")
+    one_line_error(gantree("train-reward", "--data", pong_dataset, "--dynamics", other, "--out", tmp_path / "r",
+                           "--iterations", "1", "--no-progress"), 2, "was trained on breakout", "is pong")
+    one_line_error(gantree("train-agent", "--out", tmp_path / "a", "--game", "pong", "--agent-steps", "40",
+                           "--init-agent", "pretrained/breakout/dqn.pt", "--no-progress", "--no-tensorboard"), 2,
+                   "an agent of breakout, this run trains on pong")
+    one_line_error(gantree("train-agent", "--out", tmp_path / "a", "--game", "pong", "--agent-steps", "40",
+                           "--dynamics", "pretrained/pong/gan.pt", "--no-progress", "--no-tensorboard"), 2,
+                   "--dynamics pretrained/pong/gan.pt given without a planner that uses it")
+    one_line_error(gantree("evaluate", "--agent", "pretrained/pong/dqn.pt", "--dynamics", "pretrained/pong/gan.pt",
+                           "--out", tmp_path / "e"), 2, "given without a planner that uses it")
+    one_line_error(gantree("eval-model", "--checkpoint", "pretrained/pong/gan.pt", "--data", pong_dataset, "--out",
+                           tmp_path / "p", "--windows", "-1"), 2, "--windows must be >= 0 (0 = every window), got -1")
+    (tmp_path / "video.mp4").mkdir()
+    one_line_error(gantree("dream", "--dynamics", "pretrained/pong/gan.pt", "--out", tmp_path / "video.mp4"), 2,
+                   "video.mp4 is a folder")
+    (tmp_path / "afile.txt").write_text("not a folder")
+    one_line_error(gantree("eval-planner", "--states", tmp_path / "afile.txt", "--agent", "pretrained/pong/dqn.pt",
+                           "--out", tmp_path / "b"), 1,
+                   "afile.txt: a file of that name is there")
+    one_line_error(gantree("report", tmp_path / "afile.txt", "--out", tmp_path / "r.html"), 2,
+                   "afile.txt: not a file the report reads")
+    assert not any((tmp_path / name).exists() for name in ("m", "r", "a", "e", "p", "b", "r.html"))
 
 
 def test_a_flag_given_twice_is_an_error(tmp_path):

@@ -380,6 +380,31 @@ def test_bad_config_exits_2_with_one_line(tmp_path, capsys, text, needles):
         assert needle in error, error
 
 
+def test_an_out_or_a_pretrained_file_that_is_not_the_experiments_is_refused(tmp_path, capsys):
+    """out must be the experiment's own folder (or new), and a pretrained file a checkpoint of its kind and of
+    the config's game: each a one-line error before any step runs, in a dry run too; nothing is written."""
+    def refused(text, *needles):
+        config = write(tmp_path / "c.toml", text)
+        assert main(["experiment", str(config), "--dry-run"]) == 2
+        error = capsys.readouterr().err.strip()
+        assert len(error.splitlines()) == 1 and error.startswith(f"gantree: error: {config}: "), error
+        for needle in needles:
+            assert needle in error, error
+
+    pretrained = PRETRAINED.format(out=tmp_path / "run", repo=REPO)
+    refused(pretrained.replace("pretrained/pong/dqn.pt", "pretrained/breakout/dqn.pt"),
+            "[agents] pretrained", "is an agent of breakout, the config's game is pong")
+    refused(pretrained.replace("pretrained/pong/gan-fast.pt", "pretrained/pong/dqn.pt"),
+            "[models] pretrained 'shipped'", "an agent checkpoint, expected a dynamics one")
+    (tmp_path / "afile").write_text("mine")
+    refused(PRETRAINED.format(out=tmp_path / "afile", repo=REPO), "is a file, not a folder")
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "meta.json").write_text("{}")  # another command's output
+    refused(PRETRAINED.format(out=tmp_path / "data", repo=REPO), "holds no experiment (no experiment.toml)")
+    assert not (tmp_path / "run").exists() and sorted(p.name for p in (tmp_path / "data").iterdir()) == ["meta.json"]
+    assert (tmp_path / "afile").read_text() == "mine"
+
+
 def test_missing_config_file_exits_2(tmp_path, capsys):
     assert main(["experiment", str(tmp_path / "nope.toml")]) == 2
     assert "no such config file" in capsys.readouterr().err

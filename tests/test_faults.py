@@ -79,7 +79,9 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path, breakout_dataset
         for args in (["train-model", "--data", breakout_dataset, "--out", run, "--preset", "tiny"],
                      ["train-agent", "--out", run, "--agent-steps", "100"],
                      ["train-reward", "--dynamics", PONG_GAN, "--data", breakout_dataset, "--out", run],
-                     ["evaluate", "--agent", PONG_DQN, "--out", run, "--episodes", "1"]):
+                     ["evaluate", "--agent", PONG_DQN, "--out", run, "--episodes", "1"],
+                     # a run before its first checkpoint: the lock is named, not "no checkpoint yet"
+                     ["train-model", "--data", breakout_dataset, "--out", run, "--preset", "tiny", "--resume"]):
             assert_one_line(*run_cli(capsys, *args), 1, pid, "being written by another gantree process")
         assert sorted(p.name for p in run.iterdir()) == [LOCK_FILE]  # nothing else was written
         # Readers never take the lock: a dataset being written can be read.

@@ -228,7 +228,7 @@ def test_corrupt_and_mismatched_checkpoints(breakout_dataset, tmp_path):
         load_dynamics(tmp_path / "mismatched.pt")
     state["kind"] = "agent"
     torch.save(state, tmp_path / "agent.pt")
-    with pytest.raises(CheckpointError, match="expected 'dynamics'"):
+    with pytest.raises(CheckpointError, match="an agent checkpoint, expected a dynamics one"):
         load_dynamics(tmp_path / "agent.pt")
 
 

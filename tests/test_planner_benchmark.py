@@ -220,6 +220,17 @@ def test_state_set_holds_real_labelled_states(pong_states):
         make_states(StateSetConfig(PONG_DQN, count=4, depths=(1,)), pong_states, progress=False)
 
 
+def test_a_truncated_state_set_is_a_one_line_error(pong_states, tmp_path):
+    """A states.npz cut short (a copy that stopped part way) names the folder, not a zipfile traceback."""
+    import shutil
+
+    cut = tmp_path / "cut"
+    shutil.copytree(pong_states, cut)
+    whole = (cut / "states.npz").read_bytes()
+    (cut / "states.npz").write_bytes(whole[:500])
+    with pytest.raises(UsageError, match=r"cut: not a readable state set \(BadZipFile"):
+        load_states(cut)
+
 
 def test_a_state_set_is_labelled_at_the_agents_own_discount(tmp_path):
     """An agent trained at gamma 0.9 gets its states labelled at 0.9 (recorded), not at 0.99."""

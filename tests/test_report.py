@@ -245,9 +245,18 @@ def test_page_is_self_contained(results):
         Image.open(io.BytesIO(data)).verify()  # every embedded image decodes
 
 
-def test_empty_folder_gives_a_page_of_notes(tmp_path):
+def test_empty_folder_gives_a_page_of_notes(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     page = build_report([tmp_path / "empty"], tmp_path / "r.html", title="Nothing yet").read_text()
+    assert "no results found under" in capsys.readouterr().err  # said on the terminal too, not only in the page
+    (tmp_path / "empty" / "metrics.json").write_text("{not json")
+    build_report([tmp_path / "empty"], tmp_path / "r3.html")
+    said = capsys.readouterr().err
+    assert "1 file(s) could not be used" in said and "metrics.json" in said
+    (tmp_path / "notes.txt").write_text("mine")
+    with pytest.raises(UsageError, match="notes.txt: not a file the report reads"):
+        build_report([tmp_path / "notes.txt"], tmp_path / "r4.html")
+    assert not (tmp_path / "r4.html").exists()
     assert "<h1>Nothing yet</h1>" in page
     for what in ("prediction metrics", "prediction figures", "agent evaluations", "agent learning curves",
                  "a planning decision"):

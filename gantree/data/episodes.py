@@ -27,8 +27,6 @@ import contextlib
 import io
 import json
 import warnings
-import zipfile
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -36,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import DatasetError, UsageError
-from ..files import atomic_write_bytes
+from ..files import ARCHIVE_READ_ERRORS, atomic_write_bytes
 
 META_FILE = "meta.json"
 EPISODES_DIR = "episodes"
@@ -177,7 +175,7 @@ def _episode_file_errors(path: Path):
         raise
     except FileNotFoundError as error:
         raise DatasetError(f"{path}: episode file is missing") from error
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError, zlib.error) as error:
+    except ARCHIVE_READ_ERRORS as error:
         raise DatasetError(f"{path}: truncated or corrupt episode file ({error})") from error
 
 

@@ -160,12 +160,14 @@ def run_dream(config) -> int:
     out, summary = Path(config.out), summary_path(config.out)
     if out.suffix.lower() not in (".mp4", ".gif"):
         raise UsageError(f"--out {out}: the video must end in .mp4 or .gif")
+    if out.is_dir():
+        raise UsageError(f"--out {out} is a folder: name the video file")
     # Locked by the .json, the name a .mp4 and a .gif of one stem share; checked under the lock, so two
     # dreams of one video cannot both pass.
     with file_lock(summary, "dream", what=out):
         existing = [str(p) for p in (out, summary) if p.exists()]
         if existing and not config.overwrite:
-            raise UsageError(f"{' and '.join(existing)} already exist; pass --overwrite or choose another --out")
+            raise UsageError(f"{' and '.join(existing)} already exist{'s' if len(existing) == 1 else ''}; pass --overwrite or choose another --out")
         model, game, policy, actions = _model_and_policy(config)
         record = dream_beside_real(model, config, game, policy, actions, stale=(summary,))
         record.update(dynamics=str(config.dynamics), agent=None if config.agent is None else str(config.agent),

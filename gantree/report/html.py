@@ -25,6 +25,7 @@ import io
 import json
 import math
 import re
+import sys
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -55,6 +56,7 @@ from .scan import (
     game_key,
     game_name,
     is_number,
+    is_read,
     model_key,
     scan,
 )
@@ -88,9 +90,21 @@ def build_report(inputs: list[Path], out: Path, title: str | None = None) -> Pat
     absent = [str(p) for p in inputs if not p.exists()]
     if absent:
         raise UsageError(f"no such file or folder: {', '.join(absent)}")
+    unread = [str(p) for p in inputs if p.is_file() and not is_read(p)]
+    if unread:
+        raise UsageError(f"{', '.join(unread)}: not a file the report reads (a .json or .jsonl result, or a "
+                         "figure it embeds); give it a results folder or a result file")
     found = scan(inputs)
     page = render(found, title, inputs)
-    return atomic_write_text(out, page)  # a killed build never leaves half a page under the real name
+    written = atomic_write_text(out, page)  # a killed build never leaves half a page under the real name
+    if not (found.predictions or found.figures or found.evaluations or found.runs or found.plans or found.benchmarks):
+        print(f"gantree report: no results found under {', '.join(map(str, inputs))}: the page says what each "
+              "section needs", file=sys.stderr)
+    if found.skipped:
+        path, why = found.skipped[0]
+        print(f"gantree report: {len(found.skipped)} file(s) could not be used (listed at the end of the page), "
+              f"e.g. {path}: {why}", file=sys.stderr)
+    return written
 
 
 # --- HTML pieces ------------------------------------------------------------------------------------------

@@ -236,19 +236,20 @@ READ_IMAGES = ("figure3.png", "figure4.png", "rollout.gif", "plan.png")
 """The images a report embeds; of the other files it reads only JSON (``.json``, ``.jsonl``)."""
 
 
-def _is_read(path: Path) -> bool:
+def is_read(path: Path) -> bool:
+    """Whether the report may read a file of this name (a result file, or an image it embeds)."""
     return path.suffix in (".json", ".jsonl") or path.name in READ_IMAGES
 
 
 def report_inputs(inputs: list[Path]) -> list[Path]:
     """Every file under ``inputs`` that the report may read: a page older than any of them is stale."""
-    return [p for p in _files(inputs) if _is_read(p)]
+    return [p for p in _files(inputs) if is_read(p)]
 
 
 def scan(inputs: list[Path]) -> Found:
     """Find and parse the report's inputs under ``inputs``; never raises for a malformed file."""
     files = _files(inputs)  # walked once: the files parsed and the count of those read
-    found = Found(read=sum(map(_is_read, files)))
+    found = Found(read=sum(map(is_read, files)))
     figure_sets: dict[Path, FigureSet] = {}
     for path in files:
         name = path.name

@@ -97,6 +97,8 @@ def resolve_config(cfg: TrainAgentConfig) -> TrainAgentConfig:
         (not planner_entry(cfg.planner).model_options if cfg.planner in PLANNERS else True,
          f"--planner {cfg.planner} plans over several models, which train-agent has no option for"),
         (cfg.simulations is None or cfg.planner == "mcts", f"--simulations is MCTS's option, not --planner {cfg.planner}'s"),
+        (cfg.dynamics == "copy" or cfg.planner not in PLANNERS or planner_entry(cfg.planner).needs_model,
+         f"--dynamics {cfg.dynamics} given without a planner that uses it: pass --planner tree or mcts"),
         (isinstance(cfg.depth, int) and not isinstance(cfg.depth, bool) and 1 <= cfg.depth <= MAX_DEPTH,
          f"--depth must be an integer in 1..{MAX_DEPTH}, got {str(cfg.depth)[:20]} (no planning is --planner none)"),
         (cfg.checkpoint_minutes > 0 and cfg.keep_checkpoints >= 1, "checkpoint options must be positive"),
@@ -185,11 +187,14 @@ def clip_grad_norm(parameters, max_norm: float) -> float:
     return norm
 
 
-def initial_weights(path: str | Path, qnet_cfg: QNetConfig) -> dict[str, torch.Tensor]:
-    """The Q-network weights of the agent at ``path``, checked against the run's network."""
+def initial_weights(path: str | Path, qnet_cfg: QNetConfig, game: str) -> dict[str, torch.Tensor]:
+    """The Q-network weights of the agent at ``path``, checked against the run's network and ``game``."""
     if not Path(path).is_file():
         raise UsageError(f"--init-agent: no such file {path}")
     state = load_checkpoint(path, kind="agent")
+    theirs = state.get("env", {}).get("game")
+    if theirs is not None and theirs != game:
+        raise UsageError(f"--init-agent {path}: an agent of {theirs}, this run trains on {game}")
     try:
         saved = QNetConfig(**state["qnet"]["config"])
     except (KeyError, TypeError) as error:
@@ -216,7 +221,7 @@ class DQNTrainer:
         # channels_last: ~15% faster gradient steps with oneDNN on the AMX CPU (measured), same values.
         self.qnet = QNetwork(self.qnet_cfg).to(self.device, memory_format=torch.channels_last)
         if cfg.init_agent is not None:
-            self.qnet.load_state_dict(initial_weights(cfg.init_agent, self.qnet_cfg))
+            self.qnet.load_state_dict(initial_weights(cfg.init_agent, self.qnet_cfg, self.settings.game))
         self.target = copy.deepcopy(self.qnet).requires_grad_(False).eval()
         if cfg.bf16:  # the target net only ever runs in bf16: keep it there, not cast it every step
             self.target.to(torch.bfloat16)

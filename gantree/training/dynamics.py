@@ -413,6 +413,9 @@ class Trainer:
         def plain(value):  # tuples and lists compare equal after a JSON round trip
             return json.loads(json.dumps(value, default=str))
 
+        trained_on = state.get("dataset", {}).get("game")
+        if trained_on is not None and self.dataset.game is not None and trained_on != self.dataset.game:
+            raise UsageError(f"--init-from {path}: a model of {trained_on}, this run's data is {self.dataset.game}")
         model = plain(state.get("model", {}))
         mine = plain({"kind": self.cfg.model, "generator": self.generator_cfg.to_dict(),
                       "discriminator": self.discriminator_cfg.to_dict() if self.discriminator_cfg else None})
