@@ -353,7 +353,7 @@ def evaluate_step(exp: Experiment, planner: PlannerSpec) -> PipelineStep:
             resume = _resumable_evaluation(out, exp.config.evaluate.episodes)
             cfg = EvaluateConfig(agent, out, exp.config.evaluate.episodes, planner=planner.planner if tree else "none",
                                  depth=planner.depth if tree else None, simulations=planner.simulations,
-                                 dynamics=dynamics,
+                                 dynamics=dynamics if tree else "copy",  # the DQN alone: no model read
                                  seed=exp.config.seed,
                                  overwrite=not resume, resume=resume,
                                  max_episode_steps=exp.config.evaluate.max_episode_steps,
@@ -525,7 +525,9 @@ def _check_out_folder(exp: Experiment) -> None:
     root = exp.root
     if root.exists() and not root.is_dir():
         raise UsageError(f"{exp.source}: out {root} is a file, not a folder")
-    if root.is_dir() and not (root / "experiment.toml").exists() and any(root.iterdir()):
+    source = exp.source.resolve()
+    held = [p for p in root.iterdir() if not p.name.startswith(".") and p.resolve() != source] if root.is_dir() else []
+    if held and not (root / "experiment.toml").exists():
         raise UsageError(f"{exp.source}: out {root} is not empty and holds no experiment (no experiment.toml): "
                          "choose a new folder")
 
@@ -547,7 +549,8 @@ def _check_pretrained(exp: Experiment) -> None:
             state = load_checkpoint(path, kind=kind)
         except GantreeError as error:
             raise UsageError(f"{exp.source}: {key}: {error}") from None
-        game = state.get("dataset" if kind == "dynamics" else "env", {}).get("game")
+        section = state.get("dataset" if kind == "dynamics" else "env")
+        game = section.get("game") if isinstance(section, dict) else None
         if game is not None and game != exp.game:
             raise UsageError(f"{exp.source}: {key} {path} is {what} of {game}, the config's game is {exp.game}")
 

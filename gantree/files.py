@@ -19,7 +19,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
-from .errors import GantreeError
+from .errors import GantreeError, UsageError
 
 ARCHIVE_READ_ERRORS = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error)
 """What reading a truncated or corrupt ``.npz`` (a zip archive) can raise, beside ``FileNotFoundError``."""
@@ -46,7 +46,7 @@ def make_folder(folder: str | Path) -> Path:
     """``mkdir -p folder``, or a :class:`WriteError` naming the folder and the cause."""
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
-        raise WriteError(f"cannot make the folder {folder}: a file of that name is there")
+        raise UsageError(f"cannot make the folder {folder}: a file of that name is there")
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as error:

@@ -68,6 +68,28 @@ def run_lock(folder: str | Path, command: str) -> Iterator[Path | None]:
         yield path
 
 
+def refuse_if_held(folder: str | Path, name: str = LOCK_FILE, what: str | Path | None = None) -> None:
+    """:class:`LockedError` when another process holds ``folder``'s writer lock; changes nothing (the lock file
+    is opened read-only and left as it is)."""
+    path = Path(folder) / name
+    if fcntl is None or not path.is_file():
+        return
+    try:
+        descriptor = os.open(path, os.O_RDONLY)
+    except OSError:
+        return  # unreadable: the writer's own lock reports it
+    try:
+        fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        raise LockedError(_held_message(what or folder, path)) from None
+    finally:
+        os.close(descriptor)  # releases the probe's lock
+
+
+def _held_message(what: str | Path, path: Path) -> str:
+    return f"{what} is being written by another gantree process ({_holder(path)}); wait for it to end or stop it"
+
+
 @contextlib.contextmanager
 def writer_lock(folder: str | Path, command: str, name: str = LOCK_FILE, what: str | Path | None = None) -> Iterator[Path]:
     """Hold the writer lock of ``folder`` (made if missing) for the ``with`` block: the lock file ``name``
@@ -92,8 +114,7 @@ def writer_lock(folder: str | Path, command: str, name: str = LOCK_FILE, what: s
             try:
                 fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
-                raise LockedError(f"{what or folder} is being written by another gantree process ({_holder(path)}); "
-                                  f"wait for it to end or stop it") from None
+                raise LockedError(_held_message(what or folder, path)) from None
             if not _still_named(descriptor, path):  # the holder whose block failed removed the file we opened: lock anew
                 os.close(descriptor)
                 descriptor = None

@@ -212,7 +212,7 @@ def test_inputs_of_another_game_or_unused_are_refused_in_one_line(pong_dataset, 
                    "video.mp4 is a folder")
     (tmp_path / "afile.txt").write_text("not a folder")
     one_line_error(gantree("eval-planner", "--states", tmp_path / "afile.txt", "--agent", "pretrained/pong/dqn.pt",
-                           "--out", tmp_path / "b"), 1,
+                           "--out", tmp_path / "b"), 2,
                    "afile.txt: a file of that name is there")
     one_line_error(gantree("report", tmp_path / "afile.txt", "--out", tmp_path / "r.html"), 2,
                    "afile.txt: not a file the report reads")

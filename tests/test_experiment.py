@@ -403,6 +403,9 @@ def test_an_out_or_a_pretrained_file_that_is_not_the_experiments_is_refused(tmp_
     refused(PRETRAINED.format(out=tmp_path / "data", repo=REPO), "holds no experiment (no experiment.toml)")
     assert not (tmp_path / "run").exists() and sorted(p.name for p in (tmp_path / "data").iterdir()) == ["meta.json"]
     assert (tmp_path / "afile").read_text() == "mine"
+    own = tmp_path / "own"  # a config kept in its own out folder is that folder's, not another command's
+    own.mkdir()
+    assert main(["experiment", str(write(own / "c.toml", PRETRAINED.format(out=own, repo=REPO))), "--dry-run"]) == 0
 
 
 def test_missing_config_file_exits_2(tmp_path, capsys):

@@ -87,7 +87,12 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path, breakout_dataset
         # Readers never take the lock: a dataset being written can be read.
         with writer_lock(tmp_path / "other", "test"):
             pass
-    # The holder is gone (killed): its lock went with it, whatever the file still says.
+    # The holder is gone (killed): its lock went with it, whatever the file still says; a refused writer leaves
+    # the file as it was.
+    note = (run / LOCK_FILE).read_text()
+    assert_one_line(*run_cli(capsys, "train-model", "--data", breakout_dataset, "--out", run, "--preset", "tiny",
+                             "--resume"), 2, "holds no run to resume")
+    assert (run / LOCK_FILE).read_text() == note
     with writer_lock(run, "test") as path:
         assert path.read_text().startswith(f"{os.getpid()} ")
 

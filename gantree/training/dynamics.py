@@ -413,7 +413,7 @@ class Trainer:
         def plain(value):  # tuples and lists compare equal after a JSON round trip
             return json.loads(json.dumps(value, default=str))
 
-        trained_on = state.get("dataset", {}).get("game")
+        trained_on = state["dataset"].get("game") if isinstance(state.get("dataset"), dict) else None
         if trained_on is not None and self.dataset.game is not None and trained_on != self.dataset.game:
             raise UsageError(f"--init-from {path}: a model of {trained_on}, this run's data is {self.dataset.game}")
         model = plain(state.get("model", {}))

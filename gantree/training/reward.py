@@ -134,7 +134,8 @@ class RewardTrainer(OneNetworkState):
         if dataset.num_actions != generator["num_actions"]:
             raise UsageError(f"{cfg.data} has {dataset.num_actions} actions, the model {self.source} "
                              f"{generator['num_actions']}")
-        trained_on = self.dynamics_state.get("dataset", {}).get("game")
+        recorded = self.dynamics_state.get("dataset")
+        trained_on = recorded.get("game") if isinstance(recorded, dict) else None
         if trained_on is not None and dataset.game is not None and trained_on != dataset.game:
             raise UsageError(f"the model {self.source} was trained on {trained_on}, {cfg.data} is {dataset.game}")
         flush_denormals()

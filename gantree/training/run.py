@@ -24,7 +24,7 @@ from .. import __version__
 from ..configs import mismatched_options
 from ..errors import UsageError, first_line
 from ..files import LineLog, atomic_write_json, count_records, drop_records_after, file_digest, keep_records
-from ..locks import LOCK_FILE, run_lock
+from ..locks import refuse_if_held, run_lock
 from ..progress import progress_bar
 from ..provenance import command_line, git_revision
 from .checkpoint import (
@@ -198,10 +198,8 @@ def run_folder(out: str | Path, command: str, resume: bool) -> Iterator[Path | N
     try:
         check_run_folder(out, resume)
     except UsageError:
-        if not (Path(out) / LOCK_FILE).exists():
-            raise
-        # another writer may hold the folder (a first run before its first checkpoint): the lock names it,
-        # and a stale lock leads to the same check under the lock
+        refuse_if_held(out)  # a writer before its first checkpoint: it is named, not "no checkpoint yet"
+        raise
     with run_lock(out, command):
         yield check_run_folder(out, resume)  # again, under the lock
 
