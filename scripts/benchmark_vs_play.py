@@ -68,7 +68,7 @@ PAIRS = [
     # benchmarked on the sticky-action state set (pong-machado-20), the rule given, not fitted there
     ("pong", "tree d=2 over multistep (250), planning.pt's rule w 0.5, tau 0.001", "multistep/machado-d2-rules/benchmark.json",
      ("results/pong/planner-benchmark/multistep/model-250.pt", 2), "given 1", "20 sticky games, every 2nd",
-     [("tree-multistep-d2-machado-pooled20", "dqn-machado-pooled20", "machado")]),
+     [("tree-multistep-d2-machado-pooled30", "dqn-machado-pooled30", "machado")]),
     ("pong", "tree d=2 over multistep (250), planning.pt's rule w 0.5, tau 0.001", "multistep/twenty-d2-rules/benchmark.json",
      ("results/pong/planner-benchmark/multistep/model-250.pt", 2), "given 1", "20 games, every 2nd",
      [("tree-multistep-d2", "dqn", "paper")]),
