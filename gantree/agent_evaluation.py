@@ -58,7 +58,7 @@ def evaluate_to_folder(cfg: EvaluateConfig, command: str | None = None,
 
     git_revision()  # the code as it starts, not as the checkout is when the games end
     tree = planner_entry(cfg.planner).needs_model  # it plans over --dynamics
-    if not tree and cfg.dynamics != "copy":  # "copy" is the option's default: it cannot be told from one left out
+    if not tree and cfg.dynamics not in ("copy", None):  # "copy" is the option's default: not told from one left out
         raise UsageError(f"--dynamics {cfg.dynamics} given without a planner that uses it: pass --planner tree or mcts")
     refuse_bf16_without_learned(cfg.bf16, [cfg.dynamics, *(cfg.members or [])] if tree else [],
                                 f"this planner has none (--planner {cfg.planner}, --dynamics {cfg.dynamics})")

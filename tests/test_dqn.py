@@ -229,8 +229,10 @@ def test_init_agent_starts_from_its_weights(pong_run, tmp_path):
                         {k: cast(v) for k, v in weights(pong_run / "model.pt").items()})
     short_run(tmp_path / "ft2", game="pong", seed=3, init_agent=str(pong_run / "model.pt"), agent_steps=120)
     assert json.loads((tmp_path / "ft2" / "config.json").read_text())["init_agent"] == str(pong_run / "model.pt")
-    with pytest.raises(UsageError, match="does not match this run's"):
+    with pytest.raises(UsageError, match="an agent of pong, this run trains on breakout"):  # before its net is read
         short_run(tmp_path / "bad", game="breakout", init_agent=str(pong_run / "model.pt"))
+    with pytest.raises(UsageError, match="does not match this run's"):  # the same game at another frame size
+        short_run(tmp_path / "bad", game="pong", frame_size="64", init_agent=str(pong_run / "model.pt"))
     with pytest.raises(UsageError, match="no such file"):
         short_run(tmp_path / "bad", game="pong", init_agent=str(tmp_path / "missing.pt"))
     assert not (tmp_path / "bad").exists()

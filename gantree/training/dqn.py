@@ -97,7 +97,7 @@ def resolve_config(cfg: TrainAgentConfig) -> TrainAgentConfig:
         (not planner_entry(cfg.planner).model_options if cfg.planner in PLANNERS else True,
          f"--planner {cfg.planner} plans over several models, which train-agent has no option for"),
         (cfg.simulations is None or cfg.planner == "mcts", f"--simulations is MCTS's option, not --planner {cfg.planner}'s"),
-        (cfg.dynamics == "copy" or cfg.resume or cfg.planner not in PLANNERS or planner_entry(cfg.planner).needs_model,
+        (cfg.dynamics in ("copy", None) or cfg.resume or cfg.planner not in PLANNERS or planner_entry(cfg.planner).needs_model,
          f"--dynamics {cfg.dynamics} given without a planner that uses it: pass --planner tree or mcts"),
         (isinstance(cfg.depth, int) and not isinstance(cfg.depth, bool) and 1 <= cfg.depth <= MAX_DEPTH,
          f"--depth must be an integer in 1..{MAX_DEPTH}, got {str(cfg.depth)[:20]} (no planning is --planner none)"),
