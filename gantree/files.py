@@ -43,7 +43,8 @@ def write_error(path: str | Path, error: OSError) -> WriteError:
 
 
 def make_folder(folder: str | Path) -> Path:
-    """``mkdir -p folder``, or a :class:`WriteError` naming the folder and the cause."""
+    """``mkdir -p folder``; a :class:`UsageError` where a file has the name, else a :class:`WriteError` naming the
+    folder and the cause."""
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise UsageError(f"cannot make the folder {folder}: a file of that name is there")
