@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# Issue 15, the action-shuffle gain: pretrained/GAME/gan-agent.pt fine-tuned for 2,000 iterations of the cpu
+# preset with the counterfactual pixel loss (--sibling-pixel-weight 1: every window also predicted under one
+# other action and scored against the emulator's frame for it; issue 13 lever d) on the DQN's epsilon-greedy
+# play with every action's next frame (30,000 agent steps, epsilon 0.05, seed 2: the random-play sets use seed 0,
+# the DQN-play sets seed 1; collected on the first run; one emulator step per action per agent step more, stated
+# in the dataset's summary), then scored on random play's test split (1/3/5/10 steps, the action-shuffle gain)
+# into results/GAME/prediction-counterfactual beside gan-agent.pt.
+# Usage: results/finetune_counterfactual.sh GAME (ms_pacman or beam_rider). One thread; resumable (rerun it).
+# Needs ~/gantree-runs/data/GAME-random (the command at the top of results/GAME/README.md) for the scoring.
+set -e
+game=${1:?usage: results/finetune_counterfactual.sh GAME}
+cd "$(dirname "$0")/.."
+export PYTHONPATH=$PWD  # this checkout's code, even where .venv has another installed
+D=~/gantree-runs/data/$game-dqn-cf
+R=~/gantree-runs/models/$game-gan-cf
+T=~/gantree-runs/data/$game-random
+resume=(); [ -f $D/meta.json ] && resume=(--resume)  # a complete dataset: collect says so and stops
+OMP_NUM_THREADS=1 .venv/bin/gantree collect --game "$game" --policy agent --agent pretrained/$game/dqn.pt \
+    --epsilon 0.05 --steps 30000 --seed 2 --envs 1 --counterfactual --out $D --no-progress "${resume[@]}"
+extra=(--init-from pretrained/$game/gan-agent.pt); [ -f $R/config.json ] && extra=(--resume)
+[ -f $R/model.pt ] || OMP_NUM_THREADS=1 .venv/bin/gantree train-model --data $D --out $R --model gan --preset cpu \
+    --sibling-pixel-weight 1 --iterations 2000 --eval-every 250 --no-progress "${extra[@]}"
+[ -f $T/meta.json ] || { echo "finetune_counterfactual.sh: no dataset $T to score on (results/$game/README.md)" >&2; exit 2; }
+OMP_NUM_THREADS=1 .venv/bin/gantree eval-model --checkpoint pretrained/$game/gan-agent.pt $R/model.pt \
+    --names gan-agent gan-cf --data $T --split test --horizon 10 --windows 500 --action-shuffle --bf16 False \
+    --out results/$game/prediction-counterfactual
