@@ -100,6 +100,14 @@ def _malformed_fields(state: dict[str, Any]) -> str:
     return ", ".join(problems)
 
 
+def checkpoint_game(state: dict[str, Any]) -> str | None:
+    """The game a loaded checkpoint records (a dynamics model's dataset, an agent's env), or None where the file
+    records none (older or foreign files: callers then skip the game check)."""
+    section = state.get("env" if state.get("kind") == "agent" else "dataset")
+    game = section.get("game") if isinstance(section, dict) else None
+    return game if isinstance(game, str) else None
+
+
 def checkpoint_file(path: str | Path) -> Path:
     """A checkpoint path as given, or a run folder's ``model.pt``."""
     path = Path(path)

@@ -535,7 +535,7 @@ def _check_out_folder(exp: Experiment) -> None:
 def _check_pretrained(exp: Experiment) -> None:
     """Each ``pretrained`` file of the config that exists is a checkpoint of its kind and of the config's game
     (checked before any step runs, and in a dry run)."""
-    from .checkpoints import load_checkpoint  # here: it imports torch
+    from .checkpoints import checkpoint_game, load_checkpoint  # here: it imports torch
 
     config = exp.config
     files = [(f"[models] pretrained {m.name!r}", exp.checkpoint(m.name), "dynamics", "a model")
@@ -549,8 +549,7 @@ def _check_pretrained(exp: Experiment) -> None:
             state = load_checkpoint(path, kind=kind)
         except GantreeError as error:
             raise UsageError(f"{exp.source}: {key}: {error}") from None
-        section = state.get("dataset" if kind == "dynamics" else "env")
-        game = section.get("game") if isinstance(section, dict) else None
+        game = checkpoint_game(state)
         if game is not None and game != exp.game:
             raise UsageError(f"{exp.source}: {key} {path} is {what} of {game}, the config's game is {exp.game}")
 

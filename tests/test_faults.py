@@ -27,7 +27,7 @@ from gantree.envs import env_settings
 from gantree.errors import DatasetError
 from gantree.files import WriteError
 from gantree.locks import LOCK_FILE, LockedError, output_lock, writer_lock
-from gantree.training.checkpoint import CheckpointError, load_checkpoint
+from gantree.training.checkpoint import CheckpointError, checkpoint_game, load_checkpoint
 
 from .conftest import episode_bytes
 
@@ -622,3 +622,14 @@ def test_atomic_write_syncs_the_file_then_its_folder(tmp_path, monkeypatch):
     monkeypatch.setattr(files.os, "fsync", recording_fsync)
     files.atomic_write_text(tmp_path / "sub" / "summary.json", "{}\n")
     assert synced == [False, True] and (tmp_path / "sub" / "summary.json").read_text() == "{}\n"
+
+
+def test_the_recorded_game_of_a_checkpoint_is_read_from_its_kinds_section():
+    root = Path(__file__).resolve().parents[1] / "pretrained"
+    assert checkpoint_game(load_checkpoint(root / "pong" / "gan.pt", kind="dynamics")) == "pong"
+    assert checkpoint_game(load_checkpoint(root / "breakout" / "dqn.pt", kind="agent")) == "breakout"
+    # an agent's "dataset" or a model's "env" is not where the game is kept; odd sections record none
+    assert checkpoint_game({"kind": "agent", "dataset": {"game": "pong"}}) is None
+    assert checkpoint_game({"kind": "dynamics", "env": {"game": "pong"}}) is None
+    for section in (None, "pong", ["pong"], {"game": 3}, {}):
+        assert checkpoint_game({"kind": "dynamics", "dataset": section}) is None

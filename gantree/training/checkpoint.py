@@ -18,6 +18,7 @@ from ..checkpoints import (  # noqa: F401  (re-exported: the trainers' one impor
     CHECKPOINT_FORMAT,
     REQUIRED_FIELDS,
     CheckpointError,
+    checkpoint_game,
     latest_checkpoint,
     load_checkpoint,
     save_checkpoint,

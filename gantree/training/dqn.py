@@ -59,6 +59,7 @@ from ..shipped import model_file
 from .checkpoint import (
     CheckpointError,
     check_device,
+    checkpoint_game,
     flush_denormals,
     load_checkpoint,
     rng_state,
@@ -192,7 +193,7 @@ def initial_weights(path: str | Path, qnet_cfg: QNetConfig, game: str) -> dict[s
     if not Path(path).is_file():
         raise UsageError(f"--init-agent: no such file {path}")
     state = load_checkpoint(path, kind="agent")
-    theirs = state["env"].get("game") if isinstance(state.get("env"), dict) else None
+    theirs = checkpoint_game(state)
     if theirs is not None and theirs != game:
         raise UsageError(f"--init-agent {path}: an agent of {theirs}, this run trains on {game}")
     try:

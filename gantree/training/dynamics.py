@@ -44,6 +44,7 @@ from ..shipped import model_file
 from .checkpoint import (
     check_dataset_episodes,
     check_device,
+    checkpoint_game,
     flush_denormals,
     latest_checkpoint,
     load_checkpoint,
@@ -298,7 +299,7 @@ def load_value_qnet(cfg: TrainModelConfig, meta: dict[str, Any], device):
     if tuple(qnet.cfg.frame_shape) != frame_shape or qnet.cfg.history > cfg.history + 1:
         raise UsageError(f"--value-agent {cfg.value_agent}: its Q-network reads {qnet.cfg.history} frames "
                          f"{tuple(qnet.cfg.frame_shape)}, the model predicts frames {frame_shape} from {cfg.history}")
-    game = state.get("env", {}).get("game")
+    game = checkpoint_game(state)
     if game is not None and game != meta.get("game"):
         raise UsageError(f"--value-agent {cfg.value_agent} plays {game}, the dataset is {meta.get('game')}")
     for parameter in qnet.parameters():
@@ -413,7 +414,7 @@ class Trainer:
         def plain(value):  # tuples and lists compare equal after a JSON round trip
             return json.loads(json.dumps(value, default=str))
 
-        trained_on = state["dataset"].get("game") if isinstance(state.get("dataset"), dict) else None
+        trained_on = checkpoint_game(state)
         if trained_on is not None and self.dataset.game is not None and trained_on != self.dataset.game:
             raise UsageError(f"--init-from {path}: a model of {trained_on}, this run's data is {self.dataset.game}")
         model = plain(state.get("model", {}))

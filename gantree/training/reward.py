@@ -33,7 +33,14 @@ from ..errors import GantreeError, UsageError, require
 from ..models.dynamics import to_unit
 from ..models.reward import REWARD_CLASSES, RewardHead, RewardHeadConfig, reward_class
 from ..precision import resolve_bf16
-from .checkpoint import OneNetworkState, flush_denormals, load_checkpoint, save_checkpoint, with_run_precision
+from .checkpoint import (
+    OneNetworkState,
+    checkpoint_game,
+    flush_denormals,
+    load_checkpoint,
+    save_checkpoint,
+    with_run_precision,
+)
 from .run import RunLog, RunSpec, StepReport, run_folder, run_training
 
 EVENT_FRACTION = 0.25
@@ -134,8 +141,7 @@ class RewardTrainer(OneNetworkState):
         if dataset.num_actions != generator["num_actions"]:
             raise UsageError(f"{cfg.data} has {dataset.num_actions} actions, the model {self.source} "
                              f"{generator['num_actions']}")
-        recorded = self.dynamics_state.get("dataset")
-        trained_on = recorded.get("game") if isinstance(recorded, dict) else None
+        trained_on = checkpoint_game(self.dynamics_state)
         if trained_on is not None and dataset.game is not None and trained_on != dataset.game:
             raise UsageError(f"the model {self.source} was trained on {trained_on}, {cfg.data} is {dataset.game}")
         flush_denormals()
