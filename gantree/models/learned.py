@@ -7,7 +7,7 @@ from pathlib import Path
 
 import torch
 
-from ..checkpoints import CheckpointError, load_checkpoint
+from ..checkpoints import CheckpointError, checkpoint_game, load_checkpoint
 from ..cpu_memory import flush_denormals, keep_large_allocations
 from ..devices import resolve_device
 from ..errors import UsageError, first_line
@@ -153,7 +153,7 @@ def load_dynamics(path: str | Path, bf16: bool | None = None, device: str | torc
         raise CheckpointError(f"{path}: mismatched or incomplete dynamics checkpoint ({first_line(error)})") from None
     carried = CarriedParts(reward_head=reward_head, value_reader=value_reader, value_reader_info=value_reader_info,
                            planning_defaults=_planning_defaults(state.get("planning"), path))
-    return GeneratorDynamics(generator, name=state["model"]["kind"], game=state.get("dataset", {}).get("game"),
+    return GeneratorDynamics(generator, name=state["model"]["kind"], game=checkpoint_game(state),
                              bf16=bf16, device=device, carried=carried)
 
 

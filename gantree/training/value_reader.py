@@ -55,6 +55,7 @@ from ..models.learned import load_dynamics
 from ..shipped import model_file, resolve_model_path
 from .checkpoint import (
     OneNetworkState,
+    checkpoint_game,
     flush_denormals,
     load_checkpoint,
     save_checkpoint,
@@ -160,7 +161,7 @@ class ReaderTrainer(OneNetworkState):
                              f"{tuple(qcfg.frame_shape)} with {qcfg.num_actions}")
         dataset = open_dataset(cfg.data)
         self.dataset_episodes = len(dataset)
-        games = {"agent": (agent_state.get("env") or {}).get("game"), "model": self.model.game, "data": dataset.game}
+        games = {"agent": checkpoint_game(agent_state), "model": self.model.game, "data": dataset.game}
         if len({game for game in games.values() if game is not None}) > 1:
             raise UsageError("the agent, the model and the data must be of one game, got "
                              + ", ".join(f"{what} {game}" for what, game in games.items()))
