@@ -6,22 +6,32 @@
 # the DQN-play sets seed 1; collected on the first run; one emulator step per action per agent step more, stated
 # in the dataset's summary), then scored on random play's test split (1/3/5/10 steps, the action-shuffle gain)
 # into results/GAME/prediction-counterfactual beside gan-agent.pt.
-# Usage: results/finetune_counterfactual.sh GAME (ms_pacman or beam_rider). One thread; resumable (rerun it).
+# Usage: results/finetune_counterfactual.sh GAME [WEIGHT ITERATIONS INIT] (GAME ms_pacman or beam_rider). One
+# thread; resumable (rerun it). With WEIGHT (--sibling-pixel-weight, default 1), ITERATIONS (default 2000) and INIT
+# (the model fine-tuned, default pretrained/GAME/gan-agent.pt) given, the run is GAME-gan-cf-wWEIGHT-from-NAME (NAME:
+# INIT's file name without .pt) and its scores go to results/GAME/prediction-counterfactual-wWEIGHT-from-NAME, beside
+# INIT's.
 # Needs ~/gantree-runs/data/GAME-random (the command at the top of results/GAME/README.md) for the scoring.
 set -e
 game=${1:?usage: results/finetune_counterfactual.sh GAME}
 cd "$(dirname "$0")/.."
 export PYTHONPATH=$PWD  # this checkout's code, even where .venv has another installed
 D=~/gantree-runs/data/$game-dqn-cf
-R=~/gantree-runs/models/$game-gan-cf
+weight=${2:-1}; iterations=${3:-2000}; init=${4:-pretrained/$game/gan-agent.pt}
+R=~/gantree-runs/models/$game-gan-cf; out=results/$game/prediction-counterfactual; names=(gan-agent gan-cf)
+if [ $# -gt 1 ]; then
+    from=$(basename "$init" .pt)
+    R=$R-w$weight-from-$from; out=$out-w$weight-from-$from; names=($from gan-cf-w$weight)
+fi
+[ -f "$init" ] || { echo "finetune_counterfactual.sh: no model $init to fine-tune" >&2; exit 2; }
 T=~/gantree-runs/data/$game-random
 resume=(); [ -f $D/meta.json ] && resume=(--resume)  # a complete dataset: collect says so and stops
 OMP_NUM_THREADS=1 .venv/bin/gantree collect --game "$game" --policy agent --agent pretrained/$game/dqn.pt \
     --epsilon 0.05 --steps 30000 --seed 2 --envs 1 --counterfactual --out $D --no-progress "${resume[@]}"
-extra=(--init-from pretrained/$game/gan-agent.pt); [ -f $R/config.json ] && extra=(--resume)
+extra=(--init-from "$init"); [ -f $R/config.json ] && extra=(--resume)
 [ -f $R/model.pt ] || OMP_NUM_THREADS=1 .venv/bin/gantree train-model --data $D --out $R --model gan --preset cpu \
-    --sibling-pixel-weight 1 --iterations 2000 --eval-every 250 --no-progress "${extra[@]}"
+    --sibling-pixel-weight "$weight" --iterations "$iterations" --eval-every 250 --no-progress "${extra[@]}"
 [ -f $T/meta.json ] || { echo "finetune_counterfactual.sh: no dataset $T to score on (results/$game/README.md)" >&2; exit 2; }
-OMP_NUM_THREADS=1 .venv/bin/gantree eval-model --checkpoint pretrained/$game/gan-agent.pt $R/model.pt \
-    --names gan-agent gan-cf --data $T --split test --horizon 10 --windows 500 --action-shuffle --bf16 False \
-    --out results/$game/prediction-counterfactual
+OMP_NUM_THREADS=1 .venv/bin/gantree eval-model --checkpoint "$init" $R/model.pt \
+    --names "${names[@]}" --data $T --split test --horizon 10 --windows 500 --action-shuffle --bf16 False \
+    --out $out
