@@ -431,6 +431,9 @@ def print_summary(summary: dict) -> None:
     total = max(1, sum(histogram.values()))
     actions = ", ".join(f"{name} {count / total:.0%}" for name, count in histogram.items())
     splits = summary["split_episodes"]
+    mean_return = summary["mean_return"]
+    returns = (f"{mean_return:.2f} mean raw return per episode" if mean_return is not None
+               else "none (no episodes)")
     print(
         f"dataset   {summary['path']}\n"
         f"game      {summary['game']} (protocol {summary['protocol']}, frames {'x'.join(map(str, summary['frame_shape']))})\n"
@@ -438,7 +441,7 @@ def print_summary(summary: dict) -> None:
         f"{summary['terminated_episodes']} game over, {summary['truncated_episodes']} truncated)\n"
         f"steps     {summary['steps']} agent steps, {summary['frames']} frames stored, "
         f"{summary['bytes'] / 1e6:.1f} MB\n"
-        f"return    {summary['mean_return']:.2f} mean raw return per episode\n"
+        f"return    {returns}\n"
         f"actions   {actions}\n"
         f"policy    {summary['policy']}, seed {summary['seed']}"
     )

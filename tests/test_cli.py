@@ -78,6 +78,19 @@ def test_info_bad_input(tmp_path):
     assert result.returncode == 0 and first.name in result.stderr
 
 
+def test_info_of_a_dataset_whose_every_episode_is_skipped(tmp_path):
+    """No episodes left: no mean return (null in JSON, which has no NaN), said in words."""
+    path = make_dataset(tmp_path / "d", steps=300)
+    for episode in (path / "episodes").glob("*.npz"):
+        episode.write_bytes(episode.read_bytes()[:50])
+    result = gantree("info", path, "--skip-corrupt", "--json")
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["episodes"] == 0 and summary["mean_return"] is None
+    text = gantree("info", path, "--skip-corrupt")
+    assert text.returncode == 0 and "none (no episodes)" in text.stdout
+
+
 def test_games_lists_action_meanings():
     result = gantree("games", "--game", "MsPacman")
     assert result.returncode == 0

@@ -446,7 +446,7 @@ class Dataset:
             "steps": self.steps,
             "frames": self.steps + len(self),
             "bytes": sum(p.stat().st_size for p in self.files),
-            "mean_return": float(np.mean(returns)) if returns else float("nan"),
+            "mean_return": float(np.mean(returns)) if returns else None,  # JSON has no NaN
             "terminated_episodes": sum(s["terminated"] for s in self.summaries),
             "truncated_episodes": sum(s["truncated"] for s in self.summaries),
             "action_histogram": {m: int(c) for m, c in zip(self.meta["action_meanings"], histogram)},
