@@ -515,3 +515,32 @@ def test_flash_error_splits_the_error_by_screen_change_and_band_by_hand_and_on_r
     assert (out / "flash-error.md").read_text() in capsys.readouterr().out
     by_action = result["screen_change_by_action"]  # Breakout's 4 actions, all played at random
     assert len(by_action) == 4 and all(0.0 <= share <= 1.0 for share in by_action)
+
+
+def test_action_effect_by_hand_on_real_counterfactual_pong_frames(pong_counterfactual, pong_dataset, capsys):
+    """The emulator's own frames draw all of the action's change, copy-last none; the same-frame share is
+    the pairs whose true frames match; a dataset without siblings is a one-line error."""
+    from gantree.data.episodes import open_dataset
+
+    action_effect = load_script("action_effect")
+    data = action_effect.windows(open_dataset(pong_counterfactual), "train", count=40, seed=0, first=3)
+    truth = data["next_frames"]
+    count, actions = truth.shape[:2]
+    assert data["frames"].shape == (count, 4, 84, 84) and count == 40
+    taken = data["actions"][:, -1]
+    same = [(truth[k, b] == truth[k, taken[k]]).all() for k in range(count) for b in range(actions) if b != taken[k]]
+    copy_last = np.repeat(data["frames"][:, -1:], actions, axis=1)
+    noisy = np.clip(truth.astype(np.int16) + (np.arange(truth.size).reshape(truth.shape) % 3) - 1, 0, 255)
+    result = action_effect.measure(data, {"emulator": noisy.astype(np.uint8), "copy_last": copy_last})
+    assert result["pairs"] == count * (actions - 1)
+    assert result["same_frame_share"] == pytest.approx(np.mean(same))
+    assert 0 < result["same_frame_share"] < 1  # random Pong: the paddle moves in some states, not in others
+    copy = result["models"]["copy_last"]
+    assert copy["drawn_share"] == 0 and copy["shuffle_gain"] == 0 and copy["same_frame_gain"] == 0
+    emulator = result["models"]["emulator"]
+    assert emulator["drawn_share"] == pytest.approx(1, abs=0.2) and emulator["shuffle_gain"] > 3
+    assert emulator["counterfactual_psnr"] > 45 and abs(emulator["same_frame_gain"]) < 0.5
+    with pytest.raises(SystemExit) as stop:
+        action_effect.main([str(ROOT / "pretrained/pong/gan.pt"), "--data", str(pong_dataset)])
+    error = capsys.readouterr().err
+    assert stop.value.code == 2 and "holds no counterfactual frames" in error and len(error.splitlines()) == 1
