@@ -23,7 +23,7 @@ PSNR is uint8 (eq. 4 of the paper, 255 peak), per pair, then averaged; pairs who
 left out of the PSNR means (+inf) and counted.
 
     python scripts/action_effect.py --data DATASET MODEL.pt [MODEL.pt ...] [--names ...] [--split test]
-        [--windows 300] [--seed 0] [--out FOLDER]
+        [--windows 300] [--seed 0] [--out FOLDER [--overwrite]]
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ import numpy as np
 import torch
 
 from gantree.data.episodes import open_dataset
-from gantree.errors import UsageError
+from gantree.errors import GantreeError, UsageError
 from gantree.files import atomic_write_json, atomic_write_text, make_folder
 from gantree.metrics import psnr
 from gantree.models.dynamics import check_fits_dataset
@@ -130,6 +130,7 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="picks the windows")
     parser.add_argument("--batch", type=int, default=50)
     parser.add_argument("--out", type=Path, help="write action-effect.json and action-effect.md here")
+    parser.add_argument("--overwrite", action="store_true", help="replace the files of an earlier --out")
     args = parser.parse_args(argv)
     names = args.names or [Path(path).stem for path in args.models]
     if len(names) != len(args.models):
@@ -137,6 +138,8 @@ def main(argv=None) -> int:
     if args.windows < 1:
         parser.error(f"--windows must be >= 1, got {args.windows}")
     try:
+        if args.out is not None and (args.out / "action-effect.json").exists() and not args.overwrite:
+            raise UsageError(f"{args.out} already holds action-effect.json; pass --overwrite or choose another --out")
         dataset = open_dataset(args.data)
         if not dataset.counterfactual:
             raise UsageError(f"{args.data} holds no counterfactual frames (collect it with --counterfactual)")
@@ -148,16 +151,17 @@ def main(argv=None) -> int:
         first = max(max(m.history, m.action_history) for m in models.values()) - 1
         data = windows(dataset, args.split, args.windows, args.seed, first)
         result = measure(data, {name: predictions(model, data, args.batch) for name, model in models.items()})
-    except UsageError as error:
-        parser.exit(2, f"action_effect.py: {error}\n")
-    result.update({"data": str(args.data), "split": args.split, "seed": args.seed, "git_revision": git_revision(),
-                   "model_files": dict(zip(names, map(str, args.models), strict=True))})
-    table = markdown(result)
-    print(table, end="")
-    if args.out is not None:
-        make_folder(args.out)
-        atomic_write_json(args.out / "action-effect.json", result)
-        atomic_write_text(args.out / "action-effect.md", table)
+        result.update({"data": str(args.data), "split": args.split, "seed": args.seed,
+                       "git_revision": git_revision(),
+                       "model_files": dict(zip(names, map(str, args.models), strict=True))})
+        table = markdown(result)
+        print(table, end="")
+        if args.out is not None:
+            make_folder(args.out)
+            atomic_write_json(args.out / "action-effect.json", result)
+            atomic_write_text(args.out / "action-effect.md", table)
+    except GantreeError as error:  # a usage error exits 2, a dataset or write error 1, as the CLI's do
+        parser.exit(2 if isinstance(error, UsageError) else 1, f"action_effect.py: {error}\n")
     return 0
 
 

@@ -517,9 +517,11 @@ def test_flash_error_splits_the_error_by_screen_change_and_band_by_hand_and_on_r
     assert len(by_action) == 4 and all(0.0 <= share <= 1.0 for share in by_action)
 
 
-def test_action_effect_by_hand_on_real_counterfactual_pong_frames(pong_counterfactual, pong_dataset, capsys):
+def test_action_effect_by_hand_on_real_counterfactual_pong_frames(pong_counterfactual, pong_dataset, capsys,
+                                                                  tmp_path):
     """The emulator's own frames draw all of the action's change, copy-last none; the same-frame share is
-    the pairs whose true frames match; a dataset without siblings is a one-line error."""
+    the pairs whose true frames match; a dataset without siblings, or an --out that
+    holds results, is a one-line error."""
     from gantree.data.episodes import open_dataset
 
     action_effect = load_script("action_effect")
@@ -544,3 +546,12 @@ def test_action_effect_by_hand_on_real_counterfactual_pong_frames(pong_counterfa
         action_effect.main([str(ROOT / "pretrained/pong/gan.pt"), "--data", str(pong_dataset)])
     error = capsys.readouterr().err
     assert stop.value.code == 2 and "holds no counterfactual frames" in error and len(error.splitlines()) == 1
+    earlier = tmp_path / "effect"
+    earlier.mkdir()
+    (earlier / "action-effect.json").write_text("{}")
+    with pytest.raises(SystemExit) as stop:  # refused before any model runs; the earlier file stays
+        action_effect.main([str(ROOT / "pretrained/pong/gan.pt"), "--data", str(pong_counterfactual),
+                            "--out", str(earlier)])
+    error = capsys.readouterr().err
+    assert stop.value.code == 2 and "--overwrite" in error and len(error.splitlines()) == 1
+    assert (earlier / "action-effect.json").read_text() == "{}"
