@@ -83,6 +83,10 @@ PAIRS = [
     ("beam_rider", "tree d=1 over gan.pt, fitted w 0.5, tau 0.001 (planner-benchmark/planning.pt)", "benchmark.json",
      ("pretrained/beam_rider/gan.pt", 1), "fitted", "20 games", [("tree-fitted-d1-pooled", "dqn", "paper"),
                                                      ("tree-fitted-d1-machado-pooled", "dqn-machado", "machado")]),
+    # the model of planner-benchmark/counterfactual-w3/ (model.pt there), benchmarked from its run's folder
+    ("beam_rider", "tree d=1 over gan-cf-w3, fitted w 0.6, tau 0", "counterfactual-w3/benchmark.json",
+     ("/root/gantree-runs/models/beam_rider-gan-cf-w3-1500.pt", 1), "fitted", "20 games",
+     [("tree-cf-w3-fitted-d1-pooled", "dqn", "paper")]),
     ("ms_pacman", "tree d=2 over gan.pt, ties 0.02", "benchmark.json", ("pretrained/ms_pacman/gan.pt", 2),
      "tree_ties_0.02", "22 games, every 2nd", [("tree-gan-d2", "dqn", "paper")]),
     ("ms_pacman", "tree d=2 over gan-agent.pt, ties 0.02", "benchmark.json", ("pretrained/ms_pacman/gan-agent.pt", 2),
