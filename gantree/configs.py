@@ -36,7 +36,10 @@ def mismatched_options(saved: dict, config, keys: tuple[str, ...], defaults: dic
     """The options of ``keys`` whose value in ``config`` differs from the saved run's config (``defaults``:
     the value in runs saved before an option existed)."""
     defaults = defaults or {}
-    return [key for key in keys if str(saved.get(key, defaults.get(key))) != str(getattr(config, key))]
+    def text(value):  # a tuple option reads back from config.json as a list
+        return str(list(value)) if isinstance(value, tuple) else str(value)
+
+    return [key for key in keys if text(saved.get(key, defaults.get(key))) != text(getattr(config, key))]
 
 
 @dataclass
@@ -148,9 +151,10 @@ class TrainAgentConfig:
 MODEL_RESUME_MUST_MATCH = ("data", "model", "preset", "history", "action_history", "horizon", "seed", "batch_size",
                            "crop", "movement", "movement_threshold", "lr_generator", "lr_discriminator",
                            "adversarial_weight", "l2_weight", "gdl_weight", "gdl_start",
-                           "value_weight", "value_agent", "sibling_pixel_weight", "sibling_horizon")
+                           "value_weight", "value_agent", "sibling_pixel_weight", "sibling_horizon", "refine_maps")
 """train-model's options that change what a run computes: a resumed run must have the same ones."""
-MODEL_RESUME_DEFAULTS = {"value_weight": 0.0, "value_agent": None, "sibling_pixel_weight": 0.0, "sibling_horizon": 1}
+MODEL_RESUME_DEFAULTS = {"value_weight": 0.0, "value_agent": None, "sibling_pixel_weight": 0.0, "sibling_horizon": 1,
+                         "refine_maps": []}
 """The value of a MODEL_RESUME_MUST_MATCH option in runs saved before the option existed."""
 
 
@@ -170,6 +174,12 @@ class TrainModelConfig:
     """cpu: a small net for a 2-core CPU (bf16); fast: cpu with a smaller generator, for the tree
     planner's latency (a depth-2 decision on Pong: 16 GFLOP with the Q-network instead of 63); paper:
     the Mathieu-size net for a GPU; tiny: for tests."""
+    refine_maps: tuple[int, ...] = ()
+    """A larger generator than the preset's (gan, mathieu, l2): the hidden channels of one more full-resolution
+    scale after the preset's finest (3x3 convolutions; e.g. --refine-maps 32 64 32), which adds a further
+    correction to the predicted change (eq. 1 at factor 1) and gets its own discriminator scale, a copy of
+    the finest one's sizes. Its last layer starts at zero, so with --init-from a model of the preset's sizes
+    the run starts at exactly that model's predictions. Empty: the preset's generator."""
     iterations: int | None = None
     """Iterations (one D step + one G step each); default: the preset's."""
     batch_size: int | None = None

@@ -386,6 +386,50 @@ def test_init_from_starts_from_another_runs_weights(breakout_dataset, tmp_path):
         Trainer(tiny_config(breakout_dataset, tmp_path / "h3", history=3)).init_from(tmp_path / "first")
 
 
+def test_refine_maps_grows_a_trained_generator_from_its_exact_predictions(breakout_dataset, tmp_path):
+    """--refine-maps: one more full-resolution scale; from --init-from a model of the preset's sizes the
+    grown generator predicts exactly what that model does, then trains, resumes, exports and loads; it
+    refuses kinds and presets it cannot grow, and a resume without it."""
+    from gantree.training.dynamics import prepare
+
+    train_model(tiny_config(breakout_dataset, tmp_path / "first", iterations=12))
+    source = load_checkpoint_for_test(tmp_path / "first")
+    grown = Trainer(tiny_config(breakout_dataset, tmp_path / "grown", iterations=14, refine_maps=(8, 8),
+                                init_from=tmp_path / "first"))
+    assert grown.generator_cfg.scales == (2, 1, 1) and grown.generator_cfg.feature_maps[-1] == (8, 8)
+    assert len(grown.discriminator.convs) == 3
+    assert "refine-maps scale starts at zero" in grown.init_from(tmp_path / "first")
+    small = MultiScaleGenerator(GeneratorConfig(**source["model"]["generator"]))
+    small.load_state_dict(source["generator"])
+    batch = grown.val_windows.sample(6, np.random.default_rng(1), movement=False, movement_threshold=0.0)
+    frames, actions = prepare(batch, "cpu")
+    with torch.no_grad():
+        assert torch.equal(grown.generator(frames, actions)[-1], small(frames, actions)[-1])
+    summary = train_model(tiny_config(breakout_dataset, tmp_path / "grown", iterations=10, refine_maps=(8, 8),
+                                      init_from=tmp_path / "first"))
+    assert summary["iterations"] == 10
+    last_weight = [name for name, _ in grown.generator.named_parameters() if name.startswith("nets.2.")][-2]
+    assert grown.generator.state_dict()[last_weight].abs().sum() == 0  # (the trainer above was only initialised)
+    trained = load_checkpoint_for_test(tmp_path / "grown")
+    assert trained["generator"][last_weight].abs().sum() > 0  # the added scale has learned something
+    resumed = train_model(tiny_config(breakout_dataset, tmp_path / "grown", iterations=14, refine_maps=(8, 8),
+                                      resume=True))
+    assert resumed["iterations"] == 14
+    with pytest.raises(UsageError, match="options differ.*refine_maps"):
+        train_model(tiny_config(breakout_dataset, tmp_path / "grown", iterations=16, resume=True))
+    dynamics = load_dynamics(tmp_path / "grown" / "model.pt")
+    step = dynamics.step(torch.zeros(2, 4, 84, 84, dtype=torch.uint8), torch.zeros(2, 2, dtype=torch.int64))
+    assert step.next_frame.shape == (2, 84, 84)
+    with pytest.raises(UsageError, match="--refine-maps needs a multi-scale generator"):
+        Trainer(tiny_config(breakout_dataset, tmp_path / "oh", model="oh", refine_maps=(8,)))
+    with pytest.raises(UsageError, match="predicts the change"):
+        Trainer(TrainModelConfig(data=breakout_dataset, out=tmp_path / "paper", preset="paper", refine_maps=(8,)))
+    with pytest.raises(UsageError, match="positive channel counts"):
+        Trainer(tiny_config(breakout_dataset, tmp_path / "zero", refine_maps=(0,)))
+    with pytest.raises(UsageError, match="generator differs"):  # a grown model cannot start an ungrown run
+        Trainer(tiny_config(breakout_dataset, tmp_path / "back", iterations=5)).init_from(tmp_path / "grown")
+
+
 def load_checkpoint_for_test(run):
     from gantree.training.checkpoint import latest_checkpoint, load_checkpoint
 

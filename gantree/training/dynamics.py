@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 from .. import __version__
 from ..configs import MODEL_RESUME_DEFAULTS, MODEL_RESUME_MUST_MATCH, TrainModelConfig
@@ -188,7 +189,48 @@ def model_configs(cfg: TrainModelConfig, meta: dict[str, Any]) -> tuple[Any, Dis
         raise UsageError(f"--crop {cfg.crop} leaves the coarsest scale (1/{coarsest}) under 4 pixels a side: "
                          f"use --crop {4 * coarsest} or more")
     discriminator = copy.deepcopy(PRESETS[cfg.preset].discriminator) if kind.adversarial else None
+    if cfg.refine_maps:
+        generator, discriminator = with_refine_scale(generator, discriminator, cfg)
     return generator, discriminator
+
+
+def with_refine_scale(generator: Any, discriminator: DiscriminatorConfig | None, cfg: TrainModelConfig):
+    """The preset's configs with ``--refine-maps``' full-resolution scale appended (the discriminator's new
+    scale a copy of its finest); ``UsageError`` for a kind or generator it does not fit."""
+    if not isinstance(generator, GeneratorConfig):
+        raise UsageError(f"--refine-maps needs a multi-scale generator (gan, mathieu or l2), not --model {cfg.model}")
+    if not generator.predict_change:
+        raise UsageError(f"--refine-maps needs a generator that predicts the change (not --preset {cfg.preset}): "
+                         "only then does the added scale start as the identity")
+    if min(cfg.refine_maps) < 1:
+        raise UsageError(f"--refine-maps takes positive channel counts, got {' '.join(map(str, cfg.refine_maps))}")
+    generator = replace(generator, scales=(*generator.scales, 1),
+                        feature_maps=(*generator.feature_maps, tuple(cfg.refine_maps)),
+                        kernel_sizes=(*generator.kernel_sizes, (3,) * (len(cfg.refine_maps) + 1)))
+    if discriminator is not None:
+        discriminator = replace(discriminator, feature_maps=(*discriminator.feature_maps, discriminator.feature_maps[-1]),
+                                kernel_sizes=(*discriminator.kernel_sizes, discriminator.kernel_sizes[-1]),
+                                fully_connected=(*discriminator.fully_connected, discriminator.fully_connected[-1]))
+    return generator, discriminator
+
+
+def without_refine_scale(config: dict[str, Any], fields: tuple[str, ...]) -> dict[str, Any]:
+    """A config dict (JSON-plain) with the last scale's entry of each of ``fields`` dropped."""
+    return {**config, **{name: config[name][:-1] for name in fields}}
+
+
+def load_scales(net: nn.Module, weights: dict[str, torch.Tensor], grows: bool, *prefixes: str) -> None:
+    """Load ``weights`` into ``net``; with ``grows``, the weights of a net one scale smaller: its last scale's
+    parameters (under each of ``prefixes``, e.g. ``nets.3.``) keep their initial values."""
+    if not grows:
+        net.load_state_dict(weights)
+        return
+    last = len(net.nets if hasattr(net, "nets") else net.convs) - 1
+    result = net.load_state_dict(weights, strict=False)
+    added = [name for name in result.missing_keys if not name.startswith(tuple(f"{p}{last}." for p in prefixes))]
+    if added or result.unexpected_keys:
+        raise UsageError(f"--init-from: weights do not fit the scales below --refine-maps' "
+                         f"({', '.join(added + list(result.unexpected_keys))})")
 
 
 def build_generator(kind: str, cfg: Any):
@@ -422,18 +464,27 @@ class Trainer:
                       "discriminator": self.discriminator_cfg.to_dict() if self.discriminator_cfg else None})
         if model.get("kind") != mine["kind"]:
             raise UsageError(f"--init-from {path}: a {model.get('kind')} model, this run trains --model {self.cfg.model}")
-        if model.get("generator") != mine["generator"]:
+        # A model of the preset's sizes starts a --refine-maps run: its scales load, the added one starts at zero.
+        grows = bool(self.cfg.refine_maps) and model.get("generator") == without_refine_scale(
+            mine["generator"], ("scales", "feature_maps", "kernel_sizes"))
+        if model.get("generator") != mine["generator"] and not grows:
             theirs = model.get("generator") or {}
             differ = sorted(k for k in set(theirs) | set(mine["generator"]) if theirs.get(k) != mine["generator"].get(k))
             raise UsageError(f"--init-from {path}: its generator differs from this run's in {', '.join(differ)} "
-                             "(same --preset, --history, --action-history and frame size needed)")
-        self.generator.load_state_dict(state["generator"])
+                             "(same --preset, --history, --action-history and frame size needed; --refine-maps "
+                             "starts from a model of the preset's sizes)")
+        load_scales(self.generator, state["generator"], grows, "nets.")
         loaded = "generator"
         if self.discriminator is not None and state.get("discriminator") is not None:
-            if model.get("discriminator") != mine["discriminator"]:
+            expected = mine["discriminator"]
+            if grows:
+                expected = without_refine_scale(expected, ("feature_maps", "kernel_sizes", "fully_connected"))
+            if model.get("discriminator") != expected:
                 raise UsageError(f"--init-from {path}: its discriminator differs from this run's")
-            self.discriminator.load_state_dict(state["discriminator"])
+            load_scales(self.discriminator, state["discriminator"], grows, "convs.", "heads.")
             loaded += " and discriminator"
+        if grows:
+            loaded += " (the --refine-maps scale starts at zero)"
         return f"{loaded} from {path} (iteration {state.get('iteration', '?')})"
 
     def check_resume(self, state: dict[str, Any]) -> None:
