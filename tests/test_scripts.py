@@ -517,6 +517,35 @@ def test_flash_error_splits_the_error_by_screen_change_and_band_by_hand_and_on_r
     assert len(by_action) == 4 and all(0.0 <= share <= 1.0 for share in by_action)
 
 
+def test_scale_share_measures_how_far_the_added_scale_moves_real_frames(breakout_dataset, capsys):
+    """An added scale at zero moves nothing (exact); a constant +4 levels on its output moves every pixel 4
+    levels but those clipped at 255; a generator without a --refine-maps scale is refused with one line."""
+    import torch
+
+    from gantree.data import open_dataset
+    from gantree.models.multiscale import GeneratorConfig, MultiScaleGenerator
+
+    share = load_script("scale_share")
+    batch = open_dataset(breakout_dataset).windows("train", history=4, action_history=2).sample(
+        8, np.random.default_rng(0), movement=False, movement_threshold=0.0)
+    generator = MultiScaleGenerator(GeneratorConfig(scales=(2, 1, 1), feature_maps=((8,), (8,), (8,)),
+                                                    kernel_sizes=((3, 3),) * 3, num_actions=4)).eval()
+    figures = share.measure(generator, batch)
+    assert figures["last_vs_before"] == share.EXACT_DB
+    assert figures["last_vs_truth"] == figures["before_vs_truth"]
+    with torch.no_grad():
+        generator.nets[-1][-1].bias.fill_(4 / 127.5)
+    last = np.asarray(batch["frames"])[:, -1].astype(np.float64)  # the untrained generator is copy-last
+    expected = 10 * np.log10(255.0**2 / (np.minimum(last + 4, 255) - last).__pow__(2).mean())
+    assert share.measure(generator, batch)["last_vs_before"] == pytest.approx(expected, abs=0.05)
+    flat = MultiScaleGenerator(GeneratorConfig(scales=(2, 1), feature_maps=((8,), (8,)), kernel_sizes=((3, 3),) * 2,
+                                               num_actions=4))
+    with pytest.raises(ValueError, match="no --refine-maps scale"):
+        share.measure(flat, batch)
+    with pytest.raises(SystemExit, match="l2.pt: the generator's last two scales are not both at full resolution"):
+        share.main([str(ROOT / "pretrained" / "breakout" / "l2.pt"), "--data", str(breakout_dataset), "--windows", "4"])
+
+
 def test_action_effect_by_hand_on_real_counterfactual_pong_frames(pong_counterfactual, pong_dataset, capsys,
                                                                   tmp_path):
     """The emulator's own frames draw all of the action's change, copy-last none; the same-frame share is
