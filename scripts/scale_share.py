@@ -18,8 +18,8 @@ import numpy as np
 import torch
 
 from gantree.data import open_dataset
-from gantree.training.checkpoint import load_checkpoint
-from gantree.training.dynamics import build_generator, prepare
+from gantree.models.dynamics import to_uint8
+from gantree.models.learned import GeneratorDynamics, load_dynamics
 
 EXACT_DB = 100.0
 
@@ -30,30 +30,15 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
     return EXACT_DB if mse == 0 else 10 * np.log10(255.0**2 / mse)
 
 
-def to_uint8(frames: torch.Tensor) -> np.ndarray:
-    """[-1, 1] frames [B, 1, H, W] -> uint8 values [B, H, W] as the models' ``step`` rounds them."""
-    return ((frames[:, 0].float().clamp(-1, 1) + 1) * 127.5).round().to(torch.uint8).numpy()
-
-
-def measure(generator: torch.nn.Module, batch: dict) -> dict[str, float]:
+def measure(dynamics: GeneratorDynamics, batch: dict) -> dict[str, float]:
     """The last two scales' predictions of ``batch``'s next frames against the truth and each other."""
-    frames, actions = prepare(batch, "cpu")
-    with torch.no_grad():
-        outputs = generator(frames, actions)
+    outputs = dynamics.predict_scales(torch.as_tensor(batch["frames"]), torch.as_tensor(batch["actions"]))
     if len(outputs) < 2 or outputs[-1].shape != outputs[-2].shape:
         raise ValueError("the generator's last two scales are not both at full resolution (no --refine-maps scale)")
-    last, before = to_uint8(outputs[-1]), to_uint8(outputs[-2])
+    last, before = to_uint8(outputs[-1][:, 0]).numpy(), to_uint8(outputs[-2][:, 0]).numpy()
     truth = np.asarray(batch["next_frame"])
     return {"last_vs_truth": psnr(last, truth), "before_vs_truth": psnr(before, truth),
             "last_vs_before": psnr(last, before)}
-
-
-def load_generator(path: str) -> torch.nn.Module:
-    state = load_checkpoint(path, kind="dynamics")
-    model = state["model"]
-    generator = build_generator(model["kind"], model["generator"])
-    generator.load_state_dict(state["generator"])
-    return generator.eval()
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -71,7 +56,7 @@ def main(argv: list[str] | None = None) -> None:
     print("| model | last scale vs truth | the scale before vs truth | last vs the one before |\n|---|---|---|---|")
     for path in args.models:
         try:
-            figures = measure(load_generator(path), batch)
+            figures = measure(load_dynamics(path, bf16=False, device="cpu"), batch)
         except ValueError as error:
             sys.exit(f"scale_share.py: {path}: {error}")
         print(f"| {path} | {figures['last_vs_truth']:.2f} | {figures['before_vs_truth']:.2f} | "

@@ -523,6 +523,7 @@ def test_scale_share_measures_how_far_the_added_scale_moves_real_frames(breakout
     import torch
 
     from gantree.data import open_dataset
+    from gantree.models.learned import GeneratorDynamics
     from gantree.models.multiscale import GeneratorConfig, MultiScaleGenerator
 
     share = load_script("scale_share")
@@ -530,18 +531,19 @@ def test_scale_share_measures_how_far_the_added_scale_moves_real_frames(breakout
         8, np.random.default_rng(0), movement=False, movement_threshold=0.0)
     generator = MultiScaleGenerator(GeneratorConfig(scales=(2, 1, 1), feature_maps=((8,), (8,), (8,)),
                                                     kernel_sizes=((3, 3),) * 3, num_actions=4)).eval()
-    figures = share.measure(generator, batch)
+    figures = share.measure(GeneratorDynamics(generator, "grown", bf16=False), batch)
     assert figures["last_vs_before"] == share.EXACT_DB
     assert figures["last_vs_truth"] == figures["before_vs_truth"]
     with torch.no_grad():
         generator.nets[-1][-1].bias.fill_(4 / 127.5)
     last = np.asarray(batch["frames"])[:, -1].astype(np.float64)  # the untrained generator is copy-last
     expected = 10 * np.log10(255.0**2 / (np.minimum(last + 4, 255) - last).__pow__(2).mean())
-    assert share.measure(generator, batch)["last_vs_before"] == pytest.approx(expected, abs=0.05)
+    assert share.measure(GeneratorDynamics(generator, "grown", bf16=False), batch)["last_vs_before"] == pytest.approx(
+        expected, abs=0.05)
     flat = MultiScaleGenerator(GeneratorConfig(scales=(2, 1), feature_maps=((8,), (8,)), kernel_sizes=((3, 3),) * 2,
                                                num_actions=4))
     with pytest.raises(ValueError, match="no --refine-maps scale"):
-        share.measure(flat, batch)
+        share.measure(GeneratorDynamics(flat, "flat", bf16=False), batch)
     with pytest.raises(SystemExit, match="l2.pt: the generator's last two scales are not both at full resolution"):
         share.main([str(ROOT / "pretrained" / "breakout" / "l2.pt"), "--data", str(breakout_dataset), "--windows", "4"])
 

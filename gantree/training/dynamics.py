@@ -219,15 +219,15 @@ def without_refine_scale(config: dict[str, Any], fields: tuple[str, ...]) -> dic
     return {**config, **{name: config[name][:-1] for name in fields}}
 
 
-def load_scales(net: nn.Module, weights: dict[str, torch.Tensor], grows: bool, *prefixes: str) -> None:
-    """Load ``weights`` into ``net``; with ``grows``, the weights of a net one scale smaller: its last scale's
+def load_scales(net: nn.Module, weights: dict[str, torch.Tensor], added_scale: int | None, *prefixes: str) -> None:
+    """Load ``weights`` into ``net``; with an ``added_scale`` index, the weights of a net without that scale: its
     parameters (under each of ``prefixes``, e.g. ``nets.3.``) keep their initial values."""
-    if not grows:
+    if added_scale is None:
         net.load_state_dict(weights)
         return
-    last = len(net.nets if hasattr(net, "nets") else net.convs) - 1
     result = net.load_state_dict(weights, strict=False)
-    added = [name for name in result.missing_keys if not name.startswith(tuple(f"{p}{last}." for p in prefixes))]
+    added = [name for name in result.missing_keys
+             if not name.startswith(tuple(f"{p}{added_scale}." for p in prefixes))]
     if added or result.unexpected_keys:
         raise UsageError(f"--init-from: weights do not fit the scales below --refine-maps' "
                          f"({', '.join(added + list(result.unexpected_keys))})")
@@ -473,7 +473,8 @@ class Trainer:
             raise UsageError(f"--init-from {path}: its generator differs from this run's in {', '.join(differ)} "
                              "(same --preset, --history, --action-history and frame size needed; --refine-maps "
                              "starts from a model of the preset's sizes)")
-        load_scales(self.generator, state["generator"], grows, "nets.")
+        added_scale = len(self.generator_cfg.scales) - 1 if grows else None
+        load_scales(self.generator, state["generator"], added_scale, "nets.")
         loaded = "generator"
         if self.discriminator is not None and state.get("discriminator") is not None:
             expected = mine["discriminator"]
@@ -481,7 +482,7 @@ class Trainer:
                 expected = without_refine_scale(expected, ("feature_maps", "kernel_sizes", "fully_connected"))
             if model.get("discriminator") != expected:
                 raise UsageError(f"--init-from {path}: its discriminator differs from this run's")
-            load_scales(self.discriminator, state["discriminator"], grows, "convs.", "heads.")
+            load_scales(self.discriminator, state["discriminator"], added_scale, "convs.", "heads.")
             loaded += " and discriminator"
         if grows:
             loaded += " (the --refine-maps scale starts at zero)"
